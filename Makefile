@@ -1,0 +1,27 @@
+# SAM control stack. `make test` and `make demo` set themselves up first.
+PY := .venv/bin/python
+SETUP := python3 tools/setup.py
+
+.PHONY: setup test bench lint clean help
+
+help:
+	@echo "make setup   create .venv, install pinned deps, build sam_msgs, install packages (idempotent)"
+	@echo "make test    setup + every test (unit, in-process ROS, multi-process)"
+	@echo "make bench   setup + benchmarks -> bench/results.json and a table"
+	@echo "make lint    ruff over the packages"
+	@echo "make clean   remove build/ (keeps .venv)"
+
+setup:
+	@$(SETUP)
+
+test: setup
+	@$(PY) tools/run_tests.py $(PYTEST_ARGS)
+
+bench: setup
+	@$(PY) bench/run.py $(BENCH_ARGS)
+
+lint: setup
+	@.venv/bin/ruff check .
+
+clean:
+	rm -rf build
