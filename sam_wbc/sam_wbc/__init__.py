@@ -1,0 +1,1 @@
+"""SAM hierarchical impedance-based whole-body controller, teleoperation (sensor_msgs/Joy) and preprogrammed trajectories."""
