@@ -11,12 +11,24 @@ Every test run gets its own ``ROS_DOMAIN_ID`` (claimed before any test imports r
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from sam_description.testing import EntryPointProcess, claim_ros_domain
+
+# pytest's importlib mode names a test module after its path (``sam_msgs.test.test_x``) and inserts
+# missing parents into sys.modules as namespace packages built from the source folders, which would
+# shadow the installed packages of the same name (``sam_msgs`` has no Python in its source folder).
+# Importing the real packages first keeps them in place.
+for _pkg_xml in Path(__file__).resolve().parent.glob('*/package.xml'):
+    try:
+        importlib.import_module(_pkg_xml.parent.name)
+    except ImportError:
+        pass
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -32,7 +32,7 @@ _LWR_SRC = 'CentroEPiaggio/kuka-lwr lwr_description kuka_lwr.urdf.xacro'
 
 
 def _v(x: np.ndarray | list[float]) -> str:
-    return ' '.join(f'{float(c):.10g}' for c in np.ravel(x))
+    return ' '.join(repr(float(c)) if float(c) != int(float(c)) else str(int(float(c))) for c in np.ravel(x))
 
 
 def _box_inertia(m: float, size: np.ndarray) -> tuple[float, float, float]:
@@ -116,7 +116,7 @@ def _platform_and_arm(cfg: SamConfig, parent: str) -> str:
 
 def _header(kind: str, cfg: SamConfig) -> str:
     return ('<?xml version="1.0"?>\n'
-            f'<!-- SAM {kind} model. GENERATED from {cfg.path.name} by `python -m sam_description.urdf --write`:\n'
+            f'<!-- SAM {kind} model. GENERATED from {cfg.path.name} by the sam_description.urdf module (write mode):\n'
             '     edit the yaml, not this file. Units: m, kg, rad, N m. -->\n'
             f'<robot name="sam_{kind}">\n')
 

@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- SAM reduced model. GENERATED from sam.yaml by `python -m sam_description.urdf --write`:
+<!-- SAM reduced model. GENERATED from sam.yaml by the sam_description.urdf module (write mode):
      edit the yaml, not this file. Units: m, kg, rad, N m. -->
 <robot name="sam_reduced">
   <!-- hook A: root of the reduced model, gravity aligned (frame `hook`) -->
@@ -43,7 +43,7 @@
   <joint name="arm_mount" type="fixed">
     <parent link="platform"/>
     <child link="arm_base"/>
-    <origin xyz="0 0 -0.125" rpy="3.141592654 0 0"/>
+    <origin xyz="0 0 -0.125" rpy="3.141592653589793 0 0"/>
   </joint>
   <!-- LWR 4 base: CentroEPiaggio/kuka-lwr lwr_description kuka_lwr.urdf.xacro (base_link, 2 kg) -->
   <link name="arm_base">
