@@ -48,10 +48,21 @@ def fail(msg: str) -> None:
     raise SystemExit(1)
 
 
-def run(cmd: list[str], *, env: dict[str, str] | None = None, cwd: Path | None = None) -> None:
-    proc = subprocess.run(cmd, env=env, cwd=cwd, check=False)
+def run(cmd: list[str], *, env: dict[str, str] | None = None, cwd: Path | None = None,
+        log: Path | None = None) -> None:
+    """Run a command; with ``log``, its output goes there and is shown only if it fails."""
+    if log is None:
+        proc = subprocess.run(cmd, env=env, cwd=cwd, check=False)
+    else:
+        with log.open('a') as f:
+            f.write(f'$ {" ".join(map(str, cmd))}\n')
+            f.flush()
+            proc = subprocess.run(cmd, env=env, cwd=cwd, check=False, stdout=f, stderr=subprocess.STDOUT)
+        if proc.returncode != 0:
+            sys.stderr.write(''.join(log.read_text().splitlines(keepends=True)[-60:]))
     if proc.returncode != 0:
-        fail(f'command failed with exit code {proc.returncode}: {" ".join(map(str, cmd))}')
+        where = f' (full log: {log})' if log else ''
+        fail(f'command failed with exit code {proc.returncode}: {" ".join(map(str, cmd))}{where}')
 
 
 def hash_paths(paths: list[Path], extra: str = '') -> str:
@@ -112,6 +123,8 @@ def ros_env() -> dict[str, str]:
     env['PATH'] = f'{VENV / "bin"}:{env.get("PATH", "")}'
     env['AMENT_PREFIX_PATH'] = str(VENV)
     env['CMAKE_PREFIX_PATH'] = str(VENV)
+    for k in ('MAKEFLAGS', 'MFLAGS', 'MAKELEVEL'):  # `make setup` must not leak into CMake's own make
+        env.pop(k, None)
     return env
 
 
@@ -162,12 +175,15 @@ def build_cmake_package(pkg: str, env: dict[str, str], force: bool) -> None:
     bdir = BUILD / pkg
     if bdir.exists():
         shutil.rmtree(bdir)  # a clean build: rosidl caches the interface list
+    bdir.mkdir(parents=True)
+    log_file = BUILD / f'{pkg}.log'
+    log_file.unlink(missing_ok=True)
     run(['cmake', '-S', str(src), '-B', str(bdir), '-DCMAKE_BUILD_TYPE=Release',
          f'-DCMAKE_PREFIX_PATH={VENV}', f'-DCMAKE_INSTALL_PREFIX={VENV}',
          f'-DPython3_EXECUTABLE={VPY}', '-DBUILD_TESTING=OFF', '-DCMAKE_INSTALL_MESSAGE=NEVER',
-         '--log-level=WARNING'], env=env)
-    run(['cmake', '--build', str(bdir), '-j', str(os.cpu_count() or 2)], env=env)
-    run(['cmake', '--install', str(bdir)], env=env)
+         '--log-level=WARNING'], env=env, log=log_file)
+    run(['cmake', '--build', str(bdir), '-j', str(os.cpu_count() or 2)], env=env, log=log_file)
+    run(['cmake', '--install', str(bdir)], env=env, log=log_file)
     log(f'{pkg}: built in {time.monotonic() - t0:.0f} s')
     stamp_write(f'cmake-{pkg}', digest)
 
