@@ -2,13 +2,14 @@
 PY := .venv/bin/python
 SETUP := python3 tools/setup.py
 
-.PHONY: setup test bench lint clean help
+.PHONY: setup test bench lint colcon-check clean help
 
 help:
 	@echo "make setup   create .venv, install pinned deps, build sam_msgs, install packages (idempotent)"
 	@echo "make test    setup + every test (unit, in-process ROS, multi-process)"
 	@echo "make bench   setup + benchmarks -> bench/results.json and a table"
 	@echo "make lint    ruff over the packages"
+	@echo "make colcon-check  build every package with colcon and start each node from the install tree"
 	@echo "make clean   remove build/ (keeps .venv)"
 
 setup:
@@ -22,6 +23,9 @@ bench: setup
 
 lint: setup
 	@.venv/bin/ruff check .
+
+colcon-check: setup
+	@$(PY) tools/colcon_check.py
 
 clean:
 	rm -rf build
