@@ -224,6 +224,14 @@ class SamPhysics:
             return fallback
 
     # ------------------------------------------------------------------ inputs
+    def set_damping(self, crane_damping: float, hook_damping: float) -> None:
+        """Change the pendulum damping [N m s/rad] (>= 0) at run time."""
+        for name, val in (('crane_damping', crane_damping), ('hook_damping', hook_damping)):
+            if not (np.isfinite(val) and val >= 0.0):
+                raise SimConfigError(name, val, 'a finite damping >= 0 N m s/rad')
+        self._damping[:2] = crane_damping
+        self._damping[2:4] = hook_damping
+
     def set_external_wrench(self, wrench: np.ndarray) -> None:
         """External wrench at the EE origin (6,) [N, N m]: force then torque, axes of ``world``."""
         self._wrench = _as_vector('wrench', wrench, 6).copy()

@@ -122,3 +122,27 @@ class IdealWinches:
     def cable_rates(self) -> np.ndarray:
         """Cable rates (3,) [m/s]."""
         return self._v
+
+
+#: Winch back-ends the node and the closed loop can build by name.
+WINCH_KINDS = ('epos4', 'frozen', 'ideal')
+#: CAN interfaces the emulated drives can sit on, and their default channels.
+CAN_DEFAULT_CHANNELS = {'virtual': 'sam', 'remote': 'ws://127.0.0.1:54701/', 'socketcan': 'can0'}
+
+
+def open_epos4_bank(lengths: np.ndarray, *, interface: str = 'virtual', channel: str | None = None,
+                    config: SamConfig | None = None) -> WinchBackend:
+    """Three emulated EPOS4 drives (``sam_sim.epos4.Epos4Bank``) on a CAN bus, at ``lengths`` [m].
+
+    The bank is the owner of its bus and threads: call its ``close()`` when done.
+    """
+    from .epos4 import Epos4Bank  # the drives pull in canopen; not needed by the pure physics
+
+    if interface not in CAN_DEFAULT_CHANNELS:
+        from .errors import SimConfigError
+
+        raise SimConfigError('can_interface', interface, f'one of {sorted(CAN_DEFAULT_CHANNELS)}')
+    ch = channel or CAN_DEFAULT_CHANNELS[interface]
+    kwargs = {} if config is None else {'config': config}
+    return Epos4Bank.open(interface=interface, channel=ch, initial_lengths=np.asarray(lengths, dtype=float).tolist(),
+                          **kwargs)

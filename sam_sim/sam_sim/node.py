@@ -1,0 +1,519 @@
+"""``sam-sim``: the simulator as a ROS 2 node (a thin wrapper around :mod:`sam_sim.simulator`).
+
+Publishes (relative names, default namespace ``/sam``): ``arm/joint_states`` (every step),
+``platform/imu``, ``sim/ground_truth``, ``/clock`` (every step), ``/diagnostics`` (1 Hz).
+Subscribes ``arm/effort_command`` (sensor_msgs/JointState, name + effort).
+Hosts the three emulated EPOS4 drives on the CAN bus chosen by ``can_interface`` /
+``can_channel`` (or frozen / ideal winches without CAN, ``winches``).
+
+The physics runs in its own thread at a fixed step; the executor (main thread) serves the
+subscriptions. ``mode``:
+
+- ``real_time``: steps paced by the wall clock at absolute deadlines; a step that starts more
+  than one period late counts as an overrun (reported in the log and on ``/diagnostics``).
+- ``lockstep``: after publishing the state of step k the loop waits for the next effort
+  command (the one computed from that state) up to ``lockstep_timeout_s`` of wall time, then
+  steps. With a deterministic controller two runs are bit-identical; it runs as fast as the
+  graph answers. On timeout the step proceeds with the last command while it is fresh (in sim
+  time), else with the hold law, and a throttled warning names the timeout.
+
+Run: ``sam-sim --ros-args -p mode:=lockstep -p can_interface:=remote``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sam_msgs.msg import SimGroundTruth
+from sensor_msgs.msg import Imu, JointState
+
+from sam_description import Rigging, RiggingError, load_config
+
+from .errors import SimConfigError, SimError, SimInputError
+from .physics import PhysicsParams, SamPhysics
+from .simulator import Disturbances, HoldSettings, Simulator
+from .winches import CAN_DEFAULT_CHANNELS, WINCH_KINDS, FrozenWinches, IdealWinches, WinchBackend, open_epos4_bank
+
+MODES = ('real_time', 'lockstep')
+_THROTTLE_S = 2.0
+
+
+def _stamp(t: float) -> Any:
+    from builtin_interfaces.msg import Time
+
+    sec = math.floor(t)
+    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+
+
+class SimNode(Node):
+    """The ``sam_sim`` node. Build with ``SimNode(context=...)``; :meth:`start` launches the loop."""
+
+    def __init__(self, *, context: Any = None, cli_args: list[str] | None = None, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', 'sam')
+        super().__init__('sam_sim', context=context, cli_args=cli_args, **kwargs)
+        self.cfg = load_config()
+        self._declare_parameters()
+        self._settings = self._read_settings()  # raises SimConfigError naming the parameter
+        s = self._settings
+        rig = Rigging.from_config(self.cfg)
+        lengths = self._initial_lengths(rig)
+        self.winches = self._make_winches(lengths)
+        physics = SamPhysics(self.winches, params=PhysicsParams(
+            dt=1.0 / s['rate_hz'], crane_damping=s['crane_damping'], hook_damping=s['hook_damping']),
+            q_arm=s['initial_arm_position'], pendulum=s['initial_pendulum'])
+        self.sim = Simulator(physics, disturbances=s['disturbances'], hold=s['hold'])
+        self._joint_names = list(self.cfg.arm.joint_names)
+        self._lock = threading.Lock()
+        self._cmd_seq = 0
+        self._cmd_cond = threading.Condition(self._lock)
+        self._stop = threading.Event()
+        self.finished = threading.Event()  #: set when ``duration_s`` of sim time has run
+        self.overruns = 0
+        self.lockstep_timeouts = 0
+        self._thread: threading.Thread | None = None
+        self._wall_start = 0.0
+
+        best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', 10)
+        self.pub_imu = self.create_publisher(Imu, 'platform/imu', best_effort)
+        self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', 10)
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, 'arm/effort_command', self._on_command, 10)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._js = JointState(name=self._joint_names)
+        self._imu_every = max(1, round(s['rate_hz'] / s['imu_rate_hz']))
+        self._gt_every = max(1, round(s['rate_hz'] / s['ground_truth_rate_hz']))
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    # ------------------------------------------------------------------ parameters
+    def _declare_parameters(self) -> None:
+        c = self.cfg
+        d = self.declare_parameter
+
+        def desc(text: str, *, read_only: bool = True, lo: float | None = None, hi: float | None = None,
+                 kind: int | None = None) -> ParameterDescriptor:
+            pd = ParameterDescriptor(description=text, read_only=read_only)
+            if lo is not None and hi is not None:
+                pd.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+            if kind is not None:
+                pd.type = kind
+            return pd
+
+        dbl_arr = ParameterType.PARAMETER_DOUBLE_ARRAY
+        d('mode', 'real_time', desc(f'stepping mode: {" | ".join(MODES)}'))
+        d('rate_hz', 1000.0, desc('physics step rate [Hz], in [100, 10000]'))
+        d('duration_s', -1.0, desc('stop after this much sim time [s] (-1: run until shut down)'))
+        d('lockstep_timeout_s', 1.0, desc('lockstep: wall time to wait for the command of a step [s], > 0'))
+        d('command_timeout_s', 0.05, desc('effort command older than this (sim time) is stale -> hold [s], > 0'))
+        d('hold_stiffness', 100.0, desc('hold law: joint stiffness around the held pose [N m/rad], >= 0'))
+        d('hold_damping', 10.0, desc('hold law: joint damping [N m s/rad], >= 0'))
+        d('winches', 'epos4', desc(f'winch back-end: {" | ".join(WINCH_KINDS)} (epos4 = emulated drives on CAN)'))
+        d('can_interface', 'virtual', desc(f'CAN bus of the emulated drives: {" | ".join(CAN_DEFAULT_CHANNELS)}'))
+        d('can_channel', '', desc('CAN channel ("" = default: virtual "sam", remote '
+                                  f'"{CAN_DEFAULT_CHANNELS["remote"]}", socketcan "can0")'))
+        d('initial_arm_position', list(c.arm.home_position), desc('arm q_1..q_7 at start [rad]', kind=dbl_arr))
+        d('initial_platform_position', list(c.platform.nominal_position),
+          desc('platform centre x_p relative to A at start, frame rigging [m] (used if no initial_cable_lengths)',
+               kind=dbl_arr))
+        d('initial_cable_lengths', [0.0], desc('cable lengths at start [m] ([0.0]: IK of initial_platform_position)',
+                                               kind=dbl_arr))
+        d('initial_pendulum', [0.0], desc('crane roll, pitch, hook roll, pitch at start [rad] '
+                                          '([0.0]: static equilibrium)', kind=dbl_arr))
+        d('crane_damping', c.crane.crane_damping, desc('viscous damping at O [N m s/rad], >= 0', read_only=False))
+        d('hook_damping', c.crane.hook_damping, desc('viscous damping at A [N m s/rad], >= 0', read_only=False))
+        d('ee_wrench', [0.0] * 6, desc('external wrench at the EE, world axes: fx fy fz [N] tx ty tz [N m]',
+                                       kind=dbl_arr))
+        d('ee_wrench_start_s', 0.0, desc('sim time the EE wrench starts [s], >= 0'))
+        d('ee_wrench_duration_s', -1.0, desc('how long the EE wrench acts [s] (-1: forever)'))
+        d('payload_mass', 0.0, desc('payload picked up by the gripper [kg], in [0, 20]'))
+        d('payload_time_s', -1.0, desc('sim time the payload is picked up [s] (-1: never)'))
+        d('payload_com', [0.0, 0.0, 0.0], desc('payload COM in frame ee [m]', kind=dbl_arr))
+        d('imu_rate_hz', 200.0, desc('IMU publication rate [Hz], in (0, rate_hz]'))
+        d('ground_truth_rate_hz', 100.0, desc('ground truth publication rate [Hz], in (0, rate_hz]'))
+
+    def _p(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _read_settings(self) -> dict[str, Any]:
+        s: dict[str, Any] = {}
+        mode = self._p('mode')
+        if mode not in MODES:
+            raise SimConfigError('mode', mode, f'one of {list(MODES)}')
+        s['mode'] = mode
+        rate = float(self._p('rate_hz'))
+        if not (math.isfinite(rate) and 100.0 <= rate <= 10000.0):
+            raise SimConfigError('rate_hz', rate, 'a rate in [100, 10000] Hz')
+        s['rate_hz'] = rate
+        dur = float(self._p('duration_s'))
+        if not (dur == -1.0 or (math.isfinite(dur) and dur > 0.0)):
+            raise SimConfigError('duration_s', dur, 'a sim time > 0 s, or -1 (forever)')
+        s['duration_s'] = dur
+        lt = float(self._p('lockstep_timeout_s'))
+        if not (math.isfinite(lt) and lt > 0.0):
+            raise SimConfigError('lockstep_timeout_s', lt, 'a timeout > 0 s')
+        s['lockstep_timeout_s'] = lt
+        s['hold'] = HoldSettings(float(self._p('command_timeout_s')), float(self._p('hold_stiffness')),
+                                 float(self._p('hold_damping'))).validated()
+        winches = self._p('winches')
+        if winches not in WINCH_KINDS:
+            raise SimConfigError('winches', winches, f'one of {list(WINCH_KINDS)}')
+        s['winches'] = winches
+        iface = self._p('can_interface')
+        if iface not in CAN_DEFAULT_CHANNELS:
+            raise SimConfigError('can_interface', iface, f'one of {list(CAN_DEFAULT_CHANNELS)}')
+        s['can_interface'] = iface
+        s['can_channel'] = str(self._p('can_channel')) or CAN_DEFAULT_CHANNELS[iface]
+        q_arm = np.asarray(self._p('initial_arm_position'), dtype=float)
+        lim = self.cfg.arm.position_limit
+        if q_arm.shape != (7,) or not np.all(np.isfinite(q_arm)) or np.any(np.abs(q_arm) > lim):
+            raise SimConfigError('initial_arm_position', q_arm.tolist(),
+                                 f'7 angles within +-{np.round(lim, 3).tolist()} rad')
+        s['initial_arm_position'] = q_arm
+        x_p = np.asarray(self._p('initial_platform_position'), dtype=float)
+        lo, hi = self.cfg.platform.workspace_min, self.cfg.platform.workspace_max
+        if x_p.shape != (3,) or not np.all(np.isfinite(x_p)) or np.any(x_p < lo) or np.any(x_p > hi):
+            raise SimConfigError('initial_platform_position', x_p.tolist(),
+                                 f'3 coordinates within {lo.tolist()}..{hi.tolist()} m')
+        s['initial_platform_position'] = x_p
+        cl = np.asarray(self._p('initial_cable_lengths'), dtype=float)
+        if cl.tolist() == [0.0]:
+            s['initial_cable_lengths'] = None
+        elif cl.shape != (3,) or not np.all((cl >= self.cfg.cable.length_min) & (cl <= self.cfg.cable.length_max)):
+            raise SimConfigError('initial_cable_lengths', cl.tolist(),
+                                 f'3 lengths in [{self.cfg.cable.length_min}, {self.cfg.cable.length_max}] m, '
+                                 'or [0.0]')
+        else:
+            s['initial_cable_lengths'] = cl
+        pend = np.asarray(self._p('initial_pendulum'), dtype=float)
+        if pend.tolist() == [0.0]:
+            s['initial_pendulum'] = None
+        elif pend.shape != (4,) or not np.all(np.abs(pend) < 1.0):
+            raise SimConfigError('initial_pendulum', pend.tolist(), '4 angles in (-1, 1) rad, or [0.0]')
+        else:
+            s['initial_pendulum'] = pend
+        for name in ('crane_damping', 'hook_damping'):
+            v = float(self._p(name))
+            if not (math.isfinite(v) and v >= 0.0):
+                raise SimConfigError(name, v, 'a finite damping >= 0 N m s/rad')
+            s[name] = v
+        wrench = np.asarray(self._p('ee_wrench'), dtype=float)
+        if wrench.shape != (6,) or not np.all(np.isfinite(wrench)):
+            raise SimConfigError('ee_wrench', wrench.tolist(), '6 finite numbers [N, N m]')
+        dur_w = float(self._p('ee_wrench_duration_s'))
+        t_pay = float(self._p('payload_time_s'))
+        com = np.asarray(self._p('payload_com'), dtype=float)
+        if com.shape != (3,):
+            raise SimConfigError('payload_com', com.tolist(), '3 finite numbers [m]')
+        s['disturbances'] = Disturbances(
+            ee_wrench=wrench, ee_wrench_start_s=float(self._p('ee_wrench_start_s')),
+            ee_wrench_duration_s=math.inf if dur_w == -1.0 else dur_w,
+            payload_mass=float(self._p('payload_mass')), payload_time_s=math.inf if t_pay == -1.0 else t_pay,
+            payload_com_ee=com).validated()
+        for name in ('imu_rate_hz', 'ground_truth_rate_hz'):
+            v = float(self._p(name))
+            if not (math.isfinite(v) and 0.0 < v <= rate):
+                raise SimConfigError(name, v, f'a rate in (0, rate_hz = {rate}] Hz')
+            s[name] = v
+        return s
+
+    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
+        damping = {'crane_damping': self.sim.physics.params.crane_damping,
+                   'hook_damping': self.sim.physics.params.hook_damping}
+        damping = {k: float(self._p(k)) for k in damping}
+        for p in params:
+            if p.name in damping:
+                v = p.value
+                if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0.0:
+                    return SetParametersResult(successful=False,
+                                               reason=f'{p.name} must be a finite damping >= 0 N m s/rad')
+                damping[p.name] = float(v)
+        with self._lock:
+            self.sim.physics.set_damping(damping['crane_damping'], damping['hook_damping'])
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ winches
+    def _initial_lengths(self, rig: Rigging) -> np.ndarray:
+        s = self._settings
+        if s['initial_cable_lengths'] is not None:
+            try:
+                rig.fk(s['initial_cable_lengths'])
+            except RiggingError as exc:
+                raise SimConfigError('initial_cable_lengths', s['initial_cable_lengths'].tolist(),
+                                     f'lengths with a platform position ({exc})') from exc
+            return s['initial_cable_lengths']
+        ik = rig.ik(s['initial_platform_position'])
+        if not ik.ok:
+            raise SimConfigError('initial_platform_position', s['initial_platform_position'].tolist(),
+                                 f'a position whose cable lengths {ik.lengths.round(4).tolist()} lie in '
+                                 f'[{rig.length_min}, {rig.length_max}] m')
+        return ik.lengths
+
+    def _make_winches(self, lengths: np.ndarray) -> WinchBackend:
+        s = self._settings
+        if s['winches'] == 'frozen':
+            return FrozenWinches(lengths)
+        if s['winches'] == 'ideal':
+            return IdealWinches(lengths, config=self.cfg)
+        bank = open_epos4_bank(lengths, interface=s['can_interface'], channel=s['can_channel'], config=self.cfg)
+        self.get_logger().info(f'3 emulated EPOS4 drives on {s["can_interface"]}:{s["can_channel"]} '
+                               f'(node ids {list(self.cfg.can.node_ids)})')
+        return bank
+
+    # ------------------------------------------------------------------ command input
+    def _on_command(self, msg: JointState) -> None:
+        tau = self._parse_command(msg)
+        if tau is None:
+            return
+        with self._cmd_cond:
+            try:
+                self.sim.command(tau)
+            except SimInputError as exc:
+                self.get_logger().error(f'rejected effort command: {exc}; holding the last good one',
+                                        throttle_duration_sec=_THROTTLE_S)
+                return
+            self._cmd_seq += 1
+            self._cmd_cond.notify_all()
+
+    def _parse_command(self, msg: JointState) -> np.ndarray | None:
+        eff = np.asarray(msg.effort, dtype=float)
+        names = list(msg.name)
+        if names:
+            if len(names) != len(eff) or sorted(names) != sorted(self._joint_names):
+                self.sim.commands_rejected += 1
+                self.get_logger().error(
+                    f'rejected effort command: names {names} / {len(eff)} efforts must cover exactly '
+                    f'{self._joint_names}; holding the last good one', throttle_duration_sec=_THROTTLE_S)
+                return None
+            order = [names.index(n) for n in self._joint_names]
+            eff = eff[order]
+        if eff.shape != (7,) or not np.all(np.isfinite(eff)):
+            self.sim.commands_rejected += 1
+            self.get_logger().error(f'rejected effort command: need 7 finite efforts [N m], got {eff.tolist()}; '
+                                    'holding the last good one', throttle_duration_sec=_THROTTLE_S)
+            return None
+        return eff
+
+    # ------------------------------------------------------------------ outputs
+    def _publish_state(self) -> None:
+        ph = self.sim.physics
+        stamp = _stamp(ph.t)
+        self.pub_clock.publish(Clock(clock=stamp))
+        js = self._js
+        js.header.stamp = stamp
+        js.position = ph.q_arm.tolist()
+        js.velocity = ph.v_arm.tolist()
+        js.effort = ph.tau_arm.tolist()
+        self.pub_joints.publish(js)
+        k = ph.steps
+        if k % self._imu_every == 0:
+            r = ph.imu()
+            m = Imu()
+            m.header.stamp = stamp
+            m.header.frame_id = 'platform'
+            m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(c) for c in r.orientation)
+            m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(c) for c in r.angular_velocity)
+            (m.linear_acceleration.x, m.linear_acceleration.y,
+             m.linear_acceleration.z) = (float(c) for c in r.linear_acceleration)
+            # noise-free simulation: covariances unknown-but-zero are reported as 0
+            self.pub_imu.publish(m)
+        if k % self._gt_every == 0:
+            self.pub_gt.publish(self._ground_truth_msg(stamp))
+
+    def _ground_truth_msg(self, stamp: Any) -> SimGroundTruth:
+        g = self.sim.physics.ground_truth()
+        m = SimGroundTruth()
+        m.header.stamp = stamp
+        m.header.frame_id = 'world'
+        p = m.platform_pose
+        p.position.x, p.position.y, p.position.z = (float(c) for c in g.platform_position)
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(c) for c in g.platform_quaternion)
+        e = m.ee_pose
+        e.position.x, e.position.y, e.position.z = (float(c) for c in g.ee_position)
+        e.orientation.x, e.orientation.y, e.orientation.z, e.orientation.w = (float(c) for c in g.ee_quaternion)
+        m.hook_position.x, m.hook_position.y, m.hook_position.z = (float(c) for c in g.hook_position)
+        m.crane_angles = g.crane_angles.tolist()
+        m.hook_angles = g.hook_angles.tolist()
+        m.platform_tilt = g.platform_tilt
+        m.com.x, m.com.y, m.com.z = (float(c) for c in g.com)
+        m.com_offset_hook.x, m.com_offset_hook.y, m.com_offset_hook.z = (float(c) for c in g.com_offset_hook)
+        m.cable_lengths = g.cable_lengths.tolist()
+        (m.platform_translation.x, m.platform_translation.y,
+         m.platform_translation.z) = (float(c) for c in g.platform_translation)
+        m.energy = g.energy
+        return m
+
+    def _publish_diagnostics(self) -> None:
+        ph = self.sim.physics
+        wall = time.monotonic() - self._wall_start if self._wall_start else 0.0
+        rtf = ph.t / wall if wall > 0 else 0.0
+        level = DiagnosticStatus.OK
+        message = 'running'
+        if self.sim.holding:
+            level, message = DiagnosticStatus.WARN, 'no fresh effort command: arm holding (gravity compensation)'
+        st = DiagnosticStatus(level=level, name='sam_sim', message=message, hardware_id='simulator', values=[
+            KeyValue(key='mode', value=self._settings['mode']),
+            KeyValue(key='sim_time_s', value=f'{ph.t:.3f}'),
+            KeyValue(key='real_time_factor', value=f'{rtf:.3f}'),
+            KeyValue(key='overruns', value=str(self.overruns)),
+            KeyValue(key='lockstep_timeouts', value=str(self.lockstep_timeouts)),
+            KeyValue(key='hold_events', value=str(self.sim.hold_events)),
+            KeyValue(key='commands_rejected', value=str(self.sim.commands_rejected)),
+            KeyValue(key='fk_failures', value=str(ph.fk_failures)),
+        ])
+        msg = DiagnosticArray(status=[st])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
+
+    # ------------------------------------------------------------------ loop
+    def start(self) -> None:
+        """Start the physics thread (publishes the initial state first)."""
+        s = self._settings
+        self.get_logger().info(
+            f'sam-sim running: mode={s["mode"]} rate={s["rate_hz"]:g} Hz winches={s["winches"]} '
+            f'dt={self.sim.physics.dt:g} s')
+        self._thread = threading.Thread(target=self._run, name='sam-sim-physics', daemon=True)
+        self._thread.start()
+
+    def _step(self) -> bool:
+        """One locked step; False when the simulation must stop."""
+        with self._lock:
+            try:
+                self.sim.step()
+            except SimError as exc:
+                self.get_logger().error(f'physics step rejected: {exc}', throttle_duration_sec=_THROTTLE_S)
+                return True
+            if self.sim.holding:
+                age = self.sim.command_age()
+                what = 'no effort command received yet' if math.isinf(age) else \
+                    f'last effort command {age:.3f} s old (sim time)'
+                self.get_logger().warn(
+                    f'{what}, timeout {self.sim.hold.command_timeout_s} s: the arm holds with gravity '
+                    'compensation', throttle_duration_sec=_THROTTLE_S)
+            self._publish_state()
+        dur = self._settings['duration_s']
+        return dur < 0 or self.sim.physics.t < dur - 0.5 * self.sim.physics.dt
+
+    def _run(self) -> None:
+        try:
+            if self._settings['mode'] == 'lockstep':
+                self._run_lockstep()
+            else:
+                self._run_real_time()
+        except Exception as exc:  # a crash of the loop must be visible, not a silent stop
+            self.get_logger().fatal(f'physics loop crashed: {exc!r}')
+        finally:
+            self._report_end()
+            self.finished.set()
+
+    def _run_real_time(self) -> None:
+        dt = self.sim.physics.dt
+        with self._lock:
+            self._publish_state()
+        self._wall_start = t0 = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            k += 1
+            deadline = t0 + k * dt
+            now = time.monotonic()
+            if now < deadline:
+                time.sleep(deadline - now)
+            elif now - deadline > dt:
+                self.overruns += 1
+                self.get_logger().warn(
+                    f'real-time overrun: step {k} started {1e3 * (now - deadline):.2f} ms late '
+                    f'({self.overruns} overruns so far)', throttle_duration_sec=_THROTTLE_S)
+                if now - deadline > 100 * dt:  # hopelessly behind (suspended): re-anchor the clock
+                    t0 = now - k * dt
+            if not self._step():
+                return
+
+    def _run_lockstep(self) -> None:
+        timeout = self._settings['lockstep_timeout_s']
+        with self._lock:
+            self._publish_state()
+        self._wall_start = time.monotonic()
+        while not self._stop.is_set():
+            with self._cmd_cond:
+                seq = self._cmd_seq
+                got = self._cmd_cond.wait_for(lambda: self._cmd_seq != seq or self._stop.is_set(), timeout)
+            if self._stop.is_set():
+                return
+            if not got:
+                self.lockstep_timeouts += 1
+                self.get_logger().warn(
+                    f'lockstep: no effort command within lockstep_timeout_s = {timeout} s at t = '
+                    f'{self.sim.physics.t:.3f} s ({self.lockstep_timeouts} timeouts)', throttle_duration_sec=_THROTTLE_S)
+            if not self._step():
+                return
+
+    def state_digest(self) -> str:
+        """SHA-256 of the exact state bytes (q, v, cable lengths): equal digests = bit-identical runs."""
+        ph = self.sim.physics
+        h = hashlib.sha256()
+        for a in (ph.q, ph.v, ph.cable_lengths):
+            h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+        return h.hexdigest()
+
+    def _report_end(self) -> None:
+        ph = self.sim.physics
+        wall = time.monotonic() - self._wall_start if self._wall_start else 0.0
+        self.get_logger().info(
+            f'sam-sim finished: t={ph.t:.6f} s steps={ph.steps} wall={wall:.3f} s '
+            f'rtf={(ph.t / wall if wall > 0 else 0.0):.3f} overruns={self.overruns} '
+            f'lockstep_timeouts={self.lockstep_timeouts} digest={self.state_digest()}')
+
+    def stop(self) -> None:
+        """Stop the physics thread and release the CAN bus."""
+        self._stop.set()
+        with self._cmd_cond:
+            self._cmd_cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        close = getattr(self.winches, 'close', None)
+        if close is not None:
+            close()
+
+    def destroy_node(self) -> None:
+        self.stop()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    node: SimNode | None = None
+    try:
+        try:
+            node = SimNode()
+        except (SimError, RiggingError) as exc:
+            print(f'ERROR: sam-sim: {exc}', file=sys.stderr)
+            return 1
+        node.start()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not node.finished.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
