@@ -1,0 +1,524 @@
+"""Joystick teleoperation of the EE pose target (no rclpy): Joy axes/buttons -> twist -> pose.
+
+The operator commands a *velocity* with a deadman-protected joystick, in the style of
+``teleop_twist_joy`` (enable button, optional turbo button, one axis per twist component, a
+scale per component). :class:`Teleop` integrates that twist into a pose target in frame
+``hook`` that starts at the measured EE pose (the anchor), so the arm never jumps when teleop
+starts. The target is kept inside a workspace (a box in ``hook``, a reach sphere around the
+arm base, a leash around the measured EE). Without the deadman, with a stale joystick, or with a
+rejected message the target holds still.
+
+Also here, because the trajectory generator shares them: ROS-order quaternion helpers
+(``[x, y, z, w]``), :class:`Pose`, :class:`Workspace`, and the exception root of this part of
+``sam_wbc`` (:class:`TeleopError`).
+
+Times are seconds on any monotonic clock the caller chooses (the node uses its ROS clock, so
+``use_sim_time`` works); positions in [m]; angles in [rad].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+#: Quaternions whose norm is within this of 1 are renormalised silently; others are rejected.
+QUAT_NORM_TOLERANCE = 0.01
+#: Twist component names in the order of :attr:`Twist.vector` (linear x y z, angular roll pitch yaw).
+LINEAR_AXES = ('x', 'y', 'z')
+ANGULAR_AXES = ('roll', 'pitch', 'yaw')
+#: ``velocity_frame`` values: operator velocities in ``hook`` (gravity aligned) or in ``ee``.
+VELOCITY_FRAMES = ('hook', 'ee')
+
+
+# --------------------------------------------------------------------------------------------
+# Errors
+
+
+class TeleopError(ValueError):
+    """Root of the errors of the teleop, joystick and trajectory modules of ``sam_wbc``."""
+
+
+class ParameterError(TeleopError):
+    """A configuration value is outside its valid range; names the parameter and the range."""
+
+    def __init__(self, name: str, value: Any, valid: str) -> None:
+        self.name, self.value, self.valid = name, value, valid
+        super().__init__(f'invalid parameter {name!r} = {value!r}: valid {valid}')
+
+
+class InputRejected(TeleopError):
+    """An input message (Joy, measured pose) is unusable; ``reason`` says why, for the log."""
+
+    def __init__(self, source: str, reason: str) -> None:
+        self.source, self.reason = source, reason
+        super().__init__(f'{source}: {reason}')
+
+
+# --------------------------------------------------------------------------------------------
+# Quaternions (ROS order x, y, z, w) and poses
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a ⊗ b`` of ROS-order quaternions (rotation b first, then a)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz])
+
+
+def quat_from_rotvec(v: np.ndarray) -> np.ndarray:
+    """Unit quaternion of the rotation vector ``v`` [rad] (axis times angle)."""
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-12:
+        # Second-order series: keeps the result unit-norm to machine precision for tiny steps.
+        return quat_normalize(np.array([0.5 * v[0], 0.5 * v[1], 0.5 * v[2], 1.0]))
+    s = math.sin(0.5 * angle) / angle
+    return np.array([s * v[0], s * v[1], s * v[2], math.cos(0.5 * angle)])
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit ROS-order quaternion."""
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """``q / |q|`` with the sign chosen so that ``w >= 0`` (one representative per rotation)."""
+    q = np.asarray(q, dtype=float) / float(np.linalg.norm(q))
+    return -q if q[3] < 0 else q
+
+
+def quat_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Rotation angle [rad] between two unit quaternions, in [0, pi]."""
+    d = min(1.0, abs(float(np.dot(a, b))))
+    return 2.0 * math.acos(d)
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A pose in frame ``hook``: ``position`` [m] (3,), ``orientation`` unit quaternion (x, y, z, w)."""
+
+    position: np.ndarray
+    orientation: np.ndarray
+
+    @classmethod
+    def validated(cls, position: Sequence[float], orientation: Sequence[float], *,
+                  source: str = 'pose') -> Pose:
+        """Build a pose from untrusted numbers, or raise :class:`InputRejected` saying why.
+
+        Rejects NaN/Inf and quaternions whose norm is off 1 by more than
+        :data:`QUAT_NORM_TOLERANCE` (a producer bug worth surfacing, not a rounding error);
+        renormalises the rest so downstream rotation maths stays exact.
+        """
+        p = np.asarray(position, dtype=float)
+        q = np.asarray(orientation, dtype=float)
+        if p.shape != (3,) or q.shape != (4,):
+            raise InputRejected(source, f'position/orientation shapes {p.shape}/{q.shape}, expected (3,)/(4,)')
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            raise InputRejected(source, f'non-finite values: position {p.tolist()}, orientation {q.tolist()}')
+        n = float(np.linalg.norm(q))
+        if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
+            raise InputRejected(source, f'quaternion norm {n:.6g} is not 1 ± {QUAT_NORM_TOLERANCE} '
+                                        f'(orientation {q.tolist()})')
+        return cls(p.copy(), quat_normalize(q))
+
+
+# --------------------------------------------------------------------------------------------
+# Workspace
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Where EE targets may go, in frame ``hook``.
+
+    A box ``[lower, upper]`` [m] intersected with a reach sphere of ``reach_radius`` [m] around
+    ``reach_center`` [m] (the arm base at the nominal platform position; ``reach_radius = 0``
+    disables the sphere). :meth:`clamp` keeps a target inside; a target that is already outside
+    (e.g. anchored on a measured pose outside the box) is never pulled in with a jump: it may
+    only move towards the inside.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    reach_center: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    reach_radius: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name, v in (('workspace_min', self.lower), ('workspace_max', self.upper),
+                        ('reach_center', self.reach_center)):
+            a = np.asarray(v, dtype=float)
+            if a.shape != (3,) or not np.all(np.isfinite(a)):
+                raise ParameterError(name, _listify(v), 'three finite numbers [m] (x, y, z in hook)')
+            object.__setattr__(self, {'workspace_min': 'lower', 'workspace_max': 'upper',
+                                      'reach_center': 'reach_center'}[name], a)
+        if not np.all(self.lower < self.upper):
+            raise ParameterError('workspace_max', self.upper.tolist(),
+                                 f'> workspace_min {self.lower.tolist()} on every axis')
+        if not (math.isfinite(self.reach_radius) and self.reach_radius >= 0.0):
+            raise ParameterError('reach_radius_m', self.reach_radius, '>= 0 m (0 disables the reach sphere)')
+
+    def contains(self, p: np.ndarray, *, tol: float = 1e-9) -> bool:
+        """True when ``p`` [m] is inside the box and the reach sphere."""
+        inside = bool(np.all(p >= self.lower - tol) and np.all(p <= self.upper + tol))
+        if self.reach_radius > 0.0:
+            inside = inside and float(np.linalg.norm(p - self.reach_center)) <= self.reach_radius + tol
+        return inside
+
+    def violations(self, p: np.ndarray) -> list[str]:
+        """Readable reasons why ``p`` is outside (empty when inside), for the clamp warning."""
+        out = []
+        for i, ax in enumerate(LINEAR_AXES):
+            if p[i] < self.lower[i] - 1e-9:
+                out.append(f'{ax} = {p[i]:.3f} < {self.lower[i]:.3f} m')
+            elif p[i] > self.upper[i] + 1e-9:
+                out.append(f'{ax} = {p[i]:.3f} > {self.upper[i]:.3f} m')
+        if self.reach_radius > 0.0:
+            r = float(np.linalg.norm(p - self.reach_center))
+            if r > self.reach_radius + 1e-9:
+                out.append(f'{r:.3f} m from the arm base > reach {self.reach_radius:.3f} m')
+        return out
+
+    def clamp(self, p: np.ndarray, previous: np.ndarray | None = None, *,
+              leash_center: np.ndarray | None = None, leash_radius: float = 0.0) -> np.ndarray:
+        """Nearest-enough point of the allowed set to ``p`` [m].
+
+        ``previous`` is the last published target: each limit is relaxed to include it, so a
+        target outside the workspace can move inwards but never further out, and never jumps.
+        ``leash_center``/``leash_radius`` add a sphere around the measured EE (0 = no leash).
+        The sets are convex, so alternating projections converge to a point of their
+        intersection; a few sweeps are enough at the step sizes of teleoperation.
+        """
+        lo, hi = self.lower, self.upper
+        spheres: list[tuple[np.ndarray, float]] = []
+        if self.reach_radius > 0.0:
+            spheres.append((self.reach_center, self.reach_radius))
+        if leash_center is not None and leash_radius > 0.0:
+            spheres.append((np.asarray(leash_center, dtype=float), leash_radius))
+        if previous is not None:
+            lo, hi = np.minimum(lo, previous), np.maximum(hi, previous)
+            spheres = [(c, max(r, float(np.linalg.norm(previous - c)))) for c, r in spheres]
+        q = np.asarray(p, dtype=float)
+        for _ in range(50):
+            q_box = np.clip(q, lo, hi)
+            q = q_box
+            for c, r in spheres:
+                d = q - c
+                n = float(np.linalg.norm(d))
+                if n > r:
+                    q = c + d * (r / n)
+            if np.allclose(q, q_box, atol=1e-12, rtol=0.0):
+                break
+        return q
+
+
+def _listify(v: Any) -> Any:
+    try:
+        return np.asarray(v, dtype=float).tolist()
+    except (TypeError, ValueError):
+        return v
+
+
+# --------------------------------------------------------------------------------------------
+# Teleop configuration and core
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    """Joystick mapping, scales, timing and limits of :class:`Teleop`.
+
+    Names follow ``teleop_twist_joy`` (``enable_button``, ``enable_turbo_button``,
+    ``axis_linear.x``, ``scale_linear.x``, ``scale_linear_turbo.x``, ``axis_angular.yaw``, ...);
+    an axis index of -1 leaves that twist component unused. Defaults suit an Xbox-style pad on
+    the Linux joystick driver (``sam-joy`` / ``joy_linux`` layout): left stick moves x/y, right
+    stick vertical moves z, right stick horizontal yaws; hold LB (button 4) to move, add RB
+    (button 5) for turbo. Unlike ``teleop_twist_joy``, turbo is a modifier: the enable button
+    is a deadman and is always required.
+    """
+
+    enable_button: int = 4
+    enable_turbo_button: int = 5
+    axis_linear: tuple[int, int, int] = (1, 0, 4)
+    scale_linear: tuple[float, float, float] = (0.05, 0.05, 0.05)  #: [m/s] at full deflection
+    scale_linear_turbo: tuple[float, float, float] = (0.15, 0.15, 0.15)  #: [m/s]
+    axis_angular: tuple[int, int, int] = (-1, -1, 3)
+    scale_angular: tuple[float, float, float] = (0.2, 0.2, 0.2)  #: [rad/s] at full deflection
+    scale_angular_turbo: tuple[float, float, float] = (0.5, 0.5, 0.5)  #: [rad/s]
+    velocity_frame: str = 'hook'  #: frame of the commanded twist: 'hook' or 'ee'
+    timeout_s: float = 0.5  #: no valid Joy for this long -> hold [s]
+    state_timeout_s: float = 1.0  #: no measured EE pose for this long -> hold [s]; 0 = never
+    max_step_s: float = 0.1  #: longest integration step [s]; a stalled timer never causes a jump
+    max_lead_m: float = 0.2  #: leash: target at most this far from the measured EE [m]; 0 = off
+    workspace: Workspace = field(default_factory=lambda: Workspace(np.array([-1.0, -1.0, -2.3]),
+                                                                   np.array([1.0, 1.0, -1.05])))
+
+    #: Upper bounds that catch unit mistakes (a scale in mm/s, a timeout in ms).
+    MAX_LINEAR_SPEED = 1.0  # [m/s]
+    MAX_ANGULAR_SPEED = 3.0  # [rad/s]
+
+    def __post_init__(self) -> None:
+        _check_index('enable_button', self.enable_button, allow_unused=False)
+        _check_index('enable_turbo_button', self.enable_turbo_button)
+        for group, names in (('axis_linear', LINEAR_AXES), ('axis_angular', ANGULAR_AXES)):
+            values = getattr(self, group)
+            _check_len(group, values, 3)
+            for n, v in zip(names, values):
+                _check_index(f'{group}.{n}', v)
+        for group, names, top, unit in (
+                ('scale_linear', LINEAR_AXES, self.MAX_LINEAR_SPEED, 'm/s'),
+                ('scale_linear_turbo', LINEAR_AXES, self.MAX_LINEAR_SPEED, 'm/s'),
+                ('scale_angular', ANGULAR_AXES, self.MAX_ANGULAR_SPEED, 'rad/s'),
+                ('scale_angular_turbo', ANGULAR_AXES, self.MAX_ANGULAR_SPEED, 'rad/s')):
+            values = getattr(self, group)
+            _check_len(group, values, 3)
+            for n, v in zip(names, values):
+                # Negative scales are allowed: they flip an axis, as in teleop_twist_joy.
+                if not (isinstance(v, (int, float)) and math.isfinite(v) and abs(v) <= top):
+                    raise ParameterError(f'{group}.{n}', v, f'a finite number in [-{top}, {top}] {unit}')
+        if self.velocity_frame not in VELOCITY_FRAMES:
+            raise ParameterError('velocity_frame', self.velocity_frame, f'one of {list(VELOCITY_FRAMES)}')
+        _check_range('timeout_s', self.timeout_s, 0.0, 60.0, lo_open=True, unit='s')
+        _check_range('state_timeout_s', self.state_timeout_s, 0.0, 60.0, unit='s (0 disables)')
+        _check_range('max_step_s', self.max_step_s, 0.0, 1.0, lo_open=True, unit='s')
+        _check_range('max_lead_m', self.max_lead_m, 0.0, 2.0, unit='m (0 disables the leash)')
+        if not isinstance(self.workspace, Workspace):
+            raise ParameterError('workspace', self.workspace, 'a Workspace')
+
+    @property
+    def axes_needed(self) -> int:
+        """Smallest ``len(Joy.axes)`` the mapping can read."""
+        return max((*self.axis_linear, *self.axis_angular, -1)) + 1
+
+    @property
+    def buttons_needed(self) -> int:
+        """Smallest ``len(Joy.buttons)`` the mapping can read."""
+        return max(self.enable_button, self.enable_turbo_button) + 1
+
+
+def _check_index(name: str, v: Any, *, allow_unused: bool = True) -> None:
+    lo = -1 if allow_unused else 0
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= 63:
+        valid = 'an integer in [-1, 63] (-1 = unused)' if allow_unused else 'an integer in [0, 63]'
+        raise ParameterError(name, v, valid)
+
+
+def _check_len(name: str, v: Any, n: int) -> None:
+    if len(v) != n:
+        raise ParameterError(name, v, f'{n} values')
+
+
+def _check_range(name: str, v: Any, lo: float, hi: float, *, lo_open: bool = False,
+                 hi_open: bool = False, unit: str = '') -> None:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    if ok:
+        ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        lb, rb = '(' if lo_open else '[', ')' if hi_open else ']'
+        raise ParameterError(name, v, f'{lb}{lo:g}, {hi:g}{rb} {unit}'.rstrip())
+
+
+@dataclass(frozen=True)
+class JoyCommand:
+    """What one Joy message commands: the twist in ``velocity_frame`` and why.
+
+    ``twist``: (6,) linear [m/s] then angular [rad/s]; zero unless ``enabled``.
+    ``clipped``: indices of mapped axes that were outside [-1, 1] and were clipped.
+    """
+
+    twist: np.ndarray
+    enabled: bool
+    turbo: bool
+    clipped: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class TeleopStep:
+    """Result of :meth:`Teleop.step`.
+
+    ``target``: the pose to publish (None until anchored); ``moving``: the target changed this
+    step; ``hold_reason``: why it is holding ('' when moving or simply not enabled);
+    ``clamped``: workspace/leash violations the raw step would have caused (for the warning).
+    """
+
+    target: Pose | None
+    moving: bool
+    hold_reason: str = ''
+    clamped: tuple[str, ...] = ()
+
+
+class Teleop:
+    """Integrates joystick twists into an EE pose target anchored on the measured EE pose.
+
+    Feed it :meth:`on_joy` (each Joy message), :meth:`on_measured` (each measured EE pose) and
+    call :meth:`step` at the publish rate; every method takes the current time ``now`` [s].
+    Nothing moves before the first measured pose (the anchor), without the enable button,
+    after ``timeout_s`` without a valid Joy, or after ``state_timeout_s`` without a measured
+    pose.
+    """
+
+    def __init__(self, config: TeleopConfig) -> None:
+        self.config = config
+        self._target: Pose | None = None
+        self._measured: Pose | None = None
+        self._measured_time = -math.inf
+        self._command = JoyCommand(np.zeros(6), enabled=False, turbo=False)
+        self._joy_time = -math.inf
+        self._last_step: float | None = None
+
+    # -- inputs ----------------------------------------------------------------------------
+
+    @property
+    def target(self) -> Pose | None:
+        return self._target
+
+    @property
+    def anchored(self) -> bool:
+        return self._target is not None
+
+    def reconfigure(self, config: TeleopConfig) -> None:
+        """Swap the configuration (parameters changed at run time); the target is kept."""
+        self.config = config
+
+    def on_measured(self, pose: Pose, now: float) -> bool:
+        """Record the measured EE pose; the first one anchors the target. True if it anchored."""
+        self._measured, self._measured_time = pose, now
+        if self._target is None:
+            self._target = pose
+            return True
+        return False
+
+    def reanchor(self) -> bool:
+        """Move the target to the last measured EE pose (drops any lead). False if none yet."""
+        if self._measured is None:
+            return False
+        self._target = self._measured
+        return True
+
+    def on_joy(self, axes: Sequence[float], buttons: Sequence[int], now: float) -> JoyCommand:
+        """Interpret one Joy message; raises :class:`InputRejected` (and stops motion) if unusable.
+
+        Only the mapped axes and buttons are read. A message with too few axes/buttons for the
+        mapping, or NaN/Inf on a mapped axis, is rejected; the commanded twist drops to zero so
+        the target holds (holding the previous *velocity* would keep the arm moving).
+        """
+        cfg = self.config
+        try:
+            command = self._interpret(axes, buttons)
+        except InputRejected:
+            self._command = JoyCommand(np.zeros(6), enabled=False, turbo=False)
+            raise
+        self._command, self._joy_time = command, now
+        return command
+
+    def _interpret(self, axes: Sequence[float], buttons: Sequence[int]) -> JoyCommand:
+        cfg = self.config
+        a = np.asarray(axes, dtype=float).reshape(-1)
+        b = np.asarray(buttons).reshape(-1)
+        if a.size < cfg.axes_needed:
+            worst = _worst_mapping(cfg)
+            raise InputRejected('joy', f'{a.size} axes, the mapping needs {cfg.axes_needed} ({worst})')
+        if b.size < cfg.buttons_needed:
+            name = ('enable_turbo_button' if cfg.enable_turbo_button > cfg.enable_button else 'enable_button')
+            raise InputRejected('joy', f'{b.size} buttons, the mapping needs {cfg.buttons_needed} '
+                                       f'({name} = {max(cfg.enable_button, cfg.enable_turbo_button)})')
+        mapped = [i for i in (*cfg.axis_linear, *cfg.axis_angular) if i >= 0]
+        bad = [i for i in mapped if not math.isfinite(a[i])]
+        if bad:
+            raise InputRejected('joy', f'non-finite value on mapped axes {sorted(set(bad))}: '
+                                       f'{[float(a[i]) for i in sorted(set(bad))]}')
+        clipped = tuple(sorted({i for i in mapped if abs(a[i]) > 1.0}))
+        a = np.clip(a, -1.0, 1.0)
+        enabled = bool(b[cfg.enable_button])
+        turbo = enabled and cfg.enable_turbo_button >= 0 and bool(b[cfg.enable_turbo_button])
+        twist = np.zeros(6)
+        if enabled:
+            lin = cfg.scale_linear_turbo if turbo else cfg.scale_linear
+            ang = cfg.scale_angular_turbo if turbo else cfg.scale_angular
+            for k, (idx, s) in enumerate(zip(cfg.axis_linear, lin)):
+                if idx >= 0:
+                    twist[k] = a[idx] * s
+            for k, (idx, s) in enumerate(zip(cfg.axis_angular, ang)):
+                if idx >= 0:
+                    twist[3 + k] = a[idx] * s
+        return JoyCommand(twist, enabled=enabled, turbo=turbo, clipped=clipped)
+
+    # -- integration -----------------------------------------------------------------------
+
+    def step(self, now: float) -> TeleopStep:
+        """Advance the target to time ``now`` [s] with the current twist and return it."""
+        cfg = self.config
+        dt = 0.0 if self._last_step is None else min(max(now - self._last_step, 0.0), cfg.max_step_s)
+        self._last_step = now
+        if self._target is None:
+            return TeleopStep(None, moving=False, hold_reason='waiting for the measured EE pose')
+        if now - self._joy_time > cfg.timeout_s:
+            reason = ('no Joy message yet' if self._joy_time == -math.inf else
+                      f'joystick timeout: no valid Joy for {now - self._joy_time:.2f} s '
+                      f'(> timeout_s = {cfg.timeout_s:g} s)')
+            return TeleopStep(self._target, moving=False, hold_reason=reason)
+        if cfg.state_timeout_s > 0.0 and now - self._measured_time > cfg.state_timeout_s:
+            return TeleopStep(self._target, moving=False,
+                              hold_reason=f'measured EE pose is {now - self._measured_time:.2f} s old '
+                                          f'(> state_timeout_s = {cfg.state_timeout_s:g} s)')
+        twist = self._command.twist
+        if not self._command.enabled or dt == 0.0 or not np.any(twist):
+            return TeleopStep(self._target, moving=False)
+        p, q = self._target.position, self._target.orientation
+        v, w = twist[:3], twist[3:]
+        if cfg.velocity_frame == 'ee':
+            # Body-frame twist: rotate the linear part into hook, compose the rotation on the right.
+            p_raw = p + quat_to_matrix(q) @ v * dt
+            q_new = quat_normalize(quat_multiply(q, quat_from_rotvec(w * dt)))
+        else:
+            p_raw = p + v * dt
+            q_new = quat_normalize(quat_multiply(quat_from_rotvec(w * dt), q))
+        leash = self._measured.position if (self._measured is not None and cfg.max_lead_m > 0.0) else None
+        p_new = cfg.workspace.clamp(p_raw, previous=p, leash_center=leash, leash_radius=cfg.max_lead_m)
+        clamped: tuple[str, ...] = ()
+        if not np.allclose(p_new, p_raw, atol=1e-12, rtol=0.0):
+            reasons = cfg.workspace.violations(p_raw)
+            if leash is not None:
+                lead = float(np.linalg.norm(p_raw - leash))
+                if lead > cfg.max_lead_m:
+                    reasons.append(f'{lead:.3f} m ahead of the measured EE > max_lead_m {cfg.max_lead_m:g} m')
+            clamped = tuple(reasons) or ('workspace limit',)
+        moved = not (np.array_equal(p_new, p) and np.array_equal(q_new, q))
+        self._target = Pose(p_new, q_new)
+        return TeleopStep(self._target, moving=moved, clamped=clamped)
+
+
+def _worst_mapping(cfg: TeleopConfig) -> str:
+    pairs = [(f'axis_linear.{n}', i) for n, i in zip(LINEAR_AXES, cfg.axis_linear)]
+    pairs += [(f'axis_angular.{n}', i) for n, i in zip(ANGULAR_AXES, cfg.axis_angular)]
+    name, idx = max(pairs, key=lambda t: t[1])
+    return f'{name} = {idx}'
+
+
+def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def arm_reach(cfg: Any) -> tuple[np.ndarray, float]:
+    """Shoulder point [m] in ``hook`` with the platform at its nominal position, and the arm's reach [m].
+
+    The LWR's joints 1 and 2 intersect on the base axis, so every EE position lies within
+    (upper arm + forearm + wrist + flange + tool) of that point: a much tighter bound than a
+    sphere around the base. Everything comes from ``sam.yaml`` (``cfg`` is a
+    ``sam_description.SamConfig``); the platform moves under the COM task, so callers should
+    keep a margin below the returned reach.
+    """
+    offsets = np.asarray(cfg.arm.joint_offsets, dtype=float)
+    base = np.asarray(cfg.platform.nominal_position, dtype=float) + np.asarray(cfg.platform.arm_mount_xyz, dtype=float)
+    shoulder = base + _rpy_matrix(np.asarray(cfg.platform.arm_mount_rpy)) @ np.array([0.0, 0.0, offsets[:2].sum()])
+    return shoulder, float(offsets[2:].sum() + float(cfg.arm.tool_length))

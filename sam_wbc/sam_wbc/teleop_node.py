@@ -1,0 +1,387 @@
+"""``sam-teleop``: ``/joy`` (sensor_msgs/Joy) -> ``/sam/ee/target_pose`` (geometry_msgs/PoseStamped, ``hook``).
+
+Thin rclpy wrapper around :class:`sam_wbc.teleop.Teleop`: parameters -> :class:`TeleopConfig`,
+``/sam/wbc/state`` (``ee_pose``) -> anchor and leash, ``/joy`` -> twist, a timer at ``rate_hz``
+-> integrate and publish. Also home of the small rclpy helpers the joystick and trajectory
+nodes share (:class:`ParamTable`, pose conversions, the ``main`` runner).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sam_msgs.msg import WbcState
+from sensor_msgs.msg import Joy
+from std_srvs.srv import Trigger
+
+from sam_description import load_config
+
+from .teleop import (ANGULAR_AXES, LINEAR_AXES, InputRejected, ParameterError, Pose, Teleop, TeleopConfig,
+                     TeleopError, Workspace, arm_reach)
+
+FRAME = 'hook'
+TARGET_TOPIC = '/sam/ee/target_pose'
+STATE_TOPIC = '/sam/wbc/state'
+JOY_TOPIC = '/joy'
+#: Warnings about a repeating bad input are throttled to one per this period [s].
+THROTTLE_S = 1.0
+
+#: High-rate state: keep-last 1, best effort (DESIGN §4); it also matches reliable publishers.
+STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+#: Commands: reliable. The target is a state, not a queue: only the newest one matters.
+TARGET_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+#: Same as ``joy``'s publisher (reliable, depth 10): a deadman release must not be dropped.
+JOY_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+# --------------------------------------------------------------------------------------------
+# Shared rclpy helpers (used by joy_node and trajectory_node too)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: Any
+    kind: str  # 'float' | 'int' | 'bool' | 'str' | 'vec3'
+    description: str
+
+
+class ParamTable:
+    """Declares a node's parameters and reads them back with our own type checks.
+
+    Parameters are declared with ``dynamic_typing`` so ``-p amplitude_m:=1`` (an integer
+    literal) is accepted as 1.0 instead of failing inside rclpy with a type error that does not
+    say what the valid range is; :meth:`values` coerces each value to its kind or raises
+    :class:`ParameterError` naming it.
+    """
+
+    def __init__(self, node: Node, specs: Sequence[ParamSpec]) -> None:
+        self.node = node
+        self.specs = {s.name: s for s in specs}
+        for s in specs:
+            node.declare_parameter(s.name, s.default,
+                                   ParameterDescriptor(description=s.description, dynamic_typing=True))
+
+    def values(self, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Current values (with ``overrides`` applied: the proposal of a set-parameters call)."""
+        out = {}
+        for name, spec in self.specs.items():
+            raw = (overrides or {}).get(name, self.node.get_parameter(name).value)
+            out[name] = coerce(spec, raw)
+        return out
+
+
+def coerce(spec: ParamSpec, raw: Any) -> Any:
+    """``raw`` as ``spec.kind``, or :class:`ParameterError` naming the parameter."""
+    k, name = spec.kind, spec.name
+    if k == 'float':
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
+            raise ParameterError(name, raw, f'a finite number ({spec.description})')
+        return float(raw)
+    if k == 'int':
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ParameterError(name, raw, f'an integer ({spec.description})')
+        return int(raw)
+    if k == 'bool':
+        if not isinstance(raw, bool):
+            raise ParameterError(name, raw, 'true or false')
+        return raw
+    if k == 'str':
+        if not isinstance(raw, str):
+            raise ParameterError(name, raw, 'a string')
+        return raw
+    if k == 'vec3':
+        try:
+            v = [float(x) for x in raw]
+        except (TypeError, ValueError):
+            raise ParameterError(name, raw, f'three numbers ({spec.description})') from None
+        if len(v) != 3 or not all(math.isfinite(x) for x in v):
+            raise ParameterError(name, list(v), f'three finite numbers ({spec.description})')
+        return tuple(v)
+    msg = f'unknown parameter kind {k!r}'
+    raise AssertionError(msg)
+
+
+def pose_from_msg(msg: Any, *, source: str) -> Pose:
+    """geometry_msgs/Pose -> :class:`Pose` (validated: finite, unit quaternion)."""
+    p, o = msg.position, msg.orientation
+    return Pose.validated([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], source=source)
+
+
+def pose_stamped(pose: Pose, stamp: Any, frame: str = FRAME) -> PoseStamped:
+    out = PoseStamped()
+    out.header.stamp = stamp
+    out.header.frame_id = frame
+    p, q = pose.position, pose.orientation
+    out.pose.position.x, out.pose.position.y, out.pose.position.z = (float(x) for x in p)
+    (out.pose.orientation.x, out.pose.orientation.y, out.pose.orientation.z,
+     out.pose.orientation.w) = (float(x) for x in q)
+    return out
+
+
+def state_ee_pose(msg: WbcState) -> Pose:
+    """The measured EE pose of a WbcState, validated (frame ``hook`` or empty)."""
+    frame = msg.header.frame_id
+    if frame not in ('', FRAME):
+        raise InputRejected(STATE_TOPIC, f'frame {frame!r}, expected {FRAME!r}')
+    return pose_from_msg(msg.ee_pose, source=f'{STATE_TOPIC} ee_pose')
+
+
+def workspace_specs() -> list[ParamSpec]:
+    """Workspace parameters shared by teleop and trajectory (defaults from sam.yaml's arm)."""
+    shoulder, reach = arm_reach(load_config())
+    return [
+        ParamSpec('workspace_min', [-0.9, -0.9, -2.25], 'vec3',
+                  'lower corner of the EE target box in hook [m] (x, y, z)'),
+        ParamSpec('workspace_max', [0.9, 0.9, -1.05], 'vec3',
+                  'upper corner of the EE target box in hook [m] (x, y, z); the platform is above z = -1.0'),
+        ParamSpec('reach_radius_m', 0.9, 'float',
+                  f'EE targets stay within this distance [m] of the arm shoulder at the nominal platform '
+                  f'position {np.round(shoulder, 4).tolist()} m (kinematic reach {reach:.3f} m); 0 disables'),
+    ]
+
+
+def build_workspace(v: dict[str, Any]) -> Workspace:
+    shoulder, reach = arm_reach(load_config())
+    if not 0.0 <= v['reach_radius_m'] <= reach:
+        raise ParameterError('reach_radius_m', v['reach_radius_m'],
+                             f'[0, {reach:.3f}] m (0 disables; {reach:.3f} m is the arm\'s kinematic reach)')
+    return Workspace(np.array(v['workspace_min']), np.array(v['workspace_max']), reach_center=shoulder,
+                     reach_radius=v['reach_radius_m'])
+
+
+def install_param_validation(node: Node, table: ParamTable, build: Callable[[dict[str, Any]], Any],
+                             apply: Callable[[Any], None] | None, *, fixed_reason: str = '') -> None:
+    """Validate every set-parameters call with ``build``; apply the result or refuse with the reason.
+
+    ``apply=None`` makes the node's own parameters read-only after start-up (``fixed_reason``
+    says why); ``use_sim_time`` and foreign parameters are left to rclpy.
+    """
+
+    def on_set(params: list[Any]) -> SetParametersResult:
+        ours = {p.name: p.value for p in params if p.name in table.specs}
+        if not ours:
+            return SetParametersResult(successful=True)
+        if apply is None:
+            return SetParametersResult(successful=False, reason=fixed_reason)
+        try:
+            result = build(table.values(ours))
+        except TeleopError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        apply(result)
+        node.get_logger().info(f'parameters updated: {ours}')
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
+             until: Callable[[Node], bool] | None = None) -> int:
+    """Jazzy ``main()`` pattern; invalid parameters end the process with exit code 2.
+
+    ``until(node)`` lets a node finish by itself (``sam-trajectory`` when done).
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        if until is None:
+            rclpy.spin(node)
+        else:
+            while rclpy.ok() and not until(node):
+                rclpy.spin_once(node, timeout_sec=0.1)
+        return 0
+    except ParameterError as exc:
+        # Printed (not only logged) so it is the last thing the operator sees in the terminal.
+        print(f'ERROR: {exc}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def diagnostic(node: Node, level: bytes, message: str, values: dict[str, Any]) -> DiagnosticArray:
+    arr = DiagnosticArray()
+    arr.header.stamp = node.get_clock().now().to_msg()
+    st = DiagnosticStatus(level=level, name=f'{node.get_name()}', message=message,
+                          hardware_id=node.get_fully_qualified_name())
+    st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+    arr.status = [st]
+    return arr
+
+
+# --------------------------------------------------------------------------------------------
+# The teleop node
+
+
+def teleop_specs() -> list[ParamSpec]:
+    d = TeleopConfig()
+    specs = [
+        ParamSpec('enable_button', d.enable_button, 'int', 'deadman button index: motion only while held'),
+        ParamSpec('enable_turbo_button', d.enable_turbo_button, 'int',
+                  'button index selecting the turbo scales while the enable button is held (-1 = none)'),
+    ]
+    for group, names, unit in (('axis_linear', LINEAR_AXES, 'x/y/z'), ('axis_angular', ANGULAR_AXES, 'roll/pitch/yaw')):
+        for n, v in zip(names, getattr(d, group)):
+            specs.append(ParamSpec(f'{group}.{n}', v, 'int', f'Joy axis index driving {n} (-1 = unused)'))
+    for group, names, unit in (('scale_linear', LINEAR_AXES, 'm/s'), ('scale_linear_turbo', LINEAR_AXES, 'm/s'),
+                               ('scale_angular', ANGULAR_AXES, 'rad/s'),
+                               ('scale_angular_turbo', ANGULAR_AXES, 'rad/s')):
+        for n, v in zip(names, getattr(d, group)):
+            specs.append(ParamSpec(f'{group}.{n}', v, 'float', f'{n} speed at full deflection [{unit}]'))
+    specs += [
+        ParamSpec('velocity_frame', d.velocity_frame, 'str', "frame of the commanded twist: 'hook' or 'ee'"),
+        ParamSpec('rate_hz', 50.0, 'float', 'target integration and publication rate [Hz], (0, 1000]'),
+        ParamSpec('timeout_s', d.timeout_s, 'float', 'no valid Joy for this long -> hold the target [s]'),
+        ParamSpec('state_timeout_s', d.state_timeout_s, 'float',
+                  'no /sam/wbc/state for this long -> hold the target [s]; 0 disables'),
+        ParamSpec('max_lead_m', d.max_lead_m, 'float',
+                  'the target stays within this distance of the measured EE [m]; 0 disables'),
+        *workspace_specs(),
+    ]
+    return specs
+
+
+def teleop_config(v: dict[str, Any]) -> tuple[TeleopConfig, float]:
+    """Parameter values -> (TeleopConfig, rate_hz); raises ParameterError."""
+    rate = v['rate_hz']
+    if not 0.0 < rate <= 1000.0:
+        raise ParameterError('rate_hz', rate, '(0, 1000] Hz')
+    cfg = TeleopConfig(
+        enable_button=v['enable_button'], enable_turbo_button=v['enable_turbo_button'],
+        axis_linear=tuple(v[f'axis_linear.{n}'] for n in LINEAR_AXES),
+        axis_angular=tuple(v[f'axis_angular.{n}'] for n in ANGULAR_AXES),
+        scale_linear=tuple(v[f'scale_linear.{n}'] for n in LINEAR_AXES),
+        scale_linear_turbo=tuple(v[f'scale_linear_turbo.{n}'] for n in LINEAR_AXES),
+        scale_angular=tuple(v[f'scale_angular.{n}'] for n in ANGULAR_AXES),
+        scale_angular_turbo=tuple(v[f'scale_angular_turbo.{n}'] for n in ANGULAR_AXES),
+        velocity_frame=v['velocity_frame'], timeout_s=v['timeout_s'], state_timeout_s=v['state_timeout_s'],
+        max_lead_m=v['max_lead_m'], workspace=build_workspace(v),
+        # A late timer tick integrates at most two periods: no jump after a stall.
+        max_step_s=min(1.0, 2.0 / rate))
+    return cfg, rate
+
+
+class TeleopNode(Node):
+    """Joystick teleoperation of the EE target; see the module docstring and README."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sam_teleop', **kwargs)
+        self.params = ParamTable(self, teleop_specs())
+        config, self.rate_hz = teleop_config(self.params.values())
+        self.core = Teleop(config)
+        self._last_hold = ''
+        self.published = 0
+        self.rejected_joy = 0
+        self.rejected_state = 0
+
+        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, TARGET_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Joy, JOY_TOPIC, self._on_joy, JOY_QOS)
+        self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS)
+        self.create_service(Trigger, '~/reanchor', self._on_reanchor)
+        self.timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
+        self.create_timer(1.0, self._on_diagnostics)
+        install_param_validation(self, self.params, teleop_config, self._apply)
+        self.get_logger().info(
+            f'teleop: hold button {config.enable_button} to move'
+            f'{f", button {config.enable_turbo_button} for turbo" if config.enable_turbo_button >= 0 else ""}; '
+            f'linear axes {dict(zip(LINEAR_AXES, config.axis_linear))} at {config.scale_linear} m/s, '
+            f'angular axes {dict(zip(ANGULAR_AXES, config.axis_angular))} at {config.scale_angular} rad/s '
+            f'({config.velocity_frame} frame); publishing {TARGET_TOPIC} at {self.rate_hz:g} Hz once '
+            f'{STATE_TOPIC} gives the measured EE pose')
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _apply(self, result: tuple[TeleopConfig, float]) -> None:
+        config, rate = result
+        self.core.reconfigure(config)
+        if rate != self.rate_hz:
+            self.rate_hz = rate
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = self.create_timer(1.0 / rate, self._on_timer)
+
+    def _on_joy(self, msg: Joy) -> None:
+        try:
+            cmd = self.core.on_joy(msg.axes, msg.buttons, self._now())
+        except InputRejected as exc:
+            self.rejected_joy += 1
+            self.get_logger().warn(f'rejected Joy, holding the target: {exc.reason}',
+                                   throttle_duration_sec=THROTTLE_S)
+            return
+        if cmd.clipped:
+            self.get_logger().warn(f'Joy axes {list(cmd.clipped)} outside [-1, 1]: clipped',
+                                   throttle_duration_sec=THROTTLE_S)
+
+    def _on_state(self, msg: WbcState) -> None:
+        try:
+            pose = state_ee_pose(msg)
+        except InputRejected as exc:
+            self.rejected_state += 1
+            self.get_logger().warn(f'ignoring {STATE_TOPIC}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
+            return
+        if self.core.on_measured(pose, self._now()):
+            self.get_logger().info(f'anchored the target on the measured EE pose '
+                                   f'{np.round(pose.position, 4).tolist()} m (hook)')
+            if not self.core.config.workspace.contains(pose.position):
+                why = '; '.join(self.core.config.workspace.violations(pose.position))
+                self.get_logger().warn(f'the measured EE pose is outside the workspace ({why}): '
+                                       f'the target may only move back towards it')
+
+    def _on_reanchor(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success = self.core.reanchor()
+        response.message = ('target moved to the measured EE pose' if response.success
+                            else f'no measured EE pose yet (waiting for {STATE_TOPIC})')
+        return response
+
+    def _on_timer(self) -> None:
+        step = self.core.step(self._now())
+        if step.hold_reason != self._last_hold:
+            if step.hold_reason:
+                log = (self.get_logger().info if step.target is None or 'Joy message yet' in step.hold_reason
+                       else self.get_logger().warn)
+                log(f'holding: {step.hold_reason}')
+            elif self._last_hold:
+                self.get_logger().info('input back: following the joystick')
+            self._last_hold = step.hold_reason
+        if step.clamped:
+            self.get_logger().warn(f'target clamped: {"; ".join(step.clamped)}', throttle_duration_sec=THROTTLE_S)
+        if step.target is not None:
+            self.pub.publish(pose_stamped(step.target, self.get_clock().now().to_msg()))
+            self.published += 1
+
+    def _on_diagnostics(self) -> None:
+        hold = self._last_hold
+        level = DiagnosticStatus.OK if not hold or 'Joy message yet' in hold else DiagnosticStatus.WARN
+        if not self.core.anchored:
+            level = DiagnosticStatus.WARN
+        t = self.core.target
+        self.diag_pub.publish(diagnostic(self, level, hold or 'following the joystick', {
+            'anchored': self.core.anchored,
+            'target_position_m': None if t is None else np.round(t.position, 4).tolist(),
+            'rejected_joy': self.rejected_joy, 'rejected_state': self.rejected_state}))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(TeleopNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,181 @@
+"""``sam-trajectory``: preprogrammed EE trajectories on ``/sam/ee/target_pose`` (frame ``hook``).
+
+Thin rclpy wrapper around :class:`sam_wbc.trajectory.Trajectory`: waits for the measured EE
+pose on ``/sam/wbc/state``, anchors the path on it, then publishes the target at ``rate_hz``
+with the time since the anchor (node clock: ``use_sim_time`` gives reproducible bags), logs
+progress at every segment, and exits (or, with ``hold_final``, keeps publishing the final pose)
+when done. The trajectory parameters are fixed once the node has started.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from sam_msgs.msg import WbcState
+
+from .teleop import InputRejected, ParameterError, Pose
+from .teleop_node import (STATE_QOS, STATE_TOPIC, TARGET_QOS, TARGET_TOPIC, THROTTLE_S, ParamSpec, ParamTable,
+                          build_workspace, diagnostic, install_param_validation, pose_stamped, run_node,
+                          state_ee_pose, workspace_specs)
+from .trajectory import SHAPES, TIMINGS, Trajectory, TrajectoryConfig
+
+#: Resolution of the start-up check of the planned path against the workspace [s].
+PLAN_CHECK_STEP_S = 0.01
+
+
+def trajectory_specs() -> list[ParamSpec]:
+    d = TrajectoryConfig()
+    return [
+        ParamSpec('shape', d.shape, 'str', f'path: one of {list(SHAPES)}'),
+        ParamSpec('timing', d.timing, 'str', f'timing law of every segment: one of {list(TIMINGS)}'),
+        ParamSpec('amplitude_m', d.amplitude_m, 'float',
+                  f'lateral displacement, or pick-to-place distance [m], (0, {d.MAX_AMPLITUDE:g}]'),
+        ParamSpec('duration_s', d.duration_s, 'float', 'duration of one repetition incl. pauses [s]'),
+        ParamSpec('repetitions', d.repetitions, 'int', 'number of repetitions, [1, 10000]'),
+        ParamSpec('start_delay_s', d.start_delay_s, 'float', 'hold at the anchor before the first repetition [s]'),
+        ParamSpec('direction', list(d.direction), 'vec3', 'displacement direction in hook (normalised) [-]'),
+        ParamSpec('symmetric', d.symmetric, 'bool', 'lateral: go to +amplitude, then -amplitude, then back'),
+        ParamSpec('lift_m', d.lift_m, 'float', 'pick_and_place: descend/lift height [m]'),
+        ParamSpec('grasp_pause_s', d.grasp_pause_s, 'float', 'pick_and_place: each grasp/release pause [s]'),
+        ParamSpec('max_speed_mps', d.max_speed_mps, 'float', 'largest allowed EE speed of the path [m/s]'),
+        ParamSpec('rate_hz', 100.0, 'float', 'target publication rate [Hz], (0, 1000]'),
+        ParamSpec('hold_final', False, 'bool', 'when done keep publishing the final pose instead of exiting'),
+        ParamSpec('anchor_timeout_s', 0.0, 'float',
+                  f'give up (exit 1) if {STATE_TOPIC} does not arrive within this time [s]; 0 = wait forever'),
+        *workspace_specs(),
+    ]
+
+
+def trajectory_config(v: dict[str, Any]) -> tuple[TrajectoryConfig, Any, dict[str, Any]]:
+    """Parameter values -> (TrajectoryConfig, Workspace, node options); raises ParameterError."""
+    cfg = TrajectoryConfig(shape=v['shape'], timing=v['timing'], amplitude_m=v['amplitude_m'],
+                           duration_s=v['duration_s'], repetitions=v['repetitions'],
+                           start_delay_s=v['start_delay_s'], direction=v['direction'], symmetric=v['symmetric'],
+                           lift_m=v['lift_m'], grasp_pause_s=v['grasp_pause_s'], max_speed_mps=v['max_speed_mps'])
+    # The speed check depends only on the configuration: run it now, not after the anchor.
+    Trajectory(cfg, Pose(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])))
+    if not 0.0 < v['rate_hz'] <= 1000.0:
+        raise ParameterError('rate_hz', v['rate_hz'], '(0, 1000] Hz')
+    if not 0.0 <= v['anchor_timeout_s'] <= 3600.0:
+        raise ParameterError('anchor_timeout_s', v['anchor_timeout_s'], '[0, 3600] s (0 = wait forever)')
+    return cfg, build_workspace(v), {k: v[k] for k in ('rate_hz', 'hold_final', 'anchor_timeout_s')}
+
+
+class TrajectoryNode(Node):
+    """Publishes one configured trajectory around the measured EE pose; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sam_trajectory', **kwargs)
+        self.params = ParamTable(self, trajectory_specs())
+        self.config, self.workspace, opts = trajectory_config(self.params.values())
+        self.rate_hz, self.hold_final = opts['rate_hz'], opts['hold_final']
+        self.anchor_timeout_s = opts['anchor_timeout_s']
+        install_param_validation(self, self.params, trajectory_config, None,
+                                 fixed_reason='trajectory parameters are fixed at start-up: restart sam-trajectory')
+        self.trajectory: Trajectory | None = None
+        self.finished = False
+        self.exit_code = 0
+        self.published = 0
+        self._t0 = 0.0
+        self._started_wall = self._now()
+        self._where: tuple[int, str] | None = None
+        self._last_position: np.ndarray | None = None
+        self._last_sample: Any = None
+        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, TARGET_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS)
+        self.create_timer(1.0 / self.rate_hz, self._on_timer)
+        self.create_timer(1.0, self._on_diagnostics)
+        c = self.config
+        self.get_logger().info(
+            f'trajectory {c.shape!r} ({c.timing}): amplitude {c.amplitude_m:g} m, {c.duration_s:g} s x '
+            f'{c.repetitions}, start delay {c.start_delay_s:g} s; waiting for {STATE_TOPIC} to anchor')
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_state(self, msg: WbcState) -> None:
+        if self.trajectory is not None:
+            return
+        try:
+            anchor = state_ee_pose(msg)
+        except InputRejected as exc:
+            self.get_logger().warn(f'ignoring {STATE_TOPIC}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
+            return
+        self.trajectory = tr = Trajectory(self.config, anchor)
+        self._t0 = self._now()
+        self._last_position = anchor.position
+        self.get_logger().info(
+            f'anchored on the measured EE pose {np.round(anchor.position, 4).tolist()} m (hook): '
+            f'{len(tr.segments)} segments, {tr.total_s:.2f} s in total, peak speed {tr.peak_speed_mps:.3f} m/s')
+        ts = np.arange(0.0, tr.total_s + PLAN_CHECK_STEP_S, PLAN_CHECK_STEP_S)
+        outside = [t for t, p in zip(ts, tr.positions(ts)) if not self.workspace.contains(p)]
+        if outside:
+            p = tr.positions(outside[0])
+            self.get_logger().warn(
+                f'the planned path leaves the workspace from t = {outside[0]:.2f} s '
+                f'({"; ".join(self.workspace.violations(p))}): those targets will be clamped')
+
+    def _on_timer(self) -> None:
+        tr = self.trajectory
+        if tr is None:
+            waited = self._now() - self._started_wall
+            if self.anchor_timeout_s > 0.0 and waited > self.anchor_timeout_s:
+                self.get_logger().error(f'no valid {STATE_TOPIC} within anchor_timeout_s = '
+                                        f'{self.anchor_timeout_s:g} s: giving up')
+                self.exit_code, self.finished = 1, True
+            else:
+                self.get_logger().info(f'waiting for {STATE_TOPIC} (is sam-wbc running?)', throttle_duration_sec=5.0)
+            return
+        if self.finished:
+            return
+        s = tr.sample(self._now() - self._t0)
+        self._last_sample = s
+        position = self.workspace.clamp(s.pose.position, previous=self._last_position)
+        if not np.allclose(position, s.pose.position, atol=1e-12, rtol=0.0):
+            self.get_logger().warn(f'target clamped: {"; ".join(self.workspace.violations(s.pose.position))}',
+                                   throttle_duration_sec=THROTTLE_S)
+        self._last_position = position
+        self.pub.publish(pose_stamped(Pose(position, s.pose.orientation), self.get_clock().now().to_msg()))
+        self.published += 1
+        where = (s.repetition, s.segment)
+        if where != self._where:
+            self._where = where
+            if s.done:
+                self.get_logger().info(
+                    f'done: {tr.config.repetitions} repetition(s) in {tr.total_s:.2f} s; '
+                    + ('holding the final pose (hold_final)' if self.hold_final else 'exiting'))
+                self.finished = not self.hold_final
+            elif s.segment == 'start_delay':
+                self.get_logger().info(f'holding the anchor for the start delay ({tr.config.start_delay_s:g} s)')
+            else:
+                self.get_logger().info(f'repetition {s.repetition}/{tr.config.repetitions}: {s.segment} '
+                                       f'({100.0 * s.progress:.0f} %)')
+
+    def _on_diagnostics(self) -> None:
+        s = self._last_sample
+        msg = 'waiting for the anchor' if s is None else ('done' if s.done else f'{s.segment}')
+        self.diag_pub.publish(diagnostic(self, DiagnosticStatus.OK if s is not None else DiagnosticStatus.WARN, msg, {
+            'progress': 0.0 if s is None else round(s.progress, 3),
+            'repetition': 0 if s is None else s.repetition}))
+
+
+def main(args: list[str] | None = None) -> int:
+    holder: dict[str, TrajectoryNode] = {}
+
+    def make() -> TrajectoryNode:
+        holder['node'] = TrajectoryNode()
+        return holder['node']
+
+    rc = run_node(make, args, until=lambda n: n.finished)
+    node = holder.get('node')
+    return rc if rc != 0 or node is None else node.exit_code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
