@@ -1,0 +1,822 @@
+"""The CANopen master for SAM's winch drives: boot, configure, enable, cycle, supervise.
+
+:class:`WinchDriver` owns a ``canopen.Network`` on an injected python-can bus and one
+:class:`Drive` per node id (cable i = ``node_ids[i]``). Its life:
+
+1. ``start()``: refuse if the cyclic traffic exceeds ``max_bus_load``; NMT reset communication
+   and wait for every boot-up; configure each drive by SDO (heartbeats, CSP mode verified through
+   0x6061, 0x60C2 = SYNC period, quick-stop option, following-error window, PDO mapping); NMT
+   start and wait for OPERATIONAL heartbeats; start the cycle thread (drives DISABLED).
+2. The cycle (``cycle()``, called by a dedicated thread on a monotonic schedule, or by a
+   lock-stepped caller): supervise (heartbeat age, NMT state, CiA 402 fault) -> per drive a
+   controlword and a target -> one RPDO per drive -> SYNC -> master heartbeat when due.
+   TPDOs are decoded in the python-can notifier thread into plain attributes.
+3. ``enable()`` / ``disable()`` / ``halt()`` / ``recover()`` change the driver mode; the cycle
+   carries the drives through the CiA 402 transitions.
+
+Faults latch: one drive faulted or lost -> the others quick-stop, ``status().message`` says which
+and why, until ``recover()`` (fault reset, reboot of lost drives, re-enable) brings all back.
+Thread safety: ``command()``, ``status()`` and the mode calls may come from any thread.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+from canopen.emcy import EmcyError
+
+from sam_description import Rigging
+from sam_description.config import SamConfig, load_config
+
+from . import objects as obj
+from . import pdo
+from .busload import BusLoad, cyclic_bus_load
+from .cia402 import (
+    CW_ENABLE_OPERATION,
+    CW_FAULT_RESET,
+    DriveState,
+    controlword_quick_stop,
+    controlword_towards_disabled,
+    controlword_towards_enabled,
+    decode_state,
+    is_faulted,
+)
+from .emcy import Emergency, error_name
+from .errors import (
+    BusLoadError,
+    CommandError,
+    ConfigurationError,
+    DriverStateError,
+    StateTransitionError,
+    WinchError,
+)
+from .nmt import (
+    STATE_BOOTUP,
+    STATE_OPERATIONAL,
+    HeartbeatMonitor,
+    nmt_state_name,
+    reset_and_wait_bootup,
+    start_and_wait_operational,
+)
+from .sdo import SdoConfigurator
+
+logger = logging.getLogger(__name__)
+
+_STATE_OF_STATUSWORD = [decode_state(sw) for sw in range(0x80)]  # state bits are in the low byte
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Settings of the master (SI units). ``validate()`` names the offending field and valid range."""
+
+    node_ids: tuple[int, ...] = (1, 2, 3)  #: CANopen node ids, cable i = node_ids[i]
+    names: tuple[str, ...] = ('winch_1', 'winch_2', 'winch_3')
+    bitrate: int = 1_000_000  #: CAN bit rate [bit/s] (for the bus-load budget; the bus is opened outside)
+    sync_period_s: float = 0.001  #: SYNC / control period [s]
+    heartbeat_period_s: float = 0.1  #: producer heartbeat of the drives (0x1017) and of the master [s]
+    heartbeat_timeout_s: float = 0.35  #: consumer timeout, master side and drive side (0x1016) [s]
+    command_timeout_s: float = 0.1  #: no command for this long -> hold position [s]
+    max_bus_load: float = 0.8  #: refuse to start above this computed bus load [0..1]
+    tpdo2_divider: int = 10  #: TPDO2 (current, digital inputs) every n-th SYNC
+    master_node_id: int = 0x7F  #: id of the master's own heartbeat (the drives consume it)
+    following_error_window: int = 2000  #: 0x6065 [inc]
+    max_rate: float = 0.25  #: cable rate limit of the target ramp [m/s]
+    eds_path: str = ''  #: vendor EDS for the drives; '' = the built-in object subset
+
+    @classmethod
+    def from_sam_config(cls, cfg: SamConfig | None = None, **overrides: object) -> DriverConfig:
+        """Defaults from ``config/sam.yaml`` (node ids, bitrate, bus budget, winch limits)."""
+        c = cfg if cfg is not None else load_config()
+        base = cls(node_ids=tuple(c.can.node_ids), bitrate=c.can.bitrate, max_bus_load=c.can.max_bus_load,
+                   following_error_window=c.winch.following_error_window, max_rate=c.cable.max_rate)
+        return replace(base, **overrides)  # type: ignore[arg-type]
+
+    def validate(self) -> DriverConfig:
+        ids = self.node_ids
+        if len(ids) != 3 or len(set(ids)) != len(ids) or any(not 1 <= i <= 127 for i in ids):
+            raise ConfigurationError('node_ids', list(ids), 'three distinct CANopen node ids in 1..127 (cables 1..3)')
+        if len(self.names) != len(ids):
+            raise ConfigurationError('names', list(self.names), f'one name per node id ({len(ids)})')
+        if not 10_000 <= self.bitrate <= 1_000_000:
+            raise ConfigurationError('bitrate', self.bitrate, 'CANopen bit rates 10000..1000000 bit/s')
+        if not (math.isfinite(self.sync_period_s) and 1e-4 <= self.sync_period_s <= 0.255):
+            raise ConfigurationError('sync_period_s', self.sync_period_s, '0.0001..0.255 s')
+        try:
+            obj.interpolation_period(self.sync_period_s)
+        except ValueError as exc:
+            raise ConfigurationError('sync_period_s', self.sync_period_s, str(exc)) from exc
+        if not (math.isfinite(self.heartbeat_period_s) and 0.01 <= self.heartbeat_period_s <= 10.0):
+            raise ConfigurationError('heartbeat_period_s', self.heartbeat_period_s, '0.01..10 s')
+        if not (math.isfinite(self.heartbeat_timeout_s)
+                and 2 * self.heartbeat_period_s <= self.heartbeat_timeout_s <= 60.0):
+            raise ConfigurationError('heartbeat_timeout_s', self.heartbeat_timeout_s,
+                                     f'{2 * self.heartbeat_period_s:g}..60 s (at least 2 heartbeat periods)')
+        if not (math.isfinite(self.command_timeout_s) and self.sync_period_s <= self.command_timeout_s <= 10.0):
+            raise ConfigurationError('command_timeout_s', self.command_timeout_s, f'{self.sync_period_s:g}..10 s')
+        if not (0.0 < self.max_bus_load <= 1.0):
+            raise ConfigurationError('max_bus_load', self.max_bus_load, '(0, 1]')
+        if not 1 <= self.tpdo2_divider <= 240:
+            raise ConfigurationError('tpdo2_divider', self.tpdo2_divider, '1..240 (synchronous TPDO types)')
+        if not 1 <= self.master_node_id <= 127 or self.master_node_id in ids:
+            raise ConfigurationError('master_node_id', self.master_node_id, '1..127 and not a drive id')
+        if self.following_error_window <= 0:
+            raise ConfigurationError('following_error_window', self.following_error_window, '> 0 inc')
+        if not (math.isfinite(self.max_rate) and self.max_rate > 0):
+            raise ConfigurationError('max_rate', self.max_rate, '> 0 m/s')
+        if self.eds_path and not Path(self.eds_path).is_file():
+            raise ConfigurationError('eds_path', self.eds_path, 'an existing EDS file, or empty')
+        return self
+
+
+def bus_load_of(config: DriverConfig) -> BusLoad:
+    """Computed bus load of the cyclic traffic ``config`` produces (DESIGN §9 frame bits)."""
+    return cyclic_bus_load(bitrate=config.bitrate, n_drives=len(config.node_ids),
+                           sync_period_s=config.sync_period_s, rpdo_bytes=pdo.rpdo1().n_bytes,
+                           tpdo_bytes=(pdo.tpdo1().n_bytes, pdo.tpdo2(config.tpdo2_divider).n_bytes),
+                           tpdo_dividers=(1, config.tpdo2_divider), heartbeat_period_s=config.heartbeat_period_s)
+
+
+class Mode(Enum):
+    """What the master asks of the drives."""
+
+    OFF = 'off'  #: not started (or stopped)
+    DISABLED = 'disabled'  #: power stages off (READY TO SWITCH ON), brakes on
+    ENABLING = 'enabling'  #: stepping every drive to OPERATION ENABLED, targets = actual
+    ENABLED = 'enabled'  #: following commands
+    HALTED = 'halted'  #: quick stop on request (~/halt)
+    FAULTED = 'faulted'  #: a drive faulted or was lost; the others quick-stopped (latched)
+    RECOVERING = 'recovering'  #: fault reset + re-enable in progress
+
+
+@dataclass
+class Drive:
+    """Master-side image of one drive; written by the notifier thread (TPDO, heartbeat, EMCY)."""
+
+    node_id: int
+    name: str
+    node: canopen.RemoteNode
+    heartbeat: HeartbeatMonitor
+    statusword: int = 0
+    state: DriveState = DriveState.UNKNOWN
+    position: int = 0  #: 0x6064 [inc]
+    current_raw: int = 0  #: 0x30D1:02 [mA]
+    digital_inputs: int = 0  #: 0x60FD
+    tpdo1_time: float = -math.inf  #: monotonic reception time of the last TPDO1 [s]
+    tpdo1_count: int = 0
+    target: int = 0  #: last target sent [inc]
+    controlword: int = 0  #: last controlword sent
+    fault: str = ''  #: latched reason this drive stopped the system, '' = none
+    error_code: int = 0  #: last EMCY code (0 = none since the last recovery)
+    emcy_log: list[Emergency] = field(default_factory=list)
+    rx_cpu_ns: int = 0  #: CPU spent decoding this drive's TPDOs (benchmarks) [ns]
+    _reset_edge: int = 0  #: fault reset: cycles spent in the bit-7-low phase
+    # Velocity estimate: positions sampled every cycle over a short window.
+    _vel_pos: list[int] = field(default_factory=lambda: [0] * 16)
+    _vel_t: list[float] = field(default_factory=lambda: [0.0] * 16)
+
+    @property
+    def limit_negative(self) -> bool:
+        return bool(self.digital_inputs & obj.DI_NEGATIVE_LIMIT)
+
+    @property
+    def limit_positive(self) -> bool:
+        return bool(self.digital_inputs & obj.DI_POSITIVE_LIMIT)
+
+
+@dataclass(frozen=True)
+class DriveStatus:
+    """Snapshot of one drive (fields as ``sam_msgs/DriveStatus``)."""
+
+    node_id: int
+    name: str
+    nmt_state: str
+    state: DriveState
+    statusword: int
+    error_code: int
+    error_name: str
+    position_actual: int  #: [inc]
+    position_target: int  #: [inc]
+    current: float  #: motor current [A]
+    limit_negative: bool
+    limit_positive: bool
+    heartbeat_age: float  #: [s], inf = never heard
+    fault: str  #: why this drive stopped the system, '' = not at fault
+
+
+@dataclass(frozen=True)
+class DriverStatus:
+    """Snapshot of the driver (fields as ``sam_msgs/WinchStatus`` plus joint states)."""
+
+    mode: Mode
+    drives: tuple[DriveStatus, ...]
+    enabled: bool  #: every drive in OPERATION ENABLED and following commands
+    holding: bool  #: holding position (command timeout, fault, halt, disabled)
+    bus_load: float  #: computed bus load of the configuration [0..1]
+    message: str  #: why not enabled / why holding; '' when all is well
+    lengths: np.ndarray  #: (n,) measured cable lengths [m]
+    rates: np.ndarray  #: (n,) cable rates [m/s]
+    currents: np.ndarray  #: (n,) motor currents [A]
+    command_clamped: np.ndarray  #: (n,) bool: the last command was clamped into range
+    cycles: int  #: SYNC cycles sent
+    late_cycles: int  #: cycles that started more than LATE_FRACTION of a period late
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """Outcome of :meth:`WinchDriver.command`."""
+
+    lengths: np.ndarray  #: (n,) lengths actually commanded (clamped) [m]
+    clamped: np.ndarray  #: (n,) bool
+    message: str  #: '' or what was clamped
+
+
+@dataclass(frozen=True)
+class _Command:
+    increments: tuple[int, ...]
+    inc_rates: tuple[float, ...]
+    stamp: float  #: monotonic reception time [s]
+
+
+class CycleStats:
+    """Timing of the cycle thread: lateness and CPU of the last ``size`` cycles (ring buffers)."""
+
+    def __init__(self, size: int = 1 << 16) -> None:
+        self.size = size
+        self.lateness = np.zeros(size)  #: [s] start of cycle minus its slot
+        self.cpu = np.zeros(size)  #: [s] thread CPU of cycle()
+        self.count = 0
+        self.late = 0
+        self.skipped = 0  #: slots dropped after falling more than a period behind
+
+    def samples(self) -> tuple[np.ndarray, np.ndarray]:
+        n = min(self.count, self.size)
+        return self.lateness[:n].copy(), self.cpu[:n].copy()
+
+
+def _reduce_timer_slack() -> None:
+    # Linux rounds sleeps up by the thread's timer slack (50 us by default); 1 us keeps the SYNC
+    # schedule tight. Best effort: not available outside Linux.
+    try:
+        libc = ctypes.CDLL(None)
+        libc.prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, ns
+    except (OSError, AttributeError):
+        pass
+
+
+class WinchDriver:
+    """CANopen master of the winch drives on ``bus`` (python-can, already open).
+
+    Args:
+        config: master settings (validated here).
+        bus: an open python-can bus (SocketCAN, virtual, remote); not shut down by ``stop()``
+            unless ``own_bus``.
+        rigging: cable length <-> increments conversion (default: from sam.yaml).
+        clock: monotonic clock [s] (injectable for tests).
+    """
+
+    BOOT_TIMEOUT: float = 2.0  #: wait for boot-up after NMT reset communication [s]
+    NMT_START_TIMEOUT: float = 1.0  #: wait for an OPERATIONAL heartbeat after NMT start [s]
+    ENABLE_TIMEOUT: float = 2.0  #: CiA 402 enable sequence of all drives [s]
+    FAULT_RESET_CYCLES: int = 3  #: cycles with controlword bit 7 low before the rising edge
+    LATE_FRACTION: float = 0.5  #: a cycle starting later than this fraction of a period is late
+    VELOCITY_WINDOW: int = 16  #: cycles over which the cable rate is differenced
+
+    def __init__(self, config: DriverConfig, bus: can.BusABC, *, rigging: Rigging | None = None,
+                 clock: Callable[[], float] = time.monotonic, own_bus: bool = False) -> None:
+        self.config = config.validate()
+        self.bus = bus
+        self._own_bus = own_bus
+        self.rigging = rigging if rigging is not None else Rigging.from_config()
+        self._clock = clock
+        self.bus_load = bus_load_of(self.config)
+        n = len(self.config.node_ids)
+        self._n = n
+        self._max_step = self.config.max_rate * self.rigging.increments_per_meter * self.config.sync_period_s
+        self.network: canopen.Network | None = None
+        self.drives: list[Drive] = []
+        self._lock = threading.RLock()
+        self._mode = Mode.OFF
+        self._mode_changed = threading.Condition(self._lock)
+        self._command: _Command | None = None
+        self._clamped = np.zeros(n, dtype=bool)
+        self._command_note = ''
+        self._enabled_at = -math.inf
+        self._fault_message = ''
+        self._mode_deadline = math.inf
+        self._transition_error: WinchError | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.stats = CycleStats()
+        self._cycle_count = 0
+        self._hb_every = max(1, round(self.config.heartbeat_period_s / self.config.sync_period_s))
+        self._rpdo_struct = None
+        self._tpdo1_struct = None
+        self._tpdo2_struct = None
+        self._rpdo_maps: list = []
+        self._supervising = False  # off until every drive is OPERATIONAL (start-up is not a fault)
+        self.cycle_errors = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self, *, thread: bool = True, enable: bool = False) -> None:
+        """Boot and configure every drive, then run the cycle (in a thread unless ``thread=False``).
+
+        Raises:
+            BusLoadError: the configured traffic exceeds ``max_bus_load``.
+            DriveNotRespondingError, SdoConfigError: a drive is silent or refused a setting.
+        """
+        if self._mode is not Mode.OFF:
+            raise DriverStateError('the driver is already started')
+        load = self.bus_load
+        if load.load > self.config.max_bus_load:
+            raise BusLoadError(load.load, self.config.max_bus_load, load.describe())
+        od_for = self._object_dictionary
+        net = canopen.Network(self.bus)
+        net.connect()
+        self.network = net
+        try:
+            self.drives = []
+            for node_id, name in zip(self.config.node_ids, self.config.names, strict=True):
+                node = canopen.RemoteNode(node_id, od_for(node_id))
+                net.add_node(node)
+                d = Drive(node_id, name, node, HeartbeatMonitor(node, self._clock))
+                node.emcy.add_callback(self._emcy_callback(d))
+                self.drives.append(d)
+            reset_and_wait_bootup([(d.node, d.heartbeat) for d in self.drives], self.BOOT_TIMEOUT)
+            for d in self.drives:
+                self._configure(d)
+            for d in self.drives:
+                self._install_pdos(d)
+            # The master's heartbeat must run before the drives' consumers (0x1016) start
+            # counting in OPERATIONAL; it is sent from the cycle, so start the cycle first.
+            with self._lock:
+                self._set_mode(Mode.DISABLED)
+            if thread:
+                self._start_thread()
+            for d in self.drives:
+                start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
+            self._supervising = True
+        except BaseException:
+            self._teardown()
+            raise
+        logger.info('winch driver started: %d drives, SYNC %.3g ms, computed bus load %.1f %%',
+                    self._n, 1e3 * self.config.sync_period_s, 100 * load.load)
+        if enable:
+            self.enable()
+
+    def stop(self) -> None:
+        """Disable the drives, switch their heartbeat consumer off, stop the cycle, leave the bus."""
+        if self._mode is Mode.OFF and self.network is None:
+            return
+        if self._thread is not None and self._thread.is_alive():
+            with self._lock:
+                self._set_mode(Mode.DISABLED)
+            deadline = time.monotonic() + 0.5
+            while time.monotonic() < deadline and any(
+                    d.state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
+                    for d in self.drives if not d.fault):
+                time.sleep(0.01)
+        self._supervising = False
+        for d in self.drives:
+            if d.heartbeat.age(self._clock()) > self.config.heartbeat_timeout_s:
+                continue  # lost: nothing to release
+            # Without this a drive would fault on a lost master heartbeat once we are gone.
+            try:
+                SdoConfigurator(d.node).write(obj.CONSUMER_HEARTBEAT, 1, 0)
+                d.node.nmt.send_command(0x80)  # PRE-OPERATIONAL: no PDOs any more
+            except (WinchError, can.CanError) as exc:
+                logger.warning('node %d: could not release the drive cleanly: %s', d.node_id, exc)
+        self._teardown()
+
+    def _teardown(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+            self._thread = None
+        if self.network is not None:
+            net, self.network = self.network, None
+            if net.notifier is not None:
+                net.notifier.stop(1.0)
+            for node_id in list(net.nodes):
+                del net[node_id]  # unsubscribes SDO, heartbeat and EMCY callbacks
+            if self._own_bus:
+                self.bus.shutdown()
+        with self._lock:
+            self._set_mode(Mode.OFF)
+
+    def __enter__(self) -> WinchDriver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _object_dictionary(self, node_id: int) -> canopen.ObjectDictionary:
+        if self.config.eds_path:
+            return canopen.import_od(self.config.eds_path, node_id)
+        return obj.master_object_dictionary(node_id)
+
+    def _configure(self, d: Drive) -> None:
+        """SDO configuration of one drive in PRE-OPERATIONAL (order: comms, mode, PDOs)."""
+        c = self.config
+        sdo = SdoConfigurator(d.node)
+        device_type = sdo.read(obj.DEVICE_TYPE)
+        if device_type & 0xFFFF != obj.PROFILE_402:
+            logger.warning('node %d: device type 0x%08X is not a CiA 402 drive', d.node_id, device_type)
+        sdo.write(obj.COB_ID_SYNC, 0, 0x80)  # consumer of the standard SYNC id; the master produces it
+        sdo.write(obj.PRODUCER_HEARTBEAT, 0, round(1e3 * c.heartbeat_period_s))
+        sdo.write(obj.CONSUMER_HEARTBEAT, 1, c.master_node_id << 16 | round(1e3 * c.heartbeat_timeout_s))
+        # canopen's op_mode setter only warns on failure: write 0x6060 and read back 0x6061.
+        sdo.write_verified(obj.MODES_OF_OPERATION, 0, obj.MODE_CSP, read_index=obj.MODES_OF_OPERATION_DISPLAY)
+        value, index = obj.interpolation_period(c.sync_period_s)
+        sdo.write(obj.INTERPOLATION_PERIOD, 1, value)
+        sdo.write(obj.INTERPOLATION_PERIOD, 2, index)
+        sdo.write(obj.QUICK_STOP_OPTION, 0, obj.QUICK_STOP_STAY)
+        sdo.write(obj.FOLLOWING_ERROR_WINDOW, 0, c.following_error_window)
+        pdo.write_mapping(sdo, d.node_id, [pdo.rpdo1()], [pdo.tpdo1(), pdo.tpdo2(c.tpdo2_divider)])
+        d.position = sdo.read(obj.POSITION_ACTUAL)
+        d.target = d.position
+        d.statusword = sdo.read(obj.STATUSWORD)
+        d.state = decode_state(d.statusword)
+
+    def _install_pdos(self, d: Drive) -> None:
+        rmap = pdo.install_local_map(d.node, pdo.rpdo1(), tpdo=False)
+        t1 = pdo.install_local_map(d.node, pdo.tpdo1(), tpdo=True)
+        t2 = pdo.install_local_map(d.node, pdo.tpdo2(self.config.tpdo2_divider), tpdo=True)
+        self._rpdo_struct = pdo.map_struct(rmap)
+        self._tpdo1_struct = pdo.map_struct(t1)
+        self._tpdo2_struct = pdo.map_struct(t2)
+        self._rpdo_maps.append(rmap)
+        t1.add_callback(self._tpdo1_callback(d))
+        t2.add_callback(self._tpdo2_callback(d))
+
+    # ------------------------------------------------------------------ receive (notifier thread)
+    def _tpdo1_callback(self, d: Drive) -> Callable[[object], None]:
+        unpack = self._tpdo1_struct.unpack_from  # type: ignore[union-attr]
+        clock, states, cpu = self._clock, _STATE_OF_STATUSWORD, time.thread_time_ns
+
+        def on_tpdo1(pdo_map) -> None:  # type: ignore[no-untyped-def]
+            t0 = cpu()
+            sw, pos = unpack(pdo_map.data)
+            d.statusword, d.position = sw, pos
+            d.state = states[sw & 0x7F]
+            d.tpdo1_time = clock()
+            d.tpdo1_count += 1
+            d.rx_cpu_ns += cpu() - t0
+
+        return on_tpdo1
+
+    def _tpdo2_callback(self, d: Drive) -> Callable[[object], None]:
+        unpack = self._tpdo2_struct.unpack_from  # type: ignore[union-attr]
+
+        def on_tpdo2(pdo_map) -> None:  # type: ignore[no-untyped-def]
+            d.current_raw, d.digital_inputs = unpack(pdo_map.data)
+
+        return on_tpdo2
+
+    def _emcy_callback(self, d: Drive) -> Callable[[EmcyError], None]:
+        def on_emcy(err: EmcyError) -> None:
+            e = Emergency(d.node_id, err.code, err.register, bytes(err.data), error_name(err.code), self._clock())
+            d.emcy_log.append(e)
+            del d.emcy_log[:-32]
+            if not e.is_reset:
+                d.error_code = err.code
+                logger.error('node %d (%s) EMCY 0x%04X: %s', d.node_id, d.name, err.code, e.name)
+
+        return on_emcy
+
+    # ------------------------------------------------------------------ commands (any thread)
+    def command(self, lengths: Sequence[float] | np.ndarray, velocity: Sequence[float] | np.ndarray | None = None,
+                ) -> CommandResult:
+        """Set the desired cable lengths [m] (+ optional feed-forward rates [m/s]).
+
+        Out-of-range lengths are clamped into the cable range and reported; NaN/Inf or a wrong
+        count raise :class:`CommandError` and the previous command stays in force.
+        """
+        n = self._n
+        l = np.asarray(lengths, dtype=float).reshape(-1)
+        if l.shape != (n,):
+            raise CommandError(f'expected {n} cable lengths, got {l.shape[0]}')
+        if not np.isfinite(l).all():
+            raise CommandError(f'non-finite cable lengths {l.tolist()} rejected; holding the last good command')
+        v = np.zeros(n) if velocity is None or len(velocity) == 0 else np.asarray(velocity, dtype=float).reshape(-1)
+        if v.shape != (n,):
+            raise CommandError(f'expected {n} cable rates (or none), got {v.shape[0]}')
+        if not np.isfinite(v).all():
+            raise CommandError(f'non-finite cable rates {v.tolist()} rejected; holding the last good command')
+        clamped, was = self.rigging.clamp(l)
+        message = ''
+        if was.any():
+            parts = [f'{self.config.names[i]}: {l[i]:.4f} m -> {clamped[i]:.4f} m'
+                     for i in np.flatnonzero(was)]
+            message = (f'command outside the cable range [{self.rigging.length_min}, {self.rigging.length_max}] m '
+                       f'clamped ({"; ".join(parts)})')
+            v = np.where(was, 0.0, v)  # no feed-forward beyond the range
+        inc = self.rigging.lengths_to_increments(clamped)
+        rates = self.rigging.rates_to_increments(v)
+        cmd = _Command(tuple(int(x) for x in inc), tuple(float(x) for x in rates), self._clock())
+        with self._lock:
+            self._command = cmd
+            self._clamped = was
+            self._command_note = message
+        return CommandResult(clamped, was, message)
+
+    def enable(self, *, wait: bool = True, timeout: float | None = None) -> None:
+        """Bring every drive to OPERATION ENABLED (targets = actual positions: no jump).
+
+        Raises:
+            DriverStateError: a fault is latched (call :meth:`recover`).
+            StateTransitionError: a drive did not reach OPERATION ENABLED in ``ENABLE_TIMEOUT``.
+        """
+        with self._lock:
+            if self._mode is Mode.OFF:
+                raise DriverStateError('the driver is not started')
+            if self._mode in (Mode.FAULTED, Mode.RECOVERING):
+                raise DriverStateError(f'cannot enable: {self._fault_message or "recovery in progress"}; '
+                                       'call recover()')
+            if self._mode is not Mode.ENABLED:
+                self._set_mode(Mode.ENABLING, timeout or self.ENABLE_TIMEOUT)
+        if wait:
+            self._wait_mode(Mode.ENABLED, 'OPERATION ENABLED', (timeout or self.ENABLE_TIMEOUT) + 1.0)
+
+    def disable(self) -> None:
+        """Power stages off (READY TO SWITCH ON, brakes on). Keeps a latched fault latched."""
+        with self._lock:
+            if self._mode is Mode.OFF:
+                raise DriverStateError('the driver is not started')
+            if self._mode not in (Mode.FAULTED,):
+                self._set_mode(Mode.DISABLED)
+
+    def halt(self) -> None:
+        """Quick stop every drive now; ``enable()`` or ``recover()`` resumes."""
+        with self._lock:
+            if self._mode is Mode.OFF:
+                raise DriverStateError('the driver is not started')
+            if self._mode is not Mode.FAULTED:
+                self._set_mode(Mode.HALTED)
+
+    def recover(self, *, timeout: float | None = None) -> None:
+        """Fault reset + reboot of lost drives + re-enable of every drive.
+
+        Lost or rebooted drives get NMT reset communication and the full SDO configuration
+        again (in the caller's thread; the cycle keeps the others quick-stopped meanwhile).
+
+        Raises:
+            DriveNotRespondingError, SdoConfigError: a lost drive did not come back.
+            StateTransitionError: a drive did not reach OPERATION ENABLED.
+        """
+        if self._mode is Mode.OFF:
+            raise DriverStateError('the driver is not started')
+        now = self._clock()
+        lost = [d for d in self.drives
+                if d.heartbeat.age(now) > self.config.heartbeat_timeout_s or d.heartbeat.state != STATE_OPERATIONAL]
+        if lost:
+            reset_and_wait_bootup([(d.node, d.heartbeat) for d in lost], self.BOOT_TIMEOUT)
+            for d in lost:
+                self._configure(d)
+            for d in lost:
+                start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
+        with self._lock:
+            for d in self.drives:
+                d.fault = ''
+                d.error_code = 0
+                d._reset_edge = 0
+            self._fault_message = ''
+            self._set_mode(Mode.RECOVERING, timeout or self.ENABLE_TIMEOUT)
+        self._wait_mode(Mode.ENABLED, 'OPERATION ENABLED after recovery', (timeout or self.ENABLE_TIMEOUT) + 1.0)
+
+    def _set_mode(self, mode: Mode, timeout: float = math.inf) -> None:
+        # Caller holds self._lock.
+        if mode is not self._mode:
+            logger.info('driver mode %s -> %s', self._mode.value, mode.value)
+        self._mode = mode
+        self._mode_deadline = self._clock() + timeout
+        self._transition_error = None
+        self._mode_changed.notify_all()
+
+    def _wait_mode(self, mode: Mode, goal: str, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            while self._mode is not mode:
+                if self._transition_error is not None:
+                    raise self._transition_error
+                if self._mode is Mode.FAULTED:
+                    raise DriverStateError(f'{goal} not reached: {self._fault_message}')
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    stuck = {d.node_id: d.state.label for d in self.drives if d.state is not DriveState.OPERATION_ENABLED}
+                    raise StateTransitionError(goal, stuck, timeout)
+                self._mode_changed.wait(min(left, 0.05))
+
+    @property
+    def mode(self) -> Mode:
+        return self._mode
+
+    # ------------------------------------------------------------------ the cycle
+    def _start_thread(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='winch-sync', daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        _reduce_timer_slack()
+        period = self.config.sync_period_s
+        late_after = self.LATE_FRACTION * period
+        clock, sleep, cpu = self._clock, time.sleep, time.thread_time_ns
+        st = self.stats
+        slot = clock() + period
+        while not self._stop.is_set():
+            delay = slot - clock()
+            if delay > 0:
+                sleep(delay)
+            now = clock()
+            lateness = now - slot
+            t0 = cpu()
+            try:
+                self.cycle(now)
+            except Exception:  # never let one bad cycle kill the SYNC: the drives would time out
+                self.cycle_errors += 1
+                if self.cycle_errors < 10 or self.cycle_errors % 1000 == 0:
+                    logger.exception('winch cycle failed (%d so far)', self.cycle_errors)
+            k = st.count % st.size
+            st.lateness[k] = lateness
+            st.cpu[k] = (cpu() - t0) * 1e-9
+            st.count += 1
+            if lateness > late_after:
+                st.late += 1
+            slot += period
+            behind = clock() - slot
+            if behind > period:  # fell behind by whole slots: drop them instead of bursting SYNCs
+                missed = int(behind / period)
+                slot += missed * period
+                st.skipped += missed
+
+    def cycle(self, now: float | None = None) -> None:
+        """One SYNC cycle: supervise, one RPDO per drive, SYNC, master heartbeat when due."""
+        net = self.network
+        if net is None:
+            return
+        t = self._clock() if now is None else now
+        c = self.config
+        with self._lock:
+            mode = self._mode
+            if self._supervising:
+                mode = self._supervise(t, mode)
+            cmd = self._command
+            pack = self._rpdo_struct.pack_into  # type: ignore[union-attr]
+            k = self._cycle_count % self.VELOCITY_WINDOW
+            all_enabled = True
+            for i, d in enumerate(self.drives):
+                st = d.state
+                actual = d.position
+                d._vel_pos[k] = actual
+                d._vel_t[k] = t
+                if mode is Mode.ENABLED:
+                    cw = CW_ENABLE_OPERATION
+                    target = self._follow(i, d, cmd, t)
+                elif mode is Mode.ENABLING or mode is Mode.RECOVERING:
+                    if is_faulted(st) and mode is Mode.RECOVERING:
+                        # Fault reset acts on the 0 -> 1 edge of bit 7: a few cycles low, then high.
+                        d._reset_edge += 1
+                        cw = CW_FAULT_RESET if d._reset_edge > self.FAULT_RESET_CYCLES else 0
+                    else:
+                        cw = controlword_towards_enabled(st)
+                    target = actual
+                    all_enabled = all_enabled and st is DriveState.OPERATION_ENABLED
+                elif mode is Mode.DISABLED:
+                    cw = controlword_towards_disabled(st)
+                    target = actual
+                else:  # HALTED, FAULTED: stop the healthy drives, leave the faulted one alone
+                    cw = 0 if d.fault else controlword_quick_stop(st)
+                    target = actual if st is not DriveState.OPERATION_ENABLED else d.target
+                d.controlword = cw
+                d.target = target
+                rmap = self._rpdo_maps[i]
+                pack(rmap.data, 0, cw, target)
+                net.send_message(rmap.cob_id, rmap.data)
+            if (mode is Mode.ENABLING or mode is Mode.RECOVERING) and self.drives:
+                if all_enabled:
+                    self._enabled_at = t
+                    for d in self.drives:
+                        d.target = d.position
+                    self._set_mode(Mode.ENABLED)
+                elif t > self._mode_deadline:
+                    # Give up: quick-stop everything and tell the waiting enable()/recover() why.
+                    stuck = {d.node_id: d.state.label for d in self.drives
+                             if d.state is not DriveState.OPERATION_ENABLED}
+                    self._set_mode(Mode.HALTED)
+                    self._transition_error = StateTransitionError('OPERATION ENABLED', stuck, self.ENABLE_TIMEOUT)
+                    self._fault_message = str(self._transition_error)
+        net.sync.transmit()
+        self._cycle_count += 1
+        if self._cycle_count % self._hb_every == 0:
+            net.send_message(0x700 + c.master_node_id, b'\x05')  # OPERATIONAL
+
+    def _follow(self, i: int, d: Drive, cmd: _Command | None, t: float) -> int:
+        """Next target [inc] of drive i: the command (+ feed-forward), ramp-limited, held on timeout."""
+        if cmd is None or cmd.stamp < self._enabled_at or t - cmd.stamp > self.config.command_timeout_s:
+            return d.target  # hold: no fresh command since enabling, or the command stream stopped
+        desired = cmd.increments[i] + cmd.inc_rates[i] * (t - cmd.stamp)
+        step = desired - d.target
+        lim = self._max_step
+        target = d.target + int(round(max(-lim, min(lim, step))))
+        # While an optical limit sensor is active never command further into it (drive
+        # coordinates: negative = decreasing increments); moving out of it is allowed.
+        di = d.digital_inputs
+        if di & obj.DI_NEGATIVE_LIMIT and target < d.position or di & obj.DI_POSITIVE_LIMIT and target > d.position:
+            return d.position
+        return target
+
+    def _supervise(self, t: float, mode: Mode) -> Mode:
+        """Latch a fault if a drive is lost, not OPERATIONAL, or in FAULT (caller holds the lock)."""
+        timeout = self.config.heartbeat_timeout_s
+        new: list[Drive] = []
+        for d in self.drives:
+            if d.fault:
+                continue
+            reason = ''
+            hb = d.heartbeat
+            age = hb.age(t)
+            if age > timeout:
+                reason = f'heartbeat lost (none for {age:.2f} s, timeout {timeout:g} s)'
+            elif hb.state == STATE_BOOTUP:
+                reason = 'drive rebooted (boot-up message)'
+            elif hb.state != STATE_OPERATIONAL:
+                reason = f'NMT state {nmt_state_name(hb.state)}'
+            elif is_faulted(d.state) and mode is not Mode.RECOVERING:
+                code = d.error_code
+                reason = (f'{d.state.label}: {error_name(code)} (EMCY 0x{code:04X})' if code
+                          else f'{d.state.label} (no EMCY received)')
+            if reason:
+                d.fault = reason
+                new.append(d)
+        if not new:
+            return mode
+        parts = [f'{d.name} (node {d.node_id}): {d.fault}' for d in self.drives if d.fault]
+        others = [d.name for d in self.drives if not d.fault]
+        self._fault_message = '; '.join(parts) + (f' -> quick stop of {", ".join(others)}' if others else '')
+        for d in new:
+            logger.error('drive %s (node %d) stopped the winches: %s', d.name, d.node_id, d.fault)
+        self._set_mode(Mode.FAULTED)
+        return Mode.FAULTED
+
+    # ------------------------------------------------------------------ status (any thread)
+    def status(self) -> DriverStatus:
+        """A consistent-enough snapshot for publishing (built on demand, not in the cycle)."""
+        t = self._clock()
+        with self._lock:
+            mode = self._mode
+            drives = []
+            for d in self.drives:
+                code = d.error_code
+                drives.append(DriveStatus(
+                    d.node_id, d.name, nmt_state_name(d.heartbeat.state) if d.heartbeat.age(t) <= self.config.heartbeat_timeout_s else 'LOST',
+                    d.state, d.statusword, code, error_name(code) if code else '', d.position, d.target,
+                    d.current_raw * obj.CURRENT_UNIT_A, d.limit_negative, d.limit_positive, d.heartbeat.age(t),
+                    d.fault))
+            n = self._n
+            pos = np.array([d.position for d in self.drives], dtype=float) if self.drives else np.zeros(n)
+            if not self.drives:
+                pos = self.rigging.lengths_to_increments(np.full(n, self.rigging.length_ref)).astype(float)
+            k_new = (self._cycle_count - 1) % self.VELOCITY_WINDOW
+            k_old = self._cycle_count % self.VELOCITY_WINDOW
+            rates_inc = np.zeros(n)
+            if self._cycle_count > self.VELOCITY_WINDOW:
+                for i, d in enumerate(self.drives):
+                    dt = d._vel_t[k_new] - d._vel_t[k_old]
+                    rates_inc[i] = (d._vel_pos[k_new] - d._vel_pos[k_old]) / dt if dt > 0 else 0.0
+            cmd = self._command
+            stale = cmd is None or t - cmd.stamp > self.config.command_timeout_s
+            enabled = mode is Mode.ENABLED and all(d.state is DriveState.OPERATION_ENABLED for d in self.drives)
+            holding = mode is not Mode.ENABLED or stale
+            notes = []
+            if mode is Mode.FAULTED:
+                notes.append(self._fault_message)
+            elif mode is Mode.ENABLED and stale:
+                notes.append('holding position: no command received' if cmd is None or cmd.stamp < self._enabled_at
+                             else f'holding position: no command for {t - cmd.stamp:.2f} s '
+                                  f'(command_timeout_s {self.config.command_timeout_s:g})')
+            elif mode is Mode.HALTED:
+                notes.append('halted' + (f': {self._fault_message}' if self._fault_message else ''))
+            elif mode is not Mode.ENABLED:
+                notes.append(f'drives {mode.value}')
+            if self._command_note and cmd is not None and not stale:
+                notes.append(self._command_note)
+            for d in self.drives:
+                if d.limit_negative or d.limit_positive:
+                    notes.append(f'{d.name} at its {"short" if d.limit_negative else "long"}-end limit sensor '
+                                 '(motion into it paused)')
+            lengths = self.rigging.increments_to_lengths(pos)
+            rates = self.rigging.increments_to_rates(rates_inc)
+            return DriverStatus(mode, tuple(drives), enabled, holding, self.bus_load.load, '; '.join(notes),
+                                lengths, rates, np.array([s.current for s in drives]), self._clamped.copy(),
+                                self._cycle_count, self.stats.late)
