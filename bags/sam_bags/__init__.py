@@ -1,0 +1,9 @@
+"""SAM bag tools: rosbag2-layout MCAP record / replay / post-hoc analysis (DESIGN §11).
+
+The ROS-free core (``bag``, ``msgdefs``, ``qos``, ``cdr``, ``analysis``, ``plots``) has no rclpy
+import; ``record``, ``replay`` and ``analyze`` are the command-line tools around it.
+"""
+
+from .errors import (BagError, BagFormatError, BagNotClosedError, TopicNotFoundError, UnknownTypeError)
+
+__all__ = ['BagError', 'BagFormatError', 'BagNotClosedError', 'TopicNotFoundError', 'UnknownTypeError']

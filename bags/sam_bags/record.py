@@ -1,0 +1,271 @@
+"""``sam-record``: record topics to a rosbag2 MCAP bag with raw (serialized) subscriptions.
+
+    sam-record                              # every topic under /sam, plus /joy
+    sam-record /sam/winch/joint_states /joy -o run1 --compression zstd
+    sam-record -a --max-bag-duration 60      # everything, a new .mcap file every minute
+    sam-record --recover run1                # after a crash / kill -9: rewrite summary + metadata.yaml
+
+Topics appearing while recording are picked up (the graph is polled every
+``--discovery-interval`` s). Each subscription uses a QoS adapted to what its publishers offer
+(reliable only if they all are), and the offered profiles are stored in the bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from .bag import COMPRESSIONS, DEFAULT_CHUNK_INTERVAL_S, DEFAULT_CHUNK_SIZE, BagWriter, TopicSpec, recover
+from .errors import BagError, UnknownTypeError
+from .msgdefs import message_definition
+from .qos import adapted_profile
+from .recorder import Recording
+
+DEFAULT_NAMESPACE = '/sam'
+DEFAULT_EXTRA_TOPICS = ('/joy',)
+#: Topics ``-a`` leaves out (rosbag2 does the same for these infrastructure topics).
+ALWAYS_EXCLUDED = ('/rosout', '/parameter_events')
+
+
+class TopicSelector:
+    """Which topics to record: an explicit list, or a namespace + extras, or all; regex filters."""
+
+    def __init__(self, topics: Sequence[str] = (), *, all_topics: bool = False, namespace: str = DEFAULT_NAMESPACE,
+                 extra: Sequence[str] = DEFAULT_EXTRA_TOPICS, include_regex: str | None = None,
+                 exclude_regex: str | None = None) -> None:
+        self.topics = {t if t.startswith('/') else '/' + t for t in topics}
+        self.all_topics = all_topics
+        self.namespace = namespace.rstrip('/')
+        self.extra = set(extra)
+        self.include = re.compile(include_regex) if include_regex else None
+        self.exclude = re.compile(exclude_regex) if exclude_regex else None
+
+    def __call__(self, name: str) -> bool:
+        if self.exclude is not None and self.exclude.search(name):
+            return False
+        if self.topics:
+            return name in self.topics
+        if self.include is not None:
+            return bool(self.include.search(name))
+        if self.all_topics:
+            return name not in ALWAYS_EXCLUDED
+        return name.startswith(self.namespace + '/') or name in self.extra
+
+    def describe(self) -> str:
+        if self.topics:
+            return ', '.join(sorted(self.topics))
+        if self.include is not None:
+            return f'topics matching {self.include.pattern!r}'
+        if self.all_topics:
+            return 'all topics'
+        return f'every topic under {self.namespace}/ plus {", ".join(sorted(self.extra))}'
+
+
+def _make_node(recording: Recording, selector: TopicSelector, *, discovery_s: float, depth: int,
+               status_s: float, quiet: bool, duration_s: float, out: Callable[[str], None]):
+    from rclpy.node import Node
+
+    from .ros import message_class, qos_from_dict, qos_to_dict
+
+    class _Sink:
+        """Raw subscription callback (two parameters, so rclpy passes the message info)."""
+
+        __slots__ = ('tid', 'put', 'clock')
+
+        def __init__(self, tid: int, put: Callable[[int, int, int, bytes], None], clock: Callable[[], int] | None):
+            self.tid, self.put, self.clock = tid, put, clock
+
+        def __call__(self, data: bytes, info: dict) -> None:
+            recv = self.clock() if self.clock is not None else (info.get('received_timestamp') or time.time_ns())
+            self.put(self.tid, recv, info.get('source_timestamp') or recv, data)
+
+    class RecorderNode(Node):
+        """Discovers matching topics and subscribes to them raw; prints the status line."""
+
+        def __init__(self) -> None:
+            super().__init__('sam_record')
+            self.recording = recording
+            self.selector = selector
+            self.depth = depth
+            self.subscribed: dict[str, object] = {}
+            self.skipped: dict[str, str] = {}
+            self._stop_at = time.monotonic() + duration_s if duration_s > 0 else None
+            self.done = False
+            sim = self.get_parameter('use_sim_time').value
+            self._sim_now = (lambda: self.get_clock().now().nanoseconds) if sim else None
+            self.create_timer(discovery_s, self.discover)
+            if not quiet:
+                self.create_timer(status_s, self.print_status)
+            if self._stop_at is not None:
+                self.create_timer(min(0.1, duration_s), self._check_duration)
+            self.discover()
+
+        def _check_duration(self) -> None:
+            if self._stop_at is not None and time.monotonic() >= self._stop_at:
+                self.done = True
+
+        def discover(self) -> None:
+            for name, types in self.get_topic_names_and_types():
+                if name in self.subscribed or name in self.skipped or not self.selector(name):
+                    continue
+                if len(types) != 1:
+                    self.skipped[name] = f'several types on one topic: {types}'
+                    self.get_logger().error(f'not recording {name}: {self.skipped[name]}')
+                    continue
+                pubs = self.get_publishers_info_by_topic(name)
+                if not pubs:
+                    continue  # only subscribers so far: wait for a publisher to learn its QoS
+                msgtype = types[0]
+                try:
+                    definition = message_definition(msgtype)
+                    cls = message_class(msgtype)
+                except UnknownTypeError as exc:
+                    self.skipped[name] = str(exc)
+                    self.get_logger().error(f'not recording {name}: {exc}')
+                    continue
+                offered = tuple(qos_to_dict(p.qos_profile) for p in pubs)
+                tid = self.recording.add_topic(TopicSpec(name, msgtype, definition, offered))
+                qos = qos_from_dict(adapted_profile(list(offered), depth=self.depth))
+                self.subscribed[name] = self.create_subscription(
+                    cls, name, _Sink(tid, self.recording.put, self._sim_now), qos, raw=True)
+                if not quiet:
+                    out(f'[sam-record] recording {name} [{msgtype}] ({qos.reliability.name.lower()}, '
+                        f'{qos.durability.name.lower()}, depth {qos.depth})')
+
+        def print_status(self) -> None:
+            st = self.recording.status()
+            out(st.line())
+            if self.recording.error is not None:
+                self.done = True
+
+    return RecorderNode()
+
+
+def record_command(topics: Sequence[str] = (), *, output: Path | None = None, all_topics: bool = False,
+                   include_regex: str | None = None, exclude_regex: str | None = None,
+                   compression: str = 'none', chunk_size: int = DEFAULT_CHUNK_SIZE,
+                   chunk_interval_s: float = DEFAULT_CHUNK_INTERVAL_S, max_bag_size: int = 0,
+                   max_bag_duration_s: float = 0.0, discovery_interval_s: float = 0.5, qos_depth: int = 1000,
+                   duration_s: float = 0.0, status_interval_s: float = 1.0, quiet: bool = False,
+                   ros_args: Sequence[str] | None = None, out: Callable[[str], None] | None = None) -> int:
+    """Record until Ctrl-C / SIGTERM (or ``duration_s``); return the exit code."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    def _print(s: str) -> None:
+        print(s, flush=True)
+
+    emit = out or _print
+    if output is None:
+        output = Path(time.strftime('sam_bag_%Y_%m_%d-%H_%M_%S'))
+    if qos_depth < 1 or discovery_interval_s <= 0 or status_interval_s <= 0:
+        print('ERROR: --qos-depth must be >= 1, --discovery-interval and --status-interval > 0 s', file=sys.stderr)
+        return 1
+    try:
+        selector = TopicSelector(topics, all_topics=all_topics, include_regex=include_regex,
+                                 exclude_regex=exclude_regex)
+        writer = BagWriter(output, compression=compression, chunk_size=chunk_size, chunk_interval_s=chunk_interval_s,
+                           max_file_size=max_bag_size, max_file_duration_s=max_bag_duration_s,
+                           custom_data={'recorder': 'sam-record', 'topics': selector.describe()})
+    except (BagError, re.error) as exc:
+        print(f'ERROR: {exc}', file=sys.stderr)
+        return 1
+    recording = Recording(writer).start()
+    rclpy.init(args=list(ros_args) if ros_args is not None else None)
+    node = None
+    rc = 0
+    try:
+        node = _make_node(recording, selector, discovery_s=discovery_interval_s, depth=qos_depth,
+                          status_s=status_interval_s, quiet=quiet, duration_s=duration_s, out=emit)
+        if not quiet:
+            emit(f'[sam-record] writing {output}/ ({selector.describe()}; compression {compression}, '
+                 f'chunks <= {chunk_size} B or {chunk_interval_s} s)')
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not node.done:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        try:
+            recording.stop()
+        except Exception as exc:  # noqa: BLE001 - one clear line, non-zero exit
+            print(f'ERROR: writing {output} failed: {exc}', file=sys.stderr)
+            rc = 1
+    if rc == 0 and not quiet:
+        st = recording.status()
+        emit(f'[sam-record] closed {output}/: {st.written} messages on {len(st.topics)} topics, '
+             f'{st.bytes_written / 1e6:.2f} MB in {len(writer.files)} file(s)')
+    return rc
+
+
+def recover_command(path: Path) -> int:
+    """``sam-record --recover DIR``: make a bag of a killed recorder readable again."""
+    try:
+        report = recover(path)
+    except BagError as exc:
+        print(f'ERROR: {exc}', file=sys.stderr)
+        return 1
+    print(report)
+    return 0
+
+
+def _size(text: str) -> int:
+    m = re.fullmatch(r'\s*(\d+(?:\.\d+)?)\s*([kKmMgG]?)i?[bB]?\s*', text)
+    if not m:
+        msg = f'not a size: {text!r} (e.g. 768K, 100M, 2G)'
+        raise argparse.ArgumentTypeError(msg)
+    return int(float(m.group(1)) * {'': 1, 'k': 2**10, 'm': 2**20, 'g': 2**30}[m.group(2).lower()])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='sam-record', description=__doc__.split('\n\n')[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
+    ap.add_argument('topics', nargs='*', help='topics to record (default: every topic under /sam, plus /joy)')
+    ap.add_argument('-o', '--output', type=Path, help='bag directory to create (default: sam_bag_<date>-<time>)')
+    ap.add_argument('-a', '--all', action='store_true', help='record every topic (except /rosout, /parameter_events)')
+    ap.add_argument('-e', '--regex', dest='include_regex', help='record topics matching this regular expression')
+    ap.add_argument('-x', '--exclude', dest='exclude_regex', help='do not record topics matching this expression')
+    ap.add_argument('--compression', choices=COMPRESSIONS, default='none', help='MCAP chunk compression')
+    ap.add_argument('--chunk-size', type=_size, default=DEFAULT_CHUNK_SIZE,
+                    help=f'close a chunk at this size [B, default {DEFAULT_CHUNK_SIZE}]')
+    ap.add_argument('--chunk-interval', type=float, default=DEFAULT_CHUNK_INTERVAL_S, metavar='S',
+                    help='... or when it is this old [s]: a kill -9 loses at most this much (default %(default)s)')
+    ap.add_argument('-b', '--max-bag-size', type=_size, default=0, help='split: new .mcap file at this size [B]')
+    ap.add_argument('-d', '--max-bag-duration', type=float, default=0.0, metavar='S',
+                    help='split: new .mcap file after this many seconds')
+    ap.add_argument('--discovery-interval', type=float, default=0.5, metavar='S',
+                    help='poll the ROS graph for new topics this often [s] (default %(default)s)')
+    ap.add_argument('--qos-depth', type=int, default=1000, help='subscription queue depth (default %(default)s)')
+    ap.add_argument('--duration', type=float, default=0.0, metavar='S', help='stop after this many seconds')
+    ap.add_argument('--status-interval', type=float, default=1.0, metavar='S', help='status line period [s]')
+    ap.add_argument('-q', '--quiet', action='store_true', help='no status line')
+    ap.add_argument('--recover', type=Path, metavar='DIR',
+                    help='do not record: rewrite the summary and metadata.yaml of a bag left by a killed recorder')
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rclpy.utilities import remove_ros_args
+
+    full = list(sys.argv if argv is None else argv)
+    args = build_parser().parse_args(remove_ros_args(full)[1:])
+    if args.recover is not None:
+        return recover_command(args.recover)
+    return record_command(args.topics, output=args.output, all_topics=args.all, include_regex=args.include_regex,
+                          exclude_regex=args.exclude_regex, compression=args.compression, chunk_size=args.chunk_size,
+                          chunk_interval_s=args.chunk_interval, max_bag_size=args.max_bag_size,
+                          max_bag_duration_s=args.max_bag_duration, discovery_interval_s=args.discovery_interval,
+                          qos_depth=args.qos_depth, duration_s=args.duration, status_interval_s=args.status_interval,
+                          quiet=args.quiet, ros_args=full)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""The recording session behind ``sam-record``: a queue and a writer thread (no rclpy).
+
+rclpy callbacks only append ``(topic id, receive time, send time, bytes)`` to a queue
+(:meth:`Recording.put`, one ``SimpleQueue.put``), so they keep up at 1 kHz on several topics;
+the writer thread drains the queue in batches into a :class:`~sam_bags.bag.BagWriter`, closes
+chunks on size and age, and is the only thread touching the file. Nothing is dropped: the
+queue is unbounded and :meth:`Recording.stop` writes every queued message before closing.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from .bag import BagWriter, TopicSpec
+
+_STOP = object()
+#: Most messages written per lock acquisition (bounds how long add_topic can wait).
+BATCH = 2000
+
+
+@dataclass(frozen=True)
+class TopicStatus:
+    name: str
+    received: int
+    written: int
+    rate_hz: float  #: received messages per second over the last status interval
+
+
+@dataclass(frozen=True)
+class Status:
+    """A snapshot for the live status line."""
+
+    elapsed_s: float
+    received: int
+    written: int
+    bytes_written: int
+    rate_hz: float
+    topics: tuple[TopicStatus, ...]
+    chunks: int
+    files: int
+
+    @property
+    def queued(self) -> int:
+        return self.received - self.written
+
+    def line(self, *, max_topics: int = 8) -> str:
+        """One status line: totals, then per topic ``name count (rate)``."""
+        mb = self.bytes_written / 1e6
+        head = (f'[sam-record] {self.elapsed_s:7.1f} s | {self.written} msgs ({self.rate_hz:.0f}/s) | '
+                f'{mb:.2f} MB | queue {self.queued} | chunks {self.chunks}')
+        tops = ' | '.join(f'{t.name} {t.written} ({t.rate_hz:.0f}/s)' for t in self.topics[:max_topics])
+        more = f' | +{len(self.topics) - max_topics} topics' if len(self.topics) > max_topics else ''
+        return f'{head} || {tops}{more}' if tops else head
+
+
+class Recording:
+    """Owns a BagWriter and the writer thread. ``put`` may be called from any thread."""
+
+    def __init__(self, writer: BagWriter, *, poll_interval_s: float = 0.05) -> None:
+        self.writer = writer
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._received: list[int] = []
+        self._poll = poll_interval_s
+        self._thread = threading.Thread(target=self._run, name='sam-record-writer', daemon=True)
+        self._t0 = time.monotonic()
+        self._last: tuple[float, list[int]] = (self._t0, [])
+        self._error: BaseException | None = None
+        self._started = False
+        self._stopped = False
+
+    # ------------------------------------------------------------------ producer side
+    def add_topic(self, spec: TopicSpec) -> int:
+        """Register a topic in the bag (before its first ``put``); return its id."""
+        with self._lock:
+            tid = self.writer.add_topic(spec)
+        self._received.append(0)
+        return tid
+
+    def put(self, tid: int, log_time: int, publish_time: int, data: bytes) -> None:
+        """Queue one serialized message (times in ns)."""
+        self._received[tid] += 1
+        self._queue.put((tid, log_time, publish_time, data))
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> Recording:
+        self._started = True
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 60.0) -> None:
+        """Write everything queued, close the bag (summary + metadata.yaml)."""
+        if self._stopped:
+            return
+        self._stopped = True
+        if self._started:
+            self._queue.put(_STOP)
+            self._thread.join(timeout)
+        with self._lock:
+            self.writer.close()
+        if self._error is not None:
+            raise self._error
+
+    @property
+    def error(self) -> BaseException | None:
+        """The exception that stopped the writer thread, if any (e.g. disk full)."""
+        return self._error
+
+    def _run(self) -> None:
+        q, w = self._queue, self.writer
+        try:
+            while True:
+                try:
+                    item = q.get(timeout=self._poll)
+                except queue.Empty:
+                    with self._lock:
+                        w.poll()
+                    continue
+                stop = item is _STOP
+                batch = [] if stop else [item]
+                while not stop and len(batch) < BATCH:
+                    try:
+                        nxt = q.get_nowait()
+                    except queue.Empty:
+                        break
+                    if nxt is _STOP:
+                        stop = True
+                        break
+                    batch.append(nxt)
+                with self._lock:
+                    for tid, log_time, pub_time, data in batch:
+                        w.write(tid, log_time, data, pub_time)
+                    w.poll()
+                if stop:
+                    # drain what arrived after the stop request (callbacks still running)
+                    with self._lock:
+                        while True:
+                            try:
+                                it = q.get_nowait()
+                            except queue.Empty:
+                                break
+                            if it is not _STOP:
+                                w.write(it[0], it[1], it[3], it[2])
+                    return
+        except BaseException as exc:  # noqa: BLE001 - reported by stop() and the status line
+            self._error = exc
+
+    # ------------------------------------------------------------------ status
+    def status(self) -> Status:
+        now = time.monotonic()
+        received = list(self._received)
+        t_last, last = self._last
+        dt = max(now - t_last, 1e-9)
+        rates = [(r - (last[i] if i < len(last) else 0)) / dt for i, r in enumerate(received)]
+        self._last = (now, received)
+        with self._lock:
+            written = list(self.writer.counts)
+            names = [t.name for t in self.writer.topics]
+            nbytes, chunks, files = self.writer.bytes_written, self.writer.chunks_closed, len(self.writer.files)
+        topics = tuple(TopicStatus(n, received[i] if i < len(received) else 0, written[i],
+                                   rates[i] if i < len(rates) else 0.0) for i, n in enumerate(names))
+        return Status(now - self._t0, sum(received), sum(written), nbytes, sum(rates), topics, chunks, files)
