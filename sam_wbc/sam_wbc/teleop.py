@@ -371,6 +371,7 @@ class Teleop:
         self._command = JoyCommand(np.zeros(6), enabled=False, turbo=False)
         self._joy_time = -math.inf
         self._last_step: float | None = None
+        self._clamped: tuple[str, ...] = ()  # clamp reasons since the last step()
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -388,9 +389,12 @@ class Teleop:
 
     def on_measured(self, pose: Pose, now: float) -> bool:
         """Record the measured EE pose; the first one anchors the target. True if it anchored."""
+        self._advance(now)
         self._measured, self._measured_time = pose, now
         if self._target is None:
             self._target = pose
+            # Integrate only from the anchor on: a twist commanded before it moved nothing.
+            self._last_step = now
             return True
         return False
 
@@ -408,7 +412,7 @@ class Teleop:
         mapping, or NaN/Inf on a mapped axis, is rejected; the commanded twist drops to zero so
         the target holds (holding the previous *velocity* would keep the arm moving).
         """
-        cfg = self.config
+        self._advance(now)  # the previous twist holds until this message's arrival
         try:
             command = self._interpret(axes, buttons)
         except InputRejected:
@@ -452,24 +456,42 @@ class Teleop:
     # -- integration -----------------------------------------------------------------------
 
     def step(self, now: float) -> TeleopStep:
-        """Advance the target to time ``now`` [s] with the current twist and return it."""
+        """Advance the target to time ``now`` [s] and return it with the reason it holds, if any.
+
+        The twist is integrated exactly as a piecewise-constant signal: each Joy message takes
+        effect at its arrival time (:meth:`on_joy` first advances to it with the previous
+        twist), and motion ends exactly ``timeout_s`` after the last valid Joy, whatever the
+        phase of the caller's timer.
+        """
         cfg = self.config
-        dt = 0.0 if self._last_step is None else min(max(now - self._last_step, 0.0), cfg.max_step_s)
-        self._last_step = now
+        moved, clamped = self._advance(now)
+        self._clamped = ()
         if self._target is None:
             return TeleopStep(None, moving=False, hold_reason='waiting for the measured EE pose')
+        reason = ''
         if now - self._joy_time > cfg.timeout_s:
             reason = ('no Joy message yet' if self._joy_time == -math.inf else
                       f'joystick timeout: no valid Joy for {now - self._joy_time:.2f} s '
                       f'(> timeout_s = {cfg.timeout_s:g} s)')
-            return TeleopStep(self._target, moving=False, hold_reason=reason)
-        if cfg.state_timeout_s > 0.0 and now - self._measured_time > cfg.state_timeout_s:
-            return TeleopStep(self._target, moving=False,
-                              hold_reason=f'measured EE pose is {now - self._measured_time:.2f} s old '
-                                          f'(> state_timeout_s = {cfg.state_timeout_s:g} s)')
+        elif cfg.state_timeout_s > 0.0 and now - self._measured_time > cfg.state_timeout_s:
+            reason = (f'measured EE pose is {now - self._measured_time:.2f} s old '
+                      f'(> state_timeout_s = {cfg.state_timeout_s:g} s)')
+        return TeleopStep(self._target, moving=moved, hold_reason=reason, clamped=clamped)
+
+    def _advance(self, now: float) -> tuple[bool, tuple[str, ...]]:
+        """Integrate the current twist from the last advance up to ``now``; (moved, clamp reasons)."""
+        cfg = self.config
+        # A clock that jumps back (a looping bag with use_sim_time) just restarts the integration.
+        last, self._last_step = self._last_step, now
+        if self._target is None or last is None:
+            return False, self._clamped
+        end = min(now, self._joy_time + cfg.timeout_s)
+        if cfg.state_timeout_s > 0.0:
+            end = min(end, self._measured_time + cfg.state_timeout_s)
+        dt = min(end - last, cfg.max_step_s)
         twist = self._command.twist
-        if not self._command.enabled or dt == 0.0 or not np.any(twist):
-            return TeleopStep(self._target, moving=False)
+        if dt <= 0.0 or not self._command.enabled or not np.any(twist):
+            return False, self._clamped
         p, q = self._target.position, self._target.orientation
         v, w = twist[:3], twist[3:]
         if cfg.velocity_frame == 'ee':
@@ -481,17 +503,16 @@ class Teleop:
             q_new = quat_normalize(quat_multiply(quat_from_rotvec(w * dt), q))
         leash = self._measured.position if (self._measured is not None and cfg.max_lead_m > 0.0) else None
         p_new = cfg.workspace.clamp(p_raw, previous=p, leash_center=leash, leash_radius=cfg.max_lead_m)
-        clamped: tuple[str, ...] = ()
         if not np.allclose(p_new, p_raw, atol=1e-12, rtol=0.0):
             reasons = cfg.workspace.violations(p_raw)
             if leash is not None:
                 lead = float(np.linalg.norm(p_raw - leash))
                 if lead > cfg.max_lead_m:
                     reasons.append(f'{lead:.3f} m ahead of the measured EE > max_lead_m {cfg.max_lead_m:g} m')
-            clamped = tuple(reasons) or ('workspace limit',)
+            self._clamped = tuple(reasons) or ('workspace limit',)
         moved = not (np.array_equal(p_new, p) and np.array_equal(q_new, q))
         self._target = Pose(p_new, q_new)
-        return TeleopStep(self._target, moving=moved, clamped=clamped)
+        return moved, self._clamped
 
 
 def _worst_mapping(cfg: TeleopConfig) -> str:
