@@ -42,7 +42,9 @@ def blend(tau: np.ndarray, timing: str) -> tuple[np.ndarray, np.ndarray]:
         t2 = t * t
         return t2 * t * (10.0 - 15.0 * t + 6.0 * t2), 30.0 * t2 * (1.0 - 2.0 * t + t2)
     if timing == 'sinusoidal':
-        return 0.5 * (1.0 - np.cos(math.pi * t)), 0.5 * math.pi * np.sin(math.pi * t)
+        # sin(pi) is 1.2e-16, not 0: make the rest at the waypoints exact.
+        rate = np.where((t > 0.0) & (t < 1.0), 0.5 * math.pi * np.sin(math.pi * t), 0.0)
+        return 0.5 * (1.0 - np.cos(math.pi * t)), rate
     raise ParameterError('timing', timing, f'one of {list(TIMINGS)}')
 
 
