@@ -32,20 +32,32 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sam_msgs.msg import SimGroundTruth
 from sensor_msgs.msg import Imu, JointState
 
 from sam_description import Rigging, RiggingError, load_config
+from sam_msgs.msg import SimGroundTruth
 
 from .errors import SimConfigError, SimError, SimInputError
 from .physics import PhysicsParams, SamPhysics
 from .simulator import Disturbances, HoldSettings, Simulator
-from .winches import CAN_DEFAULT_CHANNELS, WINCH_KINDS, FrozenWinches, IdealWinches, WinchBackend, open_epos4_bank
+from .winches import (
+    CAN_DEFAULT_CHANNELS,
+    WINCH_KINDS,
+    FrozenWinches,
+    IdealWinches,
+    WinchBackend,
+    open_epos4_bank,
+)
 
 MODES = ('real_time', 'lockstep')
 _THROTTLE_S = 2.0
@@ -55,7 +67,7 @@ def _stamp(t: float) -> Any:
     from builtin_interfaces.msg import Time
 
     sec = math.floor(t)
-    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+    return Time(sec=int(sec), nanosec=round((t - sec) * 1e9) % 1_000_000_000)
 
 
 class SimNode(Node):
@@ -65,6 +77,7 @@ class SimNode(Node):
         kwargs.setdefault('namespace', 'sam')
         super().__init__('sam_sim', context=context, cli_args=cli_args, **kwargs)
         self.cfg = load_config()
+        self._last_log: dict[tuple[str, str, int], float] = {}
         self._declare_parameters()
         self._settings = self._read_settings()  # raises SimConfigError naming the parameter
         s = self._settings
@@ -77,7 +90,9 @@ class SimNode(Node):
         self.sim = Simulator(physics, disturbances=s['disturbances'], hold=s['hold'])
         self._joint_names = list(self.cfg.arm.joint_names)
         self._lock = threading.Lock()
-        self._cmd_seq = 0
+        self._state_ns = -1  # stamp of the last published state [ns of sim time]
+        self._replied_ns = -2  # stamp of the state the last accepted lockstep command answers
+        self.late_replies = 0
         self._cmd_cond = threading.Condition(self._lock)
         self._stop = threading.Event()
         self.finished = threading.Event()  #: set when ``duration_s`` of sim time has run
@@ -99,6 +114,22 @@ class SimNode(Node):
         self._gt_every = max(1, round(s['rate_hz'] / s['ground_truth_rate_hz']))
         self.create_timer(1.0, self._publish_diagnostics)
 
+    def _throttled(self, level: str, text: str) -> None:
+        """Log at most once per _THROTTLE_S per call site and level.
+
+        rclpy's own ``throttle_duration_sec`` inspects the caller's frame on every call (~100 µs),
+        too slow for a 1 kHz loop; this checks the clock first.
+        """
+        import sys as _sys
+
+        frame = _sys._getframe(1)
+        key = (level, frame.f_code.co_filename, frame.f_lineno)
+        now = time.monotonic()
+        if now - self._last_log.get(key, -math.inf) < _THROTTLE_S:
+            return
+        self._last_log[key] = now
+        getattr(self.get_logger(), level)(text)
+
     # ------------------------------------------------------------------ parameters
     def _declare_parameters(self) -> None:
         c = self.cfg
@@ -118,6 +149,7 @@ class SimNode(Node):
         d('rate_hz', 1000.0, desc('physics step rate [Hz], in [100, 10000]'))
         d('duration_s', -1.0, desc('stop after this much sim time [s] (-1: run until shut down)'))
         d('lockstep_timeout_s', 1.0, desc('lockstep: wall time to wait for the command of a step [s], > 0'))
+        d('lockstep_startup_timeout_s', 10.0, desc('lockstep: wall time to wait for a controller to connect [s], > 0'))
         d('command_timeout_s', 0.05, desc('effort command older than this (sim time) is stale -> hold [s], > 0'))
         d('hold_stiffness', 100.0, desc('hold law: joint stiffness around the held pose [N m/rad], >= 0'))
         d('hold_damping', 10.0, desc('hold law: joint damping [N m s/rad], >= 0'))
@@ -166,6 +198,10 @@ class SimNode(Node):
         if not (math.isfinite(lt) and lt > 0.0):
             raise SimConfigError('lockstep_timeout_s', lt, 'a timeout > 0 s')
         s['lockstep_timeout_s'] = lt
+        lst = float(self._p('lockstep_startup_timeout_s'))
+        if not (math.isfinite(lst) and lst > 0.0):
+            raise SimConfigError('lockstep_startup_timeout_s', lst, 'a timeout > 0 s')
+        s['lockstep_startup_timeout_s'] = lst
         s['hold'] = HoldSettings(float(self._p('command_timeout_s')), float(self._p('hold_stiffness')),
                                  float(self._p('hold_damping'))).validated()
         winches = self._p('winches')
@@ -278,14 +314,22 @@ class SimNode(Node):
         tau = self._parse_command(msg)
         if tau is None:
             return
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._cmd_cond:
+            lockstep = self._settings['mode'] == 'lockstep'
+            if lockstep and stamp_ns != 0 and stamp_ns != self._state_ns:
+                # the answer to an older state (it came after its step timed out): not this step's
+                self.late_replies += 1
+                self._throttled("warn",
+                    f'lockstep: ignored an effort command stamped {stamp_ns * 1e-9:.6f} s, the state is '
+                    f'{self._state_ns * 1e-9:.6f} s ({self.late_replies} late replies)',)
+                return
             try:
                 self.sim.command(tau)
             except SimInputError as exc:
-                self.get_logger().error(f'rejected effort command: {exc}; holding the last good one',
-                                        throttle_duration_sec=_THROTTLE_S)
+                self._throttled('error', f'rejected effort command: {exc}; holding the last good one')
                 return
-            self._cmd_seq += 1
+            self._replied_ns = self._state_ns
             self._cmd_cond.notify_all()
 
     def _parse_command(self, msg: JointState) -> np.ndarray | None:
@@ -294,16 +338,16 @@ class SimNode(Node):
         if names:
             if len(names) != len(eff) or sorted(names) != sorted(self._joint_names):
                 self.sim.commands_rejected += 1
-                self.get_logger().error(
+                self._throttled('error', 
                     f'rejected effort command: names {names} / {len(eff)} efforts must cover exactly '
-                    f'{self._joint_names}; holding the last good one', throttle_duration_sec=_THROTTLE_S)
+                    f'{self._joint_names}; holding the last good one')
                 return None
             order = [names.index(n) for n in self._joint_names]
             eff = eff[order]
         if eff.shape != (7,) or not np.all(np.isfinite(eff)):
             self.sim.commands_rejected += 1
-            self.get_logger().error(f'rejected effort command: need 7 finite efforts [N m], got {eff.tolist()}; '
-                                    'holding the last good one', throttle_duration_sec=_THROTTLE_S)
+            self._throttled('error', f'rejected effort command: need 7 finite efforts [N m], got {eff.tolist()}; '
+                                    'holding the last good one')
             return None
         return eff
 
@@ -311,6 +355,7 @@ class SimNode(Node):
     def _publish_state(self) -> None:
         ph = self.sim.physics
         stamp = _stamp(ph.t)
+        self._state_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         self.pub_clock.publish(Clock(clock=stamp))
         js = self._js
         js.header.stamp = stamp
@@ -370,6 +415,7 @@ class SimNode(Node):
             KeyValue(key='real_time_factor', value=f'{rtf:.3f}'),
             KeyValue(key='overruns', value=str(self.overruns)),
             KeyValue(key='lockstep_timeouts', value=str(self.lockstep_timeouts)),
+            KeyValue(key='late_replies', value=str(self.late_replies)),
             KeyValue(key='hold_events', value=str(self.sim.hold_events)),
             KeyValue(key='commands_rejected', value=str(self.sim.commands_rejected)),
             KeyValue(key='fk_failures', value=str(ph.fk_failures)),
@@ -394,15 +440,15 @@ class SimNode(Node):
             try:
                 self.sim.step()
             except SimError as exc:
-                self.get_logger().error(f'physics step rejected: {exc}', throttle_duration_sec=_THROTTLE_S)
+                self._throttled('error', f'physics step rejected: {exc}')
                 return True
             if self.sim.holding:
                 age = self.sim.command_age()
                 what = 'no effort command received yet' if math.isinf(age) else \
                     f'last effort command {age:.3f} s old (sim time)'
-                self.get_logger().warn(
+                self._throttled("warn",
                     f'{what}, timeout {self.sim.hold.command_timeout_s} s: the arm holds with gravity '
-                    'compensation', throttle_duration_sec=_THROTTLE_S)
+                    'compensation')
             self._publish_state()
         dur = self._settings['duration_s']
         return dur < 0 or self.sim.physics.t < dur - 0.5 * self.sim.physics.dt
@@ -413,7 +459,7 @@ class SimNode(Node):
                 self._run_lockstep()
             else:
                 self._run_real_time()
-        except Exception as exc:  # a crash of the loop must be visible, not a silent stop
+        except Exception as exc:  # noqa: BLE001 - a crash of the loop must be visible, not a silent stop
             self.get_logger().fatal(f'physics loop crashed: {exc!r}')
         finally:
             self._report_end()
@@ -433,30 +479,43 @@ class SimNode(Node):
                 time.sleep(deadline - now)
             elif now - deadline > dt:
                 self.overruns += 1
-                self.get_logger().warn(
+                self._throttled("warn",
                     f'real-time overrun: step {k} started {1e3 * (now - deadline):.2f} ms late '
-                    f'({self.overruns} overruns so far)', throttle_duration_sec=_THROTTLE_S)
+                    f'({self.overruns} overruns so far)')
                 if now - deadline > 100 * dt:  # hopelessly behind (suspended): re-anchor the clock
                     t0 = now - k * dt
             if not self._step():
                 return
 
+    def _wait_for_controller(self, timeout: float) -> None:
+        """Lockstep start: wait until a controller is connected both ways, so step 0 is not lost."""
+        topic = self.resolve_topic_name('arm/effort_command')
+        deadline = time.monotonic() + timeout
+        self.get_logger().info(f'lockstep: waiting up to {timeout:g} s for a controller on {topic}')
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            if self.pub_joints.get_subscription_count() > 0 and self.count_publishers(topic) > 0:
+                self._stop.wait(0.3)  # let discovery finish in the other direction as well
+                return
+            self._stop.wait(0.01)
+        self._throttled('warn', f'lockstep: no controller connected after {timeout:g} s; stepping with timeouts')
+
     def _run_lockstep(self) -> None:
         timeout = self._settings['lockstep_timeout_s']
+        self._wait_for_controller(self._settings['lockstep_startup_timeout_s'])
         with self._lock:
             self._publish_state()
         self._wall_start = time.monotonic()
         while not self._stop.is_set():
             with self._cmd_cond:
-                seq = self._cmd_seq
-                got = self._cmd_cond.wait_for(lambda: self._cmd_seq != seq or self._stop.is_set(), timeout)
+                got = self._cmd_cond.wait_for(
+                    lambda: self._replied_ns == self._state_ns or self._stop.is_set(), timeout)
             if self._stop.is_set():
                 return
             if not got:
                 self.lockstep_timeouts += 1
-                self.get_logger().warn(
+                self._throttled("warn",
                     f'lockstep: no effort command within lockstep_timeout_s = {timeout} s at t = '
-                    f'{self.sim.physics.t:.3f} s ({self.lockstep_timeouts} timeouts)', throttle_duration_sec=_THROTTLE_S)
+                    f'{self.sim.physics.t:.3f} s ({self.lockstep_timeouts} timeouts)')
             if not self._step():
                 return
 

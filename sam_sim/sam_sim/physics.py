@@ -37,9 +37,9 @@ from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
+from sam_description.model import SamModel, load_full_model
 
 from sam_description import NoIntersectionError, Rigging, SamConfig
-from sam_description.model import SamModel, load_full_model
 
 from .errors import SimConfigError, SimDivergedError, SimInputError
 from .winches import FrozenWinches, WinchBackend

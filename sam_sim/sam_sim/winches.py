@@ -44,7 +44,7 @@ class FrozenWinches:
         self._lengths = l.copy()
         self._lengths.setflags(write=False)
 
-    def advance(self, dt: float) -> None:  # noqa: ARG002 - the brakes hold
+    def advance(self, dt: float) -> None:
         return
 
     def cable_lengths(self) -> np.ndarray:
@@ -136,7 +136,9 @@ def open_epos4_bank(lengths: np.ndarray, *, interface: str = 'virtual', channel:
 
     The bank is the owner of its bus and threads: call its ``close()`` when done.
     """
-    from .epos4 import Epos4Bank  # the drives pull in canopen; not needed by the pure physics
+    from .epos4 import (
+        Epos4Bank,  # the drives pull in canopen; not needed by the pure physics
+    )
 
     if interface not in CAN_DEFAULT_CHANNELS:
         from .errors import SimConfigError

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-
-from sam_description import Rigging, load_config
 from sam_sim.errors import SimConfigError, SimInputError
 from sam_sim.physics import PhysicsParams, SamPhysics
 from sam_sim.winches import FrozenWinches, IdealWinches
+
+from sam_description import Rigging, load_config
 
 #: Stated bound of the semi-implicit Euler energy error at dt = 1 ms (README): over 10 s of the
 #: zero-torque, zero-damping motion below the energy oscillates within this band, no drift.

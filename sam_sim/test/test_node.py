@@ -1,0 +1,192 @@
+"""sam-sim node wiring with real rclpy: topics, commands, hold, bad input, lockstep determinism, rate."""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sam_description.testing import spin_until, venv_bin
+from sensor_msgs.msg import Imu, JointState
+
+from sam_description import load_config
+from sam_msgs.msg import SimGroundTruth
+
+pytestmark = pytest.mark.ros
+CFG = load_config()
+NAMES = list(CFG.arm.joint_names)
+
+
+def _sim(ctx, **params) -> object:
+    from sam_sim.node import SimNode
+
+    overrides = [Parameter(k, value=v) for k, v in {'winches': 'frozen', **params}.items()]
+    return SimNode(context=ctx, parameter_overrides=overrides)
+
+
+class Probe:
+    """A test node recording the simulator's outputs and sending effort commands."""
+
+    def __init__(self, ctx, ns: str = '/sam') -> None:
+        self.node = rclpy.create_node('probe', context=ctx, namespace=ns)
+        self.joints: list[JointState] = []
+        self.imu: list[Imu] = []
+        self.gt: list[SimGroundTruth] = []
+        self.clock: list[Clock] = []
+        n = self.node
+        n.create_subscription(JointState, 'arm/joint_states', self.joints.append, 100)
+        n.create_subscription(Imu, 'platform/imu', self.imu.append,
+                              QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+        n.create_subscription(SimGroundTruth, 'sim/ground_truth', self.gt.append, 100)
+        n.create_subscription(Clock, '/clock', self.clock.append, 100)
+        self.pub = n.create_publisher(JointState, 'arm/effort_command', 10)
+
+    def send(self, effort, names=NAMES, stamp=None) -> None:
+        msg = JointState(name=list(names), effort=[float(e) for e in effort])
+        if stamp is not None:
+            msg.header.stamp = stamp
+        self.pub.publish(msg)
+
+
+def test_node_publishes_every_topic_and_applies_commands(ros_context) -> None:
+    sim = _sim(ros_context, ground_truth_rate_hz=100.0, imu_rate_hz=200.0)
+    probe = Probe(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(probe.node)
+    try:
+        sim.start()
+        spin_until(ex, lambda: len(probe.gt) >= 5 and len(probe.imu) >= 5 and len(probe.joints) >= 50, 20.0,
+                   message='simulator outputs')
+        js = probe.joints[-1]
+        assert list(js.name) == NAMES and len(js.position) == 7 and len(js.velocity) == 7 and len(js.effort) == 7
+        assert np.allclose(js.position, CFG.arm.home_position, atol=0.01)  # held at the start pose
+        gt = probe.gt[-1]
+        assert gt.header.frame_id == 'world'
+        assert np.allclose(gt.cable_lengths, sim.sim.physics.cable_lengths)
+        assert gt.platform_pose.position.z < gt.hook_position.z < 0.0
+        assert gt.energy != 0.0 and gt.platform_tilt > 0.0
+        q = probe.imu[-1].orientation
+        assert abs(np.linalg.norm([q.x, q.y, q.z, q.w]) - 1.0) < 1e-9
+        assert probe.clock[-1].clock.sec * 1e9 + probe.clock[-1].clock.nanosec > 0
+        assert sim.sim.holding  # no command yet -> the LWR hold
+
+        # a command (names in another order) is applied: the applied efforts follow it
+        tau = sim.sim.physics.gravity_torque() + np.array([5.0, 0, 0, 0, 0, 0, 0])
+        order = list(reversed(range(7)))
+
+        def commanded() -> bool:
+            probe.send(tau[order], names=[NAMES[i] for i in order])
+            return not sim.sim.holding and np.allclose(probe.joints[-1].effort, tau, atol=1e-9)
+        spin_until(ex, commanded, 10.0, message='command applied')
+
+        # bad input: NaN, wrong names, wrong length -> rejected, last good one held, node alive
+        rejected = sim.sim.commands_rejected
+        probe.send([np.nan] * 7)
+        probe.send([0.0] * 7, names=NAMES[:6] + ['elbow'])
+        probe.send([0.0] * 5, names=NAMES[:5])
+        spin_until(ex, lambda: sim.sim.commands_rejected >= rejected + 3, 5.0, message='rejections')
+        assert np.allclose(probe.joints[-1].effort, tau)
+
+        # stale command -> hold with gravity compensation again
+        spin_until(ex, lambda: sim.sim.holding, 5.0, message='hold after the command timeout')
+        assert sim.sim.hold_events >= 1
+        assert sim.finished.is_set() is False
+    finally:
+        sim.destroy_node()
+        probe.node.destroy_node()
+
+
+def test_invalid_parameter_stops_the_node_naming_it(ros_context) -> None:
+    from sam_sim.errors import SimConfigError
+
+    for name, value in (('rate_hz', 5.0), ('mode', 'fast'), ('initial_arm_position', [0.0] * 6),
+                        ('can_interface', 'usb'), ('hook_damping', -1.0), ('initial_cable_lengths', [0.1, 0.2, 0.3])):
+        with pytest.raises(SimConfigError, match=name):
+            _sim(ros_context, **{name: value})
+
+
+def test_runtime_damping_change_is_validated(ros_context) -> None:
+    sim = _sim(ros_context)
+    try:
+        assert not sim.set_parameters([Parameter('hook_damping', value=-3.0)])[0].successful
+        assert sim.set_parameters([Parameter('hook_damping', value=0.0)])[0].successful
+        assert sim.sim.physics._damping[2] == 0.0
+        assert not sim.set_parameters([Parameter('rate_hz', value=500.0)])[0].successful  # read-only
+    finally:
+        sim.destroy_node()
+
+
+def _lockstep_run(ctx, gain: float, duration: float = 0.3) -> tuple[str, int]:
+    """Run lockstep with a deterministic PD controller answering each state; return the digest."""
+    sim = _sim(ctx, mode='lockstep', duration_s=duration, lockstep_timeout_s=2.0,
+               initial_pendulum=[0.02, -0.01, 0.05, 0.03], crane_damping=0.0, hook_damping=0.0)
+    ctrl = rclpy.create_node('pd', context=ctx, namespace='/sam')
+    pub = ctrl.create_publisher(JointState, 'arm/effort_command', 10)
+    q0 = np.array(CFG.arm.home_position)
+
+    def on_state(js: JointState) -> None:
+        q, v = np.array(js.position), np.array(js.velocity)
+        tau = gain * (q0 - q) - 5.0 * v
+        pub.publish(JointState(header=js.header, name=NAMES, effort=tau.tolist()))
+
+    ctrl.create_subscription(JointState, 'arm/joint_states', on_state, 10)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sim)
+    ex.add_node(ctrl)
+    try:
+        sim.start()
+        spin_until(ex, sim.finished.is_set, 60.0, message='lockstep run to finish')
+        assert sim.sim.physics.steps == round(duration / sim.sim.physics.dt)
+        return sim.state_digest(), sim.lockstep_timeouts
+    finally:
+        sim.destroy_node()
+        ctrl.destroy_node()
+
+
+def test_lockstep_runs_are_bit_identical(ros_context) -> None:
+    d1, to1 = _lockstep_run(ros_context, 300.0)
+    d2, to2 = _lockstep_run(ros_context, 300.0)
+    d3, _ = _lockstep_run(ros_context, 250.0)
+    assert to1 == to2 == 0
+    assert d1 == d2
+    assert d3 != d1  # the digest does see the controller
+
+
+def _entry(name: str) -> str:
+    """The console script: the venv's bin/, or lib/<pkg>/ where setup.cfg's script_dir puts it."""
+    exe = venv_bin(name)
+    if exe.exists():
+        return str(exe)
+    alt = Path(exe).parent.parent / 'lib' / 'sam_sim' / name
+    return str(alt)
+
+
+@pytest.mark.system
+def test_real_time_mode_keeps_its_rate(spawn, ros_context) -> None:
+    proc = spawn(_entry('sam-sim'), '--ros-args', '-p', 'winches:=frozen', '-p', 'duration_s:=4.0', name='sam-sim')
+    m = proc.wait_for_output(r'sam-sim finished: t=([\d.]+) s steps=(\d+) wall=([\d.]+) s rtf=([\d.]+) '
+                             r'overruns=(\d+)', 60.0)
+    t, steps, wall, rtf, overruns = float(m[1]), int(m[2]), float(m[3]), float(m[4]), int(m[5])
+    assert steps == 4000 and t == pytest.approx(4.0) and wall == pytest.approx(4.0, rel=0.03)
+    assert 0.97 < rtf < 1.01, proc.output()
+    assert overruns < 0.05 * steps, proc.output()
+
+
+@pytest.mark.system
+def test_entry_point_rejects_invalid_parameter(spawn) -> None:
+    proc = spawn(_entry('sam-sim'), '--ros-args', '-p', 'rate_hz:=5.0', name='sam-sim-bad')
+    proc.wait_for_output(r"ERROR: sam-sim: parameter 'rate_hz' = 5\.0 is invalid: expected a rate in \[100, 10000\]",
+                         30.0)
+    deadline = time.monotonic() + 10
+    while proc.alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.proc.returncode == 1
+    assert re.search('rate_hz', proc.output())
