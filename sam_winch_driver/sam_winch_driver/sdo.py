@@ -37,8 +37,9 @@ class SdoConfigurator:
     def __init__(self, node: RemoteNode) -> None:
         self.node = node
         node.sdo.RESPONSE_TIMEOUT = self.RESPONSE_TIMEOUT
-        # canopen retries once inside the client; we count our own retries instead.
-        node.sdo.MAX_RETRIES = 0
+        # canopen's MAX_RETRIES counts attempts (1 = a single try; 0 would loop forever): we
+        # retry ourselves so that every attempt is logged and the final error names the object.
+        node.sdo.MAX_RETRIES = 1
 
     def _name(self, index: int, subindex: int) -> str:
         var = self.node.object_dictionary.get_variable(index, subindex)
