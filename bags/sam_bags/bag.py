@@ -175,6 +175,7 @@ class BagWriter:
         self.files: list[_FileStats] = []
         self.bytes_written = 0  #: message payload bytes written so far [B]
         self.chunks_closed = 0
+        self.messages_flushed = 0  #: messages in closed chunks: what a kill -9 now would keep
         self._mcap: Any = None
         self._stream: Any = None
         self._schema_ids: dict[str, int] = {}
@@ -226,6 +227,7 @@ class BagWriter:
         self._stream.flush()
         os.fsync(self._stream.fileno())
         self._stream.close()
+        self.messages_flushed = self.message_count
 
     def _topic_entries(self, per_file: bool = False) -> list[tuple[dict[str, Any], int]]:
         return [(_topic_metadata(t.name, t.msgtype, t.serialization_format, list(t.offered_qos),
@@ -271,6 +273,7 @@ class BagWriter:
         self._chunk_bytes = 0
         self._chunk_opened = None
         self.chunks_closed += 1
+        self.messages_flushed = self.message_count
 
     def poll(self, now: float | None = None) -> None:
         """Close the open chunk if it is older than ``chunk_interval_s`` (call it regularly)."""

@@ -42,6 +42,7 @@ class Status:
     topics: tuple[TopicStatus, ...]
     chunks: int
     files: int
+    flushed: int  #: messages in closed chunks (safe from a kill -9)
 
     @property
     def queued(self) -> int:
@@ -51,7 +52,7 @@ class Status:
         """One status line: totals, then per topic ``name count (rate)``."""
         mb = self.bytes_written / 1e6
         head = (f'[sam-record] {self.elapsed_s:7.1f} s | {self.written} msgs ({self.rate_hz:.0f}/s) | '
-                f'{mb:.2f} MB | queue {self.queued} | chunks {self.chunks}')
+                f'{mb:.2f} MB | queue {self.queued} | on disk {self.flushed} in {self.chunks} chunks')
         tops = ' | '.join(f'{t.name} {t.written} ({t.rate_hz:.0f}/s)' for t in self.topics[:max_topics])
         more = f' | +{len(self.topics) - max_topics} topics' if len(self.topics) > max_topics else ''
         return f'{head} || {tops}{more}' if tops else head
@@ -161,6 +162,7 @@ class Recording:
             written = list(self.writer.counts)
             names = [t.name for t in self.writer.topics]
             nbytes, chunks, files = self.writer.bytes_written, self.writer.chunks_closed, len(self.writer.files)
+            flushed = self.writer.messages_flushed
         topics = tuple(TopicStatus(n, received[i] if i < len(received) else 0, written[i],
                                    rates[i] if i < len(rates) else 0.0) for i, n in enumerate(names))
-        return Status(now - self._t0, sum(received), sum(written), nbytes, sum(rates), topics, chunks, files)
+        return Status(now - self._t0, sum(received), sum(written), nbytes, sum(rates), topics, chunks, files, flushed)

@@ -1,0 +1,177 @@
+"""The replay schedule behind ``sam-replay`` (no rclpy): original timing, rate, offset, loop, /clock.
+
+Message ``k`` of the bag (receive time ``t_k``) is published at wall time
+``T0 + (t_k - t_start) / rate`` where ``t_start`` is the bag start plus the start offset and
+``T0`` the wall time playback began; ``/clock`` ticks are interleaved on the same bag-time axis
+at ``clock_hz`` (in bag time, so a faster rate publishes them faster, as rosbag2 does).
+"""
+
+from __future__ import annotations
+
+import itertools
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+
+from .bag import Bag, RawMessage
+
+#: Longest single sleep, so a stop request is noticed quickly [s].
+MAX_SLEEP_S = 0.1
+#: Events read ahead of the playing thread.
+PREFETCH = 20000
+
+
+@dataclass
+class PlayStats:
+    published: dict[str, int] = field(default_factory=dict)
+    clock_ticks: int = 0
+    loops: int = 0
+    lateness_s: list[float] = field(default_factory=list)  #: publish time minus target time, per message [s]
+
+    @property
+    def total(self) -> int:
+        return sum(self.published.values())
+
+
+class Player:
+    """Publishes the messages of ``bag`` through callbacks with the recorded timing.
+
+    Args:
+        bag: the bag to play.
+        topics: topics to play (already filtered; must be in the bag).
+        publish: ``publish(topic, cdr_bytes)``.
+        rate: playback speed factor (2.0 = twice as fast) [-].
+        start_offset_s: skip this much of the bag's beginning [s].
+        loop: start again at the end, until stopped.
+        clock_hz: publish the bag time this often in bag time through ``publish_clock(ns)``; 0 = off.
+        on_progress: called with (bag time [ns], messages published) about once per second.
+    """
+
+    def __init__(self, bag: Bag, topics: Iterable[str], publish: Callable[[str, bytes], None], *, rate: float = 1.0,
+                 start_offset_s: float = 0.0, loop: bool = False, clock_hz: float = 0.0,
+                 publish_clock: Callable[[int], None] | None = None,
+                 on_progress: Callable[[int, int], None] | None = None, record_lateness: bool = False) -> None:
+        if not rate > 0:
+            msg = f'rate must be > 0, got {rate}'
+            raise ValueError(msg)
+        if start_offset_s < 0:
+            msg = f'start offset must be >= 0 s, got {start_offset_s}'
+            raise ValueError(msg)
+        if clock_hz < 0:
+            msg = f'clock frequency must be >= 0 Hz, got {clock_hz}'
+            raise ValueError(msg)
+        self.bag = bag
+        self.topics = list(topics)
+        self.publish = publish
+        self.rate = float(rate)
+        self.start_ns = bag.start_ns + int(start_offset_s * 1e9)
+        self.loop = loop
+        self.clock_period_ns = int(1e9 / clock_hz) if clock_hz > 0 else 0
+        self.publish_clock = publish_clock
+        self.on_progress = on_progress
+        self.record_lateness = record_lateness
+        self.stop_event = threading.Event()
+        self.stats = PlayStats({t: 0 for t in self.topics})
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    def _sleep_until(self, target: float) -> bool:
+        """Sleep until monotonic time ``target``; False if stopped meanwhile."""
+        while True:
+            dt = target - time.monotonic()
+            if dt <= 0:
+                return not self.stop_event.is_set()
+            if self.stop_event.wait(min(dt, MAX_SLEEP_S)):
+                return False
+
+    def _events(self) -> Iterator[tuple[int, RawMessage | None]]:
+        """(bag time, message or None for a /clock tick), in time order, for one pass."""
+        msgs = self.bag.iter_messages(self.topics, start_ns=self.start_ns)
+        nxt = next(msgs, None)
+        tick = self.start_ns if self.clock_period_ns else None
+        while nxt is not None or (tick is not None and tick <= self.bag.end_ns):
+            if tick is not None and (nxt is None or tick <= nxt.log_time):
+                yield tick, None
+                tick += self.clock_period_ns
+                if nxt is None and tick > self.bag.end_ns:
+                    tick = None
+            else:
+                assert nxt is not None
+                yield nxt.log_time, nxt
+                nxt = next(msgs, None)
+
+    def _prefetched(self) -> Iterator[tuple[int, RawMessage | None]]:
+        """:meth:`_events` read ahead by a thread, so decompressing a chunk never delays a publish."""
+        q: queue.Queue = queue.Queue(maxsize=PREFETCH)
+        done = object()
+        failure: list[BaseException] = []
+
+        def reader() -> None:
+            try:
+                for ev in self._events():
+                    while not self.stop_event.is_set():
+                        try:
+                            q.put(ev, timeout=MAX_SLEEP_S)
+                            break
+                        except queue.Full:
+                            continue
+                    if self.stop_event.is_set():
+                        return
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the playing thread
+                failure.append(exc)
+            finally:
+                while True:
+                    try:
+                        q.put(done, timeout=MAX_SLEEP_S)
+                        break
+                    except queue.Full:
+                        if self.stop_event.is_set():
+                            return
+
+        th = threading.Thread(target=reader, name='sam-replay-reader', daemon=True)
+        th.start()
+        while True:
+            try:
+                ev = q.get(timeout=MAX_SLEEP_S)
+            except queue.Empty:
+                if self.stop_event.is_set():
+                    return
+                continue
+            if ev is done:
+                if failure:
+                    raise failure[0]
+                return
+            yield ev
+
+    def run(self) -> PlayStats:
+        """Play (blocking) until the end (or forever with ``loop``) or :meth:`stop`."""
+        while not self.stop_event.is_set():
+            events = self._prefetched()
+            first = next(events, None)  # the clock starts once the first chunk is decoded
+            if first is None:
+                break
+            t0 = time.monotonic()
+            last_report = t0
+            for t_bag, msg in itertools.chain([first], events):
+                target = t0 + (t_bag - self.start_ns) / self.rate * 1e-9
+                if not self._sleep_until(target):
+                    return self.stats
+                if msg is None:
+                    if self.publish_clock is not None:
+                        self.publish_clock(t_bag)
+                        self.stats.clock_ticks += 1
+                    continue
+                self.publish(msg.topic, msg.data)
+                self.stats.published[msg.topic] += 1
+                if self.record_lateness:
+                    self.stats.lateness_s.append(time.monotonic() - target)
+                if self.on_progress is not None and target - last_report >= 1.0:
+                    last_report = target
+                    self.on_progress(t_bag, self.stats.total)
+            self.stats.loops += 1
+            if not self.loop:
+                break
+        return self.stats

@@ -1,0 +1,206 @@
+"""``sam-replay``: publish a bag with its original timing.
+
+    sam-replay run1                                   # every topic, real time
+    sam-replay run1 --rate 2 --topics /joy            # one topic, twice as fast
+    sam-replay run1 --start-offset 10 --loop --clock  # skip 10 s, loop, publish /clock (100 Hz)
+    sam-replay bags/samples/pick_and_place_joy --remap /joy:=/sam/joy
+
+Messages are published as the recorded CDR bytes (no deserialisation). rclpy needs the
+generated Python class of each type to create a publisher: sam_msgs and common_interfaces
+are installed; a type whose package is not installed is reported by name and refused
+(``--skip-unknown`` plays the other topics). The QoS of each publisher is the one recorded
+(reliability, durability), with a deep keep-last queue.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from .bag import Bag
+from .errors import BagError, TopicNotFoundError, UnknownTypeError
+from .player import Player
+from .qos import adapted_profile
+
+
+def select_topics(bag: Bag, *, topics: Sequence[str] | None = None, exclude: Sequence[str] = (),
+                  regex: str | None = None, exclude_regex: str | None = None) -> list[str]:
+    """The bag topics to play, in name order; TopicNotFoundError for an asked topic the bag lacks."""
+    names = sorted(bag.topics)
+    if topics:
+        bag.require(topics)
+        names = [t for t in names if t in set(topics)]
+    if regex:
+        rx = re.compile(regex)
+        names = [t for t in names if rx.search(t)]
+    missing_ex = [t for t in exclude if t not in bag.topics]
+    if missing_ex:
+        raise TopicNotFoundError(missing_ex, sorted(bag.topics))
+    names = [t for t in names if t not in set(exclude)]
+    if exclude_regex:
+        rx = re.compile(exclude_regex)
+        names = [t for t in names if not rx.search(t)]
+    return names
+
+
+def parse_remaps(remaps: Sequence[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for r in remaps:
+        if ':=' not in r:
+            msg = f'remapping {r!r} is not of the form FROM:=TO'
+            raise BagError(msg)
+        a, b = r.split(':=', 1)
+        out[a if a.startswith('/') else '/' + a] = b if b.startswith('/') else '/' + b
+    return out
+
+
+def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
+                   topics: Sequence[str] | None = None, exclude: Sequence[str] = (), regex: str | None = None,
+                   exclude_regex: str | None = None, remap: Sequence[str] = (), clock_hz: float = 0.0,
+                   delay_s: float = 0.0, wait_for_subscribers_s: float = 0.0, qos_depth: int = 1000,
+                   skip_unknown: bool = False, quiet: bool = False, ros_args: Sequence[str] | None = None) -> int:
+    """Play ``bag_path``; return the exit code (1 with one ``ERROR:`` line on bad input)."""
+    def err(msg: str) -> int:
+        print(f'ERROR: {msg}', file=sys.stderr, flush=True)
+        return 1
+
+    if not rate > 0:
+        return err(f'--rate must be > 0, got {rate}')
+    if start_offset_s < 0 or delay_s < 0 or clock_hz < 0 or wait_for_subscribers_s < 0 or qos_depth < 1:
+        return err('--start-offset, --delay, --clock and --wait-for-subscribers must be >= 0, --qos-depth >= 1')
+    try:
+        bag = Bag.open(bag_path)
+        names = select_topics(bag, topics=topics, exclude=exclude, regex=regex, exclude_regex=exclude_regex)
+        remaps = parse_remaps(remap)
+        if start_offset_s > bag.duration_s:
+            return err(f'--start-offset {start_offset_s} s is past the end of the bag ({bag.duration_s:.3f} s)')
+        if not names:
+            return err(f'no topic of {bag_path} left to play after the filters')
+        from .ros import message_class
+
+        classes = {}
+        for t in names:
+            try:
+                classes[t] = message_class(bag.topics[t].msgtype)
+            except UnknownTypeError as exc:
+                if not skip_unknown:
+                    raise UnknownTypeError(bag.topics[t].msgtype,
+                                           f'cannot be published on {t}: {exc.args[0].split(": ", 1)[1]} '
+                                           '(--skip-unknown plays the other topics)') from exc
+                print(f'WARNING: skipping {t}: {exc}', file=sys.stderr)
+        names = [t for t in names if t in classes]
+        if not names:
+            return err('no topic left to play (every type is unknown)')
+    except (BagError, re.error) as exc:
+        return err(str(exc))
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from .ros import qos_from_dict
+
+    rclpy.init(args=list(ros_args) if ros_args is not None else None)
+    node = rclpy.create_node('sam_replay')
+    player: Player | None = None
+    try:
+        pubs = {}
+        for t in names:
+            info = bag.topics[t]
+            prof = adapted_profile(info.offered_qos, depth=qos_depth) if info.offered_qos else None
+            qos = qos_from_dict(prof, depth=qos_depth) if prof else qos_from_dict({}, depth=qos_depth)
+            pubs[t] = node.create_publisher(classes[t], remaps.get(t, t), qos)
+            if not quiet:
+                print(f'[sam-replay] {t} -> {remaps.get(t, t)} [{info.msgtype}] {info.message_count} msgs',
+                      flush=True)
+        clock_pub = None
+        if clock_hz > 0:
+            from rclpy.qos import QoSProfile
+            from rosgraph_msgs.msg import Clock
+
+            clock_pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10))
+            clock_msg = Clock()
+
+            def publish_clock(ns: int) -> None:
+                clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(ns, 1_000_000_000)
+                clock_pub.publish(clock_msg)
+        if wait_for_subscribers_s > 0:
+            deadline = time.monotonic() + wait_for_subscribers_s
+            while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in pubs.values()):
+                time.sleep(0.02)
+            lonely = [t for t, p in pubs.items() if p.get_subscription_count() == 0]
+            if lonely and not quiet:
+                print(f'[sam-replay] no subscriber after {wait_for_subscribers_s} s on: {", ".join(lonely)}',
+                      flush=True)
+        if delay_s > 0:
+            time.sleep(delay_s)
+
+        def publish(topic: str, data: bytes) -> None:
+            pubs[topic].publish(data)
+
+        def progress(t_ns: int, n: int) -> None:
+            print(f'[sam-replay] {(t_ns - bag.start_ns) * 1e-9:8.2f} / {bag.duration_s:.2f} s  {n} msgs', flush=True)
+
+        player = Player(bag, names, publish, rate=rate, start_offset_s=start_offset_s, loop=loop,
+                        clock_hz=clock_hz, publish_clock=publish_clock if clock_pub is not None else None,
+                        on_progress=None if quiet else progress)
+        if not quiet:
+            print(f'[sam-replay] playing {bag_path} ({bag.duration_s - start_offset_s:.2f} s at x{rate:g}'
+                  f'{", looping" if loop else ""})', flush=True)
+        # SIGTERM stops playback cleanly too (rclpy turns SIGINT into KeyboardInterrupt)
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, lambda *_: player.stop() if player else None)
+        stats = player.run()
+        if not quiet:
+            print(f'[sam-replay] done: {stats.total} messages'
+                  f'{f", {stats.clock_ticks} /clock ticks" if clock_hz else ""}', flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='sam-replay', description=__doc__.split('\n\n')[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split('\n\n', 1)[1])
+    ap.add_argument('bag', type=Path, help='bag directory (or .mcap file)')
+    ap.add_argument('-r', '--rate', type=float, default=1.0, help='speed factor (default %(default)s)')
+    ap.add_argument('--start-offset', type=float, default=0.0, metavar='S', help='skip the first S seconds')
+    ap.add_argument('-l', '--loop', action='store_true', help='play again at the end, until Ctrl-C')
+    ap.add_argument('--topics', nargs='+', help='play only these topics')
+    ap.add_argument('--exclude', nargs='+', default=[], help='do not play these topics')
+    ap.add_argument('-e', '--regex', help='play only topics matching this regular expression')
+    ap.add_argument('-x', '--exclude-regex', help='do not play topics matching this regular expression')
+    ap.add_argument('-m', '--remap', nargs='+', default=[], metavar='FROM:=TO', help='publish topic FROM on TO')
+    ap.add_argument('--clock', nargs='?', type=float, const=100.0, default=0.0, metavar='HZ',
+                    help='publish /clock with the bag time (default 100 Hz when given)')
+    ap.add_argument('-d', '--delay', type=float, default=0.0, metavar='S', help='wait S seconds before playing')
+    ap.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
+                    help='before playing, wait up to S seconds for a subscriber on every topic')
+    ap.add_argument('--qos-depth', type=int, default=1000, help='publisher queue depth (default %(default)s)')
+    ap.add_argument('--skip-unknown', action='store_true', help='skip topics whose type is not installed')
+    ap.add_argument('-q', '--quiet', action='store_true', help='no progress output')
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rclpy.utilities import remove_ros_args
+
+    full = list(sys.argv if argv is None else argv)
+    a = build_parser().parse_args(remove_ros_args(full)[1:])
+    return replay_command(a.bag, rate=a.rate, start_offset_s=a.start_offset, loop=a.loop, topics=a.topics,
+                          exclude=a.exclude, regex=a.regex, exclude_regex=a.exclude_regex, remap=a.remap,
+                          clock_hz=a.clock, delay_s=a.delay, wait_for_subscribers_s=a.wait_for_subscribers,
+                          qos_depth=a.qos_depth, skip_unknown=a.skip_unknown, quiet=a.quiet, ros_args=full)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
