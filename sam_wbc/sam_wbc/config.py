@@ -1,0 +1,133 @@
+"""Configuration of the whole-body controller: gains, task switches, limits (all SI units).
+
+Physical constants (admittance M/D, torque limits, arm geometry) come from
+``sam_description.load_config()``; the rest are controller tunables with defaults chosen for
+the reduced model of ``sam.yaml`` (see README). The node maps each field to a ROS parameter of
+the same name; :meth:`WbcConfig.validate` is the one place the valid ranges live, so the node's
+start-up check and its set-parameters callback report the same message.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar
+
+import numpy as np
+
+from sam_description import SamConfig, load_config
+
+from .errors import WbcConfigError
+
+
+def _vec(x: Any, n: int) -> np.ndarray:
+    a = np.array(x, dtype=float).reshape(-1)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class WbcConfig:
+    """Gains and switches of the three-task hierarchy (DESIGN §7).
+
+    Task 1 (EE pose, frame ``hook``): stiffness/damping per axis, linear [N/m], [N s/m] then
+    angular [N m/rad], [N m s/rad]. Task 2 (system COM): [N/m], [N s/m]. Task 3 (damping of arm
+    joint 3): [N m/rad], [N m s/rad] (stiffness 0 = pure damping, the paper's choice).
+
+    The defaults are tuned for the closed loop the controller is designed on (see
+    :mod:`sam_wbc.controller`): platform inertia M_adm = 0.8 kg, so the EE task inertia is
+    ~0.7 kg (translation) and the COM task inertia ~7-22 kg at the home pose; they give critically
+    damped-ish responses with time constants below ~1 s that keep the platform below the 0.25 m/s
+    cable-rate limit for target steps of a few centimetres.
+    """
+
+    ee_stiffness: np.ndarray = field(default_factory=lambda: _vec([150.0, 150.0, 150.0, 10.0, 10.0, 10.0], 6))
+    ee_damping: np.ndarray = field(default_factory=lambda: _vec([20.0, 20.0, 20.0, 1.5, 1.5, 1.5], 6))
+    com_stiffness: np.ndarray = field(default_factory=lambda: _vec([60.0, 60.0, 60.0], 3))
+    com_damping: np.ndarray = field(default_factory=lambda: _vec([50.0, 50.0, 50.0], 3))
+    elbow_stiffness: float = 0.0
+    elbow_damping: float = 2.0
+    #: False = "winches off": no COM task, the platform is treated as locked (tau_p = 0).
+    com_task_enabled: bool = True
+    #: Horizontal COM target relative to A [m] (0, 0 = under the hook).
+    com_target_xy: np.ndarray = field(default_factory=lambda: _vec([0.0, 0.0], 2))
+    #: COM height target [m] in ``hook``; NaN = hold the value at the first step.
+    com_height: float = math.nan
+    #: Admittance M_adm, D_adm the platform obeys (diagonals) [kg], [N s/m]; from sam.yaml.
+    admittance_mass: np.ndarray = field(default_factory=lambda: _vec(load_config().admittance.mass, 3))
+    admittance_damping: np.ndarray = field(default_factory=lambda: _vec(load_config().admittance.damping, 3))
+    #: Joint torque limits [N m]; the command is clipped to them (from sam.yaml).
+    torque_limit: np.ndarray = field(default_factory=lambda: _vec(load_config().arm.torque_limit, 7))
+    #: Regularisation: when the smallest Cholesky pivot of J M^-1 J^T (a task-space inverse
+    #: inertia [1/kg]-like quantity) falls below ``pivot_threshold``, ``regularization`` * (1 - p/p0)^2
+    #: is added to its diagonal, which bounds J_bar, Lambda and tau_mu near singularities.
+    pivot_threshold: float = 1e-3
+    regularization: float = 1e-2
+    #: EE targets: axis-aligned box in ``hook`` [m] and max distance from the shoulder (joint 2) [m].
+    ee_workspace_min: np.ndarray = field(default_factory=lambda: _vec([-1.2, -1.2, -2.4], 3))
+    ee_workspace_max: np.ndarray = field(default_factory=lambda: _vec([1.2, 1.2, -0.6], 3))
+    ee_max_reach: float = 0.94
+    #: Accepted deviation of a target quaternion's norm from 1 [-].
+    quaternion_tolerance: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for name, n in self._SHAPES.items():
+            try:
+                object.__setattr__(self, name, _vec(getattr(self, name), n))
+            except (TypeError, ValueError) as exc:
+                raise WbcConfigError(name, getattr(self, name), f'{n} finite numbers') from exc
+        for name in ('elbow_stiffness', 'elbow_damping', 'com_height', 'pivot_threshold', 'regularization',
+                     'ee_max_reach', 'quaternion_tolerance'):
+            try:
+                object.__setattr__(self, name, float(getattr(self, name)))
+            except (TypeError, ValueError) as exc:
+                raise WbcConfigError(name, getattr(self, name), 'a number') from exc
+        object.__setattr__(self, 'com_task_enabled', bool(self.com_task_enabled))
+        self.validate()
+
+    @classmethod
+    def from_description(cls, cfg: SamConfig | None = None, **overrides: Any) -> WbcConfig:
+        """Defaults with the physical constants of ``cfg`` (default: sam.yaml), then ``overrides``."""
+        c = cfg if cfg is not None else load_config()
+        base = dict(admittance_mass=c.admittance.mass, admittance_damping=c.admittance.damping,
+                    torque_limit=c.arm.torque_limit)
+        base.update(overrides)
+        return cls(**base)
+
+    def with_changes(self, **changes: Any) -> WbcConfig:
+        return replace(self, **changes)
+
+    # ------------------------------------------------------------------ validation
+    _SHAPES: ClassVar[dict[str, int]] = {'ee_stiffness': 6, 'ee_damping': 6, 'com_stiffness': 3, 'com_damping': 3,
+               'com_target_xy': 2, 'admittance_mass': 3, 'admittance_damping': 3, 'torque_limit': 7,
+               'ee_workspace_min': 3, 'ee_workspace_max': 3}
+
+    def validate(self) -> None:
+        """Raise :class:`WbcConfigError` naming the first invalid field and its valid range."""
+        for name, n in self._SHAPES.items():
+            v = getattr(self, name)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise WbcConfigError(name, v.tolist(), f'{n} finite numbers')
+        for name in ('ee_stiffness', 'ee_damping', 'com_stiffness', 'com_damping'):
+            v = getattr(self, name)
+            if np.any(v < 0.0):
+                raise WbcConfigError(name, v.tolist(), 'numbers >= 0')
+        for name in ('admittance_mass', 'admittance_damping', 'torque_limit'):
+            v = getattr(self, name)
+            if np.any(v <= 0.0):
+                raise WbcConfigError(name, v.tolist(), 'numbers > 0')
+        for name in ('elbow_stiffness', 'elbow_damping', 'regularization'):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise WbcConfigError(name, v, 'a finite number >= 0')
+        for name in ('pivot_threshold', 'ee_max_reach', 'quaternion_tolerance'):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise WbcConfigError(name, v, 'a finite number > 0')
+        if not (math.isnan(self.com_height) or (math.isfinite(self.com_height) and self.com_height < 0.0)):
+            raise WbcConfigError('com_height', self.com_height, 'NaN (hold the start value) or a height < 0 m')
+        if np.any(self.ee_workspace_min >= self.ee_workspace_max):
+            raise WbcConfigError('ee_workspace_max', self.ee_workspace_max.tolist(),
+                                 f'> ee_workspace_min {self.ee_workspace_min.tolist()} on every axis')
+        if self.quaternion_tolerance >= 0.5:
+            raise WbcConfigError('quaternion_tolerance', self.quaternion_tolerance, 'a number in (0, 0.5)')

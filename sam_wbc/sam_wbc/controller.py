@@ -1,0 +1,279 @@
+r"""The whole-body controller step: reduced model + tasks + hierarchy + admittance coupling.
+
+Plant (DESIGN §7, the seed paper's Fig. 4). The platform is not torque driven: the winches make
+it follow the admittance reference, so with ``x_p := x_p^des``
+
+    (P)  M_v xdd_p + D_v xd_p = tau_p                            (sam_admittance, M_v = M_adm)
+    (A)  M_ap xdd_p + M_aa qdd + h_a(gamma, gammad) = tau_m      (the torque-controlled arm)
+
+with ``M = [[M_pp, M_pa], [M_ap, M_aa]]`` and ``h = C gammad + g`` of the reduced model. The
+platform joints are pure translations, so ``M`` does not depend on ``x_p``, ``M_pp = m I`` is
+constant and ``M_aa(q)`` is the inertia of the arm on a fixed base. Split
+``h_a(gamma, gammad) = h_a^0(q, qd) + c_a(q, qd, xd_p)`` where ``h_a^0 = C_0(q, qd) qd + g_a(q)``
+is the fixed-base arm's own Coriolis/centrifugal + gravity term and ``c_a`` collects every term
+containing a platform velocity (terms quadratic in ``xd_p`` vanish because ``M_pp`` is
+constant).
+
+Coupling compensation (Dietrich et al. 2016, Auton. Robots 40, admittance-driven mobile base;
+the seed paper's eq. 12). The admittance replaces the platform row of the model by (P), so the
+model's own coupling no longer holds; the arm instead feels the platform's motion through
+``M_ap xdd_p + c_a``. Commanding
+
+    tau_m = tau~_a + M_ap xdd_p + c_a
+          = tau~_a - g_a + RNEA(gamma, gammad, [xdd_p; 0])_a - C_0(q, qd) qd
+
+turns (A) into ``M_aa qdd + C_0 qd + g_a = tau~_a``. Together with (P) the closed loop is the
+mechanical system
+
+    M~ gammadd + C~ gammad + D~ gammad + g~ = tau~,
+    M~ = diag(M_v, M_aa), C~ = diag(0, C_0), D~ = diag(D_v, 0), g~ = [0; g_a]
+
+with ``dM~ = C~ + C~^T`` (``C_0`` is the arm's Christoffel matrix). The hierarchy is designed on
+exactly this system: ``J_bar``, ``Lambda``, ``mu`` use ``M~`` and ``C~`` (the task Jacobians are
+the true kinematics), and ``tau~ = g~ + tau_mu + J_bar^T F``. So the closed loop is the designed
+one, ``Lambda_i dv_i + mu_ii v_i + [J_bar^-T D~ J_bar^-1 v]_i = F_i``: decoupled tasks plus the
+admittance's passive damping. ``tau_p = tau~_p`` is the task part only (``g~_p = 0``: the cables
+carry the weight). ``xdd_p`` is the admittance's own acceleration ``M_v^-1 (tau_p - D_v xd_p)``
+evaluated in the same step for the ``tau_p`` being sent (both nodes use M_adm, D_adm of sam.yaml),
+instead of the published ``xdd_p^des`` of the previous cycle.
+
+"Winches off" (COM task disabled): the platform is locked, the hierarchy runs on the arm alone
+(EE 6D + elbow 1D, square 7x7, ``M~ = M_aa``, ``C~ = C_0``) and ``tau_p = 0``; the compensation
+then uses the reference's ``xd_p``, ``xdd_p`` (zero when the winches are really off, and the
+term vanishes).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from sam_description.model import SamModel, load_reduced_model
+
+from .config import WbcConfig
+from .errors import InputShapeError, NonFiniteInputError, QuaternionNormError, WorkspaceError
+from .hierarchy import Decoupling, decouple, task_layout
+from .kinematics import Kinematics, RobotState
+from .tasks import ComTask, EePoseTask, JointDampingTask
+
+#: Arm joint carrying the damping task (joint 3, the elbow roll of the LWR), 0-based in q.
+ELBOW_JOINT = 2
+
+
+@dataclass
+class WbcOutput:
+    """One control step's result (frame ``hook``, SI units)."""
+
+    arm_torque: np.ndarray  #: (7,) tau_m [N m], clipped to the torque limits
+    platform_force: np.ndarray  #: (3,) tau_p for the admittance [N]
+    platform_acceleration: np.ndarray  #: (3,) xdd_p the admittance will apply [m/s^2]
+    ee_position: np.ndarray  #: (3,) [m]
+    ee_rotation: np.ndarray  #: (3, 3)
+    ee_error: np.ndarray  #: (6,) position [m], rotation vector [rad]
+    ee_force: np.ndarray  #: (6,) F_1 [N, N m]
+    com: np.ndarray  #: (3,) [m]
+    com_target: np.ndarray  #: (3,) [m]
+    com_error: np.ndarray  #: (3,) [m]
+    com_force: np.ndarray  #: (3,) F_2 [N] (0 when the COM task is off)
+    elbow_force: float  #: F_3 [N m]
+    saturated: bool  #: a joint torque hit its limit
+    min_pivot: float  #: smallest Cholesky pivot of J M~^-1 J^T
+    damping: float  #: regularisation added (0 = exact decoupling)
+    sigma_min: float  #: smallest singular value of J_bar (NaN unless asked for)
+    holding: bool  #: targets frozen at a measured pose (start-up or hold())
+    decoupling: Decoupling = field(repr=False)
+    state: RobotState = field(repr=False)
+
+
+class WholeBodyController:
+    """The paper's hierarchical impedance WBC on the reduced model, with admittance coupling.
+
+    Args:
+        config: gains and switches (default :meth:`WbcConfig.from_description`).
+        sam: reduced model (default :func:`load_reduced_model`).
+    """
+
+    def __init__(self, config: WbcConfig | None = None, sam: SamModel | None = None) -> None:
+        self.sam = sam if sam is not None else load_reduced_model()
+        self.config = config if config is not None else WbcConfig.from_description(self.sam.config)
+        self.model = self.sam.model
+        self.kin = Kinematics(self.sam)
+        self.data_rnea = self.model.createData()
+        self.pidx, self.aidx = self.sam.platform_idx, self.sam.arm_idx
+        if not (np.array_equal(self.pidx, [0, 1, 2]) and np.array_equal(self.aidx, np.arange(3, 10))):
+            msg = f'expected gamma = [x_p; q]: platform {self.pidx}, arm {self.aidx}'
+            raise ValueError(msg)
+        # The fixed-base arm (platform joints locked): M_aa, C_0, g_a and M_aa^-1 directly.
+        locked = [self.model.getJointId(n) for n in ('platform_x', 'platform_y', 'platform_z')]
+        self.arm = pin.buildReducedModel(self.model, locked, pin.neutral(self.model))
+        self.arm.armature = self.model.armature[self.aidx].copy()
+        self.arm_data = self.arm.createData()
+        self._triu = np.triu_indices(7, 1)
+        self.ee_task = EePoseTask(self.config.ee_stiffness, self.config.ee_damping)
+        self.com_task = ComTask(self.config.com_stiffness, self.config.com_damping,
+                                self.config.com_target_xy, self.config.com_height)
+        self.elbow_task = JointDampingTask(self.config.elbow_stiffness, self.config.elbow_damping,
+                                           index=3 + ELBOW_JOINT, nv=10)
+        self.layout_full = task_layout((6, 3, 1))
+        self.layout_locked = task_layout((6, 1))
+        # Preallocated model of the closed loop (M~^-1, C~) and task stack buffers.
+        self._Minv = np.zeros((10, 10))
+        self._Minv[:3, :3] = np.diag(1.0 / self.config.admittance_mass)
+        self._C = np.zeros((10, 10))
+        self._J = np.zeros((10, 10))
+        self._Jd = np.zeros((10, 10))
+        self._gamma = np.zeros(10)
+        self._gamma_dot = np.zeros(10)
+        self._acc = np.zeros(10)
+        self._inv_mv = 1.0 / self.config.admittance_mass
+        self._has_target = False
+        self._hold_requested = True
+        self._started = False
+
+    # ------------------------------------------------------------------ targets
+    @property
+    def tasks_enabled(self) -> list[str]:
+        names = [self.ee_task.name]
+        if self.config.com_task_enabled:
+            names.append(self.com_task.name)
+        names.append(self.elbow_task.name)
+        return names
+
+    @property
+    def holding(self) -> bool:
+        return not self._has_target
+
+    def set_ee_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        """New EE target (position [m], rotation hook <- ee); ends a hold."""
+        self.ee_task.set_target(position, rotation)
+        self._has_target = True
+        self._hold_requested = False
+
+    def request_hold(self) -> None:
+        """Freeze the EE target at the pose measured at the next step (``~/hold``)."""
+        self._hold_requested = True
+        self._has_target = False
+
+    def check_target(self, position: np.ndarray, quaternion_xyzw: np.ndarray,
+                     shoulder: np.ndarray | None = None) -> np.ndarray:
+        """Validate a target pose in ``hook``; return its rotation matrix or raise a WbcInputError.
+
+        Rejects NaN/Inf, a quaternion whose norm is off by more than ``quaternion_tolerance``,
+        positions outside the EE box and (if ``shoulder`` is given) beyond ``ee_max_reach`` of it.
+        """
+        p = _vector('target position', position, 3)
+        qv = _vector('target quaternion', quaternion_xyzw, 4)
+        norm = float(np.linalg.norm(qv))
+        if abs(norm - 1.0) > self.config.quaternion_tolerance:
+            raise QuaternionNormError(norm, self.config.quaternion_tolerance)
+        lo, hi = self.config.ee_workspace_min, self.config.ee_workspace_max
+        if np.any(p < lo) or np.any(p > hi):
+            raise WorkspaceError(p, f'outside the box {lo.tolist()} .. {hi.tolist()} m')
+        if shoulder is not None:
+            reach = float(np.linalg.norm(p - shoulder))
+            if reach > self.config.ee_max_reach:
+                raise WorkspaceError(p, f'{reach:.3f} m from the shoulder, more than ee_max_reach '
+                                        f'{self.config.ee_max_reach} m')
+        x, y, z, w = qv / norm
+        return pin.Quaternion(w, x, y, z).toRotationMatrix()
+
+    # ------------------------------------------------------------------ the step
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """Arm gravity compensation g_a(q) [N m] (the safe hold on stale input)."""
+        return pin.computeGeneralizedGravity(self.arm, self.arm_data, np.asarray(q, dtype=float)).copy()
+
+    def step(self, q: np.ndarray, dq: np.ndarray, x_p: np.ndarray, dx_p: np.ndarray,
+             ddx_p: np.ndarray | None = None, *, with_sigma: bool = False) -> WbcOutput:
+        """One control step.
+
+        Args:
+            q, dq: measured arm joint positions [rad] and velocities [rad/s] (7,).
+            x_p, dx_p: platform reference x_p^des [m], xd_p^des [m/s] from the admittance (3,).
+            ddx_p: reference acceleration [m/s^2]; used only with the COM task off (locked platform).
+            with_sigma: also compute sigma_min of J_bar (an SVD, ~10 us).
+        """
+        cfg = self.config
+        g, gd = self._gamma, self._gamma_dot
+        g[:3] = x_p
+        g[3:] = q
+        gd[:3] = dx_p
+        gd[3:] = dq
+        st = self.kin.update(g, gd)
+        if not self._started:
+            self.com_task.hold_height(st)
+            self.elbow_task.hold(st)
+            self._started = True
+        if self._hold_requested:
+            self.ee_task.set_target(st.ee_position, st.ee_rotation)
+            self._hold_requested = False
+        # Fixed-base arm terms: M_aa^-1 (Pinocchio fills the upper triangle), C_0, g_a.
+        q_a, dq_a = g[3:], gd[3:]
+        Mi_a = pin.computeMinverse(self.arm, self.arm_data, q_a)
+        Mi_a[self._triu[1], self._triu[0]] = Mi_a[self._triu]
+        C_a = pin.computeCoriolisMatrix(self.arm, self.arm_data, q_a, dq_a)
+        C0_dq = C_a @ dq_a
+        p1 = self.ee_task.compute_error(st)
+        p3 = self.elbow_task.compute_error(st)
+        acc = self._acc
+        if cfg.com_task_enabled:
+            J, Jd = self._J, self._Jd
+            J[:6] = st.J_ee
+            J[6:9] = st.J_com
+            J[9:] = self.elbow_task.J
+            Jd[:6] = st.J_ee_dot
+            Jd[6:9] = st.J_com_dot
+            self._Minv[3:, 3:] = Mi_a
+            self._C[3:, 3:] = C_a
+            dec = decouple(J, Jd, self._Minv, self._C, gd, self.layout_full,
+                           pivot_threshold=cfg.pivot_threshold, regularization=cfg.regularization)
+            p2 = self.com_task.compute_error(st)
+            f1 = self.ee_task.compute_force(p1, dec.v[:6])
+            f2 = self.com_task.compute_force(p2, dec.v[6:9])
+            f3 = self.elbow_task.compute_force(p3, dec.v[9:])
+            tau = dec.tau_mu + dec.J_bar.T @ np.concatenate((f1, f2, f3))
+            tau_p = tau[:3].copy()
+            acc[:3] = (tau_p - cfg.admittance_damping * gd[:3]) * self._inv_mv
+            tau_task_a = tau[3:]
+        else:
+            J = np.concatenate((st.J_ee[:, 3:], self.elbow_task.J[:, 3:]))
+            Jd = np.concatenate((st.J_ee_dot[:, 3:], np.zeros((1, 7))))
+            dec = decouple(J, Jd, Mi_a, C_a, dq_a, self.layout_locked,
+                           pivot_threshold=cfg.pivot_threshold, regularization=cfg.regularization)
+            p2 = self.com_task.compute_error(st)
+            f1 = self.ee_task.compute_force(p1, dec.v[:6])
+            f2 = np.zeros(3)
+            f3 = self.elbow_task.compute_force(p3, dec.v[6:])
+            tau_task_a = dec.tau_mu + dec.J_bar.T @ np.concatenate((f1, f3))
+            tau_p = np.zeros(3)
+            acc[:3] = 0.0 if ddx_p is None else ddx_p
+        # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd (module doc).
+        rnea = pin.rnea(self.model, self.data_rnea, g, gd, acc)
+        tau_m = tau_task_a + rnea[3:] - C0_dq
+        lim = cfg.torque_limit
+        saturated = bool(np.any(np.abs(tau_m) > lim))
+        if saturated:
+            tau_m = np.clip(tau_m, -lim, lim)
+        sigma = float(np.linalg.svd(dec.J_bar, compute_uv=False)[-1]) if with_sigma else math.nan
+        ee_err = p1.copy()
+        ee_err[3:] = self.ee_task.rotation_vector_error(st)
+        return WbcOutput(arm_torque=tau_m, platform_force=tau_p, platform_acceleration=acc[:3].copy(),
+                         ee_position=st.ee_position, ee_rotation=st.ee_rotation, ee_error=ee_err,
+                         ee_force=f1, com=st.com, com_target=self.com_task.target.copy(), com_error=p2,
+                         com_force=f2, elbow_force=float(f3[0]), saturated=saturated,
+                         min_pivot=dec.min_pivot, damping=dec.damping, sigma_min=sigma,
+                         holding=not self._has_target, decoupling=dec, state=st)
+
+
+def _vector(name: str, x: object, n: int) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InputShapeError(name, -1, n) from exc
+    if a.shape != (n,):
+        raise InputShapeError(name, a.size, n)
+    if not np.all(np.isfinite(a)):
+        raise NonFiniteInputError(name, a)
+    return a

@@ -1,0 +1,163 @@
+"""The controller's tasks, one class each (pink style): error, Jacobian, Jacobian derivative, force.
+
+Every task reads a :class:`~sam_wbc.kinematics.RobotState` (computed once per step) and returns
+numpy arrays in frame ``hook``. A task's impedance force is ``F = -K p - D v`` with ``p`` its
+error and ``v`` the task velocity the hierarchy assigns to it (``J_bar_i qd``, see
+:mod:`sam_wbc.hierarchy`).
+
+Priorities (DESIGN §7): 1. :class:`EePoseTask` (6D), 2. :class:`ComTask` (3D),
+3. :class:`JointDampingTask` on arm joint 3 (1D), which makes the stack square.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from .kinematics import RobotState
+
+
+def quaternion_error(R: np.ndarray, R_target: np.ndarray) -> tuple[np.ndarray, float]:
+    """Vector part and scalar part of the error quaternion of ``R R_target^T`` (frame ``hook``).
+
+    The hemisphere with ``eta >= 0`` is chosen, so the error is the short way round. ``2 eps``
+    equals ``2 sin(theta/2) axis`` (= the rotation vector to first order).
+    """
+    c = pin.Quaternion(R @ R_target.T).coeffs()  # x, y, z, w
+    if c[3] < 0.0:
+        c = -c
+    return c[:3], float(c[3])
+
+
+class Task(abc.ABC):
+    """A prioritised impedance task of dimension :attr:`dim` on the reduced model (nv = 10)."""
+
+    name: str = 'task'
+    dim: int = 0
+
+    def __init__(self, stiffness: np.ndarray, damping: np.ndarray) -> None:
+        self.stiffness = np.broadcast_to(np.asarray(stiffness, dtype=float), (self.dim,)).copy()
+        self.damping = np.broadcast_to(np.asarray(damping, dtype=float), (self.dim,)).copy()
+
+    @abc.abstractmethod
+    def compute_error(self, state: RobotState) -> np.ndarray:
+        """Task error ``p`` (dim,)."""
+
+    @abc.abstractmethod
+    def compute_jacobian(self, state: RobotState) -> np.ndarray:
+        """Task Jacobian (dim, nv): task velocity = J gamma_dot."""
+
+    @abc.abstractmethod
+    def compute_jacobian_derivative(self, state: RobotState) -> np.ndarray:
+        """Time derivative of the task Jacobian (dim, nv) along ``state.gamma_dot``."""
+
+    def compute_jdot_qdot(self, state: RobotState) -> np.ndarray:
+        """Drift acceleration ``dJ gamma_dot`` (dim,)."""
+        return self.compute_jacobian_derivative(state) @ state.gamma_dot
+
+    def compute_force(self, error: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """Impedance force ``-K p - D v`` (dim,)."""
+        return -self.stiffness * error - self.damping * velocity
+
+
+class EePoseTask(Task):
+    """Task 1: EE pose in ``hook``; error [position [m]; 2 eps [-] of the error quaternion].
+
+    With a diagonal orientation stiffness ``k`` the torque ``-2 k eps`` derives from the
+    potential ``4 k (1 - eta)`` (``d eta/dt = -eps . omega / 2``), so the spring is conservative
+    and has its only minimum at the target orientation (eta = 1).
+    """
+
+    name = 'ee_pose'
+    dim = 6
+
+    def __init__(self, stiffness: np.ndarray, damping: np.ndarray) -> None:
+        super().__init__(stiffness, damping)
+        self.target_position = np.zeros(3)
+        self.target_rotation = np.eye(3)
+
+    def set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        """Target pose: position [m] and rotation matrix hook <- ee."""
+        self.target_position = np.array(position, dtype=float)
+        self.target_rotation = np.array(rotation, dtype=float)
+
+    def set_target_quaternion(self, position: np.ndarray, quaternion_xyzw: np.ndarray) -> None:
+        x, y, z, w = (float(v) for v in quaternion_xyzw)
+        self.set_target(position, pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
+
+    def compute_error(self, state: RobotState) -> np.ndarray:
+        eps, _ = quaternion_error(state.ee_rotation, self.target_rotation)
+        return np.concatenate((state.ee_position - self.target_position, 2.0 * eps))
+
+    def rotation_vector_error(self, state: RobotState) -> np.ndarray:
+        """Orientation error as a rotation vector log(R R_d^T) [rad] (for reporting)."""
+        return pin.log3(state.ee_rotation @ self.target_rotation.T)
+
+    def compute_jacobian(self, state: RobotState) -> np.ndarray:
+        return state.J_ee
+
+    def compute_jacobian_derivative(self, state: RobotState) -> np.ndarray:
+        return state.J_ee_dot
+
+
+class ComTask(Task):
+    """Task 2: system COM in ``hook``; target (x, y) (default 0, 0: under the hook) and height.
+
+    The height target is NaN until :meth:`hold_height` (called on the first step) fixes it at the
+    measured value, unless it was set explicitly.
+    """
+
+    name = 'com'
+    dim = 3
+
+    def __init__(self, stiffness: np.ndarray, damping: np.ndarray, target_xy: np.ndarray = (0.0, 0.0),
+                 height: float = math.nan) -> None:
+        super().__init__(stiffness, damping)
+        self.target = np.array([target_xy[0], target_xy[1], height], dtype=float)
+
+    def hold_height(self, state: RobotState) -> None:
+        if math.isnan(self.target[2]):
+            self.target[2] = state.com[2]
+
+    def compute_error(self, state: RobotState) -> np.ndarray:
+        return state.com - self.target
+
+    def compute_jacobian(self, state: RobotState) -> np.ndarray:
+        return state.J_com
+
+    def compute_jacobian_derivative(self, state: RobotState) -> np.ndarray:
+        return state.J_com_dot
+
+
+class JointDampingTask(Task):
+    """Task 3: damping (and optional stiffness) on one joint; error q_j - q_j^d [rad]."""
+
+    name = 'elbow_damping'
+    dim = 1
+
+    def __init__(self, stiffness: float, damping: float, index: int, nv: int) -> None:
+        super().__init__(np.array([stiffness]), np.array([damping]))
+        self.index = index
+        self.J = np.zeros((1, nv))
+        self.J[0, index] = 1.0
+        self.J.setflags(write=False)
+        self.J_dot = np.zeros((1, nv))
+        self.J_dot.setflags(write=False)
+        self.target = math.nan
+
+    def hold(self, state: RobotState) -> None:
+        self.target = float(state.gamma[self.index])
+
+    def compute_error(self, state: RobotState) -> np.ndarray:
+        if math.isnan(self.target):
+            return np.zeros(1)
+        return np.array([state.gamma[self.index] - self.target])
+
+    def compute_jacobian(self, state: RobotState) -> np.ndarray:
+        return self.J
+
+    def compute_jacobian_derivative(self, state: RobotState) -> np.ndarray:
+        return self.J_dot
