@@ -72,9 +72,15 @@ What the master must know (EPOS4 behaviour reproduced here):
 
 from __future__ import annotations
 
-from pathlib import Path
+from . import od
+from .bank import Epos4Bank
+from .cia402 import Cia402State, state_from_statusword
+from .drive import Epos4Drive
+from .errors import Epos4ConfigError, Epos4Error, Epos4InputError
+from .motor import MotorModel, MotorParams
+from .od import EDS_PATH, ERROR_NAMES, load_object_dictionary
 
-#: The EPOS4 object dictionary subset emulated here (CiA 306 EDS).
-EDS_PATH: Path = Path(__file__).resolve().parent / 'epos4_sam.eds'
-
-__all__ = ['EDS_PATH']
+__all__ = [
+    'EDS_PATH', 'ERROR_NAMES', 'Cia402State', 'Epos4Bank', 'Epos4ConfigError', 'Epos4Drive', 'Epos4Error',
+    'Epos4InputError', 'MotorModel', 'MotorParams', 'load_object_dictionary', 'od', 'state_from_statusword',
+]

@@ -1,0 +1,226 @@
+"""The three winch drives of SAM on one CAN bus: what the simulator and the driver tests host.
+
+``Epos4Bank`` owns three :class:`~.drive.Epos4Drive` (node ids ``cfg.can.node_ids``, winch i =
+node i) on one ``canopen.Network``, powers them up at the motor positions of given cable
+lengths, advances them together and converts their positions back to cable lengths with
+:class:`sam_description.Rigging`. :meth:`Epos4Bank.start_realtime` runs a wall-clock thread
+calling :meth:`Epos4Bank.advance` (the standalone runner, ``python -m sam_sim.epos4``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from types import TracebackType
+from typing import Any
+
+import canopen
+import numpy as np
+
+from sam_description import Rigging, RiggingError, SamConfig, load_config
+
+from .drive import Epos4Drive
+from .errors import Epos4ConfigError, Epos4InputError
+
+logger = logging.getLogger(__name__)
+
+
+class Epos4Bank:
+    """Three emulated EPOS4 drives on one network.
+
+    Args:
+        network: a connected ``canopen.Network`` (the bank does not close it unless it created
+            it, see :meth:`open`).
+        node_ids: the drives' node ids, winch order (default ``cfg.can.node_ids``).
+        initial_lengths: cable lengths (3,) [m] at power-up (default: IK of
+            ``cfg.platform.nominal_position``); the motors start at the matching increments.
+        config: SAM constants (default :func:`sam_description.load_config`).
+        clock: wall clock of the drives' bus timers [s].
+        power_on: boot the drives at once (boot-up frames on the bus).
+    """
+
+    #: Receive-thread wake-up period of networks created by :meth:`open` [s] (bounds close() time).
+    NOTIFIER_CYCLE = 0.1
+
+    def __init__(self, network: canopen.Network, *, node_ids: Sequence[int] | None = None,
+                 initial_lengths: Sequence[float] | np.ndarray | None = None, config: SamConfig | None = None,
+                 clock: Callable[[], float] = time.monotonic, power_on: bool = True) -> None:
+        cfg = config if config is not None else load_config()
+        ids = tuple(cfg.can.node_ids if node_ids is None else node_ids)
+        if len(ids) != 3 or len(set(ids)) != 3 or not all(isinstance(i, int) and 1 <= i <= 127 for i in ids):
+            raise Epos4ConfigError('node_ids', node_ids, 'three distinct node ids in 1..127')
+        self.config = cfg
+        self.rigging = Rigging.from_config(cfg)
+        if initial_lengths is None:
+            initial_lengths = self.rigging.ik(cfg.platform.nominal_position).lengths
+        try:
+            increments = self.rigging.lengths_to_increments(np.asarray(initial_lengths, dtype=float).reshape(3))
+        except (RiggingError, ValueError) as exc:
+            raise Epos4ConfigError('initial_lengths', initial_lengths, 'three finite cable lengths [m]') from exc
+        self.network = network
+        self._owns_network = False
+        self._realtime: _RealtimeAdvancer | None = None
+        self._drives: tuple[Epos4Drive, ...] = tuple(
+            Epos4Drive(network, node_id, config=cfg, winch_index=i, initial_position=float(increments[i]),
+                       clock=clock) for i, node_id in enumerate(ids))
+        self._by_id = {d.node_id: d for d in self._drives}
+        if power_on:
+            self.power_on()
+
+    @classmethod
+    def open(cls, *, interface: str = 'virtual', channel: str = 'sam', bitrate: int | None = None,
+             **kwargs: Any) -> Epos4Bank:
+        """Create a bank on its own network/bus (``can.Bus(interface=..., channel=...)``); closed with it."""
+        network = canopen.Network()
+        network.NOTIFIER_CYCLE = cls.NOTIFIER_CYCLE
+        bus_kwargs: dict[str, Any] = {'interface': interface, 'channel': channel}
+        if bitrate is not None:
+            bus_kwargs['bitrate'] = bitrate
+        network.connect(**bus_kwargs)
+        try:
+            bank = cls(network, **kwargs)
+        except BaseException:
+            network.disconnect()
+            raise
+        bank._owns_network = True
+        return bank
+
+    # ---------------------------------------------------------------- access
+    @property
+    def drives(self) -> tuple[Epos4Drive, ...]:
+        """The drives in winch order."""
+        return self._drives
+
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        return tuple(d.node_id for d in self._drives)
+
+    def __getitem__(self, node_id: int) -> Epos4Drive:
+        try:
+            return self._by_id[node_id]
+        except KeyError:
+            msg = f'no drive with node id {node_id!r} (have {self.node_ids})'
+            raise KeyError(msg) from None
+
+    def __iter__(self) -> Iterator[Epos4Drive]:
+        return iter(self._drives)
+
+    def __len__(self) -> int:
+        return len(self._drives)
+
+    # ---------------------------------------------------------------- simulation
+    def power_on(self) -> None:
+        for d in self._drives:
+            d.power_on()
+
+    def advance(self, dt: float) -> None:
+        """Advance every drive by ``dt`` [s] (see :meth:`Epos4Drive.advance`)."""
+        for d in self._drives:
+            d.advance(dt)
+
+    def positions(self) -> np.ndarray:
+        """Motor positions (3,) [inc] as the drives report them in 0x6064 (rounded, int64)."""
+        return np.array([math.floor(d.position + 0.5) for d in self._drives], dtype=np.int64)
+
+    def cable_lengths(self) -> np.ndarray:
+        """Actual cable lengths (3,) [m] from the (unrounded) motor positions, via Rigging."""
+        return self.rigging.increments_to_lengths(np.array([d.position for d in self._drives]))
+
+    def cable_rates(self) -> np.ndarray:
+        """Actual cable rates (3,) [m/s]."""
+        return self.rigging.increments_to_rates(np.array([d.velocity for d in self._drives]))
+
+    def currents(self) -> np.ndarray:
+        """Estimated motor currents (3,) [A]."""
+        return np.array([d.current for d in self._drives])
+
+    def set_cable_tensions(self, tensions: Sequence[float] | np.ndarray) -> None:
+        """Cable tensions (3,) [N] acting on the spools (for the current estimate)."""
+        t = np.asarray(tensions, dtype=float)
+        if t.shape != (3,):
+            raise Epos4InputError('tensions', tensions, 'three tensions [N]')
+        for d, value in zip(self._drives, t, strict=True):
+            d.set_cable_tension(float(value))
+
+    # ---------------------------------------------------------------- real time
+    def start_realtime(self, period: float = 1e-3, *, max_step: float = 0.05) -> None:
+        """Call :meth:`advance` from a thread every ``period`` [s] with the wall-clock dt.
+
+        A dt longer than ``max_step`` [s] (the thread was starved) is cut to it: simulated
+        motion then lags wall-clock time instead of jumping.
+        """
+        if not (math.isfinite(period) and 1e-4 <= period <= 0.1):
+            raise Epos4ConfigError('period', period, '1e-4..0.1 s')
+        if not (math.isfinite(max_step) and max_step >= period):
+            raise Epos4ConfigError('max_step', max_step, f'>= period ({period} s)')
+        if self._realtime is not None:
+            return
+        self._realtime = _RealtimeAdvancer(self, period, max_step)
+        self._realtime.start()
+
+    def stop_realtime(self) -> None:
+        if self._realtime is not None:
+            self._realtime.stop()
+            self._realtime = None
+
+    @property
+    def realtime_running(self) -> bool:
+        return self._realtime is not None and self._realtime.is_alive()
+
+    def close(self) -> None:
+        """Stop the real-time thread, take the drives off the network, close an owned bus."""
+        self.stop_realtime()
+        for d in self._drives:
+            d.close()
+        if self._owns_network:
+            self._owns_network = False
+            self.network.disconnect()
+
+    def __enter__(self) -> Epos4Bank:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+class _RealtimeAdvancer(threading.Thread):
+    """Wall-clock driver of :meth:`Epos4Bank.advance` (absolute deadlines, no drift)."""
+
+    def __init__(self, bank: Epos4Bank, period: float, max_step: float) -> None:
+        super().__init__(name='epos4-realtime', daemon=True)
+        self._bank, self._period, self._max_step = bank, period, max_step
+        self._stop_event = threading.Event()
+        self.steps = 0
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        last = time.monotonic()
+        deadline = last + self._period
+        while not self._stop_event.is_set():
+            wait = deadline - time.monotonic()
+            if wait > 0 and self._stop_event.wait(wait):
+                break
+            now = time.monotonic()
+            dt = min(now - last, self._max_step)
+            last = now
+            deadline += self._period
+            if deadline < now:
+                deadline = now + self._period
+            if dt <= 0.0:
+                continue
+            try:
+                self._bank.advance(dt)
+            except Exception as exc:  # noqa: BLE001 - logged and kept: a runner must not die silently
+                self.error = exc
+                logger.exception('EPOS4 real-time advance failed')
+                break
+            self.steps += 1
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        if self is not threading.current_thread():
+            self.join(timeout=5.0)

@@ -1,0 +1,168 @@
+"""Test helpers: a plain-``canopen`` master and a frame recorder for exercising the emulated drives.
+
+Not a driver: everything here is the canopen library's own API (``RemoteNode``, SDO, PDO
+maps, ``SyncProducer``), so tests of the emulator do not depend on ``sam_winch_driver``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from types import TracebackType
+
+import can
+import canopen
+
+from . import od
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One received CAN frame."""
+
+    t: float  #: reception time, ``time.monotonic`` [s]
+    cob_id: int
+    data: bytes
+
+
+class FrameRecorder(can.Listener):
+    """Records every frame a network receives; lets tests wait for one with a timeout."""
+
+    def __init__(self) -> None:
+        self.frames: list[Frame] = []
+        self._cond = threading.Condition()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        with self._cond:
+            self.frames.append(Frame(time.monotonic(), msg.arbitration_id, bytes(msg.data)))
+            self._cond.notify_all()
+
+    def clear(self) -> None:
+        with self._cond:
+            self.frames.clear()
+
+    def of(self, cob_id: int) -> list[Frame]:
+        with self._cond:
+            return [f for f in self.frames if f.cob_id == cob_id]
+
+    def count(self, cob_id: int) -> int:
+        return len(self.of(cob_id))
+
+    def wait_for(self, predicate: Callable[[Frame], bool], timeout: float, *, after: int = 0) -> Frame:
+        """First frame (from index ``after``) matching ``predicate``; TimeoutError if none in time."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for f in self.frames[after:]:
+                    if predicate(f):
+                        return f
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    msg = f'no matching frame within {timeout} s ({len(self.frames)} frames seen)'
+                    raise TimeoutError(msg)
+                self._cond.wait(remaining)
+
+    def wait_count(self, cob_id: int, n: int, timeout: float) -> list[Frame]:
+        """Wait until at least ``n`` frames with ``cob_id`` were recorded; return them."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                got = [f for f in self.frames if f.cob_id == cob_id]
+                if len(got) >= n:
+                    return got
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    msg = f'{len(got)} of {n} frames 0x{cob_id:03X} within {timeout} s'
+                    raise TimeoutError(msg)
+                self._cond.wait(remaining)
+
+    def stop(self) -> None:
+        """can.Listener API."""
+
+
+class TestMaster:
+    """A canopen master (``RemoteNode`` per drive from the same EDS) on its own bus.
+
+    Args:
+        channel: python-can channel (``virtual`` interface unless ``interface`` is given).
+        node_ids: the drives to add as ``RemoteNode``.
+    """
+
+    __test__ = False  # not a pytest test class
+
+    SDO_TIMEOUT = 0.5  #: [s] a missing drive must fail fast in tests
+
+    def __init__(self, channel: str, node_ids: Iterable[int] = (1, 2, 3), *, interface: str = 'virtual') -> None:
+        self.network = canopen.Network()
+        self.network.NOTIFIER_CYCLE = 0.05  # fast disconnect in tests
+        self.recorder = FrameRecorder()
+        self.network.listeners.append(self.recorder)
+        self.network.connect(interface=interface, channel=channel)
+        self.nodes: dict[int, canopen.RemoteNode] = {}
+        for node_id in node_ids:
+            node = self.network.add_node(node_id, od.load_object_dictionary(node_id))
+            node.sdo.RESPONSE_TIMEOUT = self.SDO_TIMEOUT
+            node.sdo.MAX_RETRIES = 0
+            self.nodes[node_id] = node
+
+    def __getitem__(self, node_id: int) -> canopen.RemoteNode:
+        return self.nodes[node_id]
+
+    def configure_csp(self, node_id: int, *, tpdo_trans_type: int = 1, tpdo2_trans_type: int | None = 10) -> None:
+        """Map RPDO1 = controlword + target (sync), TPDO1 = statusword + position (every
+        ``tpdo_trans_type``-th SYNC), TPDO2 = current + digital inputs (or disabled); others off;
+        0x6060 = 8. Plain canopen PDO API (SDO writes under the hood)."""
+        n = self.nodes[node_id]
+        n.rpdo.read()
+        n.tpdo.read()
+        r1 = n.rpdo[1]
+        r1.clear()
+        r1.add_variable(od.CONTROLWORD)
+        r1.add_variable(od.TARGET_POSITION)
+        r1.trans_type = 1
+        r1.enabled = True
+        t1 = n.tpdo[1]
+        t1.clear()
+        t1.add_variable(od.STATUSWORD)
+        t1.add_variable(od.POSITION_ACTUAL)
+        t1.trans_type = tpdo_trans_type
+        t1.enabled = True
+        t2 = n.tpdo[2]
+        t2.clear()
+        if tpdo2_trans_type is not None:
+            t2.add_variable(od.CURRENT_ACTUAL_VALUES, 2)
+            t2.add_variable(od.DIGITAL_INPUTS)
+            t2.trans_type = tpdo2_trans_type
+            t2.enabled = True
+        else:
+            t2.enabled = False
+        for k in (2, 3, 4):
+            n.rpdo[k].enabled = False
+        for k in (3, 4):
+            n.tpdo[k].enabled = False
+        n.rpdo.save()
+        n.tpdo.save()
+        n.sdo[od.MODES_OF_OPERATION].raw = od.MODE_CSP
+
+    def send_rpdo(self, node_id: int, controlword: int, target: int) -> None:
+        r1 = self.nodes[node_id].rpdo[1]
+        r1['Controlword'].raw = controlword
+        r1['Target position'].raw = target
+        r1.transmit()
+
+    def sync(self) -> None:
+        self.network.sync.transmit()
+
+    def close(self) -> None:
+        self.network.disconnect()
+
+    def __enter__(self) -> TestMaster:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
