@@ -803,8 +803,8 @@ class WinchDriver:
                 notes.append(self._fault_message)
             elif mode is Mode.ENABLED and stale:
                 notes.append('holding position: no command received' if cmd is None or cmd.stamp < self._enabled_at
-                             else f'holding position: no command for {t - cmd.stamp:.2f} s '
-                                  f'(command_timeout_s {self.config.command_timeout_s:g})')
+                             else f'holding position: no command within command_timeout_s '
+                                  f'({self.config.command_timeout_s:g} s)')
             elif mode is Mode.HALTED:
                 notes.append('halted' + (f': {self._fault_message}' if self._fault_message else ''))
             elif mode is not Mode.ENABLED:

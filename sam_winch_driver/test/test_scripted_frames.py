@@ -161,7 +161,7 @@ def test_command_timeout_holds_position(driver: WinchDriver, drives: ScriptedDri
     time.sleep(0.2)
     assert drives.nodes[1].position == held
     st = driver.status()
-    assert st.holding and 'no command for' in st.message and st.mode is Mode.ENABLED
+    assert st.holding and 'no command within' in st.message and st.mode is Mode.ENABLED
 
 
 def test_bad_commands_are_rejected_or_clamped(driver: WinchDriver) -> None:

@@ -1,0 +1,283 @@
+"""``sam-winch-driver``: the ROS 2 node around :class:`~sam_winch_driver.driver.WinchDriver`.
+
+Topics (relative, namespace ``/sam`` by default):
+
+- sub ``winch/command`` (sam_msgs/WinchCommand, reliable): desired cable lengths [m] + rates [m/s]
+- pub ``winch/joint_states`` (sensor_msgs/JointState): ``winch_1..3``, position = cable length [m],
+  velocity = cable rate [m/s], effort = motor current [A]
+- pub ``winch/status`` (sam_msgs/WinchStatus), ``/diagnostics`` (diagnostic_msgs/DiagnosticArray)
+- services ``~/enable``, ``~/disable``, ``~/recover``, ``~/halt`` (std_srvs/Trigger)
+
+The SYNC cycle runs in the driver's own thread on a monotonic schedule, never in the executor:
+the node only hands commands in (``driver.command``) and snapshots out (``driver.status``).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable
+
+import can
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from sam_description.config import load_config
+from sam_msgs.msg import DriveStatus as DriveStatusMsg
+from sam_msgs.msg import WinchCommand, WinchStatus
+
+from .cia402 import DriveState
+from .driver import DriverConfig, DriverStatus, Mode, WinchDriver
+from .errors import CommandError, ConfigurationError, WinchError
+
+INTERFACES = ('socketcan', 'virtual', 'remote')
+
+
+def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
+    """Open the python-can bus the parameters describe (SocketCAN's bitrate is set with ``ip link``)."""
+    if interface == 'socketcan':
+        return can.Bus(interface='socketcan', channel=channel)
+    if interface == 'virtual':
+        return can.Bus(interface='virtual', channel=channel)
+    if interface == 'remote':
+        return can.Bus(interface='remote', channel=channel)
+    raise ConfigurationError('interface', interface, f'one of {", ".join(INTERFACES)}')
+
+
+class WinchDriverNode(Node):
+    """Thin ROS wrapper: parameters -> DriverConfig, topics/services <-> the driver core."""
+
+    def __init__(self, *, bus: can.BusABC | None = None, **kwargs: object) -> None:
+        kwargs.setdefault('namespace', '/sam')
+        super().__init__('winch_driver', **kwargs)  # type: ignore[arg-type]
+        cfg = load_config()
+        d = DriverConfig.from_sam_config(cfg)
+        self._declare('interface', 'socketcan', f'CAN backend: {" | ".join(INTERFACES)}')
+        self._declare('channel', 'can0', 'CAN channel: can0 / vcan0 (socketcan), a name (virtual), '
+                      'ws://127.0.0.1:PORT/ (remote, see sam-can-hub)')
+        self._declare('bitrate', d.bitrate, 'CAN bit rate [bit/s] for the bus-load budget (SocketCAN: set it '
+                      'with ip link)', ints=(10_000, 1_000_000))
+        self._declare('node_ids', list(d.node_ids), 'CANopen node ids of winch 1..3 (1..127)')
+        self._declare('sync_period_s', d.sync_period_s, 'SYNC / control period [s]', floats=(1e-4, 0.255))
+        self._declare('heartbeat_period_s', d.heartbeat_period_s,
+                      'producer heartbeat period of the drives and the master [s]', floats=(0.01, 10.0))
+        self._declare('heartbeat_timeout_s', d.heartbeat_timeout_s,
+                      'heartbeat consumer timeout, master and drives [s] (>= 2 periods)', floats=(0.02, 60.0))
+        self._declare('command_timeout_s', d.command_timeout_s, 'no command for this long -> hold position [s]',
+                      floats=(1e-4, 10.0))
+        self._declare('max_bus_load', d.max_bus_load, 'refuse to start above this computed bus load [0..1]',
+                      floats=(0.01, 1.0))
+        self._declare('tpdo2_divider', d.tpdo2_divider, 'TPDO2 (current, limit sensors) every n-th SYNC',
+                      ints=(1, 240))
+        self._declare('auto_enable', False, 'enable the drives right after start-up')
+        self._declare('publish_rate_hz', 100.0, 'rate of joint_states / status / diagnostics [Hz]',
+                      floats=(1.0, 1000.0))
+        self._declare('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset')
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        p = self.get_parameter
+        iface = p('interface').value
+        if iface not in INTERFACES:
+            raise ConfigurationError('interface', iface, f'one of {", ".join(INTERFACES)}')
+        ids = tuple(int(i) for i in p('node_ids').value)
+        self.config = DriverConfig.from_sam_config(
+            cfg, node_ids=ids, bitrate=p('bitrate').value, sync_period_s=p('sync_period_s').value,
+            heartbeat_period_s=p('heartbeat_period_s').value, heartbeat_timeout_s=p('heartbeat_timeout_s').value,
+            command_timeout_s=p('command_timeout_s').value, max_bus_load=p('max_bus_load').value,
+            tpdo2_divider=p('tpdo2_divider').value, eds_path=p('eds_path').value).validate()
+        self.names = self.config.names
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', reliable)
+        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
+        self.create_subscription(WinchCommand, 'winch/command', self._on_command,
+                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        # Services may block (recover reboots drives): their own group, so publishing goes on.
+        services = MutuallyExclusiveCallbackGroup()
+        for name, fn in (('~/enable', self._enable), ('~/disable', self._disable),
+                         ('~/recover', self._recover), ('~/halt', self._halt)):
+            self.create_service(Trigger, name, self._trigger(fn), callback_group=services)
+
+        channel = p('channel').value
+        self.driver = WinchDriver(self.config, bus if bus is not None else open_bus(iface, channel, self.config.bitrate),
+                                  own_bus=bus is None)
+        self.get_logger().info(f'CAN {iface}:{channel}, drives {list(ids)}, SYNC {1e3 * self.config.sync_period_s:g} ms, '
+                               f'computed bus load {100 * self.driver.bus_load.load:.1f} % '
+                               f'(max {100 * self.config.max_bus_load:.0f} %)')
+        self.driver.start()
+        self.get_logger().info('drives booted, configured and OPERATIONAL (CSP, CiA 402 disabled)')
+        if p('auto_enable').value:
+            self.driver.enable()
+            self.get_logger().info('drives enabled (OPERATION ENABLED)')
+        self._last_message = ''
+        self.create_timer(1.0 / p('publish_rate_hz').value, self._publish)
+
+    # ---------------------------------------------------------------- parameters
+    def _declare(self, name: str, default: object, description: str, *, floats: tuple[float, float] | None = None,
+                 ints: tuple[int, int] | None = None) -> None:
+        desc = ParameterDescriptor(description=description, read_only=True)
+        if floats is not None:
+            desc.floating_point_range = [FloatingPointRange(from_value=floats[0], to_value=floats[1])]
+        if ints is not None:
+            desc.integer_range = [IntegerRange(from_value=ints[0], to_value=ints[1], step=1)]
+        self.declare_parameter(name, default, desc)
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        # Every parameter shapes the bus configuration written to the drives at start-up.
+        names = ', '.join(q.name for q in params)
+        return SetParametersResult(successful=False, reason=f'{names}: read-only while running; restart the driver')
+
+    # ---------------------------------------------------------------- inputs
+    def _on_command(self, msg: WinchCommand) -> None:
+        try:
+            r = self.driver.command(list(msg.length), list(msg.velocity))
+        except CommandError as exc:
+            self.get_logger().error(f'winch command rejected: {exc}', throttle_duration_sec=1.0)
+            return
+        if r.message:
+            self.get_logger().warning(r.message, throttle_duration_sec=1.0)
+
+    def _trigger(self, fn: Callable[[], str]) -> Callable[[Trigger.Request, Trigger.Response], Trigger.Response]:
+        def cb(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            try:
+                response.message = fn()
+                response.success = True
+            except WinchError as exc:
+                response.success, response.message = False, str(exc)
+                self.get_logger().error(str(exc))
+            return response
+
+        return cb
+
+    def _enable(self) -> str:
+        self.driver.enable()
+        return 'all drives OPERATION ENABLED'
+
+    def _disable(self) -> str:
+        self.driver.disable()
+        return 'drives disabled (READY TO SWITCH ON)'
+
+    def _halt(self) -> str:
+        self.driver.halt()
+        return 'quick stop of all drives; ~/enable or ~/recover resumes'
+
+    def _recover(self) -> str:
+        self.driver.recover()
+        return 'faults reset, all drives OPERATION ENABLED'
+
+    # ---------------------------------------------------------------- outputs
+    def _publish(self) -> None:
+        st = self.driver.status()
+        stamp = self.get_clock().now().to_msg()
+        js = JointState()
+        js.header.stamp = stamp
+        js.name = list(self.names)
+        js.position = [float(x) for x in st.lengths]
+        js.velocity = [float(x) for x in st.rates]
+        js.effort = [float(x) for x in st.currents]
+        self.pub_joints.publish(js)
+        self.pub_status.publish(self.status_message(st, stamp))
+        self.pub_diag.publish(self.diagnostics(st, stamp))
+        if st.message != self._last_message:
+            if st.mode is Mode.FAULTED:
+                self.get_logger().error(st.message)
+            else:
+                self.get_logger().info(st.message or 'all drives OK')
+            self._last_message = st.message
+
+    @staticmethod
+    def status_message(st: DriverStatus, stamp: object) -> WinchStatus:
+        msg = WinchStatus()
+        msg.header.stamp = stamp
+        for d in st.drives:
+            m = DriveStatusMsg()
+            m.node_id, m.name, m.nmt_state = d.node_id, d.name, d.nmt_state
+            m.state, m.state_name, m.statusword = int(d.state), d.state.label, d.statusword
+            m.error_code, m.error_name = d.error_code, d.error_name
+            m.position_actual, m.position_target = int(d.position_actual), int(d.position_target)
+            m.current = float(d.current)
+            m.limit_negative, m.limit_positive = d.limit_negative, d.limit_positive
+            m.heartbeat_age = float(d.heartbeat_age)
+            msg.drives.append(m)
+        msg.enabled, msg.holding = st.enabled, st.holding
+        msg.bus_load = float(st.bus_load)
+        msg.message = st.message
+        return msg
+
+    def diagnostics(self, st: DriverStatus, stamp: object) -> DiagnosticArray:
+        arr = DiagnosticArray()
+        arr.header.stamp = stamp
+        ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+        for d in st.drives:
+            s = DiagnosticStatus(name=f'{self.get_name()}: {d.name}', hardware_id=f'canopen node {d.node_id}')
+            if d.fault:
+                s.level, s.message = error, d.fault
+            elif d.state is not DriveState.OPERATION_ENABLED:
+                s.level, s.message = (warn if st.mode is Mode.ENABLED else ok), d.state.label
+            elif d.limit_negative or d.limit_positive:
+                s.level, s.message = warn, 'at a cable-range limit sensor'
+            else:
+                s.level, s.message = ok, d.state.label
+            s.values = [KeyValue(key=k, value=v) for k, v in (
+                ('nmt_state', d.nmt_state), ('cia402_state', d.state.label), ('statusword', f'0x{d.statusword:04X}'),
+                ('error', f'0x{d.error_code:04X} {d.error_name}'.strip()), ('position_actual_inc', str(d.position_actual)),
+                ('position_target_inc', str(d.position_target)), ('current_A', f'{d.current:.3f}'),
+                ('limit_negative', str(d.limit_negative)), ('limit_positive', str(d.limit_positive)),
+                ('heartbeat_age_s', f'{d.heartbeat_age:.3f}' if math.isfinite(d.heartbeat_age) else 'never'))]
+            arr.status.append(s)
+        bus = DiagnosticStatus(name=f'{self.get_name()}: CANopen master', hardware_id='can')
+        level = error if st.mode is Mode.FAULTED else warn if st.holding and st.mode is Mode.ENABLED else ok
+        bus.level = level
+        bus.message = st.message or st.mode.value
+        bus.values = [KeyValue(key=k, value=v) for k, v in (
+            ('mode', st.mode.value), ('bus_load_pct', f'{100 * st.bus_load:.1f}'), ('cycles', str(st.cycles)),
+            ('late_cycles', str(st.late_cycles)), ('sync_period_s', f'{self.config.sync_period_s:g}'))]
+        arr.status.append(bus)
+        return arr
+
+    def destroy_node(self) -> None:
+        driver = getattr(self, 'driver', None)
+        if driver is not None:
+            driver.stop()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    node: WinchDriverNode | None = None
+    rc = 0
+    try:
+        node = WinchDriverNode()
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (WinchError, ParameterException, can.CanError, OSError) as exc:
+        # Invalid parameters, a silent drive, a bus that cannot open: say which, exit 1.
+        print(f'ERROR: sam-winch-driver: {exc}', file=sys.stderr, flush=True)
+        rc = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == '__main__':
+    sys.exit(main())
