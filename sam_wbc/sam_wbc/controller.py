@@ -64,6 +64,16 @@ ELBOW_JOINT = 2
 
 
 @dataclass
+class ClosedLoopTerms:
+    """What the hierarchy is computed from (frame ``hook``): see the module doc."""
+
+    J: np.ndarray  #: stacked task Jacobians, priority order
+    J_dot: np.ndarray  #: their time derivatives
+    M_inv: np.ndarray  #: inverse of M~ = diag(M_adm, M_aa) (or M_aa with the platform locked)
+    C: np.ndarray  #: C~ = diag(0, C_0) (or C_0), with dM~ = C~ + C~^T
+
+
+@dataclass
 class WbcOutput:
     """One control step's result (frame ``hook``, SI units)."""
 
@@ -133,6 +143,20 @@ class WholeBodyController:
         self._hold_requested = True
         self._started = False
 
+    def reconfigure(self, config: WbcConfig) -> None:
+        """Apply new gains/switches (validated config) without touching the targets."""
+        self.config = config
+        for task, k, d in ((self.ee_task, config.ee_stiffness, config.ee_damping),
+                           (self.com_task, config.com_stiffness, config.com_damping),
+                           (self.elbow_task, [config.elbow_stiffness], [config.elbow_damping])):
+            task.stiffness[:] = k
+            task.damping[:] = d
+        self.com_task.target[:2] = config.com_target_xy
+        if not math.isnan(config.com_height):
+            self.com_task.target[2] = config.com_height
+        self._Minv[:3, :3] = np.diag(1.0 / config.admittance_mass)
+        self._inv_mv = 1.0 / config.admittance_mass
+
     # ------------------------------------------------------------------ targets
     @property
     def tasks_enabled(self) -> list[str]:
@@ -185,6 +209,36 @@ class WholeBodyController:
         """Arm gravity compensation g_a(q) [N m] (the safe hold on stale input)."""
         return pin.computeGeneralizedGravity(self.arm, self.arm_data, np.asarray(q, dtype=float)).copy()
 
+    def _closed_loop_terms(self, st: RobotState) -> ClosedLoopTerms:
+        q_a, dq_a = st.gamma[3:], st.gamma_dot[3:]
+        # Fixed-base arm: M_aa^-1 (Pinocchio fills the upper triangle only) and C_0.
+        Mi_a = pin.computeMinverse(self.arm, self.arm_data, q_a)
+        Mi_a[self._triu[1], self._triu[0]] = Mi_a[self._triu]
+        C_a = pin.computeCoriolisMatrix(self.arm, self.arm_data, q_a, dq_a)
+        if self.config.com_task_enabled:
+            J, Jd = self._J, self._Jd
+            J[:6] = st.J_ee
+            J[6:9] = st.J_com
+            J[9:] = self.elbow_task.J
+            Jd[:6] = st.J_ee_dot
+            Jd[6:9] = st.J_com_dot
+            self._Minv[3:, 3:] = Mi_a
+            self._C[3:, 3:] = C_a
+            return ClosedLoopTerms(J, Jd, self._Minv, self._C)
+        J = np.concatenate((st.J_ee[:, 3:], self.elbow_task.J[:, 3:]))
+        Jd = np.concatenate((st.J_ee_dot[:, 3:], np.zeros((1, 7))))
+        return ClosedLoopTerms(J, Jd, Mi_a, C_a)
+
+    def closed_loop_terms(self, q: np.ndarray, dq: np.ndarray, x_p: np.ndarray,
+                          dx_p: np.ndarray) -> ClosedLoopTerms:
+        """Task stack and closed-loop model (M~^-1, C~) the hierarchy uses at this state (copies).
+
+        10 generalized coordinates [x_p; q] with the COM task on, the 7 arm joints with it off.
+        """
+        st = self.kin.update(np.concatenate((x_p, q)), np.concatenate((dx_p, dq)))
+        t = self._closed_loop_terms(st)
+        return ClosedLoopTerms(t.J.copy(), t.J_dot.copy(), t.M_inv.copy(), t.C.copy())
+
     def step(self, q: np.ndarray, dq: np.ndarray, x_p: np.ndarray, dx_p: np.ndarray,
              ddx_p: np.ndarray | None = None, *, with_sigma: bool = False) -> WbcOutput:
         """One control step.
@@ -209,25 +263,13 @@ class WholeBodyController:
         if self._hold_requested:
             self.ee_task.set_target(st.ee_position, st.ee_rotation)
             self._hold_requested = False
-        # Fixed-base arm terms: M_aa^-1 (Pinocchio fills the upper triangle), C_0, g_a.
-        q_a, dq_a = g[3:], gd[3:]
-        Mi_a = pin.computeMinverse(self.arm, self.arm_data, q_a)
-        Mi_a[self._triu[1], self._triu[0]] = Mi_a[self._triu]
-        C_a = pin.computeCoriolisMatrix(self.arm, self.arm_data, q_a, dq_a)
-        C0_dq = C_a @ dq_a
+        terms = self._closed_loop_terms(st)
+        C0_dq = terms.C[-7:, -7:] @ gd[3:]
         p1 = self.ee_task.compute_error(st)
         p3 = self.elbow_task.compute_error(st)
         acc = self._acc
         if cfg.com_task_enabled:
-            J, Jd = self._J, self._Jd
-            J[:6] = st.J_ee
-            J[6:9] = st.J_com
-            J[9:] = self.elbow_task.J
-            Jd[:6] = st.J_ee_dot
-            Jd[6:9] = st.J_com_dot
-            self._Minv[3:, 3:] = Mi_a
-            self._C[3:, 3:] = C_a
-            dec = decouple(J, Jd, self._Minv, self._C, gd, self.layout_full,
+            dec = decouple(terms.J, terms.J_dot, terms.M_inv, terms.C, gd, self.layout_full,
                            pivot_threshold=cfg.pivot_threshold, regularization=cfg.regularization)
             p2 = self.com_task.compute_error(st)
             f1 = self.ee_task.compute_force(p1, dec.v[:6])
@@ -238,9 +280,7 @@ class WholeBodyController:
             acc[:3] = (tau_p - cfg.admittance_damping * gd[:3]) * self._inv_mv
             tau_task_a = tau[3:]
         else:
-            J = np.concatenate((st.J_ee[:, 3:], self.elbow_task.J[:, 3:]))
-            Jd = np.concatenate((st.J_ee_dot[:, 3:], np.zeros((1, 7))))
-            dec = decouple(J, Jd, Mi_a, C_a, dq_a, self.layout_locked,
+            dec = decouple(terms.J, terms.J_dot, terms.M_inv, terms.C, gd[3:], self.layout_locked,
                            pivot_threshold=cfg.pivot_threshold, regularization=cfg.regularization)
             p2 = self.com_task.compute_error(st)
             f1 = self.ee_task.compute_force(p1, dec.v[:6])

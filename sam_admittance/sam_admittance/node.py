@@ -1,0 +1,212 @@
+"""``sam-admittance``: platform force -> platform reference + cable lengths (thin node, DESIGN §8).
+
+Topics (relative, default namespace ``/sam``; QoS in parentheses):
+
+- sub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p in ``hook``
+  (best effort, keep last 1: compatible with the WBC's reliable publisher; a lost sample is
+  replaced by the next one)
+- pub ``platform/reference`` sam_msgs/PlatformReference (reliable, keep last 1)
+- pub ``winch/command`` sam_msgs/WinchCommand: lengths from ``Rigging.ik``, rates from
+  ``Rigging.ik_jacobian`` (reliable, keep last 1)
+- pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from sam_description import Rigging, RiggingError, load_config
+from sam_msgs.msg import PlatformReference, WinchCommand
+
+from .admittance import Admittance, AdmittanceConfig, AdmittanceState
+from .errors import AdmittanceConfigError, AdmittanceError, NonFiniteForceError
+
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class AdmittanceNode(Node):
+    """Integrates the admittance at ``rate_hz`` with the latest force (zero-order hold)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sam_admittance', namespace='sam', **kwargs)
+        cfg = load_config()
+        d = ParameterDescriptor
+        self.declare_parameter('rate_hz', 1000.0, d(description='integration and publish rate [Hz]'))
+        self.declare_parameter('winches_enabled', True,
+                               d(description='false = winches off: lengths frozen, reference held'))
+        self.declare_parameter('force_timeout_s', 0.1, d(description='older force input -> hold [s]'))
+        self.declare_parameter('mass', [float(v) for v in cfg.admittance.mass], d(description='M_adm diagonal [kg]'))
+        self.declare_parameter('damping', [float(v) for v in cfg.admittance.damping],
+                               d(description='D_adm diagonal [N s/m]'))
+        self.declare_parameter('max_speed_mps', float(cfg.cable.max_rate), d(description='platform speed limit [m/s]'))
+        self.declare_parameter('initial_position', [float(v) for v in cfg.platform.nominal_position],
+                               d(description='start position x_p of the platform centre in hook [m]'))
+        self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
+        self.rigging = Rigging.from_config(cfg)
+        rate = self.get_parameter('rate_hz').value
+        if not (isinstance(rate, float) and 1.0 <= rate <= 5000.0):
+            raise AdmittanceConfigError('rate_hz', rate, '1 .. 5000 Hz')
+        self._timeout = self._positive('force_timeout_s')
+        self._throttle = self._positive('log_throttle_s')
+        self.core = Admittance(self._config(), self.rigging, self._initial_position())
+        self.winches_enabled = bool(self.get_parameter('winches_enabled').value)
+        self._force = np.zeros(3)
+        self._force_time = -math.inf
+        self._steps = 0
+        self._clamped_steps = 0
+        self._rejected = 0
+        self._reason = 'waiting for wbc/platform_force'
+        self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', COMMAND_QOS)
+        self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force, SENSOR_QOS)
+        self.create_timer(1.0 / rate, self._step)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(f'sam-admittance ready at {rate:g} Hz, winches '
+                               f'{"enabled" if self.winches_enabled else "OFF (lengths frozen)"}, '
+                               f'x_p = {self.core.x.tolist()} m')
+
+    # ------------------------------------------------------------------ parameters
+    def _positive(self, name: str, value: Any = None) -> float:
+        v = self.get_parameter(name).value if value is None else value
+        if not (isinstance(v, float) and 0.0 < v <= 60.0):
+            raise AdmittanceConfigError(name, v, '0 < value <= 60 s')
+        return v
+
+    def _config(self, changes: dict[str, Any] | None = None) -> AdmittanceConfig:
+        c = changes or {}
+        get = lambda n: c.get(n, self.get_parameter(n).value)  # noqa: E731
+        return AdmittanceConfig.from_description(rate_hz=float(self.get_parameter('rate_hz').value),
+                                                 mass=list(get('mass')), damping=list(get('damping')),
+                                                 max_speed=get('max_speed_mps'))
+
+    def _initial_position(self) -> np.ndarray:
+        x0 = np.array(self.get_parameter('initial_position').value, dtype=float)
+        if x0.shape != (3,) or not np.all(np.isfinite(x0)):
+            raise AdmittanceConfigError('initial_position', x0.tolist(), '3 finite numbers [m]')
+        ik = self.rigging.ik(x0)
+        if not ik.ok:
+            raise AdmittanceConfigError('initial_position', x0.tolist(),
+                                        f'a position whose cable lengths {ik.lengths.round(4).tolist()} lie in '
+                                        f'[{self.rigging.length_min}, {self.rigging.length_max}] m')
+        return x0
+
+    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
+        changes = {p.name: p.value for p in params}
+        try:
+            if 'rate_hz' in changes or 'initial_position' in changes:
+                raise AdmittanceConfigError('rate_hz/initial_position', None, 'set at start-up only')
+            config = self._config(changes)
+            timeout = self._positive('force_timeout_s', changes.get('force_timeout_s'))
+            throttle = self._positive('log_throttle_s', changes.get('log_throttle_s'))
+        except (AdmittanceError, ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        x, v = self.core.x, self.core.v
+        self.core = Admittance(config, self.rigging, x)
+        self.core.v = v
+        self._timeout, self._throttle = timeout, throttle
+        if 'winches_enabled' in changes:
+            self.winches_enabled = bool(changes['winches_enabled'])
+            self.get_logger().info(f'winches {"enabled" if self.winches_enabled else "OFF: lengths frozen"}')
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ loop
+    def _on_force(self, msg: WrenchStamped) -> None:
+        f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
+        if not np.all(np.isfinite(f)):
+            self._rejected += 1
+            self.get_logger().error(f'rejected platform force: {NonFiniteForceError(f)} (holding the last good one)',
+                                    throttle_duration_sec=self._throttle)
+            return
+        self._force, self._force_time = f, time.monotonic()
+
+    def _step(self) -> None:
+        age = time.monotonic() - self._force_time
+        if not self.winches_enabled:
+            state = self.core.hold()
+            self._reason = 'winches off: lengths frozen'
+        elif age > self._timeout:
+            state = self.core.hold()
+            self._reason = (f'platform force stale ({age:.3f} s > {self._timeout} s): holding'
+                            if math.isfinite(age) else 'waiting for wbc/platform_force: holding')
+            if math.isfinite(age):
+                self.get_logger().warning(self._reason, throttle_duration_sec=self._throttle)
+        else:
+            try:
+                state = self.core.step(self._force)
+            except (AdmittanceError, RiggingError) as exc:
+                self._reason = f'admittance step failed: {exc}: holding'
+                self.get_logger().error(self._reason, throttle_duration_sec=self._throttle)
+                state = self.core.hold()
+            else:
+                self._reason = ''
+                if state.clamped:
+                    self._clamped_steps += 1
+                    self.get_logger().warning(f'reference limited by {", ".join(state.reasons)}: publishing the '
+                                              'reachable one', throttle_duration_sec=self._throttle)
+        self._steps += 1
+        self._publish(state)
+
+    def _publish(self, s: AdmittanceState) -> None:
+        stamp = self.get_clock().now().to_msg()
+        ref = PlatformReference()
+        ref.header.stamp = stamp
+        ref.header.frame_id = 'hook'
+        ref.position.x, ref.position.y, ref.position.z = (float(v) for v in s.position)
+        ref.velocity.x, ref.velocity.y, ref.velocity.z = (float(v) for v in s.velocity)
+        ref.acceleration.x, ref.acceleration.y, ref.acceleration.z = (float(v) for v in s.acceleration)
+        ref.clamped = bool(s.clamped)
+        self.pub_ref.publish(ref)
+        cmd = WinchCommand()
+        cmd.header.stamp = stamp
+        cmd.length = [float(v) for v in s.lengths]
+        cmd.velocity = [float(v) for v in s.length_rates]
+        self.pub_cmd.publish(cmd)
+
+    def _publish_diagnostics(self) -> None:
+        st = DiagnosticStatus(name='sam_admittance: admittance + rigging IK', hardware_id='sam')
+        st.level = DiagnosticStatus.OK if not self._reason else DiagnosticStatus.WARN
+        st.message = self._reason or ('clamped' if self.core.state.clamped else 'following tau_p')
+        values = {'steps': self._steps, 'clamped_steps': self._clamped_steps, 'rejected_forces': self._rejected,
+                  'winches_enabled': self.winches_enabled, 'position': self.core.x.round(5).tolist(),
+                  'lengths': self.core.state.lengths.round(5).tolist()}
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    rc = 0
+    try:
+        node = AdmittanceNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except AdmittanceError as exc:  # invalid parameters: stop with the reason
+        print(f'ERROR: sam-admittance: {exc}', flush=True)
+        rc = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

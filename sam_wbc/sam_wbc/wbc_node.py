@@ -1,0 +1,363 @@
+"""``sam-wbc``: the whole-body controller node (thin wrapper around :mod:`sam_wbc.controller`).
+
+Topics (relative, default namespace ``/sam``; QoS in parentheses):
+
+- sub ``arm/joint_states`` sensor_msgs/JointState (best effort, keep last 1: a lost sample is
+  replaced by the next one; compatible with reliable publishers)
+- sub ``platform/reference`` sam_msgs/PlatformReference (best effort, keep last 1)
+- sub ``ee/target_pose`` geometry_msgs/PoseStamped in frame ``hook`` (reliable, keep last 1:
+  one-shot targets must not be lost; publishers must be reliable, rclpy's default)
+- pub ``arm/effort_command`` sensor_msgs/JointState names + effort (reliable, keep last 1)
+- pub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p (reliable, keep last 1)
+- pub ``wbc/state`` sam_msgs/WbcState every ``state_decimation`` steps (reliable, depth 10)
+- pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz), ``/robot_description``
+  std_msgs/String (transient local)
+- service ``~/hold`` std_srvs/Trigger: freeze the EE target at the current pose.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from sam_description.model import load_reduced_model, robot_description
+from sam_msgs.msg import PlatformReference, WbcState
+
+from .config import WbcConfig
+from .controller import WholeBodyController
+from .errors import FrameError, InputShapeError, JointNamesError, NonFiniteInputError, WbcError
+
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TARGET_FRAME = 'hook'
+
+#: WbcConfig fields exposed as parameters, with their descriptions (units).
+GAIN_PARAMETERS: dict[str, str] = {
+    'ee_stiffness': 'task 1 stiffness x y z [N/m], rx ry rz [N m/rad]',
+    'ee_damping': 'task 1 damping x y z [N s/m], rx ry rz [N m s/rad]',
+    'com_stiffness': 'task 2 (COM) stiffness [N/m]',
+    'com_damping': 'task 2 (COM) damping [N s/m]',
+    'elbow_stiffness': 'task 3 (arm joint 3) stiffness [N m/rad], 0 = pure damping',
+    'elbow_damping': 'task 3 (arm joint 3) damping [N m s/rad]',
+    'com_task_enabled': 'COM task on; false = winches off (platform locked, tau_p = 0)',
+    'com_target_xy': 'horizontal COM target relative to the hook [m]',
+    'com_height': 'COM height target in hook [m]; NaN = hold the start value',
+    'pivot_threshold': 'regularise when the smallest pivot of J M^-1 J^T is below this [1/kg]',
+    'regularization': 'maximal damping added to J M^-1 J^T near singularities [1/kg]',
+    'ee_workspace_min': 'EE target box, lower corner in hook [m]',
+    'ee_workspace_max': 'EE target box, upper corner in hook [m]',
+    'ee_max_reach': 'max distance of an EE target from the shoulder (joint 2) [m]',
+    'quaternion_tolerance': 'accepted | |q| - 1 | of target quaternions [-]',
+}
+
+
+class WbcNode(Node):
+    """Runs :class:`WholeBodyController` at ``rate_hz`` or on each joint state."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sam_wbc', namespace='sam', **kwargs)
+        self.sam = load_reduced_model()
+        defaults = WbcConfig.from_description(self.sam.config)
+        d = ParameterDescriptor
+        self.declare_parameter('rate_hz', 1000.0, d(description='control rate [Hz] (trigger = timer)'))
+        self.declare_parameter('trigger', 'timer', d(description="'timer' (rate_hz) or 'joint_state' (each message)"))
+        self.declare_parameter('joint_state_timeout_s', 0.05,
+                               d(description='joint states older than this [s] -> gravity-compensation hold'))
+        self.declare_parameter('platform_timeout_s', 0.2,
+                               d(description='platform reference older than this [s] -> treated as at rest'))
+        self.declare_parameter('state_decimation', 10, d(description='publish wbc/state every N steps [-]'))
+        self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
+        for name, text in GAIN_PARAMETERS.items():
+            value = getattr(defaults, name)
+            if isinstance(value, np.ndarray):
+                value = [float(v) for v in value]
+            self.declare_parameter(name, value, d(description=text))
+        self._check_node_parameters({p: self.get_parameter(p).value for p in
+                                     ('rate_hz', 'trigger', 'joint_state_timeout_s', 'platform_timeout_s',
+                                      'state_decimation', 'log_throttle_s')})
+        self.controller = WholeBodyController(self._config_from({}), self.sam)
+        self.joint_names = list(self.sam.config.arm.joint_names)
+        self._throttle = float(self.get_parameter('log_throttle_s').value)
+        self._js_timeout = float(self.get_parameter('joint_state_timeout_s').value)
+        self._pf_timeout = float(self.get_parameter('platform_timeout_s').value)
+        self._decimation = int(self.get_parameter('state_decimation').value)
+        self._q: np.ndarray | None = None
+        self._dq = np.zeros(7)
+        self._js_time = -math.inf
+        self._x_p = np.array(self.sam.config.platform.nominal_position, dtype=float)
+        self._v_p = np.zeros(3)
+        self._a_p = np.zeros(3)
+        self._pf_time = -math.inf
+        self._shoulder: np.ndarray | None = None
+        self._steps = 0
+        self._last: Any = None
+        self._reason = 'waiting for joint states'
+        self._rejected: dict[str, int] = {}
+        self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', COMMAND_QOS)
+        self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', COMMAND_QOS)
+        self.pub_state = self.create_publisher(WbcState, 'wbc/state', STATE_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS)
+        self.pub_description.publish(String(data=robot_description('reduced')))
+        self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state, SENSOR_QOS)
+        self.create_subscription(PlatformReference, 'platform/reference', self._on_reference, SENSOR_QOS)
+        self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target, COMMAND_QOS)
+        self.create_service(Trigger, '~/hold', self._on_hold)
+        self._on_js_trigger = self.get_parameter('trigger').value == 'joint_state'
+        if not self._on_js_trigger:
+            self.create_timer(1.0 / float(self.get_parameter('rate_hz').value), self._control)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f'sam-wbc ready: tasks {self.controller.tasks_enabled}, trigger '
+            f'{self.get_parameter("trigger").value}, holding the current pose until a target arrives')
+
+    # ------------------------------------------------------------------ parameters
+    @staticmethod
+    def _check_node_parameters(p: dict[str, Any]) -> None:
+        if not (isinstance(p['rate_hz'], float) and 1.0 <= p['rate_hz'] <= 5000.0):
+            raise WbcError(f"parameter 'rate_hz' = {p['rate_hz']!r} is invalid: expected 1 .. 5000 Hz")
+        if p['trigger'] not in ('timer', 'joint_state'):
+            raise WbcError(f"parameter 'trigger' = {p['trigger']!r} is invalid: expected 'timer' or 'joint_state'")
+        for name in ('joint_state_timeout_s', 'platform_timeout_s', 'log_throttle_s'):
+            if not (isinstance(p[name], float) and 0.0 < p[name] <= 60.0):
+                raise WbcError(f'parameter {name!r} = {p[name]!r} is invalid: expected 0 < value <= 60 s')
+        if not (isinstance(p['state_decimation'], int) and p['state_decimation'] >= 1):
+            raise WbcError(f"parameter 'state_decimation' = {p['state_decimation']!r} is invalid: expected an "
+                           'integer >= 1')
+
+    def _config_from(self, changes: dict[str, Any]) -> WbcConfig:
+        values = {n: changes.get(n, self.get_parameter(n).value) for n in GAIN_PARAMETERS}
+        return WbcConfig.from_description(self.sam.config, **values)
+
+    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
+        changes = {p.name: p.value for p in params}
+        try:
+            node_params = {n: changes.get(n, self.get_parameter(n).value) for n in
+                           ('rate_hz', 'trigger', 'joint_state_timeout_s', 'platform_timeout_s',
+                            'state_decimation', 'log_throttle_s')}
+            self._check_node_parameters(node_params)
+            if any(n in changes for n in ('rate_hz', 'trigger')):
+                raise WbcError('rate_hz and trigger are read at start-up only')
+            config = self._config_from(changes)
+        except (WbcError, ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.controller.reconfigure(config)
+        self._js_timeout = float(node_params['joint_state_timeout_s'])
+        self._pf_timeout = float(node_params['platform_timeout_s'])
+        self._decimation = int(node_params['state_decimation'])
+        self._throttle = float(node_params['log_throttle_s'])
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ inputs
+    def _reject(self, kind: str, exc: Exception) -> None:
+        self._rejected[kind] = self._rejected.get(kind, 0) + 1
+        self.get_logger().error(f'rejected {kind}: {exc} (holding the last good value)',
+                                throttle_duration_sec=self._throttle)
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        try:
+            names = list(msg.name)
+            if sorted(names) != sorted(self.joint_names) or len(names) != len(self.joint_names):
+                raise JointNamesError(names, self.joint_names)
+            if len(msg.position) != len(names):
+                raise InputShapeError('joint_states.position', len(msg.position), len(names))
+            if len(msg.velocity) != len(names):
+                raise InputShapeError('joint_states.velocity', len(msg.velocity), len(names))
+            order = [names.index(n) for n in self.joint_names]
+            q = np.asarray(msg.position, dtype=float)[order]
+            dq = np.asarray(msg.velocity, dtype=float)[order]
+            for name, a in (('joint_states.position', q), ('joint_states.velocity', dq)):
+                if not np.all(np.isfinite(a)):
+                    raise NonFiniteInputError(name, a)
+        except WbcError as exc:
+            self._reject('joint state', exc)
+            return
+        self._q, self._dq, self._js_time = q, dq, time.monotonic()
+        if self._on_js_trigger:
+            self._control()
+
+    def _on_reference(self, msg: PlatformReference) -> None:
+        x = np.array([msg.position.x, msg.position.y, msg.position.z])
+        v = np.array([msg.velocity.x, msg.velocity.y, msg.velocity.z])
+        a = np.array([msg.acceleration.x, msg.acceleration.y, msg.acceleration.z])
+        stacked = np.concatenate((x, v, a))
+        if not np.all(np.isfinite(stacked)):
+            self._reject('platform reference', NonFiniteInputError('platform reference [x, v, a]', stacked))
+            return
+        self._x_p, self._v_p, self._a_p, self._pf_time = x, v, a, time.monotonic()
+
+    def _on_target(self, msg: PoseStamped) -> None:
+        try:
+            if msg.header.frame_id != TARGET_FRAME:
+                raise FrameError(msg.header.frame_id, TARGET_FRAME)
+            p, o = msg.pose.position, msg.pose.orientation
+            R = self.controller.check_target([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], self._shoulder)
+        except WbcError as exc:
+            self._reject('target pose', exc)
+            return
+        self.controller.set_ee_target(np.array([p.x, p.y, p.z]), R)
+
+    def _on_hold(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.controller.request_hold()
+        response.success = True
+        response.message = 'holding the EE pose measured at the next step'
+        self.get_logger().info(response.message)
+        return response
+
+    # ------------------------------------------------------------------ control
+    def _control(self) -> None:
+        if self._q is None:
+            self._reason = 'waiting for joint states'
+            self.get_logger().warning('no joint state received yet on arm/joint_states',
+                                      throttle_duration_sec=max(self._throttle, 5.0))
+            return
+        now = time.monotonic()
+        age = now - self._js_time
+        if age > self._js_timeout:
+            self._reason = f'joint states stale ({age:.3f} s > {self._js_timeout} s): gravity-compensation hold'
+            self.get_logger().error(self._reason, throttle_duration_sec=self._throttle)
+            self.controller.request_hold()  # on recovery hold where the arm is, never jump back
+            self._publish_hold(self.controller.gravity_torque(self._q))
+            return
+        x_p, v_p, a_p = self._x_p, self._v_p, self._a_p
+        if now - self._pf_time > self._pf_timeout:
+            v_p, a_p = np.zeros(3), np.zeros(3)
+            self.get_logger().warning(
+                'no fresh platform reference on platform/reference: using the last position at rest',
+                throttle_duration_sec=max(self._throttle, 5.0))
+        want_state = self._steps % self._decimation == 0
+        t0 = time.perf_counter()
+        try:
+            out = self.controller.step(self._q, self._dq, x_p, v_p, a_p, with_sigma=want_state)
+        except WbcError as exc:
+            self._reason = f'control step failed: {exc}: gravity-compensation hold'
+            self.get_logger().error(self._reason, throttle_duration_sec=self._throttle)
+            self._publish_hold(self.controller.gravity_torque(self._q))
+            return
+        compute_time = time.perf_counter() - t0
+        self._reason = ''
+        self._shoulder = out.state.shoulder
+        self._last = out
+        self._steps += 1
+        stamp = self.get_clock().now().to_msg()
+        self._publish_command(out.arm_torque, out.platform_force, stamp)
+        if want_state:
+            self.pub_state.publish(self._state_msg(out, compute_time, stamp))
+        if out.saturated:
+            self.get_logger().warning('joint torque command clipped to the torque limits',
+                                      throttle_duration_sec=self._throttle)
+
+    def _publish_command(self, tau_m: np.ndarray, tau_p: np.ndarray, stamp: Any) -> None:
+        js = JointState()
+        js.header.stamp = stamp
+        js.name = self.joint_names
+        js.effort = [float(t) for t in tau_m]
+        self.pub_effort.publish(js)
+        w = WrenchStamped()
+        w.header.stamp = stamp
+        w.header.frame_id = TARGET_FRAME
+        w.wrench.force.x, w.wrench.force.y, w.wrench.force.z = (float(t) for t in tau_p)
+        self.pub_force.publish(w)
+
+    def _publish_hold(self, tau_g: np.ndarray) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self._publish_command(tau_g, np.zeros(3), stamp)
+        msg = WbcState()
+        msg.header.stamp = stamp
+        msg.header.frame_id = TARGET_FRAME
+        msg.arm_torque = [float(t) for t in tau_g]
+        msg.holding = True
+        msg.sigma_min = math.nan
+        msg.tasks_enabled = []
+        self.pub_state.publish(msg)
+
+    def _state_msg(self, out: Any, compute_time: float, stamp: Any) -> WbcState:
+        m = WbcState()
+        m.header.stamp = stamp
+        m.header.frame_id = TARGET_FRAME
+        _pose(m.ee_pose, out.ee_position, out.ee_rotation)
+        _pose(m.ee_target, self.controller.ee_task.target_position, self.controller.ee_task.target_rotation)
+        m.ee_error = [float(v) for v in out.ee_error]
+        _vec3(m.com, out.com)
+        _vec3(m.com_target, out.com_target)
+        _vec3(m.com_error, out.com_error)
+        _vec3(m.platform_position, out.state.gamma[:3])
+        m.ee_force = [float(v) for v in out.ee_force]
+        m.com_force = [float(v) for v in out.com_force]
+        m.elbow_force = float(out.elbow_force)
+        m.platform_force = [float(v) for v in out.platform_force]
+        m.arm_torque = [float(v) for v in out.arm_torque]
+        m.sigma_min = float(out.sigma_min)
+        m.compute_time = float(compute_time)
+        m.holding = bool(out.holding)
+        m.tasks_enabled = self.controller.tasks_enabled
+        return m
+
+    def _publish_diagnostics(self) -> None:
+        st = DiagnosticStatus(name='sam_wbc: whole-body controller', hardware_id='sam')
+        if self._reason:
+            st.level, st.message = DiagnosticStatus.ERROR if 'stale' in self._reason or 'failed' in self._reason \
+                else DiagnosticStatus.WARN, self._reason
+        else:
+            st.level, st.message = DiagnosticStatus.OK, 'holding' if self.controller.holding else 'tracking'
+        values = {'steps': self._steps, 'tasks_enabled': ','.join(self.controller.tasks_enabled)}
+        values.update({f'rejected {k}': v for k, v in self._rejected.items()})
+        if self._last is not None:
+            values.update(sigma_min=f'{self._last.sigma_min:.4g}', min_pivot=f'{self._last.min_pivot:.4g}',
+                          regularization=f'{self._last.damping:.3g}', saturated=self._last.saturated)
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
+
+
+def _vec3(msg: Any, v: np.ndarray) -> None:
+    msg.x, msg.y, msg.z = (float(a) for a in v)
+
+
+def _pose(msg: Any, p: np.ndarray, R: np.ndarray) -> None:
+    import pinocchio as pin
+
+    msg.position.x, msg.position.y, msg.position.z = (float(a) for a in p)
+    x, y, z, w = pin.Quaternion(np.asarray(R)).coeffs()
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = float(x), float(y), float(z), float(w)
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    rc = 0
+    try:
+        node = WbcNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except WbcError as exc:  # invalid parameters: stop with the reason
+        print(f'ERROR: sam-wbc: {exc}', flush=True)
+        rc = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
