@@ -61,8 +61,8 @@ class WbcConfig:
     #: Regularisation: when the smallest Cholesky pivot of J M^-1 J^T (a task-space inverse
     #: inertia [1/kg]-like quantity) falls below ``pivot_threshold``, ``regularization`` * (1 - p/p0)^2
     #: is added to its diagonal, which bounds J_bar, Lambda and tau_mu near singularities.
-    pivot_threshold: float = 1e-3
-    regularization: float = 1e-2
+    pivot_threshold: float = 1e-5
+    regularization: float = 1e-4
     #: EE targets: axis-aligned box in ``hook`` [m] and max distance from the shoulder (joint 2) [m].
     ee_workspace_min: np.ndarray = field(default_factory=lambda: _vec([-1.2, -1.2, -2.4], 3))
     ee_workspace_max: np.ndarray = field(default_factory=lambda: _vec([1.2, 1.2, -0.6], 3))

@@ -104,8 +104,8 @@ class Decoupling:
 
 
 def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray,
-             layout: TaskLayout, *, pivot_threshold: float = 1e-3,
-             regularization: float = 1e-2) -> Decoupling:
+             layout: TaskLayout, *, pivot_threshold: float = 1e-5,
+             regularization: float = 1e-4) -> Decoupling:
     """Extended Jacobian, task inertia, mu and tau_mu of a square task stack (see module doc).
 
     Args:
