@@ -60,12 +60,15 @@ def _grid(runs: list[RunAnalysis], rows: int, title: str, height: float = 2.3):
 
 
 def _legends(axes) -> None:
-    """One legend per row, outside the last column, so it never hides a curve."""
+    """One legend per row (every label of every column once), outside the last column."""
     for row in axes:
-        ax = row[-1]
-        handles, labels = ax.get_legend_handles_labels()
-        if handles:
-            ax.legend(handles, labels, loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+        seen: dict[str, object] = {}
+        for ax in row:
+            for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+                seen.setdefault(lab, h)
+        if seen:
+            row[-1].legend(list(seen.values()), list(seen), loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                           frameon=False)
 
 
 def fig7(runs: list[RunAnalysis], path: Path) -> Path:

@@ -10,6 +10,7 @@ template (:func:`sam_bags.cdr.encode_rows`), so a 10-minute 1 kHz bag is quick t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -32,16 +33,19 @@ def serialize(msg: Any) -> bytes:
 
     raw = bytes(serialize_message(msg))
     msgtype = msg.__class__.__module__.split('.')[0] + '/msg/' + msg.__class__.__name__
-    ts = typestore_from_definition(msgtype, message_definition(msgtype).text)
-    w = _Walker(ts, raw)
+    w = _Walker(_store(msgtype), raw)
     w.message(msgtype, '')
     return raw[:w.pos]
 
 
+@lru_cache(maxsize=64)
+def _store(msgtype: str) -> Any:
+    return typestore_from_definition(msgtype, message_definition(msgtype).text)
+
+
 def template_layout(msg: Any) -> tuple[str, Layout]:
     msgtype = msg.__class__.__module__.split('.')[0] + '/msg/' + msg.__class__.__name__
-    ts = typestore_from_definition(msgtype, message_definition(msgtype).text)
-    return msgtype, compile_layout(ts, msgtype, serialize(msg))
+    return msgtype, compile_layout(_store(msgtype), msgtype, serialize(msg))
 
 
 def stamp_values(t_ns: np.ndarray) -> dict[str, np.ndarray]:
