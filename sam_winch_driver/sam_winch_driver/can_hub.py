@@ -18,6 +18,7 @@ import threading
 import uuid
 from collections.abc import Sequence
 from types import FrameType
+from typing import Self
 
 from can_remote import DEFAULT_PORT, RemoteServer
 
@@ -65,7 +66,7 @@ class CanHub:
             self._thread = None
         self.server.server_close()
 
-    def __enter__(self) -> CanHub:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

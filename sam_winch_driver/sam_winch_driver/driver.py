@@ -30,6 +30,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from pathlib import Path
+from typing import Self
 
 import can
 import canopen
@@ -40,7 +41,7 @@ from sam_description import Rigging
 from sam_description.config import SamConfig, load_config
 
 from . import objects as obj
-from . import pdo
+from . import pdo, ramp
 from .busload import BusLoad, cyclic_bus_load
 from .cia402 import (
     CW_ENABLE_OPERATION,
@@ -91,15 +92,22 @@ class DriverConfig:
     tpdo2_divider: int = 10  #: TPDO2 (current, digital inputs) every n-th SYNC
     master_node_id: int = 0x7F  #: id of the master's own heartbeat (the drives consume it)
     following_error_window: int = 2000  #: 0x6065 [inc]
-    max_rate: float = 0.25  #: cable rate limit of the target ramp [m/s]
+    max_rate: float = 0.25  #: cable rate limit of the target profile [m/s]
+    max_accel: float = 0.75  #: cable acceleration limit of the target profile [m/s^2]
     eds_path: str = ''  #: vendor EDS for the drives; '' = the built-in object subset
 
     @classmethod
     def from_sam_config(cls, cfg: SamConfig | None = None, **overrides: object) -> DriverConfig:
         """Defaults from ``config/sam.yaml`` (node ids, bitrate, bus budget, winch limits)."""
         c = cfg if cfg is not None else load_config()
+        # The target profile stays inside what the motor can do (90 % of its speed, 80 % of the
+        # acceleration): the drive's demand then never runs away from the motor (0x8611).
+        # load_config() gives the motor limits in SI (rad/s, rad/s^2): cable [m] per motor [rad].
+        m_per_rad = c.winch.increments_per_turn / (2.0 * math.pi) / c.winch.increments_per_meter
         base = cls(node_ids=tuple(c.can.node_ids), bitrate=c.can.bitrate, max_bus_load=c.can.max_bus_load,
-                   following_error_window=c.winch.following_error_window, max_rate=c.cable.max_rate)
+                   following_error_window=c.winch.following_error_window,
+                   max_rate=min(c.cable.max_rate, 0.9 * c.winch.motor_max_speed * m_per_rad),
+                   max_accel=0.8 * c.winch.motor_max_acceleration * m_per_rad)
         return replace(base, **overrides)  # type: ignore[arg-type]
 
     def validate(self) -> DriverConfig:
@@ -134,6 +142,8 @@ class DriverConfig:
             raise ConfigurationError('following_error_window', self.following_error_window, '> 0 inc')
         if not (math.isfinite(self.max_rate) and self.max_rate > 0):
             raise ConfigurationError('max_rate', self.max_rate, '> 0 m/s')
+        if not (math.isfinite(self.max_accel) and self.max_accel > 0):
+            raise ConfigurationError('max_accel', self.max_accel, '> 0 m/s^2')
         if self.eds_path and not Path(self.eds_path).is_file():
             raise ConfigurationError('eds_path', self.eds_path, 'an existing EDS file, or empty')
         return self
@@ -175,6 +185,8 @@ class Drive:
     tpdo1_time: float = -math.inf  #: monotonic reception time of the last TPDO1 [s]
     tpdo1_count: int = 0
     target: int = 0  #: last target sent [inc]
+    ramp_p: float = 0.0  #: target profile position [inc]
+    ramp_v: float = 0.0  #: target profile velocity [inc/s]
     controlword: int = 0  #: last controlword sent
     fault: str = ''  #: latched reason this drive stopped the system, '' = none
     error_code: int = 0  #: last EMCY code (0 = none since the last recovery)
@@ -291,6 +303,7 @@ class WinchDriver:
     FAULT_RESET_CYCLES: int = 3  #: cycles with controlword bit 7 low before the rising edge
     LATE_FRACTION: float = 0.5  #: a cycle starting later than this fraction of a period is late
     VELOCITY_WINDOW: int = 16  #: cycles over which the cable rate is differenced
+    LIMIT_PLAUSIBILITY: float = 0.02  #: a limit sensor active farther than this inside its trip point is stuck [m]
 
     def __init__(self, config: DriverConfig, bus: can.BusABC, *, rigging: Rigging | None = None,
                  clock: Callable[[], float] = time.monotonic, own_bus: bool = False) -> None:
@@ -302,7 +315,10 @@ class WinchDriver:
         self.bus_load = bus_load_of(self.config)
         n = len(self.config.node_ids)
         self._n = n
-        self._max_step = self.config.max_rate * self.rigging.increments_per_meter * self.config.sync_period_s
+        ipm = self.rigging.increments_per_meter
+        self._v_max = self.config.max_rate * ipm  # [inc/s]
+        self._a_max = self.config.max_accel * ipm  # [inc/s^2]
+        self._limit_windows = self._plausible_limit_windows()
         self.network: canopen.Network | None = None
         self.drives: list[Drive] = []
         self._lock = threading.RLock()
@@ -326,6 +342,20 @@ class WinchDriver:
         self._rpdo_maps: list = []
         self._supervising = False  # off until every drive is OPERATIONAL (start-up is not a fault)
         self.cycle_errors = 0
+
+    def _plausible_limit_windows(self) -> list[tuple[int, int]]:
+        """Per drive, (highest position where the negative sensor may be active, lowest for the positive) [inc].
+
+        The optical sensors trip ``limit_sensor_margin`` inside the cable range; one that reports
+        active well away from its end of the range is stuck (a real failure: the drive would
+        refuse to move that way).
+        """
+        rig = self.rigging
+        margin = load_config().winch.limit_sensor_margin + self.LIMIT_PLAUSIBILITY
+        lo = rig.lengths_to_increments(np.full(3, rig.length_min + margin))
+        hi = rig.lengths_to_increments(np.full(3, rig.length_max - margin))
+        # drive coordinates: 'negative' is the low-increment end whatever the cable direction
+        return [(int(min(a, b)), int(max(a, b))) for a, b in zip(lo, hi, strict=True)]
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, *, thread: bool = True, enable: bool = False) -> None:
@@ -414,7 +444,7 @@ class WinchDriver:
         with self._lock:
             self._set_mode(Mode.OFF)
 
-    def __enter__(self) -> WinchDriver:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -695,8 +725,8 @@ class WinchDriver:
                 elif mode is Mode.DISABLED:
                     cw = controlword_towards_disabled(st)
                     target = actual
-                else:  # HALTED, FAULTED: stop the healthy drives, leave the faulted one alone
-                    cw = 0 if d.fault else controlword_quick_stop(st)
+                else:  # HALTED, FAULTED: quick-stop every drive that can still obey
+                    cw = 0 if is_faulted(st) else controlword_quick_stop(st)
                     target = actual if st is not DriveState.OPERATION_ENABLED else d.target
                 d.controlword = cw
                 d.target = target
@@ -708,6 +738,7 @@ class WinchDriver:
                     self._enabled_at = t
                     for d in self.drives:
                         d.target = d.position
+                        d.ramp_p, d.ramp_v = float(d.position), 0.0
                     self._set_mode(Mode.ENABLED)
                 elif t > self._mode_deadline:
                     # Give up: quick-stop everything and tell the waiting enable()/recover() why.
@@ -722,19 +753,25 @@ class WinchDriver:
             net.send_message(0x700 + c.master_node_id, b'\x05')  # OPERATIONAL
 
     def _follow(self, i: int, d: Drive, cmd: _Command | None, t: float) -> int:
-        """Next target [inc] of drive i: the command (+ feed-forward), ramp-limited, held on timeout."""
+        """Next target [inc] of drive i: the command (+ feed-forward) through the v/a-limited profile.
+
+        No fresh command (none since enabling, or older than command_timeout_s): brake the
+        profile to a stop and hold there.
+        """
+        dt = self.config.sync_period_s
         if cmd is None or cmd.stamp < self._enabled_at or t - cmd.stamp > self.config.command_timeout_s:
-            return d.target  # hold: no fresh command since enabling, or the command stream stopped
-        desired = cmd.increments[i] + cmd.inc_rates[i] * (t - cmd.stamp)
-        step = desired - d.target
-        lim = self._max_step
-        target = d.target + int(round(max(-lim, min(lim, step))))
+            p, v = ramp.brake(d.ramp_p, d.ramp_v, self._a_max, dt)
+        else:
+            v_goal = cmd.inc_rates[i]
+            p, v = ramp.track(d.ramp_p, d.ramp_v, cmd.increments[i] + v_goal * (t - cmd.stamp), v_goal,
+                              self._v_max, self._a_max, dt)
         # While an optical limit sensor is active never command further into it (drive
         # coordinates: negative = decreasing increments); moving out of it is allowed.
         di = d.digital_inputs
-        if di & obj.DI_NEGATIVE_LIMIT and target < d.position or di & obj.DI_POSITIVE_LIMIT and target > d.position:
-            return d.position
-        return target
+        if di & obj.DI_NEGATIVE_LIMIT and p < d.position or di & obj.DI_POSITIVE_LIMIT and p > d.position:
+            p, v = float(d.position), 0.0
+        d.ramp_p, d.ramp_v = p, v
+        return round(p)
 
     def _supervise(self, t: float, mode: Mode) -> Mode:
         """Latch a fault if a drive is lost, not OPERATIONAL, or in FAULT (caller holds the lock)."""
@@ -756,6 +793,16 @@ class WinchDriver:
                 code = d.error_code
                 reason = (f'{d.state.label}: {error_name(code)} (EMCY 0x{code:04X})' if code
                           else f'{d.state.label} (no EMCY received)')
+            elif d.digital_inputs & (obj.DI_NEGATIVE_LIMIT | obj.DI_POSITIVE_LIMIT):
+                idx = self.drives.index(d)
+                neg_max, pos_min = self._limit_windows[idx]
+                if d.limit_negative and d.position > neg_max or d.limit_positive and d.position < pos_min:
+                    # EPOS4's code for a limit-switch error, raised by the master's plausibility check
+                    d.error_code = 0x8A80 if d.limit_negative else 0x8A81
+                    length = float(self.rigging.increments_to_lengths(np.full(3, d.position))[idx])
+                    reason = (f'{error_name(d.error_code)}: {"negative" if d.limit_negative else "positive"} '
+                              f'limit sensor active at {length:.3f} m, far from its end of the range '
+                              '(sensor stuck?)')
             if reason:
                 d.fault = reason
                 new.append(d)

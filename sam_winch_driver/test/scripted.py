@@ -13,6 +13,7 @@ from __future__ import annotations
 import struct
 import threading
 from dataclasses import dataclass, field
+from typing import Self
 
 import can
 
@@ -76,7 +77,7 @@ class ScriptedDrives:
         self._rx = threading.Thread(target=self._receive, daemon=True)
         self._hb = threading.Thread(target=self._heartbeats, daemon=True)
 
-    def __enter__(self) -> ScriptedDrives:
+    def __enter__(self) -> Self:
         self._rx.start()
         self._hb.start()
         return self
@@ -120,7 +121,7 @@ class ScriptedDrives:
             self.frames.append(msg)
             try:
                 self._handle(msg)
-            except Exception as exc:  # a broken script must show up, not hang the test
+            except Exception as exc:  # noqa: BLE001 - a broken script must show up, not hang the test
                 print('scripted drive error:', repr(exc))
 
     def _handle(self, msg: can.Message) -> None:
@@ -159,6 +160,8 @@ class ScriptedDrives:
 
     def _sdo(self, n: ScriptedNode, data: bytes) -> None:
         ccs = data[0] >> 5
+        if ccs == 4:
+            return  # a client abort (canopen sends it after a timeout) is never answered
         index, sub = struct.unpack_from('<HB', data, 1)
         key = (index, sub)
         if key in n.silent_sdo:

@@ -142,10 +142,14 @@ def test_command_is_converted_ramped_and_tracked(driver: WinchDriver, drives: Sc
         return [n.position for n in drives.nodes.values()] == expect.tolist()
 
     wait_for(stream, 10, message='positions at the commanded increments')
-    # the ramp never exceeded the cable rate limit
-    targets = np.array([struct.unpack('<Hi', m.data)[1] for m in list(drives.frames) if m.arbitration_id == 0x201])
-    max_step = driver.config.max_rate * driver.rigging.increments_per_meter * driver.config.sync_period_s
-    assert np.abs(np.diff(targets)).max() <= max_step + 1
+    # the target profile respected the rate and acceleration limits (1 inc of rounding per step)
+    frames = [m for m in list(drives.frames) if m.arbitration_id == 0x201]
+    targets = np.array([struct.unpack('<Hi', m.data)[1] for m in frames if m.data[0] == 0x0F], dtype=float)
+    ipm, dt = driver.rigging.increments_per_meter, driver.config.sync_period_s
+    steps = np.diff(targets)
+    assert np.abs(steps).max() <= driver.config.max_rate * ipm * dt + 1
+    assert np.abs(np.diff(steps)).max() <= driver.config.max_accel * ipm * dt * dt + 2
+    assert np.abs(steps).max() > 0.5 * driver.config.max_rate * ipm * dt  # and it did move fast
     st = driver.status()
     assert st.lengths == pytest.approx(goal, abs=2e-6)
     assert st.enabled and not st.holding and st.message == ''
