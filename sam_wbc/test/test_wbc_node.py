@@ -1,0 +1,280 @@
+"""sam-wbc wiring with real rclpy on a private Context (in-process), and every bad input of issue 3."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from sam_description import load_config
+from sam_description.testing import spin_until
+from sam_msgs.msg import PlatformReference, WbcState
+from sam_wbc.errors import WbcConfigError
+from sam_wbc.wbc_node import WbcNode
+
+pytestmark = pytest.mark.ros
+CFG = load_config()
+NAMES = list(CFG.arm.joint_names)
+
+
+class Peer:
+    """The rest of the system: publishes joint states / reference / targets, records outputs."""
+
+    def __init__(self, ctx, ns: str = '/sam') -> None:
+        self.node = rclpy.create_node('peer', context=ctx)
+        n = self.node
+        self.js_pub = n.create_publisher(JointState, f'{ns}/arm/joint_states', 10)
+        self.ref_pub = n.create_publisher(PlatformReference, f'{ns}/platform/reference', 10)
+        self.target_pub = n.create_publisher(PoseStamped, f'{ns}/ee/target_pose', 10)
+        self.efforts: list[JointState] = []
+        self.forces: list[WrenchStamped] = []
+        self.states: list[WbcState] = []
+        self.descriptions: list[String] = []
+        n.create_subscription(JointState, f'{ns}/arm/effort_command', self.efforts.append, 10)
+        n.create_subscription(WrenchStamped, f'{ns}/wbc/platform_force', self.forces.append, 10)
+        n.create_subscription(WbcState, f'{ns}/wbc/state', self.states.append, 50)
+        n.create_subscription(String, '/robot_description', self.descriptions.append,
+                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.hold = n.create_client(Trigger, f'{ns}/sam_wbc/hold')
+        self.q = CFG.arm.home_position.copy()
+        self.streaming = True
+        self.bad_js: JointState | None = None
+        n.create_timer(0.005, self._tick)
+
+    def joint_state(self, q=None, dq=None, names=None) -> JointState:
+        m = JointState()
+        m.header.stamp = self.node.get_clock().now().to_msg()
+        m.name = list(NAMES if names is None else names)
+        m.position = [float(v) for v in (self.q if q is None else q)]
+        m.velocity = [float(v) for v in (np.zeros(7) if dq is None else dq)]
+        return m
+
+    def _tick(self) -> None:
+        if self.bad_js is not None:
+            self.js_pub.publish(self.bad_js)
+        elif self.streaming:
+            self.js_pub.publish(self.joint_state())
+        ref = PlatformReference()
+        ref.position.x, ref.position.y, ref.position.z = (float(v) for v in CFG.platform.nominal_position)
+        self.ref_pub.publish(ref)
+
+    def target(self, p, quat=(0.0, 0.0, 0.0, 1.0), frame='hook') -> None:
+        m = PoseStamped()
+        m.header.frame_id = frame
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in p)
+        (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+         m.pose.orientation.w) = (float(v) for v in quat)
+        self.target_pub.publish(m)
+
+
+@pytest.fixture
+def system(ros_context):
+    overrides = [Parameter('rate_hz', value=100.0), Parameter('state_decimation', value=1),
+                 Parameter('joint_state_timeout_s', value=0.3), Parameter('log_throttle_s', value=0.05)]
+    wbc = WbcNode(context=ros_context, parameter_overrides=overrides)
+    peer = Peer(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(wbc)
+    ex.add_node(peer.node)
+    try:
+        yield wbc, peer, ex
+    finally:
+        ex.shutdown()
+        peer.node.destroy_node()
+        wbc.destroy_node()
+
+
+def _tracking(peer: Peer) -> bool:
+    return bool(peer.states) and not peer.states[-1].holding
+
+
+def _quat_of(pose) -> np.ndarray:
+    o = pose.orientation
+    return np.array([o.x, o.y, o.z, o.w])
+
+
+def test_inputs_in_right_outputs_out(system):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: len(peer.states) > 3 and peer.efforts and peer.forces and peer.descriptions, 10.0)
+    cmd = peer.efforts[-1]
+    assert list(cmd.name) == NAMES and len(cmd.effort) == 7 and all(math.isfinite(e) for e in cmd.effort)
+    assert peer.forces[-1].header.frame_id == 'hook'
+    assert '<robot' in peer.descriptions[-1].data and 'platform_x' in peer.descriptions[-1].data
+    st = peer.states[-1]
+    assert st.holding  # start-up: hold the current pose until a target arrives
+    assert st.tasks_enabled == ['ee_pose', 'com', 'elbow_damping']
+    assert st.compute_time > 0.0 and math.isfinite(st.sigma_min) and st.sigma_min > 0.0
+    assert st.ee_pose.position.z < -1.0  # the EE hangs below the platform, in frame hook
+    assert abs(st.platform_position.z - CFG.platform.nominal_position[2]) < 1e-9
+    # the measured EE pose is published: a target 2 cm to the side of it is accepted and tracked
+    p = np.array([st.ee_pose.position.x, st.ee_pose.position.y, st.ee_pose.position.z])
+    target = p + [0.02, 0.0, 0.0]
+    peer.target(target, _quat_of(st.ee_pose))
+    spin_until(ex, lambda: _tracking(peer), 5.0)
+    st = peer.states[-1]
+    assert np.allclose([st.ee_target.position.x, st.ee_target.position.y, st.ee_target.position.z], target)
+    assert st.ee_error[0] == pytest.approx(-0.02, abs=1e-6)
+    assert st.ee_force[0] > 0.0  # the spring pulls towards the target
+    # the platform force is the task part only: far below the 400 N weight the cables carry
+    f = peer.forces[-1].wrench.force
+    assert abs(f.z) < 50.0
+
+
+def test_hold_service_freezes_the_target_at_the_current_pose(system):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: peer.states, 10.0)
+    st = peer.states[-1]
+    peer.target(np.array([st.ee_pose.position.x + 0.03, st.ee_pose.position.y, st.ee_pose.position.z]),
+                _quat_of(st.ee_pose))
+    spin_until(ex, lambda: _tracking(peer), 5.0)
+    assert peer.hold.wait_for_service(timeout_sec=5.0)
+    future = peer.hold.call_async(Trigger.Request())
+    spin_until(ex, future.done, 5.0)
+    assert future.result().success
+    spin_until(ex, lambda: peer.states[-1].holding, 5.0)
+    spin_until(ex, lambda: not peer.states[-1].holding or np.linalg.norm(peer.states[-1].ee_error) < 1e-9, 5.0)
+    assert np.linalg.norm(peer.states[-1].ee_error[:3]) < 1e-9  # target = measured pose
+
+
+@pytest.mark.parametrize('case', ['nan_position', 'inf_velocity', 'wrong_names', 'short_position', 'no_velocity'])
+def test_bad_joint_states_are_rejected_and_the_last_good_one_is_held(system, case):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: len(peer.efforts) > 2, 10.0)
+    q_good = wbc._q.copy()
+    bad = peer.joint_state()
+    if case == 'nan_position':
+        bad.position[2] = float('nan')
+    elif case == 'inf_velocity':
+        bad.velocity[0] = float('inf')
+    elif case == 'wrong_names':
+        bad.name[3] = 'elbow'
+    elif case == 'short_position':
+        bad.position = bad.position[:6]
+    else:
+        bad.velocity = []
+    peer.bad_js = bad
+    spin_until(ex, lambda: wbc._rejected.get('joint state', 0) >= 3, 5.0)
+    n = len(peer.efforts)
+    # commands keep coming (from the last good joint state) until that one goes stale
+    spin_until(ex, lambda: len(peer.efforts) > n + 2, 5.0)
+    assert np.array_equal(wbc._q, q_good)
+    assert all(math.isfinite(e) for e in peer.efforts[-1].effort)
+
+
+def test_stale_joint_states_give_a_gravity_compensation_hold(system):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: len(peer.efforts) > 2, 10.0)
+    peer.streaming = False
+    spin_until(ex, lambda: 'stale' in wbc._reason, 5.0)
+    n = len(peer.efforts)
+    spin_until(ex, lambda: len(peer.efforts) > n + 1, 5.0)
+    tau = np.array(peer.efforts[-1].effort)
+    assert np.allclose(tau, wbc.controller.gravity_torque(peer.q), atol=1e-9)
+    assert peer.forces[-1].wrench.force.x == 0.0 and peer.forces[-1].wrench.force.z == 0.0
+    assert peer.states[-1].holding
+    # recovery: joint states again -> control resumes, holding the pose where the arm is
+    peer.streaming = True
+    spin_until(ex, lambda: wbc._reason == '' and peer.states and peer.states[-1].sigma_min > 0.0, 5.0)
+    assert peer.states[-1].holding
+
+
+@pytest.mark.parametrize('case', ['outside_box', 'out_of_reach', 'not_normalised', 'nan', 'wrong_frame'])
+def test_bad_targets_are_rejected_and_the_current_target_kept(system, case):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: peer.states and wbc._shoulder is not None, 10.0)
+    before = wbc.controller.ee_task.target_position.copy()
+    st = peer.states[-1]
+    p = np.array([st.ee_pose.position.x, st.ee_pose.position.y, st.ee_pose.position.z])
+    quat, frame = _quat_of(st.ee_pose), 'hook'
+    if case == 'outside_box':
+        p = np.array([0.0, 0.0, -3.0])
+    elif case == 'out_of_reach':
+        p = wbc._shoulder + np.array([0.0, 0.0, -1.1])  # inside the box, beyond the arm
+    elif case == 'not_normalised':
+        quat = quat * 1.1
+    elif case == 'nan':
+        p = np.array([np.nan, 0.0, -1.5])
+    else:
+        frame = 'world'
+    peer.target(p, quat, frame)
+    spin_until(ex, lambda: wbc._rejected.get('target pose', 0) >= 1, 5.0)
+    assert np.array_equal(wbc.controller.ee_task.target_position, before)
+    assert peer.states[-1].holding
+
+
+def test_non_finite_platform_reference_is_rejected(system):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: peer.states, 10.0)
+    ref = PlatformReference()
+    ref.position.x = float('nan')
+    peer.ref_pub.publish(ref)
+    spin_until(ex, lambda: wbc._rejected.get('platform reference', 0) >= 1, 5.0)
+    assert np.all(np.isfinite(wbc._x_p))
+
+
+def test_invalid_parameter_at_start_up_names_it_and_its_range(ros_context):
+    with pytest.raises(WbcConfigError, match="'ee_stiffness'.*expected 6 finite numbers"):
+        WbcNode(context=ros_context, parameter_overrides=[Parameter('ee_stiffness', value=[1.0, 2.0])])
+    with pytest.raises(WbcConfigError, match="'com_damping'.*>= 0"):
+        WbcNode(context=ros_context, parameter_overrides=[Parameter('com_damping', value=[-1.0, 0.0, 0.0])])
+
+
+def test_invalid_parameter_set_at_run_time_is_refused(ros_context):
+    node = WbcNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=50.0)])
+    try:
+        res = node.set_parameters([Parameter('ee_max_reach', value=-1.0)])[0]
+        assert not res.successful and 'ee_max_reach' in res.reason
+        res = node.set_parameters([Parameter('com_stiffness', value=[10.0, 10.0, 10.0])])[0]
+        assert res.successful
+        assert np.allclose(node.controller.com_task.stiffness, 10.0)
+        res = node.set_parameters([Parameter('com_task_enabled', value=False)])[0]
+        assert res.successful and node.controller.tasks_enabled == ['ee_pose', 'elbow_damping']
+    finally:
+        node.destroy_node()
+
+
+def test_namespace_remap_moves_every_relative_topic(ros_context):
+    node = WbcNode(context=ros_context, cli_args=['--ros-args', '-r', '__ns:=/other'],
+                   parameter_overrides=[Parameter('rate_hz', value=50.0)])
+    try:
+        assert node.get_namespace() == '/other'
+        assert node.pub_effort.topic_name == '/other/arm/effort_command'
+        assert node.pub_state.topic_name == '/other/wbc/state'
+        assert node.pub_description.topic_name == '/robot_description'
+    finally:
+        node.destroy_node()
+
+
+def test_joint_state_trigger_runs_one_step_per_message(ros_context):
+    node = WbcNode(context=ros_context, parameter_overrides=[Parameter('trigger', value='joint_state')])
+    peer = Peer(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    try:
+        spin_until(ex, lambda: node._steps >= 10, 10.0)
+        assert abs(node._steps - len(peer.efforts)) <= 2
+    finally:
+        ex.shutdown()
+        peer.node.destroy_node()
+        node.destroy_node()
+
+
+@pytest.mark.system
+def test_entry_point_exits_with_the_parameter_and_range_on_invalid_parameters(spawn):
+    p = spawn(sys.executable, '-m', 'sam_wbc.wbc_node', '--ros-args', '-p', 'ee_max_reach:=-1.0',
+              name='sam-wbc-bad-param')
+    p.wait_for_output(r"ERROR: sam-wbc: parameter 'ee_max_reach' = -1.0 is invalid: expected a finite number > 0", 30.0)
+    p.proc.wait(timeout=10.0)
+    assert p.proc.returncode == 1
