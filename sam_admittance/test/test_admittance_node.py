@@ -1,0 +1,147 @@
+"""sam-admittance wiring with real rclpy on a private Context (in-process)."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from sam_admittance.errors import AdmittanceConfigError
+from sam_admittance.node import AdmittanceNode
+from sam_description import Rigging, load_config
+from sam_description.testing import spin_until
+from sam_msgs.msg import PlatformReference, WinchCommand
+
+pytestmark = pytest.mark.ros
+CFG = load_config()
+
+
+class Peer:
+    def __init__(self, ctx) -> None:
+        self.node = rclpy.create_node('peer', context=ctx)
+        self.force_pub = self.node.create_publisher(WrenchStamped, '/sam/wbc/platform_force', 10)
+        self.refs: list[PlatformReference] = []
+        self.cmds: list[WinchCommand] = []
+        self.node.create_subscription(PlatformReference, '/sam/platform/reference', self.refs.append, 10)
+        self.node.create_subscription(WinchCommand, '/sam/winch/command', self.cmds.append, 10)
+        self.force = None
+        self.node.create_timer(0.005, self._tick)
+
+    def _tick(self) -> None:
+        if self.force is not None:
+            m = WrenchStamped()
+            m.header.frame_id = 'hook'
+            m.wrench.force.x, m.wrench.force.y, m.wrench.force.z = (float(v) for v in self.force)
+            self.force_pub.publish(m)
+
+
+@pytest.fixture
+def system(ros_context):
+    node = AdmittanceNode(context=ros_context, parameter_overrides=[
+        Parameter('rate_hz', value=200.0), Parameter('force_timeout_s', value=0.2),
+        Parameter('log_throttle_s', value=0.05)])
+    peer = Peer(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    try:
+        yield node, peer, ex
+    finally:
+        ex.shutdown()
+        peer.node.destroy_node()
+        node.destroy_node()
+
+
+def _pos(ref: PlatformReference) -> np.ndarray:
+    return np.array([ref.position.x, ref.position.y, ref.position.z])
+
+
+def _vel(ref: PlatformReference) -> np.ndarray:
+    return np.array([ref.velocity.x, ref.velocity.y, ref.velocity.z])
+
+
+def test_force_in_reference_and_cable_lengths_out(system):
+    node, peer, ex = system
+    spin_until(ex, lambda: peer.refs and peer.cmds, 10.0)
+    assert np.allclose(_pos(peer.refs[-1]), CFG.platform.nominal_position)  # held until a force arrives
+    peer.force = np.array([0.16, 0.0, 0.0])
+    spin_until(ex, lambda: _vel(peer.refs[-1])[0] > 0.09, 10.0)  # towards D^-1 tau = 0.1 m/s
+    ref, cmd = peer.refs[-1], peer.cmds[-1]
+    assert ref.header.frame_id == 'hook' and not ref.clamped
+    rig = Rigging.from_config(CFG)
+    # the command belongs to (about) the published reference: lengths from IK, rates from its Jacobian
+    spin_until(ex, lambda: len(peer.cmds) > 3, 5.0)
+    cmd, ref = peer.cmds[-1], peer.refs[-1]
+    assert len(cmd.length) == 3 and len(cmd.velocity) == 3
+    assert np.allclose(cmd.length, rig.ik(_pos(ref)).lengths, atol=2e-3)
+    assert np.all(np.asarray(cmd.length) >= CFG.cable.length_min)
+    assert np.dot(cmd.velocity, rig.ik_jacobian(_pos(ref)) @ np.array([1.0, 0, 0])) != 0.0
+
+
+def test_stale_force_holds_the_reference(system):
+    node, peer, ex = system
+    peer.force = np.array([0.3, 0.0, 0.0])
+    spin_until(ex, lambda: peer.refs and _vel(peer.refs[-1])[0] > 0.05, 10.0)
+    peer.force = None
+    spin_until(ex, lambda: 'stale' in node._reason, 5.0)
+    spin_until(ex, lambda: np.all(_vel(peer.refs[-1]) == 0.0), 5.0)
+    x = _pos(peer.refs[-1])
+    n = len(peer.refs)
+    spin_until(ex, lambda: len(peer.refs) > n + 5, 5.0)
+    assert np.array_equal(_pos(peer.refs[-1]), x)
+
+
+def test_winches_off_freezes_lengths_and_reference(system):
+    node, peer, ex = system
+    peer.force = np.array([0.0, 0.3, 0.0])
+    spin_until(ex, lambda: peer.cmds and len(peer.cmds) > 5, 10.0)
+    assert node.set_parameters([Parameter('winches_enabled', value=False)])[0].successful
+    spin_until(ex, lambda: 'winches off' in node._reason, 5.0)
+    n = len(peer.cmds)
+    spin_until(ex, lambda: len(peer.cmds) > n + 10, 5.0)
+    lengths = [tuple(c.length) for c in peer.cmds[n + 1:]]
+    assert len(set(lengths)) == 1  # frozen while the force keeps coming
+    assert all(v == 0.0 for v in peer.cmds[-1].velocity)
+
+
+def test_non_finite_force_is_rejected(system):
+    node, peer, ex = system
+    peer.force = np.array([np.nan, 0.0, 0.0])
+    spin_until(ex, lambda: node._rejected >= 2, 5.0)
+    spin_until(ex, lambda: len(peer.refs) > 5, 5.0)
+    assert np.all(np.isfinite(_pos(peer.refs[-1])))
+
+
+@pytest.mark.parametrize(('name', 'value', 'match'), [
+    ('mass', [0.8, -1.0, 0.8], 'mass'),
+    ('max_speed_mps', 0.0, 'max_speed'),
+    ('initial_position', [0.0, 0.0, -2.0], 'initial_position'),
+    ('force_timeout_s', -1.0, 'force_timeout_s'),
+    ('rate_hz', 0.5, 'rate_hz'),
+])
+def test_invalid_parameters_stop_the_node_naming_them(ros_context, name, value, match):
+    with pytest.raises(AdmittanceConfigError, match=match):
+        AdmittanceNode(context=ros_context, parameter_overrides=[Parameter(name, value=value)])
+
+
+def test_namespace_remap(ros_context):
+    node = AdmittanceNode(context=ros_context, cli_args=['--ros-args', '-r', '__ns:=/other'])
+    try:
+        assert node.pub_ref.topic_name == '/other/platform/reference'
+        assert node.pub_cmd.topic_name == '/other/winch/command'
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.system
+def test_entry_point_exits_on_invalid_parameters(spawn):
+    p = spawn(sys.executable, '-m', 'sam_admittance.node', '--ros-args', '-p', 'damping:=[1.6, 0.0, 1.6]',
+              name='sam-admittance-bad-param')
+    p.wait_for_output(r"ERROR: sam-admittance: parameter 'damping' .* expected 3 finite numbers > 0", 30.0)
+    p.proc.wait(timeout=10.0)
+    assert p.proc.returncode == 1
