@@ -1,0 +1,76 @@
+"""Whole-body controller step and admittance + IK step (DESIGN §13), with computeAllTerms as reference.
+
+The WBC step is timed inside a running closed loop (reduced dynamics + admittance, the states
+change every step, as on the robot), exactly as ``sam-wbc`` calls it: sigma_min of J_bar (an SVD)
+on every 10th step, the default ``state_decimation``. The same run times Pinocchio's
+``computeAllTerms`` on the reduced model as the reference for "how fast can Python call Pinocchio".
+"""
+
+from __future__ import annotations
+
+import gc
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from sam_admittance import Admittance, AdmittanceConfig
+from sam_description import load_config
+from sam_wbc.controller import WholeBodyController
+from sam_wbc.reduced_dynamics import ArmOnAdmittancePlatform
+
+
+def _percentiles(samples: list[float]) -> tuple[float, float]:
+    a = np.asarray(samples) * 1e6
+    return float(np.median(a)), float(np.percentile(a, 99))
+
+
+def run(args) -> dict[str, dict]:
+    n = 2000 if getattr(args, 'quick', False) else 10000
+    cfg = load_config()
+    wbc = WholeBodyController()
+    adm = Admittance(AdmittanceConfig.from_description(cfg))
+    plant = ArmOnAdmittancePlatform(cfg.arm.home_position)
+    out = wbc.step(plant.q, plant.dq, adm.x, adm.v)
+    wbc.set_ee_target(out.ee_position + [0.05, -0.05, 0.04], out.ee_rotation @ pin.rpy.rpyToMatrix(0.1, -0.1, 0.15))
+    t_wbc, t_adm = [], []
+    clock = time.perf_counter
+    gc_was = gc.isenabled()
+    gc.disable()  # the node runs with the GC on; disabling it here isolates the control law itself
+    try:
+        for k in range(n):
+            t0 = clock()
+            out = wbc.step(plant.q, plant.dq, adm.x, adm.v, with_sigma=(k % 10 == 0))
+            t1 = clock()
+            ref = adm.step(out.platform_force)
+            t2 = clock()
+            plant.step(out.arm_torque, ref.position, ref.velocity, ref.acceleration)
+            t_wbc.append(t1 - t0)
+            t_adm.append(t2 - t1)
+        model = wbc.model
+        data = model.createData()
+        g = np.concatenate((adm.x, plant.q))
+        gd = np.concatenate((adm.v, plant.dq))
+        t_all = []
+        for _ in range(n):
+            t0 = clock()
+            pin.computeAllTerms(model, data, g, gd)
+            t_all.append(clock() - t0)
+    finally:
+        if gc_was:
+            gc.enable()
+    wbc_med, wbc_p99 = _percentiles(t_wbc)
+    adm_med, adm_p99 = _percentiles(t_adm)
+    all_med, _ = _percentiles(t_all)
+    note = (f'{n} steps of the closed loop (reduced dynamics + admittance); sigma_min every 10th step; '
+            f'computeAllTerms {all_med:.1f} us in the same run')
+    return {
+        'wbc_step_median_us': {'value': wbc_med, 'unit': 'us', 'goal': 50.0, 'better': 'lower',
+                               'reference': all_med, 'note': note},
+        'wbc_step_p99_us': {'value': wbc_p99, 'unit': 'us', 'goal': 150.0, 'better': 'lower',
+                            'reference': all_med, 'note': note},
+        'pinocchio_all_terms_us': {'value': all_med, 'unit': 'us', 'goal': None, 'better': 'lower',
+                                   'note': 'median of pinocchio.computeAllTerms on the reduced model (nv = 10)'},
+        'admittance_ik_step_us': {'value': adm_med, 'unit': 'us', 'goal': 10.0, 'better': 'lower',
+                                  'note': f'median of Admittance.step incl. Rigging.ik + ik_jacobian; p99 {adm_p99:.1f} us'},
+    }
