@@ -33,12 +33,15 @@ lengths are frozen, as in the paper's comparison experiment.
 
 from __future__ import annotations
 
+import collections
 import itertools
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from types import TracebackType
 
+import can
 import numpy as np
 import pinocchio as pin
 from sam_description.model import load_full_model
@@ -63,6 +66,7 @@ class Trace:
 
     t: list[float] = field(default_factory=list)
     com_offset: list[np.ndarray] = field(default_factory=list)  #: COM − A, world axes [m]
+    com_rigging: list[np.ndarray] = field(default_factory=list)  #: COM − A in frame ``rigging`` [m]
     tilt: list[float] = field(default_factory=list)  #: platform tilt [rad]
     x_p: list[np.ndarray] = field(default_factory=list)  #: actual platform translation [m]
     x_des: list[np.ndarray] = field(default_factory=list)  #: admittance reference [m]
@@ -72,9 +76,16 @@ class Trace:
     def array(self, name: str) -> np.ndarray:
         return np.asarray(getattr(self, name))
 
-    def horizontal_com(self) -> np.ndarray:
-        """Horizontal distance of the COM from the vertical through A [m], per sample."""
-        c = self.array('com_offset')
+    def horizontal_com(self, frame: str = 'rigging') -> np.ndarray:
+        """Horizontal COM offset from A [m] per sample.
+
+        ``frame='rigging'``: in the cable tripod's frame (the platform frame's axes), i.e. with the
+        platform taken as level — what the controller regulates and what the post-hoc FK
+        analysis of measured lengths + arm joints computes (the paper's metric).
+        ``frame='world'``: from the vertical through A; in a static equilibrium this is 0 whatever
+        the control does (the platform tilts until the COM hangs under A), so it measures dynamics.
+        """
+        c = self.array('com_rigging' if frame == 'rigging' else 'com_offset')
         return np.hypot(c[:, 0], c[:, 1]) if len(c) else np.zeros(0)
 
 
@@ -96,7 +107,7 @@ class _Clock:
         self._sim = sim_time
 
 
-class _PairBus:
+class _PairBus(can.BusABC):
     """One end of an in-process point-to-point CAN link (a python-can bus, no copies, no threads).
 
     python-can's ``virtual`` interface deep-copies every frame and serves any number of
@@ -105,24 +116,12 @@ class _PairBus:
     notifier threads during start-up) waits on a condition variable.
     """
 
-    def __new__(cls, *args: object, **kwargs: object) -> _PairBus:
-        import can
-
-        # subclass BusABC lazily: python-can is not needed by the physics
-        if not issubclass(cls, can.BusABC):
-            cls = type('PairBus', (cls, can.BusABC), {})  # type: ignore[assignment]  # noqa: PLW0642
-        return object.__new__(cls)
-
     def __init__(self, name: str) -> None:
-        import collections
-        import threading
-
+        super().__init__(channel=name)
         self.queue: collections.deque = collections.deque()
         self._cv = threading.Condition()
         self.peer: _PairBus | None = None
         self.channel_info = name
-        self._filters = None
-        self._is_shutdown = False
 
     @classmethod
     def pair(cls, name: str) -> tuple[_PairBus, _PairBus]:
@@ -142,8 +141,6 @@ class _PairBus:
                 self._cv.wait(timeout)
             return (self.queue.popleft() if self.queue else None), False
 
-    def shutdown(self) -> None:
-        self._is_shutdown = True
 
 
 class _Pump:
@@ -174,7 +171,9 @@ class ClosedLoop:
         link: 'can' (driver + 3 EPOS4 on a virtual CAN bus) or 'ideal' (no CAN).
         dt: control period = physics step [s].
         q_arm: initial arm configuration [rad] (default ``cfg.arm.home_position``).
-        x_p: initial platform position [m] (default ``cfg.platform.nominal_position``).
+        x_p: initial platform position [m] (default ``cfg.platform.nominal_position``), or
+            ``'balanced'``: the nominal height with the COM of the initial arm pose under A
+            (the platform starts level, at rest).
         crane_damping, hook_damping: pendulum damping [N m s/rad] (default sam.yaml).
         wbc_config: WBC gains (default ``WbcConfig.from_description``); ``com_task_enabled``
             is forced to ``winches_enabled``.
@@ -182,7 +181,7 @@ class ClosedLoop:
     """
 
     def __init__(self, *, winches_enabled: bool = True, link: str = 'can', dt: float = 1e-3,
-                 q_arm: np.ndarray | None = None, x_p: np.ndarray | None = None,
+                 q_arm: np.ndarray | None = None, x_p: np.ndarray | str | None = None,
                  crane_damping: float | None = None, hook_damping: float | None = None,
                  wbc_config: object | None = None, config: SamConfig | None = None) -> None:
         if link not in LINKS:
@@ -200,7 +199,14 @@ class ClosedLoop:
         self.link = link
         self.winches_enabled = bool(winches_enabled)
         self.rigging = Rigging.from_config(cfg)
-        x0 = np.array(cfg.platform.nominal_position if x_p is None else x_p, dtype=float)
+        model = load_full_model(cfg)
+        if isinstance(x_p, str):
+            if x_p != 'balanced':
+                raise SimConfigError('x_p', x_p, "a position (3,) [m], None or 'balanced'")
+            probe = SamPhysics(model=model, q_arm=q_arm)
+            x0 = probe.balanced_platform_position(q_arm)
+        else:
+            x0 = np.array(cfg.platform.nominal_position if x_p is None else x_p, dtype=float)
         lengths0 = self.rigging.ik(x0).lengths
         self.clock = _Clock()
         self.driver = None
@@ -210,7 +216,6 @@ class ClosedLoop:
         self.ideal: IdealWinches | None = None
         self.physics: SamPhysics | None = None  # type: ignore[assignment]
         # Everything slow first: once the drives run on the simulation clock nothing may stall.
-        model = load_full_model(cfg)
         wcfg = wbc_config if wbc_config is not None else WbcConfig.from_description(cfg)
         self.wbc = WholeBodyController(replace(wcfg, com_task_enabled=self.winches_enabled))  # type: ignore[type-var]
         self.admittance = Admittance(AdmittanceConfig.from_description(cfg, rate_hz=1.0 / self.dt), self.rigging, x0)
@@ -355,6 +360,7 @@ class ClosedLoop:
         tr = self.trace
         tr.t.append(gt.t)
         tr.com_offset.append(gt.com_offset_hook)
+        tr.com_rigging.append(self.physics.com_in_rigging())
         tr.tilt.append(gt.platform_tilt)
         tr.x_p.append(gt.platform_translation)
         tr.x_des.append(self.admittance.state.position.copy())

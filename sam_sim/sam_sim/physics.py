@@ -18,7 +18,9 @@ which one ``pin.rnea(q, v, [0_u, q̈_p])`` (= h + M_·p q̈_p) and one ``pin.crb
 11×11 solve. The reaction forces the winches feel are not needed.
 
 Integrator: semi-implicit (symplectic) Euler at a fixed step,
-``v_{k+1} = v_k + dt·q̈(q_k, v_k)``, ``q_{k+1} = q_k + dt·v_{k+1}``. The prescribed coordinates
+``v_{k+1} = v_k + dt·q̈(q_k, v_k)``, ``q_{k+1} = q_k + dt·v_{k+1}``, with the viscous pendulum
+damping taken at v_{k+1} ((M_uu + dt·C) q̈ = τ − h − C v_k: stable for any damping, exactly
+dissipative). The prescribed coordinates
 follow the *same* discrete scheme: the winches are advanced to t_{k+1} first, then
 ``q_p,k+1 = FK(l_{k+1})``, ``v_p,k+1 = (q_p,k+1 − q_p,k)/dt`` and
 ``q̈_p,k = (v_p,k+1 − v_p,k)/dt`` ("consistent differentiation"). The platform is then exactly
@@ -148,6 +150,7 @@ class SamPhysics:
         self.cfg = sm.config
         self.model = pin.Model(sm.model)  # private copy: payloads change its inertias
         self.data = self.model.createData()
+        self._scratch = self.model.createData()  # for queries that must not touch self.data
         self.params = (params or PhysicsParams()).resolved(self.cfg)
         self.dt = self.params.dt
         self.rigging = Rigging.from_config(self.cfg)
@@ -163,6 +166,7 @@ class SamPhysics:
         self._damping = np.zeros(len(self.u_idx))
         self._damping[:2] = self.params.crane_damping
         self._damping[2:4] = self.params.hook_damping
+        self._damping_dt = np.diag(self._damping * self.params.dt)
         self._tau_max = self.params.torque_limit
         self._tau_min = -self._tau_max
         self._upper = np.triu(np.ones((len(self.u_idx),) * 2, dtype=bool))
@@ -231,6 +235,7 @@ class SamPhysics:
                 raise SimConfigError(name, val, 'a finite damping >= 0 N m s/rad')
         self._damping[:2] = crane_damping
         self._damping[2:4] = hook_damping
+        self._damping_dt = np.diag(self._damping * self.dt)
 
     def set_external_wrench(self, wrench: np.ndarray) -> None:
         """External wrench at the EE origin (6,) [N, N m]: force then torque, axes of ``world``."""
@@ -283,6 +288,8 @@ class SamPhysics:
         b = pin.rnea(model, data, q, v, a_full)
         Muu = pin.crba(model, data, q)[self._uu]
         Muu = np.where(self._upper, Muu, Muu.T)  # crba fills the upper triangle only
+        # damping implicit in v_{k+1}: (M + dt C) q̈ = f − C v_k, stable for any damping
+        Muu += self._damping_dt
         tau_c = np.minimum(np.maximum(tau, self._tau_min), self._tau_max)
         rhs = self._sel_arm @ tau_c - b[ui] - self._damping * v[ui]
         if self._wrench.any():
@@ -352,10 +359,23 @@ class SamPhysics:
             q[self.arm_idx] = _as_vector('q_arm', q_arm, 7)
         if x_p is not None:
             q[self.plat_idx] = _as_vector('x_p', x_p, 3)
-        data = self.model.createData()
+        data = self._scratch
         com = self._suspended_com(data, q)  # runs the forward kinematics too
         oMa = data.oMi[self._hook_joint]
         return oMa.rotation.T @ (com - oMa.translation)
+
+    def balanced_platform_position(self, q_arm: np.ndarray | None = None,
+                                   height: float | None = None) -> np.ndarray:
+        """Platform position x_p [m] that puts the suspended COM under A with the platform level.
+
+        The COM moves rigidly with the platform, so x_p = x_p0 − (d_x, d_y, 0) for the A→COM
+        offset d at any x_p0 of the given ``height`` (z_c, default the nominal one).
+        """
+        x0 = np.array(self.cfg.platform.nominal_position, dtype=float)
+        if height is not None:
+            x0[2] = float(height)
+        d = self.com_in_rigging(q_arm, x0)
+        return x0 - np.array([d[0], d[1], 0.0])
 
     def equilibrium_pendulum(self, q_arm: np.ndarray | None = None, x_p: np.ndarray | None = None) -> np.ndarray:
         """Static equilibrium angles (4,) [rad]: chain vertical, COM of the suspended body under A.
