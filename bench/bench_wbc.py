@@ -9,6 +9,7 @@ on every 10th step, the default ``state_decimation``. The same run times Pinocch
 from __future__ import annotations
 
 import gc
+import os
 import time
 
 import numpy as np
@@ -62,8 +63,10 @@ def run(args) -> dict[str, dict]:
     wbc_med, wbc_p99 = _percentiles(t_wbc)
     adm_med, adm_p99 = _percentiles(t_adm)
     all_med, _ = _percentiles(t_all)
+    load = os.getloadavg()[0]
     note = (f'{n} steps of the closed loop (reduced dynamics + admittance); sigma_min every 10th step; '
-            f'computeAllTerms {all_med:.1f} us in the same run')
+            f'computeAllTerms {all_med:.1f} us in the same run; 1-min load average {load:.2f} on '
+            f'{os.cpu_count()} CPUs')
     return {
         'wbc_step_median_us': {'value': wbc_med, 'unit': 'us', 'goal': 50.0, 'better': 'lower',
                                'reference': all_med, 'note': note},

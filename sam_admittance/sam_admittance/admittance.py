@@ -152,7 +152,7 @@ class Admittance:
     def step(self, tau_p: np.ndarray) -> AdmittanceState:
         """Integrate one step with the force ``tau_p`` [N] (frame ``hook``) held constant."""
         tau = np.asarray(tau_p, dtype=float)
-        if tau.shape != (3,) or not np.all(np.isfinite(tau)):
+        if tau.shape != (3,) or not np.isfinite(tau).all():
             raise NonFiniteForceError(tau)
         c = self.config
         v_inf = tau * self._inv_d
@@ -165,7 +165,7 @@ class Admittance:
             v = v * (c.max_speed / speed)
             reasons.append('speed')
         lo, hi = c.workspace_min, c.workspace_max
-        if np.any(x < lo) or np.any(x > hi):
+        if (x < lo).any() or (x > hi).any():
             x = np.clip(x, lo, hi)
             v = np.where(((x <= lo) & (v < 0.0)) | ((x >= hi) & (v > 0.0)), 0.0, v)
             reasons.append('workspace')

@@ -22,6 +22,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -200,6 +201,9 @@ def main(args: list[str] | None = None) -> int:
         pass
     except AdmittanceError as exc:  # invalid parameters: stop with the reason
         print(f'ERROR: sam-admittance: {exc}', flush=True)
+        rc = 1
+    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        print(f'ERROR: sam-admittance: {exc} (floating-point parameters need a decimal point, e.g. 500.0)', flush=True)
         rc = 1
     finally:
         if node is not None:

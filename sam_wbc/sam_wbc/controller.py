@@ -293,7 +293,7 @@ class WholeBodyController:
         rnea = pin.rnea(self.model, self.data_rnea, g, gd, acc)
         tau_m = tau_task_a + rnea[3:] - C0_dq
         lim = cfg.torque_limit
-        saturated = bool(np.any(np.abs(tau_m) > lim))
+        saturated = bool((np.abs(tau_m) > lim).any())
         if saturated:
             tau_m = np.clip(tau_m, -lim, lim)
         sigma = float(np.linalg.svd(dec.J_bar, compute_uv=False)[-1]) if with_sigma else math.nan

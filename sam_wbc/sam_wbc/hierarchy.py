@@ -58,6 +58,7 @@ class TaskLayout:
     block_diag: np.ndarray  #: (n, n) 1 inside diagonal blocks
     strict_lower: np.ndarray  #: (n, n) 1 strictly below the diagonal blocks
     off_diag: np.ndarray  #: (n, n) 1 outside the diagonal blocks
+    eye: np.ndarray  #: (n, n) identity
 
     @property
     def n(self) -> int:
@@ -76,8 +77,10 @@ def task_layout(sizes: tuple[int, ...]) -> TaskLayout:
     off = 1.0 - bd
     off.setflags(write=False)
     ends = np.cumsum((0, *sizes))
+    eye = np.eye(n)
+    eye.setflags(write=False)
     return TaskLayout(sizes, tuple(slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])),
-                      bd, lower, off)
+                      bd, lower, off, eye)
 
 
 @dataclass
@@ -131,18 +134,18 @@ def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray,
     damping = 0.0
     try:
         R = np.linalg.cholesky(W)
-        min_pivot = float(np.min(np.diagonal(R))) ** 2
+        min_pivot = float(R.diagonal().min()) ** 2
     except np.linalg.LinAlgError:
         R, min_pivot = None, 0.0
     if min_pivot < pivot_threshold:
         damping = regularization * (1.0 - min_pivot / pivot_threshold) ** 2
         try:
-            R = np.linalg.cholesky(W + damping * np.eye(n))
+            R = np.linalg.cholesky(W + damping * layout.eye)
         except np.linalg.LinAlgError as exc:
             msg = f'J M^-1 J^T is not positive definite even with damping {damping:g}'
             raise HierarchyError(msg) from exc
     # One LU solve gives R^-1 J, R^-1 dJ and R^-1 together (one call instead of three).
-    sol = np.linalg.solve(R, np.concatenate((J, J_dot, np.eye(n)), axis=1))
+    sol = np.linalg.solve(R, np.concatenate((J, J_dot, layout.eye), axis=1))
     Rd = R * layout.block_diag
     Td = sol[:, 2 * n:] * layout.block_diag
     J_bar = Rd @ sol[:, :n]

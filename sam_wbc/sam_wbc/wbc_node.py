@@ -26,6 +26,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -351,6 +352,9 @@ def main(args: list[str] | None = None) -> int:
         pass
     except WbcError as exc:  # invalid parameters: stop with the reason
         print(f'ERROR: sam-wbc: {exc}', flush=True)
+        rc = 1
+    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        print(f'ERROR: sam-wbc: {exc} (floating-point parameters need a decimal point, e.g. 500.0)', flush=True)
         rc = 1
     finally:
         if node is not None:
