@@ -185,16 +185,22 @@ class JoyState:
         elif self._pending_since is None:
             self._pending_since = now
 
+    #: Deadlines count as reached this early [s]: ``now + (deadline - now)`` need not round to
+    #: ``deadline``, and a caller that sleeps exactly :meth:`timeout` must find the sample due.
+    DEADLINE_TOLERANCE_S = 1e-9
+
+    def _deadline(self) -> float | None:
+        deadlines = []
+        if self._pending_since is not None:
+            deadlines.append(self._pending_since + self.config.coalesce_interval_s)
+        if self.config.autorepeat_rate > 0.0 and self._last_publish is not None:
+            deadlines.append(self._last_publish + 1.0 / self.config.autorepeat_rate)
+        return min(deadlines) if deadlines else None
+
     def poll(self, now: float) -> JoySample | None:
         """The sample to publish at ``now`` [s], if any (change, coalesce expiry or autorepeat)."""
-        due = self._publish_now
-        if self._pending_since is not None and now - self._pending_since >= self.config.coalesce_interval_s:
-            due = True
-        rate = self.config.autorepeat_rate
-        if (not due and rate > 0.0 and self._last_publish is not None
-                and now - self._last_publish >= 1.0 / rate):
-            due = True
-        if not due:
+        deadline = self._deadline()
+        if not (self._publish_now or (deadline is not None and now >= deadline - self.DEADLINE_TOLERANCE_S)):
             return None
         self._publish_now = False
         self._pending_since = None
@@ -205,12 +211,8 @@ class JoyState:
         """Seconds until :meth:`poll` may next return a sample without a new event (None: never)."""
         if self._publish_now:
             return 0.0
-        deadlines = []
-        if self._pending_since is not None:
-            deadlines.append(self._pending_since + self.config.coalesce_interval_s)
-        if self.config.autorepeat_rate > 0.0 and self._last_publish is not None:
-            deadlines.append(self._last_publish + 1.0 / self.config.autorepeat_rate)
-        return max(0.0, min(deadlines) - now) if deadlines else None
+        deadline = self._deadline()
+        return None if deadline is None else max(0.0, deadline - now)
 
 
 def _grow(values: list, index: int, fill: float | int) -> None:
@@ -390,13 +392,19 @@ class JoystickReader:
                     now = self._clock()
                     for e in events:
                         state.handle(e, now)
-            sample = state.poll(self._clock())
-            if sample is not None:
-                self.samples += 1
-                try:
-                    self.on_sample(sample)
-                except Exception as exc:  # noqa: BLE001 - a publisher hiccup must not end the reader
-                    self.on_status(ReaderStatus('callback_error', f'publishing a joystick sample failed: {exc!r}'))
+                        # Poll after every event: a press and its release read in one chunk
+                        # must give two messages, or the press would be lost.
+                        self._emit(state.poll(now))
+            self._emit(state.poll(self._clock()))
+
+    def _emit(self, sample: JoySample | None) -> None:
+        if sample is None:
+            return
+        self.samples += 1
+        try:
+            self.on_sample(sample)
+        except Exception as exc:  # noqa: BLE001 - a publisher hiccup must not end the reader
+            self.on_status(ReaderStatus('callback_error', f'publishing a joystick sample failed: {exc!r}'))
 
 
 def events_bytes(events: Iterable[JsEvent]) -> bytes:
