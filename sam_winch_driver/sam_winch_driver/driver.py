@@ -58,6 +58,7 @@ from .errors import (
     BusLoadError,
     CommandError,
     ConfigurationError,
+    DriveNotRespondingError,
     DriverStateError,
     StateTransitionError,
     WinchError,
@@ -184,6 +185,7 @@ class Drive:
     digital_inputs: int = 0  #: 0x60FD
     tpdo1_time: float = -math.inf  #: monotonic reception time of the last TPDO1 [s]
     tpdo1_count: int = 0
+    tpdo2_count: int = 0
     target: int = 0  #: last target sent [inc]
     ramp_p: float = 0.0  #: target profile position [inc]
     ramp_v: float = 0.0  #: target profile velocity [inc/s]
@@ -510,6 +512,7 @@ class WinchDriver:
 
         def on_tpdo2(pdo_map) -> None:  # type: ignore[no-untyped-def]
             d.current_raw, d.digital_inputs = unpack(pdo_map.data)
+            d.tpdo2_count += 1
 
         return on_tpdo2
 
@@ -615,6 +618,17 @@ class WinchDriver:
                 self._configure(d)
             for d in lost:
                 start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
+        # Judge the drives on fresh inputs only: a limit sensor or state sampled before the
+        # cause was removed would latch the same fault again at once.
+        counts = [d.tpdo2_count for d in self.drives]
+        fresh_timeout = 3 * self.config.tpdo2_divider * self.config.sync_period_s + 0.2
+        deadline = time.monotonic() + fresh_timeout
+        while any(d.tpdo2_count < n + 2 for d, n in zip(self.drives, counts, strict=True)):
+            if time.monotonic() > deadline:
+                silent = [d.node_id for d, n in zip(self.drives, counts, strict=True) if d.tpdo2_count < n + 2]
+                what = f'no TPDO2 within {fresh_timeout:.2f} s during recovery (nodes {silent})'
+                raise DriveNotRespondingError(silent[0], what)
+            time.sleep(0.005)
         with self._lock:
             for d in self.drives:
                 d.fault = ''
@@ -748,9 +762,10 @@ class WinchDriver:
                     self._transition_error = StateTransitionError('OPERATION ENABLED', stuck, self.ENABLE_TIMEOUT)
                     self._fault_message = str(self._transition_error)
         net.sync.transmit()
-        self._cycle_count += 1
+        # From the very first cycle: a drive's consumer (0x1016) only starts at the first heartbeat.
         if self._cycle_count % self._hb_every == 0:
             net.send_message(0x700 + c.master_node_id, b'\x05')  # OPERATIONAL
+        self._cycle_count += 1
 
     def _follow(self, i: int, d: Drive, cmd: _Command | None, t: float) -> int:
         """Next target [inc] of drive i: the command (+ feed-forward) through the v/a-limited profile.
