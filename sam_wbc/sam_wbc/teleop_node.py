@@ -354,10 +354,11 @@ class TeleopNode(Node):
     def _on_timer(self) -> None:
         step = self.core.step(self._now())
         if step.hold_reason != self._last_hold:
-            if step.hold_reason:
-                log = (self.get_logger().info if step.target is None or 'Joy message yet' in step.hold_reason
-                       else self.get_logger().warn)
-                log(f'holding: {step.hold_reason}')
+            # One call site per severity: rclpy refuses a call site whose severity changes.
+            if step.hold_reason and (step.target is None or 'Joy message yet' in step.hold_reason):
+                self.get_logger().info(f'holding: {step.hold_reason}')
+            elif step.hold_reason:
+                self.get_logger().warn(f'holding: {step.hold_reason}')
             elif self._last_hold:
                 self.get_logger().info('input back: following the joystick')
             self._last_hold = step.hold_reason
