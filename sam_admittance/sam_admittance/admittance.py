@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sam_description import Rigging, SamConfig, load_config
+from sam_description import IkResult, Rigging, SamConfig, load_config
 
 from .errors import AdmittanceConfigError, NonFiniteForceError
 
@@ -70,10 +70,10 @@ class AdmittanceConfig:
                          **overrides: object) -> AdmittanceConfig:
         """M_adm, D_adm, speed limit (cable.max_rate) and platform box from sam.yaml."""
         c = cfg if cfg is not None else load_config()
-        base: dict[str, object] = dict(mass=c.admittance.mass, damping=c.admittance.damping,
-                                       dt=1.0 / rate_hz, max_speed=c.cable.max_rate,
-                                       workspace_min=c.platform.workspace_min,
-                                       workspace_max=c.platform.workspace_max)
+        base: dict[str, object] = {'mass': c.admittance.mass, 'damping': c.admittance.damping,
+                                   'dt': 1.0 / rate_hz, 'max_speed': c.cable.max_rate,
+                                   'workspace_min': c.platform.workspace_min,
+                                   'workspace_max': c.platform.workspace_max}
         base.update(overrides)
         return cls(**base)  # type: ignore[arg-type]
 
@@ -179,7 +179,7 @@ class Admittance:
         self.state = AdmittanceState(x, v, acc, ik.lengths, J @ v, bool(reasons), tuple(reasons))
         return self.state
 
-    def _correct_cables(self, x: np.ndarray, v: np.ndarray, ik):  # noqa: ANN202 - IkResult
+    def _correct_cables(self, x: np.ndarray, v: np.ndarray, ik: IkResult) -> tuple[np.ndarray, np.ndarray, IkResult]:
         rig = self.rigging
         for _ in range(CABLE_CORRECTION_ITERATIONS):
             clamped, _ = rig.clamp(ik.lengths)

@@ -89,7 +89,9 @@ class AdmittanceNode(Node):
 
     def _config(self, changes: dict[str, Any] | None = None) -> AdmittanceConfig:
         c = changes or {}
-        get = lambda n: c.get(n, self.get_parameter(n).value)  # noqa: E731
+        def get(name: str) -> Any:
+            return c.get(name, self.get_parameter(name).value)
+
         return AdmittanceConfig.from_description(rate_hz=float(self.get_parameter('rate_hz').value),
                                                  mass=list(get('mass')), damping=list(get('damping')),
                                                  max_speed=get('max_speed_mps'))

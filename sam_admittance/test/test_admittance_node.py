@@ -66,7 +66,7 @@ def _vel(ref: PlatformReference) -> np.ndarray:
 
 
 def test_force_in_reference_and_cable_lengths_out(system):
-    node, peer, ex = system
+    _, peer, ex = system
     spin_until(ex, lambda: peer.refs and peer.cmds, 10.0)
     assert np.allclose(_pos(peer.refs[-1]), CFG.platform.nominal_position)  # held until a force arrives
     peer.force = np.array([0.16, 0.0, 0.0])

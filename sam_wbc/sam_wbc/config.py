@@ -89,8 +89,8 @@ class WbcConfig:
     def from_description(cls, cfg: SamConfig | None = None, **overrides: Any) -> WbcConfig:
         """Defaults with the physical constants of ``cfg`` (default: sam.yaml), then ``overrides``."""
         c = cfg if cfg is not None else load_config()
-        base = dict(admittance_mass=c.admittance.mass, admittance_damping=c.admittance.damping,
-                    torque_limit=c.arm.torque_limit)
+        base: dict[str, Any] = {'admittance_mass': c.admittance.mass,
+                                'admittance_damping': c.admittance.damping, 'torque_limit': c.arm.torque_limit}
         base.update(overrides)
         return cls(**base)
 

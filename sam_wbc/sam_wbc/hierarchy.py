@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from itertools import pairwise
 
 import numpy as np
 
@@ -79,7 +80,7 @@ def task_layout(sizes: tuple[int, ...]) -> TaskLayout:
     ends = np.cumsum((0, *sizes))
     eye = np.eye(n)
     eye.setflags(write=False)
-    return TaskLayout(sizes, tuple(slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])),
+    return TaskLayout(sizes, tuple(slice(int(a), int(b)) for a, b in pairwise(ends)),
                       bd, lower, off, eye)
 
 

@@ -31,7 +31,7 @@ def run(com_task_enabled: bool, seconds: float = 5.0, offset=(0.05, -0.05, 0.04)
     target_R = first.ee_rotation @ pin.rpy.rpyToMatrix(*rpy)
     wbc.set_ee_target(target_p, target_R)
     log = []
-    for _ in range(int(round(seconds / DT))):
+    for _ in range(round(seconds / DT)):
         out = wbc.step(plant.q, plant.dq, adm.x, adm.v)
         ref = adm.step(out.platform_force) if com_task_enabled else adm.hold()
         plant.step(out.arm_torque, ref.position, ref.velocity, ref.acceleration)

@@ -105,7 +105,7 @@ def _quat_of(pose) -> np.ndarray:
 
 
 def test_inputs_in_right_outputs_out(system):
-    wbc, peer, ex = system
+    _, peer, ex = system
     spin_until(ex, lambda: len(peer.states) > 3 and peer.efforts and peer.forces and peer.descriptions, 10.0)
     cmd = peer.efforts[-1]
     assert list(cmd.name) == NAMES and len(cmd.effort) == 7 and all(math.isfinite(e) for e in cmd.effort)
@@ -132,7 +132,7 @@ def test_inputs_in_right_outputs_out(system):
 
 
 def test_hold_service_freezes_the_target_at_the_current_pose(system):
-    wbc, peer, ex = system
+    _, peer, ex = system
     spin_until(ex, lambda: peer.states, 10.0)
     st = peer.states[-1]
     peer.target(np.array([st.ee_pose.position.x + 0.03, st.ee_pose.position.y, st.ee_pose.position.z]),
