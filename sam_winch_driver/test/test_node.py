@@ -25,7 +25,10 @@ def setup(ros_context: Any) -> Iterator[tuple[Any, Any, Any, ScriptedDrives]]:
     with ScriptedDrives(channel) as drives:
         node = WinchDriverNode(context=ros_context, parameter_overrides=[
             Parameter('interface', value='virtual'), Parameter('channel', value=channel),
-            Parameter('publish_rate_hz', value=50.0)])
+            Parameter('publish_rate_hz', value=50.0),
+            # The test's own rclpy entities share this process: creating them can hold the GIL
+            # for a few hundred ms on a loaded machine, which would look like a lost heartbeat.
+            Parameter('heartbeat_timeout_s', value=1.0)])
         peer = Node('peer', namespace='/sam', context=ros_context)
         ex = MultiThreadedExecutor(num_threads=2, context=ros_context)
         ex.add_node(node)
@@ -38,13 +41,12 @@ def setup(ros_context: Any) -> Iterator[tuple[Any, Any, Any, ScriptedDrives]]:
             peer.destroy_node()
 
 
-def call(ex: Any, peer: Any, name: str) -> Any:
+def call(ex: Any, cli: Any) -> Any:
     from std_srvs.srv import Trigger
 
-    cli = peer.create_client(Trigger, f'/sam/winch_driver/{name}')
-    spin_until(ex, cli.service_is_ready, 10, message=f'{name} service')
+    spin_until(ex, cli.service_is_ready, 10, message=f'{cli.srv_name} service')
     fut = cli.call_async(Trigger.Request())
-    spin_until(ex, fut.done, 10, message=f'{name} response')
+    spin_until(ex, fut.done, 10, message=f'{cli.srv_name} response')
     return fut.result()
 
 
@@ -52,6 +54,7 @@ def test_topics_services_and_parameters(setup: tuple[Any, Any, Any, ScriptedDriv
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
 
     from sam_msgs.msg import DriveStatus, WinchCommand, WinchStatus
 
@@ -63,12 +66,14 @@ def test_topics_services_and_parameters(setup: tuple[Any, Any, Any, ScriptedDriv
     peer.create_subscription(WinchStatus, 'winch/status', status.append, 10)
     peer.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 10)
     pub = peer.create_publisher(WinchCommand, 'winch/command', 10)
+    srv = {name: peer.create_client(Trigger, f'/sam/winch_driver/{name}')  # every entity before the drives move
+           for name in ('enable', 'disable', 'recover', 'halt')}
     spin_until(ex, lambda: joints and status and diag, 10, message='first messages')
     assert joints[-1].name == ['winch_1', 'winch_2', 'winch_3']
     assert not status[-1].enabled and status[-1].bus_load == pytest.approx(node.driver.bus_load.load)
     assert [d.node_id for d in status[-1].drives] == [1, 2, 3]
 
-    r = call(ex, peer, 'enable')
+    r = call(ex, srv['enable'])
     assert r.success, r.message
     spin_until(ex, lambda: status[-1].enabled, 5, message='enabled status')
     assert all(d.state == DriveStatus.STATE_OPERATION_ENABLED for d in status[-1].drives)
@@ -80,7 +85,10 @@ def test_topics_services_and_parameters(setup: tuple[Any, Any, Any, ScriptedDriv
         pub.publish(WinchCommand(length=goal))
         return bool(joints) and all(abs(a - b) < 2e-6 for a, b in zip(joints[-1].position, goal, strict=True))
 
-    spin_until(ex, tracked, 15, message='joint_states at the commanded lengths')
+    try:
+        spin_until(ex, tracked, 15, message="joint_states at the commanded lengths")
+    except TimeoutError:
+        raise AssertionError(f"{joints[-1].position} {[n.position for n in drives.nodes.values()]} {status[-1].message}")
     expect = node.driver.rigging.lengths_to_increments(goal)
     assert [n.position for n in drives.nodes.values()] == expect.tolist()
 
@@ -97,14 +105,14 @@ def test_topics_services_and_parameters(setup: tuple[Any, Any, Any, ScriptedDriv
         spin_until(ex, lambda: status[-1].drives[1].state == DriveStatus.STATE_QUICK_STOP_ACTIVE, 5)
     spin_until(ex, lambda: any(s.level == b'\x02' and 'winch_1' in s.name for s in diag[-1].status), 5,
                message='diagnostics error')
-    assert not call(ex, peer, 'enable').success  # a latched fault needs recover
-    r = call(ex, peer, 'recover')
+    assert not call(ex, srv['enable']).success  # a latched fault needs recover
+    r = call(ex, srv['recover'])
     assert r.success, r.message
     spin_until(ex, lambda: status[-1].enabled and status[-1].drives[0].error_code == 0, 5, message='recovered')
 
-    assert call(ex, peer, 'halt').success
+    assert call(ex, srv['halt']).success
     spin_until(ex, lambda: all(d.state == DriveStatus.STATE_QUICK_STOP_ACTIVE for d in status[-1].drives), 5)
-    assert call(ex, peer, 'disable').success
+    assert call(ex, srv['disable']).success
     spin_until(ex, lambda: all(d.state == DriveStatus.STATE_READY_TO_SWITCH_ON for d in status[-1].drives), 5)
 
     res = node.set_parameters([Parameter('command_timeout_s', value=1.0)])
