@@ -114,7 +114,10 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
             info = bag.topics[t]
             prof = adapted_profile(info.offered_qos, depth=qos_depth) if info.offered_qos else None
             qos = qos_from_dict(prof, depth=qos_depth) if prof else qos_from_dict({}, depth=qos_depth)
-            pubs[t] = node.create_publisher(classes[t], remaps.get(t, t), qos)
+            try:
+                pubs[t] = node.create_publisher(classes[t], remaps.get(t, t), qos)
+            except Exception as exc:  # noqa: BLE001 - e.g. an invalid remapped name: one clear line
+                return err(f'cannot publish {t} as {remaps.get(t, t)}: {exc}'.replace('\n', ' '))
             if not quiet:
                 print(f'[sam-replay] {t} -> {remaps.get(t, t)} [{info.msgtype}] {info.message_count} msgs',
                       flush=True)
@@ -191,11 +194,31 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+_PROTECT = '=>__sam_remap__=>'
+
+
+def _protect_remaps(argv: list[str]) -> list[str]:
+    """Hide ``FROM:=TO`` values outside ``--ros-args`` sections from rcl.
+
+    rcl still honours the deprecated ``name:=value`` remapping syntax anywhere on the command
+    line, so ``remove_ros_args`` would swallow the values of our own ``--remap FROM:=TO``.
+    """
+    out, in_ros = [], False
+    for a in argv:
+        if a == '--ros-args':
+            in_ros = True
+        elif a == '--' and in_ros:
+            in_ros = False
+        out.append(a.replace(':=', _PROTECT) if not in_ros and ':=' in a else a)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
-    full = list(sys.argv if argv is None else argv)
-    a = build_parser().parse_args(remove_ros_args(full)[1:])
+    full = _protect_remaps(list(sys.argv if argv is None else argv))
+    own = [x.replace(_PROTECT, ':=') for x in remove_ros_args(full)[1:]]
+    a = build_parser().parse_args(own)
     return replay_command(a.bag, rate=a.rate, start_offset_s=a.start_offset, loop=a.loop, topics=a.topics,
                           exclude=a.exclude, regex=a.regex, exclude_regex=a.exclude_regex, remap=a.remap,
                           clock_hz=a.clock, delay_s=a.delay, wait_for_subscribers_s=a.wait_for_subscribers,

@@ -23,11 +23,11 @@ from .qos import profile
 
 
 def serialize(msg: Any) -> bytes:
-    """CDR bytes of a generated message (rclpy), trimmed to the message itself.
+    """CDR bytes of a generated message (rclpy), exactly as a subscription receives them.
 
     ``rclpy.serialization.serialize_message`` returns a buffer padded to the worst-case
-    alignment with uninitialised bytes; a subscription receives only the message, so we cut
-    the padding to get exactly what goes on the wire.
+    alignment with uninitialised bytes; on the wire the message is padded with zeros to a
+    multiple of 4 bytes only (what a raw subscription hands over, and what rosbags expects).
     """
     from rclpy.serialization import serialize_message
 
@@ -35,7 +35,7 @@ def serialize(msg: Any) -> bytes:
     msgtype = msg.__class__.__module__.split('.')[0] + '/msg/' + msg.__class__.__name__
     w = _Walker(_store(msgtype), raw)
     w.message(msgtype, '')
-    return raw[:w.pos]
+    return raw[:w.pos] + bytes(-w.pos % 4)
 
 
 @lru_cache(maxsize=64)

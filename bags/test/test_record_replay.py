@@ -1,0 +1,317 @@
+"""sam-record and sam-replay as real processes against in-process rclpy publishers/subscribers."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from sam_bags.bag import Bag, BagWriter, TopicSpec
+from sam_bags.msgdefs import MessageDefinition, message_definition
+from sam_bags.qos import profile
+from sam_bags.synthetic import serialize
+from sam_description.testing import wait_for
+
+pytestmark = [pytest.mark.ros, pytest.mark.system]
+
+N_1KHZ = 5000  # 5 s at 1 kHz
+
+
+def _reliable(depth: int = 1000):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _spin_for(executor, seconds: float) -> None:
+    """Spin for a fixed time: used only to show that something does NOT arrive."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
+
+
+def _five_topics():
+    from sam_msgs.msg import PlatformReference, WbcState
+    from sensor_msgs.msg import Imu, JointState, Joy
+
+    return [('/sam/test/joint_states', JointState(name=['a', 'b', 'c'], position=[0.1, 0.2, 0.3])),
+            ('/sam/test/reference', PlatformReference()),
+            ('/sam/test/wbc_state', WbcState(tasks_enabled=['ee_pose', 'com'])),
+            ('/sam/test/imu', Imu()),
+            ('/joy', Joy(axes=[0.0] * 6, buttons=[0] * 8))]
+
+
+def _publish_1khz(pubs_msgs, n: int, extra=None) -> None:
+    """Publish message k (header.stamp.sec = k) on every topic at 1 kHz."""
+    t0 = time.monotonic()
+    for k in range(n):
+        dt = t0 + k * 1e-3 - time.monotonic()
+        if dt > 0:
+            time.sleep(dt)
+        for pub, msg in pubs_msgs:
+            msg.header.stamp.sec = k
+            pub.publish(msg)
+        if extra is not None and k % 50 == 0:
+            extra()
+
+
+def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context, spawn, entry):
+    import rclpy
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+    from sensor_msgs.msg import JointState
+
+    out = tmp_path / 'rec'
+    # default selection: every topic under /sam plus /joy, discovered while running
+    rec = spawn(str(entry('sam-record')), '-o', str(out), '--status-interval', '0.5', '--discovery-interval', '0.2',
+                name='sam-record')
+    rec.wait_for_output(r'\[sam-record\] writing', 60)
+    node = rclpy.create_node('bag_test_pub', context=ros_context)
+    try:
+        topics = _five_topics()
+        pubs = [(node.create_publisher(type(m), name, _reliable()), m) for name, m in topics]
+        other = node.create_publisher(JointState, '/elsewhere/ignored', _reliable())
+        for name, _m in topics:
+            rec.wait_for_output(re.escape(f'recording {name} '), 30)
+        wait_for(lambda: all(p.get_subscription_count() > 0 for p, _m in pubs), 30, message='recorder to match')
+        _publish_1khz(pubs, N_1KHZ, extra=lambda: other.publish(JointState()))
+        # condition-based: the status line reports every message written
+        rec.wait_for_output(rf'\| {len(topics) * N_1KHZ} msgs \(', 120)
+        assert rec.stop() == 0, rec.log_path.read_text()
+    finally:
+        node.destroy_node()
+    assert 'closed' in rec.log_path.read_text()
+
+    meta = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['storage_identifier'] == 'mcap' and meta['version'] == 9
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    assert counts == {name: N_1KHZ for name, _m in topics}  # every message, nothing from /elsewhere
+    assert meta['message_count'] == len(topics) * N_1KHZ
+    offered = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles']
+               for t in meta['topics_with_message_count']}
+    assert all(o and o[0]['reliability'] == 'reliable' for o in offered.values())
+
+    bag = Bag.open(out)
+    times = [m.log_time for m in bag.iter_messages()]
+    assert times == sorted(times)
+    for name, _m in topics:
+        t = np.array([m.log_time for m in bag.iter_messages([name])])
+        assert np.all(np.diff(t) >= 0), name
+
+    with AnyReader([out]) as reader:
+        n = 0
+        last = 0
+        for conn, t, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            assert t >= last
+            last, n = t, n + 1
+        assert n == len(topics) * N_1KHZ
+    with (out / 'rec_0.mcap').open('rb') as f:
+        stamps: dict[str, list[int]] = {}
+        for _s, ch, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            stamps.setdefault(ch.topic, []).append(msg.header.stamp.sec)
+    for name, _m in topics:  # each publisher's sequence, complete and in order
+        assert stamps[name] == list(range(N_1KHZ)), name
+
+
+def test_kill_9_then_recover_keeps_every_closed_chunk(tmp_path, ros_context, spawn, entry):
+    import rclpy
+    from rosbags.highlevel import AnyReader
+
+    out = tmp_path / 'killed'
+    rec = spawn(str(entry('sam-record')), '/sam/test/joint_states', '/joy', '-o', str(out),
+                '--chunk-interval', '0.25', '--status-interval', '0.2', '--compression', 'zstd', name='sam-record')
+    node = rclpy.create_node('bag_kill_pub', context=ros_context)
+    try:
+        topics = [t for t in _five_topics() if t[0] in ('/sam/test/joint_states', '/joy')]
+        pubs = [(node.create_publisher(type(m), name, _reliable()), m) for name, m in topics]
+        for name, _m in topics:
+            rec.wait_for_output(re.escape(f'recording {name} '), 60)
+        wait_for(lambda: all(p.get_subscription_count() > 0 for p, _m in pubs), 30, message='recorder to match')
+        _publish_1khz(pubs, 1500)
+        m = rec.wait_for_output(r'on disk ([1-9]\d{3,}) in', 30)  # a few chunks are closed
+        on_disk = max(int(x) for x in re.findall(r'on disk (\d+) in', rec.output()))
+        assert on_disk >= int(m.group(1))
+        rec.send_signal(9)
+        rec.proc.wait(timeout=10)
+    finally:
+        node.destroy_node()
+    assert not (out / 'metadata.yaml').exists()
+    res = subprocess.run([str(entry('sam-record')), '--recover', str(out)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert 'rewritten' in res.stdout
+    bag = Bag.open(out)
+    assert bag.message_count >= on_disk
+    with AnyReader([out]) as reader:
+        seqs: dict[str, list[int]] = {}
+        for conn, _t, raw in reader.messages():
+            seqs.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype).header.stamp.sec)
+    for name, s in seqs.items():  # what survives is each stream's beginning, without holes
+        assert s == list(range(len(s))), name
+
+
+# ------------------------------------------------------------------------------------ replay
+def _recorded_bag(path: Path, seconds: float = 3.0, seed: int = 0) -> Path:
+    """A bag with irregular timing on three topics (types from sensor_msgs and sam_msgs)."""
+    from sam_msgs.msg import PlatformReference
+    from sensor_msgs.msg import JointState, Joy
+
+    rng = np.random.default_rng(seed)
+    start = time.time_ns()
+    specs = [('/sam/test/joint_states', 'sensor_msgs/msg/JointState', 2e-3),
+             ('/sam/test/reference', 'sam_msgs/msg/PlatformReference', 5e-3),
+             ('/joy', 'sensor_msgs/msg/Joy', 20e-3)]
+    events = []
+    for i, (_name, _t, period) in enumerate(specs):
+        t = np.cumsum(rng.uniform(0.5, 1.5, int(seconds / period)) * period)
+        events += [(int(start + x * 1e9), i, k) for k, x in enumerate(t) if x < seconds]
+    events.sort()
+    with BagWriter(path) as w:
+        ids = [w.add_topic(TopicSpec(n, t, message_definition(t), (profile(),))) for n, t, _p in specs]
+        for t, i, k in events:
+            if i == 0:
+                m = JointState(name=['a', 'b', 'c'], position=[k * 1e-3, 0.5, -0.5])
+            elif i == 1:
+                m = PlatformReference()
+                m.position.x = k * 1e-4
+            else:
+                m = Joy(axes=[k / 1000.0, 0.0], buttons=[k % 2, 1])
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(t, 1_000_000_000)
+            w.write(ids[i], t, serialize(m))
+    return path
+
+
+class _Collector:
+    def __init__(self, node, topics: dict[str, type]) -> None:
+        self.got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
+        self.subs = [node.create_subscription(cls, t, self._cb(t), _reliable(), raw=True) for t, cls in topics.items()]
+
+    def _cb(self, topic):
+        def cb(data, info):
+            self.got[topic].append((info['received_timestamp'], bytes(data)))
+        return cb
+
+    def count(self) -> int:
+        return sum(len(v) for v in self.got.values())
+
+
+def _executor(ros_context, node):
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    return ex
+
+
+def _play(spawn, entry, bag: Path, *args: str):
+    return spawn(str(entry('sam-replay')), str(bag), '--wait-for-subscribers', '30', '--delay', '0.5', *args,
+                 name='sam-replay')
+
+
+def _types():
+    from sam_msgs.msg import PlatformReference
+    from sensor_msgs.msg import JointState, Joy
+
+    return {'/sam/test/joint_states': JointState, '/sam/test/reference': PlatformReference, '/joy': Joy}
+
+
+@pytest.mark.parametrize('rate', [1.0, 2.0])
+def test_replay_timing_and_bytes(tmp_path, ros_context, spawn, entry, rate):
+    import rclpy
+    from sam_description.testing import spin_until
+
+    bag_path = _recorded_bag(tmp_path / 'bag')
+    bag = Bag.open(bag_path)
+    node = rclpy.create_node('bag_replay_sub', context=ros_context)
+    ex = _executor(ros_context, node)
+    try:
+        col = _Collector(node, _types())
+        play = _play(spawn, entry, bag_path, '--rate', str(rate))
+        spin_until(ex, lambda: col.count() == bag.message_count, 60, message='every replayed message')
+        play.wait_for_output(r'done: \d+ messages', 30)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    for topic in _types():
+        recorded = list(bag.iter_messages([topic]))
+        got = col.got[topic]
+        assert [d for _t, d in got] == [m.data for m in recorded], f'{topic}: bytes differ'
+        rec_dt = np.diff([m.log_time for m in recorded]) / rate
+        got_dt = np.diff([t for t, _d in got])
+        err = np.abs(got_dt - rec_dt)
+        assert np.median(err) < 1e6, f'{topic}: median inter-message error {np.median(err) / 1e6:.3f} ms'
+    span = (max(t for v in col.got.values() for t, _d in v) - min(t for v in col.got.values() for t, _d in v))
+    assert span * 1e-9 == pytest.approx(bag.duration_s / rate, rel=0.05, abs=0.05)
+
+
+def test_replay_topic_filter_remap_and_clock(tmp_path, ros_context, spawn, entry):
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+    from sam_description.testing import spin_until
+    from sensor_msgs.msg import Joy
+
+    bag_path = _recorded_bag(tmp_path / 'bag', seconds=1.5)
+    bag = Bag.open(bag_path)
+    n_joy = bag.topics['/joy'].message_count
+    node = rclpy.create_node('bag_filter_sub', context=ros_context)
+    ex = _executor(ros_context, node)
+    try:
+        col = _Collector(node, {**_types(), '/teleop/joy': Joy})
+        ticks: list[int] = []
+        node.create_subscription(Clock, '/clock', lambda m: ticks.append(m.clock.sec * 10**9 + m.clock.nanosec),
+                                 _reliable(100))
+        play = _play(spawn, entry, bag_path, '--topics', '/joy', '--remap', '/joy:=/teleop/joy', '--clock', '50')
+        spin_until(ex, lambda: len(col.got['/teleop/joy']) == n_joy, 60, message='the remapped /joy stream')
+        play.wait_for_output(r'done: \d+ messages', 30)
+        _spin_for(ex, 0.3)  # anything else would have arrived by now
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    assert [d for _t, d in col.got['/teleop/joy']] == [m.data for m in bag.iter_messages(['/joy'])]
+    assert col.got['/joy'] == [] and col.got['/sam/test/joint_states'] == [] and col.got['/sam/test/reference'] == []
+    assert len(ticks) >= 0.8 * 50 * bag.duration_s
+    assert ticks == sorted(ticks) and bag.start_ns <= ticks[0] and ticks[-1] <= bag.end_ns + 20_000_000
+
+
+def test_replay_refuses_unknown_types_and_bad_input(tmp_path, entry, capsys):
+    from sam_bags.replay import replay_command
+
+    ghost = MessageDefinition('ghost_msgs/msg/Ghost', 'float64 boo\n', 'RIHS01_' + '0' * 64)
+    with BagWriter(tmp_path / 'ghost') as w:
+        w.write(w.add_topic(TopicSpec('/ghost', 'ghost_msgs/msg/Ghost', ghost)), 1, b'\x00\x01\x00\x00' + bytes(8))
+    res = subprocess.run([str(entry('sam-replay')), str(tmp_path / 'ghost')], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 1
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith('ERROR:')]
+    assert len(lines) == 1 and 'ghost_msgs/msg/Ghost' in lines[0] and 'cannot be published' in lines[0]
+
+    _recorded_bag(tmp_path / 'bag', seconds=0.2)
+    cases = [((tmp_path / 'bag',), {'topics': ['/nope']}, 'not in the bag'),
+             ((tmp_path / 'missing',), {}, 'no such bag'),
+             ((tmp_path / 'bag',), {'rate': 0.0}, '--rate'),
+             ((tmp_path / 'bag',), {'start_offset_s': 99.0}, 'past the end'),
+             ((tmp_path / 'bag',), {'remap': ['/joy']}, 'FROM:=TO')]
+    for args, kw, text in cases:
+        assert replay_command(*args, **kw) == 1
+        err = capsys.readouterr().err
+        assert err.startswith('ERROR:') and text in err, err
+
+
+def test_record_cli_errors_and_recover_of_a_non_bag(tmp_path, entry):
+    (tmp_path / 'exists').mkdir()
+    res = subprocess.run([str(entry('sam-record')), '-o', str(tmp_path / 'exists')], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 1 and res.stderr.startswith('ERROR:') and 'exists already' in res.stderr
+    res = subprocess.run([str(entry('sam-record')), '--recover', str(tmp_path / 'exists')], capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 1 and 'ERROR:' in res.stderr and 'no .mcap' in res.stderr
+    res = subprocess.run([sys.executable, '-m', 'sam_bags.record', '--chunk-size', 'huge'], capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 2 and 'not a size' in res.stderr
