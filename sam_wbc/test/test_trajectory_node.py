@@ -1,0 +1,181 @@
+"""sam-trajectory wiring: real rclpy on a private context, and the real entry point exiting when done."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sam_msgs.msg import WbcState
+
+from sam_description.testing import spin_until, wait_for
+from sam_wbc.teleop import ParameterError
+from sam_wbc.teleop_node import STATE_QOS, TARGET_QOS
+from sam_wbc.trajectory_node import TrajectoryNode
+
+pytestmark = pytest.mark.ros
+
+ANCHOR_P = (-0.737, 0.0, -1.717)
+
+
+def entry_point(name: str) -> str:
+    venv = Path(sys.executable).parent.parent
+    for p in (venv / 'bin' / name, venv / 'lib' / 'sam_wbc' / name):
+        if p.exists():
+            return str(p)
+    pytest.fail(f'entry point {name} is not installed (run tools/setup.py)')
+
+
+class Bench:
+    def __init__(self, ctx: Any, q: tuple[float, ...] = (0.0, 0.9, 0.0, 0.4359)) -> None:
+        import rclpy
+
+        self.node = rclpy.create_node('trajectory_tester', context=ctx)
+        self.targets: list[PoseStamped] = []
+        self.node.create_subscription(PoseStamped, '/sam/ee/target_pose', self.targets.append, TARGET_QOS)
+        pub = self.node.create_publisher(WbcState, '/sam/wbc/state', STATE_QOS)
+        self.state = WbcState()
+        self.state.header.frame_id = 'hook'
+        p, o = self.state.ee_pose.position, self.state.ee_pose.orientation
+        p.x, p.y, p.z = ANCHOR_P
+        o.x, o.y, o.z, o.w = q
+        self.node.create_timer(0.02, lambda: pub.publish(self.state))
+
+    def positions(self) -> np.ndarray:
+        return np.array([[t.pose.position.x, t.pose.position.y, t.pose.position.z] for t in self.targets])
+
+
+def make(ctx: Any, **params: Any) -> tuple[TrajectoryNode, Bench, SingleThreadedExecutor]:
+    node = TrajectoryNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    bench = Bench(ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(bench.node)
+    return node, bench, ex
+
+
+def test_lateral_trajectory_is_anchored_published_and_finishes(ros_context: Any,
+                                                               capfd: pytest.CaptureFixture[str]) -> None:
+    node, bench, ex = make(ros_context, amplitude_m=0.05, duration_s=1.0, start_delay_s=0.2, rate_hz=100.0,
+                           repetitions=2)
+    try:
+        spin_until(ex, lambda: node.finished, 20.0, message='the trajectory to finish')
+        spin_until(ex, lambda: len(bench.targets) == node.published, 5.0, message='the targets in flight')
+        p = bench.positions()
+        assert len(p) > 100  # ~2.2 s at 100 Hz
+        assert all(t.header.frame_id == 'hook' for t in bench.targets)
+        assert p[0] == pytest.approx(ANCHOR_P, abs=1e-9)
+        dy = p[:, 1] - ANCHOR_P[1]
+        assert dy.max() == pytest.approx(0.05, abs=1e-3) and dy.min() >= -1e-12
+        assert np.abs(p[:, [0, 2]] - np.array(ANCHOR_P)[[0, 2]]).max() < 1e-12
+        # the last published target is the end of the closed path: back at the anchor
+        assert p[-1] == pytest.approx(ANCHOR_P, abs=1e-9)
+        # orientation held at the (renormalised) anchor orientation
+        o = bench.targets[len(p) // 2].pose.orientation
+        q = np.array([o.x, o.y, o.z, o.w])
+        assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+        assert q == pytest.approx(np.array([0.0, 0.9, 0.0, 0.4359]) / np.linalg.norm([0.9, 0.4359]), abs=1e-12)
+        err = capfd.readouterr().err
+        for line in ('anchored on the measured EE pose', 'repetition 1/2: out', 'repetition 2/2: back', 'done: 2'):
+            assert line in err
+        assert node.exit_code == 0
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        bench.node.destroy_node()
+
+
+def test_hold_final_keeps_publishing_after_done(ros_context: Any) -> None:
+    node, bench, ex = make(ros_context, amplitude_m=0.02, duration_s=0.6, start_delay_s=0.0, hold_final=True)
+    try:
+        spin_until(ex, lambda: node._last_sample is not None and node._last_sample.done, 20.0)
+        n = node.published
+        spin_until(ex, lambda: node.published > n + 10, 5.0, message='publishing the final pose')
+        assert not node.finished
+        assert bench.positions()[-1] == pytest.approx(ANCHOR_P, abs=1e-9)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        bench.node.destroy_node()
+
+
+def test_targets_outside_the_workspace_are_clamped(ros_context: Any, capfd: pytest.CaptureFixture[str]) -> None:
+    # box edge 2 cm to the side of the anchor: the 5 cm excursion is cut at it
+    node, bench, ex = make(ros_context, amplitude_m=0.05, duration_s=1.0, start_delay_s=0.0,
+                           workspace_max=[0.9, 0.02, -1.05])
+    try:
+        spin_until(ex, lambda: node.finished, 20.0)
+        p = bench.positions()
+        assert p[:, 1].max() == pytest.approx(0.02, abs=1e-12)
+        err = capfd.readouterr().err
+        assert 'the planned path leaves the workspace' in err and 'target clamped: y = ' in err
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        bench.node.destroy_node()
+
+
+def test_parameters_are_fixed_once_running(ros_context: Any) -> None:
+    node, bench, ex = make(ros_context)
+    try:
+        r = node.set_parameters([Parameter('amplitude_m', value=0.1)])[0]
+        assert not r.successful and 'restart sam-trajectory' in r.reason
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        bench.node.destroy_node()
+
+
+@pytest.mark.parametrize(('params', 'name', 'valid'), [
+    ({'shape': 'circle'}, 'shape', "['lateral', 'pick_and_place']"),
+    ({'amplitude_m': 2.0}, 'amplitude_m', '(0, 0.6] m'),
+    ({'repetitions': 0}, 'repetitions', '[1, 10000]'),
+    ({'duration_s': 0.5}, 'duration_s', 'max_speed_mps'),
+    ({'direction': [0.0, 0.0]}, 'direction', 'three'),
+    ({'rate_hz': -1.0}, 'rate_hz', '(0, 1000] Hz'),
+    ({'symmetric': 1}, 'symmetric', 'true or false'),
+])
+def test_invalid_parameters_stop_the_node_at_start_up(ros_context: Any, params: dict[str, Any], name: str,
+                                                      valid: str) -> None:
+    with pytest.raises(ParameterError) as e:
+        TrajectoryNode(context=ros_context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    assert e.value.name == name and valid in str(e.value)
+
+
+@pytest.mark.system
+def test_sam_trajectory_process_runs_pick_and_place_and_exits(ros_context: Any, spawn: Any) -> None:
+    proc = spawn(entry_point('sam-trajectory'), '--ros-args', '-p', 'shape:=pick_and_place', '-p', 'amplitude_m:=0.1',
+                 '-p', 'lift_m:=0.05', '-p', 'grasp_pause_s:=0.2', '-p', 'duration_s:=4.0', '-p', 'start_delay_s:=0.0',
+                 name='sam-trajectory')
+    proc.wait_for_output(r'waiting for /sam/wbc/state', 30.0)
+    bench = Bench(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(bench.node)
+    try:
+        spin_until(ex, lambda: not proc.alive(), 30.0, message='sam-trajectory to finish and exit')
+    finally:
+        ex.shutdown()
+        bench.node.destroy_node()
+    assert proc.proc.returncode == 0, proc.output()
+    out = proc.output()
+    for segment in ('approach', 'descend', 'grasp', 'lift', 'transfer', 'place', 'release', 'return'):
+        assert f'repetition 1/1: {segment}' in out
+    assert 'done: 1 repetition(s)' in out
+    p = bench.positions()
+    assert len(p) > 50
+    # it went down by lift_m and sideways by amplitude / 2 each way
+    assert p[:, 2].min() == pytest.approx(ANCHOR_P[2] - 0.05, abs=2e-3)
+    assert p[:, 1].min() == pytest.approx(-0.05, abs=2e-3) and p[:, 1].max() == pytest.approx(0.05, abs=2e-3)
+
+
+@pytest.mark.system
+def test_sam_trajectory_exit_code_on_invalid_parameter(spawn: Any) -> None:
+    proc = spawn(entry_point('sam-trajectory'), '--ros-args', '-p', 'repetitions:=0', name='sam-trajectory-bad')
+    wait_for(lambda: not proc.alive(), 30.0, message='sam-trajectory to exit')
+    assert proc.proc.returncode == 2
+    assert "ERROR: invalid parameter 'repetitions' = 0: valid an integer in [1, 10000]" in proc.output()
