@@ -83,6 +83,10 @@ class WinchDriverNode(Node):
                       floats=(0.01, 1.0))
         self._declare('tpdo2_divider', d.tpdo2_divider, 'TPDO2 (current, limit sensors) every n-th SYNC',
                       ints=(1, 240))
+        self._declare('max_rate', d.max_rate, 'cable rate limit of the target profile [m/s] '
+                      '(default: min(cable.max_rate, 90 % of the motor speed))', floats=(1e-3, 1.0))
+        self._declare('max_accel', d.max_accel, 'cable acceleration limit of the target profile [m/s^2] '
+                      '(default: 80 % of the motor acceleration)', floats=(1e-3, 10.0))
         self._declare('auto_enable', False, 'enable the drives right after start-up')
         self._declare('publish_rate_hz', 100.0, 'rate of joint_states / status / diagnostics [Hz]',
                       floats=(1.0, 1000.0))
@@ -98,7 +102,8 @@ class WinchDriverNode(Node):
             cfg, node_ids=ids, bitrate=p('bitrate').value, sync_period_s=p('sync_period_s').value,
             heartbeat_period_s=p('heartbeat_period_s').value, heartbeat_timeout_s=p('heartbeat_timeout_s').value,
             command_timeout_s=p('command_timeout_s').value, max_bus_load=p('max_bus_load').value,
-            tpdo2_divider=p('tpdo2_divider').value, eds_path=p('eds_path').value).validate()
+            tpdo2_divider=p('tpdo2_divider').value, max_rate=p('max_rate').value, max_accel=p('max_accel').value,
+            eds_path=p('eds_path').value).validate()
         self.names = self.config.names
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

@@ -1,0 +1,116 @@
+"""Multi-process end to end: sam-can-hub, emulated drives and sam-winch-driver as separate processes.
+
+The driver and the drives share a bus only through the hub (python-can-remote over a loopback
+websocket); the test talks to the driver only through ROS topics and services.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sam_description.testing import spin_until, venv_bin
+
+pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(180)]
+
+HERE = Path(__file__).resolve().parent
+
+
+def script(name: str) -> str:
+    """A console script of this package: the venv's bin/, or lib/sam_winch_driver/ (setup.cfg script_dir)."""
+    for path in (venv_bin(name), Path(sys.executable).parent.parent / 'lib' / 'sam_winch_driver' / name):
+        if path.exists():
+            return str(path)
+    pytest.fail(f'{name} is not installed (run `make setup`)')
+
+
+def start_hub(spawn: Any) -> tuple[Any, str]:
+    hub = spawn(script('sam-can-hub'), '--port', '0', name='sam-can-hub')
+    url = hub.wait_for_output(r'ws://127\.0\.0\.1:\d+/', 20).group(0)
+    return hub, url
+
+
+def test_hub_prints_its_url_and_stops_cleanly_on_sigterm(spawn: Any) -> None:
+    import can
+
+    hub, url = start_hub(spawn)
+    a = can.Bus(interface='remote', channel=url)
+    b = can.Bus(interface='remote', channel=url)
+    try:
+        a.send(can.Message(arbitration_id=0x123, data=b'\x01\x02', is_extended_id=False))
+        msg = b.recv(5.0)
+        assert msg is not None and msg.arbitration_id == 0x123 and bytes(msg.data) == b'\x01\x02'
+    finally:
+        a.shutdown()
+        b.shutdown()
+    hub.send_signal(signal.SIGTERM)
+    hub.proc.wait(10)
+    assert hub.proc.returncode == 0 and 'shutting down' in hub.output()
+
+
+def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros_context: Any) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from sam_msgs.msg import DriveStatus, WinchCommand, WinchStatus
+
+    hub, url = start_hub(spawn)
+    drives = spawn(sys.executable, str(HERE / 'emulated_drives.py'), 'remote', url, name='emulated-drives')
+    drives.wait_for_output('emulated drives ready', 30)
+    # 200 Hz over the websocket hub (a development bus, ~0.15 ms per frame per hop), profile at
+    # 0.05 m/s (the emulator's thread shares two cores with everything else here).
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
+                   '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
+                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
+    driver.wait_for_output('drives enabled', 60)
+
+    node = Node('system_test', namespace='/sam', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    try:
+        status: list[WinchStatus] = []
+        joints: list[JointState] = []
+        node.create_subscription(WinchStatus, 'winch/status', status.append, 10)
+        node.create_subscription(JointState, 'winch/joint_states', joints.append, 10)
+        pub = node.create_publisher(WinchCommand, 'winch/command', 10)
+        halt = node.create_client(Trigger, '/sam/winch_driver/halt')
+        spin_until(ex, lambda: status and status[-1].enabled, 20, message='enabled status over ROS')
+        assert [d.nmt_state for d in status[-1].drives] == ['OPERATIONAL'] * 3
+
+        goal = [0.84, 0.82, 0.85]
+        last = [0.0]
+
+        def tracked() -> bool:
+            if time.monotonic() - last[0] > 0.02:  # a 50 Hz command stream
+                pub.publish(WinchCommand(length=goal))
+                last[0] = time.monotonic()
+            return bool(joints) and all(abs(a - b) < 3e-6 for a, b in zip(joints[-1].position, goal, strict=True))
+
+        spin_until(ex, tracked, 30, message=f'joint_states at {goal}')
+        assert status[-1].enabled and status[-1].bus_load > 0
+
+        # ~/halt over ROS: every emulated drive quick-stops
+        spin_until(ex, halt.service_is_ready, 10, message='halt service')
+        fut = halt.call_async(Trigger.Request())
+        spin_until(ex, fut.done, 10, message='halt response')
+        assert fut.result().success
+        spin_until(ex, lambda: all(d.state == DriveStatus.STATE_QUICK_STOP_ACTIVE for d in status[-1].drives), 10,
+                   message='quick stop over ROS')
+
+        # the drives' process dies: the driver reports every drive lost and stays up
+        drives.send_signal(signal.SIGKILL)
+        spin_until(ex, lambda: [d.nmt_state for d in status[-1].drives] == ['LOST'] * 3, 10,
+                   message='lost drives reported')
+        assert 'heartbeat lost' in status[-1].message and not status[-1].enabled
+        assert driver.alive()
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    rc = driver.stop()
+    assert rc == 0, driver.output()
