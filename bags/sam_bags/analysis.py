@@ -141,8 +141,11 @@ def tilt_from_quaternion(q_xyzw: np.ndarray) -> np.ndarray:
     """Angle between the body z axis and the vertical [rad], for (n, 4) quaternions (x, y, z, w)."""
     q = np.asarray(q_xyzw, dtype=float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    r22 = 1.0 - 2.0 * (q[..., 0] ** 2 + q[..., 1] ** 2)  # R[2, 2] = z_body . z_world
-    return np.arccos(np.clip(r22, -1.0, 1.0))
+    xy = q[..., 0] ** 2 + q[..., 1] ** 2
+    zw = q[..., 2] ** 2 + q[..., 3] ** 2
+    # body z in the world frame has vertical component 1 - 2(x²+y²) and horizontal norm
+    # 2 sqrt((x²+y²)(z²+w²)); atan2 keeps full precision near 0, where arccos would not
+    return np.arctan2(2.0 * np.sqrt(xy * zw), 1.0 - 2.0 * xy)
 
 
 def rms(x: np.ndarray, axis: int | None = None) -> np.ndarray | float:

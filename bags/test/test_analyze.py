@@ -1,0 +1,156 @@
+"""sam-analyze on synthetic bags with known content: FK, metrics, plots, compare, errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sam_bags.analysis import analyse, load_run, system_com, tilt_from_quaternion
+from sam_bags.analyze import analyze_command
+from sam_bags.bag import Bag
+from sam_bags.plots import decimate
+from sam_bags.synthetic import write_synthetic_run
+
+
+@pytest.fixture(scope='module')
+def run(tmp_path_factory):
+    path = tmp_path_factory.mktemp('analyze') / 'run'
+    truth = write_synthetic_run(path, duration_s=2.0, rate_hz=1000.0, ref_offset=(0.003, -0.004, 0.0))
+    return path, truth
+
+
+def test_fk_displacement_equals_the_generating_trajectory(run):
+    path, truth = run
+    res = analyse(load_run(Bag.open(path)))
+    assert res.x_p.shape == truth.x_p.shape
+    assert np.max(np.abs(res.x_p - truth.x_p)) < 1e-9
+    assert np.max(np.abs(res.displacement - (truth.x_p - truth.x_p[0]))) < 1e-9
+    np.testing.assert_allclose(res.t_platform, truth.t, atol=1e-12)  # header stamps, from 0
+    assert res.data.time_source == 'header'
+
+
+def test_metrics_match_hand_computed_values(run):
+    import pinocchio as pin
+    from sam_description.model import load_reduced_model
+
+    path, truth = run
+    m = analyse(load_run(Bag.open(path))).metrics
+    disp = truth.x_p - truth.x_p[0]
+    for j, ax in enumerate('xyz'):
+        assert m[f'platform_displacement_max_{ax}_m'] == pytest.approx(np.max(np.abs(disp[:, j])), abs=1e-9)
+    assert m['platform_tracking_rmse_m'] == pytest.approx(0.005, abs=1e-9)  # |(3, -4, 0)| mm
+    assert m['platform_tracking_max_m'] == pytest.approx(0.005, abs=1e-9)
+    assert m['tilt_imu_max_rad'] == pytest.approx(np.max(truth.tilt), abs=1e-12)
+    assert m['tilt_imu_rmse_rad'] == pytest.approx(np.sqrt(np.mean(truth.tilt ** 2)), abs=1e-12)
+    assert m['tilt_gt_max_rad'] == pytest.approx(np.max(truth.tilt_gt), abs=1e-12)
+    assert m['tilt_gt_rmse_rad'] == pytest.approx(np.sqrt(np.mean(truth.tilt_gt ** 2)), abs=1e-12)
+    ep = np.linalg.norm(truth.ee_error[:, :3], axis=1)
+    eo = np.linalg.norm(truth.ee_error[:, 3:], axis=1)
+    assert m['ee_position_error_max_m'] == pytest.approx(ep.max(), abs=1e-12)
+    assert m['ee_position_error_rmse_m'] == pytest.approx(np.sqrt(np.mean(ep ** 2)), abs=1e-12)
+    assert m['ee_orientation_error_max_rad'] == pytest.approx(eo.max(), abs=1e-12)
+    # COM: an independent per-sample Pinocchio evaluation at the true platform position
+    sm = load_reduced_model()
+    data = sm.model.createData()
+    com = np.empty((len(truth.t), 3))
+    for i in range(len(truth.t)):
+        q = np.zeros(sm.model.nq)
+        q[sm.platform_idx], q[sm.arm_idx] = truth.x_p[i], truth.q_arm[i]
+        com[i] = pin.centerOfMass(sm.model, data, q)
+    assert m['com_dx_max_abs_m'] == pytest.approx(np.max(np.abs(com[:, 0])), abs=1e-9)
+    assert m['com_dy_max_abs_m'] == pytest.approx(np.max(np.abs(com[:, 1])), abs=1e-9)
+    assert m['com_dx_rmse_m'] == pytest.approx(np.sqrt(np.mean(com[:, 0] ** 2)), abs=1e-9)
+    assert m['com_horizontal_rmse_m'] == pytest.approx(np.sqrt(np.mean(com[:, 0] ** 2 + com[:, 1] ** 2)), abs=1e-9)
+    assert m['duration_s'] == pytest.approx(1.999, abs=1e-9)
+
+
+def test_com_follows_the_platform_translation():
+    from sam_description.model import load_reduced_model
+
+    sm = load_reduced_model()
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-1, 1, (20, 7))
+    x = np.array([0.0, 0.0, -0.9]) + rng.uniform(-0.1, 0.1, (20, 3))
+    shift = np.array([0.05, -0.02, 0.01])
+    np.testing.assert_allclose(system_com(sm, x + shift, q) - system_com(sm, x, q), np.tile(shift, (20, 1)),
+                               atol=1e-12)
+
+
+def test_cli_writes_metrics_table_and_plots(run, tmp_path, capsys):
+    import matplotlib.image as mpimg
+
+    path, _truth = run
+    out = tmp_path / 'out'
+    assert analyze_command(path, output=out, progress=False) == 0
+    table = capsys.readouterr().out
+    assert 'platform tracking RMSE |x_p - x_p^des| [mm]' in table and '5.000' in table
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['label'] == 'run' and metrics['metrics']['platform_tracking_rmse_m'] == pytest.approx(0.005)
+    for name in ('fig7_tracking_platform_com.png', 'fig9_admittance_com_tilt.png'):
+        img = mpimg.imread(out / name)
+        assert img.shape[0] > 600 and img.shape[1] > 600
+        assert img[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_compare_two_runs(run, tmp_path, capsys):
+    path, _truth = run
+    other = tmp_path / 'off'
+    write_synthetic_run(other, duration_s=1.0, ref_offset=(0.0, 0.0, 0.01), topics=('winch', 'reference', 'imu'))
+    out = tmp_path / 'cmp'
+    assert analyze_command(path, compare=other, labels=['winches on', 'winches off'], output=out,
+                           progress=False) == 0
+    text = capsys.readouterr().out
+    assert 'winches on' in text and 'winches off' in text
+    assert 'not in the bag: arm skipped' in text  # what the second run lacks is said, not hidden
+    report = json.loads((out / 'metrics.json').read_text())
+    assert [r['label'] for r in report['runs']] == ['winches on', 'winches off']
+    assert report['runs'][1]['metrics']['platform_tracking_rmse_m'] == pytest.approx(0.01, abs=1e-9)
+    assert 'com_dx_max_abs_m' not in report['runs'][1]['metrics']
+    assert (out / 'fig9_admittance_com_tilt.png').stat().st_size > 50_000
+    assert analyze_command(path, compare=other, labels=['only one'], output=out, progress=False) == 1
+
+
+def test_errors_are_one_clear_line(tmp_path, capsys):
+    write_synthetic_run(tmp_path / 'nowinch', duration_s=0.1, topics=('imu',))
+    assert analyze_command(tmp_path / 'nowinch', output=tmp_path / 'o', progress=False) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('ERROR:') and '/sam/winch/joint_states' in err[0]
+
+    write_synthetic_run(tmp_path / 'cut', duration_s=0.5)
+    f = tmp_path / 'cut' / 'cut_0.mcap'
+    f.write_bytes(f.read_bytes()[:-100])
+    assert analyze_command(tmp_path / 'cut', output=tmp_path / 'o', progress=False) == 1
+    err = capsys.readouterr().err
+    assert err.startswith('ERROR:') and 'sam-record --recover' in err
+
+
+def test_time_source_log_and_nan_samples(tmp_path):
+    truth = write_synthetic_run(tmp_path / 'r', duration_s=0.5, latency_ns=300_000, topics=('winch',))
+    data = load_run(Bag.open(tmp_path / 'r'), time_source='log')
+    assert data.time_source == 'log'
+    np.testing.assert_allclose(data.streams['winch'].t, truth.t, atol=1e-9)
+    data.streams['winch'].fields['position'][10] = np.nan
+    res = analyse(data)
+    assert len(res.x_p) == len(truth.t) - 1 and any('NaN' in n for n in data.notes)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 1e-3))
+def test_tilt_from_quaternion_is_the_angle_of_body_z_to_vertical(q):
+    q = np.asarray(q) / np.linalg.norm(q)
+    x, y, z, w = q
+    zb = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    expected = np.arccos(np.clip(zb[2] / np.linalg.norm(zb), -1, 1))
+    assert tilt_from_quaternion(q[None])[0] == pytest.approx(expected, abs=1e-7)
+
+
+def test_decimate_keeps_peaks():
+    t = np.linspace(0, 10, 100_000)
+    y = np.sin(t)
+    y[54_321] = 5.0
+    tt, yy = decimate(t, y, 1000)
+    assert len(tt) <= 1100 and yy.max() == 5.0 and np.all(np.diff(tt) >= 0)
