@@ -824,7 +824,7 @@ class Epos4Drive:
             self._raise_fault(od.ERR_CAN_HEARTBEAT, ramp=True)
         if self._nmt == od.NMT_OPERATIONAL:
             for pdo in self._tpdos:
-                if pdo.trans_type >= 254 and now - pdo.last_sent >= pdo.inhibit_s:
+                if pdo.trans_type >= 254 and now - pdo.last_sent >= pdo.inhibit_s - 1e-7:  # 0.1 us: clock round-off
                     payload = pdo.payload()
                     if payload != pdo.last_payload:
                         pdo.last_payload = payload

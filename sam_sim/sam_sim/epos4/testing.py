@@ -106,7 +106,7 @@ class TestMaster:
         for node_id in node_ids:
             node = self.network.add_node(node_id, od.load_object_dictionary(node_id))
             node.sdo.RESPONSE_TIMEOUT = self.SDO_TIMEOUT
-            node.sdo.MAX_RETRIES = 0
+            node.sdo.MAX_RETRIES = 1  # canopen counts attempts: 1 = no retry
             self.nodes[node_id] = node
 
     def __getitem__(self, node_id: int) -> canopen.RemoteNode:

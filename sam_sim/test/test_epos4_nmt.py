@@ -1,0 +1,151 @@
+"""NMT, boot-up, heartbeat producer and parameter storage of the emulated EPOS4 (CiA 301)."""
+
+from __future__ import annotations
+
+import statistics
+import uuid
+from collections.abc import Iterator
+
+import pytest
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from sam_description.testing import wait_for
+from sam_sim.epos4 import Cia402State, Epos4Bank, od
+from sam_sim.epos4.testing import TestMaster
+
+
+@pytest.fixture
+def channel() -> str:
+    return f'epos4-{uuid.uuid4().hex}'
+
+
+@pytest.fixture
+def rig(channel: str) -> Iterator[tuple[Epos4Bank, TestMaster]]:
+    with TestMaster(channel) as master, Epos4Bank.open(interface='virtual', channel=channel) as bank:
+        yield bank, master
+
+
+def heartbeat_state(master: TestMaster, node_id: int, *, after: int) -> int:
+    frame = master.recorder.wait_for(lambda f: f.cob_id == 0x700 + node_id, 2.0, after=after)
+    return frame.data[0]
+
+
+def test_boot_up_message_of_each_drive(channel: str) -> None:
+    with TestMaster(channel) as master, Epos4Bank.open(interface='virtual', channel=channel, power_on=False) as bank:
+        assert master.recorder.count(0x701) == 0
+        assert bank[1].nmt_state == 'INITIALISING'
+        bank.power_on()
+        for node_id in (1, 2, 3):
+            frames = master.recorder.wait_count(0x700 + node_id, 1, 2.0)
+            assert frames[0].data == b'\x00'  # boot-up: one byte 0x00
+            assert bank[node_id].nmt_state == 'PRE-OPERATIONAL'
+        bank.power_on()  # already on: no second boot-up
+        assert master[1].sdo[od.DEVICE_TYPE].raw == 0x00020192  # SDO answers in PRE-OPERATIONAL
+        assert master.recorder.count(0x701) == 1
+
+
+def test_unpowered_drive_is_silent(channel: str) -> None:
+    with TestMaster(channel) as master, Epos4Bank.open(interface='virtual', channel=channel, power_on=False):
+        with pytest.raises(SdoCommunicationError):
+            master[1].sdo[od.DEVICE_TYPE].raw
+
+
+def test_nmt_commands_and_heartbeat_state_byte(rig: tuple[Epos4Bank, TestMaster]) -> None:
+    bank, master = rig
+    n = master[1]
+    n.sdo[od.PRODUCER_HEARTBEAT].raw = 10  # [ms]
+    bank.start_realtime(1e-3)
+    mark = len(master.recorder.frames)
+    assert heartbeat_state(master, 1, after=mark) == od.NMT_PRE_OPERATIONAL
+    n.nmt.send_command(od.NMT_CS_START)
+    mark = len(master.recorder.frames)
+    assert heartbeat_state(master, 1, after=mark) == od.NMT_OPERATIONAL
+    assert bank[1].nmt_state == 'OPERATIONAL'
+    assert bank[2].nmt_state == 'PRE-OPERATIONAL'  # addressed to node 1 only
+    n.nmt.send_command(od.NMT_CS_STOP)
+    mark = len(master.recorder.frames)
+    assert heartbeat_state(master, 1, after=mark) == od.NMT_STOPPED
+    with pytest.raises(SdoCommunicationError):  # no SDO in STOPPED
+        n.sdo[od.STATUSWORD].raw
+    n.nmt.send_command(od.NMT_CS_PRE_OPERATIONAL)
+    mark = len(master.recorder.frames)
+    assert heartbeat_state(master, 1, after=mark) == od.NMT_PRE_OPERATIONAL
+    assert n.sdo[od.STATUSWORD].raw & 0x4F == 0x40
+    master.network.nmt.send_command(od.NMT_CS_START)  # broadcast (node id 0)
+    wait_for(lambda: all(d.nmt_state == 'OPERATIONAL' for d in bank), 2.0, message='broadcast start')
+
+
+def test_heartbeat_producer_period(rig: tuple[Epos4Bank, TestMaster]) -> None:
+    bank, master = rig
+    master[2].sdo[od.PRODUCER_HEARTBEAT].raw = 20
+    bank.start_realtime(1e-3)
+    frames = master.recorder.wait_count(0x702, 26, 5.0)[-25:]
+    gaps = [b.t - a.t for a, b in zip(frames, frames[1:], strict=False)]
+    assert statistics.median(gaps) == pytest.approx(0.020, abs=0.003)
+    assert master.recorder.count(0x701) == 1  # 0x1017 = 0 on node 1: only its boot-up
+    master[2].sdo[od.PRODUCER_HEARTBEAT].raw = 0
+    n = master.recorder.count(0x702)
+    with pytest.raises(TimeoutError):
+        master.recorder.wait_count(0x702, n + 2, 0.2)  # at most one in flight, then silence
+
+
+def test_reset_node_restores_defaults_unless_stored(rig: tuple[Epos4Bank, TestMaster]) -> None:
+    bank, master = rig
+    n = master[1]
+    n.sdo[od.FOLLOWING_ERROR_WINDOW].raw = 5000
+    n.sdo[od.CONTROLWORD].raw = 0x06
+    assert bank[1].state == Cia402State.READY_TO_SWITCH_ON
+    boots = master.recorder.count(0x701)
+    n.nmt.send_command(od.NMT_CS_RESET_NODE)
+    master.recorder.wait_count(0x701, boots + 1, 2.0)
+    assert bank[1].nmt_state == 'PRE-OPERATIONAL'
+    assert bank[1].state == Cia402State.SWITCH_ON_DISABLED
+    assert n.sdo[od.FOLLOWING_ERROR_WINDOW].raw == 2000  # EDS default
+    n.sdo[od.FOLLOWING_ERROR_WINDOW].raw = 5000
+    n.sdo[od.STORE_PARAMETERS][1].raw = od.SAVE_SIGNATURE
+    n.nmt.send_command(od.NMT_CS_RESET_NODE)
+    master.recorder.wait_count(0x701, boots + 2, 2.0)
+    assert n.sdo[od.FOLLOWING_ERROR_WINDOW].raw == 5000  # stored
+    n.sdo[od.RESTORE_DEFAULTS][1].raw = od.LOAD_SIGNATURE
+    n.nmt.send_command(od.NMT_CS_RESET_NODE)
+    master.recorder.wait_count(0x701, boots + 3, 2.0)
+    assert n.sdo[od.FOLLOWING_ERROR_WINDOW].raw == 2000
+    with pytest.raises(SdoAbortedError) as info:
+        n.sdo[od.STORE_PARAMETERS][1].raw = 0x12345678
+    assert info.value.code == od.ABORT_CANNOT_STORE
+
+
+def test_reset_communication_keeps_the_application(rig: tuple[Epos4Bank, TestMaster]) -> None:
+    bank, master = rig
+    n = master[1]
+    n.sdo[od.PRODUCER_HEARTBEAT].raw = 50
+    n.sdo[od.FOLLOWING_ERROR_WINDOW].raw = 4000
+    n.sdo[od.CONTROLWORD].raw = 0x06
+    boots = master.recorder.count(0x701)
+    n.nmt.send_command(od.NMT_CS_RESET_COMMUNICATION)
+    master.recorder.wait_count(0x701, boots + 1, 2.0)
+    assert n.sdo[od.PRODUCER_HEARTBEAT].raw == 0  # communication parameter: reset
+    assert n.sdo[od.FOLLOWING_ERROR_WINDOW].raw == 4000  # application parameter: kept
+    assert bank[1].state == Cia402State.READY_TO_SWITCH_ON  # the drive kept its state
+
+
+def test_identity_and_device_objects(rig: tuple[Epos4Bank, TestMaster]) -> None:
+    _, master = rig
+    n = master[3]
+    assert n.sdo[od.IDENTITY][1].raw == 0x000000FB  # maxon
+    assert n.sdo[od.IDENTITY][2].raw >> 16 == 0x6150  # EPOS4 Compact 50/5 CAN hardware
+    assert n.sdo[od.IDENTITY][3].raw >> 16 == 0x0170  # firmware 0x0170
+    assert n.sdo[od.IDENTITY][4].raw & 0xFF == 3  # per-node serial
+    assert n.sdo[0x1008].raw == 'EPOS4'
+    assert n.sdo[od.COB_ID_SYNC].raw == 0x80
+    assert n.sdo[od.COB_ID_EMCY].raw == 0x83
+    assert 0x1006 not in n.object_dictionary  # the master owns the cycle
+    with pytest.raises(SdoAbortedError) as info:
+        n.sdo.upload(0x1006, 0)
+    assert info.value.code == od.ABORT_NOT_IN_OD
+    with pytest.raises(SdoAbortedError) as info:
+        n.sdo[od.COB_ID_SYNC].raw = 0x40000080  # the EPOS4 cannot produce SYNC
+    assert info.value.code == od.ABORT_VALUE_RANGE
+    with pytest.raises(SdoAbortedError) as info:
+        n.sdo.download(od.STATUSWORD, 0, b'\x00\x00')  # read-only
+    assert info.value.code == 0x06010002
