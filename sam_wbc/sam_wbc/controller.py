@@ -55,7 +55,7 @@ from sam_description.model import SamModel, load_reduced_model
 
 from .config import WbcConfig
 from .errors import InputShapeError, NonFiniteInputError, QuaternionNormError, WorkspaceError
-from .hierarchy import Decoupling, decouple, task_layout
+from .hierarchy import Decoupling, decouple, smallest_singular_value, task_layout
 from .kinematics import Kinematics, RobotState
 from .tasks import ComTask, EePoseTask, JointDampingTask
 
@@ -142,6 +142,7 @@ class WholeBodyController:
         self._has_target = False
         self._hold_requested = True
         self._started = False
+        self._stack_gains()
 
     def reconfigure(self, config: WbcConfig) -> None:
         """Apply new gains/switches (validated config) without touching the targets."""
@@ -156,6 +157,15 @@ class WholeBodyController:
             self.com_task.target[2] = config.com_height
         self._Minv[:3, :3] = np.diag(1.0 / config.admittance_mass)
         self._inv_mv = 1.0 / config.admittance_mass
+        self._stack_gains()
+
+    def _stack_gains(self) -> None:
+        """Task gains stacked in priority order (full stack and locked-platform stack)."""
+        ee, com, el = self.ee_task, self.com_task, self.elbow_task
+        self._K_full = np.concatenate((ee.stiffness, com.stiffness, el.stiffness))
+        self._D_full = np.concatenate((ee.damping, com.damping, el.damping))
+        self._K_locked = np.concatenate((ee.stiffness, el.stiffness))
+        self._D_locked = np.concatenate((ee.damping, el.damping))
 
     # ------------------------------------------------------------------ targets
     @property
@@ -272,10 +282,10 @@ class WholeBodyController:
             dec = decouple(terms.J, terms.J_dot, terms.M_inv, terms.C, gd, self.layout_full,
                            pivot_threshold=cfg.pivot_threshold, regularization=cfg.regularization)
             p2 = self.com_task.compute_error(st)
-            f1 = self.ee_task.compute_force(p1, dec.v[:6])
-            f2 = self.com_task.compute_force(p2, dec.v[6:9])
-            f3 = self.elbow_task.compute_force(p3, dec.v[9:])
-            tau = dec.tau_mu + dec.J_bar.T @ np.concatenate((f1, f2, f3))
+            # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
+            F = -self._K_full * np.concatenate((p1, p2, p3)) - self._D_full * dec.v
+            f1, f2, f3 = F[:6], F[6:9], F[9:]
+            tau = dec.tau_mu + dec.J_bar.T @ F
             tau_p = tau[:3].copy()
             acc[:3] = (tau_p - cfg.admittance_damping * gd[:3]) * self._inv_mv
             tau_task_a = tau[3:]
@@ -283,10 +293,9 @@ class WholeBodyController:
             dec = decouple(terms.J, terms.J_dot, terms.M_inv, terms.C, gd[3:], self.layout_locked,
                            pivot_threshold=cfg.pivot_threshold, regularization=cfg.regularization)
             p2 = self.com_task.compute_error(st)
-            f1 = self.ee_task.compute_force(p1, dec.v[:6])
-            f2 = np.zeros(3)
-            f3 = self.elbow_task.compute_force(p3, dec.v[6:])
-            tau_task_a = dec.tau_mu + dec.J_bar.T @ np.concatenate((f1, f3))
+            F = -self._K_locked * np.concatenate((p1, p3)) - self._D_locked * dec.v
+            f1, f2, f3 = F[:6], np.zeros(3), F[6:]
+            tau_task_a = dec.tau_mu + dec.J_bar.T @ F
             tau_p = np.zeros(3)
             acc[:3] = 0.0 if ddx_p is None else ddx_p
         # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd (module doc).
@@ -296,7 +305,7 @@ class WholeBodyController:
         saturated = bool((np.abs(tau_m) > lim).any())
         if saturated:
             tau_m = np.clip(tau_m, -lim, lim)
-        sigma = float(np.linalg.svd(dec.J_bar, compute_uv=False)[-1]) if with_sigma else math.nan
+        sigma = smallest_singular_value(dec.J_bar) if with_sigma else math.nan
         ee_err = p1.copy()
         ee_err[3:] = self.ee_task.rotation_vector_error(st)
         return WbcOutput(arm_torque=tau_m, platform_force=tau_p, platform_acceleration=acc[:3].copy(),

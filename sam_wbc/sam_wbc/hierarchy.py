@@ -8,7 +8,7 @@ extended Jacobian ``J_bar = [J_1 N_1^T; ...; J_k N_k^T]``, the block-diagonal ta
 ``Lambda = (J_bar M^-1 J_bar^T)^-1`` and
 ``mu = J_bar^-T (C - M J_bar^-1 dJ_bar) J_bar^-1``.
 
-How it is computed (no explicit projector, one Cholesky, one triangular solve). Stack
+How it is computed (no explicit projector, one Cholesky, one triangular inverse). Stack
 ``J = [J_1; ...; J_k]`` and ``W = J M^-1 J^T``. Row ``i`` of ``J_bar`` is ``J_i`` minus its
 M^-1-orthogonal projection on the rows of the higher-priority tasks, i.e. a block Gram-Schmidt
 in the M^-1 metric, which is the block LDL^T factorisation ``W = L D L^T`` (``L`` unit block
@@ -44,6 +44,39 @@ from itertools import pairwise
 import numpy as np
 
 from .errors import WbcError
+
+try:
+    # NumPy's own LAPACK gufuncs (what numpy.linalg.cholesky/solve call): without the Python
+    # wrapper they cost ~2 us instead of ~8 us at 10x10, a third of the decoupling's budget.
+    # Failures are detected from the result (NaN), not from exceptions.
+    from numpy.linalg import _umath_linalg as _lapack
+except ImportError:  # pragma: no cover - a NumPy without the private module: public API
+    _lapack = None
+
+
+def _cholesky(W: np.ndarray) -> np.ndarray | None:
+    """Lower Cholesky factor of ``W``, or None if it is not (numerically) positive definite."""
+    if _lapack is None:  # pragma: no cover
+        try:
+            return np.linalg.cholesky(W)
+        except np.linalg.LinAlgError:
+            return None
+    with np.errstate(invalid='ignore'):
+        R = _lapack.cholesky_lo(W, signature='d->d')
+    return R if R[0, 0] == R[0, 0] else None  # LAPACK failure -> all NaN
+
+
+def _inverse(A: np.ndarray) -> np.ndarray:
+    if _lapack is None:  # pragma: no cover
+        return np.linalg.inv(A)
+    return _lapack.inv(A, signature='d->d')
+
+
+def smallest_singular_value(A: np.ndarray) -> float:
+    """sigma_min of a square matrix (singular values only, no U, V)."""
+    if _lapack is None:  # pragma: no cover
+        return float(np.linalg.svd(A, compute_uv=False)[-1])
+    return float(_lapack.svd(A, signature='d->d')[-1])
 
 
 class HierarchyError(WbcError):
@@ -133,30 +166,25 @@ def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray,
     JM = J @ M_inv
     W = JM @ J.T
     damping = 0.0
-    try:
-        R = np.linalg.cholesky(W)
-        min_pivot = float(R.diagonal().min()) ** 2
-    except np.linalg.LinAlgError:
-        R, min_pivot = None, 0.0
+    R = _cholesky(W)
+    min_pivot = 0.0 if R is None else float(R.diagonal().min()) ** 2
     if min_pivot < pivot_threshold:
         damping = regularization * (1.0 - min_pivot / pivot_threshold) ** 2
-        try:
-            R = np.linalg.cholesky(W + damping * layout.eye)
-        except np.linalg.LinAlgError as exc:
+        R = _cholesky(W + damping * layout.eye)
+        if R is None:
             msg = f'J M^-1 J^T is not positive definite even with damping {damping:g}'
-            raise HierarchyError(msg) from exc
-    # One LU solve gives R^-1 J, R^-1 dJ and R^-1 together (one call instead of three).
-    sol = np.linalg.solve(R, np.concatenate((J, J_dot, layout.eye), axis=1))
-    Rd = R * layout.block_diag
-    Td = sol[:, 2 * n:] * layout.block_diag
-    J_bar = Rd @ sol[:, :n]
-    K = Rd @ sol[:, n:2 * n]
+            raise HierarchyError(msg)
+    T = _inverse(R)  # R^-1, lower triangular; its diagonal blocks are R_d^-1
+    L_inv = (R * layout.block_diag) @ T
+    J_bar = L_inv @ J
+    K = L_inv @ J_dot
+    Td = T * layout.block_diag
     Lam = Td.T @ Td
     Y = J_bar @ M_inv
     E = Y @ C @ Y.T
-    KY = K @ Y.T
-    lower_X = (KY + KY.T - E - E.T) * layout.strict_lower
-    mu = Lam @ (E - KY + lower_X) @ Lam
+    S = K @ Y.T - E  # X = S + S^T
+    lower_X = (S + S.T) * layout.strict_lower
+    mu = Lam @ (lower_X - S) @ Lam
     v = J_bar @ qd
     tau_mu = J_bar.T @ ((mu * layout.off_diag) @ v)
     return Decoupling(J_bar, Lam, mu, v, tau_mu, min_pivot, damping, K, lower_X)
