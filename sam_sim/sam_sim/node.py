@@ -128,7 +128,11 @@ class SimNode(Node):
         if now - self._last_log.get(key, -math.inf) < _THROTTLE_S:
             return
         self._last_log[key] = now
-        getattr(self.get_logger(), level)(text)
+        # one rclpy call site per severity (rclpy refuses a call site that changes severity)
+        if level == 'error':
+            self.get_logger().error(text)
+        else:
+            self.get_logger().warning(text)
 
     # ------------------------------------------------------------------ parameters
     def _declare_parameters(self) -> None:
@@ -460,9 +464,12 @@ class SimNode(Node):
             else:
                 self._run_real_time()
         except Exception as exc:  # noqa: BLE001 - a crash of the loop must be visible, not a silent stop
+            if not self.context.ok():  # Ctrl-C shut the context down under a publish: a normal stop
+                return
             self.get_logger().fatal(f'physics loop crashed: {exc!r}')
         finally:
-            self._report_end()
+            if self.context.ok():
+                self._report_end()
             self.finished.set()
 
     def _run_real_time(self) -> None:

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from sam_description import Rigging, load_config
 from sam_sim.closed_loop import ClosedLoop
 from sam_sim.physics import SamPhysics
 from sam_sim.scenarios import experiment1, move_ee, summarize
+
+from sam_description import Rigging, load_config
 
 CFG = load_config()
 #: "the arm motion": the EE moves 15 cm sideways in 3 s (then holds), which shifts the COM ~25 mm

@@ -160,12 +160,12 @@ def test_lockstep_runs_are_bit_identical(ros_context) -> None:
     assert d3 != d1  # the digest does see the controller
 
 
-def _entry(name: str) -> str:
+def _entry(name: str, package: str = 'sam_sim') -> str:
     """The console script: the venv's bin/, or lib/<pkg>/ where setup.cfg's script_dir puts it."""
     exe = venv_bin(name)
     if exe.exists():
         return str(exe)
-    alt = Path(exe).parent.parent / 'lib' / 'sam_sim' / name
+    alt = Path(exe).parent.parent / 'lib' / package / name
     return str(alt)
 
 
@@ -190,3 +190,41 @@ def test_entry_point_rejects_invalid_parameter(spawn) -> None:
         time.sleep(0.05)
     assert proc.proc.returncode == 1
     assert re.search('rate_hz', proc.output())
+
+
+@pytest.mark.system
+def test_sim_hosts_the_drives_for_a_driver_in_another_process(spawn, ros_context) -> None:
+    """sam-can-hub + sam-sim (EPOS4 bank, remote) + sam-winch-driver: commanded lengths move the platform."""
+    from sam_msgs.msg import WinchCommand
+
+    from sam_description import Rigging
+
+    hub = spawn(_entry('sam-can-hub', 'sam_winch_driver'), '--port', '0', name='sam-can-hub')
+    url = hub.wait_for_output(r'CAN hub on (ws://\S+/)', 30.0)[1]
+    sim = spawn(_entry('sam-sim'), '--ros-args', '-p', 'can_interface:=remote', '-p', f'can_channel:={url}',
+                name='sam-sim')
+    sim.wait_for_output('sam-sim running', 60.0)
+    drv = spawn(_entry('sam-winch-driver', 'sam_winch_driver'), '--ros-args', '-p', 'interface:=remote',
+                '-p', f'channel:={url}', '-p', 'auto_enable:=true', name='sam-winch-driver')
+    drv.wait_for_output('drives enabled', 60.0)
+    node = rclpy.create_node('winch_commander', context=ros_context, namespace='/sam')
+    gts: list[SimGroundTruth] = []
+    node.create_subscription(SimGroundTruth, 'sim/ground_truth', gts.append, 10)
+    pub = node.create_publisher(WinchCommand, 'winch/command', 10)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    try:
+        spin_until(ex, lambda: gts, 30.0, message='ground truth')
+        l0 = np.array(gts[-1].cable_lengths)
+        target = l0 + np.array([0.005, -0.004, 0.003])  # small: see the README on real-time stalls
+
+        def reached() -> bool:
+            pub.publish(WinchCommand(length=target.tolist(), velocity=[]))
+            return np.abs(np.array(gts[-1].cable_lengths) - target).max() < 2e-4
+        spin_until(ex, reached, 30.0, message='cable lengths at the command')
+        g = gts[-1]
+        x_p = [g.platform_translation.x, g.platform_translation.y, g.platform_translation.z]
+        assert np.allclose(x_p, Rigging.from_config(CFG).fk(np.array(g.cable_lengths)), atol=1e-12)
+        assert sim.alive() and drv.alive()
+    finally:
+        node.destroy_node()
