@@ -50,3 +50,14 @@ def test_installed_sam_msgs_matches_the_sources() -> None:
     installed = Path(sys.prefix) / 'share' / 'sam_msgs' / 'msg'
     for src in (ROOT / 'sam_msgs' / 'msg').glob('*.msg'):
         assert (installed / src.name).read_text() == src.read_text(), f'{src.name} is stale: run make setup'
+
+
+def test_every_declared_console_script_is_on_the_venv_path() -> None:
+    import re
+    import sys
+
+    bindir = Path(sys.executable).parent
+    for pkg in setup.python_packages():
+        for script in re.findall(r"'([a-z0-9-]+) = [\w.]+:\w+'", (pkg / 'setup.py').read_text()):
+            exe = bindir / script
+            assert exe.exists(), f'{script} of {pkg.name} is not in {bindir} (run make setup)'

@@ -203,6 +203,28 @@ def install_python_packages(force: bool) -> None:
         run([str(VPY), '-m', 'pip', 'install', '--quiet', '--no-deps', '--no-build-isolation',
              '-e', str(pkg)])
         stamp_write(f'py-{pkg.name}', digest)
+    link_console_scripts()
+
+
+def link_console_scripts() -> None:
+    """Put every package's console scripts on the venv's PATH.
+
+    ament_python packages set ``script_dir=$base/lib/<pkg>`` in setup.cfg, where ``ros2 run`` and
+    colcon expect them; for the editable install that is ``.venv/lib/<pkg>/``. A symlink in
+    ``.venv/bin`` makes ``sam-wbc`` etc. callable from an activated venv as well.
+    """
+    n = 0
+    for script in sorted((VENV / 'lib').glob('*/sam-*')):
+        if not (script.is_file() and os.access(script, os.X_OK)):
+            continue
+        link = VENV / 'bin' / script.name
+        if link.is_symlink() and link.resolve() == script.resolve():
+            continue
+        link.unlink(missing_ok=True)
+        link.symlink_to(script)
+        n += 1
+    if n:
+        log(f'linked {n} console scripts into .venv/bin')
 
 
 SELF_CHECK_PUB = r'''
