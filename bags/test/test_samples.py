@@ -24,8 +24,8 @@ def test_pick_and_place_joy_sample_is_a_plausible_teleoperation():
     assert sum(p.stat().st_size for p in path.iterdir()) < 2_000_000
     bag, cols, f = _joy(path)
     assert list(bag.topics) == ['/joy'] and bag.topics['/joy'].msgtype == 'sensor_msgs/msg/Joy'
-    t = (f['header.stamp.sec'].astype(np.int64) * 10**9 + f['header.stamp.nanosec']) * 1e-9
-    assert np.allclose(np.diff(t), 0.02)  # 50 Hz
+    t_ns = f['header.stamp.sec'].astype(np.int64) * 10**9 + f['header.stamp.nanosec']
+    assert np.all(np.diff(t_ns) == 20_000_000)  # 50 Hz
     axes, buttons = f['axes'], f['buttons']
     assert axes.shape[1] == 8 and buttons.shape[1] == 11
     deadman = buttons[:, DEADMAN_BUTTON] == 1
