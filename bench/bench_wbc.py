@@ -34,15 +34,18 @@ def run(args) -> dict[str, dict]:
     plant = ArmOnAdmittancePlatform(cfg.arm.home_position)
     out = wbc.step(plant.q, plant.dq, adm.x, adm.v)
     wbc.set_ee_target(out.ee_position + [0.05, -0.05, 0.04], out.ee_rotation @ pin.rpy.rpyToMatrix(0.1, -0.1, 0.15))
-    t_wbc, t_adm = [], []
+    t_wbc, t_adm, cpu_wbc = [], [], []
     clock = time.perf_counter
+    cpu = time.thread_time
     gc_was = gc.isenabled()
     gc.disable()  # the node runs with the GC on; disabling it here isolates the control law itself
     try:
         for k in range(n):
+            c0 = cpu()
             t0 = clock()
             out = wbc.step(plant.q, plant.dq, adm.x, adm.v, with_sigma=(k % 10 == 0))
             t1 = clock()
+            cpu_wbc.append(cpu() - c0)
             ref = adm.step(out.platform_force)
             t2 = clock()
             plant.step(out.arm_torque, ref.position, ref.velocity, ref.acceleration)
@@ -61,6 +64,7 @@ def run(args) -> dict[str, dict]:
         if gc_was:
             gc.enable()
     wbc_med, wbc_p99 = _percentiles(t_wbc)
+    cpu_med, cpu_p99 = _percentiles(cpu_wbc)
     adm_med, adm_p99 = _percentiles(t_adm)
     all_med, _ = _percentiles(t_all)
     load = os.getloadavg()[0]
@@ -72,6 +76,11 @@ def run(args) -> dict[str, dict]:
                                'reference': all_med, 'note': note},
         'wbc_step_p99_us': {'value': wbc_p99, 'unit': 'us', 'goal': 150.0, 'better': 'lower',
                             'reference': all_med, 'note': note},
+        'wbc_step_cpu_median_us': {'value': cpu_med, 'unit': 'us', 'goal': 50.0, 'better': 'lower',
+                                   'note': 'thread CPU time of the same steps: excludes the time the '
+                                           'shared machine preempted the process (wall-clock keys above)'},
+        'wbc_step_cpu_p99_us': {'value': cpu_p99, 'unit': 'us', 'goal': 150.0, 'better': 'lower',
+                                'note': 'thread CPU time, see wbc_step_cpu_median_us'},
         'pinocchio_all_terms_us': {'value': all_med, 'unit': 'us', 'goal': None, 'better': 'lower',
                                    'note': 'median of pinocchio.computeAllTerms on the reduced model (nv = 10)'},
         'admittance_ik_step_us': {'value': adm_med, 'unit': 'us', 'goal': 10.0, 'better': 'lower',

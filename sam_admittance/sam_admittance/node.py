@@ -48,9 +48,6 @@ class AdmittanceNode(Node):
         self.declare_parameter('winches_enabled', True,
                                d(description='false = winches off: lengths frozen, reference held'))
         self.declare_parameter('force_timeout_s', 0.1, d(description='older force input -> hold [s]'))
-        self.declare_parameter('mass', [float(v) for v in cfg.admittance.mass], d(description='M_adm diagonal [kg]'))
-        self.declare_parameter('damping', [float(v) for v in cfg.admittance.damping],
-                               d(description='D_adm diagonal [N s/m]'))
         self.declare_parameter('max_speed_mps', float(cfg.cable.max_rate), d(description='platform speed limit [m/s]'))
         self.declare_parameter('initial_position', [float(v) for v in cfg.platform.nominal_position],
                                d(description='start position x_p of the platform centre in hook [m]'))
@@ -89,12 +86,13 @@ class AdmittanceNode(Node):
 
     def _config(self, changes: dict[str, Any] | None = None) -> AdmittanceConfig:
         c = changes or {}
-        def get(name: str) -> Any:
-            return c.get(name, self.get_parameter(name).value)
-
+        # M_adm and D_adm come from sam.yaml only (SAM_CONFIG selects another file): sam-wbc
+        # predicts the platform acceleration from the same values for its coupling compensation.
+        speed = c.get('max_speed_mps', self.get_parameter('max_speed_mps').value)
+        if not (isinstance(speed, float) and math.isfinite(speed) and speed > 0.0):
+            raise AdmittanceConfigError('max_speed_mps', speed, 'a finite speed > 0 m/s')
         return AdmittanceConfig.from_description(rate_hz=float(self.get_parameter('rate_hz').value),
-                                                 mass=list(get('mass')), damping=list(get('damping')),
-                                                 max_speed=get('max_speed_mps'))
+                                                 max_speed=speed)
 
     def _initial_position(self) -> np.ndarray:
         x0 = np.array(self.get_parameter('initial_position').value, dtype=float)

@@ -118,8 +118,7 @@ def test_non_finite_force_is_rejected(system):
 
 
 @pytest.mark.parametrize(('name', 'value', 'match'), [
-    ('mass', [0.8, -1.0, 0.8], 'mass'),
-    ('max_speed_mps', 0.0, 'max_speed'),
+    ('max_speed_mps', 0.0, 'max_speed_mps'),
     ('initial_position', [0.0, 0.0, -2.0], 'initial_position'),
     ('force_timeout_s', -1.0, 'force_timeout_s'),
     ('rate_hz', 0.5, 'rate_hz'),
@@ -140,8 +139,8 @@ def test_namespace_remap(ros_context):
 
 @pytest.mark.system
 def test_entry_point_exits_on_invalid_parameters(spawn):
-    p = spawn(sys.executable, '-m', 'sam_admittance.node', '--ros-args', '-p', 'damping:=[1.6, 0.0, 1.6]',
+    p = spawn(sys.executable, '-m', 'sam_admittance.node', '--ros-args', '-p', 'max_speed_mps:=-0.1',
               name='sam-admittance-bad-param')
-    p.wait_for_output(r"ERROR: sam-admittance: parameter 'damping' .* expected 3 finite numbers > 0", 30.0)
+    p.wait_for_output(r"ERROR: sam-admittance: parameter 'max_speed_mps' = -0.1 is invalid: expected a finite speed > 0", 30.0)
     p.proc.wait(timeout=10.0)
     assert p.proc.returncode == 1
