@@ -4,7 +4,9 @@ Publishes (relative names, default namespace ``/sam``): ``arm/joint_states`` (ev
 ``platform/imu``, ``sim/ground_truth``, ``/clock`` (every step), ``/diagnostics`` (1 Hz).
 Subscribes ``arm/effort_command`` (sensor_msgs/JointState, name + effort).
 Hosts the three emulated EPOS4 drives on the CAN bus chosen by ``can_interface`` /
-``can_channel`` (or frozen / ideal winches without CAN, ``winches``).
+``can_channel`` (``winches:=epos4``), or runs without CAN: ``winches:=frozen`` (brakes on) or
+``winches:=ideal`` (the sim then subscribes ``winch/command`` itself and tracks the lengths
+within the cable rate/acceleration limits — no driver process needed).
 
 The physics runs in its own thread at a fixed step; the executor (main thread) serves the
 subscriptions. ``mode``:
@@ -45,7 +47,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
 from sam_description import Rigging, RiggingError, load_config
-from sam_msgs.msg import SimGroundTruth
+from sam_msgs.msg import SimGroundTruth, WinchCommand
 
 from .errors import SimConfigError, SimError, SimInputError
 from .physics import PhysicsParams, SamPhysics
@@ -108,6 +110,8 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointState, 'arm/effort_command', self._on_command, 10)
+        if isinstance(self.winches, IdealWinches):  # no CAN: the sim is the winch driver too
+            self.create_subscription(WinchCommand, 'winch/command', self._on_winch_command, 10)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._js = JointState(name=self._joint_names)
         self._imu_every = max(1, round(s['rate_hz'] / s['imu_rate_hz']))
@@ -335,6 +339,15 @@ class SimNode(Node):
                 return
             self._replied_ns = self._state_ns
             self._cmd_cond.notify_all()
+
+    def _on_winch_command(self, msg: WinchCommand) -> None:
+        lengths = np.asarray(msg.length, dtype=float)
+        rates = np.asarray(msg.velocity, dtype=float) if len(msg.velocity) else None
+        try:
+            with self._lock:
+                self.winches.command(lengths, rates)  # type: ignore[attr-defined]
+        except SimInputError as exc:
+            self._throttled('error', f'rejected winch command: {exc}; holding the last good one')
 
     def _parse_command(self, msg: JointState) -> np.ndarray | None:
         eff = np.asarray(msg.effort, dtype=float)

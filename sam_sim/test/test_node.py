@@ -228,3 +228,30 @@ def test_sim_hosts_the_drives_for_a_driver_in_another_process(spawn, ros_context
         assert sim.alive() and drv.alive()
     finally:
         node.destroy_node()
+
+
+def test_ideal_winches_follow_winch_commands_without_can(ros_context) -> None:
+    from sam_msgs.msg import WinchCommand
+
+    sim = _sim(ros_context, winches='ideal')
+    probe = Probe(ros_context)
+    pub = probe.node.create_publisher(WinchCommand, 'winch/command', 10)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(probe.node)
+    try:
+        sim.start()
+        spin_until(ex, lambda: probe.gt, 20.0, message='ground truth')
+        target = np.array(probe.gt[-1].cable_lengths) + np.array([0.01, -0.01, 0.0])
+
+        def reached() -> bool:
+            pub.publish(WinchCommand(length=target.tolist()))
+            return np.abs(np.array(probe.gt[-1].cable_lengths) - target).max() < 1e-6
+        spin_until(ex, reached, 20.0, message='lengths at the command')
+        n = len(probe.gt)
+        pub.publish(WinchCommand(length=[np.nan, 0.8, 0.8]))  # rejected, the last good one holds
+        spin_until(ex, lambda: len(probe.gt) > n + 20, 5.0, message='more ground truth')
+        assert np.abs(np.array(probe.gt[-1].cable_lengths) - target).max() < 1e-6
+    finally:
+        sim.destroy_node()
+        probe.node.destroy_node()
