@@ -215,7 +215,7 @@ class JoyState:
         return None if deadline is None else max(0.0, deadline - now)
 
 
-def _grow(values: list, index: int, fill: float | int) -> None:
+def _grow(values: list, index: int, fill: float) -> None:
     if index >= len(values):
         values.extend([fill] * (index + 1 - len(values)))
 

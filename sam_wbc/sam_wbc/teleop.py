@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import WbcConfigError, WbcError, WbcInputError
+
 #: Quaternions whose norm is within this of 1 are renormalised silently; others are rejected.
 QUAT_NORM_TOLERANCE = 0.01
 #: Twist component names in the order of :attr:`Twist.vector` (linear x y z, angular roll pitch yaw).
@@ -38,24 +40,26 @@ VELOCITY_FRAMES = ('hook', 'ee')
 # Errors
 
 
-class TeleopError(ValueError):
-    """Root of the errors of the teleop, joystick and trajectory modules of ``sam_wbc``."""
+class TeleopError(WbcError, ValueError):
+    """Root of the errors of the teleop, joystick and trajectory modules (under ``sam_wbc``'s ``WbcError``)."""
 
 
-class ParameterError(TeleopError):
-    """A configuration value is outside its valid range; names the parameter and the range."""
+class ParameterError(TeleopError, WbcConfigError):
+    """A configuration value is outside its valid range; names the parameter and the range.
+
+    A :class:`WbcConfigError`, so one ``except WbcConfigError`` covers every sam_wbc node.
+    """
 
     def __init__(self, name: str, value: Any, valid: str) -> None:
-        self.name, self.value, self.valid = name, value, valid
-        super().__init__(f'invalid parameter {name!r} = {value!r}: valid {valid}')
+        WbcConfigError.__init__(self, name, value, valid)
 
 
-class InputRejected(TeleopError):
+class InputRejected(TeleopError, WbcInputError):
     """An input message (Joy, measured pose) is unusable; ``reason`` says why, for the log."""
 
     def __init__(self, source: str, reason: str) -> None:
         self.source, self.reason = source, reason
-        super().__init__(f'{source}: {reason}')
+        WbcError.__init__(self, f'{source}: {reason}')
 
 
 # --------------------------------------------------------------------------------------------

@@ -22,18 +22,32 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_msgs.msg import WbcState
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
 from sam_description import load_config
+from sam_msgs.msg import WbcState
 
-from .teleop import (ANGULAR_AXES, LINEAR_AXES, InputRejected, ParameterError, Pose, Teleop, TeleopConfig,
-                     TeleopError, Workspace, arm_reach)
+from .errors import WbcConfigError
+from .teleop import (
+    ANGULAR_AXES,
+    LINEAR_AXES,
+    InputRejected,
+    ParameterError,
+    Pose,
+    Teleop,
+    TeleopConfig,
+    TeleopError,
+    Workspace,
+    arm_reach,
+)
 
 FRAME = 'hook'
-TARGET_TOPIC = '/sam/ee/target_pose'
-STATE_TOPIC = '/sam/wbc/state'
+#: Relative names in the default namespace ``/sam`` (``-r __ns:=/sam2`` moves them, like sam-wbc's);
+#: ``/joy`` is absolute, as the ROS ``joy`` node publishes it.
+NAMESPACE = 'sam'
+TARGET_TOPIC = 'ee/target_pose'
+STATE_TOPIC = 'wbc/state'
 JOY_TOPIC = '/joy'
 #: Warnings about a repeating bad input are throttled to one per this period [s].
 THROTTLE_S = 1.0
@@ -203,7 +217,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
             while rclpy.ok() and not until(node):
                 rclpy.spin_once(node, timeout_sec=0.1)
         return 0
-    except ParameterError as exc:
+    except WbcConfigError as exc:
         # Printed (not only logged) so it is the last thing the operator sees in the terminal.
         print(f'ERROR: {exc}', file=sys.stderr)
         return 2
@@ -281,7 +295,7 @@ class TeleopNode(Node):
     """Joystick teleoperation of the EE target; see the module docstring and README."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('sam_teleop', **kwargs)
+        super().__init__('sam_teleop', namespace=kwargs.pop('namespace', NAMESPACE), **kwargs)
         self.params = ParamTable(self, teleop_specs())
         config, self.rate_hz = teleop_config(self.params.values())
         self.core = Teleop(config)
@@ -291,9 +305,10 @@ class TeleopNode(Node):
         self.rejected_state = 0
 
         self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, TARGET_QOS)
+        self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Joy, JOY_TOPIC, self._on_joy, JOY_QOS)
-        self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS)
+        self.state_topic = self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS).topic_name
         self.create_service(Trigger, '~/reanchor', self._on_reanchor)
         self.timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
         self.create_timer(1.0, self._on_diagnostics)
@@ -303,8 +318,8 @@ class TeleopNode(Node):
             f'{f", button {config.enable_turbo_button} for turbo" if config.enable_turbo_button >= 0 else ""}; '
             f'linear axes {dict(zip(LINEAR_AXES, config.axis_linear))} at {config.scale_linear} m/s, '
             f'angular axes {dict(zip(ANGULAR_AXES, config.axis_angular))} at {config.scale_angular} rad/s '
-            f'({config.velocity_frame} frame); publishing {TARGET_TOPIC} at {self.rate_hz:g} Hz once '
-            f'{STATE_TOPIC} gives the measured EE pose')
+            f'({config.velocity_frame} frame); publishing {self.target_topic} at {self.rate_hz:g} Hz once '
+            f'{self.state_topic} gives the measured EE pose')
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -335,7 +350,7 @@ class TeleopNode(Node):
             pose = state_ee_pose(msg)
         except InputRejected as exc:
             self.rejected_state += 1
-            self.get_logger().warn(f'ignoring {STATE_TOPIC}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
+            self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
             return
         if self.core.on_measured(pose, self._now()):
             self.get_logger().info(f'anchored the target on the measured EE pose '
@@ -348,7 +363,7 @@ class TeleopNode(Node):
     def _on_reanchor(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = self.core.reanchor()
         response.message = ('target moved to the measured EE pose' if response.success
-                            else f'no measured EE pose yet (waiting for {STATE_TOPIC})')
+                            else f'no measured EE pose yet (waiting for {self.state_topic})')
         return response
 
     def _on_timer(self) -> None:

@@ -16,12 +16,27 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
+
 from sam_msgs.msg import WbcState
 
 from .teleop import InputRejected, ParameterError, Pose
-from .teleop_node import (STATE_QOS, STATE_TOPIC, TARGET_QOS, TARGET_TOPIC, THROTTLE_S, ParamSpec, ParamTable,
-                          build_workspace, diagnostic, install_param_validation, pose_stamped, run_node,
-                          state_ee_pose, workspace_specs)
+from .teleop_node import (
+    NAMESPACE,
+    STATE_QOS,
+    STATE_TOPIC,
+    TARGET_QOS,
+    TARGET_TOPIC,
+    THROTTLE_S,
+    ParamSpec,
+    ParamTable,
+    build_workspace,
+    diagnostic,
+    install_param_validation,
+    pose_stamped,
+    run_node,
+    state_ee_pose,
+    workspace_specs,
+)
 from .trajectory import SHAPES, TIMINGS, Trajectory, TrajectoryConfig
 
 #: Resolution of the start-up check of the planned path against the workspace [s].
@@ -70,7 +85,7 @@ class TrajectoryNode(Node):
     """Publishes one configured trajectory around the measured EE pose; see the module docstring."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('sam_trajectory', **kwargs)
+        super().__init__('sam_trajectory', namespace=kwargs.pop('namespace', NAMESPACE), **kwargs)
         self.params = ParamTable(self, trajectory_specs())
         self.config, self.workspace, opts = trajectory_config(self.params.values())
         self.rate_hz, self.hold_final = opts['rate_hz'], opts['hold_final']
@@ -87,14 +102,15 @@ class TrajectoryNode(Node):
         self._last_position: np.ndarray | None = None
         self._last_sample: Any = None
         self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, TARGET_QOS)
+        self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS)
+        self.state_topic = self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS).topic_name
         self.create_timer(1.0 / self.rate_hz, self._on_timer)
         self.create_timer(1.0, self._on_diagnostics)
         c = self.config
         self.get_logger().info(
             f'trajectory {c.shape!r} ({c.timing}): amplitude {c.amplitude_m:g} m, {c.duration_s:g} s x '
-            f'{c.repetitions}, start delay {c.start_delay_s:g} s; waiting for {STATE_TOPIC} to anchor')
+            f'{c.repetitions}, start delay {c.start_delay_s:g} s; waiting for {self.state_topic} to anchor')
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -105,7 +121,7 @@ class TrajectoryNode(Node):
         try:
             anchor = state_ee_pose(msg)
         except InputRejected as exc:
-            self.get_logger().warn(f'ignoring {STATE_TOPIC}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
+            self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
             return
         self.trajectory = tr = Trajectory(self.config, anchor)
         self._t0 = self._now()
@@ -126,11 +142,11 @@ class TrajectoryNode(Node):
         if tr is None:
             waited = self._now() - self._started_wall
             if self.anchor_timeout_s > 0.0 and waited > self.anchor_timeout_s:
-                self.get_logger().error(f'no valid {STATE_TOPIC} within anchor_timeout_s = '
+                self.get_logger().error(f'no valid {self.state_topic} within anchor_timeout_s = '
                                         f'{self.anchor_timeout_s:g} s: giving up')
                 self.exit_code, self.finished = 1, True
             else:
-                self.get_logger().info(f'waiting for {STATE_TOPIC} (is sam-wbc running?)', throttle_duration_sec=5.0)
+                self.get_logger().info(f'waiting for {self.state_topic} (is sam-wbc running?)', throttle_duration_sec=5.0)
             return
         if self.finished:
             return

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import itertools
 import os
 import struct
 import sys
@@ -11,10 +12,22 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-
 from sam_description.testing import wait_for
-from sam_wbc.joy import (JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT, DeviceUnavailable, JoyConfig, JoySample,
-                         JoyState, JoystickReader, JsEvent, ReaderStatus, axis_to_ros, decode_events, events_bytes)
+from sam_wbc.joy import (
+    JS_EVENT_AXIS,
+    JS_EVENT_BUTTON,
+    JS_EVENT_INIT,
+    DeviceUnavailable,
+    JoyConfig,
+    JoySample,
+    JoyState,
+    JoystickReader,
+    JsEvent,
+    ReaderStatus,
+    axis_to_ros,
+    decode_events,
+    events_bytes,
+)
 from sam_wbc.teleop import ParameterError
 
 B, A, INIT = JS_EVENT_BUTTON, JS_EVENT_AXIS, JS_EVENT_INIT
@@ -69,7 +82,7 @@ def test_deadzone_zeroes_the_centre_and_rescales_the_rest(deadzone: float) -> No
     assert axis_to_ros(-32767, deadzone) == pytest.approx(1.0, abs=1e-12)
     assert abs(axis_to_ros(edge + 2, deadzone)) < 1e-4
     values = [axis_to_ros(v, deadzone) for v in range(-32768, 32768, 97)]
-    assert all(a >= b for a, b in zip(values, values[1:]))  # monotone (decreasing: flipped)
+    assert all(a >= b for a, b in itertools.pairwise(values))  # monotone (decreasing: flipped)
     # rescaled linearly beyond the edge: halfway between the edge and the end reads 0.5
     mid = 32767 * (deadzone + (1 - deadzone) / 2)
     assert axis_to_ros(round(mid), deadzone) == pytest.approx(-0.5, abs=1e-4)
@@ -127,7 +140,7 @@ def test_autorepeat_republishes_the_unchanged_state_at_the_rate() -> None:
             times.append(t)
     # first message after the INIT burst, then every 50 ms
     assert times[0] == pytest.approx(0.001)
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
     assert gaps == pytest.approx([0.05] * len(gaps))
     assert len([t for t in times if t < 1.0]) == 20
 
@@ -158,7 +171,7 @@ def test_message_grows_with_higher_numbered_axes_and_buttons_and_ignores_unknown
 def test_invalid_configuration_names_the_parameter(kwargs: dict[str, object], name: str) -> None:
     with pytest.raises(ParameterError) as e:
         JoyConfig(**kwargs)
-    assert e.value.name == name and 'valid' in str(e.value)
+    assert e.value.name == name and 'expected' in str(e.value)
 
 
 # -- the device reader on fake devices -------------------------------------------------------------

@@ -14,14 +14,20 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from sam_msgs.msg import WbcState
-from sensor_msgs.msg import Joy
-
 from sam_description.testing import spin_until, wait_for
-from sam_wbc.joy import JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT, JsEvent, events_bytes
+from sam_wbc.joy import (
+    JS_EVENT_AXIS,
+    JS_EVENT_BUTTON,
+    JS_EVENT_INIT,
+    JsEvent,
+    events_bytes,
+)
 from sam_wbc.joy_node import JoyNode
 from sam_wbc.teleop import ParameterError
 from sam_wbc.teleop_node import JOY_QOS, STATE_QOS, TARGET_QOS
+from sensor_msgs.msg import Joy
+
+from sam_msgs.msg import WbcState
 
 pytestmark = pytest.mark.ros
 

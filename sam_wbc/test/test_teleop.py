@@ -2,13 +2,25 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
-
-from sam_wbc.teleop import (InputRejected, ParameterError, Pose, Teleop, TeleopConfig, Workspace, arm_reach,
-                            quat_angle, quat_from_rotvec, quat_multiply, quat_normalize, quat_to_matrix)
+from sam_wbc.teleop import (
+    InputRejected,
+    ParameterError,
+    Pose,
+    Teleop,
+    TeleopConfig,
+    Workspace,
+    arm_reach,
+    quat_angle,
+    quat_from_rotvec,
+    quat_multiply,
+    quat_normalize,
+    quat_to_matrix,
+)
 
 ANCHOR = Pose.validated([-0.7, 0.0, -1.7], [1.0, 0.0, 0.0, 0.0])  # EE pointing down-ish, in the box
 BIG = Workspace(np.array([-5.0, -5.0, -5.0]), np.array([5.0, 5.0, 5.0]))
@@ -182,7 +194,7 @@ def test_reach_sphere_and_outside_anchor_never_jump() -> None:
     # ... moving inwards (+x) is allowed, smoothly (no step larger than v*dt)
     t2 = make(workspace=ws, scale_linear=(0.5, 0.5, 0.5))
     trace = run(t2, [(k * 0.05, joy(x=1.0)) for k in range(40)], until=2.0)
-    steps = [np.linalg.norm(b[1].position - a[1].position) for a, b in zip(trace, trace[1:])]
+    steps = [np.linalg.norm(b[1].position - a[1].position) for a, b in itertools.pairwise(trace)]
     assert max(steps) <= 0.5 * 0.01 + 1e-12
     assert np.linalg.norm(trace[-1][1].position - ws.reach_center) <= 0.5 + 1e-9
 
@@ -265,7 +277,7 @@ def test_nearly_unit_quaternions_are_renormalised() -> None:
 def test_invalid_configuration_names_the_parameter_and_range(kwargs: dict[str, object], name: str) -> None:
     with pytest.raises(ParameterError) as e:
         TeleopConfig(**kwargs)
-    assert e.value.name == name and 'valid' in str(e.value)
+    assert e.value.name == name and 'expected' in str(e.value)
 
 
 def test_invalid_workspace_names_the_parameter() -> None:
@@ -280,7 +292,6 @@ def test_invalid_workspace_names_the_parameter() -> None:
 def test_arm_reach_matches_the_model() -> None:
     """The reach sphere's centre is the LWR shoulder (joint 2) of the Pinocchio model."""
     import pinocchio as pin
-
     from sam_description.model import load_reduced_model
 
     m = load_reduced_model()

@@ -12,12 +12,12 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from sam_msgs.msg import WbcState
-from sensor_msgs.msg import Joy
-
 from sam_description.testing import spin_until
 from sam_wbc.teleop import ParameterError
-from sam_wbc.teleop_node import STATE_QOS, TARGET_QOS, JOY_QOS, TeleopNode
+from sam_wbc.teleop_node import JOY_QOS, STATE_QOS, TARGET_QOS, TeleopNode
+from sensor_msgs.msg import Joy
+
+from sam_msgs.msg import WbcState
 
 pytestmark = pytest.mark.ros
 

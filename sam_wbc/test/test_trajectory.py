@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from sam_wbc.teleop import ParameterError, Pose
 from sam_wbc.trajectory import PEAK_RATE, Trajectory, TrajectoryConfig, blend
 
@@ -186,7 +185,7 @@ def test_any_valid_configuration_stays_within_its_envelope(amplitude: float, dur
 def test_invalid_configuration_names_the_parameter(kwargs: dict[str, object], name: str) -> None:
     with pytest.raises(ParameterError) as e:
         TrajectoryConfig(**kwargs)
-    assert e.value.name == name and 'valid' in str(e.value)
+    assert e.value.name == name and 'expected' in str(e.value)
 
 
 def test_too_fast_a_path_is_refused_naming_the_duration_it_needs() -> None:

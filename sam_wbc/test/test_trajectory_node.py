@@ -11,12 +11,12 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from sam_msgs.msg import WbcState
-
 from sam_description.testing import spin_until, wait_for
 from sam_wbc.teleop import ParameterError
 from sam_wbc.teleop_node import STATE_QOS, TARGET_QOS
 from sam_wbc.trajectory_node import TrajectoryNode
+
+from sam_msgs.msg import WbcState
 
 pytestmark = pytest.mark.ros
 
@@ -178,4 +178,4 @@ def test_sam_trajectory_exit_code_on_invalid_parameter(spawn: Any) -> None:
     proc = spawn(entry_point('sam-trajectory'), '--ros-args', '-p', 'repetitions:=0', name='sam-trajectory-bad')
     wait_for(lambda: not proc.alive(), 30.0, message='sam-trajectory to exit')
     assert proc.proc.returncode == 2
-    assert "ERROR: invalid parameter 'repetitions' = 0: valid an integer in [1, 10000]" in proc.output()
+    assert "ERROR: parameter 'repetitions' = 0 is invalid: expected an integer in [1, 10000]" in proc.output()
