@@ -195,9 +195,8 @@ def test_entry_point_rejects_invalid_parameter(spawn) -> None:
 @pytest.mark.system
 def test_sim_hosts_the_drives_for_a_driver_in_another_process(spawn, ros_context) -> None:
     """sam-can-hub + sam-sim (EPOS4 bank, remote) + sam-winch-driver: commanded lengths move the platform."""
-    from sam_msgs.msg import WinchCommand
-
     from sam_description import Rigging
+    from sam_msgs.msg import WinchCommand
 
     hub = spawn(_entry('sam-can-hub', 'sam_winch_driver'), '--port', '0', name='sam-can-hub')
     url = hub.wait_for_output(r'CAN hub on (ws://\S+/)', 30.0)[1]
