@@ -342,6 +342,13 @@ class WinchDriver:
         self._tpdo1_struct = None
         self._tpdo2_struct = None
         self._rpdo_maps: list = []
+        # Cyclic frames built once: the COB-IDs come from canopen's maps (RPDO) and services
+        # (SYNC, heartbeat); only the payload bytes change per cycle. Every python-can backend
+        # copies or serialises a message in send(), so reusing the object is safe.
+        self._rpdo_msgs: list[can.Message] = []
+        self._sync_msg = can.Message(arbitration_id=0x80, data=b'', is_extended_id=False)
+        self._hb_msg = can.Message(arbitration_id=0x700 + self.config.master_node_id, data=b'\x05',
+                                   is_extended_id=False)  # NMT state OPERATIONAL
         self._supervising = False  # off until every drive is OPERATIONAL (start-up is not a fault)
         self.cycle_errors = 0
 
@@ -488,6 +495,8 @@ class WinchDriver:
         self._tpdo1_struct = pdo.map_struct(t1)
         self._tpdo2_struct = pdo.map_struct(t2)
         self._rpdo_maps.append(rmap)
+        self._rpdo_msgs.append(can.Message(arbitration_id=rmap.cob_id, data=bytearray(len(rmap.data)),
+                                           is_extended_id=False))
         t1.add_callback(self._tpdo1_callback(d))
         t2.add_callback(self._tpdo2_callback(d))
 
@@ -710,13 +719,13 @@ class WinchDriver:
         if net is None:
             return
         t = self._clock() if now is None else now
-        c = self.config
         with self._lock:
             mode = self._mode
             if self._supervising:
                 mode = self._supervise(t, mode)
             cmd = self._command
             pack = self._rpdo_struct.pack_into  # type: ignore[union-attr]
+            bus, lock = net.bus, net.send_lock
             k = self._cycle_count % self.VELOCITY_WINDOW
             all_enabled = True
             for i, d in enumerate(self.drives):
@@ -744,9 +753,10 @@ class WinchDriver:
                     target = actual if st is not DriveState.OPERATION_ENABLED else d.target
                 d.controlword = cw
                 d.target = target
-                rmap = self._rpdo_maps[i]
-                pack(rmap.data, 0, cw, target)
-                net.send_message(rmap.cob_id, rmap.data)
+                msg = self._rpdo_msgs[i]
+                pack(msg.data, 0, cw, target)
+                with lock:
+                    bus.send(msg)
             if (mode is Mode.ENABLING or mode is Mode.RECOVERING) and self.drives:
                 if all_enabled:
                     self._enabled_at = t
@@ -761,11 +771,13 @@ class WinchDriver:
                     self._set_mode(Mode.HALTED)
                     self._transition_error = StateTransitionError('OPERATION ENABLED', stuck, self.ENABLE_TIMEOUT)
                     self._fault_message = str(self._transition_error)
-        net.sync.transmit()
-        # From the very first cycle: a drive's consumer (0x1016) only starts at the first heartbeat.
-        if self._cycle_count % self._hb_every == 0:
-            net.send_message(0x700 + c.master_node_id, b'\x05')  # OPERATIONAL
+        with lock:
+            bus.send(self._sync_msg)  # after the RPDOs: the drives apply this cycle's targets at it
+            # From the very first cycle: a drive's consumer (0x1016) only starts at the first heartbeat.
+            if self._cycle_count % self._hb_every == 0:
+                bus.send(self._hb_msg)
         self._cycle_count += 1
+        net.check()  # re-raise a receive-thread failure here rather than run blind
 
     def _follow(self, i: int, d: Drive, cmd: _Command | None, t: float) -> int:
         """Next target [inc] of drive i: the command (+ feed-forward) through the v/a-limited profile.

@@ -60,7 +60,7 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
 
     from sam_msgs.msg import DriveStatus, WinchCommand, WinchStatus
 
-    hub, url = start_hub(spawn)
+    _hub, url = start_hub(spawn)
     drives = spawn(sys.executable, str(HERE / 'emulated_drives.py'), 'remote', url, name='emulated-drives')
     drives.wait_for_output('emulated drives ready', 30)
     # 200 Hz over the websocket hub (a development bus, ~0.15 ms per frame per hop), profile at
