@@ -301,6 +301,8 @@ class WholeBodyController:
         # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd (module doc).
         rnea = pin.rnea(self.model, self.data_rnea, g, gd, acc)
         tau_m = tau_task_a + rnea[3:] - C0_dq
+        if not np.isfinite(tau_m).all():  # never command NaN: the caller holds (node: gravity hold)
+            raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
         lim = cfg.torque_limit
         saturated = bool((np.abs(tau_m) > lim).any())
         if saturated:

@@ -122,3 +122,14 @@ def test_gravity_hold_is_the_arm_gravity_torque():
     qdd = plant.acceleration(tau, cfg.platform.nominal_position, np.zeros(3), np.zeros(3))
     assert np.abs(qdd).max() < 1e-9  # at rest, gravity compensation holds the arm still
     assert np.abs(tau).max() > 1.0
+
+
+def test_non_finite_state_never_yields_a_command():
+    from sam_wbc.errors import WbcError
+
+    cfg = load_config()
+    wbc = WholeBodyController()
+    q = cfg.arm.home_position.copy()
+    q[3] = np.nan
+    with pytest.raises(WbcError):
+        wbc.step(q, np.zeros(7), cfg.platform.nominal_position, np.zeros(3))
