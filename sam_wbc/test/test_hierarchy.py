@@ -194,3 +194,15 @@ def test_singular_stack_is_regularised_not_blown_up():
 def test_non_square_stack_is_rejected():
     with pytest.raises(HierarchyError, match='square'):
         decouple(np.zeros((9, 10)), np.zeros((9, 10)), np.eye(10), np.zeros((10, 10)), np.zeros(10), LAYOUT)
+
+
+def test_stretched_arm_singular_pose_is_regularised_and_reported():
+    """q = 0 hangs the arm straight down: [J_1; J_com] loses rank. Finite, bounded, flagged."""
+    cfg = load_reduced_model().config
+    wbc = WholeBodyController()
+    for q in (np.zeros(7), np.array([0.0, 1e-4, 0.0, 1e-4, 0.0, 0.0, 0.0])):
+        out = wbc.step(q, np.full(7, 0.05), cfg.platform.nominal_position, np.zeros(3), with_sigma=True)
+        assert out.damping > 0.0 and out.min_pivot < wbc.config.pivot_threshold
+        assert out.sigma_min < 1e-6
+        assert np.all(np.isfinite(out.arm_torque)) and np.abs(out.arm_torque).max() < 50.0
+        assert np.all(np.isfinite(out.platform_force)) and np.abs(out.platform_force).max() < 50.0
