@@ -25,8 +25,12 @@ import uuid
 
 import can
 import numpy as np
-
-from sam_winch_driver.driver import DriverConfig, WinchDriver, bus_load_of
+from sam_winch_driver.driver import (
+    GIL_SWITCH_INTERVAL_S,
+    DriverConfig,
+    WinchDriver,
+    bus_load_of,
+)
 
 RATES_HZ = (1000, 500, 250, 100)
 
@@ -95,7 +99,21 @@ def _run(rate_hz: int, duration: float) -> dict:
 
 
 def run(args) -> dict[str, dict]:
+    import sys
+
+
     quick = getattr(args, 'quick', False)
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)  # as sam-winch-driver runs
+    try:
+        return _figures(quick)
+    finally:
+        sys.setswitchinterval(previous)
+
+
+def _figures(quick: bool) -> dict[str, dict]:
+    import os
+
     duration = 2.0 if quick else 6.0
     results = {rate: _run(rate, duration) for rate in RATES_HZ}
     r1k = results[RATES_HZ[0]]
@@ -105,6 +123,7 @@ def run(args) -> dict[str, dict]:
     late_pct = {rate: 100.0 * r['late'] / max(r['cycles'], 1) for rate, r in results.items()}
     sustained = [rate for rate in RATES_HZ if late_pct[rate] < 0.1 and not results[rate]['faults']]
     max_hz = max(sustained) if sustained else 0
+    load_note = f'; machine load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores'
     notes = ', '.join(f'{rate} Hz: {late_pct[rate]:.2f} % late of {results[rate]["cycles"]}'
                       + (f' (FAULT {results[rate]["faults"]})' if results[rate]['faults'] else '')
                       for rate in RATES_HZ)
@@ -115,7 +134,7 @@ def run(args) -> dict[str, dict]:
         'driver_cycle_cpu_median_us': {
             'value': tx_med + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
             'note': f'3 emulated drives, virtual bus, 1 kHz, {r1k["cycles"]} cycles: cycle thread median '
-                    f'{tx_med:.1f} us + receive thread {rx_us:.1f} us per cycle (mean)'},
+                    f'{tx_med:.1f} us + receive thread {rx_us:.1f} us per cycle (mean){load_note}'},
         'driver_cycle_cpu_p99_us': {
             'value': tx_p99 + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
             'note': f'cycle thread p99 {tx_p99:.1f} us + receive thread mean {rx_us:.1f} us per cycle'},
@@ -125,7 +144,8 @@ def run(args) -> dict[str, dict]:
                     f'p99 {float(np.percentile(r1k["null_cpu_us"], 99)):.1f} us'},
         'driver_max_sync_hz': {
             'value': max_hz, 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
-            'note': f'< 0.1 % of cycles later than half a period, in-process with the emulated drives; {notes}'},
+            'note': f'< 0.1 % of cycles later than half a period, in-process with the emulated drives; '
+                    f'{notes}{load_note}'},
         'driver_sync_lateness_p99_us': {
             'value': jitter_p99, 'unit': 'us', 'goal': 500, 'better': 'lower',
             'note': 'SYNC start minus its slot at 1 kHz (late = more than 500 us)'},

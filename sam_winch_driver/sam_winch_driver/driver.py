@@ -75,6 +75,11 @@ from .sdo import SdoConfigurator
 
 logger = logging.getLogger(__name__)
 
+#: GIL switch interval for a process that hosts the driver [s] (sam-winch-driver sets it). CPython
+#: lets a running thread keep the GIL for up to 5 ms before a waiting one gets it: the SYNC thread
+#: waking for its slot would start that late whenever another thread is busy in Python.
+GIL_SWITCH_INTERVAL_S = 2.5e-4
+
 _STATE_OF_STATUSWORD = [decode_state(sw) for sw in range(0x80)]  # state bits are in the low byte
 
 

@@ -41,7 +41,7 @@ from sam_msgs.msg import DriveStatus as DriveStatusMsg
 from sam_msgs.msg import WinchCommand, WinchStatus
 
 from .cia402 import DriveState
-from .driver import DriverConfig, DriverStatus, Mode, WinchDriver
+from .driver import GIL_SWITCH_INTERVAL_S, DriverConfig, DriverStatus, Mode, WinchDriver
 from .errors import CommandError, ConfigurationError, WinchError
 
 INTERFACES = ('socketcan', 'virtual', 'remote')
@@ -263,6 +263,7 @@ class WinchDriverNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     rclpy.init(args=args)
     node: WinchDriverNode | None = None
     rc = 0
