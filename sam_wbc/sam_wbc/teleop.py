@@ -169,6 +169,13 @@ class Workspace:
         if not (math.isfinite(self.reach_radius) and self.reach_radius >= 0.0):
             raise ParameterError('reach_radius_m', self.reach_radius, '>= 0 m (0 disables the reach sphere)')
 
+    def recentred(self, reach_center: np.ndarray) -> Workspace:
+        """The same limits with the reach sphere around ``reach_center`` [m] (hook)."""
+        c = np.asarray(reach_center, dtype=float)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise InputRejected('reach_center', f'not three finite numbers: {c.tolist()}')
+        return Workspace(self.lower, self.upper, reach_center=c, reach_radius=self.reach_radius)
+
     def contains(self, p: np.ndarray, *, tol: float = 1e-9) -> bool:
         """True when ``p`` [m] is inside the box and the reach sphere."""
         inside = bool(np.all(p >= self.lower - tol) and np.all(p <= self.upper + tol))
@@ -376,6 +383,7 @@ class Teleop:
         self._joy_time = -math.inf
         self._last_step: float | None = None
         self._clamped: tuple[str, ...] = ()  # clamp reasons since the last step()
+        self._workspace = config.workspace
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -387,14 +395,26 @@ class Teleop:
     def anchored(self) -> bool:
         return self._target is not None
 
+    @property
+    def workspace(self) -> Workspace:
+        """The workspace in force: the configured one, its reach sphere on the latest shoulder."""
+        return self._workspace
+
     def reconfigure(self, config: TeleopConfig) -> None:
         """Swap the configuration (parameters changed at run time); the target is kept."""
         self.config = config
+        self._workspace = config.workspace.recentred(self._workspace.reach_center)
 
-    def on_measured(self, pose: Pose, now: float) -> bool:
-        """Record the measured EE pose; the first one anchors the target. True if it anchored."""
+    def on_measured(self, pose: Pose, now: float, shoulder: np.ndarray | None = None) -> bool:
+        """Record the measured EE pose; the first one anchors the target. True if it anchored.
+
+        ``shoulder`` [m] (hook), when given, re-centres the workspace's reach sphere: the arm's
+        shoulder moves with the platform, and a target out of reach would be refused downstream.
+        """
         self._advance(now)
         self._measured, self._measured_time = pose, now
+        if shoulder is not None:
+            self._workspace = self.config.workspace.recentred(shoulder)
         if self._target is None:
             self._target = pose
             # Integrate only from the anchor on: a twist commanded before it moved nothing.
@@ -506,9 +526,10 @@ class Teleop:
             p_raw = p + v * dt
             q_new = quat_normalize(quat_multiply(quat_from_rotvec(w * dt), q))
         leash = self._measured.position if (self._measured is not None and cfg.max_lead_m > 0.0) else None
-        p_new = cfg.workspace.clamp(p_raw, previous=p, leash_center=leash, leash_radius=cfg.max_lead_m)
+        ws = self.workspace
+        p_new = ws.clamp(p_raw, previous=p, leash_center=leash, leash_radius=cfg.max_lead_m)
         if not np.allclose(p_new, p_raw, atol=1e-12, rtol=0.0):
-            reasons = cfg.workspace.violations(p_raw)
+            reasons = ws.violations(p_raw)
             if leash is not None:
                 lead = float(np.linalg.norm(p_raw - leash))
                 if lead > cfg.max_lead_m:
@@ -534,16 +555,25 @@ def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
                      [-sp, cp * sr, cp * cr]])
 
 
+def shoulder_offset(cfg: Any) -> np.ndarray:
+    """The LWR shoulder (joints 1 and 2 intersect there) relative to the platform centre C [m], in ``hook``.
+
+    Valid with the platform horizontal (the controller's assumption); from ``sam.yaml``
+    (``cfg`` is a ``sam_description.SamConfig``).
+    """
+    offsets = np.asarray(cfg.arm.joint_offsets, dtype=float)
+    mount = np.asarray(cfg.platform.arm_mount_xyz, dtype=float)
+    return mount + _rpy_matrix(np.asarray(cfg.platform.arm_mount_rpy)) @ np.array([0.0, 0.0, offsets[:2].sum()])
+
+
 def arm_reach(cfg: Any) -> tuple[np.ndarray, float]:
     """Shoulder point [m] in ``hook`` with the platform at its nominal position, and the arm's reach [m].
 
     The LWR's joints 1 and 2 intersect on the base axis, so every EE position lies within
     (upper arm + forearm + wrist + flange + tool) of that point: a much tighter bound than a
-    sphere around the base. Everything comes from ``sam.yaml`` (``cfg`` is a
-    ``sam_description.SamConfig``); the platform moves under the COM task, so callers should
-    keep a margin below the returned reach.
+    sphere around the base. The platform moves under the COM task: the nodes re-centre the
+    sphere on ``platform_position + shoulder_offset`` from each ``WbcState``.
     """
     offsets = np.asarray(cfg.arm.joint_offsets, dtype=float)
-    base = np.asarray(cfg.platform.nominal_position, dtype=float) + np.asarray(cfg.platform.arm_mount_xyz, dtype=float)
-    shoulder = base + _rpy_matrix(np.asarray(cfg.platform.arm_mount_rpy)) @ np.array([0.0, 0.0, offsets[:2].sum()])
+    shoulder = np.asarray(cfg.platform.nominal_position, dtype=float) + shoulder_offset(cfg)
     return shoulder, float(offsets[2:].sum() + float(cfg.arm.tool_length))

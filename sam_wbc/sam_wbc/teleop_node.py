@@ -40,6 +40,7 @@ from .teleop import (
     TeleopError,
     Workspace,
     arm_reach,
+    shoulder_offset,
 )
 
 FRAME = 'hook'
@@ -153,6 +154,15 @@ def state_ee_pose(msg: WbcState) -> Pose:
     return pose_from_msg(msg.ee_pose, source=f'{STATE_TOPIC} ee_pose')
 
 
+def state_shoulder(msg: WbcState, offset: np.ndarray) -> np.ndarray:
+    """The arm shoulder [m] (hook) of a WbcState: its ``platform_position`` (x_p) + ``offset``."""
+    v = msg.platform_position
+    x_p = np.array([v.x, v.y, v.z])
+    if not np.all(np.isfinite(x_p)):
+        raise InputRejected(STATE_TOPIC, f'non-finite platform_position {x_p.tolist()}')
+    return x_p + offset
+
+
 def workspace_specs() -> list[ParamSpec]:
     """Workspace parameters shared by teleop and trajectory (defaults from sam.yaml's arm)."""
     shoulder, reach = arm_reach(load_config())
@@ -162,8 +172,9 @@ def workspace_specs() -> list[ParamSpec]:
         ParamSpec('workspace_max', [0.9, 0.9, -1.05], 'vec3',
                   'upper corner of the EE target box in hook [m] (x, y, z); the platform is above z = -1.0'),
         ParamSpec('reach_radius_m', 0.9, 'float',
-                  f'EE targets stay within this distance [m] of the arm shoulder at the nominal platform '
-                  f'position {np.round(shoulder, 4).tolist()} m (kinematic reach {reach:.3f} m); 0 disables'),
+                  f'EE targets stay within this distance [m] of the arm shoulder (from wbc/state '
+                  f'platform_position; {np.round(shoulder, 4).tolist()} m at the nominal platform position; '
+                  f'kinematic reach {reach:.3f} m, sam-wbc refuses targets beyond ee_max_reach); 0 disables'),
     ]
 
 
@@ -299,6 +310,7 @@ class TeleopNode(Node):
         self.params = ParamTable(self, teleop_specs())
         config, self.rate_hz = teleop_config(self.params.values())
         self.core = Teleop(config)
+        self.shoulder_offset = shoulder_offset(load_config())
         self._last_hold = ''
         self.published = 0
         self.rejected_joy = 0
@@ -348,15 +360,16 @@ class TeleopNode(Node):
     def _on_state(self, msg: WbcState) -> None:
         try:
             pose = state_ee_pose(msg)
+            shoulder = state_shoulder(msg, self.shoulder_offset)
         except InputRejected as exc:
             self.rejected_state += 1
             self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
             return
-        if self.core.on_measured(pose, self._now()):
+        if self.core.on_measured(pose, self._now(), shoulder):
             self.get_logger().info(f'anchored the target on the measured EE pose '
                                    f'{np.round(pose.position, 4).tolist()} m (hook)')
-            if not self.core.config.workspace.contains(pose.position):
-                why = '; '.join(self.core.config.workspace.violations(pose.position))
+            if not self.core.workspace.contains(pose.position):
+                why = '; '.join(self.core.workspace.violations(pose.position))
                 self.get_logger().warn(f'the measured EE pose is outside the workspace ({why}): '
                                        f'the target may only move back towards it')
 

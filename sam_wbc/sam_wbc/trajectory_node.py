@@ -19,7 +19,9 @@ from rclpy.node import Node
 
 from sam_msgs.msg import WbcState
 
-from .teleop import InputRejected, ParameterError, Pose
+from sam_description import load_config
+
+from .teleop import InputRejected, ParameterError, Pose, shoulder_offset
 from .teleop_node import (
     NAMESPACE,
     STATE_QOS,
@@ -35,6 +37,7 @@ from .teleop_node import (
     pose_stamped,
     run_node,
     state_ee_pose,
+    state_shoulder,
     workspace_specs,
 )
 from .trajectory import SHAPES, TIMINGS, Trajectory, TrajectoryConfig
@@ -92,6 +95,7 @@ class TrajectoryNode(Node):
         self.anchor_timeout_s = opts['anchor_timeout_s']
         install_param_validation(self, self.params, trajectory_config, None,
                                  fixed_reason='trajectory parameters are fixed at start-up: restart sam-trajectory')
+        self.shoulder_offset = shoulder_offset(load_config())
         self.trajectory: Trajectory | None = None
         self.finished = False
         self.exit_code = 0
@@ -116,12 +120,14 @@ class TrajectoryNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_state(self, msg: WbcState) -> None:
-        if self.trajectory is not None:
-            return
         try:
             anchor = state_ee_pose(msg)
+            # The reach sphere follows the shoulder, which moves with the platform.
+            self.workspace = self.workspace.recentred(state_shoulder(msg, self.shoulder_offset))
         except InputRejected as exc:
             self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
+            return
+        if self.trajectory is not None:
             return
         self.trajectory = tr = Trajectory(self.config, anchor)
         self._t0 = self._now()

@@ -155,6 +155,7 @@ def test_fake_device_to_sam_joy_to_sam_teleop(ros_context: Any, spawn: Any, tmp_
     state_pub = tester.create_publisher(WbcState, '/sam/wbc/state', STATE_QOS)
     state = WbcState()
     state.header.frame_id = 'hook'
+    state.platform_position.z = -0.9
     state.ee_pose.position.x, state.ee_pose.position.z = -0.7, -1.7
     state.ee_pose.orientation.w = 1.0
     tester.create_timer(0.02, lambda: state_pub.publish(state))

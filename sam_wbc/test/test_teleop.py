@@ -310,3 +310,21 @@ def test_arm_reach_matches_the_model() -> None:
     q[m.arm_idx] = 0.0
     pin.framesForwardKinematics(m.model, d, q)
     assert np.linalg.norm(d.oMf[m.ee_frame].translation - center) == pytest.approx(reach, abs=1e-9)
+
+
+def test_reach_sphere_follows_the_shoulder() -> None:
+    """The platform carries the shoulder: the reach limit moves with it (no stale nominal centre)."""
+    ws = Workspace(np.array([-2.0, -2.0, -3.0]), np.array([2.0, 2.0, 0.0]), reach_center=np.zeros(3), reach_radius=0.9)
+    t = Teleop(TeleopConfig(workspace=ws, max_lead_m=0.0, state_timeout_s=0.0, scale_linear=(0.5, 0.5, 0.5)))
+    shoulder = np.array([0.0, 0.0, -1.3355])
+    t.on_measured(ANCHOR, 0.0, shoulder=shoulder)
+    assert np.array_equal(t.workspace.reach_center, shoulder)
+    trace = run(t, [(k * 0.05, joy(x=-1.0)) for k in range(80)], until=4.0)
+    assert np.linalg.norm(trace[-1][1].position - shoulder) == pytest.approx(0.9, abs=1e-9)
+    # the platform moves 0.2 m towards -x: the arm can reach 0.2 m further
+    t.on_measured(ANCHOR, 4.0, shoulder=shoulder + [-0.2, 0, 0])
+    t.on_joy(*joy(x=-1.0), 4.0)
+    trace = run(t, [(4.0 + k * 0.05, joy(x=-1.0)) for k in range(80)], until=4.0)
+    assert np.linalg.norm(trace[-1][1].position - (shoulder + [-0.2, 0, 0])) == pytest.approx(0.9, abs=1e-9)
+    with pytest.raises(InputRejected):
+        t.on_measured(ANCHOR, 9.0, shoulder=np.array([np.nan, 0, 0]))

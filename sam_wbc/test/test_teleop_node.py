@@ -37,6 +37,7 @@ def entry_point(name: str) -> str:
 def wbc_state(p: tuple[float, ...] = ANCHOR_P, q: tuple[float, ...] = ANCHOR_Q, frame: str = 'hook') -> WbcState:
     m = WbcState()
     m.header.frame_id = frame
+    m.platform_position.z = -0.9  # nominal: the shoulder (reach sphere centre) is platform + offset
     m.ee_pose.position.x, m.ee_pose.position.y, m.ee_pose.position.z = p
     m.ee_pose.orientation.x, m.ee_pose.orientation.y, m.ee_pose.orientation.z, m.ee_pose.orientation.w = q
     return m

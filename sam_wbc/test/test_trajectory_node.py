@@ -41,6 +41,7 @@ class Bench:
         pub = self.node.create_publisher(WbcState, '/sam/wbc/state', STATE_QOS)
         self.state = WbcState()
         self.state.header.frame_id = 'hook'
+        self.state.platform_position.z = -0.9
         p, o = self.state.ee_pose.position, self.state.ee_pose.orientation
         p.x, p.y, p.z = ANCHOR_P
         o.x, o.y, o.z, o.w = q
