@@ -25,9 +25,11 @@ def rig(channel: str) -> Iterator[tuple[Epos4Bank, TestMaster]]:
         yield bank, master
 
 
-def heartbeat_state(master: TestMaster, node_id: int, *, after: int) -> int:
-    frame = master.recorder.wait_for(lambda f: f.cob_id == 0x700 + node_id, 2.0, after=after)
-    return frame.data[0]
+def expect_heartbeat(master: TestMaster, node_id: int, state: int) -> None:
+    """A heartbeat of ``node_id`` carrying NMT ``state`` arrives (the command is asynchronous:
+    one heartbeat with the old state may still be in flight)."""
+    master.recorder.wait_for(lambda f: f.cob_id == 0x700 + node_id and f.data == bytes((state,)), 2.0,
+                             after=len(master.recorder.frames))
 
 
 def test_boot_up_message_of_each_drive(channel: str) -> None:
@@ -55,21 +57,17 @@ def test_nmt_commands_and_heartbeat_state_byte(rig: tuple[Epos4Bank, TestMaster]
     n = master[1]
     n.sdo[od.PRODUCER_HEARTBEAT].raw = 10  # [ms]
     bank.start_realtime(1e-3)
-    mark = len(master.recorder.frames)
-    assert heartbeat_state(master, 1, after=mark) == od.NMT_PRE_OPERATIONAL
+    expect_heartbeat(master, 1, od.NMT_PRE_OPERATIONAL)
     n.nmt.send_command(od.NMT_CS_START)
-    mark = len(master.recorder.frames)
-    assert heartbeat_state(master, 1, after=mark) == od.NMT_OPERATIONAL
+    expect_heartbeat(master, 1, od.NMT_OPERATIONAL)
     assert bank[1].nmt_state == 'OPERATIONAL'
     assert bank[2].nmt_state == 'PRE-OPERATIONAL'  # addressed to node 1 only
     n.nmt.send_command(od.NMT_CS_STOP)
-    mark = len(master.recorder.frames)
-    assert heartbeat_state(master, 1, after=mark) == od.NMT_STOPPED
+    expect_heartbeat(master, 1, od.NMT_STOPPED)
     with pytest.raises(SdoCommunicationError):  # no SDO in STOPPED
         n.sdo[od.STATUSWORD].raw
     n.nmt.send_command(od.NMT_CS_PRE_OPERATIONAL)
-    mark = len(master.recorder.frames)
-    assert heartbeat_state(master, 1, after=mark) == od.NMT_PRE_OPERATIONAL
+    expect_heartbeat(master, 1, od.NMT_PRE_OPERATIONAL)
     assert n.sdo[od.STATUSWORD].raw & 0x4F == 0x40
     master.network.nmt.send_command(od.NMT_CS_START)  # broadcast (node id 0)
     wait_for(lambda: all(d.nmt_state == 'OPERATIONAL' for d in bank), 2.0, message='broadcast start')

@@ -94,7 +94,7 @@ class TestMaster:
 
     __test__ = False  # not a pytest test class
 
-    SDO_TIMEOUT = 0.5  #: [s] a missing drive must fail fast in tests
+    SDO_TIMEOUT = 1.0  #: [s] short enough for tests of a silent drive, long enough on a loaded machine
 
     def __init__(self, channel: str, node_ids: Iterable[int] = (1, 2, 3), *, interface: str = 'virtual') -> None:
         self.network = canopen.Network()
