@@ -301,11 +301,11 @@ class WholeBodyController:
         # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd (module doc).
         rnea = pin.rnea(self.model, self.data_rnea, g, gd, acc)
         tau_m = tau_task_a + rnea[3:] - C0_dq
-        if not np.isfinite(tau_m).all():  # never command NaN: the caller holds (node: gravity hold)
-            raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
         lim = cfg.torque_limit
-        saturated = bool((np.abs(tau_m) > lim).any())
+        saturated = not (np.abs(tau_m) <= lim).all()  # also true for NaN
         if saturated:
+            if not np.isfinite(tau_m).all():  # never command NaN: the caller holds (node: gravity hold)
+                raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
             tau_m = np.clip(tau_m, -lim, lim)
         sigma = smallest_singular_value(dec.J_bar) if with_sigma else math.nan
         ee_err = p1.copy()
