@@ -110,6 +110,7 @@ class WbcNode(Node):
         self._last: Any = None
         self._reason = 'waiting for joint states'
         self._rejected: dict[str, int] = {}
+        self._hold_cycles = 0
         self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', COMMAND_QOS)
         self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', COMMAND_QOS)
         self.pub_state = self.create_publisher(WbcState, 'wbc/state', STATE_QOS)
@@ -280,9 +281,19 @@ class WbcNode(Node):
     def _publish_hold(self, tau_g: np.ndarray) -> None:
         stamp = self.get_clock().now().to_msg()
         self._publish_command(tau_g, np.zeros(3), stamp)
+        last = self._last
+        self._hold_cycles += 1
+        if last is None or (self._hold_cycles - 1) % self._decimation:
+            return  # no measured pose to report yet (never publish an invalid one), or decimated
         msg = WbcState()
         msg.header.stamp = stamp
         msg.header.frame_id = TARGET_FRAME
+        # the last measured pose (teleop/trajectory anchor on ee_pose), no task forces: holding
+        _pose(msg.ee_pose, last.ee_position, last.ee_rotation)
+        _pose(msg.ee_target, last.ee_position, last.ee_rotation)
+        _vec3(msg.com, last.com)
+        _vec3(msg.com_target, last.com_target)
+        _vec3(msg.platform_position, last.state.gamma[:3])
         msg.arm_torque = [float(t) for t in tau_g]
         msg.holding = True
         msg.sigma_min = math.nan

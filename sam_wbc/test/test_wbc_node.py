@@ -183,6 +183,9 @@ def test_stale_joint_states_give_a_gravity_compensation_hold(system):
     assert np.allclose(tau, wbc.controller.gravity_torque(peer.q), atol=1e-9)
     assert peer.forces[-1].wrench.force.x == 0.0 and peer.forces[-1].wrench.force.z == 0.0
     assert peer.states[-1].holding
+    hold_state = peer.states[-1]
+    assert abs(np.linalg.norm(_quat_of(hold_state.ee_pose)) - 1.0) < 1e-9  # a valid anchor pose
+    assert hold_state.ee_pose.position.z < -1.0
     # recovery: joint states again -> control resumes, holding the pose where the arm is
     peer.streaming = True
     spin_until(ex, lambda: wbc._reason == '' and peer.states and peer.states[-1].sigma_min > 0.0, 5.0)
