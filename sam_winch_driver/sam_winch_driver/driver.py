@@ -385,6 +385,8 @@ class WinchDriver:
         if load.load > self.config.max_bus_load:
             raise BusLoadError(load.load, self.config.max_bus_load, load.describe())
         od_for = self._object_dictionary
+        self._rpdo_maps, self._rpdo_msgs = [], []
+        self._cycle_count = 0
         net = canopen.Network(self.bus)
         net.connect()
         self.network = net
@@ -443,6 +445,7 @@ class WinchDriver:
         self._teardown()
 
     def _teardown(self) -> None:
+        self._supervising = False
         self._stop.set()
         if self._thread is not None:
             self._thread.join(2.0)
@@ -850,52 +853,56 @@ class WinchDriver:
 
     # ------------------------------------------------------------------ status (any thread)
     def status(self) -> DriverStatus:
-        """A consistent-enough snapshot for publishing (built on demand, not in the cycle)."""
+        """A snapshot for publishing, built on demand (not in the cycle).
+
+        Only the raw fields are copied under the lock the cycle holds; formatting happens
+        outside it, so a status request never delays a SYNC by more than a few microseconds.
+        """
         t = self._clock()
+        w = self.VELOCITY_WINDOW
         with self._lock:
-            mode = self._mode
-            drives = []
-            for d in self.drives:
-                code = d.error_code
-                drives.append(DriveStatus(
-                    d.node_id, d.name, nmt_state_name(d.heartbeat.state) if d.heartbeat.age(t) <= self.config.heartbeat_timeout_s else 'LOST',
-                    d.state, d.statusword, code, error_name(code) if code else '', d.position, d.target,
-                    d.current_raw * obj.CURRENT_UNIT_A, d.limit_negative, d.limit_positive, d.heartbeat.age(t),
-                    d.fault))
-            n = self._n
-            pos = np.array([d.position for d in self.drives], dtype=float) if self.drives else np.zeros(n)
-            if not self.drives:
-                pos = self.rigging.lengths_to_increments(np.full(n, self.rigging.length_ref)).astype(float)
-            k_new = (self._cycle_count - 1) % self.VELOCITY_WINDOW
-            k_old = self._cycle_count % self.VELOCITY_WINDOW
-            rates_inc = np.zeros(n)
-            if self._cycle_count > self.VELOCITY_WINDOW:
-                for i, d in enumerate(self.drives):
-                    dt = d._vel_t[k_new] - d._vel_t[k_old]
-                    rates_inc[i] = (d._vel_pos[k_new] - d._vel_pos[k_old]) / dt if dt > 0 else 0.0
-            cmd = self._command
-            stale = cmd is None or t - cmd.stamp > self.config.command_timeout_s
-            enabled = mode is Mode.ENABLED and all(d.state is DriveState.OPERATION_ENABLED for d in self.drives)
-            holding = mode is not Mode.ENABLED or stale
-            notes = []
-            if mode is Mode.FAULTED:
-                notes.append(self._fault_message)
-            elif mode is Mode.ENABLED and stale:
-                notes.append('holding position: no command received' if cmd is None or cmd.stamp < self._enabled_at
-                             else f'holding position: no command within command_timeout_s '
-                                  f'({self.config.command_timeout_s:g} s)')
-            elif mode is Mode.HALTED:
-                notes.append('halted' + (f': {self._fault_message}' if self._fault_message else ''))
-            elif mode is not Mode.ENABLED:
-                notes.append(f'drives {mode.value}')
-            if self._command_note and cmd is not None and not stale:
-                notes.append(self._command_note)
-            for d in self.drives:
-                if d.limit_negative or d.limit_positive:
-                    notes.append(f'{d.name} at its {"short" if d.limit_negative else "long"}-end limit sensor '
-                                 '(motion into it paused)')
-            lengths = self.rigging.increments_to_lengths(pos)
-            rates = self.rigging.increments_to_rates(rates_inc)
-            return DriverStatus(mode, tuple(drives), enabled, holding, self.bus_load.load, '; '.join(notes),
-                                lengths, rates, np.array([s.current for s in drives]), self._clamped.copy(),
-                                self._cycle_count, self.stats.late)
+            mode, cmd, cycles = self._mode, self._command, self._cycle_count
+            fault_message, command_note, enabled_at = self._fault_message, self._command_note, self._enabled_at
+            clamped = self._clamped.copy()
+            k_new, k_old = (cycles - 1) % w, cycles % w
+            raw = [(d, d.heartbeat.state, d.heartbeat.age(t), d.state, d.statusword, d.error_code, d.position,
+                    d.target, d.current_raw, d.digital_inputs, d.fault,
+                    d._vel_pos[k_new] - d._vel_pos[k_old], d._vel_t[k_new] - d._vel_t[k_old]) for d in self.drives]
+        hb_timeout = self.config.heartbeat_timeout_s
+        drives: list[DriveStatus] = []
+        rates_inc = np.zeros(self._n)
+        for i, (d, hb_state, age, state, sw, code, pos, target, cur, di, fault, dpos, dt) in enumerate(raw):
+            drives.append(DriveStatus(
+                d.node_id, d.name, nmt_state_name(hb_state) if age <= hb_timeout else 'LOST', state, sw, code,
+                error_name(code) if code else '', pos, target, cur * obj.CURRENT_UNIT_A,
+                bool(di & obj.DI_NEGATIVE_LIMIT), bool(di & obj.DI_POSITIVE_LIMIT), age, fault))
+            if cycles > w and dt > 0:
+                rates_inc[i] = dpos / dt
+        if drives:
+            pos = np.array([s.position_actual for s in drives], dtype=float)
+        else:  # not started: report the reference length rather than garbage
+            pos = self.rigging.lengths_to_increments(np.full(self._n, self.rigging.length_ref)).astype(float)
+        stale = cmd is None or t - cmd.stamp > self.config.command_timeout_s
+        enabled = mode is Mode.ENABLED and all(s.state is DriveState.OPERATION_ENABLED for s in drives)
+        holding = mode is not Mode.ENABLED or stale
+        notes = []
+        if mode is Mode.FAULTED:
+            notes.append(fault_message)
+        elif mode is Mode.ENABLED and stale:
+            notes.append('holding position: no command received' if cmd is None or cmd.stamp < enabled_at
+                         else f'holding position: no command within command_timeout_s '
+                              f'({self.config.command_timeout_s:g} s)')
+        elif mode is Mode.HALTED:
+            notes.append('halted' + (f': {fault_message}' if fault_message else ''))
+        elif mode is not Mode.ENABLED:
+            notes.append(f'drives {mode.value}')
+        if command_note and cmd is not None and not stale:
+            notes.append(command_note)
+        for s in drives:
+            if s.limit_negative or s.limit_positive:
+                notes.append(f'{s.name} at its {"short" if s.limit_negative else "long"}-end limit sensor '
+                             '(motion into it paused)')
+        return DriverStatus(mode, tuple(drives), enabled, holding, self.bus_load.load, '; '.join(notes),
+                            self.rigging.increments_to_lengths(pos), self.rigging.increments_to_rates(rates_inc),
+                            np.array([s.current for s in drives]) if drives else np.zeros(self._n), clamped,
+                            cycles, self.stats.late)
