@@ -98,7 +98,9 @@ class SimNode(Node):
         self._cmd_cond = threading.Condition(self._lock)
         self._stop = threading.Event()
         self.finished = threading.Event()  #: set when ``duration_s`` of sim time has run
-        self.overruns = 0
+        self.overruns = 0  #: real-time steps that started more than one period late
+        self.max_lateness = 0.0  #: worst start delay of a real-time step [s]
+        self.reanchors = 0  #: times the schedule was re-anchored after a > 100-period stall
         self.lockstep_timeouts = 0
         self._thread: threading.Thread | None = None
         self._wall_start = 0.0
@@ -431,6 +433,8 @@ class SimNode(Node):
             KeyValue(key='sim_time_s', value=f'{ph.t:.3f}'),
             KeyValue(key='real_time_factor', value=f'{rtf:.3f}'),
             KeyValue(key='overruns', value=str(self.overruns)),
+            KeyValue(key='max_lateness_ms', value=f'{1e3 * self.max_lateness:.2f}'),
+            KeyValue(key='reanchors', value=str(self.reanchors)),
             KeyValue(key='lockstep_timeouts', value=str(self.lockstep_timeouts)),
             KeyValue(key='late_replies', value=str(self.late_replies)),
             KeyValue(key='hold_events', value=str(self.sim.hold_events)),
@@ -498,12 +502,14 @@ class SimNode(Node):
             if now < deadline:
                 time.sleep(deadline - now)
             elif now - deadline > dt:
+                late = now - deadline
                 self.overruns += 1
-                self._throttled("warn",
-                    f'real-time overrun: step {k} started {1e3 * (now - deadline):.2f} ms late '
-                    f'({self.overruns} overruns so far)')
-                if now - deadline > 100 * dt:  # hopelessly behind (suspended): re-anchor the clock
+                self.max_lateness = max(self.max_lateness, late)
+                self._throttled('warn', f'real-time overrun: step {k} started {1e3 * late:.2f} ms late '
+                                        f'({self.overruns} overruns so far)')
+                if late > 100 * dt:  # hopelessly behind (suspended): re-anchor the clock
                     t0 = now - k * dt
+                    self.reanchors += 1
             if not self._step():
                 return
 
@@ -553,6 +559,7 @@ class SimNode(Node):
         self.get_logger().info(
             f'sam-sim finished: t={ph.t:.6f} s steps={ph.steps} wall={wall:.3f} s '
             f'rtf={(ph.t / wall if wall > 0 else 0.0):.3f} overruns={self.overruns} '
+            f'max_lateness_ms={1e3 * self.max_lateness:.2f} reanchors={self.reanchors} '
             f'lockstep_timeouts={self.lockstep_timeouts} digest={self.state_digest()}')
 
     def stop(self) -> None:

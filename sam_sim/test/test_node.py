@@ -171,13 +171,17 @@ def _entry(name: str, package: str = 'sam_sim') -> str:
 
 @pytest.mark.system
 def test_real_time_mode_keeps_its_rate(spawn, ros_context) -> None:
+    """Sim time tracks wall time at 1 kHz; late steps (scheduling on a shared machine) are reported."""
     proc = spawn(_entry('sam-sim'), '--ros-args', '-p', 'winches:=frozen', '-p', 'duration_s:=4.0', name='sam-sim')
     m = proc.wait_for_output(r'sam-sim finished: t=([\d.]+) s steps=(\d+) wall=([\d.]+) s rtf=([\d.]+) '
-                             r'overruns=(\d+)', 60.0)
-    t, steps, wall, rtf, overruns = float(m[1]), int(m[2]), float(m[3]), float(m[4]), int(m[5])
-    assert steps == 4000 and t == pytest.approx(4.0) and wall == pytest.approx(4.0, rel=0.03)
-    assert 0.97 < rtf < 1.01, proc.output()
-    assert overruns < 0.05 * steps, proc.output()
+                             r'overruns=(\d+) max_lateness_ms=([\d.]+) reanchors=(\d+)', 60.0)
+    t, steps, wall, rtf = float(m[1]), int(m[2]), float(m[3]), float(m[4])
+    overruns, max_late_ms, reanchors = int(m[5]), float(m[6]), int(m[7])
+    assert steps == 4000 and t == pytest.approx(4.0)
+    assert wall == pytest.approx(4.0, rel=0.01) and 0.99 < rtf < 1.01, proc.output()
+    assert reanchors == 0 and max_late_ms < 100.0, proc.output()  # never fell behind for good
+    if overruns:
+        assert 'real-time overrun' in proc.output()  # reported, not hidden
 
 
 @pytest.mark.system
