@@ -22,9 +22,7 @@ from typing import Any
 import numpy as np
 
 from .bag import Bag
-from .cdr import decode_fields
-from .errors import BagError, TopicNotFoundError
-from .msgdefs import typestore_from_definition
+from .errors import BagError, LayoutError, TopicNotFoundError
 
 #: Default topic names (DESIGN §4).
 TOPICS = {
@@ -91,22 +89,25 @@ def load_run(bag: Bag, *, topics: dict[str, str] | None = None, time_source: str
     if names['winch'] not in bag.topics:
         raise TopicNotFoundError([names['winch']], sorted(bag.topics))
     present = {k: t for k, t in names.items() if t in bag.topics}
-    raw = bag.read_raw(list(present.values()), progress=progress)
-    decoded: dict[str, tuple[np.ndarray, dict[str, Any]]] = {}
     notes = [f'{names[k]} not in the bag: {k} skipped' for k in names if k not in present]
+    usable = {}
     for key, topic in present.items():
-        cols = raw[topic]
-        if not len(cols):
+        if bag.topics[topic].message_count == 0:
             notes.append(f'{topic} has no messages: {key} skipped')
-            continue
-        info = bag.topics[topic]
-        ts = typestore_from_definition(info.msgtype, info.schema_text)
-        try:
-            f = decode_fields(ts, info.msgtype, cols.payload, [*STAMP, *FIELDS[key]])
-        except Exception as exc:  # a topic of the wrong type must not hide the others
-            notes.append(f'{topic} [{info.msgtype}] cannot be analysed as {key}: {exc}')
-            continue
-        decoded[key] = (cols.log_time, f)
+        else:
+            usable[key] = topic
+    try:
+        cols = bag.read_fields({t: [*STAMP, *FIELDS[k]] for k, t in usable.items()}, progress=progress)
+    except LayoutError:
+        # one topic of an unexpected type: decode the topics one by one to name it
+        cols = {}
+        for key, topic in usable.items():
+            try:
+                cols.update(bag.read_fields({topic: [*STAMP, *FIELDS[key]]}))
+            except LayoutError as exc1:
+                notes.append(f'{topic} [{bag.topics[topic].msgtype}] cannot be analysed as {key}: {exc1}')
+    decoded: dict[str, tuple[np.ndarray, dict[str, Any]]] = {
+        key: (cols[topic].log_time, cols[topic].fields) for key, topic in usable.items() if topic in cols}
     if 'winch' not in decoded:
         msg = f'{names["winch"]}: no usable cable lengths ({"; ".join(notes)})'
         raise AnalysisError(msg)

@@ -57,7 +57,7 @@ def analyze_command(bag: Path, *, compare: Path | None = None, labels: Sequence[
                     output: Path | None = None, plots: bool = True, time_source: str = 'auto',
                     progress: bool = True) -> int:
     """Analyse ``bag`` (and ``compare``), write metrics.json + PNGs, print the table; return the exit code."""
-    paths = [bag] + ([compare] if compare is not None else [])
+    paths = [Path(bag)] + ([Path(compare)] if compare is not None else [])
     labels = list(labels or [])
     if labels and len(labels) != len(paths):
         print(f'ERROR: --labels needs {len(paths)} label(s), got {len(labels)}', file=sys.stderr)
@@ -66,7 +66,7 @@ def analyze_command(bag: Path, *, compare: Path | None = None, labels: Sequence[
         labels = [Path(p).name or str(p) for p in paths]
         if len(set(labels)) < len(labels):
             labels = [str(p) for p in paths]
-    out = output or Path(f'{Path(bag).name}_analysis')
+    out = Path(output) if output is not None else Path(f"{Path(bag).name}_analysis")
     t0 = time.perf_counter()
     try:
         runs = [analyse_bag(p, label=lab, time_source=time_source, progress=progress)

@@ -26,7 +26,7 @@ import mmap
 import os
 import struct
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -354,6 +354,70 @@ class RawColumns:
         return bytes(p[i]) if isinstance(p, np.ndarray) else p[i]
 
 
+@dataclass
+class FieldColumns:
+    """Decoded fields of every message of one topic, in receive-time order."""
+
+    topic: str
+    msgtype: str
+    log_time: np.ndarray  #: (n,) int64 [ns]
+    fields: dict[str, Any]  #: path -> (n,) or (n, k) array, or list of str / tuples of str
+
+    def __len__(self) -> int:
+        return len(self.log_time)
+
+
+class _TopicDecoder:
+    """Accumulates one topic's decoded chunks for :meth:`Bag.read_fields`."""
+
+    def __init__(self, info: TopicInfo, fields: list[str]) -> None:
+        from .msgdefs import typestore_from_definition
+
+        self.info, self.fields = info, fields
+        self.typestore = typestore_from_definition(info.msgtype, info.schema_text)
+        self.layout: Any = None  # None: not compiled yet; False: no common layout
+        self.parts: list[dict[str, Any]] = []
+        self.times: list[np.ndarray] = []
+
+    def add(self, buf: np.ndarray, start: np.ndarray, size: np.ndarray, t: np.ndarray) -> None:
+        from .cdr import LayoutError, compile_layout, decode_at
+
+        if self.layout is None:
+            try:
+                self.layout = compile_layout(self.typestore, self.info.msgtype,
+                                             buf[start[0]:start[0] + size[0]].tobytes())
+            except LayoutError:
+                self.layout = False
+        part = None
+        if self.layout and np.all(size == self.layout.size):
+            try:
+                part = decode_at(self.layout, buf, start, self.fields)
+            except LayoutError:
+                part = None
+        if part is None:
+            self.add_messages(t, [buf[a:a + n].tobytes() for a, n in zip(start.tolist(), size.tolist(), strict=True)])
+            return
+        self.parts.append(part)
+        self.times.append(t)
+
+    def add_messages(self, t: np.ndarray, msgs: list[bytes]) -> None:
+        from .cdr import decode_slow
+
+        self.parts.append(decode_slow(self.typestore, self.info.msgtype, msgs, self.fields))
+        self.times.append(np.asarray(t, dtype=np.int64))
+
+    def result(self) -> FieldColumns:
+        from .cdr import concat_columns
+
+        t = np.concatenate(self.times) if self.times else np.zeros(0, dtype=np.int64)
+        cols = concat_columns(self.parts, self.fields, self.info.msgtype)
+        if len(t) > 1 and np.any(np.diff(t) < 0):
+            order = np.argsort(t, kind='stable')
+            t = t[order]
+            cols = {k: (v[order] if isinstance(v, np.ndarray) else [v[i] for i in order]) for k, v in cols.items()}
+        return FieldColumns(self.info.name, self.info.msgtype, t, cols)
+
+
 def _read_footer(path: Path) -> None:
     """Raise BagNotClosedError unless the file ends with a footer record and the magic."""
     size = path.stat().st_size
@@ -538,6 +602,53 @@ class Bag:
         for t in topics:
             out[t] = _concat(t, self.topics[t].msgtype, parts[t])
         return out
+
+    def read_fields(self, requests: dict[str, Sequence[str]], *,
+                    progress: Callable[[int], None] | None = None) -> dict[str, FieldColumns]:
+        """Decode the named fields of every message of each requested topic, chunk by chunk.
+
+        The streaming form of :meth:`read_raw` + :func:`sam_bags.cdr.decode_fields`: each chunk is
+        decompressed once, only the requested fields' bytes are gathered (with the layout of the
+        topic's first message, checked per chunk), and the chunk is dropped, so memory stays
+        proportional to the decoded columns, not to the bag. Chunks whose messages do not share
+        the layout are decoded per message instead, with the same result.
+
+        Args:
+            requests: topic -> field paths (see :mod:`sam_bags.cdr`).
+            progress: called with the number of chunks processed since the last call.
+        """
+        topics = self.require(requests)
+        decoders = {t: _TopicDecoder(self.topics[t], list(requests[t])) for t in topics}
+        for f, summary in zip(self.files, self._summaries, strict=True):
+            cids = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in decoders}
+            if not cids:
+                continue
+            chunk_indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+            if any(ci.message_index_length == 0 for ci in chunk_indexes):
+                parts: dict[str, list] = {t: [] for t in cids.values()}
+                self._read_raw_slow(f, cids, parts)
+                for t, chunks in parts.items():
+                    for times, msgs in chunks:
+                        decoders[t].add_messages(times, msgs)
+                if progress:
+                    progress(len(chunk_indexes))
+                continue
+            with f.open('rb') as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+                for ci in chunk_indexes:
+                    want = [c for c in ci.message_index_offsets if c in cids]
+                    if want:
+                        records = np.frombuffer(_chunk_records(mm, ci), dtype=np.uint8)
+                        for cid in want:
+                            idx = _message_index(mm, ci.message_index_offsets[cid])
+                            if len(idx):
+                                offs = idx['o'].astype(np.int64)
+                                reclen = records[offs[:, None] + 1 + np.arange(8)].view('<u8').ravel()
+                                decoders[cids[cid]].add(records, offs + MESSAGE_HEADER,
+                                                        reclen.astype(np.int64) - (MESSAGE_HEADER - 9),
+                                                        idx['t'].astype(np.int64))
+                    if progress:
+                        progress(1)
+        return {t: d.result() for t, d in decoders.items()}
 
     @staticmethod
     def _read_raw_slow(f: Path, cids: dict[int, str], parts: dict[str, list]) -> None:

@@ -62,14 +62,18 @@ class Layout:
         if payload.ndim != 2 or payload.shape[1] != self.size:
             msg = f'{self.msgtype}: messages have {payload.shape[1:]} bytes, the layout {self.size}'
             raise LayoutError(msg)
-        if not len(payload):
+        self.check_at(payload.reshape(-1), np.arange(len(payload), dtype=np.int64) * self.size)
+
+    def check_at(self, buf: np.ndarray, start: np.ndarray) -> None:
+        """Like :meth:`check` for messages of this size at byte offsets ``start`` of ``buf``."""
+        if not len(start):
             return
         pos = np.array([0, 1] + [p + k for p in self.prefix_positions for k in range(4)], dtype=np.int64)
         expected = np.frombuffer(self.sample, dtype=np.uint8)[pos]
         if not np.array_equal(expected[:2], np.frombuffer(CDR_LE, dtype=np.uint8)):
             msg = f'{self.msgtype}: not little-endian CDR'
             raise LayoutError(msg)
-        if not np.all(payload[:, pos] == expected):
+        if not np.all(buf[start[:, None] + pos] == expected):
             msg = f'{self.msgtype}: messages differ in string or sequence lengths'
             raise LayoutError(msg)
 
@@ -157,35 +161,65 @@ def compile_layout(typestore: Any, msgtype: str, sample: bytes) -> Layout:
     return Layout(msgtype, len(sample), w.layout_leaves, w.prefixes, bytes(sample))
 
 
-def _numeric(payload: np.ndarray, leaf: Leaf) -> np.ndarray:
+def _numeric(buf: np.ndarray, start: np.ndarray, leaf: Leaf) -> np.ndarray:
     assert leaf.dtype is not None
     nbytes = leaf.dtype.itemsize * leaf.count
-    block = np.ascontiguousarray(payload[:, leaf.offset:leaf.offset + nbytes])
-    out = block.view(leaf.dtype).reshape(len(payload), leaf.count)
+    # gather only this field's bytes of every message: (n, nbytes), then reinterpret
+    block = buf[start[:, None] + (leaf.offset + np.arange(nbytes))]
+    out = block.view(leaf.dtype).reshape(len(start), leaf.count)
     return out if leaf.vector else out[:, 0]
 
 
-def _strings(payload: np.ndarray, leaf: Leaf) -> list:
-    first = [bytes(payload[0, o:o + n]).decode() for o, n in leaf.strings] if len(payload) else []
+def _strings(buf: np.ndarray, start: np.ndarray, leaf: Leaf) -> list:
+    if not len(start):
+        return []
+    s0 = int(start[0])
+    first = [bytes(buf[s0 + o:s0 + o + n]).decode() for o, n in leaf.strings]
     lo = min((o for o, _ in leaf.strings), default=0)
     hi = max((o + n for o, n in leaf.strings), default=0)
-    if hi > lo and not np.all(payload[:, lo:hi] == payload[0, lo:hi]):
-        rows = [[bytes(r[o:o + n]).decode() for o, n in leaf.strings] for r in payload]
-    else:
-        rows = [first] * len(payload)
-    return [tuple(r) for r in rows] if leaf.vector else [r[0] for r in rows]
+    if hi > lo and not np.all(buf[start[:, None] + np.arange(lo, hi)] == buf[s0 + lo:s0 + hi]):
+        rows = [[bytes(buf[s + o:s + o + n]).decode() for o, n in leaf.strings] for s in start.tolist()]
+        return [tuple(r) for r in rows] if leaf.vector else [r[0] for r in rows]
+    return [tuple(first) if leaf.vector else first[0]] * len(start)  # the common case: one value
 
 
-def decode_layout(layout: Layout, payload: np.ndarray, fields: Iterable[str]) -> dict[str, Any]:
-    """Decode ``fields`` of all rows of ``payload`` (n, size) with a checked layout."""
-    layout.check(payload)
+def decode_at(layout: Layout, buf: np.ndarray, start: np.ndarray, fields: Iterable[str]) -> dict[str, Any]:
+    """Decode ``fields`` of the messages of ``layout.size`` bytes at offsets ``start`` of ``buf`` (checked)."""
+    layout.check_at(buf, start)
     out: dict[str, Any] = {}
     for f in fields:
         leaf = layout.leaves.get(f)
         if leaf is None:
             msg = f'{layout.msgtype} has no leaf field {f!r} (fields: {", ".join(layout.leaves)})'
             raise LayoutError(msg)
-        out[f] = _strings(payload, leaf) if leaf.dtype is None else _numeric(payload, leaf)
+        out[f] = _strings(buf, start, leaf) if leaf.dtype is None else _numeric(buf, start, leaf)
+    return out
+
+
+def decode_layout(layout: Layout, payload: np.ndarray, fields: Iterable[str]) -> dict[str, Any]:
+    """Decode ``fields`` of all rows of ``payload`` (n, size) with a checked layout."""
+    if payload.ndim != 2 or payload.shape[1] != layout.size:
+        msg = f'{layout.msgtype}: messages have {payload.shape[1:]} bytes, the layout {layout.size}'
+        raise LayoutError(msg)
+    return decode_at(layout, np.ascontiguousarray(payload).reshape(-1),
+                     np.arange(len(payload), dtype=np.int64) * layout.size, fields)
+
+
+def concat_columns(parts: list[dict[str, Any]], fields: Iterable[str], msgtype: str = '') -> dict[str, Any]:
+    """Join per-chunk decoded columns (arrays are concatenated, lists of strings joined)."""
+    out: dict[str, Any] = {}
+    for f in fields:
+        vals = [p[f] for p in parts]
+        if not vals:
+            out[f] = np.zeros(0)
+        elif isinstance(vals[0], list):
+            out[f] = [x for v in vals for x in (v if isinstance(v, list) else list(v))]
+        else:
+            try:
+                out[f] = np.concatenate([np.asarray(v) for v in vals])
+            except ValueError as exc:
+                msg = f'{msgtype}.{f}: the length changes between messages, cannot make a column'
+                raise LayoutError(msg) from exc
     return out
 
 
@@ -210,7 +244,11 @@ def decode_slow(typestore: Any, msgtype: str, messages: Sequence[bytes], fields:
     for k, raw in enumerate(messages):
         m = typestore.deserialize_cdr(raw, msgtype)
         for f in fields:
-            cols[f].append(_get_path(m, f))
+            try:
+                cols[f].append(_get_path(m, f))
+            except (AttributeError, IndexError) as exc:
+                msg = f'{msgtype} has no field {f!r}'
+                raise LayoutError(msg) from exc
         if progress and k % 10000 == 9999:
             progress(10000)
     out: dict[str, Any] = {}

@@ -323,3 +323,26 @@ def test_qos_yaml_round_trip():
     assert 'sec: 9223372036' in text and 'nsec: 854775807' in text
     assert load_profiles(text) == p
     assert load_profiles(p) == p and load_profiles('') == []
+
+
+def test_read_fields_streams_equal_per_message_decoding_even_when_layouts_change(tmp_path):
+    from sensor_msgs.msg import JointState
+
+    from sam_bags.cdr import decode_slow
+    from sam_bags.msgdefs import typestore_from_definition
+
+    w = BagWriter(tmp_path / 'b', chunk_size=2048)
+    tid = w.add_topic(_spec('/js', 'sensor_msgs/msg/JointState'))
+    raws = []
+    for k in range(600):  # the joint names change length half-way: two layouts, chunks of both
+        names = ['a', 'b', 'c'] if k < 300 else ['alpha', 'b', 'c']
+        raws.append(serialize(JointState(name=names, position=[k, 2.0 * k, -k])))
+        w.write(tid, T0 + k, raws[-1])
+    w.close()
+    fields = ['name', 'position']
+    cols = Bag.open(tmp_path / 'b').read_fields({'/js': fields})['/js']
+    ts = typestore_from_definition('sensor_msgs/msg/JointState', message_definition('sensor_msgs/msg/JointState').text)
+    ref = decode_slow(ts, 'sensor_msgs/msg/JointState', raws, fields)
+    assert cols.fields['name'] == ref['name']
+    np.testing.assert_array_equal(cols.fields['position'], ref['position'])
+    np.testing.assert_array_equal(cols.log_time, T0 + np.arange(600))
