@@ -6,6 +6,7 @@ maps, ``SyncProducer``), so tests of the emulator do not depend on ``sam_winch_d
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -32,25 +33,35 @@ class FrameRecorder(can.Listener):
 
     def __init__(self) -> None:
         self.frames: list[Frame] = []
+        self._counts: dict[int, int] = {}
+        self._last: dict[int, Frame] = {}
         self._cond = threading.Condition()
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame:
             return
+        frame = Frame(time.monotonic(), msg.arbitration_id, bytes(msg.data))
         with self._cond:
-            self.frames.append(Frame(time.monotonic(), msg.arbitration_id, bytes(msg.data)))
+            self.frames.append(frame)
+            self._counts[frame.cob_id] = self._counts.get(frame.cob_id, 0) + 1
+            self._last[frame.cob_id] = frame
             self._cond.notify_all()
 
     def clear(self) -> None:
         with self._cond:
             self.frames.clear()
+            self._counts.clear()
+            self._last.clear()
 
     def of(self, cob_id: int) -> list[Frame]:
         with self._cond:
             return [f for f in self.frames if f.cob_id == cob_id]
 
     def count(self, cob_id: int) -> int:
-        return len(self.of(cob_id))
+        return self._counts.get(cob_id, 0)
+
+    def last(self, cob_id: int) -> Frame | None:
+        return self._last.get(cob_id)
 
     def wait_for(self, predicate: Callable[[Frame], bool], timeout: float, *, after: int = 0) -> Frame:
         """First frame (from index ``after``) matching ``predicate``; TimeoutError if none in time."""
@@ -71,12 +82,23 @@ class FrameRecorder(can.Listener):
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
-                got = [f for f in self.frames if f.cob_id == cob_id]
-                if len(got) >= n:
-                    return got
+                have = self._counts.get(cob_id, 0)
+                if have >= n:
+                    return [f for f in self.frames if f.cob_id == cob_id]
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    msg = f'{len(got)} of {n} frames 0x{cob_id:03X} within {timeout} s'
+                    msg = f'{have} of {n} frames 0x{cob_id:03X} within {timeout} s'
+                    raise TimeoutError(msg)
+                self._cond.wait(remaining)
+
+    def wait_n(self, cob_id: int, n: int, timeout: float) -> None:
+        """Like :meth:`wait_count` without building the list (hot loops)."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._counts.get(cob_id, 0) < n:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    msg = f'{self._counts.get(cob_id, 0)} of {n} frames 0x{cob_id:03X} within {timeout} s'
                     raise TimeoutError(msg)
                 self._cond.wait(remaining)
 
@@ -156,6 +178,31 @@ class TestMaster:
 
     def sync(self) -> None:
         self.network.sync.transmit()
+
+    def cycle(self, targets: dict[int, int], advance: Callable[[float], None], *, controlword: int = 0x0F,
+              dt: float = 1e-3, timeout: float = 2.0) -> None:
+        """One CSP control cycle in lockstep: RPDO1 (controlword, target) to each node, SYNC,
+        wait for every node's TPDO1 answer (so the SYNC was handled), then ``advance(dt)``.
+
+        Needs :meth:`configure_csp` with TPDO1 type 1 and the nodes OPERATIONAL.
+        """
+        expect = {}
+        for node_id, target in targets.items():
+            self.send_rpdo(node_id, controlword, target)
+            expect[node_id] = self.recorder.count(0x180 + node_id) + 1
+        self.sync()
+        for node_id, n in expect.items():
+            self.recorder.wait_n(0x180 + node_id, n, timeout)
+        advance(dt)
+
+    def tpdo1(self, node_id: int) -> tuple[int, int]:
+        """(statusword, position actual) of the last TPDO1 of ``node_id`` (``configure_csp`` mapping)."""
+        frame = self.recorder.last(0x180 + node_id)
+        if frame is None:
+            msg = f'no TPDO1 from node {node_id} yet'
+            raise LookupError(msg)
+        sw, pos = struct.unpack_from('<Hi', frame.data)
+        return sw, pos
 
     def close(self) -> None:
         self.network.disconnect()
