@@ -15,7 +15,9 @@ subscriptions. ``mode``:
   than one period late counts as an overrun (reported in the log and on ``/diagnostics``).
 - ``lockstep``: after publishing the state of step k the loop waits for the next effort
   command (the one computed from that state) up to ``lockstep_timeout_s`` of wall time, then
-  steps. With a deterministic controller two runs are bit-identical; it runs as fast as the
+  steps. The first command received after the publication is the reply; controllers should copy
+  the joint state's stamp into it (an older stamp is warned about, not rejected: a controller on
+  ``use_sim_time`` may stamp with a /clock one step behind). With a deterministic controller two runs are bit-identical; it runs as fast as the
   graph answers. On timeout the step proceeds with the last command while it is fresh (in sim
   time), else with the hold law, and a throttled warning names the timeout.
 
@@ -326,14 +328,14 @@ class SimNode(Node):
             return
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._cmd_cond:
-            lockstep = self._settings['mode'] == 'lockstep'
-            if lockstep and stamp_ns != 0 and stamp_ns != self._state_ns:
-                # the answer to an older state (it came after its step timed out): not this step's
+            if self._replied_ns == self._state_ns and self._settings['mode'] == 'lockstep':
+                # a second command for the same state (or a late reply after a timeout): it
+                # replaces the latched one but does not step the simulation again
                 self.late_replies += 1
-                self._throttled("warn",
-                    f'lockstep: ignored an effort command stamped {stamp_ns * 1e-9:.6f} s, the state is '
-                    f'{self._state_ns * 1e-9:.6f} s ({self.late_replies} late replies)',)
-                return
+            elif 0 < stamp_ns < self._state_ns - round(1e9 * self.sim.physics.dt) and \
+                    self._settings['mode'] == 'lockstep':
+                self._throttled('warn', f'lockstep: effort command stamped {stamp_ns * 1e-9:.6f} s for the state of '
+                                        f'{self._state_ns * 1e-9:.6f} s (controllers should copy the joint state stamp)')
             try:
                 self.sim.command(tau)
             except SimInputError as exc:
