@@ -155,6 +155,9 @@ class Workspace:
     reach_center: np.ndarray = field(default_factory=lambda: np.zeros(3))
     reach_radius: float = 0.0
 
+    #: Alternating-projection sweeps of :meth:`clamp` (each sweep is a few vector operations).
+    PROJECTION_SWEEPS = 200
+
     def __post_init__(self) -> None:
         for name, v in (('workspace_min', self.lower), ('workspace_max', self.upper),
                         ('reach_center', self.reach_center)):
@@ -194,7 +197,7 @@ class Workspace:
         if self.reach_radius > 0.0:
             r = float(np.linalg.norm(p - self.reach_center))
             if r > self.reach_radius + 1e-9:
-                out.append(f'{r:.3f} m from the arm base > reach {self.reach_radius:.3f} m')
+                out.append(f'{r:.3f} m from the shoulder > reach {self.reach_radius:.3f} m')
         return out
 
     def clamp(self, p: np.ndarray, previous: np.ndarray | None = None, *,
@@ -209,23 +212,26 @@ class Workspace:
         """
         lo, hi = self.lower, self.upper
         spheres: list[tuple[np.ndarray, float]] = []
-        if self.reach_radius > 0.0:
-            spheres.append((self.reach_center, self.reach_radius))
+        # Order matters when the sets barely intersect: the leash (a soft limit) first, then the
+        # reach sphere, then the box last. Clipping to a box never moves a point away from a
+        # centre inside the box, so box and reach limits hold exactly; the leash to ~1e-9 m.
         if leash_center is not None and leash_radius > 0.0:
             spheres.append((np.asarray(leash_center, dtype=float), leash_radius))
+        if self.reach_radius > 0.0:
+            spheres.append((self.reach_center, self.reach_radius))
         if previous is not None:
             lo, hi = np.minimum(lo, previous), np.maximum(hi, previous)
             spheres = [(c, max(r, float(np.linalg.norm(previous - c)))) for c, r in spheres]
         q = np.asarray(p, dtype=float)
-        for _ in range(50):
-            q_box = np.clip(q, lo, hi)
-            q = q_box
+        for _ in range(self.PROJECTION_SWEEPS):
+            start = q
             for c, r in spheres:
                 d = q - c
                 n = float(np.linalg.norm(d))
                 if n > r:
                     q = c + d * (r / n)
-            if np.allclose(q, q_box, atol=1e-12, rtol=0.0):
+            q = np.clip(q, lo, hi)
+            if np.allclose(q, start, atol=1e-12, rtol=0.0):
                 break
         return q
 

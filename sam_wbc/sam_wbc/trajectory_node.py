@@ -17,9 +17,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
-from sam_msgs.msg import WbcState
-
 from sam_description import load_config
+from sam_msgs.msg import WbcState
 
 from .teleop import InputRejected, ParameterError, Pose, shoulder_offset
 from .teleop_node import (

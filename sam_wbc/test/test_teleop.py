@@ -328,3 +328,18 @@ def test_reach_sphere_follows_the_shoulder() -> None:
     assert np.linalg.norm(trace[-1][1].position - (shoulder + [-0.2, 0, 0])) == pytest.approx(0.9, abs=1e-9)
     with pytest.raises(InputRejected):
         t.on_measured(ANCHOR, 9.0, shoulder=np.array([np.nan, 0, 0]))
+
+
+def test_clamp_holds_box_and_reach_exactly_when_leash_and_sphere_both_bind() -> None:
+    rng = np.random.default_rng(7)
+    ws = Workspace(np.array([-0.9, -0.9, -2.25]), np.array([0.9, 0.9, -1.05]), reach_center=np.array([0, 0, -1.3355]),
+                   reach_radius=0.9)
+    for _ in range(500):
+        prev = ws.clamp(ws.reach_center + rng.normal(size=3) * 0.5)
+        leash = prev + rng.normal(size=3) * 0.05
+        p = prev + rng.normal(size=3) * 0.1
+        q = ws.clamp(p, previous=prev, leash_center=leash, leash_radius=0.1)
+        r_prev = np.linalg.norm(prev - ws.reach_center)
+        assert np.all(q >= np.minimum(ws.lower, prev) - 1e-12) and np.all(q <= np.maximum(ws.upper, prev) + 1e-12)
+        assert np.linalg.norm(q - ws.reach_center) <= max(0.9, r_prev) + 1e-12
+        assert np.linalg.norm(q - leash) <= max(0.1, np.linalg.norm(prev - leash)) + 1e-6

@@ -242,3 +242,59 @@ def test_sam_teleop_process_follows_a_joy_publisher(ros_context: Any, spawn: Any
         ex.shutdown()
         bench.node.destroy_node()
     assert proc.stop() == 0
+
+
+def test_the_real_wbc_node_accepts_the_teleop_targets(ros_context: Any) -> None:
+    """Contract with sam-wbc (in-process): it anchors teleop and takes its targets (arm frozen at home)."""
+    import rclpy
+    from sam_wbc.wbc_node import WbcNode
+    from sensor_msgs.msg import JointState
+
+    from sam_description import load_config
+    from sam_msgs.msg import PlatformReference
+
+    cfg = load_config()
+    wbc = WbcNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=100.0),
+                                                            Parameter('state_decimation', value=1)])
+    teleop = TeleopNode(context=ros_context, parameter_overrides=[Parameter('scale_linear.z', value=0.2)])
+    peer = rclpy.create_node('arm_admittance_and_joystick', context=ros_context)
+    js_pub = peer.create_publisher(JointState, '/sam/arm/joint_states', 10)
+    ref_pub = peer.create_publisher(PlatformReference, '/sam/platform/reference', 10)
+    joy_pub = peer.create_publisher(Joy, '/joy', JOY_QOS)
+    states: list[WbcState] = []
+    peer.create_subscription(WbcState, '/sam/wbc/state', states.append, 50)
+    stick = joy()
+    stick.axes[4] = -1.0  # right stick pulled down: -z
+
+    def tick() -> None:
+        js = JointState()
+        js.header.stamp = peer.get_clock().now().to_msg()
+        js.name = list(cfg.arm.joint_names)
+        js.position = [float(v) for v in cfg.arm.home_position]
+        js.velocity = [0.0] * 7
+        js_pub.publish(js)
+        ref = PlatformReference()
+        ref.position.x, ref.position.y, ref.position.z = (float(v) for v in cfg.platform.nominal_position)
+        ref_pub.publish(ref)
+        joy_pub.publish(stick)
+
+    peer.create_timer(0.01, tick)
+    ex = SingleThreadedExecutor(context=ros_context)
+    for n in (wbc, teleop, peer):
+        ex.add_node(n)
+    try:
+        spin_until(ex, lambda: teleop.core.anchored and states, 30.0, message='teleop anchored on sam-wbc state')
+        z0 = teleop.core.target.position[2]
+        spin_until(ex, lambda: states[-1].ee_target.position.z < z0 - 0.1, 30.0, message='sam-wbc to take the targets')
+        # release the deadman: the last target sam-wbc holds is the one teleop published
+        stick.buttons[4] = 0
+        spin_for(ex, 0.5)
+        t = states[-1].ee_target.position
+        assert [t.x, t.y, t.z] == pytest.approx(teleop.core.target.position, abs=1e-9)
+        # ... which the reach sphere and the leash kept where sam-wbc accepts it
+        assert np.linalg.norm(teleop.core.target.position - teleop.core.workspace.reach_center) <= 0.9 + 5e-3
+        assert teleop.rejected_state == 0
+    finally:
+        ex.shutdown()
+        for n in (wbc, teleop, peer):
+            n.destroy_node()

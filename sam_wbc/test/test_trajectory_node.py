@@ -180,3 +180,58 @@ def test_sam_trajectory_exit_code_on_invalid_parameter(spawn: Any) -> None:
     wait_for(lambda: not proc.alive(), 30.0, message='sam-trajectory to exit')
     assert proc.proc.returncode == 2
     assert "ERROR: parameter 'repetitions' = 0 is invalid: expected an integer in [1, 10000]" in proc.output()
+
+
+def test_the_real_wbc_node_accepts_and_follows_the_trajectory_targets(ros_context: Any) -> None:
+    """Contract with sam-wbc (in-process): topic names, QoS, frame, quaternion and workspace agree.
+
+    The arm is frozen at the home pose (no simulator): sam-wbc publishes the measured EE pose the
+    trajectory anchors on, and its ``ee_target`` shows every target it accepted.
+    """
+    import rclpy
+    from sam_wbc.wbc_node import WbcNode
+    from sensor_msgs.msg import JointState
+
+    from sam_description import load_config
+    from sam_msgs.msg import PlatformReference
+
+    cfg = load_config()
+    wbc = WbcNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=100.0),
+                                                            Parameter('state_decimation', value=1)])
+    traj = TrajectoryNode(context=ros_context, parameter_overrides=[
+        Parameter('amplitude_m', value=0.1), Parameter('duration_s', value=2.0), Parameter('start_delay_s', value=0.0),
+        Parameter('symmetric', value=True), Parameter('max_speed_mps', value=0.5)])
+    peer = rclpy.create_node('arm_and_admittance', context=ros_context)
+    js_pub = peer.create_publisher(JointState, '/sam/arm/joint_states', 10)
+    ref_pub = peer.create_publisher(PlatformReference, '/sam/platform/reference', 10)
+    states: list[WbcState] = []
+    peer.create_subscription(WbcState, '/sam/wbc/state', states.append, 50)
+
+    def tick() -> None:
+        js = JointState()
+        js.header.stamp = peer.get_clock().now().to_msg()
+        js.name = list(cfg.arm.joint_names)
+        js.position = [float(v) for v in cfg.arm.home_position]
+        js.velocity = [0.0] * 7
+        js_pub.publish(js)
+        ref = PlatformReference()
+        ref.position.x, ref.position.y, ref.position.z = (float(v) for v in cfg.platform.nominal_position)
+        ref_pub.publish(ref)
+
+    peer.create_timer(0.01, tick)
+    ex = SingleThreadedExecutor(context=ros_context)
+    for n in (wbc, traj, peer):
+        ex.add_node(n)
+    try:
+        spin_until(ex, lambda: traj.finished, 30.0, message='the trajectory to run through sam-wbc')
+        assert traj.trajectory is not None
+        anchor = traj.trajectory.anchor.position
+        measured = states[-1].ee_pose.position
+        assert anchor == pytest.approx([measured.x, measured.y, measured.z], abs=1e-9)  # anchored on sam-wbc's EE
+        dy = np.array([s.ee_target.position.y for s in states]) - anchor[1]
+        # sam-wbc took the targets: its EE target swept +-amplitude sideways
+        assert dy.max() == pytest.approx(0.1, abs=5e-3) and dy.min() == pytest.approx(-0.1, abs=5e-3)
+    finally:
+        ex.shutdown()
+        for n in (wbc, traj, peer):
+            n.destroy_node()
