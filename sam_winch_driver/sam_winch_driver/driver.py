@@ -24,6 +24,7 @@ from __future__ import annotations
 import ctypes
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -101,6 +102,7 @@ class DriverConfig:
     max_rate: float = 0.25  #: cable rate limit of the target profile [m/s]
     max_accel: float = 0.75  #: cable acceleration limit of the target profile [m/s^2]
     eds_path: str = ''  #: vendor EDS for the drives; '' = the built-in object subset
+    realtime_priority: int = 0  #: SCHED_FIFO priority of the SYNC thread (1..99), 0 = normal scheduling
 
     @classmethod
     def from_sam_config(cls, cfg: SamConfig | None = None, **overrides: object) -> DriverConfig:
@@ -150,6 +152,8 @@ class DriverConfig:
             raise ConfigurationError('max_rate', self.max_rate, '> 0 m/s')
         if not (math.isfinite(self.max_accel) and self.max_accel > 0):
             raise ConfigurationError('max_accel', self.max_accel, '> 0 m/s^2')
+        if not 0 <= self.realtime_priority <= 99:
+            raise ConfigurationError('realtime_priority', self.realtime_priority, '0 (off) or 1..99 (SCHED_FIFO)')
         if self.eds_path and not Path(self.eds_path).is_file():
             raise ConfigurationError('eds_path', self.eds_path, 'an existing EDS file, or empty')
         return self
@@ -690,6 +694,14 @@ class WinchDriver:
 
     def _run(self) -> None:
         _reduce_timer_slack()
+        prio = self.config.realtime_priority
+        if prio:
+            # On the robot: let the SYNC thread preempt everything else on its core (needs
+            # CAP_SYS_NICE / rtprio in limits.conf); the thread sleeps between cycles.
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            except (OSError, AttributeError) as exc:
+                logger.warning('SYNC thread: SCHED_FIFO priority %d refused (%s); running unprivileged', prio, exc)
         period = self.config.sync_period_s
         late_after = self.LATE_FRACTION * period
         clock, sleep, cpu = self._clock, time.sleep, time.thread_time_ns

@@ -90,6 +90,8 @@ class WinchDriverNode(Node):
         self._declare('auto_enable', False, 'enable the drives right after start-up')
         self._declare('publish_rate_hz', 100.0, 'rate of joint_states / status / diagnostics [Hz]',
                       floats=(1.0, 1000.0))
+        self._declare('realtime_priority', 0, 'SCHED_FIFO priority of the SYNC thread, 0 = normal scheduling '
+                      '(needs CAP_SYS_NICE)', ints=(0, 99))
         self._declare('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset')
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -103,7 +105,7 @@ class WinchDriverNode(Node):
             heartbeat_period_s=p('heartbeat_period_s').value, heartbeat_timeout_s=p('heartbeat_timeout_s').value,
             command_timeout_s=p('command_timeout_s').value, max_bus_load=p('max_bus_load').value,
             tpdo2_divider=p('tpdo2_divider').value, max_rate=p('max_rate').value, max_accel=p('max_accel').value,
-            eds_path=p('eds_path').value).validate()
+            realtime_priority=p('realtime_priority').value, eds_path=p('eds_path').value).validate()
         self.names = self.config.names
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

@@ -136,6 +136,7 @@ def test_sdo_abort_meanings_and_message_names_node_and_object() -> None:
                                               ('bitrate', 5), ('sync_period_s', 0.0), ('sync_period_s', math.nan),
                                               ('heartbeat_timeout_s', 0.1), ('command_timeout_s', -1.0),
                                               ('max_bus_load', 1.5), ('tpdo2_divider', 0), ('master_node_id', 2),
+                                              ('realtime_priority', 100), ('max_accel', 0.0),
                                               ('eds_path', '/nonexistent.eds')])
 def test_invalid_settings_name_the_field(field: str, value: object) -> None:
     with pytest.raises(ConfigurationError, match=field):
