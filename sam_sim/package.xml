@@ -13,12 +13,19 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-canopen</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- the in-process closed loop (sam_sim.closed_loop, tests, benchmarks) steps the other cores -->
+  <test_depend>sam_wbc</test_depend>
+  <test_depend>sam_admittance</test_depend>
+  <test_depend>sam_winch_driver</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -258,3 +258,23 @@ def test_ideal_winches_follow_winch_commands_without_can(ros_context) -> None:
     finally:
         sim.destroy_node()
         probe.node.destroy_node()
+
+
+def test_disturbance_parameters_push_the_ee_and_add_the_payload(ros_context) -> None:
+    sim = _sim(ros_context, ee_wrench=[0.0, 30.0, 0.0, 0.0, 0.0, 0.0], ee_wrench_start_s=0.1,
+               ee_wrench_duration_s=5.0, payload_mass=1.5, payload_time_s=0.2, crane_damping=200.0)
+    probe = Probe(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(probe.node)
+    try:
+        m0 = sim.sim.physics.suspended_mass()
+        sim.start()
+        spin_until(ex, lambda: probe.gt, 20.0, message='ground truth')
+        y0 = probe.gt[0].ee_pose.position.y
+        spin_until(ex, lambda: probe.gt[-1].header.stamp.sec >= 1, 30.0, message='1 s of sim time')
+        assert sim.sim.physics.suspended_mass() == pytest.approx(m0 + 1.5)
+        assert probe.gt[-1].ee_pose.position.y > y0 + 0.005  # pushed towards +y
+    finally:
+        sim.destroy_node()
+        probe.node.destroy_node()
