@@ -529,7 +529,15 @@ class SimNode(Node):
 
     def _run_lockstep(self) -> None:
         timeout = self._settings['lockstep_timeout_s']
-        self._wait_for_controller(self._settings['lockstep_startup_timeout_s'])
+        # the emulated drives' heartbeats must go on while nothing steps (a driver is watching)
+        keep_alive = getattr(self.winches, 'start_realtime', None)
+        if keep_alive is not None:
+            keep_alive(self.sim.physics.dt)
+        try:
+            self._wait_for_controller(self._settings['lockstep_startup_timeout_s'])
+        finally:
+            if keep_alive is not None:
+                self.winches.stop_realtime()  # type: ignore[attr-defined]
         with self._lock:
             self._publish_state()
         self._wall_start = time.monotonic()
