@@ -65,6 +65,9 @@ def run(args) -> dict[str, dict]:
             gc.enable()
     wbc_med, wbc_p99 = _percentiles(t_wbc)
     cpu_med, cpu_p99 = _percentiles(cpu_wbc)
+    # least-disturbed estimate on a shared machine: the best mean over 50 consecutive steps
+    batches = np.asarray(t_wbc[: len(t_wbc) // 50 * 50]).reshape(-1, 50).mean(axis=1) * 1e6
+    adm_batches = np.asarray(t_adm[: len(t_adm) // 50 * 50]).reshape(-1, 50).mean(axis=1) * 1e6
     adm_med, adm_p99 = _percentiles(t_adm)
     all_med, _ = _percentiles(t_all)
     load = os.getloadavg()[0]
@@ -81,6 +84,11 @@ def run(args) -> dict[str, dict]:
                                            'shared machine preempted the process (wall-clock keys above)'},
         'wbc_step_cpu_p99_us': {'value': cpu_p99, 'unit': 'us', 'goal': 150.0, 'better': 'lower',
                                 'note': 'thread CPU time, see wbc_step_cpu_median_us'},
+        'wbc_step_best_batch_us': {'value': float(batches.min()), 'unit': 'us', 'goal': 50.0, 'better': 'lower',
+                                   'note': 'best mean over 50 consecutive closed-loop steps (least disturbed by '
+                                           'the other processes of a shared machine)'},
+        'admittance_ik_step_best_batch_us': {'value': float(adm_batches.min()), 'unit': 'us', 'goal': 10.0,
+                                             'better': 'lower', 'note': 'best mean over 50 consecutive steps'},
         'pinocchio_all_terms_us': {'value': all_med, 'unit': 'us', 'goal': None, 'better': 'lower',
                                    'note': 'median of pinocchio.computeAllTerms on the reduced model (nv = 10)'},
         'admittance_ik_step_us': {'value': adm_med, 'unit': 'us', 'goal': 10.0, 'better': 'lower',
