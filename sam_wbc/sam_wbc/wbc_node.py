@@ -111,6 +111,7 @@ class WbcNode(Node):
         self._reason = 'waiting for joint states'
         self._rejected: dict[str, int] = {}
         self._hold_cycles = 0
+        self._sigma = math.nan
         self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', COMMAND_QOS)
         self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', COMMAND_QOS)
         self.pub_state = self.create_publisher(WbcState, 'wbc/state', STATE_QOS)
@@ -257,6 +258,8 @@ class WbcNode(Node):
         self._reason = ''
         self._shoulder = out.state.shoulder
         self._last = out
+        if want_state:
+            self._sigma = out.sigma_min
         self._steps += 1
         stamp = self.get_clock().now().to_msg()
         self._publish_command(out.arm_torque, out.platform_force, stamp)
@@ -332,7 +335,7 @@ class WbcNode(Node):
         values = {'steps': self._steps, 'tasks_enabled': ','.join(self.controller.tasks_enabled)}
         values.update({f'rejected {k}': v for k, v in self._rejected.items()})
         if self._last is not None:
-            values.update(sigma_min=f'{self._last.sigma_min:.4g}', min_pivot=f'{self._last.min_pivot:.4g}',
+            values.update(sigma_min=f'{self._sigma:.4g}', min_pivot=f'{self._last.min_pivot:.4g}',
                           regularization=f'{self._last.damping:.3g}', saturated=self._last.saturated)
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr = DiagnosticArray(status=[st])

@@ -8,19 +8,20 @@ import sys
 import numpy as np
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sam_description.testing import spin_until
+from sam_wbc.errors import WbcConfigError
+from sam_wbc.wbc_node import WbcNode
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from sam_description import load_config
-from sam_description.testing import spin_until
 from sam_msgs.msg import PlatformReference, WbcState
-from sam_wbc.errors import WbcConfigError
-from sam_wbc.wbc_node import WbcNode
 
 pytestmark = pytest.mark.ros
 CFG = load_config()
@@ -40,6 +41,9 @@ class Peer:
         self.forces: list[WrenchStamped] = []
         self.states: list[WbcState] = []
         self.descriptions: list[String] = []
+        self.diagnostics: list[DiagnosticStatus] = []
+        n.create_subscription(DiagnosticArray, '/diagnostics',
+                              lambda m: self.diagnostics.extend(st for st in m.status if 'sam_wbc' in st.name), 10)
         n.create_subscription(JointState, f'{ns}/arm/effort_command', self.efforts.append, 10)
         n.create_subscription(WrenchStamped, f'{ns}/wbc/platform_force', self.forces.append, 10)
         n.create_subscription(WbcState, f'{ns}/wbc/state', self.states.append, 50)
@@ -281,3 +285,15 @@ def test_entry_point_exits_with_the_parameter_and_range_on_invalid_parameters(sp
     p.wait_for_output(r"ERROR: sam-wbc: parameter 'ee_max_reach' = -1.0 is invalid: expected a finite number > 0", 30.0)
     p.proc.wait(timeout=10.0)
     assert p.proc.returncode == 1
+
+
+def test_diagnostics_report_health_sigma_min_and_stale_input(system):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: any(d.level == DiagnosticStatus.OK for d in peer.diagnostics), 10.0)
+    ok = [d for d in peer.diagnostics if d.level == DiagnosticStatus.OK][-1]
+    values = {kv.key: kv.value for kv in ok.values}
+    assert math.isfinite(float(values['sigma_min'])) and float(values['sigma_min']) > 0.0
+    assert values['tasks_enabled'] == 'ee_pose,com,elbow_damping'
+    peer.streaming = False
+    spin_until(ex, lambda: peer.diagnostics[-1].level == DiagnosticStatus.ERROR, 10.0)
+    assert 'stale' in peer.diagnostics[-1].message
