@@ -15,7 +15,11 @@ u = pendulum + arm (unknown) and p = platform (prescribed) the dynamics are part
     M_uu q̈_u = τ_u − h_u − M_up q̈_p,
 
 which one ``pin.rnea(q, v, [0_u, q̈_p])`` (= h + M_·p q̈_p) and one ``pin.crba`` give, then an
-11×11 solve. The reaction forces the winches feel are not needed.
+11×11 solve (:meth:`SamPhysics.partitioned_accelerations`, the reference). The step computes the
+same with a single articulated-body pass (``pin.aba``, O(n), no matrix): the platform joints get
+an armature K = 1e15 kg and the force K q̈_p, which makes their rows impose q̈_p (the ABA limit
+of a locked joint moving as prescribed; relative error ~|M|/K, 1e-12 measured); the other rows
+are exactly the equation above. The reaction forces the winches feel are not needed.
 
 Integrator: semi-implicit (symplectic) Euler at a fixed step,
 ``v_{k+1} = v_k + dt·q̈(q_k, v_k)``, ``q_{k+1} = q_k + dt·v_{k+1}``, with the viscous pendulum
@@ -48,6 +52,9 @@ from .winches import FrozenWinches, WinchBackend
 
 #: Default integration step [s] (DESIGN §10: 1 kHz).
 DEFAULT_DT = 1e-3
+#: Armature [kg] given to the prescribed platform joints in the ABA model: their rows then impose
+#: q̈_p with a relative error ~|M|/K (measured 1e-12 against the partitioned solve at 1e15).
+PRESCRIBED_ARMATURE = 1e15
 
 
 @dataclass(frozen=True)
@@ -158,18 +165,18 @@ class SamPhysics:
         self.plat_idx = np.asarray(sm.platform_idx, dtype=int)
         self.arm_idx = np.asarray(sm.arm_idx, dtype=int)
         self.u_idx = np.concatenate([self.pend_idx, self.arm_idx])
-        # position of the arm / pendulum coordinates inside u (for the partitioned solve)
+        # position of the arm coordinates inside u (for the reference partitioned solve)
         self._u_arm = np.arange(len(self.pend_idx), len(self.u_idx))
-        self._u_pend = np.arange(len(self.pend_idx))
-        self._uu = np.ix_(self.u_idx, self.u_idx)
         nv = self.model.nv
         self._damping = np.zeros(len(self.u_idx))
         self._damping[:2] = self.params.crane_damping
         self._damping[2:4] = self.params.hook_damping
-        self._damping_dt = np.diag(self._damping * self.params.dt)
+        self._aba_model = pin.Model(self.model)  # same bodies, armature for the prescribed rows
+        self._aba_data = self._aba_model.createData()
+        self._tau_full = np.zeros(nv)
+        self._update_aba_armature()
         self._tau_max = self.params.torque_limit
         self._tau_min = -self._tau_max
-        self._upper = np.triu(np.ones((len(self.u_idx),) * 2, dtype=bool))
         self._sel_arm = np.zeros((len(self.u_idx), 7))  # arm torques into the u rows
         self._sel_arm[self._u_arm, np.arange(7)] = 1.0
         self.ee_frame = sm.ee_frame
@@ -235,7 +242,13 @@ class SamPhysics:
                 raise SimConfigError(name, val, 'a finite damping >= 0 N m s/rad')
         self._damping[:2] = crane_damping
         self._damping[2:4] = hook_damping
-        self._damping_dt = np.diag(self._damping * self.dt)
+        self._update_aba_armature()
+
+    def _update_aba_armature(self) -> None:
+        arm = np.array(self.model.armature, dtype=float)
+        arm[self.plat_idx] = PRESCRIBED_ARMATURE
+        arm[self.pend_idx] += self._damping[:4] * self.dt
+        self._aba_model.armature = arm
 
     def set_external_wrench(self, wrench: np.ndarray) -> None:
         """External wrench at the EE origin (6,) [N, N m]: force then torque, axes of ``world``."""
@@ -251,11 +264,13 @@ class SamPhysics:
         lever = placement.rotation @ c + placement.translation
         inertia = self.model.inertias[self._ee_joint] + pin.Inertia(m, lever, np.eye(3) * 1e-6 * m)
         self.model.inertias[self._ee_joint] = inertia
+        self._aba_model.inertias[self._ee_joint] = inertia.copy()
         self.payload_mass += m
 
     def remove_payload(self) -> None:
         """Drop every payload (restores the gripper-only EE inertia)."""
         self.model.inertias[self._ee_joint] = self._ee_inertia0.copy()
+        self._aba_model.inertias[self._ee_joint] = self._ee_inertia0.copy()
         self.payload_mass = 0.0
 
     # ------------------------------------------------------------------ dynamics
@@ -282,31 +297,53 @@ class SamPhysics:
             lengths = np.array(lengths, dtype=float)
             xp_next = self._fk(lengths, xp)
         vp_next = (xp_next - xp) * (1.0 / dt)
-        a_full = np.zeros(model.nv)
-        a_full[pi] = (vp_next - v[pi]) * (1.0 / dt)
-        # b = h(q, v) + M_{., p} q̈_p  (rnea with zero unknown accelerations)
-        b = pin.rnea(model, data, q, v, a_full)
-        Muu = pin.crba(model, data, q)[self._uu]
-        Muu = np.where(self._upper, Muu, Muu.T)  # crba fills the upper triangle only
-        # damping implicit in v_{k+1}: (M + dt C) q̈ = f − C v_k, stable for any damping
-        Muu += self._damping_dt
+        ap = (vp_next - v[pi]) * (1.0 / dt)
         tau_c = np.minimum(np.maximum(tau, self._tau_min), self._tau_max)
-        rhs = self._sel_arm @ tau_c - b[ui] - self._damping * v[ui]
+        # Partitioned dynamics by one ABA on the model whose platform joints carry a huge
+        # armature K and the force K q̈_p: their rows force q̈_p (to 1e-12 relative), the other
+        # rows are M_uu q̈_u = τ_u − h_u − M_up q̈_p (see partitioned_accelerations()). The
+        # pendulum armature holds dt·C: the damping acts on v_{k+1}.
+        f = self._tau_full
+        f[self.arm_idx] = tau_c
+        f[self.pend_idx] = -self._damping[:4] * v[self.pend_idx]
+        f[pi] = PRESCRIBED_ARMATURE * ap
         if self._wrench.any():
-            rhs += self._wrench_torques()[ui]
-        a_u = np.linalg.solve(Muu, rhs)
-        if not np.isfinite(a_u).all():
+            f += self._wrench_torques()
+        a = pin.aba(self._aba_model, self._aba_data, q, v, f)
+        a[pi] = ap
+        if not np.isfinite(a).all():
             raise SimDivergedError(self.t, q.copy(), v.copy())
-        a_full[ui] = a_u
+        a_u = a[ui]
         v_u = v[ui] + dt * a_u
         v[ui] = v_u
         q[ui] += dt * v_u
         v[pi] = vp_next
         q[pi] = xp_next
-        self.a = a_full
+        self.a = a.copy()
         self.tau_arm = tau_c
         self._lengths = lengths
         self.steps += 1
+
+    def partitioned_accelerations(self, tau_arm: np.ndarray, a_p: np.ndarray) -> np.ndarray:
+        """Reference (textbook) solution of the step's dynamics at the current state [SI].
+
+        ``M_uu q̈_u = τ_u − h_u − M_up q̈_p − C v_u`` (damping at v_k+1: ``M_uu + dt C``) from one
+        ``rnea`` + one ``crba`` + an 11×11 solve; :meth:`step` gets the same from one ABA.
+        """
+        model, data, q, v = self.model, self._scratch, self.q, self.v
+        a = np.zeros(model.nv)
+        a[self.plat_idx] = _as_vector('a_p', a_p, 3)
+        b = pin.rnea(model, data, q, v, a)  # h + M_·p q̈_p
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        ui = self.u_idx
+        Muu = M[np.ix_(ui, ui)] + np.diag(self._damping * self.dt)
+        tau = np.clip(_as_vector('tau_arm', tau_arm, 7), self._tau_min, self._tau_max)
+        rhs = self._sel_arm @ tau - b[ui] - self._damping * v[ui]
+        if self._wrench.any():
+            rhs += self._wrench_torques()[ui]
+        a[ui] = np.linalg.solve(Muu, rhs)
+        return a
 
     def _wrench_torques(self) -> np.ndarray:
         J = pin.computeFrameJacobian(self.model, self.data, self.q, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)

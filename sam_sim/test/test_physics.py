@@ -211,3 +211,36 @@ def test_imu_reads_gravity_at_rest_and_matches_ground_truth() -> None:
     rot = pin.Quaternion(np.array(imu.orientation)).toRotationMatrix()
     assert np.allclose(rot @ imu.linear_acceleration, [0, 0, CFG.gravity], atol=1e-6)
     assert gt.platform_tilt > 0.01
+
+
+def test_step_dynamics_equal_the_partitioned_solve_on_random_states() -> None:
+    """The one-ABA step equals M_uu q̈_u = τ_u − h_u − M_up q̈_p (crba + rnea + solve)."""
+    rng = np.random.default_rng(7)
+    rig = Rigging.from_config(CFG)
+    for trial in range(20):
+        x0 = CFG.platform.nominal_position + rng.uniform(-0.1, 0.1, 3)
+        x1 = x0 + rng.uniform(-1e-4, 1e-4, 3)  # platform moving by up to 0.1 m/s
+        table = iter([rig.ik(x1).lengths] * 2)
+
+        class _Scripted:
+            def advance(self, dt: float) -> None:
+                self.l = next(table)
+
+            def cable_lengths(self) -> np.ndarray:
+                return getattr(self, 'l', rig.ik(x0).lengths)
+
+        sim = SamPhysics(_Scripted(), params=PhysicsParams(crane_damping=rng.uniform(0, 50),
+                                                           hook_damping=rng.uniform(0, 50)),
+                         q_arm=HOME + rng.normal(0, 0.4, 7), pendulum=rng.normal(0, 0.05, 4))
+        sim.v[:] = rng.normal(0, 0.5, sim.model.nv)
+        sim.v[sim.plat_idx] = 0.0
+        if trial % 2:
+            sim.set_external_wrench(rng.normal(0, 10, 6))
+        if trial % 3 == 0:
+            sim.add_payload(1.0)
+        tau = rng.normal(0, 30, 7)
+        a_p = (x1 - x0) / sim.dt**2  # what step() prescribes from the rest
+        ref = sim.partitioned_accelerations(tau, a_p)
+        sim.step(tau)
+        scale = max(1.0, np.abs(ref).max())
+        assert np.abs(sim.a - ref).max() < 1e-9 * scale
