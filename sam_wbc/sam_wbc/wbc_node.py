@@ -99,6 +99,7 @@ class WbcNode(Node):
         self._pf_timeout = float(self.get_parameter('platform_timeout_s').value)
         self._decimation = int(self.get_parameter('state_decimation').value)
         self._q: np.ndarray | None = None
+        self._js_stamp: Any = None
         self._dq = np.zeros(7)
         self._js_time = -math.inf
         self._x_p = np.array(self.sam.config.platform.nominal_position, dtype=float)
@@ -193,6 +194,7 @@ class WbcNode(Node):
             self._reject('joint state', exc)
             return
         self._q, self._dq, self._js_time = q, dq, time.monotonic()
+        self._js_stamp = msg.header.stamp
         if self._on_js_trigger:
             self._control()
 
@@ -261,7 +263,9 @@ class WbcNode(Node):
         if want_state:
             self._sigma = out.sigma_min
         self._steps += 1
-        stamp = self.get_clock().now().to_msg()
+        # trigger = joint_state: the command carries the stamp of the state it answers (lockstep
+        # simulators pair them); timer: the time it was computed
+        stamp = self._js_stamp if self._on_js_trigger else self.get_clock().now().to_msg()
         self._publish_command(out.arm_torque, out.platform_force, stamp)
         if want_state:
             self.pub_state.publish(self._state_msg(out, compute_time, stamp))

@@ -272,6 +272,13 @@ def test_joint_state_trigger_runs_one_step_per_message(ros_context):
     try:
         spin_until(ex, lambda: node._steps >= 10, 10.0)
         assert abs(node._steps - len(peer.efforts)) <= 2
+        # each command carries the stamp of the joint state it answers
+        peer.streaming = False
+        js = peer.joint_state()
+        js.header.stamp.sec, js.header.stamp.nanosec = 1234, 5678
+        peer.js_pub.publish(js)
+        spin_until(ex, lambda: peer.efforts[-1].header.stamp.sec == 1234, 5.0)
+        assert peer.efforts[-1].header.stamp.nanosec == 5678
     finally:
         ex.shutdown()
         peer.node.destroy_node()
