@@ -14,6 +14,7 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.testing import spin_until, wait_for
 from sam_wbc.joy import (
     JS_EVENT_AXIS,
@@ -24,12 +25,14 @@ from sam_wbc.joy import (
 )
 from sam_wbc.joy_node import JoyNode
 from sam_wbc.teleop import ParameterError
-from sam_wbc.teleop_node import JOY_QOS, STATE_QOS, TARGET_QOS
+from sam_wbc.teleop_node import JOY_QOS, STATE_QOS
 from sensor_msgs.msg import Joy
 
 from sam_msgs.msg import WbcState
 
 pytestmark = pytest.mark.ros
+#: Test subscribers keep every message (the nodes' keep-last-1 target QoS is for the controller).
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 B, A, INIT = JS_EVENT_BUTTON, JS_EVENT_AXIS, JS_EVENT_INIT
 
@@ -151,7 +154,7 @@ def test_fake_device_to_sam_joy_to_sam_teleop(ros_context: Any, spawn: Any, tmp_
 
     tester = rclpy.create_node('e2e_tester', context=ros_context)
     targets: list[PoseStamped] = []
-    tester.create_subscription(PoseStamped, '/sam/ee/target_pose', targets.append, TARGET_QOS)
+    tester.create_subscription(PoseStamped, '/sam/ee/target_pose', targets.append, RECORD_QOS)
     state_pub = tester.create_publisher(WbcState, '/sam/wbc/state', STATE_QOS)
     state = WbcState()
     state.header.frame_id = 'hook'

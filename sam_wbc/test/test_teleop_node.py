@@ -12,14 +12,17 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.testing import spin_until
 from sam_wbc.teleop import ParameterError
-from sam_wbc.teleop_node import JOY_QOS, STATE_QOS, TARGET_QOS, TeleopNode
+from sam_wbc.teleop_node import JOY_QOS, STATE_QOS, TeleopNode
 from sensor_msgs.msg import Joy
 
 from sam_msgs.msg import WbcState
 
 pytestmark = pytest.mark.ros
+#: Test subscribers keep every message (the nodes' keep-last-1 target QoS is for the controller).
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 ANCHOR_P = (-0.7, 0.0, -1.7)
 ANCHOR_Q = (1.0, 0.0, 0.0, 0.0)
@@ -62,7 +65,7 @@ class Bench:
 
         self.node = rclpy.create_node('teleop_tester', context=ctx)
         self.targets: list[PoseStamped] = []
-        self.node.create_subscription(PoseStamped, '/sam/ee/target_pose', self.targets.append, TARGET_QOS)
+        self.node.create_subscription(PoseStamped, '/sam/ee/target_pose', self.targets.append, RECORD_QOS)
         self.state_pub = self.node.create_publisher(WbcState, '/sam/wbc/state', STATE_QOS)
         self.joy_pub = self.node.create_publisher(Joy, '/joy', JOY_QOS)
         self.state: WbcState | None = wbc_state()
@@ -254,8 +257,11 @@ def test_the_real_wbc_node_accepts_the_teleop_targets(ros_context: Any) -> None:
     from sam_msgs.msg import PlatformReference
 
     cfg = load_config()
-    wbc = WbcNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=100.0),
-                                                            Parameter('state_decimation', value=1)])
+    # Generous input timeouts: on a loaded machine one executor for three nodes can be late,
+    # and a stale-input hold in sam-wbc is not what this test is about.
+    wbc = WbcNode(context=ros_context, parameter_overrides=[
+        Parameter('rate_hz', value=100.0), Parameter('state_decimation', value=1),
+        Parameter('joint_state_timeout_s', value=1.0), Parameter('platform_timeout_s', value=1.0)])
     teleop = TeleopNode(context=ros_context, parameter_overrides=[Parameter('scale_linear.z', value=0.2)])
     peer = rclpy.create_node('arm_admittance_and_joystick', context=ros_context)
     js_pub = peer.create_publisher(JointState, '/sam/arm/joint_states', 10)

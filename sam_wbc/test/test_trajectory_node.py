@@ -11,14 +11,17 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.testing import spin_until, wait_for
 from sam_wbc.teleop import ParameterError
-from sam_wbc.teleop_node import STATE_QOS, TARGET_QOS
+from sam_wbc.teleop_node import STATE_QOS
 from sam_wbc.trajectory_node import TrajectoryNode
 
 from sam_msgs.msg import WbcState
 
 pytestmark = pytest.mark.ros
+#: Test subscribers keep every message (the nodes' keep-last-1 target QoS is for the controller).
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 ANCHOR_P = (-0.737, 0.0, -1.717)
 
@@ -37,7 +40,7 @@ class Bench:
 
         self.node = rclpy.create_node('trajectory_tester', context=ctx)
         self.targets: list[PoseStamped] = []
-        self.node.create_subscription(PoseStamped, '/sam/ee/target_pose', self.targets.append, TARGET_QOS)
+        self.node.create_subscription(PoseStamped, '/sam/ee/target_pose', self.targets.append, RECORD_QOS)
         pub = self.node.create_publisher(WbcState, '/sam/wbc/state', STATE_QOS)
         self.state = WbcState()
         self.state.header.frame_id = 'hook'
@@ -66,7 +69,8 @@ def test_lateral_trajectory_is_anchored_published_and_finishes(ros_context: Any,
                            repetitions=2)
     try:
         spin_until(ex, lambda: node.finished, 20.0, message='the trajectory to finish')
-        spin_until(ex, lambda: len(bench.targets) == node.published, 5.0, message='the targets in flight')
+        # the last target (t >= total) is exactly the anchor: wait for it to arrive
+        spin_until(ex, lambda: np.array_equal(bench.positions()[-1], ANCHOR_P), 5.0, message='the final target')
         p = bench.positions()
         assert len(p) > 100  # ~2.2 s at 100 Hz
         assert all(t.header.frame_id == 'hook' for t in bench.targets)
@@ -196,11 +200,11 @@ def test_the_real_wbc_node_accepts_and_follows_the_trajectory_targets(ros_contex
     from sam_msgs.msg import PlatformReference
 
     cfg = load_config()
-    wbc = WbcNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=100.0),
-                                                            Parameter('state_decimation', value=1)])
-    traj = TrajectoryNode(context=ros_context, parameter_overrides=[
-        Parameter('amplitude_m', value=0.1), Parameter('duration_s', value=2.0), Parameter('start_delay_s', value=0.0),
-        Parameter('symmetric', value=True), Parameter('max_speed_mps', value=0.5)])
+    # Generous input timeouts: on a loaded machine one executor for three nodes can be late,
+    # and a stale-input hold in sam-wbc is not what this test is about.
+    wbc = WbcNode(context=ros_context, parameter_overrides=[
+        Parameter('rate_hz', value=100.0), Parameter('state_decimation', value=1),
+        Parameter('joint_state_timeout_s', value=1.0), Parameter('platform_timeout_s', value=1.0)])
     peer = rclpy.create_node('arm_and_admittance', context=ros_context)
     js_pub = peer.create_publisher(JointState, '/sam/arm/joint_states', 10)
     ref_pub = peer.create_publisher(PlatformReference, '/sam/platform/reference', 10)
@@ -220,9 +224,20 @@ def test_the_real_wbc_node_accepts_and_follows_the_trajectory_targets(ros_contex
 
     peer.create_timer(0.01, tick)
     ex = SingleThreadedExecutor(context=ros_context)
-    for n in (wbc, traj, peer):
+    for n in (wbc, peer):
         ex.add_node(n)
+    traj = None
     try:
+        # sam-wbc first settles on the platform reference (its EE pose depends on it) ...
+        nominal = cfg.platform.nominal_position
+        spin_until(ex, lambda: states and states[-1].platform_position.z == pytest.approx(nominal[2]), 30.0,
+                   message='sam-wbc to run on the platform reference')
+        # ... then sam-trajectory starts and anchors on it
+        traj = TrajectoryNode(context=ros_context, parameter_overrides=[
+            Parameter('amplitude_m', value=0.1), Parameter('duration_s', value=2.0),
+            Parameter('start_delay_s', value=0.0), Parameter('symmetric', value=True),
+            Parameter('max_speed_mps', value=0.5)])
+        ex.add_node(traj)
         spin_until(ex, lambda: traj.finished, 30.0, message='the trajectory to run through sam-wbc')
         assert traj.trajectory is not None
         anchor = traj.trajectory.anchor.position
@@ -234,4 +249,5 @@ def test_the_real_wbc_node_accepts_and_follows_the_trajectory_targets(ros_contex
     finally:
         ex.shutdown()
         for n in (wbc, traj, peer):
-            n.destroy_node()
+            if n is not None:
+                n.destroy_node()
