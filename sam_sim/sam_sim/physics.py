@@ -285,7 +285,7 @@ class SamPhysics:
         if tau.shape != (7,) or not np.isfinite(tau).all():
             raise SimInputError('tau_arm', tau, '7 finite torques [N m]')
         dt = self.dt
-        model, data, q, v = self.model, self.data, self.q, self.v
+        q, v = self.q, self.v
         pi, ui = self.plat_idx, self.u_idx
         # prescribed platform motion over [t, t + dt] (consistent differentiation, module doc)
         self.winches.advance(dt)

@@ -213,6 +213,19 @@ def test_imu_reads_gravity_at_rest_and_matches_ground_truth() -> None:
     assert gt.platform_tilt > 0.01
 
 
+class _Scripted:
+    """Cables at ``l0``, then at ``l1`` after the first advance."""
+
+    def __init__(self, l0: np.ndarray, l1: np.ndarray) -> None:
+        self.l, self.l1 = l0, l1
+
+    def advance(self, dt: float) -> None:  # noqa: ARG002
+        self.l = self.l1
+
+    def cable_lengths(self) -> np.ndarray:
+        return self.l
+
+
 def test_step_dynamics_equal_the_partitioned_solve_on_random_states() -> None:
     """The one-ABA step equals M_uu q̈_u = τ_u − h_u − M_up q̈_p (crba + rnea + solve)."""
     rng = np.random.default_rng(7)
@@ -220,16 +233,7 @@ def test_step_dynamics_equal_the_partitioned_solve_on_random_states() -> None:
     for trial in range(20):
         x0 = CFG.platform.nominal_position + rng.uniform(-0.1, 0.1, 3)
         x1 = x0 + rng.uniform(-1e-4, 1e-4, 3)  # platform moving by up to 0.1 m/s
-        table = iter([rig.ik(x1).lengths] * 2)
-
-        class _Scripted:
-            def advance(self, dt: float) -> None:
-                self.l = next(table)
-
-            def cable_lengths(self) -> np.ndarray:
-                return getattr(self, 'l', rig.ik(x0).lengths)
-
-        sim = SamPhysics(_Scripted(), params=PhysicsParams(crane_damping=rng.uniform(0, 50),
+        sim = SamPhysics(_Scripted(rig.ik(x0).lengths, rig.ik(x1).lengths), params=PhysicsParams(crane_damping=rng.uniform(0, 50),
                                                            hook_damping=rng.uniform(0, 50)),
                          q_arm=HOME + rng.normal(0, 0.4, 7), pendulum=rng.normal(0, 0.05, 4))
         sim.v[:] = rng.normal(0, 0.5, sim.model.nv)
