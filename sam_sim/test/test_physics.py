@@ -219,7 +219,7 @@ class _Scripted:
     def __init__(self, l0: np.ndarray, l1: np.ndarray) -> None:
         self.l, self.l1 = l0, l1
 
-    def advance(self, dt: float) -> None:  # noqa: ARG002
+    def advance(self, dt: float) -> None:
         self.l = self.l1
 
     def cable_lengths(self) -> np.ndarray:
