@@ -73,18 +73,19 @@ def test_consumer_heartbeat_lost_stops_the_drive_by_itself(rig: tuple[TestMaster
         master.network.send_message(0x700 + MASTER_ID, b'\x05')
         master.cycle({n: start[n] + 50 * k for n in start}, step)
     assert all(d.state == Cia402State.OPERATION_ENABLED and d.velocity > 0 for d in bank)
-    # the master dies: no heartbeat, no targets; the drives' own supervision must stop them
-    for _ in range(200):
-        step(DT)
-        if all(d.state == Cia402State.FAULT for d in bank):
-            break
+    # the master's heartbeat stops (its cycle still runs): the drives' own supervision must stop them
+    steps = 0
+    while steps < 1000 and not all(d.state == Cia402State.FAULT for d in bank):
+        master.cycle({n: start[n] + 50 * (301 + steps) for n in start}, step)
+        steps += 1
     for n, d in zip(bank.node_ids, bank, strict=True):
         assert d.state == Cia402State.FAULT and d.velocity == 0.0
         assert d.error_code == od.ERR_CAN_HEARTBEAT
         code, register = emcy(master, n)
         assert code == 0x8130 and register == od.ER_GENERIC | od.ER_COMMUNICATION
-    # it ramped down (fault reaction active with 0x6085) instead of stopping dead
-    assert 50 + 50 <= (clock.now - 1000.0) * 1000 - 300 - 4 <= 50 + 200
+    # 50 ms until the timeout, then a ramp (fault reaction active) with 0x6085 instead of a dead stop
+    decel = bank[1].params.rpm_per_s_to_inc(master[1].sdo[od.QUICK_STOP_DECELERATION].raw)
+    assert abs(steps - (50 + 50_000 / decel * 1000)) <= 3
 
 
 def test_consumer_monitoring_starts_with_the_first_heartbeat(rig: tuple[TestMaster, Epos4Bank],
