@@ -57,7 +57,7 @@ class Kinematics:
         pin.computeCentroidalMapTimeVariation(m, dc, gamma, gamma_dot)
         inv_mass = self.inv_mass
         oMf = d.oMf[self.ee_frame]
-        return RobotState(gamma=gamma, gamma_dot=gamma_dot, ee_position=oMf.translation.copy(),
+        return RobotState(gamma=gamma.copy(), gamma_dot=gamma_dot.copy(), ee_position=oMf.translation.copy(),
                           ee_rotation=oMf.rotation.copy(), J_ee=J_ee, J_ee_dot=J_ee_dot,
                           com=dc.com[0].copy(), J_com=dc.Ag[:3] * inv_mass, J_com_dot=dc.dAg[:3] * inv_mass,
                           shoulder=d.oMi[self.shoulder_joint].translation.copy())
