@@ -92,5 +92,6 @@ def run(args) -> dict[str, dict]:
         'pinocchio_all_terms_us': {'value': all_med, 'unit': 'us', 'goal': None, 'better': 'lower',
                                    'note': 'median of pinocchio.computeAllTerms on the reduced model (nv = 10)'},
         'admittance_ik_step_us': {'value': adm_med, 'unit': 'us', 'goal': 10.0, 'better': 'lower',
-                                  'note': f'median of Admittance.step incl. Rigging.ik + ik_jacobian; p99 {adm_p99:.1f} us'},
+                                  'note': f'median of Admittance.step incl. Rigging.ik + ik_jacobian; '
+                                          f'p99 {adm_p99:.1f} us'},
     }

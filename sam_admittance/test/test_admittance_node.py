@@ -141,6 +141,7 @@ def test_namespace_remap(ros_context):
 def test_entry_point_exits_on_invalid_parameters(spawn):
     p = spawn(sys.executable, '-m', 'sam_admittance.node', '--ros-args', '-p', 'max_speed_mps:=-0.1',
               name='sam-admittance-bad-param')
-    p.wait_for_output(r"ERROR: sam-admittance: parameter 'max_speed_mps' = -0.1 is invalid: expected a finite speed > 0", 30.0)
+    p.wait_for_output(r"ERROR: sam-admittance: parameter 'max_speed_mps' = -0.1 is invalid: "
+                      r"expected a finite speed > 0", 30.0)
     p.proc.wait(timeout=10.0)
     assert p.proc.returncode == 1
