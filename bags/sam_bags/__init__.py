@@ -4,6 +4,12 @@ The ROS-free core (``bag``, ``msgdefs``, ``qos``, ``cdr``, ``analysis``, ``plots
 import; ``record``, ``replay`` and ``analyze`` are the command-line tools around it.
 """
 
-from .errors import (BagError, BagFormatError, BagNotClosedError, TopicNotFoundError, UnknownTypeError)
+from .errors import (
+    BagError,
+    BagFormatError,
+    BagNotClosedError,
+    TopicNotFoundError,
+    UnknownTypeError,
+)
 
 __all__ = ['BagError', 'BagFormatError', 'BagNotClosedError', 'TopicNotFoundError', 'UnknownTypeError']

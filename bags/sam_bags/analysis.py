@@ -229,8 +229,9 @@ class RunAnalysis:
 def analyse(data: RunData, *, rigging: Any = None, model: Any = None, label: str = '',
             progress: Callable[[int], None] | None = None) -> RunAnalysis:
     """Run the FK, COM, tilt and EE computations on decoded run data."""
-    from sam_description import Rigging
     from sam_description.model import load_reduced_model
+
+    from sam_description import Rigging
 
     rig = rigging if rigging is not None else Rigging.from_config()
     s = data.streams

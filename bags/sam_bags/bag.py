@@ -21,7 +21,6 @@ call per message, which is what makes a 10-minute 1 kHz bag analysable in second
 from __future__ import annotations
 
 import heapq
-import io
 import mmap
 import os
 import struct
@@ -30,7 +29,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Self
 
 import numpy as np
 import yaml
@@ -76,10 +75,8 @@ class _FileStats:
 
     def add(self, t: int) -> None:
         self.count += 1
-        if t < self.start:
-            self.start = t
-        if t > self.end:
-            self.end = t
+        self.start = min(self.start, t)
+        self.end = max(self.end, t)
 
 
 def _topic_metadata(name: str, msgtype: str, fmt: str, qos: list[QosDict], type_hash: str) -> dict[str, Any]:
@@ -277,9 +274,9 @@ class BagWriter:
 
     def poll(self, now: float | None = None) -> None:
         """Close the open chunk if it is older than ``chunk_interval_s`` (call it regularly)."""
-        if self._chunk_opened is not None:
-            if (time.monotonic() if now is None else now) - self._chunk_opened >= self.chunk_interval_s:
-                self.close_chunk()
+        t = time.monotonic() if now is None else now
+        if self._chunk_opened is not None and t - self._chunk_opened >= self.chunk_interval_s:
+            self.close_chunk()
 
     def split(self) -> None:
         """Close the current ``.mcap`` file and continue in a new one."""
@@ -304,7 +301,7 @@ class BagWriter:
     def message_count(self) -> int:
         return sum(self.counts)
 
-    def __enter__(self) -> BagWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -791,7 +788,7 @@ def _salvage(path: Path) -> tuple[int, int]:
                 elif type(rec).__name__ == 'Header':
                     profile, library = rec.profile, rec.library
                 good_end = fh.tell()
-        except Exception:  # the incomplete tail: a truncated record, a bad CRC, a short read
+        except Exception:  # noqa: BLE001, S110 - the incomplete tail (truncated record, bad CRC): the end
             pass
     tmp = path.with_suffix('.mcap.recovering')
     ctype = {'': CompressionType.NONE, 'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4}.get(

@@ -109,27 +109,24 @@ class Player:
         done = object()
         failure: list[BaseException] = []
 
+        def offer(item: object) -> bool:
+            """Put ``item`` unless playback stops first."""
+            while not self.stop_event.is_set():
+                try:
+                    q.put(item, timeout=MAX_SLEEP_S)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
         def reader() -> None:
             try:
                 for ev in self._events():
-                    while not self.stop_event.is_set():
-                        try:
-                            q.put(ev, timeout=MAX_SLEEP_S)
-                            break
-                        except queue.Full:
-                            continue
-                    if self.stop_event.is_set():
+                    if not offer(ev):
                         return
             except BaseException as exc:  # noqa: BLE001 - re-raised in the playing thread
                 failure.append(exc)
-            finally:
-                while True:
-                    try:
-                        q.put(done, timeout=MAX_SLEEP_S)
-                        break
-                    except queue.Full:
-                        if self.stop_event.is_set():
-                            return
+            offer(done)
 
         th = threading.Thread(target=reader, name='sam-replay-reader', daemon=True)
         th.start()

@@ -12,10 +12,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .analysis import RunAnalysis  # noqa: E402
+from .analysis import RunAnalysis
 
 MAX_POINTS = 4000
 AXES = ('x', 'y', 'z')

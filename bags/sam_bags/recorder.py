@@ -1,7 +1,7 @@
 """The recording session behind ``sam-record``: a queue and a writer thread (no rclpy).
 
 rclpy callbacks only append ``(topic id, receive time, send time, bytes)`` to a queue
-(:meth:`Recording.put`, one ``SimpleQueue.put``), so they keep up at 1 kHz on several topics;
+(:meth:`Recording.put`, one ``deque.append``), so they keep up at 1 kHz on several topics;
 the writer thread drains the queue in batches into a :class:`~sam_bags.bag.BagWriter`, closes
 chunks on size and age, and is the only thread touching the file. Nothing is dropped: the
 queue is unbounded and :meth:`Recording.stop` writes every queued message before closing.
@@ -9,15 +9,13 @@ queue is unbounded and :meth:`Recording.stop` writes every queued message before
 
 from __future__ import annotations
 
-import queue
+import collections
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
 
 from .bag import BagWriter, TopicSpec
 
-_STOP = object()
 #: Most messages written per lock acquisition (bounds how long add_topic can wait).
 BATCH = 2000
 
@@ -59,14 +57,19 @@ class Status:
 
 
 class Recording:
-    """Owns a BagWriter and the writer thread. ``put`` may be called from any thread."""
+    """Owns a BagWriter and the writer thread. ``put`` may be called from any thread.
 
-    def __init__(self, writer: BagWriter, *, poll_interval_s: float = 0.05) -> None:
+    The writer thread wakes every ``poll_interval_s`` and writes everything queued since: a
+    wake-up per message would cost more CPU (thread switch, GIL hand-over) than the writing.
+    """
+
+    def __init__(self, writer: BagWriter, *, poll_interval_s: float = 0.01) -> None:
         self.writer = writer
-        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._queue: collections.deque[tuple[int, int, int, bytes]] = collections.deque()
         self._lock = threading.Lock()
         self._received: list[int] = []
         self._poll = poll_interval_s
+        self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='sam-record-writer', daemon=True)
         self._t0 = time.monotonic()
         self._last: tuple[float, list[int]] = (self._t0, [])
@@ -83,9 +86,9 @@ class Recording:
         return tid
 
     def put(self, tid: int, log_time: int, publish_time: int, data: bytes) -> None:
-        """Queue one serialized message (times in ns)."""
+        """Queue one serialized message (times in ns); deque.append is atomic, no lock needed."""
         self._received[tid] += 1
-        self._queue.put((tid, log_time, publish_time, data))
+        self._queue.append((tid, log_time, publish_time, data))
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Recording:
@@ -99,9 +102,11 @@ class Recording:
             return
         self._stopped = True
         if self._started:
-            self._queue.put(_STOP)
+            self._stop.set()
             self._thread.join(timeout)
         with self._lock:
+            while self._queue:
+                self._drain()
             self.writer.close()
         if self._error is not None:
             raise self._error
@@ -111,42 +116,22 @@ class Recording:
         """The exception that stopped the writer thread, if any (e.g. disk full)."""
         return self._error
 
+    def _drain(self) -> None:
+        q, write = self._queue, self.writer.write
+        n = 0
+        while q and n < BATCH:
+            tid, log_time, pub_time, data = q.popleft()
+            write(tid, log_time, data, pub_time)
+            n += 1
+
     def _run(self) -> None:
-        q, w = self._queue, self.writer
         try:
-            while True:
-                try:
-                    item = q.get(timeout=self._poll)
-                except queue.Empty:
-                    with self._lock:
-                        w.poll()
-                    continue
-                stop = item is _STOP
-                batch = [] if stop else [item]
-                while not stop and len(batch) < BATCH:
-                    try:
-                        nxt = q.get_nowait()
-                    except queue.Empty:
-                        break
-                    if nxt is _STOP:
-                        stop = True
-                        break
-                    batch.append(nxt)
+            while not self._stop.wait(self._poll):
+                while self._queue:
+                    with self._lock:  # released between batches so add_topic never waits long
+                        self._drain()
                 with self._lock:
-                    for tid, log_time, pub_time, data in batch:
-                        w.write(tid, log_time, data, pub_time)
-                    w.poll()
-                if stop:
-                    # drain what arrived after the stop request (callbacks still running)
-                    with self._lock:
-                        while True:
-                            try:
-                                it = q.get_nowait()
-                            except queue.Empty:
-                                break
-                            if it is not _STOP:
-                                w.write(it[0], it[1], it[3], it[2])
-                    return
+                    self.writer.poll()
         except BaseException as exc:  # noqa: BLE001 - reported by stop() and the status line
             self._error = exc
 

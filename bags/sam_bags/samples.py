@@ -87,7 +87,7 @@ def write_pick_and_place_joy(path: Path) -> int:
     with BagWriter(path, compression='zstd', custom_data=custom) as w:
         tid = w.add_topic(spec)
         for i, ti in enumerate(t):
-            stamp = START_NS + int(round(ti * 1e9))
+            stamp = START_NS + round(ti * 1e9)
             m = Joy(axes=axes[i].tolist(), buttons=buttons[i].tolist())
             m.header.frame_id = 'joy'
             m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 1_000_000_000)

@@ -79,14 +79,15 @@ def write_synthetic_run(path: Path, *, duration_s: float = 10.0, rate_hz: float 
     is the header stamp plus ``latency_ns``.
     """
     from builtin_interfaces.msg import Time  # noqa: F401 - makes sure the generated messages import
+    from sensor_msgs.msg import Imu, JointState
+
     from sam_description import Rigging, load_config
     from sam_msgs.msg import PlatformReference, SimGroundTruth, WbcState
-    from sensor_msgs.msg import Imu, JointState
 
     cfg = load_config()
     rig = Rigging.from_config(cfg)
     rng = np.random.default_rng(seed)
-    n = int(round(duration_s * rate_hz))
+    n = round(duration_s * rate_hz)
     t = np.arange(n) / rate_hz
     t_ns = start_ns + np.round(t * 1e9).astype(np.int64)
     w = 2 * np.pi * np.array([0.11, 0.07, 0.05])

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from sam_bags.analysis import analyse, load_run, system_com, tilt_from_quaternion
 from sam_bags.analyze import analyze_command
 from sam_bags.bag import Bag

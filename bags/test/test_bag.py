@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from sam_bags.bag import Bag, BagWriter, TopicSpec, recover
 from sam_bags.errors import BagFormatError, BagNotClosedError, TopicNotFoundError
 from sam_bags.msgdefs import message_definition
@@ -38,8 +37,8 @@ def _js(k: int) -> bytes:
     return serialize(JointState(name=['winch_1', 'winch_2', 'winch_3'], position=[0.8, 0.9, 1.0 + 1e-4 * k]))
 
 
-def _spec(name: str, msgtype: str, qos=(profile(),)) -> TopicSpec:
-    return TopicSpec(name, msgtype, message_definition(msgtype), tuple(qos))
+def _spec(name: str, msgtype: str, qos=None) -> TopicSpec:
+    return TopicSpec(name, msgtype, message_definition(msgtype), tuple(qos) if qos else (profile(),))
 
 
 def _write(path: Path, n: int, **kw) -> BagWriter:
@@ -148,7 +147,7 @@ def test_sam_msgs_decoded_without_sam_msgs_installed(tmp_path):
                 print('rosbags', conn.msgtype, msg.sigma_min, list(msg.tasks_enabled))
         print('sam_msgs' in sys.modules)
     ''')
-    out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True, timeout=60)
+    out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True, timeout=60, check=False)
     assert out.returncode == 0, out.stdout + out.stderr
     lines = out.stdout.strip().splitlines()
     assert lines[0] == "mcap [0.1, 0.2, 0.3, 0.4, 0.5, 0.6] ['ee_pose', 'com', 'elbow'] hook"
@@ -326,10 +325,9 @@ def test_qos_yaml_round_trip():
 
 
 def test_read_fields_streams_equal_per_message_decoding_even_when_layouts_change(tmp_path):
-    from sensor_msgs.msg import JointState
-
     from sam_bags.cdr import decode_slow
     from sam_bags.msgdefs import typestore_from_definition
+    from sensor_msgs.msg import JointState
 
     w = BagWriter(tmp_path / 'b', chunk_size=2048)
     tid = w.add_topic(_spec('/js', 'sensor_msgs/msg/JointState'))

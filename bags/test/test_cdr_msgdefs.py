@@ -8,10 +8,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from sam_bags.cdr import LayoutError, compile_layout, decode_fields, decode_layout, decode_slow, encode_rows
+from sam_bags.cdr import (
+    LayoutError,
+    compile_layout,
+    decode_fields,
+    decode_layout,
+    decode_slow,
+    encode_rows,
+)
 from sam_bags.errors import UnknownTypeError
-from sam_bags.msgdefs import SEPARATOR, find_msg_file, message_definition, typestore_from_definition
+from sam_bags.msgdefs import (
+    SEPARATOR,
+    find_msg_file,
+    message_definition,
+    typestore_from_definition,
+)
 from sam_bags.synthetic import serialize
 
 
@@ -41,8 +52,15 @@ def test_unknown_type_is_named():
 
 
 def _messages():
-    from sam_msgs.msg import DriveStatus, PlatformReference, SimGroundTruth, WbcState, WinchStatus
     from sensor_msgs.msg import Imu, JointState, Joy
+
+    from sam_msgs.msg import (
+        DriveStatus,
+        PlatformReference,
+        SimGroundTruth,
+        WbcState,
+        WinchStatus,
+    )
 
     rng = np.random.default_rng(1)
     js = JointState(name=['winch_1', 'w2', 'winch_three'], position=rng.normal(size=3).tolist(),

@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from sam_bags.bag import Bag, BagWriter, TopicSpec
 from sam_bags.msgdefs import MessageDefinition, message_definition
 from sam_bags.qos import profile
@@ -37,8 +36,9 @@ def _spin_for(executor, seconds: float) -> None:
 
 
 def _five_topics():
-    from sam_msgs.msg import PlatformReference, WbcState
     from sensor_msgs.msg import Imu, JointState, Joy
+
+    from sam_msgs.msg import PlatformReference, WbcState
 
     return [('/sam/test/joint_states', JointState(name=['a', 'b', 'c'], position=[0.1, 0.2, 0.3])),
             ('/sam/test/reference', PlatformReference()),
@@ -144,7 +144,7 @@ def test_kill_9_then_recover_keeps_every_closed_chunk(tmp_path, ros_context, spa
     finally:
         node.destroy_node()
     assert not (out / 'metadata.yaml').exists()
-    res = subprocess.run([str(entry('sam-record')), '--recover', str(out)], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([str(entry('sam-record')), '--recover', str(out)], capture_output=True, text=True, timeout=120, check=False)
     assert res.returncode == 0, res.stderr
     assert 'rewritten' in res.stdout
     bag = Bag.open(out)
@@ -160,8 +160,9 @@ def test_kill_9_then_recover_keeps_every_closed_chunk(tmp_path, ros_context, spa
 # ------------------------------------------------------------------------------------ replay
 def _recorded_bag(path: Path, seconds: float = 3.0, seed: int = 0) -> Path:
     """A bag with irregular timing on three topics (types from sensor_msgs and sam_msgs)."""
-    from sam_msgs.msg import PlatformReference
     from sensor_msgs.msg import JointState, Joy
+
+    from sam_msgs.msg import PlatformReference
 
     rng = np.random.default_rng(seed)
     start = time.time_ns()
@@ -216,8 +217,9 @@ def _play(spawn, entry, bag: Path, *args: str):
 
 
 def _types():
-    from sam_msgs.msg import PlatformReference
     from sensor_msgs.msg import JointState, Joy
+
+    from sam_msgs.msg import PlatformReference
 
     return {'/sam/test/joint_states': JointState, '/sam/test/reference': PlatformReference, '/joy': Joy}
 
@@ -287,7 +289,7 @@ def test_replay_refuses_unknown_types_and_bad_input(tmp_path, entry, capsys):
     with BagWriter(tmp_path / 'ghost') as w:
         w.write(w.add_topic(TopicSpec('/ghost', 'ghost_msgs/msg/Ghost', ghost)), 1, b'\x00\x01\x00\x00' + bytes(8))
     res = subprocess.run([str(entry('sam-replay')), str(tmp_path / 'ghost')], capture_output=True, text=True,
-                         timeout=60)
+                         timeout=60, check=False)
     assert res.returncode == 1
     lines = [ln for ln in res.stderr.splitlines() if ln.startswith('ERROR:')]
     assert len(lines) == 1 and 'ghost_msgs/msg/Ghost' in lines[0] and 'cannot be published' in lines[0]
@@ -307,11 +309,11 @@ def test_replay_refuses_unknown_types_and_bad_input(tmp_path, entry, capsys):
 def test_record_cli_errors_and_recover_of_a_non_bag(tmp_path, entry):
     (tmp_path / 'exists').mkdir()
     res = subprocess.run([str(entry('sam-record')), '-o', str(tmp_path / 'exists')], capture_output=True, text=True,
-                         timeout=60)
+                         timeout=60, check=False)
     assert res.returncode == 1 and res.stderr.startswith('ERROR:') and 'exists already' in res.stderr
     res = subprocess.run([str(entry('sam-record')), '--recover', str(tmp_path / 'exists')], capture_output=True,
-                         text=True, timeout=60)
+                         text=True, timeout=60, check=False)
     assert res.returncode == 1 and 'ERROR:' in res.stderr and 'no .mcap' in res.stderr
     res = subprocess.run([sys.executable, '-m', 'sam_bags.record', '--chunk-size', 'huge'], capture_output=True,
-                         text=True, timeout=60)
+                         text=True, timeout=60, check=False)
     assert res.returncode == 2 and 'not a size' in res.stderr

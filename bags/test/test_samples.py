@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-
 from sam_bags.bag import Bag
 from sam_bags.cdr import decode_fields
 from sam_bags.msgdefs import typestore_from_definition
@@ -22,7 +21,7 @@ def _joy(path):
 def test_pick_and_place_joy_sample_is_a_plausible_teleoperation():
     path = SAMPLES_DIR / 'pick_and_place_joy'
     assert sum(p.stat().st_size for p in path.iterdir()) < 2_000_000
-    bag, cols, f = _joy(path)
+    bag, _cols, f = _joy(path)
     assert list(bag.topics) == ['/joy'] and bag.topics['/joy'].msgtype == 'sensor_msgs/msg/Joy'
     t_ns = f['header.stamp.sec'].astype(np.int64) * 10**9 + f['header.stamp.nanosec']
     assert np.all(np.diff(t_ns) == 20_000_000)  # 50 Hz
