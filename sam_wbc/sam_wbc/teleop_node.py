@@ -170,7 +170,8 @@ def workspace_specs() -> list[ParamSpec]:
         ParamSpec('workspace_min', [-0.9, -0.9, -2.25], 'vec3',
                   'lower corner of the EE target box in hook [m] (x, y, z)'),
         ParamSpec('workspace_max', [0.9, 0.9, -1.05], 'vec3',
-                  'upper corner of the EE target box in hook [m] (x, y, z); the platform is above z = -1.0'),
+                  'upper corner of the EE target box in hook [m] (x, y, z); the platform bottom is at z = -1.025 '
+                  'at its nominal height'),
         ParamSpec('reach_radius_m', 0.9, 'float',
                   f'EE targets stay within this distance [m] of the arm shoulder (from wbc/state '
                   f'platform_position; {np.round(shoulder, 4).tolist()} m at the nominal platform position; '
@@ -268,7 +269,8 @@ def teleop_specs() -> list[ParamSpec]:
                                ('scale_angular', ANGULAR_AXES, 'rad/s'),
                                ('scale_angular_turbo', ANGULAR_AXES, 'rad/s')):
         for n, v in zip(names, getattr(d, group)):
-            specs.append(ParamSpec(f'{group}.{n}', v, 'float', f'{n} speed at full deflection [{unit}]'))
+            turbo = ' with turbo' if group.endswith('turbo') else ''
+            specs.append(ParamSpec(f'{group}.{n}', v, 'float', f'{n} speed at full deflection{turbo} [{unit}]'))
     specs += [
         ParamSpec('velocity_frame', d.velocity_frame, 'str', "frame of the commanded twist: 'hook' or 'ee'"),
         ParamSpec('rate_hz', 50.0, 'float', 'target integration and publication rate [Hz], (0, 1000]'),
