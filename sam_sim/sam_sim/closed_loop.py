@@ -356,16 +356,17 @@ class ClosedLoop:
                 callback(self)
 
     def _record(self, out: object) -> None:
-        gt: GroundTruth = self.physics.ground_truth()
+        ph = self.physics
+        com, hook, com_rig, tilt = ph.com_summary()
         tr = self.trace
-        tr.t.append(gt.t)
-        tr.com_offset.append(gt.com_offset_hook)
-        tr.com_rigging.append(self.physics.com_in_rigging())
-        tr.tilt.append(gt.platform_tilt)
-        tr.x_p.append(gt.platform_translation)
+        tr.t.append(ph.t)
+        tr.com_offset.append(com - hook)
+        tr.com_rigging.append(com_rig)
+        tr.tilt.append(tilt)
+        tr.x_p.append(ph.x_p.copy())
         tr.x_des.append(self.admittance.state.position.copy())
         tr.ee_error.append(np.asarray(out.ee_error, dtype=float).copy())  # type: ignore[attr-defined]
-        tr.lengths.append(gt.cable_lengths)
+        tr.lengths.append(ph.cable_lengths.copy())
 
     def ground_truth(self) -> GroundTruth:
         return self.physics.ground_truth()

@@ -182,6 +182,7 @@ class SamPhysics:
         self.ee_frame = sm.ee_frame
         self.platform_frame = sm.platform_frame
         self._hook_joint = self.model.getJointId('hook_roll')  # subtree = rigging + platform + arm
+        self._rigging_joint = self.model.getJointId('hook_pitch')  # its frame is `rigging` (at A)
         self._ee_joint = self.model.frames[self.ee_frame].parentJoint
         self._ee_inertia0 = self.model.inertias[self._ee_joint].copy()
         self.payload_mass = 0.0
@@ -398,8 +399,18 @@ class SamPhysics:
             q[self.plat_idx] = _as_vector('x_p', x_p, 3)
         data = self._scratch
         com = self._suspended_com(data, q)  # runs the forward kinematics too
-        oMa = data.oMi[self._hook_joint]
+        oMa = data.oMi[self._rigging_joint]
         return oMa.rotation.T @ (com - oMa.translation)
+
+    def com_summary(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Cheap per-step metrics (one COM pass): suspended COM [m] in ``world``, A [m], COM − A in
+        frame ``rigging`` [m], platform tilt [rad]."""
+        d = self._scratch
+        com = self._suspended_com(d, self.q)
+        oMa = d.oMi[self._rigging_joint]
+        rot_p = pin.updateFramePlacement(self.model, d, self.platform_frame).rotation
+        tilt = float(np.arccos(min(1.0, max(-1.0, rot_p[2, 2]))))
+        return com, oMa.translation.copy(), oMa.rotation.T @ (com - oMa.translation), tilt
 
     def balanced_platform_position(self, q_arm: np.ndarray | None = None,
                                    height: float | None = None) -> np.ndarray:

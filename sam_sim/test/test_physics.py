@@ -248,3 +248,12 @@ def test_step_dynamics_equal_the_partitioned_solve_on_random_states() -> None:
         sim.step(tau)
         scale = max(1.0, np.abs(ref).max())
         assert np.abs(sim.a - ref).max() < 1e-9 * scale
+
+
+def test_com_summary_matches_the_ground_truth() -> None:
+    sim = SamPhysics(pendulum=np.array([0.03, -0.02, 0.05, 0.04]))
+    com, hook, com_rig, tilt = sim.com_summary()
+    gt = sim.ground_truth()
+    assert np.allclose(com, gt.com) and np.allclose(hook, gt.hook_position)
+    assert tilt == pytest.approx(gt.platform_tilt)
+    assert np.allclose(com_rig, sim.com_in_rigging())  # rigid below A: independent of the angles
