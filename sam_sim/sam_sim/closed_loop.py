@@ -40,6 +40,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from types import TracebackType
+from typing import Self
 
 import can
 import numpy as np
@@ -409,7 +410,7 @@ class ClosedLoop:
             bus.shutdown()  # type: ignore[attr-defined]
         self._buses = []
 
-    def __enter__(self) -> ClosedLoop:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
