@@ -206,3 +206,21 @@ def test_stretched_arm_singular_pose_is_regularised_and_reported():
         assert out.sigma_min < 1e-6
         assert np.all(np.isfinite(out.arm_torque)) and np.abs(out.arm_torque).max() < 50.0
         assert np.all(np.isfinite(out.platform_force)) and np.abs(out.platform_force).max() < 50.0
+
+
+def test_task_space_closed_loop_is_decoupled(wbc):
+    """With tau = tau_mu + J_bar^T F on M~ gdd + C~ gd = tau: Lambda dv + mu_diag v = F, per task."""
+    rng = np.random.default_rng(8)
+    for q, dq, x_p, dx_p in random_states(20, seed=8):
+        gd = np.concatenate((dx_p, dq))
+        t = wbc.closed_loop_terms(q, dq, x_p, dx_p)
+        d = decouple(t.J, t.J_dot, t.M_inv, t.C, gd, LAYOUT)
+        F = rng.normal(size=10)
+        gdd = t.M_inv @ (d.tau_mu + d.J_bar.T @ F - t.C @ gd)
+        v_dot = d.J_bar @ gdd + d.J_bar_dot() @ gd
+        lhs = d.Lambda @ v_dot + (d.mu * LAYOUT.block_diag) @ d.v
+        assert np.allclose(lhs, F, atol=1e-8 * max(1.0, np.abs(F).max()))
+        # and without tau_mu the tasks are coupled through mu's off-diagonal blocks
+        gdd0 = t.M_inv @ (d.J_bar.T @ F - t.C @ gd)
+        lhs0 = d.Lambda @ (d.J_bar @ gdd0 + d.J_bar_dot() @ gd) + (d.mu * LAYOUT.block_diag) @ d.v
+        assert not np.allclose(lhs0, F, atol=1e-6)
