@@ -278,3 +278,14 @@ def test_disturbance_parameters_push_the_ee_and_add_the_payload(ros_context) -> 
     finally:
         sim.destroy_node()
         probe.node.destroy_node()
+
+
+def test_namespace_remaps_every_relative_topic(ros_context) -> None:
+    from sam_sim.node import SimNode
+
+    sim = SimNode(context=ros_context, cli_args=['--ros-args', '-r', '__ns:=/robot2', '-p', 'winches:=frozen'])
+    try:
+        topics = {sim.pub_joints.topic_name, sim.pub_imu.topic_name, sim.pub_gt.topic_name, sim.pub_clock.topic_name}
+        assert topics == {'/robot2/arm/joint_states', '/robot2/platform/imu', '/robot2/sim/ground_truth', '/clock'}
+    finally:
+        sim.destroy_node()
