@@ -11,12 +11,12 @@ from collections.abc import Iterator
 import canopen
 import numpy as np
 import pytest
-
-from sam_description import Rigging, load_config
 from sam_description.testing import wait_for
 from sam_sim.epos4 import Cia402State, Epos4Bank, Epos4ConfigError, od
 from sam_sim.epos4.__main__ import command
 from sam_sim.epos4.testing import TestMaster
+
+from sam_description import Rigging, load_config
 
 CFG = load_config()
 RIG = Rigging.from_config(CFG)
@@ -70,7 +70,7 @@ def test_close_leaves_a_shared_network_clean() -> None:
             assert network.bus is not None  # not ours to close
             master[1].sdo.RESPONSE_TIMEOUT = 0.2
             with pytest.raises(canopen.SdoCommunicationError):
-                master[1].sdo[od.DEVICE_TYPE].raw
+                master[1].sdo.upload(od.DEVICE_TYPE, 0)
         finally:
             network.disconnect()
 
@@ -150,7 +150,7 @@ def hub() -> Iterator[str]:
 
 
 @pytest.mark.system
-def test_standalone_runner_in_another_process_over_the_remote_bus(spawn, hub: str) -> None:  # noqa: ANN001
+def test_standalone_runner_in_another_process_over_the_remote_bus(spawn, hub: str) -> None:
     proc = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', hub,
                  '--initial-lengths', '0.6', '0.83', '1.1', name='epos4-runner')
     proc.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30.0)

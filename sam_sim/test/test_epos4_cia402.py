@@ -12,9 +12,15 @@ from collections.abc import Iterator
 
 import pytest
 from canopen.profiles.p402 import State402
-
 from sam_sim.epos4 import Cia402State, Epos4Bank, od, state_from_statusword
-from sam_sim.epos4.cia402 import STATE_BITS, Action, Command, decode_command, statusword, transition
+from sam_sim.epos4.cia402 import (
+    STATE_BITS,
+    Action,
+    Command,
+    decode_command,
+    statusword,
+    transition,
+)
 from sam_sim.epos4.testing import TestMaster
 
 S = Cia402State

@@ -8,7 +8,6 @@ from collections.abc import Iterator
 
 import pytest
 from canopen.sdo import SdoCommunicationError
-
 from sam_description.testing import wait_for
 from sam_sim.epos4 import Cia402State, Epos4Bank, Epos4InputError, od
 from sam_sim.epos4.testing import TestMaster
@@ -50,7 +49,7 @@ def emcy(master: TestMaster, node_id: int, n: int = 1) -> tuple[int, int]:
     return code, register
 
 
-def enable(master: TestMaster, bank: Epos4Bank, step, node_ids=(1, 2, 3)) -> dict[int, int]:  # noqa: ANN001
+def enable(master: TestMaster, bank: Epos4Bank, step, node_ids=(1, 2, 3)) -> dict[int, int]:
     targets = {n: int(master[n].sdo[od.POSITION_ACTUAL].raw) for n in node_ids}
     for cw in (0x06, 0x07, 0x0F, 0x0F):
         master.cycle(targets, step, controlword=cw)
@@ -97,7 +96,7 @@ def test_consumer_monitoring_starts_with_the_first_heartbeat(rig: tuple[TestMast
         bank.advance(DT)
     assert bank[1].state == Cia402State.SWITCH_ON_DISABLED
     master.network.send_message(0x700 + MASTER_ID, b'\x05')
-    master[1].sdo[od.STATUSWORD].raw  # round trip: the heartbeat was received
+    master.round_trip(1)  # round trip: the heartbeat was received
     for _ in range(25):
         clock.now += DT
         bank.advance(DT)
@@ -114,15 +113,15 @@ def test_leave_bus_and_rejoin(rig: tuple[TestMaster, Epos4Bank]) -> None:
     drive.leave_bus()
     assert not drive.on_bus
     with pytest.raises(SdoCommunicationError):
-        master[2].sdo[od.STATUSWORD].raw
+        master[2].sdo.upload(od.STATUSWORD, 0)
     hb, tpdo = master.recorder.count(0x702), master.recorder.count(0x182)
     for _ in range(20):
         master.sync()
         drive.advance(DT)
-    master[1].sdo[od.STATUSWORD].raw  # round trip on the bus (node 1 still answers)
+    master.round_trip(1)  # round trip on the bus (node 1 still answers)
     assert master.recorder.count(0x702) == hb and master.recorder.count(0x182) == tpdo  # silent
     drive.inject_overcurrent()
-    master[1].sdo[od.STATUSWORD].raw
+    master.round_trip(1)
     assert master.recorder.count(0x82) == 0  # not even an EMCY
     drive.rejoin_bus()
     assert master[2].sdo[od.ERROR_CODE].raw == od.ERR_OVERCURRENT  # it kept working off the bus
@@ -141,7 +140,7 @@ def test_stop_and_resume_heartbeat(rig: tuple[TestMaster, Epos4Bank], clock: Fak
             drive.advance(DT)
 
     run_ms(100)
-    master[3].sdo[od.STATUSWORD].raw
+    master.round_trip(3)
     assert 9 <= master.recorder.count(0x703) - 1 <= 11  # boot-up + one per 10 ms
     drive.stop_heartbeat()
     n = master.recorder.count(0x703)
@@ -150,7 +149,7 @@ def test_stop_and_resume_heartbeat(rig: tuple[TestMaster, Epos4Bank], clock: Fak
     assert master.recorder.count(0x703) == n
     drive.resume_heartbeat()
     run_ms(50)
-    master[3].sdo[od.STATUSWORD].raw
+    master.round_trip(3)
     assert 5 <= master.recorder.count(0x703) - n <= 6
 
 
@@ -164,7 +163,7 @@ def test_injected_following_error_and_overcurrent(rig: tuple[TestMaster, Epos4Ba
     assert emcy(master, 2) == (0x2310, od.ER_GENERIC | od.ER_CURRENT)
     assert master[2].sdo[od.ERROR_CODE].raw == 0x2310
     bank[2].inject_fault(od.ERR_FOLLOWING_ERROR)  # a second error while in FAULT: logged, no new EMCY
-    master[2].sdo[od.STATUSWORD].raw
+    master.round_trip(2)
     assert master.recorder.count(0x82) == 1
     bank[3].inject_fault(od.ERR_UNDERVOLTAGE)
     assert emcy(master, 3) == (0x3220, od.ER_GENERIC | od.ER_VOLTAGE)

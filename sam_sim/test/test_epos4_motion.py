@@ -14,11 +14,11 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-
-from sam_description import Rigging, load_config
 from sam_sim.epos4 import Cia402State, Epos4Bank, od
 from sam_sim.epos4.motor import MotorModel, MotorParams
 from sam_sim.epos4.testing import TestMaster
+
+from sam_description import Rigging, load_config
 
 CFG = load_config()
 RIG = Rigging.from_config(CFG)
@@ -169,14 +169,14 @@ def test_following_error_faults_with_emcy_8611(rig: tuple[TestMaster, Epos4Bank]
     drive = bank[1]
     master.cycle({1: start + 50_000}, bank.advance)  # a 50k inc jump cannot be followed in 1 ms
     emcy = master.recorder.wait_count(0x81, 1, 2.0)[0]
-    code, register, extra = struct.unpack('<HB5s', emcy.data)
+    code, register, _ = struct.unpack('<HB5s', emcy.data)
     assert code == od.ERR_FOLLOWING_ERROR
     assert register & od.ER_GENERIC and register == master[1].sdo[od.ERROR_REGISTER].raw
     assert drive.state == Cia402State.FAULT
     assert master[1].sdo[od.ERROR_CODE].raw == 0x8611
     frozen = drive.position
     master.cycle({1: start + 50_000}, bank.advance)
-    sw, pos = master.tpdo1(1)
+    sw, _ = master.tpdo1(1)
     assert sw & 0x4F == 0x08 and sw & od.SW_FOLLOWING_ERROR
     assert drive.position == frozen and drive.velocity == 0.0  # brake
     assert bank[2].state == Cia402State.SWITCH_ON_DISABLED  # the others are not affected by themselves

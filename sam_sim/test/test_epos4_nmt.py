@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
 import statistics
 import uuid
 from collections.abc import Iterator
 
 import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
-
 from sam_description.testing import wait_for
 from sam_sim.epos4 import Cia402State, Epos4Bank, od
 from sam_sim.epos4.testing import TestMaster
@@ -47,9 +47,9 @@ def test_boot_up_message_of_each_drive(channel: str) -> None:
 
 
 def test_unpowered_drive_is_silent(channel: str) -> None:
-    with TestMaster(channel) as master, Epos4Bank.open(interface='virtual', channel=channel, power_on=False):
-        with pytest.raises(SdoCommunicationError):
-            master[1].sdo[od.DEVICE_TYPE].raw
+    with TestMaster(channel) as master, Epos4Bank.open(interface='virtual', channel=channel, power_on=False), \
+            pytest.raises(SdoCommunicationError):
+        master[1].sdo.upload(od.DEVICE_TYPE, 0)
 
 
 def test_nmt_commands_and_heartbeat_state_byte(rig: tuple[Epos4Bank, TestMaster]) -> None:
@@ -65,7 +65,7 @@ def test_nmt_commands_and_heartbeat_state_byte(rig: tuple[Epos4Bank, TestMaster]
     n.nmt.send_command(od.NMT_CS_STOP)
     expect_heartbeat(master, 1, od.NMT_STOPPED)
     with pytest.raises(SdoCommunicationError):  # no SDO in STOPPED
-        n.sdo[od.STATUSWORD].raw
+        n.sdo.upload(od.STATUSWORD, 0)
     n.nmt.send_command(od.NMT_CS_PRE_OPERATIONAL)
     expect_heartbeat(master, 1, od.NMT_PRE_OPERATIONAL)
     assert n.sdo[od.STATUSWORD].raw & 0x4F == 0x40
@@ -78,7 +78,7 @@ def test_heartbeat_producer_period(rig: tuple[Epos4Bank, TestMaster]) -> None:
     master[2].sdo[od.PRODUCER_HEARTBEAT].raw = 20
     bank.start_realtime(1e-3)
     frames = master.recorder.wait_count(0x702, 26, 5.0)[-25:]
-    gaps = [b.t - a.t for a, b in zip(frames, frames[1:], strict=False)]
+    gaps = [b.t - a.t for a, b in itertools.pairwise(frames)]
     assert statistics.median(gaps) == pytest.approx(0.020, abs=0.003)
     assert master.recorder.count(0x701) == 1  # 0x1017 = 0 on node 1: only its boot-up
     master[2].sdo[od.PRODUCER_HEARTBEAT].raw = 0

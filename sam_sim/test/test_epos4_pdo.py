@@ -7,13 +7,13 @@ sub 0 = n, COB-ID valid.
 
 from __future__ import annotations
 
+import itertools
 import struct
 import uuid
 from collections.abc import Iterator
 
 import pytest
 from canopen.sdo import SdoAbortedError
-
 from sam_description.testing import wait_for
 from sam_sim.epos4 import Cia402State, Epos4Bank, od
 from sam_sim.epos4.testing import TestMaster
@@ -75,7 +75,7 @@ def test_no_pdo_outside_operational_and_invalid_cob_id(rig: tuple[Epos4Bank, Tes
     n = master[1]
     for _ in range(3):
         master.sync()
-    n.sdo[od.STATUSWORD].raw  # round trip: the SYNCs have been handled
+    master.round_trip(1)  # round trip: the SYNCs have been handled
     assert master.recorder.count(0x181) == 0  # PRE-OPERATIONAL
     n.nmt.state = 'OPERATIONAL'
     wait_for(lambda: bank[1].nmt_state == 'OPERATIONAL', 1.0)
@@ -85,7 +85,7 @@ def test_no_pdo_outside_operational_and_invalid_cob_id(rig: tuple[Epos4Bank, Tes
     before = master.recorder.count(0x181)
     for _ in range(3):
         master.sync()
-    n.sdo[od.STATUSWORD].raw
+    master.round_trip(1)
     assert master.recorder.count(0x181) == before
     n.sdo[od.TPDO_COMM][1].raw = 0x181  # valid again
     n.nmt.state = 'STOPPED'
@@ -93,7 +93,7 @@ def test_no_pdo_outside_operational_and_invalid_cob_id(rig: tuple[Epos4Bank, Tes
     master.sync()
     n.nmt.state = 'PRE-OPERATIONAL'  # an SDO round trip needs PRE-OPERATIONAL
     wait_for(lambda: bank[1].nmt_state == 'PRE-OPERATIONAL', 1.0)
-    n.sdo[od.STATUSWORD].raw
+    master.round_trip(1)
     assert master.recorder.count(0x181) == before  # nothing in STOPPED either
 
 
@@ -126,17 +126,17 @@ def test_event_driven_tpdo_sends_on_change_only() -> None:
         assert struct.unpack('<i', first[0].data)[0] == bank.positions()[0]
         for _ in range(50):
             tick()  # nothing moves
-        n.sdo[od.STATUSWORD].raw  # round trip: everything sent has arrived
+        master.round_trip(1)  # round trip: everything sent has arrived
         assert master.recorder.count(0x381) == 1
         drive = bank[1]
         for _ in range(200):  # the position changes every ms
             drive.motor.position += 10.0
             tick()
-        n.sdo[od.STATUSWORD].raw
+        master.round_trip(1)
         frames = master.recorder.of(0x381)
         assert 1 + 200 // 5 - 1 <= len(frames) <= 1 + 200 // 5 + 1  # one per inhibit time
         values = [struct.unpack('<i', f.data)[0] for f in frames[1:]]
-        assert all(b - a == 50 for a, b in zip(values, values[1:], strict=False))  # 5 changes of 10 inc apart
+        assert all(b - a == 50 for a, b in itertools.pairwise(values))  # 5 changes of 10 inc apart
 
 
 def test_sync_rpdo_takes_effect_at_sync_async_at_once(rig: tuple[Epos4Bank, TestMaster]) -> None:
@@ -170,11 +170,11 @@ def test_short_rpdo_is_ignored(rig: tuple[Epos4Bank, TestMaster]) -> None:
     wait_for(lambda: bank[1].nmt_state == 'OPERATIONAL', 1.0)
     master.network.send_message(0x201, b'\x06\x00\x01')  # 3 of 6 bytes
     master.sync()
-    n.sdo[od.STATUSWORD].raw
+    master.round_trip(1)
     assert bank[1].state == Cia402State.SWITCH_ON_DISABLED
 
 
-def abort_code(fn) -> int:  # noqa: ANN001
+def abort_code(fn) -> int:
     with pytest.raises(SdoAbortedError) as info:
         fn()
     return info.value.code

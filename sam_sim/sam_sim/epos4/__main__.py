@@ -85,7 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     stop = threading.Event()
 
-    def _on_signal(signum: int, frame: FrameType | None) -> None:  # noqa: ARG001
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
     signal.signal(signal.SIGTERM, _on_signal)

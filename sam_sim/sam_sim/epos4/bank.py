@@ -15,7 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from types import TracebackType
-from typing import Any
+from typing import Any, Self
 
 import canopen
 import numpy as np
@@ -179,7 +179,7 @@ class Epos4Bank:
             self._owns_network = False
             self.network.disconnect()
 
-    def __enter__(self) -> Epos4Bank:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
@@ -214,7 +214,7 @@ class _RealtimeAdvancer(threading.Thread):
                 continue
             try:
                 self._bank.advance(dt)
-            except Exception as exc:  # noqa: BLE001 - logged and kept: a runner must not die silently
+            except Exception as exc:  # kept and logged: the runner reports it and exits non-zero
                 self.error = exc
                 logger.exception('EPOS4 real-time advance failed')
                 break

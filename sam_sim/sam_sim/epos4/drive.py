@@ -35,7 +35,14 @@ from canopen.sdo import SdoAbortedError
 from sam_description import Rigging, SamConfig, load_config
 
 from . import od
-from .cia402 import POWERED_STATES, Action, Cia402State, decode_command, statusword, transition
+from .cia402 import (
+    POWERED_STATES,
+    Action,
+    Cia402State,
+    decode_command,
+    statusword,
+    transition,
+)
 from .errors import Epos4ConfigError, Epos4InputError
 from .motor import MotorModel, MotorParams
 
@@ -52,7 +59,7 @@ _I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
 def _i32(x: float) -> int:
     """Round to the nearest increment and saturate to INTEGER32."""
     v = math.floor(x + 0.5)
-    return _I32_MIN if v < _I32_MIN else _I32_MAX if v > _I32_MAX else v
+    return max(_I32_MIN, min(v, _I32_MAX))
 
 
 def _as_float(x: object) -> float:

@@ -8,7 +8,10 @@ time-optimal braking curve), then saturates acceleration and speed. A stationary
 is reached exactly; a ramp is tracked with zero steady-state lag; a reference faster than
 the limits builds up a following error, as on the real drive.
 
-Constants not in ``sam.yaml`` (reported to the lead; kept here with their sources):
+The current is estimated from the torque balance on the rotor (rotor inertia times
+acceleration, minus the cable tension reflected through spool and gear; gear losses and
+friction neglected). Two constants are not in ``sam.yaml`` and live here with their sources:
+:data:`RE50_ROTOR_INERTIA` and :data:`CURRENT_AVERAGING_TIME_CONSTANT`.
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from types import TracebackType
+from typing import Self
 
 import can
 import canopen
@@ -179,6 +180,11 @@ class TestMaster:
     def sync(self) -> None:
         self.network.sync.transmit()
 
+    def round_trip(self, node_id: int) -> None:
+        """An SDO exchange with ``node_id``: every frame sent to it before has been handled, and
+        every frame it sent before answering has been received."""
+        self.nodes[node_id].sdo.upload(od.STATUSWORD, 0)
+
     def cycle(self, targets: dict[int, int], advance: Callable[[float], None], *, controlword: int = 0x0F,
               dt: float = 1e-3, timeout: float = 2.0) -> None:
         """One CSP control cycle in lockstep: RPDO1 (controlword, target) to each node, SYNC,
@@ -207,7 +213,7 @@ class TestMaster:
     def close(self) -> None:
         self.network.disconnect()
 
-    def __enter__(self) -> TestMaster:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
