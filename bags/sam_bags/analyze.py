@@ -95,7 +95,7 @@ def analyze_command(bag: Path, *, compare: Path | None = None, labels: Sequence[
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='sam-analyze', description=__doc__.split('\n\n')[0],
+    ap = argparse.ArgumentParser(prog='sam-analyze', description=__doc__.split('\n\n')[0].replace('``', ''),
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split('\n\n', 1)[1])
     ap.add_argument('bag', type=Path, help='bag directory (or .mcap file)')

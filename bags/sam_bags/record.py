@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -191,7 +192,18 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+    tty = sys.stdout.isatty()
+    status_shown = [False]
+
     def _print(s: str) -> None:
+        # on a terminal the status line updates in place; in a log every status is a line
+        if tty and s.startswith('[sam-record] ') and ' msgs (' in s:
+            print('\r' + s[:shutil.get_terminal_size().columns - 1] + '\x1b[K', end='', flush=True)
+            status_shown[0] = True
+            return
+        if status_shown[0]:
+            print()
+            status_shown[0] = False
         print(s, flush=True)
 
     emit = out or _print
@@ -263,7 +275,7 @@ def _size(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='sam-record', description=__doc__.split('\n\n')[0],
+    ap = argparse.ArgumentParser(prog='sam-record', description=__doc__.split('\n\n')[0].replace('``', ''),
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
     ap.add_argument('topics', nargs='*', help='topics to record (default: every topic under /sam, plus /joy)')
     ap.add_argument('-o', '--output', type=Path, help='bag directory to create (default: sam_bag_<date>-<time>)')

@@ -171,7 +171,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='sam-replay', description=__doc__.split('\n\n')[0],
+    ap = argparse.ArgumentParser(prog='sam-replay', description=__doc__.split('\n\n')[0].replace('``', ''),
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split('\n\n', 1)[1])
     ap.add_argument('bag', type=Path, help='bag directory (or .mcap file)')
