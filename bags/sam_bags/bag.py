@@ -13,6 +13,16 @@ schemas and channels are written inside the chunk that precedes their first mess
 ``kill -9`` therefore loses at most the open chunk; :func:`recover` rewrites the summary of
 every unclosed file from its complete chunks and regenerates ``metadata.yaml``.
 
+Why the ``mcap`` Writer and not ``rosbags.rosbag2.Writer``. rosbags' MCAP storage (version 9)
+closes a chunk only past a fixed 1 MiB, has no time bound, offers zstd only (as
+``CompressionMode.STORAGE``), and keeps schemas and channels in the pending chunk of a
+buffered file that is never flushed before ``close()``: a killed recorder could lose up to a
+MiB per chunk and everything not yet flushed. ``mcap.writer.Writer`` takes any chunk size,
+none/zstd/lz4, and its public ``flush()`` closes the chunk and flushes the stream; we give it
+an unreachable chunk size and apply our size-or-age policy through ``flush()``. rosbags is
+used for what it does well: parsing message definitions, type hashes, and as an independent
+reader in the tests.
+
 The fast column reader (:meth:`Bag.read_raw`) uses the MCAP chunk and message indexes to
 gather every message of a topic into one ``(n, size)`` byte array with numpy, without a Python
 call per message, which is what makes a 10-minute 1 kHz bag analysable in seconds.
@@ -554,7 +564,7 @@ class Bag:
         def one(f: Path) -> Iterator[tuple[int, int, RawMessage]]:
             with f.open('rb') as fh:
                 for k, (schema, channel, m) in enumerate(make_reader(fh).iter_messages(
-                        topics=wanted, start_time=start_ns, log_time_order=True)):
+                        topics=wanted, starting_at=start_ns, log_time_order=True)):
                     yield (m.log_time, k, RawMessage(channel.topic, schema.name if schema else '', m.log_time,
                                                      m.publish_time, bytes(m.data)))
 

@@ -70,13 +70,14 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
 
     out = tmp_path / 'rec'
     # default selection: every topic under /sam plus /joy, discovered while running
+    # deep queues on both sides: a starved process on this shared machine must not lose data
     rec = spawn(str(entry('sam-record')), '-o', str(out), '--status-interval', '0.5', '--discovery-interval', '0.2',
-                name='sam-record')
+                '--qos-depth', '10000', name='sam-record')
     rec.wait_for_output(r'\[sam-record\] writing', 60)
     node = rclpy.create_node('bag_test_pub', context=ros_context)
     try:
         topics = _five_topics()
-        pubs = [(node.create_publisher(type(m), name, _reliable()), m) for name, m in topics]
+        pubs = [(node.create_publisher(type(m), name, _reliable(5000)), m) for name, m in topics]
         other = node.create_publisher(JointState, '/elsewhere/ignored', _reliable())
         for name, _m in topics:
             rec.wait_for_output(re.escape(f'recording {name} '), 30)

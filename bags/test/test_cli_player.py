@@ -1,0 +1,98 @@
+"""ROS-free pieces of the tools: topic selection, argument parsing, the replay schedule."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from sam_bags.bag import Bag, BagWriter, TopicSpec
+from sam_bags.errors import BagError, TopicNotFoundError
+from sam_bags.msgdefs import message_definition
+from sam_bags.player import Player
+from sam_bags.record import TopicSelector, _size
+from sam_bags.replay import _PROTECT, _protect_remaps, parse_remaps, select_topics
+
+T0 = 1_000_000_000_000
+
+
+def test_topic_selector():
+    default = TopicSelector()
+    assert default('/sam/winch/joint_states') and default('/joy') and default('/sam/a/b/c')
+    assert not default('/samx') and not default('/rosout') and not default('/other')
+    assert TopicSelector(all_topics=True)('/other') and not TopicSelector(all_topics=True)('/rosout')
+    explicit = TopicSelector(['/a', 'b'])
+    assert explicit('/a') and explicit('/b') and not explicit('/sam/x')
+    assert TopicSelector(include_regex=r'^/sam/(arm|winch)/')('/sam/arm/joint_states')
+    assert not TopicSelector(include_regex=r'^/sam/(arm|winch)/')('/sam/wbc/state')
+    assert not TopicSelector(exclude_regex='imu')('/sam/platform/imu')
+
+
+def test_sizes_and_remaps():
+    assert _size('768K') == 786432 and _size('2M') == 2 * 2**20 and _size('100') == 100 and _size('1GiB') == 2**30
+    with pytest.raises(argparse.ArgumentTypeError):
+        _size('big')
+    assert parse_remaps(['/joy:=/teleop/joy', 'a:=b']) == {'/joy': '/teleop/joy', '/a': '/b'}
+    with pytest.raises(BagError, match='FROM:=TO'):
+        parse_remaps(['/joy'])
+    argv = ['sam-replay', 'bag', '--remap', '/joy:=/x', '--ros-args', '-r', '__node:=n', '--', '--loop']
+    assert _protect_remaps(argv) == ['sam-replay', 'bag', '--remap', f'/joy{_PROTECT}/x', '--ros-args', '-r',
+                                     '__node:=n', '--', '--loop']
+
+
+def _bag(path, times_s, topics=('/a', '/b')) -> Bag:
+    with BagWriter(path) as w:
+        ids = [w.add_topic(TopicSpec(t, 'sensor_msgs/msg/Joy', message_definition('sensor_msgs/msg/Joy')))
+               for t in topics]
+        for k, t in enumerate(times_s):
+            w.write(ids[k % len(ids)], T0 + round(t * 1e9), k.to_bytes(4, 'little'))
+    return Bag.open(path)
+
+
+def test_select_topics(tmp_path):
+    bag = _bag(tmp_path / 'b', [0.0, 0.1], topics=('/a', '/b'))
+    assert select_topics(bag) == ['/a', '/b']
+    assert select_topics(bag, topics=['/b']) == ['/b']
+    assert select_topics(bag, exclude=['/a']) == ['/b']
+    assert select_topics(bag, regex='a$') == ['/a'] and select_topics(bag, exclude_regex='a$') == ['/b']
+    with pytest.raises(TopicNotFoundError):
+        select_topics(bag, topics=['/c'])
+    with pytest.raises(TopicNotFoundError):
+        select_topics(bag, exclude=['/c'])
+
+
+def _play(bag, **kw):
+    sent: list[tuple[float, str, bytes]] = []
+    ticks: list[int] = []
+    p = Player(bag, list(bag.topics), lambda t, d: sent.append((time.monotonic(), t, d)),
+               publish_clock=ticks.append, **kw)
+    stats = p.run()
+    return sent, ticks, stats, p
+
+
+def test_player_keeps_relative_timing_at_a_rate(tmp_path):
+    times = np.cumsum(np.r_[0.0, np.full(20, 0.05)])  # 1 s of messages every 50 ms
+    bag = _bag(tmp_path / 'b', times)
+    sent, _ticks, stats, _p = _play(bag, rate=4.0)
+    assert stats.total == 21 and [int.from_bytes(d, 'little') for _t, _n, d in sent] == list(range(21))
+    dt = np.diff([t for t, _n, _d in sent])
+    assert np.median(np.abs(dt - 0.0125)) < 2e-3  # 50 ms / 4
+
+
+def test_player_offset_clock_and_loop(tmp_path):
+    times = np.linspace(0.0, 0.4, 9)  # every 50 ms
+    bag = _bag(tmp_path / 'b', times)
+    sent, ticks, _s, _p = _play(bag, rate=10.0, start_offset_s=0.2, clock_hz=20.0)
+    assert [int.from_bytes(d, 'little') for _t, _n, d in sent] == [4, 5, 6, 7, 8]  # from 0.2 s on
+    assert ticks == [T0 + k * 50_000_000 for k in range(4, 9)]  # bag time at 20 Hz from the offset
+
+    player = Player(bag, ['/a'], lambda t, d: None, rate=50.0, loop=True)
+    threading.Timer(0.5, player.stop).start()
+    stats = player.run()
+    assert stats.loops >= 2 and stats.published['/a'] >= 2 * 5
+
+    with pytest.raises(ValueError, match='rate'):
+        Player(bag, ['/a'], lambda t, d: None, rate=0.0)
