@@ -8,7 +8,6 @@ import time
 
 import numpy as np
 import pytest
-
 from sam_bags.bag import Bag, BagWriter, TopicSpec
 from sam_bags.errors import BagError, TopicNotFoundError
 from sam_bags.msgdefs import message_definition
