@@ -169,11 +169,11 @@ class Admittance:
             x = np.clip(x, lo, hi)
             v = np.where(((x <= lo) & (v < 0.0)) | ((x >= hi) & (v > 0.0)), 0.0, v)
             reasons.append('workspace')
-        ik = self.rigging.ik(x)
-        if not ik.ok:
+        ik, J = self.rigging.ik_with_jacobian(x)
+        if not ik.ok.all():
             x, v, ik = self._correct_cables(x, v, ik)
             reasons.append('cable')
-        J = self.rigging.ik_jacobian(x)
+            J = self.rigging.ik_jacobian(x)
         acc = (v - self.v) / c.dt
         self.x, self.v = x, v
         self.state = AdmittanceState(x, v, acc, ik.lengths, J @ v, bool(reasons), tuple(reasons))

@@ -14,6 +14,7 @@ out, no Python loop per sample.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -33,6 +34,8 @@ def as_vectors(name: str, x: object, dim: int = 3) -> np.ndarray:
         raise RiggingShapeError(name, np.shape(x) if hasattr(x, '__len__') else (), f'(..., {dim})') from exc
     if a.ndim == 0 or a.shape[-1] != dim:
         raise RiggingShapeError(name, a.shape, f'(..., {dim})')
+    if np.isfinite(a).all():  # the common case, checked cheaply (control-loop hot path)
+        return a
     finite = np.isfinite(a).all(axis=-1)
     if not finite.all():
         bad = np.argwhere(~finite)
@@ -79,6 +82,7 @@ class Rigging:
         if a.shape != (3, 3):
             raise RiggingShapeError('attachments', a.shape, '(3, 3)')
         self.attachments = a
+        self._attachments_list = [tuple(float(c) for c in row) for row in a]
         self.length_min = float(length_min)
         self.length_max = float(length_max)
         self.increments_per_meter = float(increments_per_meter)
@@ -114,6 +118,30 @@ class Rigging:
         x = as_vectors('x_p', x_p)
         lengths = np.linalg.norm(x[..., None, :] + self.attachments, axis=-1)
         return IkResult(lengths, self.in_range(lengths))
+
+    def ik_with_jacobian(self, x_p: np.ndarray) -> tuple[IkResult, np.ndarray]:
+        """``ik(x_p)`` and ``ik_jacobian(x_p)`` from one evaluation of the cable vectors (hot path).
+
+        A single (3,) sample takes a scalar path (a control step must not pay numpy's per-call
+        overhead for nine numbers); arrays of samples take the vectorised one.
+        """
+        if isinstance(x_p, np.ndarray) and x_p.shape == (3,):
+            x0, x1, x2 = float(x_p[0]), float(x_p[1]), float(x_p[2])
+            if math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2):
+                J = np.empty((3, 3))
+                lengths = np.empty(3)
+                for i, (a0, a1, a2) in enumerate(self._attachments_list):
+                    v0, v1, v2 = x0 + a0, x1 + a1, x2 + a2
+                    n = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                    lengths[i] = n
+                    J[i, 0], J[i, 1], J[i, 2] = v0 / n, v1 / n, v2 / n
+                ok = (lengths >= self.length_min) & (lengths <= self.length_max)
+                return IkResult(lengths, ok), J
+        x = as_vectors('x_p', x_p)
+        v = x[..., None, :] + self.attachments
+        lengths = np.sqrt(np.einsum('...ij,...ij->...i', v, v))
+        ok = (lengths >= self.length_min) & (lengths <= self.length_max)
+        return IkResult(lengths, ok), v / lengths[..., None]
 
     def ik_jacobian(self, x_p: np.ndarray) -> np.ndarray:
         """dl/dx_p (..., 3, 3): row i is the unit vector along cable i, l_dot = J x_dot."""

@@ -183,3 +183,16 @@ def test_collinear_attachments_rejected() -> None:
     with pytest.raises(RiggingError, match='collinear'):
         Rigging(np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]]), length_min=0.5, length_max=1.3,
                 increments_per_meter=1.0, length_ref=0.5)
+
+
+def test_ik_with_jacobian_equals_the_separate_calls() -> None:
+    rng = np.random.default_rng(5)
+    x = rng.uniform(LO, HI, size=(50, 3))
+    res, J = RIG.ik_with_jacobian(x)
+    np.testing.assert_allclose(res.lengths, RIG.ik(x).lengths, rtol=1e-15)
+    np.testing.assert_array_equal(res.in_range, RIG.ik(x).in_range)
+    np.testing.assert_allclose(J, RIG.ik_jacobian(x), rtol=1e-15)
+    res1, J1 = RIG.ik_with_jacobian(x[0])
+    assert res1.lengths.shape == (3,) and J1.shape == (3, 3)
+    with pytest.raises(NonFiniteInputError):
+        RIG.ik_with_jacobian(np.array([np.nan, 0.0, -0.9]))
