@@ -390,6 +390,7 @@ class Teleop:
         self._last_step: float | None = None
         self._clamped: tuple[str, ...] = ()  # clamp reasons since the last step()
         self._workspace = config.workspace
+        self._stepped_target: Pose | None = None  # the target returned by the previous step()
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -494,10 +495,14 @@ class Teleop:
         phase of the caller's timer.
         """
         cfg = self.config
-        moved, clamped = self._advance(now)
+        _, clamped = self._advance(now)
         self._clamped = ()
         if self._target is None:
             return TeleopStep(None, moving=False, hold_reason='waiting for the measured EE pose')
+        # "Moving" since the previous step(), including advances made by on_joy/on_measured in
+        # between (the last increment before a deadman release happens there).
+        moved = self._target is not self._stepped_target
+        self._stepped_target = self._target
         reason = ''
         if now - self._joy_time > cfg.timeout_s:
             reason = ('no Joy message yet' if self._joy_time == -math.inf else
@@ -542,7 +547,8 @@ class Teleop:
                     reasons.append(f'{lead:.3f} m ahead of the measured EE > max_lead_m {cfg.max_lead_m:g} m')
             self._clamped = tuple(reasons) or ('workspace limit',)
         moved = not (np.array_equal(p_new, p) and np.array_equal(q_new, q))
-        self._target = Pose(p_new, q_new)
+        if moved:  # identity of the Pose object marks a change (see step())
+            self._target = Pose(p_new, q_new)
         return moved, self._clamped
 
 

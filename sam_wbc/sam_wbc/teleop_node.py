@@ -314,6 +314,8 @@ class TeleopNode(Node):
         self.core = Teleop(config)
         self.shoulder_offset = shoulder_offset(load_config())
         self._last_hold = ''
+        self._publish_next = False
+        self._wbc_holding: bool | None = None
         self.published = 0
         self.rejected_joy = 0
         self.rejected_state = 0
@@ -332,8 +334,8 @@ class TeleopNode(Node):
             f'{f", button {config.enable_turbo_button} for turbo" if config.enable_turbo_button >= 0 else ""}; '
             f'linear axes {dict(zip(LINEAR_AXES, config.axis_linear))} at {config.scale_linear} m/s, '
             f'angular axes {dict(zip(ANGULAR_AXES, config.axis_angular))} at {config.scale_angular} rad/s '
-            f'({config.velocity_frame} frame); publishing {self.target_topic} at {self.rate_hz:g} Hz once '
-            f'{self.state_topic} gives the measured EE pose')
+            f'({config.velocity_frame} frame); {self.target_topic} at up to {self.rate_hz:g} Hz while moving, '
+            f'anchored on {self.state_topic}')
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -368,15 +370,23 @@ class TeleopNode(Node):
             self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
             return
         if self.core.on_measured(pose, self._now(), shoulder):
+            self._publish_next = True
             self.get_logger().info(f'anchored the target on the measured EE pose '
                                    f'{np.round(pose.position, 4).tolist()} m (hook)')
             if not self.core.workspace.contains(pose.position):
                 why = '; '.join(self.core.workspace.violations(pose.position))
                 self.get_logger().warn(f'the measured EE pose is outside the workspace ({why}): '
                                        f'the target may only move back towards it')
+        elif msg.holding and self._wbc_holding is False:
+            # sam-wbc just froze its target at the measured pose (~/hold, stale input): start the
+            # next motion from there, or the first target after the hold would jump by the lead.
+            self.core.reanchor()
+            self.get_logger().info('sam-wbc is holding: target re-anchored on the measured EE pose')
+        self._wbc_holding = bool(msg.holding)
 
     def _on_reanchor(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = self.core.reanchor()
+        self._publish_next = response.success
         response.message = ('target moved to the measured EE pose' if response.success
                             else f'no measured EE pose yet (waiting for {self.state_topic})')
         return response
@@ -394,7 +404,10 @@ class TeleopNode(Node):
             self._last_hold = step.hold_reason
         if step.clamped:
             self.get_logger().warn(f'target clamped: {"; ".join(step.clamped)}', throttle_duration_sec=THROTTLE_S)
-        if step.target is not None:
+        # Publish while the target moves (and once when (re-)anchored). A held target is not
+        # re-sent: sam-wbc keeps its last target anyway, and re-sending would override its ~/hold.
+        if step.target is not None and (step.moving or self._publish_next):
+            self._publish_next = False
             self.pub.publish(pose_stamped(step.target, self.get_clock().now().to_msg()))
             self.published += 1
 

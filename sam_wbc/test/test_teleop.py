@@ -343,3 +343,15 @@ def test_clamp_holds_box_and_reach_exactly_when_leash_and_sphere_both_bind() -> 
         assert np.all(q >= np.minimum(ws.lower, prev) - 1e-12) and np.all(q <= np.maximum(ws.upper, prev) + 1e-12)
         assert np.linalg.norm(q - ws.reach_center) <= max(0.9, r_prev) + 1e-12
         assert np.linalg.norm(q - leash) <= max(0.1, np.linalg.norm(prev - leash)) + 1e-6
+
+
+def test_the_last_increment_before_a_release_is_reported_as_motion() -> None:
+    """on_joy advances the target to the release time; the next step() must still say 'moving'
+    (the node publishes only moving targets: the last increment would be lost otherwise)."""
+    t = make()
+    t.on_joy(*joy(x=1.0), 0.0)
+    assert t.step(0.0).moving  # the anchor itself: first step
+    t.on_joy(*joy(enable=False), 0.05)
+    s = t.step(0.06)
+    assert s.moving and s.target.position[0] - ANCHOR.position[0] == pytest.approx(0.05 * 0.05, abs=1e-12)
+    assert not t.step(0.07).moving

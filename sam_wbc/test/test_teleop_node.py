@@ -156,8 +156,11 @@ def test_bad_joy_is_rejected_and_the_target_holds(ros_context: Any, bad: Joy) ->
     node, bench, ex = make(ros_context)
     try:
         bench.joy = bad
-        spin_until(ex, lambda: node.rejected_joy >= 5 and len(bench.targets) > 5, 10.0)
-        assert all(np.array_equal(bench.position(k), np.array(ANCHOR_P)) for k in range(len(bench.targets)))
+        spin_until(ex, lambda: node.rejected_joy >= 5 and bench.targets, 10.0)
+        spin_for(ex, 0.2)
+        # only the anchor was ever published: the target never moved
+        assert len(bench.targets) == node.published == 1
+        assert bench.position(0) == pytest.approx(ANCHOR_P, abs=1e-12)
     finally:
         ex.shutdown()
         node.destroy_node()
@@ -178,6 +181,45 @@ def test_bad_measured_pose_never_anchors(ros_context: Any, state: WbcState) -> N
         assert not bench.targets and not node.core.anchored
         bench.state = wbc_state()  # a good one anchors
         spin_until(ex, lambda: bench.targets, 10.0)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        bench.node.destroy_node()
+
+
+def test_a_held_target_is_not_resent_and_a_wbc_hold_reanchors(ros_context: Any) -> None:
+    from std_srvs.srv import Trigger
+
+    node, bench, ex = make(ros_context)
+    try:
+        bench.joy = joy(x=1.0)
+        spin_until(ex, lambda: bench.targets and bench.position()[0] > ANCHOR_P[0] + 0.01, 10.0)
+        bench.joy = joy(enable=False)
+        spin_for(ex, 0.2)
+        n = node.published
+        spin_for(ex, 0.5)
+        assert node.published == n  # holding: nothing re-sent (sam-wbc's ~/hold stays in force)
+        # sam-wbc enters a hold with the arm elsewhere: the target follows the measured pose ...
+        moved = (ANCHOR_P[0] + 0.003, 0.0, -1.7)
+        bench.state = wbc_state(p=moved)
+        bench.state.holding = True
+        spin_until(ex, lambda: np.allclose(node.core.target.position, moved, atol=1e-12), 10.0,
+                   message='the re-anchor on the sam-wbc hold')
+        # ... and the next motion starts there, without a jump
+        bench.state.holding = False
+        bench.joy = joy(x=1.0)
+        k = len(bench.targets)
+        spin_until(ex, lambda: len(bench.targets) > k + 3, 10.0)
+        assert bench.position(k)[0] - moved[0] == pytest.approx(0.0, abs=0.05 * 0.05)
+        # the ~/reanchor service does the same on demand, and publishes the anchor
+        bench.joy = joy(enable=False)
+        spin_until(ex, lambda: not node.core._command.enabled, 10.0, message='the deadman release')
+        client = bench.node.create_client(Trigger, '/sam/sam_teleop/reanchor')
+        assert client.wait_for_service(timeout_sec=5.0)
+        future = client.call_async(Trigger.Request())
+        spin_until(ex, future.done, 10.0)
+        assert future.result().success, future.result().message
+        spin_until(ex, lambda: np.allclose(bench.position(), moved, atol=1e-12), 10.0, message='the re-anchored target')
     finally:
         ex.shutdown()
         node.destroy_node()
@@ -296,7 +338,7 @@ def test_the_real_wbc_node_accepts_the_teleop_targets(ros_context: Any) -> None:
         stick.buttons[4] = 0
         spin_for(ex, 0.5)
         t = states[-1].ee_target.position
-        assert [t.x, t.y, t.z] == pytest.approx(teleop.core.target.position, abs=1e-9)
+        assert np.array([t.x, t.y, t.z]) == pytest.approx(teleop.core.target.position, abs=1e-9)
         # ... which the reach sphere and the leash kept where sam-wbc accepts it
         assert np.linalg.norm(teleop.core.target.position - teleop.core.workspace.reach_center) <= 0.9 + 5e-3
         assert teleop.rejected_state == 0
