@@ -11,7 +11,9 @@ sine command streamed at 100 Hz, as the node would run.
 - ``driver_cycle_cpu_nullbus_median_us``: the same ``cycle()`` with a bus whose ``send`` does
   nothing: the driver's own share, without the virtual backend's copies.
 - ``driver_max_sync_hz``: highest SYNC rate (of 1000, 500, 250, 100 Hz) at which fewer than
-  0.1 % of the cycles started more than half a period late (``WinchDriver.LATE_FRACTION``).
+  0.1 % of the cycles started more than half a period late (``WinchDriver.LATE_FRACTION``), with
+  the SYNC thread at SCHED_FIFO priority ``RT_PRIORITY`` (the robot set-up, ``realtime_priority``).
+  ``driver_max_sync_hz_scripted_peer``: the same with the tests' frame-scripted drives.
 - ``can_bus_load_*_pct``: the computed load of the chosen mapping (SYNC + RPDO1 6 B + TPDO1 6 B
   per drive per cycle, TPDO2 8 B every 10th cycle, heartbeats at 10 Hz) at 1 Mbit/s, worst-case
   bit stuffing.
@@ -33,6 +35,38 @@ from sam_winch_driver.driver import (
 )
 
 RATES_HZ = (1000, 500, 250, 100)
+#: SCHED_FIFO priority of the SYNC thread in the timing runs, as on the robot
+#: (``realtime_priority``). On a shared machine a normally scheduled thread that sleeps to a
+#: 1 ms schedule is itself late several % of the time (see the baseline in the notes).
+RT_PRIORITY = 10
+
+
+def _sleep_baseline(priority: int, n: int = 3000, period: float = 1e-3) -> float:
+    """% of slots a bare sleep-to-schedule loop (no work) starts more than half a period late."""
+    import os
+    import threading
+
+    out: list[float] = []
+
+    def loop() -> None:
+        if priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            except OSError:
+                pass
+        late, slot = 0, time.monotonic() + period
+        for _ in range(n):
+            d = slot - time.monotonic()
+            if d > 0:
+                time.sleep(d)
+            late += time.monotonic() - slot > 0.5 * period
+            slot += period
+        out.append(100.0 * late / n)
+
+    t = threading.Thread(target=loop)
+    t.start()
+    t.join()
+    return out[0]
 
 
 class _NullBus(can.BusABC):
@@ -54,13 +88,48 @@ def _thread_cpu(thread_ident: int) -> float:
     return time.clock_gettime(time.pthread_getcpuclockid(thread_ident))
 
 
-def _run(rate_hz: int, duration: float) -> dict:
+class _ScriptedPeer:
+    """The frame-scripted drives of the driver's tests (a far lighter peer than the emulator)."""
+
+    def __init__(self, channel: str) -> None:
+        import sys
+        from pathlib import Path
+
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'sam_winch_driver'))
+        from test.scripted import ScriptedDrives
+
+        self.drives = ScriptedDrives(channel)
+        for n in self.drives.nodes.values():
+            n.position = 225000
+
+    def __enter__(self) -> _ScriptedPeer:  # noqa: PYI034
+        self.drives.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.drives.__exit__(*exc)
+
+    def cable_lengths(self) -> np.ndarray:
+        from sam_description import Rigging
+
+        return Rigging.from_config().increments_to_lengths(
+            np.array([n.position for n in self.drives.nodes.values()], dtype=float))
+
+
+def _peer(kind: str, channel: str):  # type: ignore[no-untyped-def]
+    if kind == 'scripted':
+        return _ScriptedPeer(channel)
     from sam_sim.epos4 import Epos4Bank
 
+    bank = Epos4Bank.open(interface='virtual', channel=channel, initial_lengths=[0.83, 0.83, 0.83])
+    bank.start_realtime(1e-3)
+    return bank
+
+
+def _run(rate_hz: int, duration: float, peer: str = 'emulated') -> dict:
     channel = f'bench-{uuid.uuid4().hex[:8]}'
-    with Epos4Bank.open(interface='virtual', channel=channel, initial_lengths=[0.83, 0.83, 0.83]) as bank:
-        bank.start_realtime(1e-3)
-        cfg = DriverConfig.from_sam_config(sync_period_s=1.0 / rate_hz, max_rate=0.05)
+    with _peer(peer, channel) as bank:
+        cfg = DriverConfig.from_sam_config(sync_period_s=1.0 / rate_hz, max_rate=0.05, realtime_priority=RT_PRIORITY)
         drv = WinchDriver(cfg, can.Bus(interface='virtual', channel=channel), own_bus=True)
         drv.start()
         try:
@@ -81,7 +150,7 @@ def _run(rate_hz: int, duration: float) -> dict:
             faults = drv.status().message if drv.mode.value != 'enabled' else ''
             # a cheap null-bus figure on the same driver (after the timed run)
             null_cpu: list[float] = []
-            if rate_hz == RATES_HZ[0]:
+            if rate_hz == RATES_HZ[0] and peer == 'emulated':
                 drv._stop.set()
                 drv._thread.join()
                 real, drv.network.bus = drv.network.bus, _NullBus()
@@ -115,7 +184,9 @@ def _figures(quick: bool) -> dict[str, dict]:
     import os
 
     duration = 2.0 if quick else 6.0
+    base_normal, base_rt = _sleep_baseline(0), _sleep_baseline(RT_PRIORITY)
     results = {rate: _run(rate, duration) for rate in RATES_HZ}
+    light = {rate: _run(rate, duration, 'scripted') for rate in RATES_HZ[:2]}
     r1k = results[RATES_HZ[0]]
     tx_med = float(np.median(r1k['cpu'])) * 1e6
     tx_p99 = float(np.percentile(r1k['cpu'], 99)) * 1e6
@@ -123,10 +194,15 @@ def _figures(quick: bool) -> dict[str, dict]:
     late_pct = {rate: 100.0 * r['late'] / max(r['cycles'], 1) for rate, r in results.items()}
     sustained = [rate for rate in RATES_HZ if late_pct[rate] < 0.1 and not results[rate]['faults']]
     max_hz = max(sustained) if sustained else 0
-    load_note = f'; machine load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores'
+    load_note = (f'; SYNC thread SCHED_FIFO {RT_PRIORITY}; baseline: a bare 1 kHz sleep loop is late '
+                 f'{base_normal:.2f} % (normal) / {base_rt:.2f} % (FIFO) here; machine load average '
+                 f'{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores')
     notes = ', '.join(f'{rate} Hz: {late_pct[rate]:.2f} % late of {results[rate]["cycles"]}'
                       + (f' (FAULT {results[rate]["faults"]})' if results[rate]['faults'] else '')
                       for rate in RATES_HZ)
+    light_pct = {rate: 100.0 * r['late'] / max(r['cycles'], 1) for rate, r in light.items()}
+    light_ok = [rate for rate in light if light_pct[rate] < 0.1 and not light[rate]['faults']]
+    light_notes = ', '.join(f'{rate} Hz: {light_pct[rate]:.2f} % late of {light[rate]["cycles"]}' for rate in light)
     l1k = bus_load_of(DriverConfig.from_sam_config(sync_period_s=1e-3))
     l500 = bus_load_of(DriverConfig.from_sam_config(sync_period_s=2e-3))
     jitter_p99 = float(np.percentile(r1k['lateness'], 99)) * 1e6
@@ -146,6 +222,10 @@ def _figures(quick: bool) -> dict[str, dict]:
             'value': max_hz, 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
             'note': f'< 0.1 % of cycles later than half a period, in-process with the emulated drives; '
                     f'{notes}{load_note}'},
+        'driver_max_sync_hz_scripted_peer': {
+            'value': max(light_ok) if light_ok else 0, 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
+            'note': 'as driver_max_sync_hz with the frame-scripted drives of the tests instead of the emulator '
+                    f'(isolates the driver from the emulator\'s share of the interpreter); {light_notes}{load_note}'},
         'driver_sync_lateness_p99_us': {
             'value': jitter_p99, 'unit': 'us', 'goal': 500, 'better': 'lower',
             'note': 'SYNC start minus its slot at 1 kHz (late = more than 500 us)'},
