@@ -7,7 +7,7 @@ import uuid
 from collections.abc import Iterator
 
 import pytest
-from canopen.sdo import SdoCommunicationError
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from sam_description.testing import wait_for
 from sam_sim.epos4 import Cia402State, Epos4Bank, Epos4InputError, od
 from sam_sim.epos4.testing import TestMaster
@@ -245,3 +245,25 @@ def test_bad_calls_are_rejected(rig: tuple[TestMaster, Epos4Bank]) -> None:
     with pytest.raises(Epos4InputError):
         bank.set_cable_tensions([1.0, 2.0])
     assert d.state == Cia402State.SWITCH_ON_DISABLED  # nothing happened
+
+
+def test_error_history_0x1003(rig: tuple[TestMaster, Epos4Bank]) -> None:
+    master, bank = rig
+    sdo = master[1].sdo
+    assert sdo[od.ERROR_HISTORY][0].raw == 0
+    with pytest.raises(SdoAbortedError) as info:
+        sdo.upload(od.ERROR_HISTORY, 1)  # no entry yet
+    assert info.value.code == od.ABORT_NO_DATA
+    bank[1].inject_overcurrent()
+    bank[1].inject_following_error()  # while in fault: logged, not a new fault
+    assert sdo[od.ERROR_HISTORY][0].raw == 2
+    assert sdo[od.ERROR_HISTORY][1].raw == 0x8611 and sdo[od.ERROR_HISTORY][2].raw == 0x2310  # newest first
+    assert sdo[od.ERROR_CODE].raw == 0x2310  # the active fault is the first one
+    for _ in range(10):
+        bank[1].inject_fault(od.ERR_UNDERVOLTAGE)
+    assert sdo[od.ERROR_HISTORY][0].raw == 8  # 8 entries kept
+    with pytest.raises(SdoAbortedError) as info:
+        sdo[od.ERROR_HISTORY][0].raw = 3
+    assert info.value.code == od.ABORT_VALUE_RANGE
+    sdo[od.ERROR_HISTORY][0].raw = 0  # clear
+    assert sdo[od.ERROR_HISTORY][0].raw == 0

@@ -12,7 +12,7 @@ default), because the master on the other side measures them in wall-clock time.
 
 What is not emulated (the master must not rely on it): modes other than CSP (0x6060 = 8; 0
 = no mode, the motor holds its position), RTR, node guarding, LSS, SDO block transfer, the
-0x6007 abort-connection reaction, RPDO timeout, 0x1003 error history.
+0x6007 abort-connection reaction, RPDO timeout, the 0x1003 additional-information bits.
 """
 
 from __future__ import annotations
@@ -209,6 +209,7 @@ class Epos4Drive:
         self._after_stop = Cia402State.QUICK_STOP_ACTIVE
         self._fault_code = od.ERR_NONE
         self._error_register = 0
+        self._error_history: list[int] = []  #: 0x1003, newest first
         self._following_error = False
         self._digital_inputs = 0
         self._jammed = False
@@ -234,7 +235,10 @@ class Epos4Drive:
             (od.TARGET_POSITION, 0): (lambda: self._target, self._set_target),
             (od.FOLLOWING_ERROR_ACTUAL, 0): (lambda: _i32(self._demand) - _i32(m.position), None),
             (od.DIGITAL_INPUTS, 0): (lambda: self._digital_inputs, None),
+            (od.ERROR_HISTORY, 0): (lambda: len(self._error_history), self._clear_error_history),
         }
+        for k in range(1, 9):
+            self._process[(od.ERROR_HISTORY, k)] = (lambda k=k: self._history_entry(k), None)
 
         # Communication objects (cached from the OD by _refresh_config)
         self._saved_store: dict[int, dict[int, bytes]] = {}
@@ -444,7 +448,19 @@ class Epos4Drive:
         logger.debug('node %d: %s -> %s (%s)', self.node_id, self._state.name, state.name, action.value)
         self._state = state
 
+    def _history_entry(self, k: int) -> int:
+        if k > len(self._error_history):
+            raise _abort(od.ABORT_NO_DATA, f'error history has {len(self._error_history)} entries')
+        return self._error_history[k - 1]
+
+    def _clear_error_history(self, value: int) -> None:
+        if value != 0:
+            raise _abort(od.ABORT_VALUE_RANGE, 'only 0 may be written to 0x1003:00')
+        self._error_history.clear()
+
     def _raise_fault(self, code: int, *, ramp: bool) -> None:
+        self._error_history.insert(0, code)  # every error is logged, also one raised while in fault
+        del self._error_history[8:]
         if self._state in (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE):
             logger.info('node %d: error 0x%04X while already in fault 0x%04X', self.node_id, code, self._fault_code)
             return
@@ -565,6 +581,7 @@ class Epos4Drive:
             self._fault_code = od.ERR_NONE
             self._error_register = 0
             self._following_error = False
+            self._error_history.clear()
         else:
             for index in [i for i in store if i < 0x2000]:
                 del store[index]

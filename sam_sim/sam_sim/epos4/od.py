@@ -16,6 +16,7 @@ EDS_PATH: Final[Path] = Path(__file__).resolve().parent / 'epos4_sam.eds'
 # ------------------------------------------------------------------ object indices
 DEVICE_TYPE: Final = 0x1000
 ERROR_REGISTER: Final = 0x1001
+ERROR_HISTORY: Final = 0x1003  #: sub 0 number of errors (write 0 clears), sub 1 = newest
 COB_ID_SYNC: Final = 0x1005
 STORE_PARAMETERS: Final = 0x1010
 RESTORE_DEFAULTS: Final = 0x1011
@@ -183,6 +184,7 @@ ABORT_LENGTH_MISMATCH: Final = 0x06070010
 ABORT_VALUE_RANGE: Final = 0x06090030
 ABORT_CANNOT_STORE: Final = 0x08000020
 ABORT_DEVICE_STATE: Final = 0x08000022
+ABORT_NO_DATA: Final = 0x08000024
 
 
 def load_object_dictionary(node_id: int) -> canopen.ObjectDictionary:
