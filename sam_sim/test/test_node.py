@@ -289,3 +289,20 @@ def test_namespace_remaps_every_relative_topic(ros_context) -> None:
         assert topics == {'/robot2/arm/joint_states', '/robot2/platform/imu', '/robot2/sim/ground_truth', '/clock'}
     finally:
         sim.destroy_node()
+
+
+@pytest.mark.system
+def test_lockstep_with_sam_wbc_is_bit_identical(spawn) -> None:
+    """sam-sim lockstep + the real sam-wbc (one command per joint state), twice: same final state."""
+    digests = []
+    for run in range(2):
+        wbc = spawn(_entry('sam-wbc', 'sam_wbc'), '--ros-args', '-p', 'trigger:=joint_state',
+                    '-p', 'use_sim_time:=true', name=f'sam-wbc-{run}')
+        sim = spawn(_entry('sam-sim'), '--ros-args', '-p', 'mode:=lockstep', '-p', 'winches:=ideal',
+                    '-p', 'duration_s:=0.5', '-p', 'lockstep_timeout_s:=5.0', name=f'sam-sim-{run}')
+        m = sim.wait_for_output(r'sam-sim finished: .* lockstep_timeouts=(\d+) digest=([0-9a-f]{64})', 120.0)
+        assert int(m[1]) == 0, sim.output()
+        digests.append(m[2])
+        sim.stop()
+        wbc.stop()
+    assert digests[0] == digests[1]
