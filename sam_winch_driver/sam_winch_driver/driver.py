@@ -101,6 +101,7 @@ class DriverConfig:
     following_error_window: int = 2000  #: 0x6065 [inc]
     max_rate: float = 0.25  #: cable rate limit of the target profile [m/s]
     max_accel: float = 0.75  #: cable acceleration limit of the target profile [m/s^2]
+    limit_sensor_margin: float = 0.005  #: the optical sensors trip this far from the range ends [m]
     eds_path: str = ''  #: vendor EDS for the drives; '' = the built-in object subset
     realtime_priority: int = 0  #: SCHED_FIFO priority of the SYNC thread (1..99), 0 = normal scheduling
 
@@ -114,6 +115,7 @@ class DriverConfig:
         m_per_rad = c.winch.increments_per_turn / (2.0 * math.pi) / c.winch.increments_per_meter
         base = cls(node_ids=tuple(c.can.node_ids), bitrate=c.can.bitrate, max_bus_load=c.can.max_bus_load,
                    following_error_window=c.winch.following_error_window,
+                   limit_sensor_margin=c.winch.limit_sensor_margin,
                    max_rate=min(c.cable.max_rate, 0.9 * c.winch.motor_max_speed * m_per_rad),
                    max_accel=0.8 * c.winch.motor_max_acceleration * m_per_rad)
         return replace(base, **overrides)  # type: ignore[arg-type]
@@ -369,7 +371,7 @@ class WinchDriver:
         refuse to move that way).
         """
         rig = self.rigging
-        margin = load_config().winch.limit_sensor_margin + self.LIMIT_PLAUSIBILITY
+        margin = abs(self.config.limit_sensor_margin) + self.LIMIT_PLAUSIBILITY
         lo = rig.lengths_to_increments(np.full(3, rig.length_min + margin))
         hi = rig.lengths_to_increments(np.full(3, rig.length_max - margin))
         # drive coordinates: 'negative' is the low-increment end whatever the cable direction
@@ -498,6 +500,12 @@ class WinchDriver:
         d.target = d.position
         d.statusword = sdo.read(obj.STATUSWORD)
         d.state = decode_state(d.statusword)
+        if is_faulted(d.state):
+            # A fault from before this master (e.g. the last one died: 0x8130): name it now;
+            # the supervision latches it and recover() resets it.
+            d.error_code = sdo.read(obj.ERROR_CODE)
+            logger.error('node %d (%s) is in %s: %s (0x603F = 0x%04X); call recover', d.node_id, d.name,
+                         d.state.label, error_name(d.error_code), d.error_code)
 
     def _install_pdos(self, d: Drive) -> None:
         rmap = pdo.install_local_map(d.node, pdo.rpdo1(), tpdo=False)

@@ -272,3 +272,36 @@ def test_refuses_to_start_above_the_bus_budget(channel: str, drives: ScriptedDri
         d.start()
     assert info.value.load > 1.0
     assert not drives.frames  # nothing was sent
+
+
+def test_a_drive_faulted_before_start_is_named_and_recovered(channel: str, drives: ScriptedDrives) -> None:
+    # e.g. the previous master died: the drive's heartbeat consumer faulted it (0x8130)
+    drives.nodes[1].state = 'FAULT'
+    drives.nodes[1].values[(0x603F, 0)] = 0x8130
+    d = make_driver(channel)
+    d.start()
+    try:
+        wait_for(lambda: d.mode is Mode.FAULTED, 2, message='pre-existing fault latched')
+        st = d.status()
+        assert st.drives[0].error_code == 0x8130 and st.drives[0].error_name == 'CAN heartbeat / life guard error'
+        assert 'winch_1 (node 1): FAULT: CAN heartbeat / life guard error' in st.message
+        with pytest.raises(DriverStateError, match='recover'):
+            d.enable()
+        d.recover()
+        assert d.status().enabled and drives.nodes[1].state == 'OPERATION ENABLED'
+    finally:
+        d.stop()
+
+
+def test_recover_names_a_drive_that_is_still_silent(driver: WinchDriver, drives: ScriptedDrives,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(WinchDriver, 'BOOT_TIMEOUT', 0.3)
+    driver.enable()
+    drives.nodes[2].silent = True
+    wait_for(lambda: driver.mode is Mode.FAULTED, 2, message='lost drive detected')
+    with pytest.raises(DriveNotRespondingError, match='node 2 does not respond: no boot-up message'):
+        driver.recover()
+    assert driver.mode is Mode.FAULTED and 'winch_2 (node 2): heartbeat lost' in driver.status().message
+    drives.nodes[2].silent = False
+    driver.recover()
+    assert driver.status().enabled
