@@ -10,6 +10,7 @@ queue is unbounded and :meth:`Recording.stop` writes every queued message before
 from __future__ import annotations
 
 import collections
+import heapq
 import threading
 import time
 from dataclasses import dataclass
@@ -18,6 +19,8 @@ from .bag import BagWriter, TopicSpec
 
 #: Most messages written per lock acquisition (bounds how long add_topic can wait).
 BATCH = 2000
+#: Messages are held this long (in receive time) to be written in time order [ns].
+REORDER_NS = 100_000_000
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,10 @@ class Recording:
     def __init__(self, writer: BagWriter, *, poll_interval_s: float = 0.01) -> None:
         self.writer = writer
         self._queue: collections.deque[tuple[int, int, int, bytes]] = collections.deque()
+        self._heap: list[tuple[int, int, tuple[int, int, int, bytes]]] = []
+        self._seq = 0
+        self._newest = 0
+        self._arrival = 0.0  # monotonic time of the last message taken from the queue
         self._lock = threading.Lock()
         self._received: list[int] = []
         self._poll = poll_interval_s
@@ -107,6 +114,7 @@ class Recording:
         with self._lock:
             while self._queue:
                 self._drain()
+            self._drain(flush=True)
             self.writer.close()
         if self._error is not None:
             raise self._error
@@ -116,20 +124,40 @@ class Recording:
         """The exception that stopped the writer thread, if any (e.g. disk full)."""
         return self._error
 
-    def _drain(self) -> None:
-        q, write = self._queue, self.writer.write
+    def _drain(self, *, flush: bool = False) -> None:
+        """Move queued messages through the reorder buffer into the bag, oldest first.
+
+        Callbacks hand over messages of different topics slightly out of receive-time order
+        (each executor wake-up drains the topics one after the other); holding them for
+        ``REORDER_NS`` and writing in time order makes the file (and a split boundary)
+        strictly time-ordered, as readers that go file by file expect.
+        """
+        q, heap, write = self._queue, self._heap, self.writer.write
         n = 0
         while q and n < BATCH:
-            tid, log_time, pub_time, data = q.popleft()
-            write(tid, log_time, data, pub_time)
+            item = q.popleft()
+            self._seq += 1
+            heapq.heappush(heap, (item[1], self._seq, item))
+            self._newest = max(self._newest, item[1])
             n += 1
+        now = time.monotonic()
+        if n:
+            self._arrival = now
+        # once the stream pauses for a horizon there is nothing left to reorder against
+        flush = flush or now - self._arrival > REORDER_NS * 1e-9
+        horizon = self._newest - REORDER_NS
+        while heap and (flush or heap[0][0] <= horizon):
+            tid, log_time, pub_time, data = heapq.heappop(heap)[2]
+            write(tid, log_time, data, pub_time)
 
     def _run(self) -> None:
         try:
             while not self._stop.wait(self._poll):
-                while self._queue:
+                while True:
                     with self._lock:  # released between batches so add_topic never waits long
                         self._drain()
+                    if not self._queue:
+                        break
                 with self._lock:
                     self.writer.poll()
         except BaseException as exc:  # noqa: BLE001 - reported by stop() and the status line

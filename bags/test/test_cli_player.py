@@ -95,3 +95,28 @@ def test_player_offset_clock_and_loop(tmp_path):
 
     with pytest.raises(ValueError, match='rate'):
         Player(bag, ['/a'], lambda t, d: None, rate=0.0)
+
+
+def test_recording_writes_in_time_order_and_loses_nothing(tmp_path):
+    from sam_bags.recorder import Recording
+
+    w = BagWriter(tmp_path / 'r', chunk_size=4096)
+    rec = Recording(w).start()
+    ids = [rec.add_topic(TopicSpec(t, 'sensor_msgs/msg/Joy', message_definition('sensor_msgs/msg/Joy')))
+           for t in ('/a', '/b')]
+    rng = np.random.default_rng(0)
+    times = T0 + np.arange(5000) * 1_000_000
+    jitter = rng.integers(0, 3_000_000, 5000)  # handed over up to 3 ms out of order
+    order = np.argsort(times + jitter, kind='stable')
+    for i in order:
+        rec.put(ids[i % 2], int(times[i]), int(times[i]), int(i).to_bytes(4, 'little'))
+    rec.stop()
+    bag = Bag.open(tmp_path / 'r')
+    got = [m.log_time for m in bag.iter_messages()]
+    assert len(got) == 5000
+    with (tmp_path / 'r' / 'r_0.mcap').open('rb') as f:  # file order, not just reader order
+        from mcap.records import Message
+        from mcap.stream_reader import StreamReader
+
+        file_order = [r.log_time for r in StreamReader(f).records if isinstance(r, Message)]
+    assert file_order == sorted(file_order) == list(times)

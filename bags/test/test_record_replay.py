@@ -72,7 +72,7 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
     # default selection: every topic under /sam plus /joy, discovered while running
     # deep queues on both sides: a starved process on this shared machine must not lose data
     rec = spawn(str(entry('sam-record')), '-o', str(out), '--status-interval', '0.5', '--discovery-interval', '0.2',
-                '--qos-depth', '10000', name='sam-record')
+                '--qos-depth', '10000', '--max-bag-duration', '2', name='sam-record')
     rec.wait_for_output(r'\[sam-record\] writing', 60)
     node = rclpy.create_node('bag_test_pub', context=ros_context)
     try:
@@ -114,10 +114,12 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
             assert t >= last
             last, n = t, n + 1
         assert n == len(topics) * N_1KHZ
-    with (out / 'rec_0.mcap').open('rb') as f:
-        stamps: dict[str, list[int]] = {}
-        for _s, ch, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
-            stamps.setdefault(ch.topic, []).append(msg.header.stamp.sec)
+    assert len(meta['relative_file_paths']) >= 3  # split every 2 s while recording
+    stamps: dict[str, list[int]] = {}
+    for rel in meta['relative_file_paths']:
+        with (out / rel).open('rb') as f:
+            for _s, ch, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                stamps.setdefault(ch.topic, []).append(msg.header.stamp.sec)
     for name, _m in topics:  # each publisher's sequence, complete and in order
         assert stamps[name] == list(range(N_1KHZ)), name
 
