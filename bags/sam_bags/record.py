@@ -252,6 +252,9 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
         st = recording.status()
         emit(f'[sam-record] closed {output}/: {st.written} messages on {len(st.topics)} topics, '
              f'{st.bytes_written / 1e6:.2f} MB in {len(writer.files)} file(s)')
+        never = sorted(selector.topics - {t.name for t in st.topics})
+        if never:
+            emit(f'[sam-record] WARNING: never saw a publisher on {", ".join(never)}')
     return rc
 
 
