@@ -154,6 +154,22 @@ def state_ee_pose(msg: WbcState) -> Pose:
     return pose_from_msg(msg.ee_pose, source=f'{STATE_TOPIC} ee_pose')
 
 
+def state_settled(msg: WbcState, max_error_m: float) -> str:
+    """'' if sam-wbc tracks its target within ``max_error_m`` [m] (0 = always), else why not.
+
+    Anchoring on a measured pose in the middle of a transient (sam-wbc just started, the
+    platform still moving) would bake the transient into the target.
+    """
+    if max_error_m <= 0.0:
+        return ''
+    err = float(np.linalg.norm(np.asarray(msg.ee_error[:3], dtype=float)))
+    if not np.isfinite(err):
+        return 'non-finite ee_error'
+    if err > max_error_m:
+        return f'EE position error {1000 * err:.1f} mm > anchor_max_error_m = {1000 * max_error_m:g} mm'
+    return ''
+
+
 def state_shoulder(msg: WbcState, offset: np.ndarray) -> np.ndarray:
     """The arm shoulder [m] (hook) of a WbcState: its ``platform_position`` (x_p) + ``offset``."""
     v = msg.platform_position
@@ -177,6 +193,18 @@ def workspace_specs() -> list[ParamSpec]:
                   f'platform_position; {np.round(shoulder, 4).tolist()} m at the nominal platform position; '
                   f'kinematic reach {reach:.3f} m, sam-wbc refuses targets beyond ee_max_reach); 0 disables'),
     ]
+
+
+def anchor_spec() -> ParamSpec:
+    return ParamSpec('anchor_max_error_m', 0.01, 'float',
+                     'anchor only once sam-wbc tracks within this EE position error [m] (wbc/state ee_error), '
+                     '[0, 1]; 0 = anchor on the first state')
+
+
+def check_anchor_error(v: float) -> float:
+    if not 0.0 <= v <= 1.0:
+        raise ParameterError('anchor_max_error_m', v, '[0, 1] m (0 = anchor on the first state)')
+    return v
 
 
 def build_workspace(v: dict[str, Any]) -> Workspace:
@@ -279,14 +307,16 @@ def teleop_specs() -> list[ParamSpec]:
                   'no /sam/wbc/state for this long -> hold the target [s]; 0 disables'),
         ParamSpec('max_lead_m', d.max_lead_m, 'float',
                   'the target stays within this distance of the measured EE [m]; 0 disables'),
+        anchor_spec(),
         *workspace_specs(),
     ]
     return specs
 
 
-def teleop_config(v: dict[str, Any]) -> tuple[TeleopConfig, float]:
-    """Parameter values -> (TeleopConfig, rate_hz); raises ParameterError."""
+def teleop_config(v: dict[str, Any]) -> tuple[TeleopConfig, float, float]:
+    """Parameter values -> (TeleopConfig, rate_hz, anchor_max_error_m); raises ParameterError."""
     rate = v['rate_hz']
+    anchor_error = check_anchor_error(v['anchor_max_error_m'])
     if not 0.0 < rate <= 1000.0:
         raise ParameterError('rate_hz', rate, '(0, 1000] Hz')
     cfg = TeleopConfig(
@@ -301,7 +331,7 @@ def teleop_config(v: dict[str, Any]) -> tuple[TeleopConfig, float]:
         max_lead_m=v['max_lead_m'], workspace=build_workspace(v),
         # A late timer tick integrates at most two periods: no jump after a stall.
         max_step_s=min(1.0, 2.0 / rate))
-    return cfg, rate
+    return cfg, rate, anchor_error
 
 
 class TeleopNode(Node):
@@ -310,7 +340,7 @@ class TeleopNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sam_teleop', namespace=kwargs.pop('namespace', NAMESPACE), **kwargs)
         self.params = ParamTable(self, teleop_specs())
-        config, self.rate_hz = teleop_config(self.params.values())
+        config, self.rate_hz, self.anchor_max_error_m = teleop_config(self.params.values())
         self.core = Teleop(config)
         self.shoulder_offset = shoulder_offset(load_config())
         self._last_hold = ''
@@ -340,8 +370,8 @@ class TeleopNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _apply(self, result: tuple[TeleopConfig, float]) -> None:
-        config, rate = result
+    def _apply(self, result: tuple[TeleopConfig, float, float]) -> None:
+        config, rate, self.anchor_max_error_m = result
         self.core.reconfigure(config)
         if rate != self.rate_hz:
             self.rate_hz = rate
@@ -369,6 +399,12 @@ class TeleopNode(Node):
             self.rejected_state += 1
             self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
             return
+        if not self.core.anchored:
+            unsettled = state_settled(msg, self.anchor_max_error_m)
+            if unsettled:
+                self.get_logger().info(f'waiting for sam-wbc to settle before anchoring: {unsettled}',
+                                       throttle_duration_sec=2.0)
+                return
         if self.core.on_measured(pose, self._now(), shoulder):
             self._publish_next = True
             self.get_logger().info(f'anchored the target on the measured EE pose '

@@ -30,12 +30,15 @@ from .teleop_node import (
     THROTTLE_S,
     ParamSpec,
     ParamTable,
+    anchor_spec,
     build_workspace,
+    check_anchor_error,
     diagnostic,
     install_param_validation,
     pose_stamped,
     run_node,
     state_ee_pose,
+    state_settled,
     state_shoulder,
     workspace_specs,
 )
@@ -62,6 +65,7 @@ def trajectory_specs() -> list[ParamSpec]:
         ParamSpec('max_speed_mps', d.max_speed_mps, 'float', 'largest allowed EE speed of the path [m/s]'),
         ParamSpec('rate_hz', 100.0, 'float', 'target publication rate [Hz], (0, 1000]'),
         ParamSpec('hold_final', False, 'bool', 'when done keep publishing the final pose instead of exiting'),
+        anchor_spec(),
         ParamSpec('anchor_timeout_s', 0.0, 'float',
                   f'give up (exit 1) if {STATE_TOPIC} does not arrive within this time [s]; 0 = wait forever'),
         *workspace_specs(),
@@ -80,7 +84,9 @@ def trajectory_config(v: dict[str, Any]) -> tuple[TrajectoryConfig, Any, dict[st
         raise ParameterError('rate_hz', v['rate_hz'], '(0, 1000] Hz')
     if not 0.0 <= v['anchor_timeout_s'] <= 3600.0:
         raise ParameterError('anchor_timeout_s', v['anchor_timeout_s'], '[0, 3600] s (0 = wait forever)')
-    return cfg, build_workspace(v), {k: v[k] for k in ('rate_hz', 'hold_final', 'anchor_timeout_s')}
+    check_anchor_error(v['anchor_max_error_m'])
+    return cfg, build_workspace(v), {k: v[k] for k in ('rate_hz', 'hold_final', 'anchor_timeout_s',
+                                                       'anchor_max_error_m')}
 
 
 class TrajectoryNode(Node):
@@ -91,7 +97,7 @@ class TrajectoryNode(Node):
         self.params = ParamTable(self, trajectory_specs())
         self.config, self.workspace, opts = trajectory_config(self.params.values())
         self.rate_hz, self.hold_final = opts['rate_hz'], opts['hold_final']
-        self.anchor_timeout_s = opts['anchor_timeout_s']
+        self.anchor_timeout_s, self.anchor_max_error_m = opts['anchor_timeout_s'], opts['anchor_max_error_m']
         install_param_validation(self, self.params, trajectory_config, None,
                                  fixed_reason='trajectory parameters are fixed at start-up: restart sam-trajectory')
         self.shoulder_offset = shoulder_offset(load_config())
@@ -127,6 +133,11 @@ class TrajectoryNode(Node):
             self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
             return
         if self.trajectory is not None:
+            return
+        unsettled = state_settled(msg, self.anchor_max_error_m)
+        if unsettled:
+            self.get_logger().info(f'waiting for sam-wbc to settle before anchoring: {unsettled}',
+                                   throttle_duration_sec=2.0)
             return
         self.trajectory = tr = Trajectory(self.config, anchor)
         self._t0 = self._now()

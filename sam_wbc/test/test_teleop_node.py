@@ -226,6 +226,22 @@ def test_a_held_target_is_not_resent_and_a_wbc_hold_reanchors(ros_context: Any) 
         bench.node.destroy_node()
 
 
+def test_anchoring_waits_for_sam_wbc_to_settle(ros_context: Any, capfd: pytest.CaptureFixture[str]) -> None:
+    node, bench, ex = make(ros_context)
+    try:
+        bench.state = wbc_state()
+        bench.state.ee_error = [0.05, 0.0, 0.0, 0.0, 0.0, 0.0]  # a start-up transient: 5 cm off
+        spin_for(ex, 0.5)
+        assert not node.core.anchored and not bench.targets
+        assert 'waiting for sam-wbc to settle before anchoring: EE position error 50.0 mm' in capfd.readouterr().err
+        bench.state.ee_error = [0.002, 0.0, 0.0, 0.0, 0.0, 0.0]
+        spin_until(ex, lambda: bench.targets, 10.0, message='the anchor once settled')
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        bench.node.destroy_node()
+
+
 def test_parameters_are_validated_on_set_and_applied(ros_context: Any) -> None:
     node, bench, ex = make(ros_context)
     try:
@@ -249,6 +265,7 @@ def test_parameters_are_validated_on_set_and_applied(ros_context: Any) -> None:
     ('reach_radius_m', 2.0, '[0, 0.968] m'),
     ('velocity_frame', 'world', "['hook', 'ee']"),
     ('rate_hz', 0.0, '(0, 1000] Hz'),
+    ('anchor_max_error_m', -0.01, '[0, 1] m'),
 ])
 def test_invalid_parameters_stop_the_node_at_start_up(ros_context: Any, name: str, value: Any, valid: str) -> None:
     with pytest.raises(ParameterError) as e:
