@@ -20,6 +20,10 @@ class ConfigurationError(WinchError, ValueError):
         super().__init__(f'{name} = {value!r} is invalid: {valid}')
 
 
+class BusOpenError(WinchError):
+    """The CAN interface could not be opened (device down, hub not running, ...)."""
+
+
 class BusLoadError(WinchError):
     """The configured cycle needs more of the bus than ``max_bus_load`` allows."""
 

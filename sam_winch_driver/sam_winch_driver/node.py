@@ -42,20 +42,22 @@ from sam_msgs.msg import WinchCommand, WinchStatus
 
 from .cia402 import DriveState
 from .driver import GIL_SWITCH_INTERVAL_S, DriverConfig, DriverStatus, Mode, WinchDriver
-from .errors import CommandError, ConfigurationError, WinchError
+from .errors import BusOpenError, CommandError, ConfigurationError, WinchError
 
 INTERFACES = ('socketcan', 'virtual', 'remote')
 
 
 def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
     """Open the python-can bus the parameters describe (SocketCAN's bitrate is set with ``ip link``)."""
-    if interface == 'socketcan':
-        return can.Bus(interface='socketcan', channel=channel)
-    if interface == 'virtual':
-        return can.Bus(interface='virtual', channel=channel)
-    if interface == 'remote':
-        return can.Bus(interface='remote', channel=channel)
-    raise ConfigurationError('interface', interface, f'one of {", ".join(INTERFACES)}')
+    if interface not in INTERFACES:
+        raise ConfigurationError('interface', interface, f'one of {", ".join(INTERFACES)}')
+    try:
+        return can.Bus(interface=interface, channel=channel)
+    except (OSError, can.CanError, ValueError) as exc:
+        hint = {'socketcan': f' (is it up? sudo ip link set {channel} up type can bitrate {bitrate})',
+                'remote': ' (is sam-can-hub running? it prints the URL to use)'}.get(interface, '')
+        msg = f'cannot open CAN {interface} channel {channel!r}: {exc}{hint}'
+        raise BusOpenError(msg) from exc
 
 
 class WinchDriverNode(Node):
