@@ -242,3 +242,22 @@ def test_modes_of_operation_display_and_unemulated_mode(rig: tuple[Epos4Bank, Te
         master[1].sdo[od.MODES_OF_OPERATION].raw = 1  # profile position: real EPOS4 mode, not emulated
     assert info.value.code == od.ABORT_VALUE_RANGE
     assert master[1].sdo[od.MODES_OF_OPERATION_DISPLAY].raw == 8
+
+
+def test_drive_statusword_agrees_with_the_pure_function(rig: tuple[Epos4Bank, TestMaster]) -> None:
+    """The drive's inlined 0x6041 equals cia402.statusword for every state and flag combination."""
+    import itertools
+
+    bank, _ = rig
+    d = bank[1]
+    d.set_cable_tension(0.0)
+    for state, limit, jam, fe, moving, csp in itertools.product(list(S), (0, od.DI_POSITIVE_LIMIT), (False, True),
+                                                                (False, True), (False, True), (False, True)):
+        d._state, d._digital_inputs, d._jammed, d._following_error = state, limit, jam, fe
+        d._mode = od.MODE_CSP if csp else 0
+        d.motor.velocity = 100.0 if moving else 0.0
+        d._ref_to = d.motor.position
+        reached = not moving and state in (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE)
+        assert d.statusword == statusword(
+            state, target_reached=reached, internal_limit=bool(limit), following_error=fe,
+            drive_follows=state == S.OPERATION_ENABLED and csp and not limit and not jam), (state, limit, jam, fe)

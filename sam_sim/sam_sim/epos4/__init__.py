@@ -35,7 +35,7 @@ API sketch (the contract the winch driver and the simulator build against)::
     drive.stop_heartbeat() / drive.resume_heartbeat()
     drive.inject_following_error()                   # fault 0x8611 + EMCY
     drive.inject_overcurrent()                       # fault 0x2310 + EMCY
-    drive.inject_fault(code)                         # any EPOS4 error code
+    drive.inject_fault(code, ramp=False)             # any EPOS4 error code (ramp: quick-stop reaction)
     drive.set_jammed(True)                           # the motor cannot move (following error builds up)
     drive.set_limit_sensor_stuck('negative' | 'positive' | 'off' | None)
 
@@ -66,8 +66,12 @@ What the master must know (EPOS4 behaviour reproduced here):
   0x30D1:01 / :02 [mA] (current; the EPOS4 has no 0x6078).
 - 0x60FD bit 0 / bit 1: negative / positive limit (the optical cable-range sensors); while one
   is active, motion further into it is blocked and statusword bit 11 (internal limit) is set.
-- Faults send an EMCY ``0x80+id [code lo, code hi, error register, 0 x 5]``, set 0x603F and
-  0x1001; fault reset is the 0 -> 1 edge of controlword bit 7 (EMCY code 0x0000 follows).
+- Faults send an EMCY ``0x80+id [code lo, code hi, error register, 0 x 5]``, set 0x603F,
+  0x1001 and the 0x1003 history; fault reset is the 0 -> 1 edge of controlword bit 7 (EMCY code
+  0x0000 follows). Heartbeat loss (0x1016) -> 0x8130 with a quick-stop ramp; following error
+  0x8611 and overcurrent 0x2310 -> power stage off at once (brake).
+
+Full documentation: ``sam_sim/README_epos4.md``. Costs: :mod:`sam_sim.epos4.bench`.
 """
 
 from __future__ import annotations

@@ -53,6 +53,8 @@ LimitStuck = Literal['negative', 'positive', 'off']
 _STRUCT_CODES = {datatypes.UNSIGNED8: 'B', datatypes.INTEGER8: 'b', datatypes.UNSIGNED16: 'H',
                  datatypes.INTEGER16: 'h', datatypes.UNSIGNED32: 'I', datatypes.INTEGER32: 'i'}
 _EMCY = struct.Struct('<HB5s')
+#: Statusword of each state with the always-on bits (remote after T1, homed: SAM's winches keep their zero).
+_STATE_WORDS = {st: statusword(st) for st in Cia402State}
 _I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
 
 
@@ -330,19 +332,26 @@ class Epos4Drive:
 
     @property
     def statusword(self) -> int:
-        """0x6041 composed from the state and the CSP flags."""
+        """0x6041 composed from the state and the CSP flags (as :func:`.cia402.statusword`, inlined:
+        it is packed into every TPDO1)."""
         st = self._state
         m = self.motor
-        limit = bool(self._digital_inputs & (od.DI_NEGATIVE_LIMIT | od.DI_POSITIVE_LIMIT))
-        if st == Cia402State.OPERATION_ENABLED:
-            reached = m.at_rest and abs(self._ref_to - m.position) < 0.5
-        else:
-            reached = st == Cia402State.QUICK_STOP_ACTIVE and m.at_rest
-        return statusword(st, warning=abs(m.current) > self.params.nominal_current, target_reached=reached,
-                          internal_limit=limit,
-                          drive_follows=st == Cia402State.OPERATION_ENABLED and self._mode == od.MODE_CSP
-                          and not limit and not self._jammed,
-                          following_error=self._following_error)
+        sw = _STATE_WORDS[st]
+        limit = self._digital_inputs & (od.DI_NEGATIVE_LIMIT | od.DI_POSITIVE_LIMIT)
+        if limit:
+            sw |= od.SW_INTERNAL_LIMIT
+        if st is Cia402State.OPERATION_ENABLED:
+            if m.velocity == 0.0 and abs(self._ref_to - m.position) < 0.5:
+                sw |= od.SW_TARGET_REACHED
+            if self._mode == od.MODE_CSP and not limit and not self._jammed:
+                sw |= od.SW_DRIVE_FOLLOWS
+        elif st is Cia402State.QUICK_STOP_ACTIVE and m.velocity == 0.0:
+            sw |= od.SW_TARGET_REACHED
+        if self._following_error:
+            sw |= od.SW_FOLLOWING_ERROR
+        if abs(m.current) > self.params.nominal_current:
+            sw |= od.SW_WARNING
+        return sw
 
     def set_cable_tension(self, tension: float) -> None:
         """Cable tension on the spool [N] (>= 0): the load torque of the current estimate."""
@@ -419,6 +428,8 @@ class Epos4Drive:
 
     # ================================================================ CiA 402
     def _set_controlword(self, value: int) -> None:
+        if value == self._controlword and self._state is Cia402State.OPERATION_ENABLED:
+            return  # the cyclic "enable operation" of every RPDO: nothing to evaluate
         with self._lock:
             old = self._controlword
             self._controlword = value
