@@ -357,7 +357,7 @@ def test_the_real_wbc_node_accepts_the_teleop_targets(ros_context: Any) -> None:
         t = states[-1].ee_target.position
         assert np.array([t.x, t.y, t.z]) == pytest.approx(teleop.core.target.position, abs=1e-9)
         # ... which the reach sphere and the leash kept where sam-wbc accepts it
-        assert np.linalg.norm(teleop.core.target.position - teleop.core.workspace.reach_center) <= 0.9 + 5e-3
+        assert np.linalg.norm(teleop.core.target.position - teleop.core.workspace.reach_center) <= teleop.core.config.workspace.reach_radius + 1e-9
         assert teleop.rejected_state == 0
     finally:
         ex.shutdown()
