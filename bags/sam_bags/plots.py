@@ -81,7 +81,7 @@ def fig7(runs: list[RunAnalysis], path: Path) -> Path:
             for j in range(3):
                 _line(a[0], r.t_ee, (r.ee_pos[:, j] - p0[j]) * 1e3, color=COLORS[j], lw=1.4, label=f'{AXES[j]}')
                 _line(a[0], r.t_ee, (r.ee_target[:, j] - p0[j]) * 1e3, color='k', lw=0.9, ls='--',
-                      label='targets' if j == 0 else None)
+                      label='targets' if j == 2 else None)
             e_pos = np.linalg.norm(r.ee_error[:, :3], axis=1) * 1e3
             e_rot = np.degrees(np.linalg.norm(r.ee_error[:, 3:], axis=1))
             _line(a[1], r.t_ee, e_pos, color='tab:purple', lw=1.2, label='position |p| [mm]')
