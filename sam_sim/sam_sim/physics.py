@@ -23,14 +23,15 @@ are exactly the equation above. The reaction forces the winches feel are not nee
 
 Integrator: semi-implicit (symplectic) Euler at a fixed step,
 ``v_{k+1} = v_k + dt·q̈(q_k, v_k)``, ``q_{k+1} = q_k + dt·v_{k+1}``, with the viscous pendulum
-damping taken at v_{k+1} ((M_uu + dt·C) q̈ = τ − h − C v_k: stable for any damping, exactly
-dissipative). The prescribed coordinates
-follow the *same* discrete scheme: the winches are advanced to t_{k+1} first, then
+damping taken at v_{k+1} ((M_uu + dt·C) q̈ = τ − h − C v_k: stable for any damping). The
+prescribed coordinates follow the *same* discrete scheme: the winches are advanced to t_{k+1}
+first, then
 ``q_p,k+1 = FK(l_{k+1})``, ``v_p,k+1 = (q_p,k+1 − q_p,k)/dt`` and
 ``q̈_p,k = (v_p,k+1 − v_p,k)/dt`` ("consistent differentiation"). The platform is then exactly
 at FK of the actual lengths at every step (no constraint drift), and its acceleration is the
-one the free coordinates see. With frozen cables and no damping the scheme conserves energy up
-to a bounded O(dt) oscillation (no drift); ``test_physics.py`` measures it (see README).
+one the free coordinates see. With frozen cables and no damping the energy error stays bounded,
+O(dt), without drift: 0.75 J over 10 s at dt = 1 ms for an arm falling freely (peak kinetic
+energy ~30 J); the stated bound, asserted by ``test_physics.py``, is 1 J.
 
 Energy ``E = ½ vᵀ M(q) v + V(q)`` uses the same mass matrix as the dynamics, so the joint
 armature (reflected rotor inertia of the arm) counts as kinetic energy.
