@@ -301,3 +301,15 @@ def test_current_in_tpdo_follows_tension(rig: tuple[TestMaster, Epos4Bank]) -> N
     assert current_ma == pytest.approx(expected * 1000.0, abs=2)
     assert master[1].sdo[od.CURRENT_ACTUAL_VALUES][1].raw == pytest.approx(expected * 1000.0, abs=2)
     assert di == 0
+
+
+def test_limit_sensors_can_sit_inside_the_range(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sam_sim.epos4 import Epos4Drive
+
+    monkeypatch.setattr(Epos4Drive, 'LIMIT_SENSORS_OUTSIDE_RANGE', False)
+    with Epos4Bank.open(channel=f'epos4-{uuid.uuid4().hex}') as bank:
+        d = bank[2]
+        neg = RIG.increments_to_lengths(np.full(3, d.negative_limit_at))[d.winch_index]
+        pos = RIG.increments_to_lengths(np.full(3, d.positive_limit_at))[d.winch_index]
+        assert neg == pytest.approx(CFG.cable.length_min + CFG.winch.limit_sensor_margin, abs=2e-6)
+        assert pos == pytest.approx(CFG.cable.length_max - CFG.winch.limit_sensor_margin, abs=2e-6)

@@ -166,6 +166,11 @@ class Epos4Drive:
         power_on: boot at once (boot-up frame); otherwise call :meth:`power_on`.
     """
 
+    #: Where the optical limit sensors trip: True = ``winch.limit_sensor_margin`` beyond the
+    #: commanded cable range (normal operation never reaches them; over-travel does), False =
+    #: that far inside it (commands at the range ends are then paused short of them).
+    LIMIT_SENSORS_OUTSIDE_RANGE: bool = True
+
     def __init__(self, network: canopen.Network, node_id: int, *, config: SamConfig | None = None,
                  winch_index: int | None = None, initial_position: float = 0.0,
                  clock: Callable[[], float] = time.monotonic, power_on: bool = False) -> None:
@@ -187,11 +192,11 @@ class Epos4Drive:
         self._lock = threading.RLock()
         self._outbox: list[tuple[int, bytes]] = []
 
-        # Optical cable-range sensors: they trip beyond the commanded range by the margin, so
-        # normal operation never touches them (DESIGN §9); thresholds in increments via Rigging.
+        # Optical cable-range sensors at length_min - margin / length_max + margin (or inside the
+        # range, see LIMIT_SENSORS_OUTSIDE_RANGE); thresholds in increments via Rigging.
         rig = Rigging.from_config(cfg)
-        ends = np.array([[cfg.cable.length_min - cfg.winch.limit_sensor_margin] * 3,
-                         [cfg.cable.length_max + cfg.winch.limit_sensor_margin] * 3])
+        margin = cfg.winch.limit_sensor_margin * (1.0 if self.LIMIT_SENSORS_OUTSIDE_RANGE else -1.0)
+        ends = np.array([[cfg.cable.length_min - margin] * 3, [cfg.cable.length_max + margin] * 3])
         trip = rig.lengths_to_increments(ends)[:, winch_index]
         self.negative_limit_at = float(min(trip))  #: 0x60FD bit 0 is on at positions <= this [inc]
         self.positive_limit_at = float(max(trip))  #: 0x60FD bit 1 is on at positions >= this [inc]
