@@ -24,15 +24,17 @@ def track(p: float, v: float, p_goal: float, v_goal: float, v_max: float, a_max:
         v_max: speed limit [inc/s] (> 0); a_max: acceleration limit [inc/s^2] (> 0).
         dt: step [s] (the SYNC period).
     """
-    e = p_goal - p
     adt = a_max * dt
-    if abs(e) <= adt * dt and abs(v - v_goal) <= adt:
-        return p_goal, v_goal  # reachable within this step without exceeding a_max
-    # Largest closing speed that can still be braked to the goal's speed in the remaining
-    # distance (discrete-time braking curve: v_k = a dt k covers a dt^2 k(k+1)/2).
-    v_close = math.sqrt(2.0 * a_max * abs(e) + 0.25 * adt * adt) - 0.5 * adt
-    v_des = v_goal + math.copysign(v_close, e)
-    v_des = max(-v_max, min(v_max, v_des))
+    e = p_goal - p
+    v_need = e / dt  # the velocity that lands on the goal at the end of this step
+    if abs(v_need - v) <= adt and abs(v_need - v_goal) <= adt and abs(v_need) <= v_max:
+        return p_goal, v_goal  # reachable now, and the goal's speed can be matched next step
+    # Error relative to the goal's own motion during this step, then the largest closing speed
+    # that can still be braked to the goal's speed in that distance (discrete-time braking
+    # curve: v_k = a dt k covers a dt^2 k (k + 1) / 2).
+    e_rel = e - v_goal * dt
+    v_close = math.sqrt(2.0 * a_max * abs(e_rel) + 0.25 * adt * adt) - 0.5 * adt
+    v_des = max(-v_max, min(v_max, v_goal + math.copysign(v_close, e_rel)))
     v_new = v + max(-adt, min(adt, v_des - v))
     return p + v_new * dt, v_new
 

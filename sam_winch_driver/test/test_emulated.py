@@ -106,15 +106,20 @@ def test_length_profile_is_tracked(rig: Rig) -> None:
     start = rig.bank.cable_lengths()
     amp, w = np.array([0.012, -0.01, 0.008]), 2 * np.pi * 0.5  # peak rate 0.038 m/s < max_rate
     t0 = time.monotonic()
-    worst = 0.0
-    while (t := time.monotonic() - t0) < 2.0:
+    errors, seen = [], []
+    while (t := time.monotonic() - t0) < 2.5:
         rig.driver.command(start + amp * np.sin(w * t), amp * w * np.cos(w * t))
         time.sleep(0.005)
         if t > 0.5:  # after the profile has caught up with the start of the sine
-            worst = max(worst, float(np.abs(rig.bank.cable_lengths() - (start + amp * np.sin(w * t))).max()))
-    # follows the moving profile (loose: the emulator's thread may be starved on a shared machine,
-    # and its simulated time then lags the wall clock)
-    assert worst < 0.015
+            now = rig.bank.cable_lengths()
+            errors.append(np.abs(now - (start + amp * np.sin(w * (time.monotonic() - t0)))))
+            seen.append(now)
+    # the cables really followed the sine (full excursion) and stayed close to it most of the
+    # time; a median, not a maximum: the emulator's thread may be starved on a shared machine,
+    # and its simulated time then lags the wall clock
+    excursion = np.ptp(np.array(seen), axis=0)
+    assert np.all(excursion > 1.6 * np.abs(amp)), excursion
+    assert np.all(np.median(np.array(errors), axis=0) < 0.1 * np.abs(amp)), np.median(np.array(errors), axis=0)
     goal = start + np.array([0.03, -0.02, 0.01])
     expect = rig.rig.lengths_to_increments(goal)
     rig.reach(goal, 10)
