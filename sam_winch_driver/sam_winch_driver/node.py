@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from collections.abc import Callable
 
 import can
@@ -90,8 +91,9 @@ class WinchDriverNode(Node):
         self._declare('max_accel', d.max_accel, 'cable acceleration limit of the target profile [m/s^2] '
                       '(default: 80 % of the motor acceleration)', floats=(1e-3, 10.0))
         self._declare('auto_enable', False, 'enable the drives right after start-up')
-        self._declare('publish_rate_hz', 100.0, 'rate of joint_states / status / diagnostics [Hz]',
-                      floats=(1.0, 1000.0))
+        self._declare('publish_rate_hz', 100.0, 'rate of joint_states and status [Hz]', floats=(1.0, 1000.0))
+        self._declare('diagnostics_period_s', 1.0, 'period of /diagnostics [s] (also sent at once when the '
+                      'status message changes)', floats=(0.01, 60.0))
         self._declare('realtime_priority', 0, 'SCHED_FIFO priority of the SYNC thread, 0 = normal scheduling '
                       '(needs CAP_SYS_NICE)', ints=(0, 99))
         self._declare('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset')
@@ -134,6 +136,8 @@ class WinchDriverNode(Node):
             self.driver.enable()
             self.get_logger().info('drives enabled (OPERATION ENABLED)')
         self._last_message = ''
+        self._diag_due = 0.0
+        self._diag_period = float(p('diagnostics_period_s').value)
         self.create_timer(1.0 / p('publish_rate_hz').value, self._publish)
 
     # ---------------------------------------------------------------- parameters
@@ -201,7 +205,10 @@ class WinchDriverNode(Node):
         js.effort = [float(x) for x in st.currents]
         self.pub_joints.publish(js)
         self.pub_status.publish(self.status_message(st, stamp))
-        self.pub_diag.publish(self.diagnostics(st, stamp))
+        now = time.monotonic()
+        if now >= self._diag_due or st.message != self._last_message:
+            self.pub_diag.publish(self.diagnostics(st, stamp))
+            self._diag_due = now + self._diag_period
         if st.message != self._last_message:
             if st.mode is Mode.FAULTED:
                 self.get_logger().error(st.message)
