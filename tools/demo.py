@@ -1,0 +1,129 @@
+#!/usr/bin/env python3
+"""``make demo``: the paper's experiments on the simulator, every node a separate process.
+
+Three runs, each a fresh graph of ``sam-can-hub``, ``sam-sim`` (with the three emulated EPOS4 drives
+on the hub's CAN bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc`` and ``sam-record``:
+
+1. experiment 1, winches on: ``sam-trajectory`` shifts the arm's weight sideways and back;
+2. experiment 1, winches off: the same with the cable lengths frozen (admittance off, COM task off);
+3. pick and place by teleoperation: ``sam-replay`` of the Joy bag shipped in ``bags/samples``
+   drives ``sam-teleop``.
+
+Then ``sam-analyze --compare`` of runs 1 and 2 prints the comparison table and writes the plots.
+Everything goes to ``out/demo/`` (bags, analysis, one log per process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit  # noqa: E402
+
+from sam_description.testing import claim_ros_domain, venv_bin  # noqa: E402
+
+JOY_BAG = ROOT / 'bags' / 'samples' / 'pick_and_place_joy'
+
+
+def say(msg: str) -> None:
+    print(f'[demo] {msg}', flush=True)
+
+
+def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[str] | None,
+             joy_bag: Path | None, settle_s: float, timeout_s: float) -> Path:
+    bag = out / run.name
+    if bag.exists():
+        shutil.rmtree(bag)
+    t0 = time.monotonic()
+    say(f'run "{run.name}": starting the graph')
+    with Graph(out / 'logs' / run.name, say=lambda m: say(m)) as g:
+        start_closed_loop(g, run, bag, monitor)
+        say(f'run "{run.name}": loop closed after {time.monotonic() - t0:.1f} s')
+        if trajectory is not None:
+            traj = g.start('sam-trajectory', '--ros-args', *trajectory, name='sam-trajectory')
+            wait_exit(traj, timeout_s)
+            if traj.proc.returncode != 0:
+                raise RuntimeError(f'sam-trajectory failed:\n{traj.output()[-2000:]}')
+        if joy_bag is not None:
+            g.start('sam-teleop', name='sam-teleop')
+            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10', name='sam-replay')
+            wait_exit(rep, timeout_s)
+            if rep.proc.returncode != 0:
+                raise RuntimeError(f'sam-replay failed:\n{rep.output()[-2000:]}')
+        deadline = time.monotonic() + settle_s
+        while time.monotonic() < deadline:
+            dead = g.dead()
+            if dead:
+                raise RuntimeError(f'{dead[0].name} died:\n{dead[0].output()[-2000:]}')
+            time.sleep(0.2)
+        codes = g.stop_all()
+    bad = {k: v for k, v in codes.items() if v not in (0, -2, 130)}
+    if bad:
+        say(f'run "{run.name}": processes ended with {bad} (logs in {out / "logs" / run.name})')
+    say(f'run "{run.name}" done in {time.monotonic() - t0:.1f} s -> {bag}')
+    return bag
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--duration', type=float, default=20.0,
+                    help='experiment-1 trajectory duration per run [s] (default 20; shorter = quicker demo)')
+    ap.add_argument('--amplitude', type=float, default=0.25, help='sideways EE displacement [m] (default 0.25)')
+    ap.add_argument('--settle', type=float, default=5.0, help='time after the motion, per run [s]')
+    ap.add_argument('--skip-teleop', action='store_true', help='only the two experiment-1 runs')
+    ap.add_argument('--output', type=Path, default=ROOT / 'out' / 'demo')
+    args = ap.parse_args(argv)
+    if args.duration <= 0 or args.settle < 0:
+        ap.error('--duration must be > 0 and --settle >= 0')
+    domain = claim_ros_domain()
+    out = args.output
+    out.mkdir(parents=True, exist_ok=True)
+    say(f'output in {out}; ROS_DOMAIN_ID={domain}, discovery on localhost only')
+    t0 = time.monotonic()
+    traj = ['-p', 'shape:=lateral', '-p', f'amplitude_m:={args.amplitude}', '-p', f'duration_s:={args.duration}',
+            '-p', 'repetitions:=1', '-p', 'start_delay_s:=1.0']
+    monitor = Monitor()
+    try:
+        on = run_once(RunConfig('winches_on', winches_enabled=True), out, monitor, trajectory=traj, joy_bag=None,
+                      settle_s=args.settle, timeout_s=args.duration + 60)
+        off = run_once(RunConfig('winches_off', winches_enabled=False), out, monitor, trajectory=traj,
+                       joy_bag=None, settle_s=args.settle, timeout_s=args.duration + 60)
+        teleop = None
+        if not args.skip_teleop:
+            teleop = run_once(RunConfig('teleop_pick_and_place'), out, monitor, trajectory=None, joy_bag=JOY_BAG,
+                              settle_s=args.settle, timeout_s=120)
+    finally:
+        monitor.close()
+    say('analysing: sam-analyze winches_on --compare winches_off')
+    rc = subprocess.run([str(venv_bin('sam-analyze')), str(on), '--compare', str(off), '--labels', 'winches on',
+                         'winches off', '-o', str(out / 'analysis'), '--no-progress']).returncode
+    if rc != 0:
+        say('ERROR: sam-analyze failed')
+        return rc
+    if teleop is not None:
+        rc = subprocess.run([str(venv_bin('sam-analyze')), str(teleop), '-o', str(out / 'analysis_teleop'),
+                             '--no-progress'], stdout=subprocess.DEVNULL).returncode
+        if rc != 0:
+            say('ERROR: sam-analyze of the teleoperation run failed')
+            return rc
+    pngs = sorted((out / 'analysis').glob('*.png')) + sorted((out / 'analysis_teleop').glob('*.png'))
+    say('plots:\n' + '\n'.join(f'  {p}' for p in pngs))
+    metrics = out / 'analysis' / 'metrics.json'
+    if metrics.exists():
+        say(f'metrics: {metrics}')
+        json.loads(metrics.read_text())
+    say(f'total {time.monotonic() - t0:.0f} s')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,201 @@
+"""Run SAM's closed loop as separate processes, exactly as a user would in separate terminals.
+
+Used by ``make demo`` (``tools/demo.py``) and the system tests (``test/test_system.py``). A
+:class:`Graph` starts ``sam-can-hub``, ``sam-sim`` (hosting the three emulated EPOS4 drives on the
+hub's bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc`` and ``sam-record`` as entry-point
+subprocesses, waits on conditions observed over ROS (a :class:`Monitor` node in this process), and
+ends every process it started by its PID, in reverse order, with SIGINT first.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sam_description.testing import EntryPointProcess, wait_for
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return int(s.getsockname()[1])
+
+
+def ros_params(params: dict[str, Any]) -> list[str]:
+    """``{'a': 1, 'b': [1.0, 2.0]}`` -> ``['-p', 'a:=1', '-p', 'b:=[1.0, 2.0]']``."""
+    out: list[str] = []
+    for k, v in params.items():
+        if isinstance(v, bool):
+            v = 'true' if v else 'false'
+        elif isinstance(v, (list, tuple)):
+            v = '[' + ', '.join(repr(float(x)) if isinstance(x, float) else str(x) for x in v) + ']'
+        out += ['-p', f'{k}:={v}']
+    return out
+
+
+@dataclass
+class RunConfig:
+    """One closed-loop run. Rates: the WBC and the simulator at ``control_rate_hz``, CAN at ``can_rate_hz``."""
+
+    name: str
+    winches_enabled: bool = True
+    control_rate_hz: float = 1000.0
+    can_rate_hz: float = 200.0  # the websocket hub carries ~0.15 ms per frame: 200 Hz keeps it below 50 %
+    sim: dict[str, Any] = field(default_factory=dict)
+    wbc: dict[str, Any] = field(default_factory=dict)
+    admittance: dict[str, Any] = field(default_factory=dict)
+    driver: dict[str, Any] = field(default_factory=dict)
+    record: bool = True
+
+
+class Monitor:
+    """An rclpy node in the orchestrating process counting and keeping the last of a few topics."""
+
+    def __init__(self, namespace: str = '/sam') -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        from sam_msgs.msg import PlatformReference, SimGroundTruth, WbcState, WinchStatus
+
+        self._rclpy = rclpy
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context)
+        self.node = Node('sam_graph_monitor', namespace=namespace, context=self.context)
+        self.lock = threading.Lock()
+        self.count: dict[str, int] = {}
+        self.last: dict[str, Any] = {}
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        for topic, typ in (('wbc/state', WbcState), ('winch/status', WinchStatus), ('winch/joint_states', JointState),
+                           ('sim/ground_truth', SimGroundTruth), ('arm/joint_states', JointState),
+                           ('platform/reference', PlatformReference)):
+            self.node.create_subscription(typ, topic, lambda m, t=topic: self._on(t, m), qos)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name='monitor', daemon=True)
+        self._thread.start()
+
+    def _on(self, topic: str, msg: Any) -> None:
+        with self.lock:
+            self.count[topic] = self.count.get(topic, 0) + 1
+            self.last[topic] = msg
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def get(self, topic: str) -> Any:
+        with self.lock:
+            return self.last.get(topic)
+
+    def n(self, topic: str) -> int:
+        with self.lock:
+            return self.count.get(topic, 0)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+class Graph:
+    """The processes of one run; a context manager that always ends them."""
+
+    def __init__(self, log_dir: Path, *, env: dict[str, str] | None = None,
+                 say: Callable[[str], None] = print) -> None:
+        self.log_dir = log_dir
+        self.env = env
+        self.say = say
+        self.procs: list[EntryPointProcess] = []
+        log_dir.mkdir(parents=True, exist_ok=True)
+
+    def start(self, cmd: str, *args: str, name: str | None = None, ready: str | None = None,
+              timeout: float = 60.0) -> EntryPointProcess:
+        p = EntryPointProcess(cmd, args, log_dir=self.log_dir, env=self.env, name=name)
+        self.procs.append(p)
+        self.say(f'  started {p.name} (pid {p.pid})')
+        if ready:
+            p.wait_for_output(ready, timeout)
+        return p
+
+    def dead(self) -> list[EntryPointProcess]:
+        return [p for p in self.procs if not p.alive()]
+
+    def stop(self, p: EntryPointProcess, grace: float = 10.0) -> int:
+        rc = p.stop(grace=grace)
+        if p in self.procs:
+            self.procs.remove(p)
+        return rc
+
+    def stop_all(self) -> dict[str, int]:
+        codes: dict[str, int] = {}
+        for p in reversed(list(self.procs)):
+            codes[p.name] = self.stop(p)
+        return codes
+
+    def __enter__(self) -> Graph:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop_all()
+
+
+def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monitor: Monitor,
+                      timeout: float = 90.0) -> dict[str, EntryPointProcess]:
+    """Start hub, sim, driver, admittance, wbc (and the recorder); return when the loop is closed."""
+    port = free_port()
+    url = f'ws://127.0.0.1:{port}/'
+    p: dict[str, EntryPointProcess] = {}
+    p['hub'] = graph.start('sam-can-hub', '--port', str(port), name='sam-can-hub', ready=r'ws://127\.0\.0\.1')
+    if bag_dir is not None and run.record:
+        p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5', name='sam-record',
+                                  ready=r'(?i)record')
+    sim = {'mode': 'real_time', 'rate_hz': run.control_rate_hz, 'can_interface': 'remote', 'can_channel': url}
+    sim.update(run.sim)
+    p['sim'] = graph.start('sam-sim', '--ros-args', *ros_params(sim), name='sam-sim')
+    drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
+           'heartbeat_timeout_s': 1.0}
+    drv.update(run.driver)
+    p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
+    adm = {'winches_enabled': run.winches_enabled}
+    adm.update(run.admittance)
+    p['admittance'] = graph.start('sam-admittance', '--ros-args', *ros_params(adm), name='sam-admittance')
+    wbc = {'rate_hz': run.control_rate_hz, 'com_task_enabled': run.winches_enabled}
+    wbc.update(run.wbc)
+    p['wbc'] = graph.start('sam-wbc', '--ros-args', *ros_params(wbc), name='sam-wbc')
+
+    def closed() -> bool:
+        dead = graph.dead()
+        if dead:
+            raise RuntimeError(f'{dead[0].name} exited with {dead[0].proc.returncode}:\n{dead[0].output()[-3000:]}')
+        st = monitor.get('winch/status')
+        return bool(st is not None and st.enabled and monitor.n('wbc/state') > 10 and monitor.n('sim/ground_truth') > 10)
+
+    wait_for(closed, timeout, interval=0.1, message='the closed loop (drives enabled, WBC and sim publishing)')
+    return p
+
+
+def interrupt(p: EntryPointProcess) -> None:
+    if p.alive():
+        os.kill(p.pid, signal.SIGINT)
+
+
+def wait_exit(p: EntryPointProcess, timeout: float) -> int:
+    wait_for(lambda: not p.alive(), timeout, interval=0.1, message=f'{p.name} to finish')
+    return p.proc.returncode
+
+
+__all__ = ['Graph', 'Monitor', 'RunConfig', 'free_port', 'interrupt', 'ros_params', 'start_closed_loop',
+           'time', 'wait_exit']
