@@ -17,9 +17,6 @@ from sam_description.testing import spin_until, venv_bin
 
 pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(180)]
 
-HERE = Path(__file__).resolve().parent
-
-
 def script(name: str) -> str:
     """A console script of this package: the venv's bin/, or lib/sam_winch_driver/ (setup.cfg script_dir)."""
     for path in (venv_bin(name), Path(sys.executable).parent.parent / 'lib' / 'sam_winch_driver' / name):
@@ -61,8 +58,9 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
     from sam_msgs.msg import DriveStatus, WinchCommand, WinchStatus
 
     _hub, url = start_hub(spawn)
-    drives = spawn(sys.executable, str(HERE / 'emulated_drives.py'), 'remote', url, name='emulated-drives')
-    drives.wait_for_output('emulated drives ready', 30)
+    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
+                   '--initial-lengths', '0.83', '0.83', '0.83', name='emulated-drives')
+    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
     # 200 Hz over the websocket hub (a development bus, ~0.15 ms per frame per hop), profile at
     # 0.05 m/s (the emulator's thread shares two cores with everything else here).
     driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
