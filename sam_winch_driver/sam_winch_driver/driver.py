@@ -417,6 +417,9 @@ class WinchDriver:
                 self._start_thread()
             for d in self.drives:
                 start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
+            now = self._clock()
+            for d in self.drives:
+                d.tpdo1_time = max(d.tpdo1_time, now)  # the PDO watchdog starts now
             self._supervising = True
         except BaseException:
             self._teardown()
@@ -647,6 +650,7 @@ class WinchDriver:
                 self._configure(d)
             for d in lost:
                 start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
+                d.tpdo1_time = max(d.tpdo1_time, self._clock())
         # Judge the drives on fresh inputs only: a limit sensor or state sampled before the
         # cause was removed would latch the same fault again at once.
         counts = [d.tpdo2_count for d in self.drives]
@@ -844,6 +848,10 @@ class WinchDriver:
                 reason = 'drive rebooted (boot-up message)'
             elif hb.state != STATE_OPERATIONAL:
                 reason = f'NMT state {nmt_state_name(hb.state)}'
+            elif t - d.tpdo1_time > timeout:
+                # Alive (heartbeats) but mute on the cycle: positions would be stale.
+                reason = (f'no TPDO1 (statusword, position) for {t - d.tpdo1_time:.2f} s although its '
+                          'heartbeat is fine')
             elif is_faulted(d.state) and mode is not Mode.RECOVERING:
                 code = d.error_code
                 reason = (f'{d.state.label}: {error_name(code)} (EMCY 0x{code:04X})' if code

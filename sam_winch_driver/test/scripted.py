@@ -45,6 +45,7 @@ class ScriptedNode:
     silent_sdo: set[tuple[int, int]] = field(default_factory=set)  #: objects that get no answer
     silent: bool = False  #: answers nothing at all (not even boot-up)
     heartbeat: bool = True
+    tpdo: bool = True  #: answers SYNC with its TPDOs
     nmt: int = 0  #: 0 boot, 127 pre-op, 5 operational
     state: str = 'SWITCH ON DISABLED'
     controlword: int = 0
@@ -190,6 +191,8 @@ class ScriptedDrives:
             self.send(0x580 + n.node_id, bytes([cs]) + head + value.to_bytes(4, 'little'))
 
     def _sync(self, n: ScriptedNode) -> None:
+        if not n.tpdo:
+            return
         with self._lock:
             cw, s = n.controlword, n.state
             # Minimal CiA 402 device control (transitions 2, 3, 4, 7, 8, 9, 11, 12, 15).

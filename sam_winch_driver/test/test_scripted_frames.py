@@ -305,3 +305,14 @@ def test_recover_names_a_drive_that_is_still_silent(driver: WinchDriver, drives:
     drives.nodes[2].silent = False
     driver.recover()
     assert driver.status().enabled
+
+
+def test_a_drive_alive_but_without_tpdos_is_a_fault(driver: WinchDriver, drives: ScriptedDrives) -> None:
+    driver.enable()
+    drives.nodes[3].tpdo = False  # heartbeats go on, the cyclic data stops
+    wait_for(lambda: driver.mode is Mode.FAULTED, 2, message='PDO watchdog')
+    st = driver.status()
+    assert 'winch_3 (node 3): no TPDO1' in st.message and st.drives[2].nmt_state == 'OPERATIONAL'
+    drives.nodes[3].tpdo = True
+    driver.recover()
+    assert driver.status().enabled
