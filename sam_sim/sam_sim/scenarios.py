@@ -22,6 +22,24 @@ import pinocchio as pin
 
 from .closed_loop import ClosedLoop, Trace
 
+#: COM-task gains that keep the horizontal COM within 1 mm during experiment 1 (measured 0.63 mm,
+#: RMSE 0.33 mm, in the CAN closed loop). Why the default (K = 60 N/m, D = 50 N s/m) gives ~30 mm:
+#: in the hierarchy the COM task's damping acts on its null-space velocity v_2 = J̄_2 γ̇, while its
+#: error moves with ṗ_2 = v_2 + c·v_1 (the EE task's motion shifts the COM). Holding ṗ_2 = 0 needs
+#: v_2 = −c·v_1, and the task's impedance K p_2 = −D v_2 then leaves a lag p_2 = (D/K)·c·v_1:
+#: c·v_1 ≈ 60 mm/s on this path, so D/K must stay below ~1/60 s for 1 mm. K = 5000, D = 50 gives
+#: D/K = 0.01 s (stable from an 86 mm start offset too, speed-limited by the admittance).
+TRACKING_COM_GAINS = {'com_stiffness': np.full(3, 5000.0), 'com_damping': np.full(3, 50.0)}
+
+
+def tracking_wbc_config(**overrides: object) -> object:
+    """``WbcConfig.from_description()`` with :data:`TRACKING_COM_GAINS` (and any overrides)."""
+    from dataclasses import replace
+
+    from sam_wbc.config import WbcConfig
+
+    return replace(WbcConfig.from_description(), **{**TRACKING_COM_GAINS, **overrides})
+
 
 class _Pose(NamedTuple):
     position: np.ndarray

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from sam_sim.closed_loop import ClosedLoop
 from sam_sim.physics import SamPhysics
-from sam_sim.scenarios import experiment1, move_ee, summarize
+from sam_sim.scenarios import experiment1, move_ee, summarize, tracking_wbc_config
 
 from sam_description import Rigging, load_config
 
@@ -57,8 +57,8 @@ def test_winches_off_same_motion_tilts_by_the_static_angle() -> None:
         assert summarize(loop.trace, ph.t - 0.5).tilt_final_deg > 1.0
 
 
-def _experiment1() -> tuple[object, object]:
-    with ClosedLoop(x_p='balanced') as loop:
+def _experiment1(wbc_config: object | None = None) -> tuple[object, object]:
+    with ClosedLoop(x_p='balanced', wbc_config=wbc_config) as loop:
         loop.run(0.5)
         traj = experiment1(loop)
         t0 = loop.physics.t
@@ -66,16 +66,25 @@ def _experiment1() -> tuple[object, object]:
         return summarize(loop.trace, t0), summarize(loop.trace, loop.physics.t - 0.5)
 
 
-def test_experiment1_ends_level_with_com_under_a() -> None:
+def test_experiment1_horizontal_com_stays_within_1mm() -> None:
+    """The paper's experiment 1 with COM gains of D/K = 0.01 s (scenarios.TRACKING_COM_GAINS)."""
+    during, end = _experiment1(tracking_wbc_config())
+    assert during.com_max_mm < 1.0, during
+    assert during.tilt_max_deg < 0.1, during
+    assert during.ee_error_max_mm < 15.0, during
+    assert end.tilt_max_deg < 0.1 and end.com_max_mm < 1.0, end
+
+
+def test_experiment1_ends_level_with_com_under_a_with_the_default_gains() -> None:
     during, end = _experiment1()
     assert end.tilt_max_deg < 0.1, end
     assert end.com_max_mm < 1.0, end
     assert during.tilt_max_deg < 5.0 and np.isfinite(during.com_max_mm)
 
 
-@pytest.mark.xfail(strict=True, reason='the default WBC COM task (K=60 N/m, D=50 N s/m) lags the lateral path: '
-                                       '~30 mm rigging-frame COM offset during the motion (see the sam_sim README)')
-def test_experiment1_horizontal_com_stays_within_1mm() -> None:
+@pytest.mark.xfail(strict=True, reason='the default WBC COM gains (K=60 N/m, D=50 N s/m, D/K = 0.8 s) lag the '
+                                       'lateral path by ~30 mm (see scenarios.TRACKING_COM_GAINS)')
+def test_experiment1_within_1mm_with_the_default_gains() -> None:
     during, _ = _experiment1()
     assert during.com_max_mm < 1.0, during
 
