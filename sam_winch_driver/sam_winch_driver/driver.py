@@ -8,9 +8,10 @@
    0x6061, 0x60C2 = SYNC period, quick-stop option, following-error window, PDO mapping); NMT
    start and wait for OPERATIONAL heartbeats; start the cycle thread (drives DISABLED).
 2. The cycle (``cycle()``, called by a dedicated thread on a monotonic schedule, or by a
-   lock-stepped caller): supervise (heartbeat age, NMT state, CiA 402 fault) -> per drive a
-   controlword and a target -> one RPDO per drive -> SYNC -> master heartbeat when due.
-   TPDOs are decoded in the python-can notifier thread into plain attributes.
+   lock-stepped caller): supervise (heartbeat age, NMT state, TPDO1 age, CiA 402 fault, limit
+   sensor plausibility) -> per drive a controlword and a target (the command through a
+   velocity/acceleration-limited profile, :mod:`.ramp`) -> one RPDO per drive -> SYNC -> master
+   heartbeat when due. TPDOs are decoded in the python-can notifier thread into plain attributes.
 3. ``enable()`` / ``disable()`` / ``halt()`` / ``recover()`` change the driver mode; the cycle
    carries the drives through the CiA 402 transitions.
 
@@ -361,6 +362,7 @@ class WinchDriver:
         self._hb_msg = can.Message(arbitration_id=0x700 + self.config.master_node_id, data=b'\x05',
                                    is_extended_id=False)  # NMT state OPERATIONAL
         self._supervising = False  # off until every drive is OPERATIONAL (start-up is not a fault)
+        self._power_off = False  # disable() while FAULTED
         self.cycle_errors = 0
 
     def _plausible_limit_windows(self) -> list[tuple[int, int]]:
@@ -614,11 +616,13 @@ class WinchDriver:
             self._wait_mode(Mode.ENABLED, 'OPERATION ENABLED', (timeout or self.ENABLE_TIMEOUT) + 1.0)
 
     def disable(self) -> None:
-        """Power stages off (READY TO SWITCH ON, brakes on). Keeps a latched fault latched."""
+        """Power stages off (READY TO SWITCH ON, brakes on); a latched fault stays latched."""
         with self._lock:
             if self._mode is Mode.OFF:
                 raise DriverStateError('the driver is not started')
-            if self._mode not in (Mode.FAULTED,):
+            if self._mode is Mode.FAULTED:
+                self._power_off = True  # from quick stop to brakes on, the fault stays reported
+            else:
                 self._set_mode(Mode.DISABLED)
 
     def halt(self) -> None:
@@ -673,6 +677,7 @@ class WinchDriver:
 
     def _set_mode(self, mode: Mode, timeout: float = math.inf) -> None:
         # Caller holds self._lock.
+        self._power_off = False
         if mode is not self._mode:
             logger.info('driver mode %s -> %s', self._mode.value, mode.value)
         self._mode = mode
@@ -779,6 +784,9 @@ class WinchDriver:
                     all_enabled = all_enabled and st is DriveState.OPERATION_ENABLED
                 elif mode is Mode.DISABLED:
                     cw = controlword_towards_disabled(st)
+                    target = actual
+                elif self._power_off:  # FAULTED, then disable(): brakes on for all that obey
+                    cw = 0 if is_faulted(st) else controlword_towards_disabled(st)
                     target = actual
                 else:  # HALTED, FAULTED: quick-stop every drive that can still obey
                     cw = 0 if is_faulted(st) else controlword_quick_stop(st)

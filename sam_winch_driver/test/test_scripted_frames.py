@@ -316,3 +316,14 @@ def test_a_drive_alive_but_without_tpdos_is_a_fault(driver: WinchDriver, drives:
     drives.nodes[3].tpdo = True
     driver.recover()
     assert driver.status().enabled
+
+
+def test_disable_during_a_fault_powers_off_and_keeps_the_fault(driver: WinchDriver, drives: ScriptedDrives) -> None:
+    driver.enable()
+    drives.fault(1, 0x2310)
+    wait_for(lambda: drives.nodes[2].state == 'QUICK STOP ACTIVE', 2, message='quick stop')
+    driver.disable()
+    wait_for(lambda: [drives.nodes[i].state for i in (2, 3)] == ['READY TO SWITCH ON'] * 2, 2, message='power off')
+    assert driver.mode is Mode.FAULTED and 'overcurrent' in driver.status().message
+    driver.recover()
+    assert driver.status().enabled
