@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import sys
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 
@@ -173,3 +174,48 @@ def test_standalone_runner_in_another_process_over_the_remote_bus(spawn, hub: st
         master.close()
     assert proc.stop() == 0  # SIGINT: a clean exit
     assert 'EPOS4 emulator: closed' in proc.log_path.read_text()
+
+
+def _bursty_full_speed_run(locked: bool) -> tuple[Epos4Bank, TestMaster, list[int]]:
+    """Full cable speed (150 inc/ms) with the set-points delivered in bursts of 25 every 25 ms,
+    as a stalled receive thread would see them; returns after the run (drives still open)."""
+    channel = f'epos4-{uuid.uuid4().hex}'
+    master = TestMaster(channel)
+    bank = Epos4Bank.open(interface='virtual', channel=channel)
+    master.configure_csp(1, tpdo2_trans_type=None)
+    master[1].nmt.state = 'OPERATIONAL'
+    bank.start_realtime(1e-3, sync_locked=locked)
+    start = int(master[1].sdo[od.POSITION_ACTUAL].raw)
+    for cw in (0x06, 0x07, 0x0F, 0x0F):
+        master.cycle({1: start}, lambda dt: None, controlword=cw)
+    targets, p = [], float(start)
+    for k in range(950):  # 400 000 inc/s^2 up to 150 000 inc/s, cruise, and down again
+        v = min(0.4 * (k + 1), 150.0, 0.4 * (950 - k))
+        p += v
+        targets.append(round(p))
+        master.send_rpdo(1, 0x0F, targets[-1])
+        master.sync()
+        if k % 25 == 24:
+            master.round_trip(1)
+            time.sleep(0.025)
+    for _ in range(300):
+        master.send_rpdo(1, 0x0F, targets[-1])
+        master.sync()
+        time.sleep(1e-3)
+    master.round_trip(1)
+    return bank, master, targets
+
+
+@pytest.mark.parametrize('locked', [True, False])
+def test_sync_locked_realtime_rides_out_late_set_points(locked: bool) -> None:
+    bank, master, targets = _bursty_full_speed_run(locked)
+    try:
+        drive = bank[1]
+        if locked:  # stepped per SYNC: the bursts are followed as if they had come on time
+            assert drive.state == Cia402State.OPERATION_ENABLED, hex(drive.error_code)
+            wait_for(lambda: abs(drive.position - targets[-1]) < 0.5, 2.0, message='settled on the last target')
+        else:  # wall-clock motion: each burst is a 25-set-point jump -> following error
+            assert drive.state == Cia402State.FAULT and drive.error_code == od.ERR_FOLLOWING_ERROR
+    finally:
+        bank.close()
+        master.close()

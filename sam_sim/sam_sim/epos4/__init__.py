@@ -44,7 +44,9 @@ API sketch (the contract the winch driver and the simulator build against)::
     #   python -m sam_sim.epos4 --interface virtual --channel sam
 
 Time. Motion is advanced only by :meth:`Epos4Drive.advance` (the simulator calls it every
-physics step with its own dt; the standalone runner calls it from a thread with wall-clock dt).
+physics step with its own dt; the standalone runner calls it from a thread with wall-clock dt
+and, by default, locks CSP motion to the SYNCs: one 0x60C2 period per SYNC, see
+``Epos4Bank.start_realtime(sync_locked=True)``).
 Bus timers (producer heartbeat 0x1017, consumer heartbeat 0x1016, async TPDO inhibit time) are
 serviced inside ``advance`` against a wall clock (``time.monotonic`` by default, injectable),
 because the master on the other side of the bus measures them in wall-clock time.

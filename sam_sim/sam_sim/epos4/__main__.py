@@ -26,7 +26,7 @@ from .errors import Epos4Error
 
 
 def command(*, interface: str, channel: str, bitrate: int | None = None, node_ids: Sequence[int] | None = None,
-            initial_lengths: Sequence[float] | None = None, period_ms: float = 1.0,
+            initial_lengths: Sequence[float] | None = None, period_ms: float = 1.0, sync_locked: bool = True,
             stop: threading.Event | None = None) -> int:
     """Run the drives until ``stop`` is set (or SIGINT/SIGTERM); return the exit code."""
     stop = stop if stop is not None else threading.Event()
@@ -41,7 +41,7 @@ def command(*, interface: str, channel: str, bitrate: int | None = None, node_id
         return 1
     try:
         try:
-            bank.start_realtime(period_ms / 1000.0)
+            bank.start_realtime(period_ms / 1000.0, sync_locked=sync_locked)
         except Epos4Error as exc:
             print(f'ERROR: {exc}', file=sys.stderr)
             return 1
@@ -79,6 +79,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--initial-lengths', type=float, nargs=3, default=None, metavar='M',
                         help='cable lengths at power-up [m] (default: IK of the nominal platform position)')
     parser.add_argument('--period-ms', type=_positive_ms, default=1.0, help='advance period [ms] (default 1)')
+    parser.add_argument('--no-sync-lock', dest='sync_locked', action='store_false',
+                        help='move CSP motion with the wall clock instead of one 0x60C2 period per SYNC')
     parser.add_argument('--log-level', default='WARNING', help='Python log level (default WARNING)')
     args = parser.parse_args(argv)
     # This process is only the drives: hand the GIL over every 0.5 ms instead of 5 ms so that the
@@ -94,7 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
     return command(interface=args.interface, channel=args.channel, bitrate=args.bitrate, node_ids=args.node_ids,
-                   initial_lengths=args.initial_lengths, period_ms=args.period_ms, stop=stop)
+                   initial_lengths=args.initial_lengths, period_ms=args.period_ms, sync_locked=args.sync_locked,
+                   stop=stop)
 
 
 if __name__ == '__main__':

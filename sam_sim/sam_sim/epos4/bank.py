@@ -146,11 +146,14 @@ class Epos4Bank:
             d.set_cable_tension(float(value))
 
     # ---------------------------------------------------------------- real time
-    def start_realtime(self, period: float = 1e-3, *, max_step: float = 0.05) -> None:
+    def start_realtime(self, period: float = 1e-3, *, max_step: float = 0.05, sync_locked: bool = True) -> None:
         """Call :meth:`advance` from a thread every ``period`` [s] with the wall-clock dt.
 
         A dt longer than ``max_step`` [s] (the thread was starved) is cut to it: simulated
-        motion then lags wall-clock time instead of jumping.
+        motion then lags wall-clock time instead of jumping. ``sync_locked`` (default) steps
+        CSP motion at each SYNC instead (:meth:`Epos4Drive.set_sync_locked`), so that the
+        emulator's own scheduling jitter does not show up as following errors; it is switched
+        off again by :meth:`stop_realtime`.
         """
         if not (math.isfinite(period) and 1e-4 <= period <= 0.1):
             raise Epos4ConfigError('period', period, '1e-4..0.1 s')
@@ -158,13 +161,18 @@ class Epos4Bank:
             raise Epos4ConfigError('max_step', max_step, f'>= period ({period} s)')
         if self._realtime is not None:
             return
+        for d in self._drives:
+            d.set_sync_locked(sync_locked)
         self._realtime = _RealtimeAdvancer(self, period, max_step)
         self._realtime.start()
 
     def stop_realtime(self) -> None:
+        """Stop the real-time thread; motion is again advanced only by :meth:`advance`."""
         if self._realtime is not None:
             self._realtime.stop()
             self._realtime = None
+            for d in self._drives:
+                d.set_sync_locked(False)
 
     @property
     def realtime_running(self) -> bool:

@@ -171,6 +171,10 @@ class Epos4Drive:
     #: that far inside it (commands at the range ends are then paused short of them).
     LIMIT_SENSORS_OUTSIDE_RANGE: bool = True
 
+    #: In SYNC-locked mode, ``advance`` takes CSP motion back after this long without a SYNC
+    #: [s] (the master stopped cycling); shorter gaps are taken as a late receive thread.
+    SYNC_LOCK_TIMEOUT_S: float = 0.1
+
     def __init__(self, network: canopen.Network, node_id: int, *, config: SamConfig | None = None,
                  winch_index: int | None = None, initial_position: float = 0.0,
                  clock: Callable[[], float] = time.monotonic, power_on: bool = False) -> None:
@@ -224,6 +228,8 @@ class Epos4Drive:
         self._heartbeat_enabled = True
         self._hb_next = math.inf
         self._consumer_last: float | None = None
+        self._sync_locked = False
+        self._last_sync_step = -math.inf
 
         # Process objects: (getter, setter) live in the drive, not in the node's data store.
         m = self.motor
@@ -295,9 +301,31 @@ class Epos4Drive:
             raise Epos4InputError('dt', dt, 'a finite time step > 0 [s]')
         with self._lock:
             if self._powered:
-                self._step_motion(step)
-                self._service_timers(self._clock())
+                now = self._clock()
+                if not (self._sync_locked and self._state is Cia402State.OPERATION_ENABLED
+                        and now - self._last_sync_step < self.SYNC_LOCK_TIMEOUT_S):
+                    self._step_motion(step)
+                self._service_timers(now)
         self._flush()
+
+    @property
+    def sync_locked(self) -> bool:
+        """Whether CSP motion is stepped by the SYNCs (see :meth:`set_sync_locked`)."""
+        return self._sync_locked
+
+    def set_sync_locked(self, locked: bool) -> None:
+        """Step CSP motion by one interpolation period (0x60C2) at every SYNC instead of in ``advance``.
+
+        For wall-clock operation (the real-time thread): the drive's control loop is then locked
+        to the master's SYNC as the EPOS4's is, so a late receive thread (Python scheduling)
+        delays motion instead of turning the late set-points into a following error. While
+        SYNCs come (gaps below ``SYNC_LOCK_TIMEOUT_S``) ``advance`` leaves OPERATION ENABLED
+        motion alone and only services the timers and the other states; without SYNCs it moves
+        the motor again. Off by default: a simulator calling ``advance`` owns the time.
+        """
+        with self._lock:
+            self._sync_locked = bool(locked)
+            self._last_sync_step = -math.inf
 
     @property
     def position(self) -> float:
@@ -830,7 +858,8 @@ class Epos4Drive:
                 for cob, payload in self._pending_rpdo.items():
                     self._apply_rpdo(self._rpdos[cob], payload)
                 self._pending_rpdo.clear()
-            if self._mode == od.MODE_CSP and self._state == Cia402State.OPERATION_ENABLED:
+            csp = self._mode == od.MODE_CSP and self._state is Cia402State.OPERATION_ENABLED
+            if csp:
                 self._latched_target = self._target
             out = self._outbox
             for pdo in self._tpdos:
@@ -845,6 +874,10 @@ class Epos4Drive:
                     if pdo.sync_counter >= tt:
                         pdo.sync_counter = 0
                         out.append((pdo.cob_id, pdo.payload()))
+            if csp and self._sync_locked and self._powered:
+                # after sampling the TPDOs: they report the state at the SYNC, as on the drive
+                self._step_motion(self._ref_period)
+                self._last_sync_step = self._clock()
         self._flush()
 
     def _on_master_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
