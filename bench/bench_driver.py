@@ -92,13 +92,17 @@ class _ScriptedPeer:
     """The frame-scripted drives of the driver's tests (a far lighter peer than the emulator)."""
 
     def __init__(self, channel: str) -> None:
+        import importlib.util
         import sys
         from pathlib import Path
 
-        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'sam_winch_driver'))
-        from test.scripted import ScriptedDrives
-
-        self.drives = ScriptedDrives(channel)
+        # by file path: 'test' is also the standard library's package name
+        path = Path(__file__).resolve().parents[1] / 'sam_winch_driver' / 'test' / 'scripted.py'
+        spec = importlib.util.spec_from_file_location('sam_winch_driver_scripted_drives', path)
+        module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+        sys.modules[spec.name] = module  # type: ignore[union-attr]
+        spec.loader.exec_module(module)  # type: ignore[union-attr]
+        self.drives = module.ScriptedDrives(channel)
         for n in self.drives.nodes.values():
             n.position = 225000
 
