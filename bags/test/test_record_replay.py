@@ -320,3 +320,40 @@ def test_record_cli_errors_and_recover_of_a_non_bag(tmp_path, entry):
     res = subprocess.run([sys.executable, '-m', 'sam_bags.record', '--chunk-size', 'huge'], capture_output=True,
                          text=True, timeout=60, check=False)
     assert res.returncode == 2 and 'not a size' in res.stderr
+
+
+def test_replayed_joy_sample_drives_sam_teleop(ros_context, spawn, entry):
+    """The shipped pick-and-place Joy bag, replayed, teleoperates the real sam-teleop."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sam_bags.samples import SAMPLES_DIR
+    from sam_description.testing import spin_until
+
+    from sam_msgs.msg import WbcState
+
+    # the measured EE pose sam-teleop anchors on: the first (settled) WbcState of the simulated run
+    state = next(Bag.open(SAMPLES_DIR / 'sim_experiment1_winches_on').iter_messages(['/sam/wbc/state'])).data
+    node = rclpy.create_node('bag_teleop_test', context=ros_context)
+    ex = _executor(ros_context, node)
+    targets: list[tuple[float, float, float]] = []
+    try:
+        pub = node.create_publisher(WbcState, '/sam/wbc/state', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        node.create_timer(0.02, lambda: pub.publish(state))
+        node.create_subscription(PoseStamped, '/sam/ee/target_pose',
+                                 lambda m: targets.append((m.pose.position.x, m.pose.position.y, m.pose.position.z)),
+                                 _reliable(100))
+        teleop = spawn('sam-teleop', name='sam-teleop')
+        spin_until(ex, lambda: 'anchored' in teleop.output(), 60, message='sam-teleop to anchor')
+        spin_until(ex, lambda: len(targets) >= 1, 10, message='the anchor target')
+        anchor = np.array(targets[0])
+        play = spawn(str(entry('sam-replay')), str(SAMPLES_DIR / 'pick_and_place_joy'), '--rate', '2',
+                     '--wait-for-subscribers', '30', name='sam-replay')
+        spin_until(ex, lambda: 'done:' in play.output(), 60, message='the replay to finish')
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    moved = np.array(targets) - anchor
+    assert len(targets) > 20, teleop.output()[-2000:]
+    # approach/transport (left stick) move the target in x and y, descend/lift (right stick y) in z
+    assert np.ptp(moved[:, 0]) > 0.02 and np.ptp(moved[:, 1]) > 0.02 and np.ptp(moved[:, 2]) > 0.01
