@@ -67,11 +67,11 @@ MODES = ('real_time', 'lockstep')
 _THROTTLE_S = 2.0
 
 
-def _stamp(t: float) -> Any:
+def _stamp(t_ns: int) -> Any:
     from builtin_interfaces.msg import Time
 
-    sec = math.floor(t)
-    return Time(sec=int(sec), nanosec=round((t - sec) * 1e9) % 1_000_000_000)
+    sec, nanosec = divmod(int(t_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 class SimNode(Node):
@@ -88,10 +88,15 @@ class SimNode(Node):
         rig = Rigging.from_config(self.cfg)
         lengths = self._initial_lengths(rig)
         self.winches = self._make_winches(lengths)
-        physics = SamPhysics(self.winches, params=PhysicsParams(
-            dt=1.0 / s['rate_hz'], crane_damping=s['crane_damping'], hook_damping=s['hook_damping']),
-            q_arm=s['initial_arm_position'], pendulum=s['initial_pendulum'])
-        self.sim = Simulator(physics, disturbances=s['disturbances'], hold=s['hold'])
+        try:
+            physics = SamPhysics(self.winches, params=PhysicsParams(
+                dt=1.0 / s['rate_hz'], crane_damping=s['crane_damping'], hook_damping=s['hook_damping']),
+                q_arm=s['initial_arm_position'], pendulum=s['initial_pendulum'])
+            self.sim = Simulator(physics, disturbances=s['disturbances'], hold=s['hold'])
+        except BaseException:
+            self._close_winches()
+            raise
+        self._dt_ns = round(physics.dt * 1e9)
         self._joint_names = list(self.cfg.arm.joint_names)
         self._lock = threading.Lock()
         self._state_ns = -1  # stamp of the last published state [ns of sim time]
@@ -332,7 +337,7 @@ class SimNode(Node):
                 # a second command for the same state (or a late reply after a timeout): it
                 # replaces the latched one but does not step the simulation again
                 self.late_replies += 1
-            elif 0 < stamp_ns < self._state_ns - round(1e9 * self.sim.physics.dt) and \
+            elif 0 < stamp_ns < self._state_ns - self._dt_ns and \
                     self._settings['mode'] == 'lockstep':
                 self._throttled('warn', f'lockstep: effort command stamped {stamp_ns * 1e-9:.6f} s for the state of '
                                         f'{self._state_ns * 1e-9:.6f} s (controllers should copy the joint state stamp)')
@@ -375,8 +380,8 @@ class SimNode(Node):
     # ------------------------------------------------------------------ outputs
     def _publish_state(self) -> None:
         ph = self.sim.physics
-        stamp = _stamp(ph.t)
-        self._state_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        self._state_ns = ph.steps * self._dt_ns  # exact integer sim time (no float round-off)
+        stamp = _stamp(self._state_ns)
         self.pub_clock.publish(Clock(clock=stamp))
         js = self._js
         js.header.stamp = stamp
@@ -579,6 +584,9 @@ class SimNode(Node):
             self._cmd_cond.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        self._close_winches()
+
+    def _close_winches(self) -> None:
         close = getattr(self.winches, 'close', None)
         if close is not None:
             close()
