@@ -317,3 +317,12 @@ def test_lockstep_with_sam_wbc_is_bit_identical(spawn) -> None:
         sim.stop()
         wbc.stop()
     assert digests[0] == digests[1]
+
+
+def test_stamps_are_exact_sim_time() -> None:
+    from sam_sim.node import _stamp
+
+    assert (_stamp(1_000_000_000).sec, _stamp(1_000_000_000).nanosec) == (1, 0)
+    assert (_stamp(2_999_999_999).sec, _stamp(2_999_999_999).nanosec) == (2, 999_999_999)
+    t = _stamp(1000 * 1_000_000)  # step 1000 at 1 kHz
+    assert (t.sec, t.nanosec) == (1, 0)
