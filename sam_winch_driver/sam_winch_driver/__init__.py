@@ -1,0 +1,36 @@
+"""CANopen master (CiA 301/402) for SAM's three EPOS4 winch drives, and a loopback CAN hub.
+
+The core (no rclpy): :class:`~sam_winch_driver.driver.WinchDriver` with
+:class:`~sam_winch_driver.driver.DriverConfig`; errors derive from
+:class:`~sam_winch_driver.errors.WinchError`. The ROS node is :mod:`sam_winch_driver.node`
+(``sam-winch-driver``), the hub :mod:`sam_winch_driver.can_hub` (``sam-can-hub``).
+"""
+
+from .busload import BusLoad, frame_bits
+from .cia402 import DriveState
+from .driver import (
+                     DriverConfig,
+                     DriverStatus,
+                     DriveStatus,
+                     Mode,
+                     WinchDriver,
+                     bus_load_of,
+)
+from .errors import (
+                     BusLoadError,
+                     BusOpenError,
+                     CommandError,
+                     ConfigurationError,
+                     DriveNotRespondingError,
+                     DriverStateError,
+                     SdoConfigError,
+                     StateTransitionError,
+                     VerificationError,
+                     WinchError,
+)
+
+__all__ = [
+    'BusLoad', 'BusLoadError', 'BusOpenError', 'CommandError', 'ConfigurationError', 'DriveNotRespondingError',
+    'DriveState', 'DriveStatus', 'DriverConfig', 'DriverStateError', 'DriverStatus', 'Mode', 'SdoConfigError',
+    'StateTransitionError', 'VerificationError', 'WinchDriver', 'WinchError', 'bus_load_of', 'frame_bits',
+]
