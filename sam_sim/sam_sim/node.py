@@ -354,9 +354,13 @@ class SimNode(Node):
         rates = np.asarray(msg.velocity, dtype=float) if len(msg.velocity) else None
         try:
             with self._lock:
-                self.winches.command(lengths, rates)  # type: ignore[attr-defined]
+                clamped = self.winches.command(lengths, rates)  # type: ignore[attr-defined]
         except SimInputError as exc:
             self._throttled('error', f'rejected winch command: {exc}; holding the last good one')
+            return
+        if clamped.any():
+            self._throttled('warn', f'winch command {lengths.round(4).tolist()} m clamped into the cable range '
+                                    f'[{self.cfg.cable.length_min}, {self.cfg.cable.length_max}] m')
 
     def _parse_command(self, msg: JointState) -> np.ndarray | None:
         eff = np.asarray(msg.effort, dtype=float)

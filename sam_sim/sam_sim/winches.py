@@ -83,17 +83,23 @@ class IdealWinches:
         self._rate_ff = np.zeros(3)
         self.braked = False
 
-    def command(self, lengths: np.ndarray, rates: np.ndarray | None = None) -> None:
-        """Set the target lengths (3,) [m] (clamped to the cable range) and a rate feed-forward [m/s]."""
+    def command(self, lengths: np.ndarray, rates: np.ndarray | None = None) -> np.ndarray:
+        """Set the target lengths (3,) [m] and a rate feed-forward [m/s].
+
+        Returns the per-cable flags of the lengths that were clamped into the cable range.
+        """
         l = np.asarray(lengths, dtype=float)
         if l.shape != (3,) or not np.all(np.isfinite(l)):
             raise SimInputError('lengths', lengths, 'three finite cable lengths [m]')
         self._target = np.clip(l, self.length_min, self.length_max)
+        clamped = self._target != l
+        self._rate_ff = np.zeros(3)
         if rates is not None:
             r = np.asarray(rates, dtype=float)
             if r.shape != (3,) or not np.all(np.isfinite(r)):
                 raise SimInputError('rates', rates, 'three finite cable rates [m/s]')
-            self._rate_ff = np.clip(r, -self.max_rate, self.max_rate)
+            self._rate_ff = np.where(clamped, 0.0, np.clip(r, -self.max_rate, self.max_rate))
+        return clamped
 
     def set_brake(self, engaged: bool) -> None:
         """Engage (lengths frozen, velocity zeroed) or release the brakes."""
