@@ -261,3 +261,45 @@ def test_drive_statusword_agrees_with_the_pure_function(rig: tuple[Epos4Bank, Te
         assert d.statusword == statusword(
             state, target_reached=reached, internal_limit=bool(limit), following_error=fe,
             drive_follows=state == S.OPERATION_ENABLED and csp and not limit and not jam), (state, limit, jam, fe)
+
+
+def test_canopen_p402_master_drives_the_emulated_drive() -> None:
+    """canopen's own CiA 402 master (BaseNode402) enables, disables and fault-resets a drive.
+
+    Its TPDO handling waits for periodic TPDOs, so the statusword TPDO is synchronous here (an
+    event-driven one would be taken for periodic by canopen, DESIGN §9 / canopen issue #396).
+    """
+    import canopen
+
+    channel = f'epos4-{uuid.uuid4().hex}'
+    net = canopen.Network()
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect(interface='virtual', channel=channel)
+    try:
+        with Epos4Bank.open(interface='virtual', channel=channel) as bank:
+            bank.start_realtime(1e-3)
+            node = canopen.BaseNode402(1, od.load_object_dictionary(1))
+            net.add_node(node)
+            node.nmt.state = 'PRE-OPERATIONAL'
+            node.tpdo.read()
+            node.tpdo[1].trans_type = 1  # statusword, every SYNC
+            for k in (2, 3, 4):
+                node.tpdo[k].enabled = False
+            node.tpdo.save()
+            node.setup_402_state_machine(read_pdos=True)
+            node.nmt.state = 'OPERATIONAL'
+            net.sync.start(0.002)
+            node.state = 'OPERATION ENABLED'
+            assert node.state == 'OPERATION ENABLED' and bank[1].state == S.OPERATION_ENABLED
+            node.state = 'SWITCH ON DISABLED'
+            assert bank[1].state == S.SWITCH_ON_DISABLED
+            node.state = 'OPERATION ENABLED'
+            bank[1].inject_overcurrent()
+            node.check_statusword()
+            node.check_statusword()
+            assert node.is_faulted()
+            node.reset_from_fault()  # 0x00, then the 0 -> 1 edge of bit 7, then on to OPERATION ENABLED
+            assert node.state == 'OPERATION ENABLED' and bank[1].error_code == 0
+    finally:
+        net.sync.stop()
+        net.disconnect()
