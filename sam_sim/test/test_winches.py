@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from sam_description import load_config
 from sam_sim.errors import SimInputError
 from sam_sim.winches import FrozenWinches, IdealWinches, WinchBackend
+
+from sam_description import load_config
 
 CFG = load_config()
 DT = 1e-3
