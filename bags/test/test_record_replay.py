@@ -215,7 +215,9 @@ def _executor(ros_context, node):
 
 
 def _play(spawn, entry, bag: Path, *args: str):
-    return spawn(str(entry('sam-replay')), str(bag), '--wait-for-subscribers', '30', '--delay', '0.5', *args,
+    # a publisher sees its subscriber matched before the subscriber has matched the publisher:
+    # the delay covers the other direction of discovery (volatile QoS: early samples are lost)
+    return spawn(str(entry('sam-replay')), str(bag), '--wait-for-subscribers', '30', '--delay', '2.0', *args,
                  name='sam-replay')
 
 
@@ -239,7 +241,15 @@ def test_replay_timing_and_bytes(tmp_path, ros_context, spawn, entry, rate):
     try:
         col = _Collector(node, _types())
         play = _play(spawn, entry, bag_path, '--rate', str(rate))
-        spin_until(ex, lambda: col.count() == bag.message_count, 60, message='every replayed message')
+        try:
+            spin_until(ex, lambda: col.count() == bag.message_count, 60, message='every replayed message')
+        except TimeoutError:
+            got = {t: len(v) for t, v in col.got.items()}
+            want = {t: i.message_count for t, i in bag.topics.items()}
+            firsts = {t: [m.data for m in bag.iter_messages([t])].index(v[0][1]) if v else None
+                      for t, v in col.got.items()}
+            pytest.fail(f'received {got}, recorded {want}; index of the first received message {firsts}\n'
+                        f'{play.output()}')
         play.wait_for_output(r'done: \d+ messages', 30)
     finally:
         ex.shutdown()
