@@ -391,6 +391,8 @@ class WinchDriver:
             raise DriverStateError('the driver is already started')
         load = self.bus_load
         if load.load > self.config.max_bus_load:
+            if self._own_bus:
+                self.bus.shutdown()
             raise BusLoadError(load.load, self.config.max_bus_load, load.describe())
         od_for = self._object_dictionary
         self._rpdo_maps, self._rpdo_msgs = [], []

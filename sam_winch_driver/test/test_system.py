@@ -112,3 +112,23 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
         node.destroy_node()
     rc = driver.stop()
     assert rc == 0, driver.output()
+
+
+def test_driver_refuses_a_configuration_above_the_bus_budget(spawn: Any) -> None:
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=virtual', '-p', 'channel:=budget',
+                   '-p', 'sync_period_s:=0.0005', name='sam-winch-driver')
+    driver.proc.wait(60)
+    out = driver.output()
+    assert driver.proc.returncode == 1, out
+    assert 'ERROR: sam-winch-driver: computed CAN bus load 157.4 % exceeds max_bus_load 80.0 %' in out
+    assert 'RPDO1: 3 x 6 B every 0.5 ms = 69.0 %' in out and 'Lengthen sync_period_s' in out
+    assert 'not properly shut down' not in out
+
+
+def test_driver_exits_naming_the_silent_drives(spawn: Any) -> None:
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=virtual', '-p', 'channel:=empty',
+                   name='sam-winch-driver')
+    driver.proc.wait(60)
+    out = driver.output()
+    assert driver.proc.returncode == 1, out
+    assert 'no boot-up message' in out and 'node 1, node 2, node 3' in out
