@@ -81,12 +81,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--period-ms', type=_positive_ms, default=1.0, help='advance period [ms] (default 1)')
     parser.add_argument('--no-sync-lock', dest='sync_locked', action='store_false',
                         help='move CSP motion with the wall clock instead of one 0x60C2 period per SYNC')
-    parser.add_argument('--log-level', default='WARNING', help='Python log level (default WARNING)')
+    parser.add_argument('--log-level', default='WARNING', type=str.upper,
+                        choices=['DEBUG', 'INFO', 'WARNING', 'ERROR'], help='Python log level (default WARNING)')
     args = parser.parse_args(argv)
     # This process is only the drives: hand the GIL over every 0.5 ms instead of 5 ms so that the
     # receive thread answers a SYNC promptly while the advance thread runs (less emulator jitter).
     sys.setswitchinterval(5e-4)
-    logging.basicConfig(level=args.log_level.upper(), format='%(asctime)s %(name)s %(levelname)s: %(message)s')
+    logging.basicConfig(level=args.log_level, format='%(asctime)s %(name)s %(levelname)s: %(message)s')
 
     stop = threading.Event()
 
