@@ -17,7 +17,7 @@ API sketch (the contract the winch driver and the simulator build against)::
         bank.advance(0.001)                # simulated time step [s] for every drive
         bank.cable_lengths()               # (3,) [m] via sam_description.Rigging
         bank.positions()                   # (3,) [inc] motor positions (0x6064)
-        drive = bank[2]                    # Epos4Drive of node 2 (also bank.drives, in node order)
+        drive = bank[2]                    # Epos4Drive of node 2 (also bank.drives, in winch order)
 
     # one drive on an existing canopen.Network
     drive = Epos4Drive(network, node_id=1, initial_position=0)

@@ -6,7 +6,8 @@ simulator's (or the standalone runner's) thread. One re-entrant lock per drive s
 both; frames are queued under the lock and sent after it is released.
 
 Time. Motion happens only in :meth:`Epos4Drive.advance` (``dt`` of the caller's clock, e.g.
-simulated time). Bus timers (producer heartbeat 0x1017, consumer heartbeat 0x1016, inhibit
+simulated time), except in SYNC-locked mode (:meth:`Epos4Drive.set_sync_locked`, used by the
+real-time runner) where each SYNC steps CSP motion by one 0x60C2 period. Bus timers (producer heartbeat 0x1017, consumer heartbeat 0x1016, inhibit
 time of event-driven TPDOs) are serviced in ``advance`` against ``clock`` (wall clock by
 default), because the master on the other side measures them in wall-clock time.
 
