@@ -120,3 +120,15 @@ def test_recording_writes_in_time_order_and_loses_nothing(tmp_path):
 
         file_order = [r.log_time for r in StreamReader(f).records if isinstance(r, Message)]
     assert file_order == sorted(file_order) == list(times)
+
+
+def test_info_prints_what_ros2_bag_info_does(tmp_path, capsys):
+    from sam_bags.info import main
+
+    _bag(tmp_path / 'b', [0.0, 0.5, 1.0])
+    assert main([str(tmp_path / 'b')]) == 0
+    out = capsys.readouterr().out
+    assert 'Messages:          3' in out and 'Duration:          1.000000000s' in out
+    assert 'Topic: /a | Type: sensor_msgs/msg/Joy | Count: 2' in out
+    assert main([str(tmp_path / 'missing')]) == 1
+    assert capsys.readouterr().err.startswith('ERROR:')
