@@ -303,3 +303,31 @@ def test_canopen_p402_master_drives_the_emulated_drive() -> None:
     finally:
         net.sync.stop()
         net.disconnect()
+
+
+def test_random_controlword_sequences_follow_canopen_transition_table() -> None:
+    """Seeded random controlword streams: every step lands where canopen's TRANSITIONTABLE says
+    (or stays, if the table has no such transition), and the statusword always decodes."""
+    import random
+
+    rng = random.Random(402)
+    by_name = {v: k for k, v in NAMES.items()}
+    table = {(src, cw): dst for (src, dst), cw in State402.TRANSITIONTABLE.items() if src != 'START'}
+    commands = [0x00, 0x02, 0x06, 0x07, 0x0F]
+    for _ in range(200):
+        state = S.SWITCH_ON_DISABLED
+        for _ in range(30):
+            cw = rng.choice(commands)
+            new, _ = transition(state, decode_command(cw), 6)
+            expected = table.get((NAMES[state], cw))
+            if expected is None:
+                # not in canopen's table: either ignored, or a CiA 402 shortcut canopen routes in two
+                # steps (0x0F from READY TO SWITCH ON, quick stop / disable voltage with option 6)
+                assert new == state or (state, cw) in {(S.READY_TO_SWITCH_ON, 0x0F),
+                                                       (S.READY_TO_SWITCH_ON, 0x02),
+                                                       (S.SWITCHED_ON, 0x02),
+                                                       (S.QUICK_STOP_ACTIVE, 0x0F)}, (state, cw, new)
+            else:
+                assert new == by_name[expected], (state, hex(cw), new)
+            state = new
+            assert state_from_statusword(statusword(state)) == state

@@ -147,3 +147,28 @@ def test_identity_and_device_objects(rig: tuple[Epos4Bank, TestMaster]) -> None:
     with pytest.raises(SdoAbortedError) as info:
         n.sdo.download(od.STATUSWORD, 0, b'\x00\x00')  # read-only
     assert info.value.code == 0x06010002
+
+
+def test_emcy_cob_id_and_sync_cob_id_are_honoured(rig: tuple[Epos4Bank, TestMaster]) -> None:
+    bank, master = rig
+    n = master[1]
+    n.sdo[od.COB_ID_EMCY].raw = 0x0A1  # moved
+    bank[1].inject_overcurrent()
+    master.recorder.wait_count(0x0A1, 1, 2.0)
+    assert master.recorder.count(0x81) == 0
+    n.sdo[od.CONTROLWORD].raw = 0x80  # fault reset: the "error reset" EMCY on the new id too
+    master.recorder.wait_count(0x0A1, 2, 2.0)
+    n.sdo[od.COB_ID_EMCY].raw = 0x0A1 | (1 << 31)  # EMCY disabled
+    bank[1].inject_overcurrent()
+    master.round_trip(1)
+    assert master.recorder.count(0x0A1) == 2
+    # SYNC on another COB-ID: the drive follows its 0x1005
+    master.configure_csp(2, tpdo2_trans_type=None)
+    master[2].sdo[od.COB_ID_SYNC].raw = 0x090
+    master[2].nmt.state = 'OPERATIONAL'
+    wait_for(lambda: bank[2].nmt_state == 'OPERATIONAL', 1.0)
+    master.sync()  # 0x80: not its SYNC any more
+    master.round_trip(2)
+    assert master.recorder.count(0x182) == 0
+    master.network.send_message(0x090, b'')
+    master.recorder.wait_count(0x182, 1, 2.0)
