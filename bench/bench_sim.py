@@ -14,10 +14,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
-
-from sam_description import Rigging, load_config
 from sam_sim.physics import SamPhysics
 from sam_sim.winches import FrozenWinches
+
+from sam_description import Rigging, load_config
 
 
 class _ScriptedWinches:
@@ -26,7 +26,7 @@ class _ScriptedWinches:
     def __init__(self, table: np.ndarray) -> None:
         self.table, self.k = table, 0
 
-    def advance(self, dt: float) -> None:  # noqa: ARG002 - the table is sampled at the physics dt
+    def advance(self, dt: float) -> None:
         self.k = min(self.k + 1, len(self.table) - 1)
 
     def cable_lengths(self) -> np.ndarray:
@@ -74,6 +74,35 @@ def run(args) -> dict[str, dict]:
         t0 = time.perf_counter()
         loop.run(seconds)
         wall = time.perf_counter() - t0
+        parts = _breakdown(loop, 1000)
+    share = ', '.join(f'{k} {v:.0f} us' for k, v in parts.items())
     out['closed_loop_rtf'] = {'value': seconds / wall, 'unit': 'x', 'goal': 2.0, 'better': 'higher',
-                              'note': f'{seconds:g} s simulated at 1 kHz in {wall:.2f} s wall'}
+                              'note': f'{seconds:g} s simulated at 1 kHz in {wall:.2f} s wall; per step: {share}'}
     return out
+
+
+def _breakdown(loop, n: int) -> dict[str, float]:
+    """Mean time per step of each stage of ClosedLoop.step, measured on ``n`` steps [us]."""
+    clock = time.perf_counter
+    ph, wbc, adm, drv = loop.physics, loop.wbc, loop.admittance, loop.driver
+    acc = dict.fromkeys(('wbc', 'admittance', 'driver', 'drives (CAN in)', 'physics + drives motion',
+                         'CAN out'), 0.0)
+    for _ in range(n):
+        ref = adm.state
+        t0 = clock()
+        out = wbc.step(ph.q_arm, ph.v_arm, ref.position, ref.velocity, ref.acceleration)
+        t1 = clock()
+        st = adm.step(out.platform_force)
+        t2 = clock()
+        drv.command(st.lengths, st.length_rates)
+        drv.cycle(loop.clock())
+        t3 = clock()
+        loop._pump_all()
+        t4 = clock()
+        ph.step(out.arm_torque)
+        t5 = clock()
+        loop._pump_all()
+        t6 = clock()
+        for k, dt in zip(acc, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5), strict=True):
+            acc[k] += dt
+    return {k: 1e6 * v / n for k, v in acc.items()}
