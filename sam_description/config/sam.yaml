@@ -29,7 +29,7 @@ winch:
   max_current: {value: 15.0, unit: A, source: "EPOS4 Compact 50/5: 15 A peak"}
   following_error_window: {value: 2000, unit: inc, source: "EPOS4 firmware default of 0x6065"}
   limit_sensor_margin: {value: 0.005, unit: m,
-                        source: "assumption: optical sensors trip 5 mm inside the commanded range"}
+                        source: "assumption: optical sensors trip 5 mm beyond the commanded range [0.5, 1.3] m: a backstop the clamped commands never reach"}
 
 can:
   bitrate: {value: 1000000, unit: bit/s, source: "seed paper: CAN 1 Mbit/s"}
