@@ -44,6 +44,7 @@ from typing import Any, NamedTuple, Self
 import numpy as np
 import yaml
 
+from .cdr import message_rows
 from .errors import BagError, BagFormatError, BagNotClosedError, TopicNotFoundError
 from .msgdefs import MessageDefinition
 from .qos import QosDict, dump_profiles, load_profiles
@@ -649,7 +650,7 @@ class Bag:
                             idx = _message_index(mm, ci.message_index_offsets[cid])
                             if len(idx):
                                 offs = idx['o'].astype(np.int64)
-                                reclen = records[offs[:, None] + 1 + np.arange(8)].view('<u8').ravel()
+                                reclen = message_rows(records, offs + 1, 8).view('<u8').ravel()
                                 decoders[cids[cid]].add(records, offs + MESSAGE_HEADER,
                                                         reclen.astype(np.int64) - (MESSAGE_HEADER - 9),
                                                         idx['t'].astype(np.int64))
@@ -705,11 +706,11 @@ def _message_index(mm: mmap.mmap, offset: int) -> np.ndarray:
 
 def _gather(records: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray | list[bytes]]:
     offs = idx['o'].astype(np.int64)
-    reclen = records[offs[:, None] + 1 + np.arange(8)].view('<u8').ravel().astype(np.int64)
+    reclen = message_rows(records, offs + 1, 8).view('<u8').ravel().astype(np.int64)
     size = reclen - (MESSAGE_HEADER - 9)
     start = offs + MESSAGE_HEADER
     if size.size and np.all(size == size[0]):
-        payload: np.ndarray | list[bytes] = records[start[:, None] + np.arange(int(size[0]))]
+        payload: np.ndarray | list[bytes] = message_rows(records, start, int(size[0]))
     else:
         payload = [records[s:s + n].tobytes() for s, n in zip(start, size, strict=True)]
     return idx['t'].astype(np.int64), payload

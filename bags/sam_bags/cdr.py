@@ -62,18 +62,18 @@ class Layout:
         if payload.ndim != 2 or payload.shape[1] != self.size:
             msg = f'{self.msgtype}: messages have {payload.shape[1:]} bytes, the layout {self.size}'
             raise LayoutError(msg)
-        self.check_at(payload.reshape(-1), np.arange(len(payload), dtype=np.int64) * self.size)
+        self.check_rows(payload)
 
-    def check_at(self, buf: np.ndarray, start: np.ndarray) -> None:
-        """Like :meth:`check` for messages of this size at byte offsets ``start`` of ``buf``."""
-        if not len(start):
-            return
-        pos = np.array([0, 1] + [p + k for p in self.prefix_positions for k in range(4)], dtype=np.int64)
-        expected = np.frombuffer(self.sample, dtype=np.uint8)[pos]
-        if not np.array_equal(expected[:2], np.frombuffer(CDR_LE, dtype=np.uint8)):
+    def check_rows(self, rows: np.ndarray) -> None:
+        """Raise LayoutError unless every row of ``rows`` (n, size) shares the sample's prefixes."""
+        if self.sample[:2] != CDR_LE:
             msg = f'{self.msgtype}: not little-endian CDR'
             raise LayoutError(msg)
-        if not np.all(buf[start[:, None] + pos] == expected):
+        if not len(rows):
+            return
+        # the encapsulation header, then every uint32 length prefix: equal prefixes = equal offsets
+        pos = np.array([0, 1] + [p + k for p in self.prefix_positions for k in range(4)], dtype=np.int64)
+        if not np.all(rows[:, pos] == np.frombuffer(self.sample, dtype=np.uint8)[pos]):
             msg = f'{self.msgtype}: messages differ in string or sequence lengths'
             raise LayoutError(msg)
 
@@ -161,39 +161,55 @@ def compile_layout(typestore: Any, msgtype: str, sample: bytes) -> Layout:
     return Layout(msgtype, len(sample), w.layout_leaves, w.prefixes, bytes(sample))
 
 
-def _numeric(buf: np.ndarray, start: np.ndarray, leaf: Leaf) -> np.ndarray:
+def message_rows(buf: np.ndarray, start: np.ndarray, size: int) -> np.ndarray:
+    """(n, size) copy of the ``size``-byte messages at offsets ``start`` of the 1-D ``buf``.
+
+    A row gather on a sliding-window view of ``buf``: one contiguous copy per message, no
+    (n, size) index array (which would cost 8x the data).
+    """
+    if len(buf) < size:
+        return np.zeros((0, size), dtype=np.uint8)
+    window = np.lib.stride_tricks.as_strided(buf, shape=(len(buf) - size + 1, size), strides=(1, 1),
+                                             writeable=False)
+    return window[start]
+
+
+def _numeric(rows: np.ndarray, leaf: Leaf) -> np.ndarray:
     assert leaf.dtype is not None
     nbytes = leaf.dtype.itemsize * leaf.count
-    # gather only this field's bytes of every message: (n, nbytes), then reinterpret
-    block = buf[start[:, None] + (leaf.offset + np.arange(nbytes))]
-    out = block.view(leaf.dtype).reshape(len(start), leaf.count)
+    block = np.ascontiguousarray(rows[:, leaf.offset:leaf.offset + nbytes])
+    out = block.view(leaf.dtype).reshape(len(rows), leaf.count)
     return out if leaf.vector else out[:, 0]
 
 
-def _strings(buf: np.ndarray, start: np.ndarray, leaf: Leaf) -> list:
-    if not len(start):
+def _strings(rows: np.ndarray, leaf: Leaf) -> list:
+    if not len(rows):
         return []
-    s0 = int(start[0])
-    first = [bytes(buf[s0 + o:s0 + o + n]).decode() for o, n in leaf.strings]
+    first = [bytes(rows[0, o:o + n]).decode() for o, n in leaf.strings]
     lo = min((o for o, _ in leaf.strings), default=0)
     hi = max((o + n for o, n in leaf.strings), default=0)
-    if hi > lo and not np.all(buf[start[:, None] + np.arange(lo, hi)] == buf[s0 + lo:s0 + hi]):
-        rows = [[bytes(buf[s + o:s + o + n]).decode() for o, n in leaf.strings] for s in start.tolist()]
-        return [tuple(r) for r in rows] if leaf.vector else [r[0] for r in rows]
-    return [tuple(first) if leaf.vector else first[0]] * len(start)  # the common case: one value
+    if hi > lo and not np.all(rows[:, lo:hi] == rows[0, lo:hi]):
+        per_row = [[bytes(r[o:o + n]).decode() for o, n in leaf.strings] for r in rows]
+        return [tuple(r) for r in per_row] if leaf.vector else [r[0] for r in per_row]
+    return [tuple(first) if leaf.vector else first[0]] * len(rows)  # the common case: one value
 
 
-def decode_at(layout: Layout, buf: np.ndarray, start: np.ndarray, fields: Iterable[str]) -> dict[str, Any]:
-    """Decode ``fields`` of the messages of ``layout.size`` bytes at offsets ``start`` of ``buf`` (checked)."""
-    layout.check_at(buf, start)
+def decode_rows(layout: Layout, rows: np.ndarray, fields: Iterable[str]) -> dict[str, Any]:
+    """Decode ``fields`` of the messages ``rows`` (n, layout.size), after checking the layout."""
+    layout.check_rows(rows)
     out: dict[str, Any] = {}
     for f in fields:
         leaf = layout.leaves.get(f)
         if leaf is None:
             msg = f'{layout.msgtype} has no leaf field {f!r} (fields: {", ".join(layout.leaves)})'
             raise LayoutError(msg)
-        out[f] = _strings(buf, start, leaf) if leaf.dtype is None else _numeric(buf, start, leaf)
+        out[f] = _strings(rows, leaf) if leaf.dtype is None else _numeric(rows, leaf)
     return out
+
+
+def decode_at(layout: Layout, buf: np.ndarray, start: np.ndarray, fields: Iterable[str]) -> dict[str, Any]:
+    """Decode ``fields`` of the messages of ``layout.size`` bytes at offsets ``start`` of ``buf`` (checked)."""
+    return decode_rows(layout, message_rows(buf, start, layout.size), fields)
 
 
 def decode_layout(layout: Layout, payload: np.ndarray, fields: Iterable[str]) -> dict[str, Any]:
@@ -201,8 +217,7 @@ def decode_layout(layout: Layout, payload: np.ndarray, fields: Iterable[str]) ->
     if payload.ndim != 2 or payload.shape[1] != layout.size:
         msg = f'{layout.msgtype}: messages have {payload.shape[1:]} bytes, the layout {layout.size}'
         raise LayoutError(msg)
-    return decode_at(layout, np.ascontiguousarray(payload).reshape(-1),
-                     np.arange(len(payload), dtype=np.int64) * layout.size, fields)
+    return decode_rows(layout, payload, fields)
 
 
 def concat_columns(parts: list[dict[str, Any]], fields: Iterable[str], msgtype: str = '') -> dict[str, Any]:
