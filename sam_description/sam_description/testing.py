@@ -123,7 +123,9 @@ class EntryPointProcess:
         self.pid = self.proc.pid
 
     def output(self) -> str:
-        self._log.flush()
+        """Everything the process printed so far (also after :meth:`stop`)."""
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors='replace')
 
     def alive(self) -> bool:
@@ -157,5 +159,6 @@ class EntryPointProcess:
             except subprocess.TimeoutExpired:
                 continue
         rc = self.proc.wait()
-        self._log.close()
+        if not self._log.closed:
+            self._log.close()
         return rc
