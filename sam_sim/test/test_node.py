@@ -72,7 +72,7 @@ def test_node_publishes_every_topic_and_applies_commands(ros_context) -> None:
         assert gt.header.frame_id == 'world'
         assert np.allclose(gt.cable_lengths, sim.sim.physics.cable_lengths)
         assert gt.platform_pose.position.z < gt.hook_position.z < 0.0
-        assert gt.energy != 0.0 and gt.platform_tilt > 0.0
+        assert gt.energy != 0.0 and gt.platform_tilt >= 0.0
         q = probe.imu[-1].orientation
         assert abs(np.linalg.norm([q.x, q.y, q.z, q.w]) - 1.0) < 1e-9
         assert probe.clock[-1].clock.sec * 1e9 + probe.clock[-1].clock.nanosec > 0

@@ -16,12 +16,19 @@ from sam_description import Rigging, load_config
 ENERGY_BOUND_J = 1.0
 
 CFG = load_config()
-HOME = np.array(CFG.arm.home_position)
+#: An elbow-bent arm pose whose COM is ~86 mm off the hook axis at the nominal platform position
+#: (fixed here, not sam.yaml's home pose, so that the tests keep their meaning if that changes).
+HOME = np.array([0.0, 0.5, 0.0, -1.2, 0.0, -0.6, 0.0])
 #: arm motions that move the COM sideways (joint 1 swings the bent arm to the side; joint 2 reaches out)
 ARM_MOTIONS = {
     'swing_j1': HOME + np.array([1.2, 0, 0, 0, 0, 0, 0]),
     'reach_j2_j4': HOME + np.array([0, 0.4, 0, 0.5, 0, 0, 0]),
 }
+
+
+def _physics(*args: object, **kwargs: object) -> SamPhysics:
+    kwargs.setdefault('q_arm', HOME)
+    return SamPhysics(*args, **kwargs)  # type: ignore[arg-type]
 
 
 def _run(sim: SamPhysics, seconds: float, torque=None, every: int = 0) -> list[float]:
@@ -50,7 +57,7 @@ def _hold_trajectory(q0, q1, t_move):
 
 
 def test_energy_conserved_without_damping_and_input() -> None:
-    sim = SamPhysics(params=PhysicsParams(crane_damping=0.0, hook_damping=0.0),
+    sim = _physics(params=PhysicsParams(crane_damping=0.0, hook_damping=0.0),
                      pendulum=np.array([0.05, -0.03, 0.1, 0.05]))
     e0 = sim.energy()
     energies = np.array(_run(sim, 10.0, every=10))
@@ -65,7 +72,7 @@ def test_energy_conserved_without_damping_and_input() -> None:
 def test_energy_error_is_first_order_in_dt() -> None:
     errs = []
     for dt in (2e-3, 1e-3):
-        sim = SamPhysics(params=PhysicsParams(dt=dt, crane_damping=0.0, hook_damping=0.0),
+        sim = _physics(params=PhysicsParams(dt=dt, crane_damping=0.0, hook_damping=0.0),
                          pendulum=np.array([0.05, -0.03, 0.1, 0.05]))
         e0 = sim.energy()
         errs.append(np.abs(np.array(_run(sim, 3.0, every=int(0.01 / dt))) - e0).max())
@@ -73,7 +80,7 @@ def test_energy_error_is_first_order_in_dt() -> None:
 
 
 def test_damping_dissipates_energy() -> None:
-    sim = SamPhysics(params=PhysicsParams(crane_damping=20.0, hook_damping=20.0),
+    sim = _physics(params=PhysicsParams(crane_damping=20.0, hook_damping=20.0),
                      pendulum=np.array([0.05, -0.03, 0.1, 0.05]))
     e0 = sim.energy()
     energies = np.array(_run(sim, 10.0, every=100))
@@ -86,7 +93,7 @@ def test_damping_dissipates_energy() -> None:
 
 @pytest.mark.parametrize('damping', [20.0, 0.0])
 def test_equilibrium_is_at_rest_with_com_under_o_and_a(damping: float) -> None:
-    sim = SamPhysics(params=PhysicsParams(crane_damping=damping, hook_damping=damping))
+    sim = _physics(params=PhysicsParams(crane_damping=damping, hook_damping=damping))
     gt = sim.ground_truth()
     assert np.linalg.norm(gt.com_offset_hook[:2]) < 1e-9
     assert np.linalg.norm(gt.hook_position[:2]) < 1e-12  # A under O
@@ -98,7 +105,7 @@ def test_equilibrium_is_at_rest_with_com_under_o_and_a(damping: float) -> None:
 
 
 def test_displaced_pendulum_settles_with_com_under_o_and_a() -> None:
-    sim = SamPhysics(params=PhysicsParams(crane_damping=400.0, hook_damping=150.0),
+    sim = _physics(params=PhysicsParams(crane_damping=400.0, hook_damping=150.0),
                      pendulum=np.array([0.08, -0.05, 0.1, -0.15]))
     assert np.linalg.norm(sim.ground_truth().com_offset_hook[:2]) > 0.05
     _run(sim, 25.0, torque=_hold(HOME))
@@ -111,7 +118,7 @@ def test_displaced_pendulum_settles_with_com_under_o_and_a() -> None:
 @pytest.mark.parametrize('motion', sorted(ARM_MOTIONS))
 def test_frozen_winches_arm_motion_tilts_platform_by_static_angle(motion: str) -> None:
     q1 = ARM_MOTIONS[motion]
-    sim = SamPhysics(params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
+    sim = _physics(params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
     lengths0 = sim.cable_lengths.copy()
     d0, d1 = sim.com_in_rigging(HOME), sim.com_in_rigging(q1)
     shift = np.linalg.norm(d1[:2] - d0[:2])
@@ -134,7 +141,7 @@ def test_prescribed_platform_follows_fk_of_the_actual_lengths() -> None:
     rig = Rigging.from_config(CFG)
     x0 = CFG.platform.nominal_position
     winches = IdealWinches(rig.ik(x0).lengths, config=CFG)
-    sim = SamPhysics(winches, params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
+    sim = _physics(winches, params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
     target = x0 + np.array([0.08, -0.05, 0.05])
     winches.command(rig.ik(target).lengths)
     moved = False
@@ -151,11 +158,11 @@ def test_prescribed_platform_follows_fk_of_the_actual_lengths() -> None:
 def test_platform_shift_under_a_moves_the_com_back_under_a() -> None:
     """Shifting the platform by the COM offset brings the suspended COM under A with the platform level."""
     rig = Rigging.from_config(CFG)
-    sim0 = SamPhysics()
+    sim0 = _physics()
     d = sim0.com_in_rigging(HOME)
     x_level = CFG.platform.nominal_position - np.array([d[0], d[1], 0.0])
     winches = IdealWinches(rig.ik(CFG.platform.nominal_position).lengths, config=CFG)
-    sim = SamPhysics(winches, params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
+    sim = _physics(winches, params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
     assert sim.platform_tilt() > np.radians(2.0)
     winches.command(rig.ik(x_level).lengths)
     _run(sim, 20.0, torque=_hold(HOME))
@@ -164,7 +171,7 @@ def test_platform_shift_under_a_moves_the_com_back_under_a() -> None:
 
 
 def test_torques_are_clamped_and_bad_input_rejected() -> None:
-    sim = SamPhysics()
+    sim = _physics()
     sim.step(np.full(7, 1e6))
     assert np.array_equal(sim.tau_arm, CFG.arm.torque_limit)
     q, v, t = sim.q.copy(), sim.v.copy(), sim.t
@@ -173,15 +180,15 @@ def test_torques_are_clamped_and_bad_input_rejected() -> None:
             sim.step(np.asarray(bad))
     assert np.array_equal(sim.q, q) and np.array_equal(sim.v, v) and sim.t == t
     with pytest.raises(SimConfigError):
-        SamPhysics(params=PhysicsParams(crane_damping=-1.0))
+        _physics(params=PhysicsParams(crane_damping=-1.0))
     with pytest.raises(SimConfigError):
-        SamPhysics(params=PhysicsParams(dt=0.0))
+        _physics(params=PhysicsParams(dt=0.0))
     with pytest.raises(SimInputError):
         FrozenWinches(np.array([0.8, np.nan, 0.8]))
 
 
 def test_payload_shifts_the_equilibrium_and_wrench_pushes_the_platform() -> None:
-    sim = SamPhysics(pendulum=np.zeros(4))  # rigging axes = world axes
+    sim = _physics(pendulum=np.zeros(4))  # rigging axes = world axes
     m0 = sim.suspended_mass()
     d0 = sim.com_in_rigging()
     sim.add_payload(2.0)
@@ -193,7 +200,7 @@ def test_payload_shifts_the_equilibrium_and_wrench_pushes_the_platform() -> None
     sim.remove_payload()
     assert np.allclose(sim.com_in_rigging(), d0)
     # a sideways push at the EE swings the platform in the push direction
-    sim = SamPhysics(params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
+    sim = _physics(params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
     y0 = sim.ground_truth().platform_position[1]
     sim.set_external_wrench(np.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0]))
     _run(sim, 3.0, torque=_hold(HOME))
@@ -201,7 +208,7 @@ def test_payload_shifts_the_equilibrium_and_wrench_pushes_the_platform() -> None
 
 
 def test_imu_reads_gravity_at_rest_and_matches_ground_truth() -> None:
-    sim = SamPhysics()
+    sim = _physics()
     _run(sim, 0.1, torque=_hold(HOME))
     imu, gt = sim.imu(), sim.ground_truth()
     assert np.allclose(imu.orientation, gt.platform_quaternion)
@@ -233,7 +240,7 @@ def test_step_dynamics_equal_the_partitioned_solve_on_random_states() -> None:
     for trial in range(20):
         x0 = CFG.platform.nominal_position + rng.uniform(-0.1, 0.1, 3)
         x1 = x0 + rng.uniform(-1e-4, 1e-4, 3)  # platform moving by up to 0.1 m/s
-        sim = SamPhysics(_Scripted(rig.ik(x0).lengths, rig.ik(x1).lengths), params=PhysicsParams(crane_damping=rng.uniform(0, 50),
+        sim = _physics(_Scripted(rig.ik(x0).lengths, rig.ik(x1).lengths), params=PhysicsParams(crane_damping=rng.uniform(0, 50),
                                                            hook_damping=rng.uniform(0, 50)),
                          q_arm=HOME + rng.normal(0, 0.4, 7), pendulum=rng.normal(0, 0.05, 4))
         sim.v[:] = rng.normal(0, 0.5, sim.model.nv)
@@ -251,7 +258,7 @@ def test_step_dynamics_equal_the_partitioned_solve_on_random_states() -> None:
 
 
 def test_com_summary_matches_the_ground_truth() -> None:
-    sim = SamPhysics(pendulum=np.array([0.03, -0.02, 0.05, 0.04]))
+    sim = _physics(pendulum=np.array([0.03, -0.02, 0.05, 0.04]))
     com, hook, com_rig, tilt = sim.com_summary()
     gt = sim.ground_truth()
     assert np.allclose(com, gt.com) and np.allclose(hook, gt.hook_position)
