@@ -23,7 +23,7 @@ import pinocchio as pin
 from .closed_loop import ClosedLoop, Trace
 
 #: COM-task gains that keep the horizontal COM within 1 mm during experiment 1 (measured 0.63 mm,
-#: RMSE 0.33 mm, in the CAN closed loop). Why the default (K = 60 N/m, D = 50 N s/m) gives ~30 mm:
+#: RMSE 0.33 mm, in the CAN closed loop). Why sam_wbc's first defaults (K = 60 N/m, D = 50 N s/m) gave ~30 mm:
 #: in the hierarchy the COM task's damping acts on its null-space velocity v_2 = J̄_2 γ̇, while its
 #: error moves with ṗ_2 = v_2 + c·v_1 (the EE task's motion shifts the COM). Holding ṗ_2 = 0 needs
 #: v_2 = −c·v_1, and the task's impedance K p_2 = −D v_2 then leaves a lag p_2 = (D/K)·c·v_1:
