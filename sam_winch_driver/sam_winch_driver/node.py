@@ -37,6 +37,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from sam_description.cli import exit_if_help
 from sam_description.config import load_config
 from sam_msgs.msg import DriveStatus as DriveStatusMsg
 from sam_msgs.msg import WinchCommand, WinchStatus
@@ -274,6 +275,7 @@ class WinchDriverNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    exit_if_help(args, 'sam-winch-driver', __doc__)
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     rclpy.init(args=args)
     node: WinchDriverNode | None = None

@@ -1,0 +1,42 @@
+"""``--help`` for the ROS nodes' entry points (rclpy has none of its own).
+
+Each node's ``main()`` calls :func:`exit_if_help` first: when ``-h``/``--help`` comes before any
+``--ros-args``, it prints the node module's docstring (topics, parameters, services) and the
+standard ROS argument forms, and exits 0 without initialising ROS or opening any hardware.
+"""
+
+from __future__ import annotations
+
+import sys
+import textwrap
+from collections.abc import Sequence
+
+ROS_ARGS_HELP = """\
+ROS arguments (after --ros-args):
+  -p NAME:=VALUE             set a parameter (e.g. -p rate_hz:=500.0)
+  --params-file FILE.yaml    parameters from a file (e.g. config/sim.yaml)
+  -r FROM:=TO                remap a topic or service (e.g. -r winch/command:=/other/command)
+  -r __ns:=/NAMESPACE        run the node in another namespace (default /sam)
+  -r __node:=NAME            rename the node
+  --log-level LEVEL          debug | info | warn | error
+A running node lists its parameters, with descriptions, units and current values, through the
+standard rcl_interfaces ListParameters / DescribeParameters services (ros2 param list / describe)."""
+
+
+def help_requested(argv: Sequence[str] | None) -> bool:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if '--ros-args' in args:
+        args = args[: args.index('--ros-args')]
+    return '-h' in args or '--help' in args
+
+
+def exit_if_help(argv: Sequence[str] | None, prog: str, doc: str | None) -> None:
+    """Print ``prog``'s help and exit 0 if ``-h``/``--help`` was given before ``--ros-args``."""
+    if not help_requested(argv):
+        return
+    body = textwrap.dedent(doc or '').strip()
+    print(f'usage: {prog} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r FROM:=TO ...]]\n')
+    if body:
+        print(body + '\n')
+    print(ROS_ARGS_HELP)
+    raise SystemExit(0)

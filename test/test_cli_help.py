@@ -1,0 +1,27 @@
+"""Every node's entry point answers --help without starting ROS or touching hardware."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from sam_description.cli import help_requested
+from sam_description.testing import venv_bin
+
+NODES = ['sam-winch-driver']
+
+
+@pytest.mark.parametrize('entry_point', NODES)
+def test_help_exits_zero_and_describes_the_node(entry_point: str) -> None:
+    r = subprocess.run([str(venv_bin(entry_point)), '--help'], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith(f'usage: {entry_point}')
+    assert '--ros-args' in r.stdout and 'Topics' in r.stdout or 'topic' in r.stdout.lower()
+
+
+def test_help_only_before_ros_args() -> None:
+    assert help_requested(['--help'])
+    assert help_requested(['-h', '--ros-args', '-p', 'a:=1'])
+    assert not help_requested(['--ros-args', '-p', 'help:=1', '--help'])
+    assert not help_requested([])
