@@ -103,6 +103,8 @@ class Rigging:
         if ez[2] < 0.0:  # "above the platform" = +z of the platform frame
             ez = -ez
         self._tri = (a1, ex, ey, ez, d, i, j)
+        self._tri_scalar = (tuple(map(float, a1)), tuple(map(float, ex)), tuple(map(float, ey)),
+                            tuple(map(float, ez)), float(d), float(i), float(j))
 
     @classmethod
     def from_config(cls, config: SamConfig | None = None) -> Rigging:
@@ -159,6 +161,10 @@ class Rigging:
 
     def anchor_in_platform(self, lengths: np.ndarray) -> np.ndarray:
         """Position of the hook A in frame ``platform`` (..., 3) [m] from the cable lengths."""
+        if isinstance(lengths, np.ndarray) and lengths.shape == (3,):
+            p = self._anchor_single(lengths)
+            if p is not None:
+                return p
         l = as_vectors('lengths', lengths)
         if np.any(l <= 0.0):
             idx = np.argwhere((l <= 0.0).any(axis=-1)).ravel() if l.ndim > 1 else np.array([0])
@@ -175,6 +181,21 @@ class Rigging:
             raise NoIntersectionError(idx, l.reshape(-1, 3)[idx])
         z = np.sqrt(np.maximum(z2, 0.0))
         return a1 + x[..., None] * ex + y[..., None] * ey + z[..., None] * ez
+
+    def _anchor_single(self, lengths: np.ndarray) -> np.ndarray | None:
+        """Scalar trilateration of one sample (the simulator's per-step call); None = take the checked path."""
+        l0, l1, l2 = float(lengths[0]), float(lengths[1]), float(lengths[2])
+        if not (l0 > 0.0 and l1 > 0.0 and l2 > 0.0 and math.isfinite(l0 + l1 + l2)):
+            return None
+        a1, ex, ey, ez, d, i, j = self._tri_scalar
+        s0, s1, s2 = l0 * l0, l1 * l1, l2 * l2
+        x = (s0 - s1 + d * d) / (2.0 * d)
+        y = (s0 - s2 + i * i + j * j) / (2.0 * j) - (i / j) * x
+        z2 = s0 - x * x - y * y
+        if z2 < -1e-12 * s0:
+            return None
+        z = math.sqrt(z2) if z2 > 0.0 else 0.0
+        return np.array([a1[k] + x * ex[k] + y * ey[k] + z * ez[k] for k in range(3)])
 
     # ---------------------------------------------------------------- range
     def in_range(self, lengths: np.ndarray) -> np.ndarray:

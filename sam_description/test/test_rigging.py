@@ -196,3 +196,19 @@ def test_ik_with_jacobian_equals_the_separate_calls() -> None:
     assert res1.lengths.shape == (3,) and J1.shape == (3, 3)
     with pytest.raises(NonFiniteInputError):
         RIG.ik_with_jacobian(np.array([np.nan, 0.0, -0.9]))
+
+
+def test_single_sample_fk_path_equals_the_vectorised_one() -> None:
+    rng = np.random.default_rng(6)
+    x = rng.uniform(LO, HI, size=(200, 3))
+    lengths = RIG.ik(x).lengths
+    batch = RIG.fk(lengths)
+    for k in range(len(x)):
+        np.testing.assert_allclose(RIG.fk(lengths[k]), batch[k], atol=1e-15)
+    # bad single samples still raise the specific errors
+    with pytest.raises(NoIntersectionError):
+        RIG.fk(np.array([0.5, 0.5, 1.3]))
+    with pytest.raises(NonFiniteInputError):
+        RIG.fk(np.array([0.8, np.nan, 0.8]))
+    with pytest.raises(NoIntersectionError):
+        RIG.fk(np.array([0.8, 0.0, 0.8]))
