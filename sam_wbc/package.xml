@@ -21,6 +21,7 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>sam_admittance</test_depend>
+  <test_depend>sam_sim</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

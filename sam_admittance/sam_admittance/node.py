@@ -5,6 +5,9 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
 - sub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p in ``hook``
   (best effort, keep last 1: compatible with the WBC's reliable publisher; a lost sample is
   replaced by the next one)
+- sub ``winch/joint_states`` sensor_msgs/JointState (``winch_1..3``, position = cable length [m]):
+  only at start-up, to start the admittance where the platform really is (FK of the measured
+  lengths) unless ``initial_position`` overrides it; nothing is published until then
 - pub ``platform/reference`` sam_msgs/PlatformReference (reliable, keep last 1)
 - pub ``winch/command`` sam_msgs/WinchCommand: lengths from ``Rigging.ik``, rates from
   ``Rigging.ik_jacobian`` (reliable, keep last 1)
@@ -26,6 +29,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 
 from sam_description import Rigging, RiggingError, load_config
 from sam_msgs.msg import PlatformReference, WinchCommand
@@ -33,6 +37,8 @@ from sam_msgs.msg import PlatformReference, WinchCommand
 from .admittance import Admittance, AdmittanceConfig, AdmittanceState
 from .errors import AdmittanceConfigError, AdmittanceError, NonFiniteForceError
 
+#: Winch names in ``winch/joint_states`` (sam-winch-driver's order: node ids of sam.yaml).
+WINCH_NAMES = ('winch_1', 'winch_2', 'winch_3')
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -49,8 +55,9 @@ class AdmittanceNode(Node):
                                d(description='false = winches off: lengths frozen, reference held'))
         self.declare_parameter('force_timeout_s', 0.1, d(description='older force input -> hold [s]'))
         self.declare_parameter('max_speed_mps', float(cfg.cable.max_rate), d(description='platform speed limit [m/s]'))
-        self.declare_parameter('initial_position', [float(v) for v in cfg.platform.nominal_position],
-                               d(description='start position x_p of the platform centre in hook [m]'))
+        self.declare_parameter('initial_position', [0.0],
+                               d(description='start position x_p of the platform centre in hook [m]; [0.0] = '
+                                             'from the measured cable lengths (FK of winch/joint_states)'))
         self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
         self.rigging = Rigging.from_config(cfg)
         rate = self.get_parameter('rate_hz').value
@@ -58,7 +65,11 @@ class AdmittanceNode(Node):
             raise AdmittanceConfigError('rate_hz', rate, '1 .. 5000 Hz')
         self._timeout = self._positive('force_timeout_s')
         self._throttle = self._positive('log_throttle_s')
-        self.core = Admittance(self._config(), self.rigging, self._initial_position())
+        x0 = self._initial_position()
+        self.core = Admittance(self._config(), self.rigging, x0 if x0 is not None else cfg.platform.nominal_position)
+        #: False until the start position is known (measured lengths, or initial_position)
+        self.started = x0 is not None
+        self._rejected_lengths = 0
         self.winches_enabled = bool(self.get_parameter('winches_enabled').value)
         self._force = np.zeros(3)
         self._force_time = -math.inf
@@ -70,12 +81,18 @@ class AdmittanceNode(Node):
         self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force, SENSOR_QOS)
+        self._sub_lengths = None
+        if not self.started:
+            self._reason = 'waiting for winch/joint_states (measured cable lengths) to start'
+            self._sub_lengths = self.create_subscription(JointState, 'winch/joint_states', self._on_lengths,
+                                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.create_timer(1.0 / rate, self._step)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        where = (f'x_p = {self.core.x.tolist()} m (initial_position)' if self.started else
+                 'waiting for winch/joint_states to start from the measured cable lengths')
         self.get_logger().info(f'sam-admittance ready at {rate:g} Hz, winches '
-                               f'{"enabled" if self.winches_enabled else "OFF (lengths frozen)"}, '
-                               f'x_p = {self.core.x.tolist()} m')
+                               f'{"enabled" if self.winches_enabled else "OFF (lengths frozen)"}, {where}')
 
     # ------------------------------------------------------------------ parameters
     def _positive(self, name: str, value: Any = None) -> float:
@@ -94,10 +111,14 @@ class AdmittanceNode(Node):
         return AdmittanceConfig.from_description(rate_hz=float(self.get_parameter('rate_hz').value),
                                                  max_speed=speed)
 
-    def _initial_position(self) -> np.ndarray:
+    def _initial_position(self) -> np.ndarray | None:
+        """The ``initial_position`` override, or None (= start from the measured lengths)."""
         x0 = np.array(self.get_parameter('initial_position').value, dtype=float)
+        if x0.shape == (1,) and x0[0] == 0.0:
+            return None
         if x0.shape != (3,) or not np.all(np.isfinite(x0)):
-            raise AdmittanceConfigError('initial_position', x0.tolist(), '3 finite numbers [m]')
+            raise AdmittanceConfigError('initial_position', x0.tolist(),
+                                        '[0.0] (from the measured cable lengths) or 3 finite numbers [m]')
         ik = self.rigging.ik(x0)
         if not ik.ok:
             raise AdmittanceConfigError('initial_position', x0.tolist(),
@@ -125,6 +146,36 @@ class AdmittanceNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ loop
+    def _on_lengths(self, msg: JointState) -> None:
+        """First valid measured cable lengths: start the admittance at their FK, at rest."""
+        if self.started:
+            return
+        try:
+            names = list(msg.name)
+            if names and sorted(names) != sorted(WINCH_NAMES):
+                raise ValueError(f'names {names}, expected {list(WINCH_NAMES)}')
+            if len(msg.position) != 3:
+                raise ValueError(f'{len(msg.position)} positions, expected 3')
+            order = [names.index(n) for n in WINCH_NAMES] if names else [0, 1, 2]
+            lengths = np.asarray(msg.position, dtype=float)[order]
+            if not np.all(np.isfinite(lengths)):
+                raise ValueError(f'non-finite lengths {lengths.tolist()}')
+            self.rigging.require_in_range(lengths)
+            x0 = self.rigging.fk(lengths)
+            self.core.reset(x0)
+        except (ValueError, RiggingError) as exc:
+            self._rejected_lengths += 1
+            self.get_logger().error(f'rejected winch/joint_states at start-up: {exc} (waiting for a valid one)',
+                                    throttle_duration_sec=self._throttle)
+            return
+        self.started = True
+        self._reason = ''
+        if self._sub_lengths is not None:
+            self.destroy_subscription(self._sub_lengths)
+            self._sub_lengths = None
+        self.get_logger().info(f'started from the measured cable lengths {lengths.round(4).tolist()} m: '
+                               f'x_p = {x0.round(4).tolist()} m')
+
     def _on_force(self, msg: WrenchStamped) -> None:
         f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
         if not np.all(np.isfinite(f)):
@@ -135,6 +186,12 @@ class AdmittanceNode(Node):
         self._force, self._force_time = f, time.monotonic()
 
     def _step(self) -> None:
+        if not self.started:
+            # Publishing a guessed position would make sam-wbc latch its hold pose on it and the
+            # winches drive the platform there: publish nothing until it is measured.
+            self.get_logger().warning(f'{self._reason} (set initial_position to override)',
+                                      throttle_duration_sec=max(self._throttle, 5.0))
+            return
         age = time.monotonic() - self._force_time
         if not self.winches_enabled:
             state = self.core.hold()
@@ -181,7 +238,8 @@ class AdmittanceNode(Node):
         st = DiagnosticStatus(name='sam_admittance: admittance + rigging IK', hardware_id='sam')
         st.level = DiagnosticStatus.OK if not self._reason else DiagnosticStatus.WARN
         st.message = self._reason or ('clamped' if self.core.state.clamped else 'following tau_p')
-        values = {'steps': self._steps, 'clamped_steps': self._clamped_steps, 'rejected_forces': self._rejected,
+        values = {'started': self.started, 'steps': self._steps, 'clamped_steps': self._clamped_steps,
+                  'rejected_forces': self._rejected, 'rejected_lengths': self._rejected_lengths,
                   'winches_enabled': self.winches_enabled, 'position': self.core.x.round(5).tolist(),
                   'lengths': self.core.state.lengths.round(5).tolist()}
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]

@@ -10,6 +10,7 @@ import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
 
 from sam_admittance.errors import AdmittanceConfigError
 from sam_admittance.node import AdmittanceNode
@@ -44,7 +45,8 @@ class Peer:
 def system(ros_context):
     node = AdmittanceNode(context=ros_context, parameter_overrides=[
         Parameter('rate_hz', value=200.0), Parameter('force_timeout_s', value=0.2),
-        Parameter('log_throttle_s', value=0.05)])
+        Parameter('log_throttle_s', value=0.05),
+        Parameter('initial_position', value=[float(v) for v in CFG.platform.nominal_position])])
     peer = Peer(ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
@@ -81,6 +83,55 @@ def test_force_in_reference_and_cable_lengths_out(system):
     assert np.allclose(cmd.length, rig.ik(_pos(ref)).lengths, atol=2e-3)
     assert np.all(np.asarray(cmd.length) >= CFG.cable.length_min)
     assert np.dot(cmd.velocity, rig.ik_jacobian(_pos(ref)) @ np.array([1.0, 0, 0])) != 0.0
+
+
+def _winch_state(lengths, names=('winch_1', 'winch_2', 'winch_3')) -> JointState:
+    js = JointState()
+    js.name = list(names)
+    js.position = [float(v) for v in lengths]
+    js.velocity = [0.0, 0.0, 0.0]
+    return js
+
+
+def test_starts_from_the_measured_cable_lengths_not_the_nominal_position(ros_context):
+    """Default: nothing is published until winch/joint_states arrive; then x_p = FK(lengths)."""
+    node = AdmittanceNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=200.0),
+                                                                      Parameter('log_throttle_s', value=0.05)])
+    peer = Peer(ros_context)
+    pub = peer.node.create_publisher(JointState, '/sam/winch/joint_states', 10)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    try:
+        rig = Rigging.from_config(CFG)
+        x_true = np.asarray(CFG.platform.nominal_position) + np.array([0.07, -0.04, 0.05])
+        lengths = rig.ik(x_true).lengths
+        spin_until(ex, lambda: node._steps == 0 and 'waiting for winch/joint_states' in node._reason, 5.0)
+        ex.spin_once(timeout_sec=0.2)
+        assert not peer.refs and not peer.cmds  # no guessed reference, no winch command
+        bad = _winch_state([np.nan, 0.8, 0.8])
+        pub.publish(bad)
+        spin_until(ex, lambda: node._rejected_lengths >= 1, 5.0)
+        assert not node.started
+        # published in another order than the driver's: matched by name
+        pub.publish(_winch_state(lengths[[2, 0, 1]], names=('winch_3', 'winch_1', 'winch_2')))
+        spin_until(ex, lambda: node.started and len(peer.refs) > 2, 5.0)
+        assert np.allclose(_pos(peer.refs[-1]), x_true, atol=1e-9)
+        assert np.allclose(peer.cmds[-1].length, lengths, atol=1e-9)  # the winches are told to stay
+        assert np.all(_vel(peer.refs[-1]) == 0.0)
+    finally:
+        ex.shutdown()
+        peer.node.destroy_node()
+        node.destroy_node()
+
+
+def test_initial_position_overrides_the_measurement(ros_context):
+    x0 = [0.02, 0.01, -0.95]
+    node = AdmittanceNode(context=ros_context, parameter_overrides=[Parameter('initial_position', value=x0)])
+    try:
+        assert node.started and np.allclose(node.core.x, x0)
+    finally:
+        node.destroy_node()
 
 
 def test_stale_force_holds_the_reference(system):

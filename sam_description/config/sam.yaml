@@ -94,7 +94,7 @@ arm:
   tool_mass: {value: 0.5, unit: kg, source: "assumption: gripper"}
   tool_com: {value: [0.0, 0.0, 0.05], unit: m, source: "assumption: gripper COM on the flange axis"}
   tool_length: {value: 0.10, unit: m, source: "assumption: TCP (frame ee) 10 cm beyond the flange"}
-  home_position: {value: [0.0, 0.5, 0.0, -1.2, 0.0, -0.6, 0.0], unit: rad,
-                  source: "assumption: elbow-bent start pose, away from singularities"}
+  home_position: {value: [0.0, -0.45, 0.0, -1.7, 0.0, -1.3, 0.0], unit: rad,
+                  source: "assumption: elbow and wrist bent (away from singularities), tool pointing down; chosen so that at platform.nominal_position the system COM is 0.2 mm from the hook axis and the TCP 0.69 m from the shoulder (reach 0.968 m)"}
 
 gravity: {value: 9.81, unit: m/s^2, source: "standard gravity"}

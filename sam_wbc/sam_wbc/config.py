@@ -36,15 +36,29 @@ class WbcConfig:
 
     The defaults are tuned for the closed loop the controller is designed on (see
     :mod:`sam_wbc.controller`): platform inertia M_adm = 0.8 kg, so the EE task inertia is
-    ~0.7 kg (translation) and the COM task inertia ~7-22 kg at the home pose; they give critically
-    damped-ish responses with time constants below ~1 s that keep the platform below the 0.25 m/s
-    cable-rate limit for target steps of a few centimetres.
+    ~0.7 kg (translation) and the COM task inertia ~7-22 kg at the home pose.
+
+    Why the COM task is stiff (K = 8000 N/m, D = 300 N s/m, damping ratio ~0.4-0.6 over that
+    inertia range). In the hierarchy the EE task's own motion moves the COM (with the light
+    admittance platform the EE task moves mostly the platform: ~0.9 m of COM per m of EE), and
+    the COM task only reacts to that, so while the EE moves at ``v`` the COM lags by about
+    ``0.9 v D/K`` (measured in the in-process closed loop: 0.9 mm at the default experiment-1
+    peak speed 0.019 m/s would need D/K < 0.05; the defaults give 0.0375). K cannot be raised
+    much further with a proportional D: a delay of the platform reference (two rclpy hops in
+    the multi-process graph) destabilises the COM loop once D/Lambda_com times the delay nears
+    1 rad — these gains stay stable with the reference delayed by 20 ms, not by 50 ms (the
+    default K = 60-ish of a soft design survives 50 ms but lags the paper's path by 10-30 mm).
+
+    ``com_target_rate_mps``: the COM target starts at the COM measured at the first step and
+    moves towards (``com_target_xy``, height) at this speed, so a start-up offset (or a new
+    ``com_target_xy``) is a ramp, not a step: with K = 8000 N/m an 86 mm step would ask 690 N
+    of the platform and saturate its speed, which the coupling compensation does not model.
     """
 
     ee_stiffness: np.ndarray = field(default_factory=lambda: _vec([150.0, 150.0, 150.0, 10.0, 10.0, 10.0], 6))
     ee_damping: np.ndarray = field(default_factory=lambda: _vec([20.0, 20.0, 20.0, 1.5, 1.5, 1.5], 6))
-    com_stiffness: np.ndarray = field(default_factory=lambda: _vec([60.0, 60.0, 60.0], 3))
-    com_damping: np.ndarray = field(default_factory=lambda: _vec([50.0, 50.0, 50.0], 3))
+    com_stiffness: np.ndarray = field(default_factory=lambda: _vec([8000.0, 8000.0, 8000.0], 3))
+    com_damping: np.ndarray = field(default_factory=lambda: _vec([300.0, 300.0, 300.0], 3))
     elbow_stiffness: float = 0.0
     elbow_damping: float = 2.0
     #: False = "winches off": no COM task, the platform is treated as locked (tau_p = 0).
@@ -53,6 +67,10 @@ class WbcConfig:
     com_target_xy: np.ndarray = field(default_factory=lambda: _vec([0.0, 0.0], 2))
     #: COM height target [m] in ``hook``; NaN = hold the value at the first step.
     com_height: float = math.nan
+    #: Speed of the COM target from the measured start COM towards its goal [m/s]; 0 = a step.
+    com_target_rate_mps: float = 0.03
+    #: Control period [s] used to advance the COM target ramp when ``step`` gets no ``dt``.
+    control_period_s: float = 1e-3
     #: Admittance M_adm, D_adm the platform obeys (diagonals) [kg], [N s/m]; from sam.yaml.
     admittance_mass: np.ndarray = field(default_factory=lambda: _vec(load_config().admittance.mass, 3))
     admittance_damping: np.ndarray = field(default_factory=lambda: _vec(load_config().admittance.damping, 3))
@@ -63,7 +81,10 @@ class WbcConfig:
     #: is added to its diagonal, which bounds J_bar, Lambda and tau_mu near singularities.
     pivot_threshold: float = 1e-5
     regularization: float = 1e-4
-    #: EE targets: axis-aligned box in ``hook`` [m] and max distance from the shoulder (joint 2) [m].
+    #: EE targets: axis-aligned box in ``hook`` [m] (outside: rejected) and max distance from the
+    #: shoulder (joint 2) [m] (beyond: projected onto that sphere). 0.94 m = the LWR's kinematic
+    #: reach shoulder -> TCP (0.40 + 0.39 + 0.078 + tool 0.10 = 0.968 m) minus 28 mm, so that a
+    #: projected target never asks for the stretched, singular arm.
     ee_workspace_min: np.ndarray = field(default_factory=lambda: _vec([-1.2, -1.2, -2.4], 3))
     ee_workspace_max: np.ndarray = field(default_factory=lambda: _vec([1.2, 1.2, -0.6], 3))
     ee_max_reach: float = 0.94
@@ -76,8 +97,8 @@ class WbcConfig:
                 object.__setattr__(self, name, _vec(getattr(self, name), n))
             except (TypeError, ValueError) as exc:
                 raise WbcConfigError(name, getattr(self, name), f'{n} finite numbers') from exc
-        for name in ('elbow_stiffness', 'elbow_damping', 'com_height', 'pivot_threshold', 'regularization',
-                     'ee_max_reach', 'quaternion_tolerance'):
+        for name in ('elbow_stiffness', 'elbow_damping', 'com_height', 'com_target_rate_mps', 'control_period_s',
+                     'pivot_threshold', 'regularization', 'ee_max_reach', 'quaternion_tolerance'):
             try:
                 object.__setattr__(self, name, float(getattr(self, name)))
             except (TypeError, ValueError) as exc:
@@ -124,6 +145,10 @@ class WbcConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise WbcConfigError(name, v, 'a finite number > 0')
+        if not (math.isfinite(self.com_target_rate_mps) and 0.0 <= self.com_target_rate_mps <= 1.0):
+            raise WbcConfigError('com_target_rate_mps', self.com_target_rate_mps, '[0, 1] m/s (0 = a step target)')
+        if not (math.isfinite(self.control_period_s) and 0.0 < self.control_period_s <= 0.1):
+            raise WbcConfigError('control_period_s', self.control_period_s, '(0, 0.1] s')
         if not (math.isnan(self.com_height) or (math.isfinite(self.com_height) and self.com_height < 0.0)):
             raise WbcConfigError('com_height', self.com_height, 'NaN (hold the start value) or a height < 0 m')
         if np.any(self.ee_workspace_min >= self.ee_workspace_max):

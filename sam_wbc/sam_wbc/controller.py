@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -71,6 +72,15 @@ class ClosedLoopTerms:
     J_dot: np.ndarray  #: their time derivatives
     M_inv: np.ndarray  #: inverse of M~ = diag(M_adm, M_aa) (or M_aa with the platform locked)
     C: np.ndarray  #: C~ = diag(0, C_0) (or C_0), with dM~ = C~ + C~^T
+
+
+class CheckedTarget(NamedTuple):
+    """An accepted EE target (frame ``hook``): see :meth:`WholeBodyController.check_target`."""
+
+    position: np.ndarray  #: (3,) [m], on the reach sphere if ``projected``
+    rotation: np.ndarray  #: (3, 3) hook <- ee
+    projected: bool  #: the requested position was beyond ``ee_max_reach`` and was projected
+    distance: float  #: requested distance from the shoulder [m] (NaN if not checked)
 
 
 @dataclass
@@ -142,6 +152,8 @@ class WholeBodyController:
         self._has_target = False
         self._hold_requested = True
         self._started = False
+        self._restart_com_ramp = False
+        self._com_enabled = self.config.com_task_enabled
         self._stack_gains()
 
     def reconfigure(self, config: WbcConfig) -> None:
@@ -152,9 +164,11 @@ class WholeBodyController:
                            (self.elbow_task, [config.elbow_stiffness], [config.elbow_damping])):
             task.stiffness[:] = k
             task.damping[:] = d
-        self.com_task.target[:2] = config.com_target_xy
-        if not math.isnan(config.com_height):
-            self.com_task.target[2] = config.com_height
+        was_enabled = self._com_enabled
+        self.com_task.set_goal(config.com_target_xy, config.com_height)
+        if config.com_task_enabled and not was_enabled and self._started:
+            self._restart_com_ramp = True  # winches back on: ramp from wherever the COM is now
+        self._com_enabled = config.com_task_enabled
         self._Minv[:3, :3] = np.diag(1.0 / config.admittance_mass)
         self._inv_mv = 1.0 / config.admittance_mass
         self._stack_gains()
@@ -192,11 +206,14 @@ class WholeBodyController:
         self._has_target = False
 
     def check_target(self, position: np.ndarray, quaternion_xyzw: np.ndarray,
-                     shoulder: np.ndarray | None = None) -> np.ndarray:
-        """Validate a target pose in ``hook``; return its rotation matrix or raise a WbcInputError.
+                     shoulder: np.ndarray | None = None) -> CheckedTarget:
+        """Validate a target pose in ``hook``; return it (possibly projected) or raise a WbcInputError.
 
-        Rejects NaN/Inf, a quaternion whose norm is off by more than ``quaternion_tolerance``,
-        positions outside the EE box and (if ``shoulder`` is given) beyond ``ee_max_reach`` of it.
+        Rejects NaN/Inf, a quaternion whose norm is off by more than ``quaternion_tolerance`` and
+        positions outside the EE box (a gross error: wrong frame or units). A position inside the
+        box but farther than ``ee_max_reach`` from ``shoulder`` (if given) is *projected* onto that
+        sphere (``projected`` is set, ``distance`` is the requested distance): a streamed path that
+        grazes the reach limit then slides along it instead of freezing and jumping back.
         """
         p = _vector('target position', position, 3)
         qv = _vector('target quaternion', quaternion_xyzw, 4)
@@ -206,13 +223,15 @@ class WholeBodyController:
         lo, hi = self.config.ee_workspace_min, self.config.ee_workspace_max
         if np.any(p < lo) or np.any(p > hi):
             raise WorkspaceError(p, f'outside the box {lo.tolist()} .. {hi.tolist()} m')
-        if shoulder is not None:
-            reach = float(np.linalg.norm(p - shoulder))
-            if reach > self.config.ee_max_reach:
-                raise WorkspaceError(p, f'{reach:.3f} m from the shoulder, more than ee_max_reach '
-                                        f'{self.config.ee_max_reach} m')
         x, y, z, w = qv / norm
-        return pin.Quaternion(w, x, y, z).toRotationMatrix()
+        R = pin.Quaternion(w, x, y, z).toRotationMatrix()
+        if shoulder is not None:
+            d = p - shoulder
+            reach = float(np.linalg.norm(d))
+            if reach > self.config.ee_max_reach:
+                return CheckedTarget(shoulder + d * (self.config.ee_max_reach / reach), R, True, reach)
+            return CheckedTarget(p, R, False, reach)
+        return CheckedTarget(p, R, False, math.nan)
 
     # ------------------------------------------------------------------ the step
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
@@ -250,7 +269,7 @@ class WholeBodyController:
         return ClosedLoopTerms(t.J.copy(), t.J_dot.copy(), t.M_inv.copy(), t.C.copy())
 
     def step(self, q: np.ndarray, dq: np.ndarray, x_p: np.ndarray, dx_p: np.ndarray,
-             ddx_p: np.ndarray | None = None, *, with_sigma: bool = False) -> WbcOutput:
+             ddx_p: np.ndarray | None = None, *, with_sigma: bool = False, dt: float | None = None) -> WbcOutput:
         """One control step.
 
         Args:
@@ -258,6 +277,8 @@ class WholeBodyController:
             x_p, dx_p: platform reference x_p^des [m], xd_p^des [m/s] from the admittance (3,).
             ddx_p: reference acceleration [m/s^2]; used only with the COM task off (locked platform).
             with_sigma: also compute sigma_min of J_bar (an SVD, ~10 us).
+            dt: time since the previous step [s] (advances the COM target ramp); default
+                ``config.control_period_s``.
         """
         cfg = self.config
         g, gd = self._gamma, self._gamma_dot
@@ -268,8 +289,16 @@ class WholeBodyController:
         st = self.kin.update(g, gd)
         if not self._started:
             self.com_task.hold_height(st)
+            if cfg.com_target_rate_mps > 0.0:
+                self.com_task.start_ramp(st)
             self.elbow_task.hold(st)
             self._started = True
+        elif self._restart_com_ramp:
+            self._restart_com_ramp = False
+            if cfg.com_target_rate_mps > 0.0:
+                self.com_task.start_ramp(st)
+        if cfg.com_task_enabled:
+            self.com_task.advance(cfg.control_period_s if dt is None else dt, cfg.com_target_rate_mps)
         if self._hold_requested:
             self.ee_task.set_target(st.ee_position, st.ee_rotation)
             self._hold_requested = False

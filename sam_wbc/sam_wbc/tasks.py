@@ -104,10 +104,14 @@ class EePoseTask(Task):
 
 
 class ComTask(Task):
-    """Task 2: system COM in ``hook``; target (x, y) (default 0, 0: under the hook) and height.
+    """Task 2: system COM in ``hook``; goal (x, y) (default 0, 0: under the hook) and height.
 
-    The height target is NaN until :meth:`hold_height` (called on the first step) fixes it at the
-    measured value, unless it was set explicitly.
+    :attr:`goal` is where the COM should end up; :attr:`target` is the set-point the impedance
+    pulls towards this step. Without a ramp they are equal. :meth:`start_ramp` puts the target at
+    the measured COM and :meth:`advance` moves it towards the goal at a bounded speed, so a
+    start-up offset (the arm's pose puts the COM off the hook axis) is removed along a ramp
+    instead of as a step. The goal height is NaN until :meth:`hold_height` (called on the first
+    step) fixes it at the measured value, unless it was set explicitly.
     """
 
     name = 'com'
@@ -116,11 +120,35 @@ class ComTask(Task):
     def __init__(self, stiffness: np.ndarray, damping: np.ndarray, target_xy: np.ndarray = (0.0, 0.0),
                  height: float = math.nan) -> None:
         super().__init__(stiffness, damping)
-        self.target = np.array([target_xy[0], target_xy[1], height], dtype=float)
+        self.goal = np.array([target_xy[0], target_xy[1], height], dtype=float)
+        self.target = self.goal.copy()
 
     def hold_height(self, state: RobotState) -> None:
+        if math.isnan(self.goal[2]):
+            self.goal[2] = state.com[2]
         if math.isnan(self.target[2]):
-            self.target[2] = state.com[2]
+            self.target[2] = self.goal[2]
+
+    def set_goal(self, target_xy: np.ndarray, height: float = math.nan) -> None:
+        """New goal (x, y [m]; height [m], NaN = keep the current goal height); the target ramps to it."""
+        self.goal[:2] = target_xy
+        if not math.isnan(height):
+            self.goal[2] = height
+
+    def start_ramp(self, state: RobotState) -> None:
+        """Put the target at the measured COM (it then moves to the goal with :meth:`advance`)."""
+        self.hold_height(state)
+        self.target[:] = state.com
+
+    def advance(self, dt: float, rate: float) -> None:
+        """Move the target towards the goal by at most ``rate * dt`` [m] (``rate`` 0: jump to it)."""
+        delta = self.goal - self.target
+        dist = math.sqrt(float(delta @ delta))
+        step = rate * dt
+        if rate <= 0.0 or dist <= step:
+            self.target[:] = self.goal
+        else:
+            self.target += delta * (step / dist)
 
     def compute_error(self, state: RobotState) -> np.ndarray:
         return state.com - self.target

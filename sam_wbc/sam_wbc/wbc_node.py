@@ -47,6 +47,13 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Re
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TARGET_FRAME = 'hook'
+#: Default stale-joint-state timeout [s]. It detects a dead arm driver, not jitter: the simulator
+#: (and the LWR's FRI) publish at 1 kHz, but on a loaded 2-core machine an rclpy process is
+#: regularly descheduled for 50-100 ms (measured: 'stale' logs at 0.052-0.098 s with 0.05 s), and
+#: after such a stall the timer can run before the joint-state callback already waiting in the
+#: queue. 0.2 s is twice the worst stall seen and still a 200-sample loss at 1 kHz; on the robot
+#: (real-time kernel, dedicated cores) 0.02 s is appropriate.
+JOINT_STATE_TIMEOUT_S = 0.2
 
 #: WbcConfig fields exposed as parameters, with their descriptions (units).
 GAIN_PARAMETERS: dict[str, str] = {
@@ -59,6 +66,7 @@ GAIN_PARAMETERS: dict[str, str] = {
     'com_task_enabled': 'COM task on; false = winches off (platform locked, tau_p = 0)',
     'com_target_xy': 'horizontal COM target relative to the hook [m]',
     'com_height': 'COM height target in hook [m]; NaN = hold the start value',
+    'com_target_rate_mps': 'speed of the COM target from the measured start COM to its goal [m/s]; 0 = a step',
     'pivot_threshold': 'regularise when the smallest pivot of J M^-1 J^T is below this [1/kg]',
     'regularization': 'maximal damping added to J M^-1 J^T near singularities [1/kg]',
     'ee_workspace_min': 'EE target box, lower corner in hook [m]',
@@ -78,7 +86,7 @@ class WbcNode(Node):
         d = ParameterDescriptor
         self.declare_parameter('rate_hz', 1000.0, d(description='control rate [Hz] (trigger = timer)'))
         self.declare_parameter('trigger', 'timer', d(description="'timer' (rate_hz) or 'joint_state' (each message)"))
-        self.declare_parameter('joint_state_timeout_s', 0.05,
+        self.declare_parameter('joint_state_timeout_s', JOINT_STATE_TIMEOUT_S,
                                d(description='joint states older than this [s] -> gravity-compensation hold'))
         self.declare_parameter('platform_timeout_s', 0.2,
                                d(description='platform reference older than this [s] -> treated as at rest'))
@@ -111,8 +119,10 @@ class WbcNode(Node):
         self._last: Any = None
         self._reason = 'waiting for joint states'
         self._rejected: dict[str, int] = {}
+        self._projected = 0
         self._hold_cycles = 0
         self._sigma = math.nan
+        self._last_step_time: float | None = None
         self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', COMMAND_QOS)
         self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', COMMAND_QOS)
         self.pub_state = self.create_publisher(WbcState, 'wbc/state', STATE_QOS)
@@ -148,6 +158,8 @@ class WbcNode(Node):
 
     def _config_from(self, changes: dict[str, Any]) -> WbcConfig:
         values = {n: changes.get(n, self.get_parameter(n).value) for n in GAIN_PARAMETERS}
+        # the period advancing the COM target ramp (trigger = joint_state passes the measured dt)
+        values['control_period_s'] = 1.0 / float(self.get_parameter('rate_hz').value)
         return WbcConfig.from_description(self.sam.config, **values)
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
@@ -213,11 +225,17 @@ class WbcNode(Node):
             if msg.header.frame_id != TARGET_FRAME:
                 raise FrameError(msg.header.frame_id, TARGET_FRAME)
             p, o = msg.pose.position, msg.pose.orientation
-            R = self.controller.check_target([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], self._shoulder)
+            checked = self.controller.check_target([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], self._shoulder)
         except WbcError as exc:
             self._reject('target pose', exc)
             return
-        self.controller.set_ee_target(np.array([p.x, p.y, p.z]), R)
+        if checked.projected:
+            self._projected += 1
+            self.get_logger().warning(
+                f'target [{p.x:.3f}, {p.y:.3f}, {p.z:.3f}] m is {checked.distance:.3f} m from the shoulder, beyond '
+                f'ee_max_reach {self.controller.config.ee_max_reach} m: projected onto the reach sphere',
+                throttle_duration_sec=self._throttle)
+        self.controller.set_ee_target(checked.position, checked.rotation)
 
     def _on_hold(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.controller.request_hold()
@@ -241,6 +259,14 @@ class WbcNode(Node):
             self.controller.request_hold()  # on recovery hold where the arm is, never jump back
             self._publish_hold(self.controller.gravity_torque(self._q))
             return
+        if not math.isfinite(self._pf_time):
+            # The platform state of the model is x_p^des (DESIGN §7): before the first reference the
+            # controller would latch its EE hold pose and COM height on a guessed platform position
+            # and see a jump when the real one arrives. Gravity compensation until then.
+            self._reason = 'waiting for platform/reference (sam-admittance): gravity-compensation hold'
+            self.get_logger().warning(self._reason, throttle_duration_sec=max(self._throttle, 5.0))
+            self._publish_hold(self.controller.gravity_torque(self._q))
+            return
         x_p, v_p, a_p = self._x_p, self._v_p, self._a_p
         if now - self._pf_time > self._pf_timeout:
             v_p, a_p = np.zeros(3), np.zeros(3)
@@ -248,9 +274,15 @@ class WbcNode(Node):
                 'no fresh platform reference on platform/reference: using the last position at rest',
                 throttle_duration_sec=max(self._throttle, 5.0))
         want_state = self._steps % self._decimation == 0
+        dt = None  # timer: the configured period
+        if self._on_js_trigger:
+            t_now = self.get_clock().now().nanoseconds * 1e-9
+            if self._last_step_time is not None:
+                dt = min(max(t_now - self._last_step_time, 0.0), 0.1)
+            self._last_step_time = t_now
         t0 = time.perf_counter()
         try:
-            out = self.controller.step(self._q, self._dq, x_p, v_p, a_p, with_sigma=want_state)
+            out = self.controller.step(self._q, self._dq, x_p, v_p, a_p, with_sigma=want_state, dt=dt)
         except WbcError as exc:
             self._reason = f'control step failed: {exc}: gravity-compensation hold'
             self.get_logger().error(self._reason, throttle_duration_sec=self._throttle)
@@ -286,7 +318,8 @@ class WbcNode(Node):
         self.pub_force.publish(w)
 
     def _publish_hold(self, tau_g: np.ndarray) -> None:
-        stamp = self.get_clock().now().to_msg()
+        # trigger = joint_state: answer the joint state (lockstep pairing), as a control step does
+        stamp = self._js_stamp if self._on_js_trigger and self._js_stamp is not None else self.get_clock().now().to_msg()
         self._publish_command(tau_g, np.zeros(3), stamp)
         last = self._last
         self._hold_cycles += 1
@@ -338,6 +371,7 @@ class WbcNode(Node):
             st.level, st.message = DiagnosticStatus.OK, 'holding' if self.controller.holding else 'tracking'
         values = {'steps': self._steps, 'tasks_enabled': ','.join(self.controller.tasks_enabled)}
         values.update({f'rejected {k}': v for k, v in self._rejected.items()})
+        values['projected targets'] = self._projected
         if self._last is not None:
             values.update(sigma_min=f'{self._sigma:.4g}', min_pivot=f'{self._last.min_pivot:.4g}',
                           regularization=f'{self._last.damping:.3g}', saturated=self._last.saturated)

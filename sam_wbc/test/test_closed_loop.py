@@ -18,13 +18,16 @@ from sam_wbc.controller import WholeBodyController
 from sam_wbc.reduced_dynamics import ArmOnAdmittancePlatform
 
 DT = 1e-3
+#: A displaced start: the arm reaching out sideways puts the COM 86 mm off the hook axis at the
+#: nominal platform position (sam.yaml's home pose has it within 0.2 mm).
+REACHING_OUT = np.array([0.0, 0.5, 0.0, -1.2, 0.0, -0.6, 0.0])
 
 
 def run(com_task_enabled: bool, seconds: float = 5.0, offset=(0.05, -0.05, 0.04), rpy=(0.1, -0.1, 0.15)):
     cfg = load_config()
     wbc = WholeBodyController(WbcConfig.from_description(cfg, com_task_enabled=com_task_enabled))
     adm = Admittance(AdmittanceConfig.from_description(cfg, rate_hz=1.0 / DT))
-    plant = ArmOnAdmittancePlatform(cfg.arm.home_position, dt=DT)
+    plant = ArmOnAdmittancePlatform(REACHING_OUT, dt=DT)
     first = wbc.step(plant.q, plant.dq, adm.x, adm.v)
     assert first.holding  # no target yet: holds the measured pose
     target_p = first.ee_position + np.asarray(offset)
@@ -54,7 +57,7 @@ def winches_off():
 
 def test_ee_converges_and_com_goes_under_the_hook_within_5_s(winches_on):
     first, final, pos_err, rot_err, log = winches_on
-    assert np.linalg.norm(first.com[:2]) > 0.05  # the home pose puts the COM ~86 mm off the axis
+    assert np.linalg.norm(first.com[:2]) > 0.05  # the start pose puts the COM ~86 mm off the axis
     assert pos_err < 1e-3
     assert rot_err < 0.5
     assert np.linalg.norm(final.com[:2]) < 1e-3
@@ -85,7 +88,10 @@ def test_coupling_compensation_makes_the_closed_loop_the_designed_one():
         q = cfg.arm.home_position + rng.normal(size=7) * 0.3
         dq, dx_p = rng.normal(size=7) * 0.3, rng.normal(size=3) * 0.05
         x_p = cfg.platform.nominal_position + rng.normal(size=3) * 0.05
-        wbc.request_hold()  # targets at this state, then a small step away from it
+        # a fresh controller per state: its first step latches every target (EE, COM, elbow) there,
+        # then a small EE step away from it (a COM target left at another random state would ask
+        # hundreds of newtons of the stiff COM task and saturate the arm)
+        wbc = WholeBodyController(wbc.config, wbc.sam)
         wbc.step(q, dq, x_p, dx_p)
         wbc.set_ee_target(wbc.ee_task.target_position + rng.normal(size=3) * 0.01, wbc.ee_task.target_rotation)
         out = wbc.step(q, dq, x_p, dx_p)

@@ -196,7 +196,7 @@ def test_stale_joint_states_give_a_gravity_compensation_hold(system):
     assert peer.states[-1].holding
 
 
-@pytest.mark.parametrize('case', ['outside_box', 'out_of_reach', 'not_normalised', 'nan', 'wrong_frame'])
+@pytest.mark.parametrize('case', ['outside_box', 'not_normalised', 'nan', 'wrong_frame'])
 def test_bad_targets_are_rejected_and_the_current_target_kept(system, case):
     wbc, peer, ex = system
     spin_until(ex, lambda: peer.states and wbc._shoulder is not None, 10.0)
@@ -206,8 +206,6 @@ def test_bad_targets_are_rejected_and_the_current_target_kept(system, case):
     quat, frame = _quat_of(st.ee_pose), 'hook'
     if case == 'outside_box':
         p = np.array([0.0, 0.0, -3.0])
-    elif case == 'out_of_reach':
-        p = wbc._shoulder + np.array([0.0, 0.0, -1.1])  # inside the box, beyond the arm
     elif case == 'not_normalised':
         quat = quat * 1.1
     elif case == 'nan':
@@ -218,6 +216,41 @@ def test_bad_targets_are_rejected_and_the_current_target_kept(system, case):
     spin_until(ex, lambda: wbc._rejected.get('target pose', 0) >= 1, 5.0)
     assert np.array_equal(wbc.controller.ee_task.target_position, before)
     assert peer.states[-1].holding
+
+
+def test_target_beyond_reach_is_projected_onto_the_reach_sphere(system):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: peer.states and wbc._shoulder is not None, 10.0)
+    st = peer.states[-1]
+    shoulder = wbc._shoulder.copy()
+    direction = np.array([0.3, 0.9, -0.3]) / np.linalg.norm([0.3, 0.9, -0.3])
+    p = shoulder + 1.1 * direction  # inside the box, 1.1 m from the shoulder: beyond the arm
+    assert np.all(p > wbc.controller.config.ee_workspace_min) and np.all(p < wbc.controller.config.ee_workspace_max)
+    peer.target(p, _quat_of(st.ee_pose))
+    spin_until(ex, lambda: wbc._projected >= 1, 5.0)
+    reach = wbc.controller.config.ee_max_reach
+    assert np.allclose(wbc.controller.ee_task.target_position, shoulder + reach * direction, atol=1e-9)
+    assert wbc._rejected.get('target pose', 0) == 0
+    spin_until(ex, lambda: not peer.states[-1].holding, 5.0)  # accepted: tracking
+
+
+def test_waits_for_the_platform_reference_before_controlling(ros_context):
+    wbc = WbcNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=100.0)])
+    peer = Peer(ros_context)
+    peer.ref_pub = peer.node.create_publisher(PlatformReference, '/sam/unused', 10)  # no sam-admittance
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(wbc)
+    ex.add_node(peer.node)
+    try:
+        spin_until(ex, lambda: len(peer.efforts) > 5, 10.0)
+        assert 'waiting for platform/reference' in wbc._reason
+        g = wbc.controller.gravity_torque(peer.q)
+        assert np.allclose(peer.efforts[-1].effort, g)  # gravity compensation meanwhile
+        assert wbc._steps == 0 and all(f.wrench.force.x == 0.0 for f in peer.forces)
+    finally:
+        ex.shutdown()
+        peer.node.destroy_node()
+        wbc.destroy_node()
 
 
 def test_non_finite_platform_reference_is_rejected(system):
