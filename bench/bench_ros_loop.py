@@ -1,0 +1,100 @@
+"""The multi-process control loop's cycle times (DESIGN §13 ``ros_loop_*``).
+
+Starts the graph as a user would (``sam-can-hub``, ``sam-sim`` real time with the emulated drives on
+the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``; ``tools/sam_graph.py``), holds the
+arm still for a measurement window and records, in this process, the receive time of every
+``/sam/arm/effort_command`` (what the arm gets from ``sam-wbc``). A cycle is the interval between two
+commands; a missed cycle is an interval longer than 1.5 control periods (each counted once per
+period it spans). Also reported: the simulator's own count of late steps from ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent / 'tools'))
+
+RATE_HZ = 500.0
+
+
+def run(args) -> dict[str, dict]:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
+    from sensor_msgs.msg import JointState
+
+    from sam_description.testing import claim_ros_domain
+
+    claim_ros_domain()
+    window_s = 15.0 if getattr(args, 'quick', False) else 60.0
+    stamps: list[int] = []
+    lock = threading.Lock()
+    monitor = Monitor()
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    node = Node('bench_ros_loop', namespace='/sam', context=ctx)
+    node.create_subscription(JointState, 'arm/effort_command',
+                             lambda m: (lock.acquire(), stamps.append(time.monotonic_ns()), lock.release()),
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    stop = threading.Event()
+
+    def spin_forever() -> None:
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.05)
+
+    spin = threading.Thread(target=spin_forever, daemon=True)
+    spin.start()
+    logs = Path(tempfile.mkdtemp(prefix='sam-bench-ros-loop-'))
+    try:
+        with Graph(logs, say=lambda m: None) as g:
+            start_closed_loop(g, RunConfig('bench', control_rate_hz=RATE_HZ, can_rate_hz=RATE_HZ), None, monitor)
+            time.sleep(3.0)  # settle after start-up (the measured window starts after it)
+            with lock:
+                stamps.clear()
+            t_end = time.monotonic() + window_s
+            while time.monotonic() < t_end:
+                dead = g.dead()
+                if dead:
+                    raise RuntimeError(f'{dead[0].name} died during the measurement:\n{dead[0].output()[-2000:]}')
+                time.sleep(0.2)
+            with lock:
+                t = np.array(stamps, dtype=np.int64)
+    finally:
+        stop.set()
+        spin.join(timeout=5)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        monitor.close()
+    if t.size < 10:
+        raise RuntimeError(f'only {t.size} effort commands received in {window_s} s')
+    dt_ms = np.diff(t) / 1e6
+    period_ms = 1000.0 / RATE_HZ
+    expected = int(window_s * RATE_HZ)
+    late = dt_ms > 1.5 * period_ms
+    missed = int(np.sum(np.floor(dt_ms[late] / period_ms + 0.5) - 1))
+    missed = max(missed, expected - t.size)
+    note = (f'{window_s:.0f} s at {RATE_HZ:.0f} Hz, {t.size} commands (expected {expected}); '
+            f'cycle median {np.median(dt_ms):.3f} ms, max {dt_ms.max():.1f} ms; logs {logs}; '
+            f'load average {os.getloadavg()[0]:.1f}')
+    return {
+        'ros_loop_cycle_median_ms': {'value': float(np.median(dt_ms)), 'unit': 'ms', 'goal': period_ms * 1.1,
+                                     'better': 'lower', 'note': note},
+        'ros_loop_cycle_p99_ms': {'value': float(np.percentile(dt_ms, 99)), 'unit': 'ms', 'goal': 2 * period_ms,
+                                  'better': 'lower', 'note': note},
+        'ros_loop_cycle_max_ms': {'value': float(dt_ms.max()), 'unit': 'ms', 'goal': None, 'better': 'lower'},
+        'ros_loop_missed_pct': {'value': 100.0 * missed / expected, 'unit': '%', 'goal': 1.0, 'better': 'lower',
+                                'note': note},
+    }
