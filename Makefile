@@ -2,10 +2,11 @@
 PY := .venv/bin/python
 SETUP := python3 tools/setup.py
 
-.PHONY: setup test bench lint colcon-check clean help
+.PHONY: setup test demo bench lint colcon-check clean help
 
 help:
 	@echo "make setup   create .venv, install pinned deps, build sam_msgs, install packages (idempotent)"
+	@echo "make demo    setup + the closed loop on the simulator, every node a process, with its report"
 	@echo "make test    setup + every test (unit, in-process ROS, multi-process)"
 	@echo "make bench   setup + benchmarks -> bench/results.json and a table"
 	@echo "make lint    ruff over the packages"
@@ -17,6 +18,9 @@ setup:
 
 test: setup
 	@$(PY) tools/run_tests.py $(PYTEST_ARGS)
+
+demo: setup
+	@$(PY) tools/demo.py $(DEMO_ARGS)
 
 bench: setup
 	@$(PY) bench/run.py $(BENCH_ARGS)
