@@ -154,22 +154,39 @@ class Graph:
 
 def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monitor: Monitor,
                       timeout: float = 90.0) -> dict[str, EntryPointProcess]:
-    """Start hub, sim, driver, admittance, wbc (and the recorder); return when the loop is closed."""
-    port = free_port()
-    url = f'ws://127.0.0.1:{port}/'
+    """Start hub, sim, driver, admittance, wbc (and the recorder); return when the loop is closed.
+
+    With ``run.sim['winches'] == 'ideal'`` the simulator tracks ``winch/command`` itself: no hub, no
+    driver. sam-admittance then has no ``winch/joint_states`` to start from, so it is given the
+    simulator's initial platform position explicitly (``initial_position``); with the EPOS4 drives
+    it starts from the FK of the lengths the driver measures.
+    """
+    ideal = run.sim.get('winches') == 'ideal'
     p: dict[str, EntryPointProcess] = {}
-    p['hub'] = graph.start('sam-can-hub', '--port', str(port), name='sam-can-hub', ready=r'ws://127\.0\.0\.1')
+    url = ''
+    if not ideal:
+        port = free_port()
+        url = f'ws://127.0.0.1:{port}/'
+        p['hub'] = graph.start('sam-can-hub', '--port', str(port), name='sam-can-hub', ready=r'ws://127\.0\.0\.1')
     if bag_dir is not None and run.record:
         p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5', name='sam-record',
                                   ready=r'(?i)record')
-    sim = {'mode': 'real_time', 'rate_hz': run.control_rate_hz, 'can_interface': 'remote', 'can_channel': url}
+    sim: dict[str, Any] = {'mode': 'real_time', 'rate_hz': run.control_rate_hz}
+    if not ideal:
+        sim.update(can_interface='remote', can_channel=url)
     sim.update(run.sim)
     p['sim'] = graph.start('sam-sim', '--ros-args', *ros_params(sim), name='sam-sim')
-    drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
-           'heartbeat_timeout_s': 1.0}
-    drv.update(run.driver)
-    p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
-    adm = {'winches_enabled': run.winches_enabled}
+    if not ideal:
+        drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
+               'heartbeat_timeout_s': 1.0}
+        drv.update(run.driver)
+        p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
+    adm: dict[str, Any] = {'winches_enabled': run.winches_enabled}
+    if ideal:
+        from sam_description import load_config
+
+        adm['initial_position'] = [float(v) for v in
+                                   run.sim.get('initial_platform_position', load_config().platform.nominal_position)]
     adm.update(run.admittance)
     p['admittance'] = graph.start('sam-admittance', '--ros-args', *ros_params(adm), name='sam-admittance')
     wbc = {'rate_hz': run.control_rate_hz, 'com_task_enabled': run.winches_enabled}
@@ -181,7 +198,11 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         if dead:
             raise RuntimeError(f'{dead[0].name} exited with {dead[0].proc.returncode}:\n{dead[0].output()[-3000:]}')
         st = monitor.get('winch/status')
-        return bool(st is not None and st.enabled and monitor.n('wbc/state') > 10 and monitor.n('sim/ground_truth') > 10)
+        ws = monitor.get('wbc/state')
+        drives_ok = ideal or bool(st is not None and st.enabled)
+        # the WBC controls (not the gravity hold it keeps until the platform reference arrives)
+        return bool(drives_ok and ws is not None and ws.tasks_enabled and monitor.n('wbc/state') > 10
+                    and monitor.n('sim/ground_truth') > 10)
 
     wait_for(closed, timeout, interval=0.1, message='the closed loop (drives enabled, WBC and sim publishing)')
     return p
