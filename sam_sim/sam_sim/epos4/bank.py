@@ -145,6 +145,38 @@ class Epos4Bank:
         for d, value in zip(self._drives, t, strict=True):
             d.set_cable_tension(float(value))
 
+    # ---------------------------------------------------------------- SYNC-queued time
+    def set_sync_queue(self, max_backlog_s: float | None) -> None:
+        """Queue CSP set-points per SYNC on every drive (:meth:`Epos4Drive.set_sync_queue`).
+
+        For a simulator advancing the drives in its own time while the master's SYNCs come in
+        wall-clock time: a stall of the simulator followed by catch-up steps replays the real
+        set-point sequence. ``None`` restores the default.
+        """
+        for d in self._drives:
+            d.set_sync_queue(max_backlog_s)
+
+    def resync_sync_queue(self) -> int:
+        """Drop every drive's backlog but for its newest set-point (:meth:`Epos4Drive.resync_sync_queue`).
+
+        Returns the largest number of set-points one drive dropped.
+        """
+        return max(d.resync_sync_queue() for d in self._drives)
+
+    def sync_backlog(self) -> int:
+        """Largest queued-set-point backlog of the drives [SYNC periods]."""
+        return max(d.sync_backlog for d in self._drives)
+
+    def sync_stats(self) -> dict[str, int]:
+        """Queued mode counters summed over the drives: ``overflows``, ``resyncs``, ``dropped``."""
+        return {'overflows': sum(d.sync_overflows for d in self._drives),
+                'resyncs': sum(d.sync_resyncs for d in self._drives),
+                'dropped': sum(d.sync_targets_dropped for d in self._drives)}
+
+    def error_codes(self) -> list[int]:
+        """0x603F of each drive (0 = no fault), winch order."""
+        return [d.error_code for d in self._drives]
+
     # ---------------------------------------------------------------- real time
     def start_realtime(self, period: float = 1e-3, *, max_step: float = 0.05, sync_locked: bool = True) -> None:
         """Call :meth:`advance` from a thread every ``period`` [s] with the wall-clock dt.

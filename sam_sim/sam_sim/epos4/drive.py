@@ -18,6 +18,7 @@ What is not emulated (the master must not rely on it): modes other than CSP (0x6
 
 from __future__ import annotations
 
+import collections
 import copy
 import logging
 import math
@@ -218,6 +219,18 @@ class Epos4Drive:
         self._ref_from = self._ref_to = self._demand = float(initial_position)
         self._ref_t = 0.0
         self._ref_period = 1e-3
+        # SYNC-queued CSP (set_sync_queue): targets latched per SYNC, consumed one per 0x60C2 of
+        # the caller's time; None = the last SYNC's target only (the default).
+        self._sync_queue: collections.deque[int] | None = None
+        self._max_backlog_s = math.inf
+        self._ref_idle = True  #: no interpolation segment running (queued mode)
+        # after a resync (queued mode): demand = live reference + offset [inc], offset rate [inc/s]
+        # (None: not catching up; NaN rate: set from the demand's rate at the next step)
+        self._catch_up: list[float] | None = None
+        self._demand_rate = 0.0  #: [inc/s] of the last CSP step
+        self.sync_overflows = 0  #: queued mode: backlogs longer than max_backlog_s (dropped)
+        self.sync_resyncs = 0  #: queued mode: backlogs dropped (overflows + resync_sync_queue calls)
+        self.sync_targets_dropped = 0  #: queued mode: set-points skipped by those resyncs
         self._after_stop = Cia402State.QUICK_STOP_ACTIVE
         self._fault_code = od.ERR_NONE
         self._error_register = 0
@@ -327,6 +340,99 @@ class Epos4Drive:
         with self._lock:
             self._sync_locked = bool(locked)
             self._last_sync_step = -math.inf
+
+    #: Queued mode: after a resync the demand runs at an offset from the live reference that is
+    #: removed time-optimally with this fraction of the motor's speed and acceleration limits
+    #: on top of the reference's own motion (SAM's driver keeps that within 80 % of the motor's
+    #: acceleration; the demand's speed is capped at 98 %), so the motor follows it and a real
+    #: following error still shows.
+    CATCH_UP_FRACTION: float = 0.2
+
+    @property
+    def sync_queued(self) -> bool:
+        """Whether CSP set-points are queued per SYNC (see :meth:`set_sync_queue`)."""
+        return self._sync_queue is not None
+
+    @property
+    def sync_backlog(self) -> int:
+        """Queued mode: set-points received but not yet started (0 otherwise)."""
+        q = self._sync_queue
+        return len(q) if q is not None else 0
+
+    @property
+    def catching_up(self) -> bool:
+        """Queued mode: the demand is converging back onto the set-points after a resync."""
+        return self._catch_up is not None
+
+    def set_sync_queue(self, max_backlog_s: float | None) -> None:
+        """Queue one CSP set-point per SYNC and start one per interpolation period of ``advance`` time.
+
+        For a simulator whose time (``advance(dt)``) may lag the wall-clock SYNCs of a master in
+        another process (a stalled simulator process): the EPOS4 consumes one set-point per
+        0x60C2 period of *its* time, so when the caller catches up after a stall (steps run
+        back to back) the drive replays the set-points in their real sequence instead of
+        jumping to the newest one, and no following error appears that a real-time drive
+        would not show. With a caller that advances exactly one period per SYNC the motion is
+        the same as without the queue (bit for bit).
+
+        A backlog longer than ``max_backlog_s`` [s] of set-points (the caller is hopelessly
+        behind) is dropped as by :meth:`resync_sync_queue` and counted in ``sync_overflows``.
+        A set-point sequence the motor cannot follow (a jump, a jammed or braked spool) still
+        faults with 0x8611: the queue changes *when* set-points are applied, never their values.
+        ``None`` switches back to the default (only the last SYNC's set-point counts). Ignored
+        while SYNC-locked (:meth:`set_sync_locked`), where each SYNC steps the motion itself.
+
+        Raises:
+            Epos4InputError: ``max_backlog_s`` is not a positive number (``math.inf`` allowed).
+        """
+        if max_backlog_s is not None:
+            value = _as_float(max_backlog_s)
+            if not (value > 0.0):
+                raise Epos4InputError('max_backlog_s', max_backlog_s, 'a backlog bound > 0 [s], or None')
+        with self._lock:
+            if max_backlog_s is None:
+                self._sync_queue = None
+                self._max_backlog_s = math.inf
+            else:
+                if self._sync_queue is None:
+                    self._sync_queue = collections.deque()
+                self._max_backlog_s = value
+            self._catch_up = None
+
+    def resync_sync_queue(self) -> int:
+        """Queued mode: drop the backlog but for the newest set-point; return how many were dropped.
+
+        The caller lost time it will not catch up (a simulator re-anchoring its schedule after
+        a long stall). The drive then moves onto the live set-points with a demand limited to
+        ``CATCH_UP_FRACTION`` of the motor's limits (``catching_up``), under the usual
+        following-error supervision, instead of jumping.
+        """
+        with self._lock:
+            return self._resync()
+
+    def _resync(self) -> int:
+        q = self._sync_queue
+        if q is None or len(q) <= 1:
+            return 0
+        dropped = len(q) - 1
+        newest = q[-1]
+        self.sync_resyncs += 1
+        self.sync_targets_dropped += dropped
+        if self._state is Cia402State.OPERATION_ENABLED and self._mode == od.MODE_CSP:
+            # The newest set-point becomes the end of the current segment (the live reference
+            # continues smoothly from it with the next SYNCs); the demand keeps its position as
+            # an offset from that reference, removed with limited rate in _step_motion.
+            q.clear()
+            self._ref_from = self._ref_to = float(newest)
+            self._ref_t = self._ref_period
+            self._ref_idle = False
+            self._catch_up = [self._demand - float(newest), math.nan]
+        else:
+            q.clear()
+            q.append(newest)
+        logger.info('node %d: %d queued set-points dropped (caller behind by %.1f ms)', self.node_id, dropped,
+                    1e3 * dropped * self._ref_period)
+        return dropped
 
     @property
     def position(self) -> float:
@@ -484,6 +590,7 @@ class Epos4Drive:
             self._ref_from = self._ref_to = self._demand = m.position
             self._ref_t = 0.0
             self._latched_target = None
+            self._clear_queue()
         elif action == Action.BRAKE:
             m.brake()
             self._demand = m.position
@@ -491,6 +598,8 @@ class Epos4Drive:
             self._after_stop = (Cia402State.SWITCH_ON_DISABLED if self._qs_option in (1, 2)
                                 else Cia402State.QUICK_STOP_ACTIVE)
         logger.debug('node %d: %s -> %s (%s)', self.node_id, self._state.name, state.name, action.value)
+        if state is not Cia402State.OPERATION_ENABLED:
+            self._catch_up = None
         self._state = state
 
     def _history_entry(self, k: int) -> int:
@@ -511,6 +620,7 @@ class Epos4Drive:
             return
         self._fault_code = code
         self._error_register = od.error_register_for(code)
+        self._catch_up = None
         self._emcy(code)
         logger.info('node %d: fault 0x%04X (%s) in %s', self.node_id, code, od.ERROR_NAMES.get(code, 'unknown'),
                     self._state.name)
@@ -538,6 +648,13 @@ class Epos4Drive:
                 self._mode = value
                 self._ref_from = self._ref_to = self._demand = self.motor.position
                 self._ref_t = 0.0
+                self._clear_queue()
+
+    def _clear_queue(self) -> None:
+        if self._sync_queue is not None:
+            self._sync_queue.clear()
+        self._ref_idle = True
+        self._catch_up = None
 
     def _set_target(self, value: int) -> None:
         self._target = value
@@ -561,6 +678,59 @@ class Epos4Drive:
             return self._ref_to
         return self._ref_from + (self._ref_to - self._ref_from) * (t / self._ref_period)
 
+    def _catch_up_step(self, dt: float, live_start: float, live_end: float) -> tuple[float, float]:
+        """After a resync: the demand over one step, live reference + an offset driven to 0.
+
+        The offset starts at the gap the dropped set-points left, with the rate that keeps the
+        demand's velocity continuous; it is removed on the discrete time-optimal braking curve
+        (as :meth:`MotorModel.track`) with ``CATCH_UP_FRACTION`` of the motor's acceleration, and
+        the demand's speed is kept within 98 % of the motor's. Then the reference is the demand
+        again.
+        """
+        cu = self._catch_up
+        assert cu is not None
+        offset, rate = cu
+        p = self.params
+        v_live = (live_end - live_start) / dt
+        if math.isnan(rate):
+            rate = self._demand_rate - v_live
+        a_dt = self.CATCH_UP_FRACTION * p.max_acceleration * dt
+        mag = abs(offset)
+        u = 0.0
+        if mag > 0.0:
+            k = math.sqrt(0.25 + 2.0 * mag / (a_dt * dt)) - 0.5
+            u = -math.copysign(min(mag / dt, a_dt * k), offset)
+        rate += min(max(u - rate, -a_dt), a_dt)
+        # the demand itself within 98 % of the motor's speed (its acceleration is the reference's
+        # plus at most CATCH_UP_FRACTION of the motor's)
+        v_cap = 0.98 * p.max_speed
+        rate = min(max(v_live + rate, -v_cap), v_cap) - v_live
+        new = offset + rate * dt
+        if abs(new) < 1e-6 and abs(rate) <= a_dt:
+            self._catch_up = None  # landed: the live reference is the demand again
+            return live_start + offset, live_end
+        cu[0], cu[1] = new, rate
+        return live_start + offset, live_end + new
+
+    def _queued_reference(self, dt: float) -> tuple[float, float]:
+        """Queued mode: the reference at the start and end of a step of ``dt``, starting the queued
+        set-points one per interpolation period (several if ``dt`` spans several periods)."""
+        q = self._sync_queue
+        period = self._ref_period
+        ref_start = self._reference(self._ref_t)
+        left = dt
+        # a segment ending inside this step hands over to the next set-point (1e-9: float round-off
+        # of accumulated steps must not push a set-point to the following step)
+        while q and (self._ref_idle or self._ref_t + left > period * (1.0 + 1e-9)):
+            if not self._ref_idle:
+                left -= max(period - self._ref_t, 0.0)
+            self._ref_from = self._reference(self._ref_t) if self._ref_idle else self._ref_to
+            self._ref_to = float(q.popleft())
+            self._ref_t = 0.0
+            self._ref_idle = False
+        self._ref_t += left
+        return ref_start, self._reference(self._ref_t)
+
     def _step_motion(self, dt: float) -> None:
         m = self.motor
         di = self._update_inputs()
@@ -568,15 +738,21 @@ class Epos4Drive:
         block_pos = bool(di & od.DI_POSITIVE_LIMIT)
         st = self._state
         if st == Cia402State.OPERATION_ENABLED:
-            if self._mode == od.MODE_CSP and self._latched_target is not None:
-                # New set-point from the last SYNC: interpolate from the current demand over 0x60C2.
-                self._ref_from = self._reference(self._ref_t)
-                self._ref_to = float(self._latched_target)
-                self._ref_t = 0.0
-                self._latched_target = None
-            ref_start = self._reference(self._ref_t)
-            self._ref_t += dt
-            ref_end = self._reference(self._ref_t)
+            if self._sync_queue is not None and self._mode == od.MODE_CSP and not self._sync_locked:
+                ref_start, ref_end = self._queued_reference(dt)
+            else:
+                if self._mode == od.MODE_CSP and self._latched_target is not None:
+                    # New set-point from the last SYNC: interpolate from the current demand over 0x60C2.
+                    self._ref_from = self._reference(self._ref_t)
+                    self._ref_to = float(self._latched_target)
+                    self._ref_t = 0.0
+                    self._latched_target = None
+                ref_start = self._reference(self._ref_t)
+                self._ref_t += dt
+                ref_end = self._reference(self._ref_t)
+            if self._catch_up is not None:
+                ref_start, ref_end = self._catch_up_step(dt, ref_start, ref_end)
+            self._demand_rate = (ref_end - ref_start) / dt
             # An active limit sensor holds the demand at the actual position on its side.
             if block_neg:
                 ref_start, ref_end = max(ref_start, m.position), max(ref_end, m.position)
@@ -623,6 +799,7 @@ class Epos4Drive:
             self._mode = od.MODE_NONE
             self._target = _i32(self.motor.position)  # as if homed: the SAM winches keep their zero
             self._latched_target = None
+            self._clear_queue()
             self._fault_code = od.ERR_NONE
             self._error_register = 0
             self._following_error = False
@@ -861,7 +1038,14 @@ class Epos4Drive:
                 self._pending_rpdo.clear()
             csp = self._mode == od.MODE_CSP and self._state is Cia402State.OPERATION_ENABLED
             if csp:
-                self._latched_target = self._target
+                q = self._sync_queue
+                if q is None or self._sync_locked:
+                    self._latched_target = self._target
+                else:
+                    q.append(self._target)
+                    if len(q) * self._ref_period > self._max_backlog_s:
+                        self.sync_overflows += 1
+                        self._resync()
             out = self._outbox
             for pdo in self._tpdos:
                 tt = pdo.trans_type
