@@ -6,8 +6,12 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
   (best effort, keep last 1: compatible with the WBC's reliable publisher; a lost sample is
   replaced by the next one)
 - sub ``winch/joint_states`` sensor_msgs/JointState (``winch_1..3``, position = cable length [m]):
-  only at start-up, to start the admittance where the platform really is (FK of the measured
-  lengths) unless ``initial_position`` overrides it; nothing is published until then
+  at start-up, to start the admittance where the platform really is (FK of the measured
+  lengths) unless ``initial_position`` overrides it; nothing is published until then. Later, to
+  supervise the winches (with ``winch/status``): while they do not follow (driver not enabled,
+  e.g. a drive fault, or no ``winch/joint_states`` for ``winch_timeout_s``) the reference is
+  re-anchored on FK of the measured lengths, at rest, so sam-wbc's model stays the real platform
+- sub ``winch/status`` sam_msgs/WinchStatus (``enabled``, ``message``)
 - pub ``platform/reference`` sam_msgs/PlatformReference (reliable, keep last 1)
 - pub ``winch/command`` sam_msgs/WinchCommand: lengths from ``Rigging.ik``, rates from
   ``Rigging.ik_jacobian`` (reliable, keep last 1)
@@ -32,7 +36,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from sam_description import Rigging, RiggingError, load_config
-from sam_msgs.msg import PlatformReference, WinchCommand
+from sam_msgs.msg import PlatformReference, WinchCommand, WinchStatus
 
 from .admittance import Admittance, AdmittanceConfig, AdmittanceState
 from .errors import AdmittanceConfigError, AdmittanceError, NonFiniteForceError
@@ -59,12 +63,21 @@ class AdmittanceNode(Node):
                                d(description='start position x_p of the platform centre in hook [m]; [0.0] = '
                                              'from the measured cable lengths (FK of winch/joint_states)'))
         self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
+        self.declare_parameter('winch_timeout_s', 0.5,
+                               d(description='winch/joint_states older than this [s] (once received) -> the winches '
+                                             'are not following: re-anchor on the measured lengths; 0 = never'))
         self.rigging = Rigging.from_config(cfg)
         rate = self.get_parameter('rate_hz').value
         if not (isinstance(rate, float) and 1.0 <= rate <= 5000.0):
             raise AdmittanceConfigError('rate_hz', rate, '1 .. 5000 Hz')
         self._timeout = self._positive('force_timeout_s')
         self._throttle = self._positive('log_throttle_s')
+        self._winch_timeout = self._timeout_or_zero('winch_timeout_s')
+        self._measured: np.ndarray | None = None  # last valid measured lengths [m]
+        self._measured_time = -math.inf
+        self._driver_enabled: bool | None = None  # None: no winch/status seen (ideal winches, tests)
+        self._driver_message = ''
+        self._not_following_steps = 0
         x0 = self._initial_position()
         self.core = Admittance(self._config(), self.rigging, x0 if x0 is not None else cfg.platform.nominal_position)
         #: False until the start position is known (measured lengths, or initial_position)
@@ -81,11 +94,11 @@ class AdmittanceNode(Node):
         self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force, SENSOR_QOS)
-        self._sub_lengths = None
         if not self.started:
             self._reason = 'waiting for winch/joint_states (measured cable lengths) to start'
-            self._sub_lengths = self.create_subscription(JointState, 'winch/joint_states', self._on_lengths,
-                                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(JointState, 'winch/joint_states', self._on_lengths, reliable)
+        self.create_subscription(WinchStatus, 'winch/status', self._on_winch_status, reliable)
         self.create_timer(1.0 / rate, self._step)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -95,6 +108,12 @@ class AdmittanceNode(Node):
                                f'{"enabled" if self.winches_enabled else "OFF (lengths frozen)"}, {where}')
 
     # ------------------------------------------------------------------ parameters
+    def _timeout_or_zero(self, name: str, value: Any = None) -> float:
+        v = self.get_parameter(name).value if value is None else value
+        if not (isinstance(v, float) and 0.0 <= v <= 60.0):
+            raise AdmittanceConfigError(name, v, '0 <= value <= 60 s (0 = never)')
+        return v
+
     def _positive(self, name: str, value: Any = None) -> float:
         v = self.get_parameter(name).value if value is None else value
         if not (isinstance(v, float) and 0.0 < v <= 60.0):
@@ -134,12 +153,13 @@ class AdmittanceNode(Node):
             config = self._config(changes)
             timeout = self._positive('force_timeout_s', changes.get('force_timeout_s'))
             throttle = self._positive('log_throttle_s', changes.get('log_throttle_s'))
+            winch_timeout = self._timeout_or_zero('winch_timeout_s', changes.get('winch_timeout_s'))
         except (AdmittanceError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         x, v = self.core.x, self.core.v
         self.core = Admittance(config, self.rigging, x)
         self.core.v = v
-        self._timeout, self._throttle = timeout, throttle
+        self._timeout, self._throttle, self._winch_timeout = timeout, throttle, winch_timeout
         if 'winches_enabled' in changes:
             self.winches_enabled = bool(changes['winches_enabled'])
             self.get_logger().info(f'winches {"enabled" if self.winches_enabled else "OFF: lengths frozen"}')
@@ -147,9 +167,7 @@ class AdmittanceNode(Node):
 
     # ------------------------------------------------------------------ loop
     def _on_lengths(self, msg: JointState) -> None:
-        """First valid measured cable lengths: start the admittance at their FK, at rest."""
-        if self.started:
-            return
+        """Measured cable lengths: the start position (FK) and the winch supervision."""
         try:
             names = list(msg.name)
             if names and sorted(names) != sorted(WINCH_NAMES):
@@ -161,20 +179,32 @@ class AdmittanceNode(Node):
             if not np.all(np.isfinite(lengths)):
                 raise ValueError(f'non-finite lengths {lengths.tolist()}')
             self.rigging.require_in_range(lengths)
-            x0 = self.rigging.fk(lengths)
-            self.core.reset(x0)
+            x0 = self.rigging.fk(lengths) if not self.started else None
+            if x0 is not None:
+                self.core.reset(x0)
         except (ValueError, RiggingError) as exc:
             self._rejected_lengths += 1
-            self.get_logger().error(f'rejected winch/joint_states at start-up: {exc} (waiting for a valid one)',
-                                    throttle_duration_sec=self._throttle)
+            self.get_logger().error(f'rejected winch/joint_states: {exc} (ignored)', throttle_duration_sec=self._throttle)
             return
-        self.started = True
-        self._reason = ''
-        if self._sub_lengths is not None:
-            self.destroy_subscription(self._sub_lengths)
-            self._sub_lengths = None
-        self.get_logger().info(f'started from the measured cable lengths {lengths.round(4).tolist()} m: '
-                               f'x_p = {x0.round(4).tolist()} m')
+        self._measured, self._measured_time = lengths, time.monotonic()
+        if x0 is not None:
+            self.started = True
+            self._reason = ''
+            self.get_logger().info(f'started from the measured cable lengths {lengths.round(4).tolist()} m: '
+                                   f'x_p = {x0.round(4).tolist()} m')
+
+    def _on_winch_status(self, msg: WinchStatus) -> None:
+        self._driver_enabled, self._driver_message = bool(msg.enabled), msg.message
+
+    def _winches_not_following(self) -> str:
+        """Why the winches do not follow the commands ('' when they do, or nothing tells otherwise)."""
+        if self._driver_enabled is False:
+            return f'winch driver not enabled ({self._driver_message or "no reason given"})'
+        if self._winch_timeout > 0.0 and self._measured is not None:
+            age = time.monotonic() - self._measured_time
+            if age > self._winch_timeout:
+                return f'winch/joint_states stale ({age:.2f} s > {self._winch_timeout} s)'
+        return ''
 
     def _on_force(self, msg: WrenchStamped) -> None:
         f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
@@ -193,9 +223,23 @@ class AdmittanceNode(Node):
                                       throttle_duration_sec=max(self._throttle, 5.0))
             return
         age = time.monotonic() - self._force_time
+        why = self._winches_not_following() if self.winches_enabled else ''
         if not self.winches_enabled:
             state = self.core.hold()
             self._reason = 'winches off: lengths frozen'
+        elif why:
+            # Integrating on would move the reference (and sam-wbc's model of the platform) away from
+            # the real, stopped platform. Stay at rest where the cables say the platform is, and
+            # command exactly those lengths, so re-enabled drives do not jump.
+            self._not_following_steps += 1
+            state = self.core.hold()
+            if self._measured is not None:
+                try:
+                    state = self.core.reset(self.rigging.fk(self._measured))
+                except RiggingError:
+                    pass
+            self._reason = f'{why}: reference held at the measured platform position'
+            self.get_logger().warning(self._reason, throttle_duration_sec=self._throttle)
         elif age > self._timeout:
             state = self.core.hold()
             self._reason = (f'platform force stale ({age:.3f} s > {self._timeout} s): holding'
@@ -240,6 +284,7 @@ class AdmittanceNode(Node):
         st.message = self._reason or ('clamped' if self.core.state.clamped else 'following tau_p')
         values = {'started': self.started, 'steps': self._steps, 'clamped_steps': self._clamped_steps,
                   'rejected_forces': self._rejected, 'rejected_lengths': self._rejected_lengths,
+                  'not_following_steps': self._not_following_steps,
                   'winches_enabled': self.winches_enabled, 'position': self.core.x.round(5).tolist(),
                   'lengths': self.core.state.lengths.round(5).tolist()}
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
@@ -257,6 +302,11 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # Ctrl-C/SIGINT landing inside rclpy's C++ message conversion surfaces as a RuntimeError
+        # ("Unable to convert call argument") after the context was shut down: a clean stop.
+        if rclpy.ok():
+            raise
     except AdmittanceError as exc:  # invalid parameters: stop with the reason
         print(f'ERROR: sam-admittance: {exc}', flush=True)
         rc = 1

@@ -16,7 +16,7 @@ from sam_admittance.errors import AdmittanceConfigError
 from sam_admittance.node import AdmittanceNode
 from sam_description import Rigging, load_config
 from sam_description.testing import spin_until
-from sam_msgs.msg import PlatformReference, WinchCommand
+from sam_msgs.msg import PlatformReference, WinchCommand, WinchStatus
 
 pytestmark = pytest.mark.ros
 CFG = load_config()
@@ -119,6 +119,44 @@ def test_starts_from_the_measured_cable_lengths_not_the_nominal_position(ros_con
         assert np.allclose(_pos(peer.refs[-1]), x_true, atol=1e-9)
         assert np.allclose(peer.cmds[-1].length, lengths, atol=1e-9)  # the winches are told to stay
         assert np.all(_vel(peer.refs[-1]) == 0.0)
+    finally:
+        ex.shutdown()
+        peer.node.destroy_node()
+        node.destroy_node()
+
+
+def test_stopped_winches_hold_the_reference_at_the_measured_position(ros_context):
+    """A drive fault (driver not enabled): the reference no longer integrates tau_p, it follows the cables."""
+    node = AdmittanceNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=200.0),
+                                                                      Parameter('log_throttle_s', value=0.05),
+                                                                      Parameter('winch_timeout_s', value=0.3)])
+    peer = Peer(ros_context)
+    pub = peer.node.create_publisher(JointState, '/sam/winch/joint_states', 10)
+    pub_status = peer.node.create_publisher(WinchStatus, '/sam/winch/status', 10)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    rig = Rigging.from_config(CFG)
+    stopped = rig.ik(np.asarray(CFG.platform.nominal_position) + np.array([0.03, 0.0, 0.0])).lengths
+    try:
+        pub.publish(_winch_state(rig.ik(CFG.platform.nominal_position).lengths))
+        pub_status.publish(WinchStatus(enabled=True))
+        spin_until(ex, lambda: node.started, 5.0)
+        peer.force = np.array([0.0, 0.3, 0.0])  # pushes the reference sideways ...
+        spin_until(ex, lambda: peer.refs and _vel(peer.refs[-1])[1] > 0.05, 5.0)
+        pub.publish(_winch_state(stopped))  # ... but a drive faults and the winches stop here
+        pub_status.publish(WinchStatus(enabled=False, message='winch_2 (node 2): FAULT: following error'))
+        spin_until(ex, lambda: 'winch driver not enabled' in node._reason, 5.0)
+        n = len(peer.refs)
+        spin_until(ex, lambda: len(peer.refs) > n + 5, 5.0)
+        assert np.allclose(_pos(peer.refs[-1]), rig.fk(stopped), atol=1e-9)
+        assert np.all(_vel(peer.refs[-1]) == 0.0)
+        assert np.allclose(peer.cmds[-1].length, stopped, atol=1e-9)  # re-enabled drives do not jump
+        # recovered: integrates again from where the platform is
+        pub_status.publish(WinchStatus(enabled=True))
+        spin_until(ex, lambda: _vel(peer.refs[-1])[1] > 0.05, 5.0)
+        # silent driver (no joint states for winch_timeout_s): held again
+        spin_until(ex, lambda: 'stale' in node._reason, 5.0)
     finally:
         ex.shutdown()
         peer.node.destroy_node()

@@ -59,7 +59,14 @@ class WbcConfig:
     ee_damping: np.ndarray = field(default_factory=lambda: _vec([20.0, 20.0, 20.0, 1.5, 1.5, 1.5], 6))
     com_stiffness: np.ndarray = field(default_factory=lambda: _vec([8000.0, 8000.0, 8000.0], 3))
     com_damping: np.ndarray = field(default_factory=lambda: _vec([300.0, 300.0, 300.0], 3))
-    elbow_stiffness: float = 0.0
+    #: 5 N m/rad, not the paper's pure damping: task 3 is the only task acting in the arm's
+    #: self-motion when the COM task is off (winches off). There the platform tilts while the model
+    #: assumes it level, the gravity-compensation error projects into the self-motion, and with
+    #: damping only the arm drifts along it (measured in the in-process loop, experiment 1 with
+    #: winches off: joints 1/7 turned by 3 rad, EE 20 mm off, COM 73 mm off, tilt 3.8 deg; with
+    #: 5 N m/rad: no drift, EE within 6.4 mm, tilt 0.6 deg). With the COM task on it changes nothing
+    #: measurable (the hierarchy keeps it out of tasks 1 and 2).
+    elbow_stiffness: float = 5.0
     elbow_damping: float = 2.0
     #: False = "winches off": no COM task, the platform is treated as locked (tau_p = 0).
     com_task_enabled: bool = True

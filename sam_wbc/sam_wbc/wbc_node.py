@@ -402,6 +402,11 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # Ctrl-C/SIGINT landing inside rclpy's C++ message conversion surfaces as a RuntimeError
+        # ("Unable to convert call argument") after the context was shut down: a clean stop.
+        if rclpy.ok():
+            raise
     except WbcError as exc:  # invalid parameters: stop with the reason
         print(f'ERROR: sam-wbc: {exc}', flush=True)
         rc = 1
