@@ -189,11 +189,12 @@ def workspace_specs() -> list[ParamSpec]:
                   'upper corner of the EE target box in hook [m] (x, y, z); the platform bottom is at z = -1.025 '
                   'at its nominal height'),
         # 0.93: just inside sam-wbc's ee_max_reach (0.94 m), so a target this node lets through is
-        # one sam-wbc accepts (the shoulder used here is one wbc/state old: ~1 cm of margin).
+        # one sam-wbc takes as it is (the shoulder used here is one wbc/state old: ~1 cm of margin;
+        # beyond ee_max_reach sam-wbc would project it onto its reach sphere).
         ParamSpec('reach_radius_m', 0.93, 'float',
                   f'EE targets stay within this distance [m] of the arm shoulder (from wbc/state '
                   f'platform_position; {np.round(shoulder, 4).tolist()} m at the nominal platform position; '
-                  f'kinematic reach {reach:.3f} m, sam-wbc refuses targets beyond ee_max_reach); 0 disables'),
+                  f'kinematic reach {reach:.3f} m, sam-wbc projects targets beyond ee_max_reach onto its reach sphere); 0 disables'),
     ]
 
 
