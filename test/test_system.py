@@ -1,0 +1,178 @@
+"""End to end: the closed loop as separate processes, exactly as `make demo` runs it (shorter).
+
+Each test starts the real entry points (``sam-can-hub``, ``sam-sim`` with the emulated EPOS4 drives
+on the hub's bus, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-trajectory``,
+``sam-record``) through ``tools/sam_graph.py`` at the default control rate (500 Hz), observes the
+graph over ROS from this process, and ends every process it started by its PID.
+
+Bounds and why:
+- winches on, steady state (after the lateral EE move, held): horizontal COM offset from the hook
+  axis < 1 mm (rigging frame, as the controller regulates it; `sam-analyze` on the bag) and tilt
+  < 0.1° (ground truth);
+- winches off: tilt above 80 % of the analytic static estimate atan(offset / depth) of the
+  displaced COM (``Rigging.equilibrium_tilt``);
+- driver ↔ sim messages: the driver publishes cable lengths at ``publish_rate_hz`` = 100 Hz; at least
+  90 % of the expected ``winch/joint_states`` must arrive and no drive may report a fault (a lost
+  TPDO or SYNC shows up as a TPDO watchdog or a following-error fault in ``winch/status``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / 'tools'))
+
+from sam_description.testing import venv_bin, wait_for
+from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
+
+from sam_description import Rigging, load_config
+
+pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(420)]
+
+TRAJECTORY = ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.12', '-p', 'duration_s:=10.0', '-p', 'repetitions:=1',
+              '-p', 'start_delay_s:=0.5', '-p', 'hold_final:=false']
+
+
+@pytest.fixture
+def monitor():
+    m = Monitor()
+    try:
+        yield m
+    finally:
+        m.close()
+
+
+def _steady_tilt(monitor: Monitor, seconds: float) -> float:
+    """Max ground-truth tilt [rad] over a window (the loop keeps running meanwhile)."""
+    worst = 0.0
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        gt = monitor.get('sim/ground_truth')
+        worst = max(worst, abs(gt.platform_tilt))
+        time.sleep(0.05)
+    return worst
+
+
+def _com_and_platform(monitor: Monitor) -> tuple[np.ndarray, np.ndarray]:
+    """System COM [m] in `hook` with the platform level at x_p = FK(measured lengths), and that x_p.
+
+    This is the COM the controller regulates (the reduced model at the measured cable lengths and
+    arm joints), independent of the WBC's own estimate.
+    """
+    import pinocchio as pin
+    from sam_description.model import load_reduced_model
+
+    sam = load_reduced_model()
+    lengths = np.array(monitor.get('winch/joint_states').position) if monitor.get('winch/joint_states') else \
+        np.array(monitor.get('sim/ground_truth').cable_lengths)
+    x_p = Rigging.from_config(sam.config).fk(lengths)
+    js = monitor.get('arm/joint_states')
+    q_by_name = dict(zip(js.name, js.position, strict=True))
+    q = np.concatenate((x_p, [q_by_name[n] for n in sam.config.arm.joint_names]))
+    com = pin.centerOfMass(sam.model, sam.model.createData(), q)
+    return np.asarray(com).copy(), x_p
+
+
+def _run_lateral(tmp_path: Path, monitor: Monitor, *, winches: bool, settle_s: float) -> dict:
+    bag = tmp_path / ('on' if winches else 'off')
+    out: dict = {'bag': bag}
+    with Graph(tmp_path / 'logs' / bag.name, say=lambda m: None) as g:
+        procs = start_closed_loop(g, RunConfig(bag.name, winches_enabled=winches, control_rate_hz=500.0,
+                                               can_rate_hz=500.0), bag, monitor)
+        n0, t0 = monitor.n('winch/joint_states'), time.monotonic()
+        out['start_lengths'] = np.array(monitor.get('sim/ground_truth').cable_lengths)
+        traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory')
+        assert wait_exit(traj, 90) == 0, traj.output()[-2000:]
+        time.sleep(settle_s)  # steady state: the COM task and the pendulum settle (the loop keeps running)
+        out['tilt_steady'] = _steady_tilt(monitor, 2.0)
+        out['com'], out['x_p'] = _com_and_platform(monitor)
+        gt = monitor.get('sim/ground_truth')
+        out['gt'] = gt
+        out['rate_joint_states'] = (monitor.n('winch/joint_states') - n0) / (time.monotonic() - t0)
+        st = monitor.get('winch/status')
+        out['faults'] = [d.error_name for d in st.drives if d.error_code]
+        out['dead'] = [p.name for p in g.dead() if p is not traj]
+        codes = g.stop_all()
+        out['codes'] = codes
+        del procs
+    return out
+
+
+def _analyze(bag: Path, out: Path) -> dict:
+    r = subprocess.run([str(venv_bin('sam-analyze')), str(bag), '-o', str(out), '--no-plots', '--no-progress'],
+                       check=False, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads((out / 'metrics.json').read_text())
+
+
+def test_winches_on_keep_the_com_under_the_hook_and_winches_off_tilt(tmp_path: Path, monitor: Monitor) -> None:
+    on = _run_lateral(tmp_path, monitor, winches=True, settle_s=6.0)
+    assert not on['dead'], on
+    assert not on['faults'], on['faults']
+    assert on['rate_joint_states'] > 0.9 * 100.0, f'driver joint states at {on["rate_joint_states"]:.1f} Hz'
+    assert math.degrees(on['tilt_steady']) < 0.1, f'tilt {math.degrees(on["tilt_steady"]):.3f} deg'
+    assert all(c in (0, -2) for c in on['codes'].values()), on['codes']
+    com_xy = np.abs(on['com'][:2])
+    assert com_xy.max() < 1e-3, f'steady horizontal COM offset {com_xy} m from the hook axis'
+    _analyze(on['bag'], tmp_path / 'on_analysis')  # the recorded bag analyses without error
+
+    off = _run_lateral(tmp_path, monitor, winches=False, settle_s=6.0)
+    assert not off['dead'], off
+    # winches off: the lengths stayed frozen, so the COM offset the arm created tilts the platform
+    cfg = load_config()
+    rig = Rigging.from_config(cfg)
+    lengths = np.array(off['gt'].cable_lengths)
+    assert np.abs(lengths - off['start_lengths']).max() < 1e-4, 'winches off: the cable lengths must stay frozen'
+    # the analytic static tilt of the COM offset the arm created (COM relative to C, platform frame)
+    x_p = off['x_p']
+    expected = float(rig.equilibrium_tilt(off['com'] - x_p, x_p).angle)
+    assert expected > math.radians(0.2), f'the lateral move should displace the COM (expected tilt {expected})'
+    assert off['tilt_steady'] > 0.8 * expected, (math.degrees(off['tilt_steady']), math.degrees(expected))
+    del cfg
+    _analyze(off['bag'], tmp_path / 'off_analysis')
+
+
+def test_killing_the_driver_holds_and_a_restart_recovers(tmp_path: Path, monitor: Monitor) -> None:
+    from sam_msgs.msg import DriveStatus
+
+    with Graph(tmp_path / 'logs', say=lambda m: None) as g:
+        procs = start_closed_loop(g, RunConfig('kill', control_rate_hz=500.0, can_rate_hz=500.0), None, monitor)
+        ref0 = monitor.get('platform/reference').position
+        procs['driver'].send_signal(signal.SIGKILL)
+        wait_for(lambda: not procs['driver'].alive(), 10, message='driver killed')
+        # the admittance sees the winches stop reporting and holds its reference; the WBC keeps control
+        t_end = time.monotonic() + 5.0
+        max_move = 0.0
+        while time.monotonic() < t_end:
+            ref = monitor.get('platform/reference').position
+            max_move = max(max_move, abs(ref.x - ref0.x), abs(ref.y - ref0.y), abs(ref.z - ref0.z))
+            assert not [p.name for p in g.dead() if p is not procs['driver']]
+            time.sleep(0.05)
+        assert max_move < 0.05, f'reference moved {max_move} m without a driver'
+        assert 'hold' in procs['admittance'].output().lower() or 'winch' in procs['admittance'].output().lower()
+        # restart the driver on the same bus: drives recover and the loop closes again
+        url = next(a for a in procs['sim'].argv if a.startswith('can_channel:=')).split(':=', 1)[1]
+        drv = g.start('sam-winch-driver', '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
+                      '-p', 'sync_period_s:=0.002', '-p', 'auto_enable:=true', '-p', 'heartbeat_timeout_s:=1.0',
+                      name='sam-winch-driver-2')
+
+        def recovered() -> bool:
+            st = monitor.get('winch/status')
+            return bool(st is not None and st.enabled
+                        and all(d.state == DriveStatus.STATE_OPERATION_ENABLED for d in st.drives))
+
+        try:
+            wait_for(recovered, 60, interval=0.1, message='drives enabled again after the restart')
+        except TimeoutError:
+            pytest.fail(f'no recovery:\n{drv.output()[-3000:]}')
+        assert drv.alive()
