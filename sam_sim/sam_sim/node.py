@@ -107,8 +107,22 @@ class SimNode(Node):
         self.finished = threading.Event()  #: set when ``duration_s`` of sim time has run
         self.overruns = 0  #: real-time steps that started more than one period late
         self.max_lateness = 0.0  #: worst start delay of a real-time step [s]
-        self.reanchors = 0  #: times the schedule was re-anchored after a > 100-period stall
+        self.reanchors = 0  #: times the schedule was re-anchored after a stall > max_catch_up_s
+        self.time_lost_s = 0.0  #: wall time the re-anchors gave up (sim time is behind by this) [s]
+        self.can_setpoints_dropped = 0  #: SYNC set-points the drives skipped at re-anchors / overflows
+        self.sync_gaps = 0  #: steps taken without the drives' set-point (none came within max_catch_up_s)
         self.lockstep_timeouts = 0
+        self.step_cpu_ns = 0  #: CPU of the physics thread in steps (physics, drives, publishing) [ns]
+        self.step_count = 0
+        self._diag_cpu = (0, 0, time.process_time(), time.monotonic())  # steps, step ns, process s, wall s
+        self._fault_seen: dict[int, int] = {}
+        self._window = [0, 0.0, -math.inf]  # overruns and worst lateness [s] since the last report, its time
+        # Real time with the emulated drives: they advance in sim time while the driver's SYNCs
+        # come in wall time. Queue one set-point per SYNC (replayed one per period when a stall is
+        # caught up), bounded a little above the catch-up limit (the node resyncs first).
+        self._queued = s['mode'] == 'real_time' and hasattr(self.winches, 'set_sync_queue')
+        if self._queued:
+            self.winches.set_sync_queue(s['max_catch_up_s'] + 0.1)  # type: ignore[attr-defined]
         self._thread: threading.Thread | None = None
         self._wall_start = 0.0
 
@@ -191,6 +205,11 @@ class SimNode(Node):
         d('payload_mass', 0.0, desc('payload picked up by the gripper [kg], in [0, 20]'))
         d('payload_time_s', -1.0, desc('sim time the payload is picked up [s] (-1: never)'))
         d('payload_com', [0.0, 0.0, 0.0], desc('payload COM in frame ee [m]', kind=dbl_arr))
+        d('max_catch_up_s', 0.25, desc('real_time: a stall up to this long is caught up with back-to-back steps '
+                                       '(the drives replay the SYNC set-points received meanwhile); a longer '
+                                       'one re-anchors the schedule (sim time loses it) [s], in [0, 10]'))
+        d('overrun_report_period_s', 5.0, desc('real_time: at most one overrun log line per this period, with '
+                                                'the count and the worst lateness [s], in [0.1, 3600]'))
         d('imu_rate_hz', 200.0, desc('IMU publication rate [Hz], in (0, rate_hz]'))
         d('ground_truth_rate_hz', 100.0, desc('ground truth publication rate [Hz], in (0, rate_hz]'))
 
@@ -276,6 +295,14 @@ class SimNode(Node):
             ee_wrench_duration_s=math.inf if dur_w == -1.0 else dur_w,
             payload_mass=float(self._p('payload_mass')), payload_time_s=math.inf if t_pay == -1.0 else t_pay,
             payload_com_ee=com).validated()
+        mc = float(self._p('max_catch_up_s'))
+        if not (math.isfinite(mc) and 0.0 <= mc <= 10.0):
+            raise SimConfigError('max_catch_up_s', mc, 'a time in [0, 10] s')
+        s['max_catch_up_s'] = mc
+        orp = float(self._p('overrun_report_period_s'))
+        if not (math.isfinite(orp) and 0.1 <= orp <= 3600.0):
+            raise SimConfigError('overrun_report_period_s', orp, 'a period in [0.1, 3600] s')
+        s['overrun_report_period_s'] = orp
         for name in ('imu_rate_hz', 'ground_truth_rate_hz'):
             v = float(self._p(name))
             if not (math.isfinite(v) and 0.0 < v <= rate):
@@ -437,6 +464,31 @@ class SimNode(Node):
         rtf = ph.t / wall if wall > 0 else 0.0
         level = DiagnosticStatus.OK
         message = 'running'
+        # CPU of the physics thread per step and of the whole process, since the last report
+        n0, ns0, p0, w0 = self._diag_cpu
+        now_p, now_w = time.process_time(), time.monotonic()
+        steps = self.step_count - n0
+        step_us = 1e-3 * (self.step_cpu_ns - ns0) / steps if steps else 0.0
+        proc_pct = 100.0 * (now_p - p0) / (now_w - w0) if now_w > w0 else 0.0
+        self._diag_cpu = (self.step_count, self.step_cpu_ns, now_p, now_w)
+        extra: list[KeyValue] = []
+        if hasattr(self.winches, 'error_codes'):
+            codes = self.winches.error_codes()  # type: ignore[attr-defined]
+            extra.append(KeyValue(key='drive_errors', value=' '.join(f'0x{c:04X}' for c in codes)))
+            if any(codes):
+                level, message = DiagnosticStatus.WARN, 'an emulated drive is in fault (see drive_errors)'
+            for d, code in zip(self.winches, codes, strict=True):  # type: ignore[call-overload]
+                if code and self._fault_seen.get(d.node_id) != code:
+                    ctx = f': {d.fault_context}' if code == 0x8611 and d.fault_context else ''
+                    self.get_logger().warning(f'emulated drive {d.node_id} in fault 0x{code:04X} at t = {ph.t:.3f} s '
+                                              f'(sim time){ctx}')
+                self._fault_seen[d.node_id] = code
+        if self._queued:
+            st = self.winches.sync_stats()  # type: ignore[attr-defined]
+            extra += [KeyValue(key='can_setpoint_backlog', value=str(self.winches.sync_backlog())),  # type: ignore[attr-defined]
+                      KeyValue(key='can_resyncs', value=str(st['resyncs'])),
+                      KeyValue(key='can_setpoints_dropped', value=str(st['dropped'])),
+                      KeyValue(key='can_sync_gaps', value=str(self.sync_gaps))]
         if self.sim.holding:
             level, message = DiagnosticStatus.WARN, 'no fresh effort command: arm holding (gravity compensation)'
         st = DiagnosticStatus(level=level, name='sam_sim', message=message, hardware_id='simulator', values=[
@@ -445,12 +497,17 @@ class SimNode(Node):
             KeyValue(key='real_time_factor', value=f'{rtf:.3f}'),
             KeyValue(key='overruns', value=str(self.overruns)),
             KeyValue(key='max_lateness_ms', value=f'{1e3 * self.max_lateness:.2f}'),
+            KeyValue(key='overruns_per_min', value=f'{60.0 * self.overruns / wall if wall > 0 else 0.0:.1f}'),
             KeyValue(key='reanchors', value=str(self.reanchors)),
+            KeyValue(key='time_lost_s', value=f'{self.time_lost_s:.3f}'),
+            KeyValue(key='step_cpu_us', value=f'{step_us:.1f}'),
+            KeyValue(key='process_cpu_percent', value=f'{proc_pct:.1f}'),
             KeyValue(key='lockstep_timeouts', value=str(self.lockstep_timeouts)),
             KeyValue(key='late_replies', value=str(self.late_replies)),
             KeyValue(key='hold_events', value=str(self.sim.hold_events)),
             KeyValue(key='commands_rejected', value=str(self.sim.commands_rejected)),
             KeyValue(key='fk_failures', value=str(ph.fk_failures)),
+            *extra,
         ])
         msg = DiagnosticArray(status=[st])
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -502,6 +559,11 @@ class SimNode(Node):
 
     def _run_real_time(self) -> None:
         dt = self.sim.physics.dt
+        catch_up = self._settings['max_catch_up_s']
+        bank: Any = self.winches if self._queued else None
+        draining: bool | None = None
+        cpu = time.thread_time_ns
+        win = self._window
         with self._lock:
             self._publish_state()
         self._wall_start = t0 = time.monotonic()
@@ -510,19 +572,53 @@ class SimNode(Node):
             k += 1
             deadline = t0 + k * dt
             now = time.monotonic()
-            if now < deadline:
-                time.sleep(deadline - now)
-            elif now - deadline > dt:
-                late = now - deadline
+            late = now - deadline
+            if late < 0.0:
+                time.sleep(-late)
+            elif late > dt:
                 self.overruns += 1
                 self.max_lateness = max(self.max_lateness, late)
-                self._throttled('warn', f'real-time overrun: step {k} started {1e3 * late:.2f} ms late '
-                                        f'({self.overruns} overruns so far)')
-                if late > 100 * dt:  # hopelessly behind (suspended): re-anchor the clock
+                win[0] += 1
+                win[1] = max(win[1], late)
+                if late > catch_up:  # too far behind to catch up: re-anchor, sim time loses the stall
                     t0 = now - k * dt
                     self.reanchors += 1
+                    self.time_lost_s += late
+                    if bank is not None:  # the drives skip the set-points of the lost time
+                        self.can_setpoints_dropped += bank.resync_sync_queue()
+            if bank is not None:
+                # on schedule: drain latency left by SYNCs received late; catching up: replay
+                on_time = late <= dt
+                if on_time is not draining:
+                    bank.set_sync_drain(1 if on_time else None)
+                    draining = on_time
+                # The drives' time is the SYNCs' (the EPOS4's loop is locked to them): a step
+                # never outruns the set-points. Catching up, this process's CAN receive thread
+                # may not have handled SYNCs sent long ago; on time, the SYNC may be a little
+                # late (hub, driver). Wait for it until the stall would exceed max_catch_up_s;
+                # then step anyway (the drives hold, as on missing SYNCs) and count a gap.
+                if not bank.wait_for_setpoints(deadline + catch_up - time.monotonic()):
+                    self.sync_gaps += 1
+            if win[0] and now - win[2] >= self._settings['overrun_report_period_s']:
+                self._report_overruns(now)
+            c0 = cpu()
             if not self._step():
                 return
+            self.step_cpu_ns += cpu() - c0
+            self.step_count += 1
+
+    def _report_overruns(self, now: float) -> None:
+        """One log line per report period: late steps and worst lateness since the last one."""
+        win = self._window
+        period = now - win[2]
+        since = 'since start' if math.isinf(period) else f'in the last {period:.1f} s'
+        dropped = f', {self.can_setpoints_dropped} CAN set-points skipped' if self._queued else ''
+        self.get_logger().warning(
+            f'real-time overrun: {win[0]} step(s) started more than one period late {since} (worst '
+            f'{1e3 * win[1]:.1f} ms); {self.overruns} in total, {self.reanchors} stall(s) beyond max_catch_up_s = '
+            f'{self._settings["max_catch_up_s"]:g} s re-anchored the schedule ({self.time_lost_s:.3f} s of sim '
+            f'time lost{dropped})')
+        win[0], win[1], win[2] = 0, 0.0, now
 
     def _wait_for_controller(self, timeout: float) -> None:
         """Lockstep start: wait until a controller is connected both ways, so step 0 is not lost."""
@@ -574,11 +670,14 @@ class SimNode(Node):
 
     def _report_end(self) -> None:
         ph = self.sim.physics
+        if self._window[0]:
+            self._report_overruns(time.monotonic())
         wall = time.monotonic() - self._wall_start if self._wall_start else 0.0
         self.get_logger().info(
             f'sam-sim finished: t={ph.t:.6f} s steps={ph.steps} wall={wall:.3f} s '
             f'rtf={(ph.t / wall if wall > 0 else 0.0):.3f} overruns={self.overruns} '
             f'max_lateness_ms={1e3 * self.max_lateness:.2f} reanchors={self.reanchors} '
+            f'time_lost_s={self.time_lost_s:.3f} step_cpu_us={1e-3 * self.step_cpu_ns / max(self.step_count, 1):.1f} '
             f'lockstep_timeouts={self.lockstep_timeouts} digest={self.state_digest()}')
 
     def stop(self) -> None:
@@ -609,6 +708,10 @@ def main(args: list[str] | None = None) -> int:
         except (SimError, RiggingError) as exc:
             print(f'ERROR: sam-sim: {exc}', file=sys.stderr)
             return 1
+        if node._queued:
+            # the CAN receive thread must get the interpreter promptly while the physics steps
+            # (as the standalone drive runner and the driver do)
+            sys.setswitchinterval(5e-4)
         node.start()
         executor = SingleThreadedExecutor()
         executor.add_node(node)

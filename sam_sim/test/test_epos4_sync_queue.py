@@ -141,6 +141,9 @@ def test_a_backlog_beyond_the_bound_is_dropped_and_caught_up_without_a_fault() -
         handed_back = None
         for k, t in enumerate(targets[350:], start=350):
             v0 = drive.velocity
+            if 400 <= k < 405:  # SYNCs missing while catching up: the chaser rides over the held reference
+                bank.advance(DT)
+                continue
             master.cycle({NODE: t}, bank.advance)
             v_max = max(v_max, abs(drive.velocity))
             a_max = max(a_max, abs(drive.velocity - v0) / DT)
@@ -233,5 +236,35 @@ def test_invalid_backlog_bound_is_rejected(bad: object) -> None:
     try:
         with pytest.raises(Epos4InputError, match='max_backlog_s'):
             bank[NODE].set_sync_queue(bad)  # type: ignore[arg-type]
+    finally:
+        _close(master, bank)
+
+
+def test_drain_removes_a_latency_backlog_and_keeps_following() -> None:
+    """Steps that found the queue empty (a SYNC received late) leave latency behind; draining
+    plays segments 10 % faster until at most ``keep`` set-points wait, without a fault."""
+    master, bank, start = _rig(1.0)
+    drive = bank[NODE]
+    try:
+        targets = _profile(start, n=900)
+        for t in targets[:100]:
+            master.cycle({NODE: t}, bank.advance)
+        for t in targets[100:110]:  # 10 SYNCs ahead of the steps: 10 periods of latency
+            _sync_only(master, t)
+        master.round_trip(NODE)
+        for t in targets[110:200]:
+            master.cycle({NODE: t}, bank.advance)
+        assert drive.sync_backlog == 10  # without draining the latency stays
+        bank.set_sync_drain(1)
+        for t in targets[200:]:
+            master.cycle({NODE: t}, bank.advance)
+            assert drive.state == Cia402State.OPERATION_ENABLED, hex(drive.error_code)
+        assert drive.sync_backlog <= 1
+        assert bank.sync_stats()['dropped'] == 0  # nothing skipped: every set-point was played
+        for _ in range(100):
+            master.cycle({NODE: targets[-1]}, bank.advance)
+        assert abs(drive.position - targets[-1]) < 0.5
+        with pytest.raises(Epos4InputError, match='keep'):
+            drive.set_sync_drain(-1)
     finally:
         _close(master, bank)

@@ -67,6 +67,7 @@ class Epos4Bank:
             Epos4Drive(network, node_id, config=cfg, winch_index=i, initial_position=float(increments[i]),
                        clock=clock) for i, node_id in enumerate(ids))
         self._by_id = {d.node_id: d for d in self._drives}
+        self._setpoint_event = threading.Event()
         if power_on:
             self.power_on()
 
@@ -155,6 +156,32 @@ class Epos4Bank:
         """
         for d in self._drives:
             d.set_sync_queue(max_backlog_s)
+            d.setpoint_event = self._setpoint_event if max_backlog_s is not None else None
+
+    def wait_for_setpoints(self, timeout: float) -> bool:
+        """Queued mode: wait up to ``timeout`` [s] until no drive is starved of set-points.
+
+        For a simulator catching up after a stall: the SYNCs of the periods it is replaying were
+        sent long ago, but the receive thread of this process may not have handled them yet
+        (it competes for the interpreter with the stepping thread); stepping on would hold the
+        reference as if the SYNCs were missing. Returns False on timeout (the master really
+        sent none: its own stall).
+        """
+        ev = self._setpoint_event
+        deadline = time.monotonic() + timeout
+        while any(d.setpoint_starved for d in self._drives):
+            ev.clear()
+            if not any(d.setpoint_starved for d in self._drives):  # one arrived before the clear
+                break
+            left = deadline - time.monotonic()
+            if left <= 0.0 or not ev.wait(left):
+                return not any(d.setpoint_starved for d in self._drives)
+        return True
+
+    def set_sync_drain(self, keep: int | None) -> None:
+        """Drain a latency backlog beyond ``keep`` set-points (:meth:`Epos4Drive.set_sync_drain`)."""
+        for d in self._drives:
+            d.set_sync_drain(keep)
 
     def resync_sync_queue(self) -> int:
         """Drop every drive's backlog but for its newest set-point (:meth:`Epos4Drive.resync_sync_queue`).

@@ -218,7 +218,9 @@ class Epos4Drive:
         self._latched_target: int | None = None
         self._ref_from = self._ref_to = self._demand = float(initial_position)
         self._ref_t = 0.0
-        self._ref_period = 1e-3
+        self._ref_period = 1e-3  #: 0x60C2 [s]
+        self._seg_period = 1e-3  #: duration of the current interpolation segment [s] (= 0x60C2 but when draining)
+        self._drain_keep: int | None = None  #: queued mode: shorten segments while more set-points wait
         # SYNC-queued CSP (set_sync_queue): targets latched per SYNC, consumed one per 0x60C2 of
         # the caller's time; None = the last SYNC's target only (the default).
         self._sync_queue: collections.deque[int] | None = None
@@ -231,6 +233,8 @@ class Epos4Drive:
         self.sync_overflows = 0  #: queued mode: backlogs longer than max_backlog_s (dropped)
         self.sync_resyncs = 0  #: queued mode: backlogs dropped (overflows + resync_sync_queue calls)
         self.sync_targets_dropped = 0  #: queued mode: set-points skipped by those resyncs
+        #: queued mode: set after each queued set-point (:meth:`Epos4Bank.wait_for_setpoints`)
+        self.setpoint_event: threading.Event | None = None
         self._after_stop = Cia402State.QUICK_STOP_ACTIVE
         self._fault_code = od.ERR_NONE
         self._error_register = 0
@@ -244,6 +248,10 @@ class Epos4Drive:
         self._consumer_last: float | None = None
         self._sync_locked = False
         self._last_sync_step = -math.inf
+        self._last_service = math.nan  #: clock of the last advance [s] (queued mode: stall credit)
+        self.stall_credit_s = 0.0  #: queued mode: caller stalls not counted by the heartbeat consumer [s]
+        self._held_s = 0.0  #: queued mode: time the reference has been held for want of a set-point [s]
+        self.fault_context = ''  #: what the motion looked like when the last fault was raised
 
         # Process objects: (getter, setter) live in the drive, not in the node's data store.
         m = self.motor
@@ -341,12 +349,13 @@ class Epos4Drive:
             self._sync_locked = bool(locked)
             self._last_sync_step = -math.inf
 
-    #: Queued mode: after a resync the demand runs at an offset from the live reference that is
-    #: removed time-optimally with this fraction of the motor's speed and acceleration limits
-    #: on top of the reference's own motion (SAM's driver keeps that within 80 % of the motor's
-    #: acceleration; the demand's speed is capped at 98 %), so the motor follows it and a real
-    #: following error still shows.
-    CATCH_UP_FRACTION: float = 0.2
+    #: Queued mode, after a resync (:meth:`resync_sync_queue`): the demand chases the live
+    #: reference with at most these fractions of the motor's acceleration and speed (so the
+    #: motor follows it and a real following error still shows), closing the gap on the braking
+    #: curve of ``CATCH_UP_CLOSING`` of the motor's acceleration.
+    CATCH_UP_ACCELERATION: float = 0.9
+    CATCH_UP_SPEED: float = 0.98
+    CATCH_UP_CLOSING: float = 0.4
 
     @property
     def sync_queued(self) -> bool:
@@ -358,6 +367,14 @@ class Epos4Drive:
         """Queued mode: set-points received but not yet started (0 otherwise)."""
         q = self._sync_queue
         return len(q) if q is not None else 0
+
+    @property
+    def setpoint_starved(self) -> bool:
+        """Queued mode: enabled in CSP, the current segment played out and no set-point waiting
+        (a step now would hold the reference)."""
+        q = self._sync_queue
+        return (q is not None and not q and self._state is Cia402State.OPERATION_ENABLED
+                and self._mode == od.MODE_CSP and self._ref_t >= self._seg_period * (1.0 - 1e-9))
 
     @property
     def catching_up(self) -> bool:
@@ -399,13 +416,30 @@ class Epos4Drive:
                 self._max_backlog_s = value
             self._catch_up = None
 
+    #: Queued mode, while draining (:meth:`set_sync_drain`): segments last this fraction of 0x60C2.
+    DRAIN_FACTOR: float = 0.9
+
+    def set_sync_drain(self, keep: int | None) -> None:
+        """Queued mode: while more than ``keep`` set-points wait, play segments 10 % faster.
+
+        A caller that is on schedule (not catching up after a stall) has no reason for a
+        backlog, yet one builds up whenever a step finds the queue empty because the SYNC was
+        received a little late: each such step adds one period of latency for good. Draining
+        removes it (one period per ten segments, the reference then runs at most 11 % faster;
+        ``DRAIN_FACTOR``). ``None`` (default) stops draining: a catch-up replays set-points at
+        their real pace.
+        """
+        if keep is not None and (not isinstance(keep, int) or keep < 0):
+            raise Epos4InputError('keep', keep, 'a number of set-points >= 0, or None')
+        self._drain_keep = keep
+
     def resync_sync_queue(self) -> int:
         """Queued mode: drop the backlog but for the newest set-point; return how many were dropped.
 
         The caller lost time it will not catch up (a simulator re-anchoring its schedule after
-        a long stall). The drive then moves onto the live set-points with a demand limited to
-        ``CATCH_UP_FRACTION`` of the motor's limits (``catching_up``), under the usual
-        following-error supervision, instead of jumping.
+        a long stall). The drive then moves onto the live set-points with a demand within the
+        motor's limits (``catching_up``, ``CATCH_UP_*``), under the usual following-error
+        supervision, instead of jumping.
         """
         with self._lock:
             return self._resync()
@@ -424,9 +458,10 @@ class Epos4Drive:
             # an offset from that reference, removed with limited rate in _step_motion.
             q.clear()
             self._ref_from = self._ref_to = float(newest)
-            self._ref_t = self._ref_period
+            self._ref_t = self._seg_period = self._ref_period
             self._ref_idle = False
-            self._catch_up = [self._demand - float(newest), math.nan]
+            # the demand continues from where it is, at the motor's speed (no jump)
+            self._catch_up = [self._demand, self.motor.velocity]
         else:
             q.clear()
             q.append(newest)
@@ -674,60 +709,60 @@ class Epos4Drive:
         return di
 
     def _reference(self, t: float) -> float:
-        if t >= self._ref_period:
+        if t >= self._seg_period:
             return self._ref_to
-        return self._ref_from + (self._ref_to - self._ref_from) * (t / self._ref_period)
+        return self._ref_from + (self._ref_to - self._ref_from) * (t / self._seg_period)
 
     def _catch_up_step(self, dt: float, live_start: float, live_end: float) -> tuple[float, float]:
-        """After a resync: the demand over one step, live reference + an offset driven to 0.
+        """After a resync: the demand over one step, a limited chaser of the live reference.
 
-        The offset starts at the gap the dropped set-points left, with the rate that keeps the
-        demand's velocity continuous; it is removed on the discrete time-optimal braking curve
-        (as :meth:`MotorModel.track`) with ``CATCH_UP_FRACTION`` of the motor's acceleration, and
-        the demand's speed is kept within 98 % of the motor's. Then the reference is the demand
-        again.
+        The demand (position, velocity) starts where the motor is going and follows the live
+        reference with its own acceleration within ``CATCH_UP_ACCELERATION`` and speed within
+        ``CATCH_UP_SPEED`` of the motor's limits, whatever the reference does (a jump, a
+        held segment): the motor follows it without lag, so supervision stays meaningful. The
+        gap closes on the braking curve of ``CATCH_UP_CLOSING`` of the motor's acceleration.
+        Once on the reference (within half an increment, at its speed) the reference is the
+        demand again.
         """
         cu = self._catch_up
         assert cu is not None
-        offset, rate = cu
+        d, v = cu
         p = self.params
         v_live = (live_end - live_start) / dt
-        if math.isnan(rate):
-            rate = self._demand_rate - v_live
-        a_dt = self.CATCH_UP_FRACTION * p.max_acceleration * dt
-        mag = abs(offset)
-        u = 0.0
-        if mag > 0.0:
-            k = math.sqrt(0.25 + 2.0 * mag / (a_dt * dt)) - 0.5
-            u = -math.copysign(min(mag / dt, a_dt * k), offset)
-        rate += min(max(u - rate, -a_dt), a_dt)
-        # the demand itself within 98 % of the motor's speed (its acceleration is the reference's
-        # plus at most CATCH_UP_FRACTION of the motor's)
-        v_cap = 0.98 * p.max_speed
-        rate = min(max(v_live + rate, -v_cap), v_cap) - v_live
-        new = offset + rate * dt
-        if abs(new) < 1e-6 and abs(rate) <= a_dt:
-            self._catch_up = None  # landed: the live reference is the demand again
-            return live_start + offset, live_end
-        cu[0], cu[1] = new, rate
-        return live_start + offset, live_end + new
+        e = live_end - (d + v * dt)  # gap at the end of this step if the demand coasted
+        a_close = self.CATCH_UP_CLOSING * p.max_acceleration
+        v_want = v_live + math.copysign(min(abs(e) / dt, math.sqrt(2.0 * a_close * abs(e))), e)
+        dv = self.CATCH_UP_ACCELERATION * p.max_acceleration * dt
+        v_cap = self.CATCH_UP_SPEED * p.max_speed
+        v_new = min(max(v + min(max(v_want - v, -dv), dv), -v_cap), v_cap)
+        d_new = d + v_new * dt
+        if abs(d_new - live_end) < 0.5 and abs(v_new - v_live) <= dv:
+            self._catch_up = None  # on the reference: it is the demand again
+            return d, live_end
+        cu[0], cu[1] = d_new, v_new
+        return d, d_new
 
     def _queued_reference(self, dt: float) -> tuple[float, float]:
         """Queued mode: the reference at the start and end of a step of ``dt``, starting the queued
         set-points one per interpolation period (several if ``dt`` spans several periods)."""
         q = self._sync_queue
-        period = self._ref_period
         ref_start = self._reference(self._ref_t)
         left = dt
         # a segment ending inside this step hands over to the next set-point (1e-9: float round-off
         # of accumulated steps must not push a set-point to the following step)
-        while q and (self._ref_idle or self._ref_t + left > period * (1.0 + 1e-9)):
+        while q and (self._ref_idle or self._ref_t + left > self._seg_period * (1.0 + 1e-9)):
             if not self._ref_idle:
-                left -= max(period - self._ref_t, 0.0)
+                left -= max(self._seg_period - self._ref_t, 0.0)
             self._ref_from = self._reference(self._ref_t) if self._ref_idle else self._ref_to
             self._ref_to = float(q.popleft())
             self._ref_t = 0.0
             self._ref_idle = False
+            keep = self._drain_keep
+            self._seg_period = self._ref_period * (self.DRAIN_FACTOR if keep is not None and len(q) > keep else 1.0)
+        if q or self._ref_t < self._seg_period:
+            self._held_s = 0.0
+        else:
+            self._held_s += left
         self._ref_t += left
         return ref_start, self._reference(self._ref_t)
 
@@ -764,6 +799,12 @@ class Epos4Drive:
                 m.track(dt, ref_start, ref_end, block_negative=block_neg, block_positive=block_pos)
             self._demand = ref_end
             if self._fe_window != 0xFFFFFFFF and abs(ref_end - m.position) > self._fe_window:
+                self.fault_context = (
+                    f'demand {ref_end:.0f} inc, actual {m.position:.0f} inc (window {self._fe_window}), '
+                    f'velocity {m.velocity:.0f} inc/s, demand step {ref_end - ref_start:.0f} inc in {dt * 1e3:.2f} ms'
+                    + (f', queued set-points {len(self._sync_queue)}, reference held {1e3 * self._held_s:.1f} ms '
+                       'for want of a SYNC' + (', catching up after a resync' if self._catch_up else '')
+                       if self._sync_queue is not None else ''))
                 self._following_error = True
                 self._raise_fault(od.ERR_FOLLOWING_ERROR, ramp=False)
         elif st in (Cia402State.QUICK_STOP_ACTIVE, Cia402State.FAULT_REACTION_ACTIVE):
@@ -1004,6 +1045,7 @@ class Epos4Drive:
         self._qs_deceleration = self.params.rpm_per_s_to_inc(s(od.QUICK_STOP_DECELERATION, 0))
         value, exponent = s(od.INTERPOLATION_PERIOD, 1), s(od.INTERPOLATION_PERIOD, 2)
         self._ref_period = max(value * 10.0 ** exponent, 1e-6)  # 0 = no interpolation: take the target at once
+        self._seg_period = self._ref_period
 
     # ================================================================ PDO / SYNC traffic
     def _on_rpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
@@ -1046,6 +1088,8 @@ class Epos4Drive:
                     if len(q) * self._ref_period > self._max_backlog_s:
                         self.sync_overflows += 1
                         self._resync()
+                    if self.setpoint_event is not None:
+                        self.setpoint_event.set()
             out = self._outbox
             for pdo in self._tpdos:
                 tt = pdo.trans_type
@@ -1069,7 +1113,19 @@ class Epos4Drive:
         if self._on_bus:
             self._consumer_last = self._clock()
 
+    #: Queued mode: a gap between two ``advance`` calls longer than this [s] is the caller's stall.
+    STALL_S: float = 0.05
+
     def _service_timers(self, now: float) -> None:
+        if self._sync_queue is not None:
+            # The caller (the simulator process) stalled: its receive thread did not run either,
+            # so the master's heartbeats of that time are still unread. A real drive does not
+            # stall; the consumer supervision does not count the stall.
+            gap = now - self._last_service
+            if gap > self.STALL_S and self._consumer_last is not None:
+                self._consumer_last += gap
+                self.stall_credit_s += gap
+            self._last_service = now
         if self._hb_period > 0 and self._heartbeat_enabled and now >= self._hb_next:
             self._queue(0x700 + self.node_id, bytes((self._nmt,)))
             self._hb_next += self._hb_period
