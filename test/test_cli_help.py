@@ -9,7 +9,7 @@ import pytest
 from sam_description.cli import help_requested
 from sam_description.testing import venv_bin
 
-NODES = ['sam-winch-driver']
+NODES = ['sam-winch-driver', 'sam-sim']
 
 
 @pytest.mark.parametrize('entry_point', NODES)

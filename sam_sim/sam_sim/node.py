@@ -1,33 +1,78 @@
-"""``sam-sim``: the simulator as a ROS 2 node (a thin wrapper around :mod:`sam_sim.simulator`).
+"""``sam-sim``: the simulator of SAM as a ROS 2 node (a thin wrapper around :mod:`sam_sim.simulator`).
 
-Publishes (relative names, default namespace ``/sam``): ``arm/joint_states`` (every step),
-``platform/imu``, ``sim/ground_truth``, ``/clock`` (every step), ``/diagnostics`` (1 Hz).
-Subscribes ``arm/effort_command`` (sensor_msgs/JointState, name + effort).
-Hosts the three emulated EPOS4 drives on the CAN bus chosen by ``can_interface`` /
-``can_channel`` (``winches:=epos4``), or runs without CAN: ``winches:=frozen`` (brakes on) or
-``winches:=ideal`` (the sim then subscribes ``winch/command`` itself and tracks the lengths
-within the cable rate/acceleration limits — no driver process needed).
+The suspended platform, the 7-DOF arm and the three winches (emulated EPOS4 drives on CAN, or
+no CAN at all), stepped at a fixed rate; stamps are sim time. Names are relative (default
+namespace /sam; -r __ns:=/robot2 moves them).
 
-The physics runs in its own thread at a fixed step; the executor (main thread) serves the
-subscriptions. ``mode``:
+Topics:
+  pub  arm/joint_states   sensor_msgs/JointState      lwr_joint_1..7: q [rad], dq [rad/s], applied tau [N m]; every step
+  pub  platform/imu       sensor_msgs/Imu             frame platform, best effort; at imu_rate_hz
+  pub  sim/ground_truth   sam_msgs/SimGroundTruth     frame world; at ground_truth_rate_hz
+  pub  /clock             rosgraph_msgs/Clock         sim time, every step
+  pub  /diagnostics       diagnostic_msgs/DiagnosticArray  1 Hz: mode, sim time, real-time factor, overruns
+                          (count, per minute, worst lateness, re-anchors, sim time lost), step CPU [us],
+                          process CPU [%], drive error codes, CAN set-point backlog / resyncs / drops /
+                          gaps, SYNC wait, lockstep timeouts, holds, rejected commands
+  sub  arm/effort_command sensor_msgs/JointState      name + effort [N m]; missing or stale -> the arm holds
+  sub  winch/command      sam_msgs/WinchCommand       only with winches:=ideal (lengths [m], rates [m/s])
 
-- ``real_time``: steps paced by the wall clock at absolute deadlines; a step that starts more
-  than one period late counts as an overrun (reported in the log and on ``/diagnostics``).
-- ``lockstep``: after publishing the state of step k the loop waits for the next effort
-  command (the one computed from that state) up to ``lockstep_timeout_s`` of wall time, then
-  steps. The first command received after the publication is the reply; controllers should copy
-  the joint state's stamp into it (an older stamp is warned about, not rejected: a controller on
-  ``use_sim_time`` may stamp with a /clock one step behind). With a deterministic controller two runs are bit-identical; it runs as fast as the
-  graph answers. On timeout the step proceeds with the last command while it is fresh (in sim
-  time), else with the hold law, and a throttled warning names the timeout.
+Parameters (name, default, unit; read-only after start-up except the two dampings):
+  mode                        real_time      real_time | lockstep (below)
+  rate_hz                     1000.0         physics step rate [Hz], 100..10000
+  duration_s                  -1.0           stop after this sim time [s]; -1 = run until shut down
+  max_catch_up_s              0.25           real_time: stall caught up with back-to-back steps up to this [s]
+  overrun_report_period_s     5.0            real_time: one overrun log line per this period [s]
+  lockstep_timeout_s          1.0            lockstep: wall time to wait for each step's command [s]
+  lockstep_startup_timeout_s  10.0           lockstep: wall time to wait for a controller [s]
+  command_timeout_s           0.05           effort command older than this (sim time) -> hold [s]
+  hold_stiffness              100.0          hold law stiffness [N m/rad] (0: gravity compensation only)
+  hold_damping                10.0           hold law damping [N m s/rad]
+  winches                     epos4          epos4 (emulated drives on CAN) | frozen (brakes on) | ideal (no CAN)
+  can_interface               virtual        virtual (in-process) | remote (sam-can-hub) | socketcan
+  can_channel                 ""             "" = sam / ws://127.0.0.1:54701/ / can0 per interface
+  initial_arm_position        arm.home_position   q_1..q_7 [rad], within the joint limits
+  initial_platform_position   platform.nominal_position   x_p [m] (frame rigging), in the workspace
+  initial_cable_lengths       [0.0]          [m]; [0.0] = IK of initial_platform_position
+  initial_pendulum            [0.0]          crane roll, pitch, hook roll, pitch [rad]; [0.0] = equilibrium
+  crane_damping, hook_damping sam.yaml       viscous damping at O and A [N m s/rad], >= 0, settable
+  ee_wrench                   6 x 0.0        external wrench at the EE, world axes [N, N m]
+  ee_wrench_start_s           0.0            [s] sim time
+  ee_wrench_duration_s        -1.0           [s]; -1 = forever
+  payload_mass                0.0            payload gripped [kg], 0..20
+  payload_time_s              -1.0           sim time of the pick-up [s]; -1 = never
+  payload_com                 3 x 0.0        payload COM in frame ee [m]
+  imu_rate_hz                 200.0          [Hz], <= rate_hz
+  ground_truth_rate_hz        100.0          [Hz], <= rate_hz
+An invalid value stops the node at start-up naming the parameter and its range (exit code 1).
 
-Run: ``sam-sim --ros-args -p mode:=lockstep -p can_interface:=remote``.
+Modes:
+  real_time  steps at absolute wall-clock deadlines. A step that starts more than one period
+             late is an overrun (one log line per overrun_report_period_s with the count and the
+             worst lateness). A stall up to max_catch_up_s is caught up with back-to-back steps;
+             a longer one re-anchors the schedule (sim time loses it; reported). With
+             winches:=epos4 the drives queue one CSP set-point per SYNC and play one per
+             interpolation period of sim time, and a step waits (up to 40 ms) for the SYNC of
+             its period: a stalled sim replays the real set-point sequence instead of faulting
+             the drives, while set-points the motor cannot follow (a jump, a jam) still fault.
+  lockstep   after publishing the state of step k, waits (up to lockstep_timeout_s of wall
+             time) for the first effort command received after that publication, then steps;
+             controllers should copy joint_states.header.stamp into the command. With a
+             deterministic controller two runs are bit-identical (the end-of-run log prints a
+             SHA-256 digest); it runs as fast as the graph answers. On timeout the step proceeds
+             with the last fresh command, else the hold law.
+
+The physics runs in its own thread; the executor (main thread) serves the subscriptions.
+
+Run (one per terminal): sam-can-hub; sam-sim --ros-args -p can_interface:=remote -p rate_hz:=500.0;
+sam-winch-driver --ros-args -p interface:=remote -p channel:=ws://127.0.0.1:54701/ -p auto_enable:=true
+-p sync_period_s:=0.002. Without CAN: sam-sim --ros-args -p winches:=ideal.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
+from array import array
 import sys
 import threading
 import time
@@ -49,6 +94,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
 from sam_description import Rigging, RiggingError, load_config
+from sam_description.cli import exit_if_help
 from sam_msgs.msg import SimGroundTruth, WinchCommand
 
 from .errors import SimConfigError, SimError, SimInputError
@@ -64,6 +110,10 @@ from .winches import (
 )
 
 MODES = ('real_time', 'lockstep')
+#: real_time with the emulated drives: longest wait of a step for the drives' SYNC set-point [s].
+#: Below the drives' stall credit (Epos4Drive.STALL_S): waiting for a silent master must not
+#: hide it from their heartbeat supervision.
+SYNC_WAIT_MAX_S = 0.04
 _THROTTLE_S = 2.0
 
 
@@ -110,7 +160,8 @@ class SimNode(Node):
         self.reanchors = 0  #: times the schedule was re-anchored after a stall > max_catch_up_s
         self.time_lost_s = 0.0  #: wall time the re-anchors gave up (sim time is behind by this) [s]
         self.can_setpoints_dropped = 0  #: SYNC set-points the drives skipped at re-anchors / overflows
-        self.sync_gaps = 0  #: steps taken without the drives' set-point (none came within max_catch_up_s)
+        self.sync_gaps = 0  #: steps taken without the drives' set-point (none came within SYNC_WAIT_MAX_S)
+        self.sync_wait_s = 0.0  #: wall time the steps waited for the master's SYNCs [s]
         self.lockstep_timeouts = 0
         self.step_cpu_ns = 0  #: CPU of the physics thread in steps (physics, drives, publishing) [ns]
         self.step_count = 0
@@ -137,6 +188,11 @@ class SimNode(Node):
             self.create_subscription(WinchCommand, 'winch/command', self._on_winch_command, 10)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._js = JointState(name=self._joint_names)
+        self._clock_msg = Clock()
+        self._imu_msg = Imu()
+        self._imu_msg.header.frame_id = 'platform'
+        self._gt_msg = SimGroundTruth()
+        self._gt_msg.header.frame_id = 'world'
         self._imu_every = max(1, round(s['rate_hz'] / s['imu_rate_hz']))
         self._gt_every = max(1, round(s['rate_hz'] / s['ground_truth_rate_hz']))
         self.create_timer(1.0, self._publish_diagnostics)
@@ -410,52 +466,60 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ outputs
     def _publish_state(self) -> None:
+        """Publish the state of the current step (called under the lock by the physics thread).
+
+        Hot path (every step): the messages are built once and updated in place (a message's
+        constructor costs more than its publication), the stamp is set field by field, and the
+        joint vectors go in as ``array('d')`` (what rclpy stores them as, no per-element checks).
+        """
         ph = self.sim.physics
-        self._state_ns = ph.steps * self._dt_ns  # exact integer sim time (no float round-off)
-        stamp = _stamp(self._state_ns)
-        self.pub_clock.publish(Clock(clock=stamp))
+        self._state_ns = t_ns = ph.steps * self._dt_ns  # exact integer sim time (no float round-off)
+        sec, nanosec = divmod(t_ns, 1_000_000_000)
+        clk = self._clock_msg.clock
+        clk.sec, clk.nanosec = sec, nanosec
+        self.pub_clock.publish(self._clock_msg)
         js = self._js
-        js.header.stamp = stamp
-        js.position = ph.q_arm.tolist()
-        js.velocity = ph.v_arm.tolist()
-        js.effort = ph.tau_arm.tolist()
+        st = js.header.stamp
+        st.sec, st.nanosec = sec, nanosec
+        js.position = array('d', ph.q_arm.tobytes())
+        js.velocity = array('d', ph.v_arm.tobytes())
+        js.effort = array('d', ph.tau_arm.tobytes())
         self.pub_joints.publish(js)
         k = ph.steps
         if k % self._imu_every == 0:
             r = ph.imu()
-            m = Imu()
-            m.header.stamp = stamp
-            m.header.frame_id = 'platform'
-            m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(c) for c in r.orientation)
-            m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(c) for c in r.angular_velocity)
-            (m.linear_acceleration.x, m.linear_acceleration.y,
-             m.linear_acceleration.z) = (float(c) for c in r.linear_acceleration)
+            m = self._imu_msg
+            st = m.header.stamp
+            st.sec, st.nanosec = sec, nanosec
+            o, w, a = m.orientation, m.angular_velocity, m.linear_acceleration
+            o.x, o.y, o.z, o.w = r.orientation.tolist()
+            w.x, w.y, w.z = r.angular_velocity.tolist()
+            a.x, a.y, a.z = r.linear_acceleration.tolist()
             # noise-free simulation: covariances unknown-but-zero are reported as 0
             self.pub_imu.publish(m)
         if k % self._gt_every == 0:
-            self.pub_gt.publish(self._ground_truth_msg(stamp))
+            self.pub_gt.publish(self._ground_truth_msg(sec, nanosec))
 
-    def _ground_truth_msg(self, stamp: Any) -> SimGroundTruth:
+    def _ground_truth_msg(self, sec: int, nanosec: int) -> SimGroundTruth:
         g = self.sim.physics.ground_truth()
-        m = SimGroundTruth()
-        m.header.stamp = stamp
-        m.header.frame_id = 'world'
+        m = self._gt_msg
+        st = m.header.stamp
+        st.sec, st.nanosec = sec, nanosec
         p = m.platform_pose
-        p.position.x, p.position.y, p.position.z = (float(c) for c in g.platform_position)
-        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(c) for c in g.platform_quaternion)
+        p.position.x, p.position.y, p.position.z = g.platform_position.tolist()
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = g.platform_quaternion.tolist()
         e = m.ee_pose
-        e.position.x, e.position.y, e.position.z = (float(c) for c in g.ee_position)
-        e.orientation.x, e.orientation.y, e.orientation.z, e.orientation.w = (float(c) for c in g.ee_quaternion)
-        m.hook_position.x, m.hook_position.y, m.hook_position.z = (float(c) for c in g.hook_position)
+        e.position.x, e.position.y, e.position.z = g.ee_position.tolist()
+        e.orientation.x, e.orientation.y, e.orientation.z, e.orientation.w = g.ee_quaternion.tolist()
+        m.hook_position.x, m.hook_position.y, m.hook_position.z = g.hook_position.tolist()
         m.crane_angles = g.crane_angles.tolist()
         m.hook_angles = g.hook_angles.tolist()
-        m.platform_tilt = g.platform_tilt
-        m.com.x, m.com.y, m.com.z = (float(c) for c in g.com)
-        m.com_offset_hook.x, m.com_offset_hook.y, m.com_offset_hook.z = (float(c) for c in g.com_offset_hook)
+        m.platform_tilt = float(g.platform_tilt)
+        m.com.x, m.com.y, m.com.z = g.com.tolist()
+        m.com_offset_hook.x, m.com_offset_hook.y, m.com_offset_hook.z = g.com_offset_hook.tolist()
         m.cable_lengths = g.cable_lengths.tolist()
-        (m.platform_translation.x, m.platform_translation.y,
-         m.platform_translation.z) = (float(c) for c in g.platform_translation)
-        m.energy = g.energy
+        m.platform_translation.x, m.platform_translation.y, m.platform_translation.z = g.platform_translation.tolist()
+        m.energy = float(g.energy)
         return m
 
     def _publish_diagnostics(self) -> None:
@@ -488,7 +552,8 @@ class SimNode(Node):
             extra += [KeyValue(key='can_setpoint_backlog', value=str(self.winches.sync_backlog())),  # type: ignore[attr-defined]
                       KeyValue(key='can_resyncs', value=str(st['resyncs'])),
                       KeyValue(key='can_setpoints_dropped', value=str(st['dropped'])),
-                      KeyValue(key='can_sync_gaps', value=str(self.sync_gaps))]
+                      KeyValue(key='can_sync_gaps', value=str(self.sync_gaps)),
+                      KeyValue(key='sync_wait_s', value=f'{self.sync_wait_s:.3f}')]
         if self.sim.holding:
             level, message = DiagnosticStatus.WARN, 'no fresh effort command: arm holding (gravity compensation)'
         st = DiagnosticStatus(level=level, name='sam_sim', message=message, hardware_id='simulator', values=[
@@ -594,11 +659,16 @@ class SimNode(Node):
                     draining = on_time
                 # The drives' time is the SYNCs' (the EPOS4's loop is locked to them): a step
                 # never outruns the set-points. Catching up, this process's CAN receive thread
-                # may not have handled SYNCs sent long ago; on time, the SYNC may be a little
-                # late (hub, driver). Wait for it until the stall would exceed max_catch_up_s;
+                # may not have handled SYNCs sent long ago; on time, the SYNC may be late (hub,
+                # a driver starved of CPU, slots it skipped). Wait for it up to SYNC_WAIT_MAX_S
+                # and let the schedule follow (that lateness is the master's, not an overrun);
                 # then step anyway (the drives hold, as on missing SYNCs) and count a gap.
-                if not bank.wait_for_setpoints(deadline + catch_up - time.monotonic()):
+                w0 = time.monotonic()
+                if not bank.wait_for_setpoints(SYNC_WAIT_MAX_S):
                     self.sync_gaps += 1
+                waited = time.monotonic() - w0
+                t0 += waited
+                self.sync_wait_s += waited
             if win[0] and now - win[2] >= self._settings['overrun_report_period_s']:
                 self._report_overruns(now)
             c0 = cpu()
@@ -700,6 +770,7 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    exit_if_help(args, 'sam-sim', __doc__)
     rclpy.init(args=args)
     node: SimNode | None = None
     try:

@@ -61,7 +61,7 @@ class SoakResult:
     def lines(self) -> list[str]:
         cpu = ', '.join(f'{k} {v:.0f} %' for k, v in self.cpu_percent.items())
         keys = ('overruns', 'overruns_per_min', 'max_lateness_ms', 'reanchors', 'time_lost_s', 'can_resyncs',
-                'can_setpoints_dropped', 'can_sync_gaps', 'drive_errors', 'step_cpu_us')
+                'can_setpoints_dropped', 'can_sync_gaps', 'sync_wait_s', 'drive_errors', 'step_cpu_us')
         return [f'window {self.seconds:.1f} s: faults {len(self.faults)} {self.faults}',
                 f'winch/joint_states {self.joint_state_rate_hz:.1f} Hz, max cable error '
                 f'{1e3 * self.max_length_error_m:.2f} mm',

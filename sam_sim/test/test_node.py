@@ -326,3 +326,20 @@ def test_stamps_are_exact_sim_time() -> None:
     assert (_stamp(2_999_999_999).sec, _stamp(2_999_999_999).nanosec) == (2, 999_999_999)
     t = _stamp(1000 * 1_000_000)  # step 1000 at 1 kHz
     assert (t.sec, t.nanosec) == (1, 0)
+
+
+def test_help_text_lists_every_parameter_and_topic(ros_context) -> None:
+    """``sam-sim --help`` prints the module docstring: it must name every declared parameter."""
+    import sam_sim.node as mod
+
+    sim = _sim(ros_context)
+    try:
+        names = [n for n in sim._parameters if n != 'use_sim_time']
+        assert len(names) > 20
+        missing = [n for n in names if n not in mod.__doc__]
+        assert not missing, f'parameters missing from the help text: {missing}'
+        for topic in ('arm/joint_states', 'platform/imu', 'sim/ground_truth', '/clock', '/diagnostics',
+                      'arm/effort_command', 'winch/command'):
+            assert topic in mod.__doc__
+    finally:
+        sim.destroy_node()
