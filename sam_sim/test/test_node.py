@@ -334,7 +334,7 @@ def test_help_text_lists_every_parameter_and_topic(ros_context) -> None:
 
     sim = _sim(ros_context)
     try:
-        names = [n for n in sim._parameters if n != 'use_sim_time']
+        names = [n for n in sim._parameters if n not in ('use_sim_time', 'start_type_description_service')]  # rclpy's own
         assert len(names) > 20
         missing = [n for n in names if n not in mod.__doc__]
         assert not missing, f'parameters missing from the help text: {missing}'
