@@ -20,6 +20,7 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,7 @@ class SoakResult:
     faults: list[str] = field(default_factory=list)  #: distinct fault messages of winch/status
     joint_state_rate_hz: float = 0.0  #: winch/joint_states received per second
     max_length_error_m: float = 0.0  #: worst |commanded - actual| cable length during the window [m]
+    length_span_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  #: max - min of each cable [m]
     sim: dict[str, str] = field(default_factory=dict)  #: the sim's last /diagnostics values
     sync_cycles: int = 0  #: SYNC cycles the driver ran in the window
     sync_late: int = 0  #: of which started more than its late fraction of a period late
@@ -64,7 +66,7 @@ class SoakResult:
                 'can_setpoints_dropped', 'can_sync_gaps', 'sync_wait_s', 'drive_errors', 'step_cpu_us')
         return [f'window {self.seconds:.1f} s: faults {len(self.faults)} {self.faults}',
                 f'winch/joint_states {self.joint_state_rate_hz:.1f} Hz, max cable error '
-                f'{1e3 * self.max_length_error_m:.2f} mm',
+                f'{1e3 * self.max_length_error_m:.2f} mm, cable strokes {np.round(1e3 * self.length_span_m).tolist()} mm',
                 'sim: ' + ', '.join(f'{k}={self.sim.get(k, "?")}' for k in keys),
                 f'driver: {self.sync_cycles} SYNC cycles ({self.sync_cycles / self.seconds:.1f} /s), '
                 f'{self.sync_late} late',
@@ -103,6 +105,8 @@ class SoakProbe:
         self.t0 = 0.0
         self.x0 = np.asarray(self.cfg.platform.nominal_position, dtype=float)
         self.max_error = 0.0
+        self.l_min = np.full(3, np.inf)
+        self.l_max = np.full(3, -np.inf)
         self._cmd_lengths: np.ndarray | None = None
         self._WinchCommand = WinchCommand
         n = self.node
@@ -126,6 +130,9 @@ class SoakProbe:
     def _on_joints(self, msg: Any) -> None:
         self.joint_states += 1
         self.last_lengths = np.array(msg.position, dtype=float)
+        if self.moving and len(self.last_lengths) == 3:
+            self.l_min = np.minimum(self.l_min, self.last_lengths)
+            self.l_max = np.maximum(self.l_max, self.last_lengths)
         if self.moving and self._cmd_lengths is not None and len(self.last_lengths) == 3:
             # the feed-forward makes the driver's profile run on the command: compare like for like
             self.max_error = max(self.max_error, float(np.abs(self.last_lengths - self._cmd_lengths).max()))
@@ -169,34 +176,25 @@ class SoakProbe:
         self.node.destroy_node()
 
 
-def run(seconds: float, rate_hz: float, *, log_dir: Path, sim_args: tuple[str, ...] = (),
-        heartbeat_timeout_s: float = 0.35) -> SoakResult:
-    """Start hub, sim and driver, command the oscillation for ``seconds``, return what was measured."""
-    import rclpy
-    from rclpy.context import Context
+def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: Any,
+        sim_args: tuple[str, ...] = (), heartbeat_timeout_s: float = 0.35) -> SoakResult:
+    """Start hub, sim and driver, command the oscillation for ``seconds``, return what was measured.
 
-    from sam_description.testing import EntryPointProcess, claim_ros_domain
-
-    claim_ros_domain()
-    procs: list[EntryPointProcess] = []
-
-    def start(cmd: str, *args: str) -> EntryPointProcess:
-        p = EntryPointProcess(cmd, args, log_dir=log_dir, name=cmd)
-        procs.append(p)
-        return p
-
-    ctx = Context()
-    rclpy.init(context=ctx)
+    ``start(cmd, *args, name=...)`` starts an entry point and returns a
+    :class:`sam_description.testing.EntryPointProcess` (the caller stops it: the test's
+    ``spawn`` fixture, or :func:`main`); ``context`` is an initialised rclpy context.
+    """
+    ctx = context
     probe = None
     try:
-        hub = start('sam-can-hub', '--port', '0')
+        hub = start('sam-can-hub', '--port', '0', name='sam-can-hub')
         url = hub.wait_for_output(r'CAN hub on (ws://\S+/)', 30.0)[1]
         sim = start('sam-sim', '--ros-args', '-p', 'can_interface:=remote', '-p', f'can_channel:={url}',
-                    '-p', f'rate_hz:={rate_hz}', *sim_args)
+                    '-p', f'rate_hz:={rate_hz}', *sim_args, name='sam-sim')
         sim.wait_for_output('sam-sim running', 60.0)
         drv = start('sam-winch-driver', '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
                     '-p', 'auto_enable:=true', '-p', f'sync_period_s:={1.0 / rate_hz}',
-                    '-p', f'heartbeat_timeout_s:={heartbeat_timeout_s}')
+                    '-p', f'heartbeat_timeout_s:={heartbeat_timeout_s}', name='sam-winch-driver')
         drv.wait_for_output('drives enabled', 60.0)
         probe = SoakProbe(ctx)
         probe.spin_until(lambda: probe.last_lengths is not None and probe.sim_diag and probe.master_diag, 30.0,
@@ -211,7 +209,8 @@ def run(seconds: float, rate_hz: float, *, log_dir: Path, sim_args: tuple[str, .
                          seconds + 30.0, 'the soak window')
         wall = time.monotonic() - t0
         res = SoakResult(seconds=wall, faults=list(probe.faults), sim=dict(probe.sim_diag),
-                         joint_state_rate_hz=(probe.joint_states - js0) / wall, max_length_error_m=probe.max_error)
+                         joint_state_rate_hz=(probe.joint_states - js0) / wall, max_length_error_m=probe.max_error,
+                         length_span_m=probe.l_max - probe.l_min)
         res.sync_cycles = int(probe.master_diag['cycles']) - int(m0['cycles'])
         res.sync_late = int(probe.master_diag['late_cycles']) - int(m0['late_cycles'])
         res.cpu_percent = {p.name: 100.0 * (clock_ticks(p.pid) - cpu0[p.name]) / wall for p in (hub, sim, drv)}
@@ -224,9 +223,6 @@ def run(seconds: float, rate_hz: float, *, log_dir: Path, sim_args: tuple[str, .
     finally:
         if probe is not None:
             probe.close()
-        for p in reversed(procs):
-            p.stop()
-        rclpy.try_shutdown(context=ctx)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -238,8 +234,26 @@ def main(argv: list[str] | None = None) -> int:
     sim_args: list[str] = []
     for kv in a.sim_arg:
         sim_args += ['-p', kv]
+    import rclpy
+    from rclpy.context import Context
+
+    from sam_description.testing import EntryPointProcess, claim_ros_domain
+
+    claim_ros_domain()
+    procs: list[EntryPointProcess] = []
+    ctx = Context()
+    rclpy.init(context=ctx)
     with tempfile.TemporaryDirectory(prefix='sam-soak-') as d:
-        res = run(a.seconds, a.rate, log_dir=Path(d), sim_args=tuple(sim_args))
+        def start(cmd: str, *args: str, name: str) -> EntryPointProcess:
+            p = EntryPointProcess(cmd, args, log_dir=Path(d), name=name)
+            procs.append(p)
+            return p
+        try:
+            res = run(a.seconds, a.rate, start=start, context=ctx, sim_args=tuple(sim_args))
+        finally:
+            for p in reversed(procs):
+                p.stop()
+            rclpy.try_shutdown(context=ctx)
     for line in res.lines():
         print(line)
     return 1 if res.faults else 0

@@ -343,3 +343,28 @@ def test_help_text_lists_every_parameter_and_topic(ros_context) -> None:
             assert topic in mod.__doc__
     finally:
         sim.destroy_node()
+
+
+@pytest.mark.system
+@pytest.mark.timeout(300)
+def test_hub_path_at_500_hz_commanded_motion_without_faults(spawn, ros_context) -> None:
+    """sam-can-hub + sam-sim + the real sam-winch-driver at 500 Hz (the product's graph), 15 s of
+    commanded motion at the admittance's speed limit (platform 0.25 m/s, cables up to ~0.23 m/s):
+    no drive fault (a stall of the loaded machine's sim process is replayed or re-anchored, not a
+    following error), winch joint states at the driver's publish rate, the cables really moved.
+
+    The drives' master-heartbeat timeout is 1 s instead of 0.35 s: on this shared machine the
+    driver process itself can be starved that long, which a real drive would rightly report.
+    """
+    from sam_sim.soak import run
+
+    def start(cmd: str, *args: str, name: str):  # noqa: ANN202
+        return spawn(_entry(cmd, 'sam_sim' if cmd == 'sam-sim' else 'sam_winch_driver'), *args, name=name)
+
+    res = run(15.0, 500.0, start=start, context=ros_context, heartbeat_timeout_s=1.0)
+    report = '\n'.join(res.lines())
+    assert not res.faults, report
+    assert res.sim.get('drive_errors') == '0x0000 0x0000 0x0000', report
+    assert res.joint_state_rate_hz > 0.8 * 100.0, report  # the driver's publish_rate_hz
+    assert np.all(res.length_span_m > 0.05), report  # +-8 cm of platform motion: each cable moved
+    assert res.sync_cycles > 0.8 * 500 * res.seconds, report
