@@ -21,6 +21,7 @@ Parameters (name, default, unit; read-only after start-up except the two damping
   rate_hz                     1000.0         physics step rate [Hz], 100..10000
   duration_s                  -1.0           stop after this sim time [s]; -1 = run until shut down
   max_catch_up_s              0.25           real_time: stall caught up with back-to-back steps up to this [s]
+  can_sync_queue              true           real_time + epos4: queue SYNC set-points, steps wait for them
   overrun_report_period_s     5.0            real_time: one overrun log line per this period [s]
   lockstep_timeout_s          1.0            lockstep: wall time to wait for each step's command [s]
   lockstep_startup_timeout_s  10.0           lockstep: wall time to wait for a controller [s]
@@ -171,7 +172,7 @@ class SimNode(Node):
         # Real time with the emulated drives: they advance in sim time while the driver's SYNCs
         # come in wall time. Queue one set-point per SYNC (replayed one per period when a stall is
         # caught up), bounded a little above the catch-up limit (the node resyncs first).
-        self._queued = s['mode'] == 'real_time' and hasattr(self.winches, 'set_sync_queue')
+        self._queued = s['mode'] == 'real_time' and s['can_sync_queue'] and hasattr(self.winches, 'set_sync_queue')
         if self._queued:
             self.winches.set_sync_queue(s['max_catch_up_s'] + 0.1)  # type: ignore[attr-defined]
         self._thread: threading.Thread | None = None
@@ -264,6 +265,9 @@ class SimNode(Node):
         d('max_catch_up_s', 0.25, desc('real_time: a stall up to this long is caught up with back-to-back steps '
                                        '(the drives replay the SYNC set-points received meanwhile); a longer '
                                        'one re-anchors the schedule (sim time loses it) [s], in [0, 10]'))
+        d('can_sync_queue', True, desc('real_time, winches:=epos4: the drives queue one set-point per SYNC and '
+                                       'steps wait for it (false: the last SYNC\'s set-point only, no wait; '
+                                       'stalls of the sim then fault the drives)'))
         d('overrun_report_period_s', 5.0, desc('real_time: at most one overrun log line per this period, with '
                                                 'the count and the worst lateness [s], in [0.1, 3600]'))
         d('imu_rate_hz', 200.0, desc('IMU publication rate [Hz], in (0, rate_hz]'))
@@ -355,6 +359,10 @@ class SimNode(Node):
         if not (math.isfinite(mc) and 0.0 <= mc <= 10.0):
             raise SimConfigError('max_catch_up_s', mc, 'a time in [0, 10] s')
         s['max_catch_up_s'] = mc
+        q = self._p('can_sync_queue')
+        if not isinstance(q, bool):
+            raise SimConfigError('can_sync_queue', q, 'true or false')
+        s['can_sync_queue'] = q
         orp = float(self._p('overrun_report_period_s'))
         if not (math.isfinite(orp) and 0.1 <= orp <= 3600.0):
             raise SimConfigError('overrun_report_period_s', orp, 'a period in [0.1, 3600] s')
