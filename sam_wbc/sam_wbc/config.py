@@ -42,12 +42,13 @@ class WbcConfig:
     inertia range). In the hierarchy the EE task's own motion moves the COM (with the light
     admittance platform the EE task moves mostly the platform: ~0.9 m of COM per m of EE), and
     the COM task only reacts to that, so while the EE moves at ``v`` the COM lags by about
-    ``0.9 v D/K`` (measured in the in-process closed loop: 0.9 mm at the default experiment-1
-    peak speed 0.019 m/s would need D/K < 0.05; the defaults give 0.0375). K cannot be raised
-    much further with a proportional D: a delay of the platform reference (two rclpy hops in
-    the multi-process graph) destabilises the COM loop once D/Lambda_com times the delay nears
-    1 rad — these gains stay stable with the reference delayed by 20 ms, not by 50 ms (the
-    default K = 60-ish of a soft design survives 50 ms but lags the paper's path by 10-30 mm).
+    ``0.9 v D/K``: D/K = 0.0375 s keeps the default experiment 1 (peak 0.019 m/s) within 0.61 mm
+    in the in-process closed loop (the old K = 60, D = 50 lagged ~30 mm). Not stiffer, and not
+    less damped: the platform reference reaches sam-wbc through two rclpy hops, late by tens of ms
+    on a loaded machine. These gains stay stable with it 20 ms late (0.85 mm on a 20 s path); a
+    lightly damped task of smaller lag (K = 5000, D = 50) rings at 20 ms, and nothing stiff
+    survives 50 ms (K = 1000, D = 40 does, but needs > 5 s to re-centre the COM after a large
+    EE step; K = 60, D = 50 does, with 10-30 mm of lag). See the README for the multi-process runs.
 
     ``com_target_rate_mps``: the COM target starts at the COM measured at the first step and
     moves towards (``com_target_xy``, height) at this speed, so a start-up offset (or a new
