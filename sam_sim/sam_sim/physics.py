@@ -34,7 +34,15 @@ O(dt), without drift: 0.75 J over 10 s at dt = 1 ms for an arm falling freely (p
 energy ~30 J); the stated bound, asserted by ``test_physics.py``, is 1 J.
 
 Energy ``E = ½ vᵀ M(q) v + V(q)`` uses the same mass matrix as the dynamics, so the joint
-armature (reflected rotor inertia of the arm) counts as kinetic energy.
+armature (reflected rotor inertia of the arm) counts as kinetic energy (the end stops' spring is
+not in V: the energy bound is stated for the arm inside its limits, ``joint_limits=False``).
+
+Arm position limits (``arm.position_limit``, the LWR's mechanical range): beyond a limit an
+end stop acts, a spring-damper on the penetration that only pushes
+(``JOINT_STOP_STIFFNESS``/``JOINT_STOP_DAMPING`` scaled by the joint's armature and dt, so it is
+as stiff as the explicit integrator safely allows at any step: omega·dt ≈ 0.32, damping ratio
+≈ 0.8). Its torque is not the motor's: it is not clamped by ``torque_limit`` and not reported in
+``tau_arm`` (``tau_stop`` has it). ``PhysicsParams(joint_limits=False)`` switches the stops off.
 """
 
 from __future__ import annotations
@@ -58,6 +66,13 @@ DEFAULT_DT = 1e-3
 PRESCRIBED_ARMATURE = 1e15
 
 
+#: Arm end stops: stiffness = this x joint armature / dt^2 [N m/rad] (at 1 kHz: 20 000 N m/rad at
+#: joints 1-2, 2000 at 6-7; a joint pushed at its torque limit penetrates ~0.5-1.1 deg).
+JOINT_STOP_STIFFNESS = 0.1
+#: Arm end stops: damping = this x joint armature / dt [N m s/rad] (damping ratio ~0.8).
+JOINT_STOP_DAMPING = 0.5
+
+
 @dataclass(frozen=True)
 class PhysicsParams:
     """Parameters of :class:`SamPhysics` (SI units). ``None`` means "the value from sam.yaml".
@@ -67,12 +82,15 @@ class PhysicsParams:
         crane_damping: viscous damping of the two joints at O [N m s/rad], >= 0.
         hook_damping: viscous damping of the two joints at A [N m s/rad], >= 0.
         torque_limit: (7,) arm torque limits [N m], > 0.
+        joint_limits: enforce the arm's position limits (``arm.position_limit``) with a stiff,
+            damped end stop (:data:`JOINT_STOP_STIFFNESS`, :data:`JOINT_STOP_DAMPING`).
     """
 
     dt: float = DEFAULT_DT
     crane_damping: float | None = None
     hook_damping: float | None = None
     torque_limit: np.ndarray | None = None
+    joint_limits: bool = True
 
     def resolved(self, cfg: SamConfig) -> PhysicsParams:
         p = PhysicsParams(
@@ -80,7 +98,7 @@ class PhysicsParams:
             crane_damping=float(cfg.crane.crane_damping if self.crane_damping is None else self.crane_damping),
             hook_damping=float(cfg.crane.hook_damping if self.hook_damping is None else self.hook_damping),
             torque_limit=np.array(cfg.arm.torque_limit if self.torque_limit is None else self.torque_limit,
-                                  dtype=float))
+                                  dtype=float), joint_limits=bool(self.joint_limits))
         if not (np.isfinite(p.dt) and 0.0 < p.dt <= 0.01):
             raise SimConfigError('dt', self.dt, 'a step in (0, 0.01] s')
         for name in ('crane_damping', 'hook_damping'):
@@ -178,6 +196,15 @@ class SamPhysics:
         self._update_aba_armature()
         self._tau_max = self.params.torque_limit
         self._tau_min = -self._tau_max
+        # Arm end stops (module doc): gains per joint from its armature, a lower bound of the
+        # joint's inertia, so that the explicit spring-damper stays well inside the integrator's
+        # stability limits (omega dt = sqrt(0.1), D dt / I = 0.5) at any dt: critically damped-ish.
+        self._q_limit = np.asarray(self.cfg.arm.position_limit, dtype=float)
+        inertia = np.maximum(np.asarray(self.model.armature)[self.arm_idx], 1e-3)
+        self.joint_stop_stiffness = JOINT_STOP_STIFFNESS * inertia / self.dt ** 2  #: [N m/rad] per joint
+        self.joint_stop_damping = JOINT_STOP_DAMPING * inertia / self.dt  #: [N m s/rad] per joint
+        self.tau_stop = np.zeros(7)  #: end-stop torques of the last step [N m] (0 inside the limits)
+        self.stop_steps = 0  #: steps in which an arm joint was beyond a position limit
         self._sel_arm = np.zeros((len(self.u_idx), 7))  # arm torques into the u rows
         self._sel_arm[self._u_arm, np.arange(7)] = 1.0
         self.ee_frame = sm.ee_frame
@@ -307,6 +334,12 @@ class SamPhysics:
         # pendulum armature holds dt·C: the damping acts on v_{k+1}.
         f = self._tau_full
         f[self.arm_idx] = tau_c
+        if self.params.joint_limits:
+            qa = q[self.arm_idx]
+            if (np.abs(qa) > self._q_limit).any():
+                f[self.arm_idx] += self._end_stop(qa, v[self.arm_idx])
+            elif self.tau_stop.any():
+                self.tau_stop = np.zeros(7)
         f[self.pend_idx] = -self._damping[:4] * v[self.pend_idx]
         f[pi] = PRESCRIBED_ARMATURE * ap
         if self._wrench.any():
@@ -325,6 +358,19 @@ class SamPhysics:
         self.tau_arm = tau_c
         self._lengths = lengths
         self.steps += 1
+
+    def _end_stop(self, qa: np.ndarray, va: np.ndarray) -> np.ndarray:
+        """Torques (7,) [N m] of the arm's end stops: spring-damper on the penetration beyond
+        ``arm.position_limit``, pushing only (a stop never pulls the joint back in)."""
+        lim = self._q_limit
+        pen = np.where(qa > lim, qa - lim, np.where(qa < -lim, qa + lim, 0.0))
+        inside = pen == 0.0
+        t = -self.joint_stop_stiffness * pen - self.joint_stop_damping * va
+        t = np.where(pen > 0.0, np.minimum(t, 0.0), np.maximum(t, 0.0))
+        t[inside] = 0.0
+        self.tau_stop = t
+        self.stop_steps += 1
+        return t
 
     def partitioned_accelerations(self, tau_arm: np.ndarray, a_p: np.ndarray) -> np.ndarray:
         """Reference (textbook) solution of the step's dynamics at the current state [SI].

@@ -57,7 +57,7 @@ def _hold_trajectory(q0, q1, t_move):
 
 
 def test_energy_conserved_without_damping_and_input() -> None:
-    sim = _physics(params=PhysicsParams(crane_damping=0.0, hook_damping=0.0),
+    sim = _physics(params=PhysicsParams(crane_damping=0.0, hook_damping=0.0, joint_limits=False),
                      pendulum=np.array([0.05, -0.03, 0.1, 0.05]))
     e0 = sim.energy()
     energies = np.array(_run(sim, 10.0, every=10))
@@ -72,7 +72,7 @@ def test_energy_conserved_without_damping_and_input() -> None:
 def test_energy_error_is_first_order_in_dt() -> None:
     errs = []
     for dt in (2e-3, 1e-3):
-        sim = _physics(params=PhysicsParams(dt=dt, crane_damping=0.0, hook_damping=0.0),
+        sim = _physics(params=PhysicsParams(dt=dt, crane_damping=0.0, hook_damping=0.0, joint_limits=False),
                          pendulum=np.array([0.05, -0.03, 0.1, 0.05]))
         e0 = sim.energy()
         errs.append(np.abs(np.array(_run(sim, 3.0, every=int(0.01 / dt))) - e0).max())
@@ -264,3 +264,50 @@ def test_com_summary_matches_the_ground_truth() -> None:
     assert np.allclose(com, gt.com) and np.allclose(hook, gt.hook_position)
     assert tilt == pytest.approx(gt.platform_tilt)
     assert np.allclose(com_rig, sim.com_in_rigging())  # rigid below A: independent of the angles
+
+
+# ---------------------------------------------------------------------- arm end stops
+LIMIT = np.asarray(CFG.arm.position_limit)
+
+
+def test_end_stop_holds_a_joint_pushed_at_its_torque_limit() -> None:
+    """Joint 2 (limit 120 deg) started at the limit and pushed outwards at 176 N m on top of
+    gravity compensation: it settles just beyond the limit, penetration = push / stiffness."""
+    q0 = HOME.copy()
+    q0[1] = LIMIT[1] - 1e-3
+    sim = _physics(q_arm=q0, params=PhysicsParams(crane_damping=400.0, hook_damping=150.0))
+    push = np.zeros(7)
+    push[1] = 150.0  # with gravity compensation below the 176 N m clamp
+    peak = 0.0
+    for _ in range(3000):
+        sim.step(sim.gravity_torque() + push)
+        peak = max(peak, sim.q_arm[1] - LIMIT[1])
+    pen = sim.q_arm[1] - LIMIT[1]
+    assert abs(sim.v_arm[1]) < 1e-3  # settled (damped)
+    assert pen == pytest.approx(150.0 / sim.joint_stop_stiffness[1], rel=0.05)
+    assert np.degrees(peak) < 1.0
+    assert sim.tau_stop[1] == pytest.approx(-150.0, rel=0.05)
+    assert np.all(sim.tau_stop[[0, 2, 3, 4, 5, 6]] == 0.0)
+
+
+def test_end_stop_catches_a_falling_arm_and_only_pushes() -> None:
+    """The free arm (zero torque) flails into its limits: each joint stays within a few degrees
+    of its range, the stop torque always points back into the range; without stops it leaves it."""
+    worst_pen = np.zeros(7)
+    sim = _physics(params=PhysicsParams(crane_damping=0.0, hook_damping=0.0))
+    for _ in range(4000):
+        sim.step(np.zeros(7))
+        q = sim.q_arm
+        worst_pen = np.maximum(worst_pen, np.abs(q) - LIMIT)
+        t = sim.tau_stop
+        assert np.all(t[q > LIMIT] <= 0.0) and np.all(t[q < -LIMIT] >= 0.0)
+        assert np.all(t[np.abs(q) <= LIMIT] == 0.0)
+    assert sim.stop_steps > 0  # the stops were hit
+    assert np.degrees(worst_pen.max()) < 5.0
+    free = _physics(params=PhysicsParams(crane_damping=0.0, hook_damping=0.0, joint_limits=False))
+    beyond = 0.0
+    for _ in range(4000):
+        free.step(np.zeros(7))
+        beyond = max(beyond, float((np.abs(free.q_arm) - LIMIT).max()))
+    assert np.degrees(beyond) > 10.0  # what the stops prevent
+    assert free.stop_steps == 0
