@@ -5,6 +5,11 @@
 cables following a scripted sinusoid (no winch model cost). Goal <= 50 us (>= 20x real time at
 1 kHz). ``sim_step_frozen_median_us``: the same with the brakes on (FK skipped).
 
+``sim_node_step_cpu_us``: CPU of one step of the ``sam-sim`` node's physics thread
+(``SimNode._step``: physics + the three emulated EPOS4 drives + publishing ``arm/joint_states`` and
+``/clock`` every step, the IMU at 200 Hz and the ground truth at 100 Hz) at 500 Hz, in-process with
+no subscriber; goal <= 200 us (10 % of a 500 Hz period).
+
 ``closed_loop_rtf``: simulated seconds per wall second of :class:`sam_sim.closed_loop.ClosedLoop`
 (physics + WBC + admittance + driver + 3 emulated EPOS4 drives on a virtual bus) at 1 kHz.
 """
@@ -64,6 +69,10 @@ def run(args) -> dict[str, dict]:
                                       'note': 'brakes on (no FK)'},
     }
     try:
+        out['sim_node_step_cpu_us'] = _node_step(3000 if getattr(args, 'quick', False) else 10000)
+    except ImportError as exc:  # rclpy missing
+        print(f'[bench] sim: node step unavailable: {exc}')
+    try:
         from sam_sim.closed_loop import ClosedLoop
     except ImportError as exc:  # the closed loop needs the other packages' cores
         print(f'[bench] sim: closed loop unavailable: {exc}')
@@ -79,6 +88,33 @@ def run(args) -> dict[str, dict]:
     out['closed_loop_rtf'] = {'value': seconds / wall, 'unit': 'x', 'goal': 2.0, 'better': 'higher',
                               'note': f'{seconds:g} s simulated at 1 kHz in {wall:.2f} s wall; per step: {share}'}
     return out
+
+
+def _node_step(n: int) -> dict:
+    """CPU per step of SimNode._step (module doc) [us], median of 5 batches."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from sam_sim.node import SimNode
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx)
+    node = SimNode(context=ctx, parameter_overrides=[Parameter('rate_hz', value=500.0),
+                                                     Parameter('winches', value='epos4')])
+    try:
+        cpu = time.thread_time_ns
+        batches = []
+        for _ in range(5):
+            c0 = cpu()
+            for _ in range(n // 5):
+                node._step()
+            batches.append((cpu() - c0) * 1e-3 / (n // 5))
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    return {'value': float(np.median(batches)), 'unit': 'us', 'goal': 200.0, 'better': 'lower',
+            'note': f'500 Hz, epos4 drives (virtual bus, no master), publishing; batches '
+                    f'{min(batches):.0f}..{max(batches):.0f} us'}
 
 
 def _breakdown(loop, n: int) -> dict[str, float]:

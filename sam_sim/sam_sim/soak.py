@@ -242,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     claim_ros_domain()
     procs: list[EntryPointProcess] = []
     ctx = Context()
-    rclpy.init(context=ctx)
+    rclpy.init(args=[], context=ctx)  # not sys.argv: --sim-arg values look like ROS remaps
     with tempfile.TemporaryDirectory(prefix='sam-soak-') as d:
         def start(cmd: str, *args: str, name: str) -> EntryPointProcess:
             p = EntryPointProcess(cmd, args, log_dir=Path(d), name=name)
