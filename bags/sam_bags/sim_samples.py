@@ -3,7 +3,7 @@
 Runs ``sam_sim.closed_loop.ClosedLoop`` (simulator + WBC + admittance + winch driver + three
 emulated EPOS4 drives on a virtual CAN bus, all in one process, deterministic) through the
 ``lateral`` trajectory of experiment 1 twice — winches on, then off (brakes on, COM task off) —
-and writes what the real system would publish, at ``--rate-hz`` (default 100 Hz, to keep the
+and writes what the real system would publish, at ``--rate-hz`` (default 50 Hz, to keep the
 bags small): ``/sam/winch/joint_states`` (actual cable lengths), ``/sam/platform/reference``,
 ``/sam/arm/joint_states``, ``/sam/platform/imu`` (true platform orientation), ``/sam/wbc/state``
 and ``/sam/sim/ground_truth``. Then ``sam-analyze`` reproduces the paper's comparison:
@@ -142,7 +142,7 @@ def write_experiment1(path: Path, *, winches_enabled: bool, rate_hz: float = 100
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='python -m sam_bags.sim_samples', description=__doc__.split('\n\n')[0])
     ap.add_argument('--output', type=Path, default=SAMPLES_DIR, help='samples directory (default %(default)s)')
-    ap.add_argument('--rate-hz', type=float, default=100.0, help='sampling rate of the bags [Hz]')
+    ap.add_argument('--rate-hz', type=float, default=50.0, help='sampling rate of the bags [Hz]')
     ap.add_argument('--link', choices=('can', 'ideal'), default='can', help='winches over CAN or ideal')
     ap.add_argument('--force', action='store_true', help='replace existing bags')
     a = ap.parse_args(argv)
