@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sam_msgs</exec_depend>
   <exec_depend>sam_description</exec_depend>
+  <exec_depend>sam_admittance</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
@@ -20,7 +21,6 @@
   <exec_depend>pinocchio</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>sam_admittance</test_depend>
   <test_depend>sam_sim</test_depend>
 
   <export>

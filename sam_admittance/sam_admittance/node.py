@@ -2,9 +2,12 @@
 
 Topics (relative, default namespace ``/sam``; QoS in parentheses):
 
-- sub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p in ``hook``
-  (best effort, keep last 1: compatible with the WBC's reliable publisher; a lost sample is
-  replaced by the next one)
+- sub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p in ``hook`` (reliable,
+  keep last ``FORCE_QOS_DEPTH`` = 500, i.e. 1 s at 500 Hz: a stall of the node never drops one).
+  Each received force is integrated as exactly one admittance step of ``dt = 1 / rate_hz``, in
+  arrival order, and the resulting reference is published at once, stamped with the force's
+  stamp: sam-wbc replays the forces it sent after that stamp through the same core
+  (:mod:`sam_wbc.latency`) to know the reference that its next force will act on.
 - sub ``winch/joint_states`` sensor_msgs/JointState (``winch_1..3``, position = cable length [m]):
   at start-up, to start the admittance where the platform really is (FK of the measured
   lengths) unless ``initial_position`` overrides it; nothing is published until then. Later, to
@@ -12,16 +15,36 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
   e.g. a drive fault, or no ``winch/joint_states`` for ``winch_timeout_s``) the reference is
   re-anchored on FK of the measured lengths, at rest, so sam-wbc's model stays the real platform
 - sub ``winch/status`` sam_msgs/WinchStatus (``enabled``, ``message``)
-- pub ``platform/reference`` sam_msgs/PlatformReference (reliable, keep last 1)
+- pub ``platform/reference`` sam_msgs/PlatformReference (reliable, keep last 1).
+  ``header.stamp`` = the stamp of the tau_p whose step produced it; a held reference (stale force,
+  winches off or not following, not started) is published by the timer at ``rate_hz``, stamped
+  with the current time (it matches no force sam-wbc sent, so sam-wbc uses it as is)
 - pub ``winch/command`` sam_msgs/WinchCommand: lengths from ``Rigging.ik``, rates from
   ``Rigging.ik_jacobian`` (reliable, keep last 1)
 - pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz)
+
+Parameters (name, default, unit):
+
+- ``rate_hz`` 1000.0 Hz: the admittance step ``dt = 1 / rate_hz`` and the rate of the timer that
+  detects a stale force and publishes held references. Must equal sam-wbc's ``rate_hz`` (one step
+  per force, and sam-wbc replays with the same dt): if the median interval of the received force
+  stamps differs from ``dt`` by more than a factor 1.5 the node refuses to integrate (holds) and
+  reports the mismatch. Start-up only.
+- ``winches_enabled`` true: false = winches off (lengths frozen, reference held)
+- ``force_timeout_s`` 0.1 s: an older force -> hold
+- ``max_speed_mps`` sam.yaml ``cable.max_rate`` m/s: platform speed limit
+- ``initial_position`` [0.0] m: start x_p in ``hook``; [0.0] = FK of the measured lengths. Start-up only.
+- ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
+- ``winch_timeout_s`` 0.5 s: ``winch/joint_states`` older than this -> winches not following; 0 = never
+
+Services: none (besides rclpy's parameter services).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -43,18 +66,26 @@ from .errors import AdmittanceConfigError, AdmittanceError, NonFiniteForceError
 
 #: Winch names in ``winch/joint_states`` (sam-winch-driver's order: node ids of sam.yaml).
 WINCH_NAMES = ('winch_1', 'winch_2', 'winch_3')
-SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+#: Depth of the platform-force queue (reliable, both ends): 1 s at 500 Hz, so a stall of either
+#: node never drops a force (each one is an admittance step that sam-wbc replays).
+FORCE_QOS_DEPTH = 500
+FORCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=FORCE_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+#: Force stamps whose intervals are checked against dt (the median of the last ones).
+RATE_CHECK_SAMPLES = 101
+#: Accepted ratio between the median force interval and dt (beyond: sam-wbc runs at another rate).
+RATE_CHECK_FACTOR = 1.5
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class AdmittanceNode(Node):
-    """Integrates the admittance at ``rate_hz`` with the latest force (zero-order hold)."""
+    """One admittance step of ``1 / rate_hz`` per received force; a timer holds when it is stale."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sam_admittance', namespace='sam', **kwargs)
         cfg = load_config()
         d = ParameterDescriptor
-        self.declare_parameter('rate_hz', 1000.0, d(description='integration and publish rate [Hz]'))
+        self.declare_parameter('rate_hz', 1000.0, d(description='admittance step dt = 1/rate_hz and hold-timer rate '
+                                                               '[Hz]; must equal sam-wbc rate_hz'))
         self.declare_parameter('winches_enabled', True,
                                d(description='false = winches off: lengths frozen, reference held'))
         self.declare_parameter('force_timeout_s', 0.1, d(description='older force input -> hold [s]'))
@@ -84,8 +115,11 @@ class AdmittanceNode(Node):
         self.started = x0 is not None
         self._rejected_lengths = 0
         self.winches_enabled = bool(self.get_parameter('winches_enabled').value)
-        self._force = np.zeros(3)
         self._force_time = -math.inf
+        self._dt = 1.0 / rate
+        self._force_stamps: deque[int] = deque(maxlen=RATE_CHECK_SAMPLES)  # [ns], sender's clock
+        self._rate_mismatch = ''
+        self._held = True  # the last published reference was a held one (the timer publishes)
         self._steps = 0
         self._clamped_steps = 0
         self._rejected = 0
@@ -93,7 +127,7 @@ class AdmittanceNode(Node):
         self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', COMMAND_QOS)
         self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force, SENSOR_QOS)
+        self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force, FORCE_QOS)
         if not self.started:
             self._reason = 'waiting for winch/joint_states (measured cable lengths) to start'
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -206,16 +240,68 @@ class AdmittanceNode(Node):
                 return f'winch/joint_states stale ({age:.2f} s > {self._winch_timeout} s)'
         return ''
 
+    def _check_rate(self, stamp_ns: int) -> None:
+        """Refuse a sender whose force interval (median, sender's stamps) is not this node's dt."""
+        stamps = self._force_stamps
+        if stamp_ns <= 0 or (stamps and stamp_ns <= stamps[-1]):
+            return  # unstamped (tests, tools) or out of order: no rate to measure
+        stamps.append(stamp_ns)
+        if len(stamps) < RATE_CHECK_SAMPLES:
+            return
+        median = float(np.median(np.diff(np.asarray(stamps, dtype=np.int64)))) * 1e-9
+        if not (self._dt / RATE_CHECK_FACTOR <= median <= self._dt * RATE_CHECK_FACTOR):
+            if not self._rate_mismatch:
+                self.get_logger().error(
+                    f'wbc/platform_force arrives every {median * 1e3:.2f} ms (median of the stamps) but rate_hz = '
+                    f'{1.0 / self._dt:g} Hz (dt {self._dt * 1e3:.2f} ms): sam-wbc and sam-admittance must use the '
+                    'same rate_hz (one admittance step per force, replayed by sam-wbc with the same dt); holding')
+            self._rate_mismatch = (f'rate mismatch: forces every {median * 1e3:.2f} ms, dt {self._dt * 1e3:.2f} ms '
+                                   '(set the same rate_hz on sam-wbc and sam-admittance): holding')
+        elif self._rate_mismatch:
+            self.get_logger().info('force rate matches rate_hz again: integrating')
+            self._rate_mismatch = ''
+
+    def _hold_reason(self) -> str:
+        """Why no step may be integrated now ('' = integrate), winches first."""
+        if not self.started:
+            return self._reason
+        if not self.winches_enabled:
+            return 'winches off: lengths frozen'
+        why = self._winches_not_following()
+        if why:
+            return f'{why}: reference held at the measured platform position'
+        return self._rate_mismatch
+
     def _on_force(self, msg: WrenchStamped) -> None:
+        """One admittance step with this force; the reference carries the force's stamp."""
         f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
         if not np.all(np.isfinite(f)):
             self._rejected += 1
-            self.get_logger().error(f'rejected platform force: {NonFiniteForceError(f)} (holding the last good one)',
+            self.get_logger().error(f'rejected platform force: {NonFiniteForceError(f)} (not integrated)',
                                     throttle_duration_sec=self._throttle)
             return
-        self._force, self._force_time = f, time.monotonic()
+        self._force_time = time.monotonic()
+        self._check_rate(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        if self._hold_reason():
+            return  # the timer publishes the held reference
+        try:
+            state = self.core.step(f)
+        except (AdmittanceError, RiggingError) as exc:
+            self._reason = f'admittance step failed: {exc}: holding'
+            self.get_logger().error(self._reason, throttle_duration_sec=self._throttle)
+            self._publish(self.core.hold(), None)
+            return
+        self._reason = ''
+        self._held = False
+        if state.clamped:
+            self._clamped_steps += 1
+            self.get_logger().warning(f'reference limited by {", ".join(state.reasons)}: publishing the '
+                                      'reachable one', throttle_duration_sec=self._throttle)
+        self._steps += 1
+        self._publish(state, msg.header.stamp)
 
     def _step(self) -> None:
+        """Timer at rate_hz: hold (stale force, winches off or not following), publish held references."""
         if not self.started:
             # Publishing a guessed position would make sam-wbc latch its hold pose on it and the
             # winches drive the platform there: publish nothing until it is measured.
@@ -240,6 +326,9 @@ class AdmittanceNode(Node):
                     pass
             self._reason = f'{why}: reference held at the measured platform position'
             self.get_logger().warning(self._reason, throttle_duration_sec=self._throttle)
+        elif self._rate_mismatch:
+            state = self.core.hold()
+            self._reason = self._rate_mismatch
         elif age > self._timeout:
             state = self.core.hold()
             self._reason = (f'platform force stale ({age:.3f} s > {self._timeout} s): holding'
@@ -247,23 +336,14 @@ class AdmittanceNode(Node):
             if math.isfinite(age):
                 self.get_logger().warning(self._reason, throttle_duration_sec=self._throttle)
         else:
-            try:
-                state = self.core.step(self._force)
-            except (AdmittanceError, RiggingError) as exc:
-                self._reason = f'admittance step failed: {exc}: holding'
-                self.get_logger().error(self._reason, throttle_duration_sec=self._throttle)
-                state = self.core.hold()
-            else:
-                self._reason = ''
-                if state.clamped:
-                    self._clamped_steps += 1
-                    self.get_logger().warning(f'reference limited by {", ".join(state.reasons)}: publishing the '
-                                              'reachable one', throttle_duration_sec=self._throttle)
-        self._steps += 1
-        self._publish(state)
+            return  # fresh forces: each one is integrated and published by _on_force
+        self._held = True
+        self._publish(state, None)
 
-    def _publish(self, s: AdmittanceState) -> None:
-        stamp = self.get_clock().now().to_msg()
+    def _publish(self, s: AdmittanceState, stamp: Any) -> None:
+        """Reference + winch command; ``stamp`` = the integrated force's stamp (None: now, held)."""
+        if stamp is None:
+            stamp = self.get_clock().now().to_msg()
         ref = PlatformReference()
         ref.header.stamp = stamp
         ref.header.frame_id = 'hook'
@@ -284,7 +364,8 @@ class AdmittanceNode(Node):
         st.message = self._reason or ('clamped' if self.core.state.clamped else 'following tau_p')
         values = {'started': self.started, 'steps': self._steps, 'clamped_steps': self._clamped_steps,
                   'rejected_forces': self._rejected, 'rejected_lengths': self._rejected_lengths,
-                  'not_following_steps': self._not_following_steps,
+                  'not_following_steps': self._not_following_steps, 'held': self._held,
+                  'rate_mismatch': self._rate_mismatch or 'no',
                   'winches_enabled': self.winches_enabled, 'position': self.core.x.round(5).tolist(),
                   'lengths': self.core.state.lengths.round(5).tolist()}
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]

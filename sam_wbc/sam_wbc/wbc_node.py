@@ -4,15 +4,35 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
 
 - sub ``arm/joint_states`` sensor_msgs/JointState (best effort, keep last 1: a lost sample is
   replaced by the next one; compatible with reliable publishers)
-- sub ``platform/reference`` sam_msgs/PlatformReference (best effort, keep last 1)
+- sub ``platform/reference`` sam_msgs/PlatformReference (best effort, keep last 1); its stamp is
+  the stamp of the tau_p whose admittance step produced it (sam-admittance). With
+  ``latency_compensation`` the node replays the admittance (:mod:`sam_wbc.latency`, the same
+  :class:`sam_admittance.Admittance` core and config, ``dt = 1 / rate_hz``) from that reference
+  over the forces it sent after the stamp, and uses the predicted current x_p^des, xd_p^des
 - sub ``ee/target_pose`` geometry_msgs/PoseStamped in frame ``hook`` (reliable, keep last 1:
   one-shot targets must not be lost; publishers must be reliable, rclpy's default)
 - pub ``arm/effort_command`` sensor_msgs/JointState names + effort (reliable, keep last 1)
-- pub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p (reliable, keep last 1)
+- pub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p (reliable, keep last
+  ``FORCE_QOS_DEPTH`` = 500: never dropped in a stall; every force is one admittance step)
 - pub ``wbc/state`` sam_msgs/WbcState every ``state_decimation`` steps (reliable, depth 10)
 - pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz), ``/robot_description``
   std_msgs/String (transient local)
 - service ``~/hold`` std_srvs/Trigger: freeze the EE target at the current pose.
+
+Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.config.WbcConfig`):
+
+- ``rate_hz`` 1000.0 Hz: control rate; also the admittance step dt of the replay, so it must equal
+  sam-admittance's ``rate_hz`` (sam-admittance refuses forces at another rate). Start-up only.
+- ``trigger`` 'timer': 'timer' (rate_hz) or 'joint_state' (one step per joint state). Start-up only.
+- ``joint_state_timeout_s`` 0.2 s: older joint states -> gravity-compensation hold
+- ``platform_timeout_s`` 0.2 s: older platform reference -> its position at rest
+- ``latency_compensation`` true: replay the admittance over the forces in flight (see above)
+- ``max_replay_s`` 0.1 s: longest latency replayed; an older reference is used as is
+- ``state_decimation`` 10: publish wbc/state every N steps
+- ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
+- the gains and targets of ``GAIN_PARAMETERS`` (units in their descriptions)
+
+Diagnostics report the reference age (now - stamp) and the replay length (last and max over 1 s).
 """
 
 from __future__ import annotations
@@ -34,15 +54,24 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from sam_admittance.errors import AdmittanceError
+from sam_description import RiggingError
 from sam_description.model import load_reduced_model, robot_description
 from sam_msgs.msg import PlatformReference, WbcState
+
+from sam_admittance import Admittance, AdmittanceConfig
 
 from .config import WbcConfig
 from .controller import WholeBodyController
 from .errors import FrameError, InputShapeError, JointNamesError, NonFiniteInputError, WbcError
+from .latency import ReferencePredictor
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
+#: Depth of the platform-force queue (as sam-admittance's subscription): every force is one
+#: admittance step that the replay assumes, so none may be dropped in a stall (1 s at 500 Hz).
+FORCE_QOS_DEPTH = 500
+FORCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=FORCE_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -90,6 +119,9 @@ class WbcNode(Node):
                                d(description='joint states older than this [s] -> gravity-compensation hold'))
         self.declare_parameter('platform_timeout_s', 0.2,
                                d(description='platform reference older than this [s] -> treated as at rest'))
+        self.declare_parameter('latency_compensation', True,
+                               d(description='replay the admittance over the forces sent after the reference stamp'))
+        self.declare_parameter('max_replay_s', 0.1, d(description='longest reference latency replayed [s]'))
         self.declare_parameter('state_decimation', 10, d(description='publish wbc/state every N steps [-]'))
         self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
         for name, text in GAIN_PARAMETERS.items():
@@ -99,7 +131,7 @@ class WbcNode(Node):
             self.declare_parameter(name, value, d(description=text))
         self._check_node_parameters({p: self.get_parameter(p).value for p in
                                      ('rate_hz', 'trigger', 'joint_state_timeout_s', 'platform_timeout_s',
-                                      'state_decimation', 'log_throttle_s')})
+                                      'state_decimation', 'log_throttle_s', 'max_replay_s')})
         self.controller = WholeBodyController(self._config_from({}), self.sam)
         self.joint_names = list(self.sam.config.arm.joint_names)
         self._throttle = float(self.get_parameter('log_throttle_s').value)
@@ -123,17 +155,28 @@ class WbcNode(Node):
         self._hold_cycles = 0
         self._sigma = math.nan
         self._last_step_time: float | None = None
+        rate = float(self.get_parameter('rate_hz').value)
+        # the same core and config as sam-admittance (sam.yaml, dt = 1 / rate_hz): the replay
+        # reproduces its steps exactly, clamps included
+        self._compensate = bool(self.get_parameter('latency_compensation').value)
+        self.predictor = ReferencePredictor(
+            Admittance(AdmittanceConfig.from_description(self.sam.config, rate_hz=rate)),
+            max(1, round(float(self.get_parameter('max_replay_s').value) * rate)))
+        self._ref_age: list[float] = []  # [s] of the references in the diagnostics window
+        self._replayed: list[int] = []
+        self._unmatched = 0
+        self._replay_failed = 0
         self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', COMMAND_QOS)
-        self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', COMMAND_QOS)
+        self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', FORCE_QOS)
         self.pub_state = self.create_publisher(WbcState, 'wbc/state', STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS)
         self.pub_description.publish(String(data=robot_description('reduced')))
         self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state, SENSOR_QOS)
-        self.create_subscription(PlatformReference, 'platform/reference', self._on_reference, SENSOR_QOS)
         self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target, COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)
         self._on_js_trigger = self.get_parameter('trigger').value == 'joint_state'
+        self.create_subscription(PlatformReference, 'platform/reference', self._on_reference, SENSOR_QOS)
         if not self._on_js_trigger:
             self.create_timer(1.0 / float(self.get_parameter('rate_hz').value), self._control)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -149,7 +192,7 @@ class WbcNode(Node):
             raise WbcError(f"parameter 'rate_hz' = {p['rate_hz']!r} is invalid: expected 1 .. 5000 Hz")
         if p['trigger'] not in ('timer', 'joint_state'):
             raise WbcError(f"parameter 'trigger' = {p['trigger']!r} is invalid: expected 'timer' or 'joint_state'")
-        for name in ('joint_state_timeout_s', 'platform_timeout_s', 'log_throttle_s'):
+        for name in ('joint_state_timeout_s', 'platform_timeout_s', 'log_throttle_s', 'max_replay_s'):
             if not (isinstance(p[name], float) and 0.0 < p[name] <= 60.0):
                 raise WbcError(f'parameter {name!r} = {p[name]!r} is invalid: expected 0 < value <= 60 s')
         if not (isinstance(p['state_decimation'], int) and p['state_decimation'] >= 1):
@@ -167,10 +210,10 @@ class WbcNode(Node):
         try:
             node_params = {n: changes.get(n, self.get_parameter(n).value) for n in
                            ('rate_hz', 'trigger', 'joint_state_timeout_s', 'platform_timeout_s',
-                            'state_decimation', 'log_throttle_s')}
+                            'state_decimation', 'log_throttle_s', 'max_replay_s')}
             self._check_node_parameters(node_params)
-            if any(n in changes for n in ('rate_hz', 'trigger')):
-                raise WbcError('rate_hz and trigger are read at start-up only')
+            if any(n in changes for n in ('rate_hz', 'trigger', 'max_replay_s')):
+                raise WbcError('rate_hz, trigger and max_replay_s are read at start-up only')
             config = self._config_from(changes)
         except (WbcError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
@@ -179,6 +222,8 @@ class WbcNode(Node):
         self._pf_timeout = float(node_params['platform_timeout_s'])
         self._decimation = int(node_params['state_decimation'])
         self._throttle = float(node_params['log_throttle_s'])
+        if 'latency_compensation' in changes:
+            self._compensate = bool(changes['latency_compensation'])
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
@@ -219,6 +264,28 @@ class WbcNode(Node):
             self._reject('platform reference', NonFiniteInputError('platform reference [x, v, a]', stacked))
             return
         self._x_p, self._v_p, self._a_p, self._pf_time = x, v, a, time.monotonic()
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self._ref_age.append((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
+        if not self._compensate or not self.controller.config.com_task_enabled:
+            return  # platform locked (winches off): the reference is at rest, nothing to predict
+        try:
+            pred = self.predictor.reference(stamp_ns, x, v)
+        except (AdmittanceError, RiggingError) as exc:
+            self._replay_failed += 1
+            self.predictor.clear()
+            self.get_logger().error(f'admittance replay failed: {exc}: using the reference as is',
+                                    throttle_duration_sec=self._throttle)
+            return
+        self._replayed.append(pred.replayed)
+        if not pred.matched:
+            self._unmatched += 1
+            newest = self.predictor.newest_stamp()
+            if newest is not None and stamp_ns < newest:
+                oldest = self.predictor.oldest_stamp()
+                why = ('older than the replay history' if oldest is not None and stamp_ns < oldest
+                       else 'not the stamp of a force sent (admittance holding or restarted, or messages lost)')
+                self.get_logger().warning(f'platform reference {why}: used as is, without latency compensation',
+                                          throttle_duration_sec=max(self._throttle, 5.0))
 
     def _on_target(self, msg: PoseStamped) -> None:
         try:
@@ -268,6 +335,11 @@ class WbcNode(Node):
             self._publish_hold(self.controller.gravity_torque(self._q))
             return
         x_p, v_p, a_p = self._x_p, self._v_p, self._a_p
+        pred = self.predictor.prediction
+        if self._compensate and self.controller.config.com_task_enabled and pred is not None and pred.matched:
+            # the reference the admittance will publish for the forces in flight (module doc of
+            # sam_wbc.latency): the state this step's tau_p acts on, as in one process
+            x_p, v_p = pred.position, pred.velocity
         if now - self._pf_time > self._pf_timeout:
             v_p, a_p = np.zeros(3), np.zeros(3)
             self.get_logger().warning(
@@ -316,6 +388,14 @@ class WbcNode(Node):
         w.header.frame_id = TARGET_FRAME
         w.wrench.force.x, w.wrench.force.y, w.wrench.force.z = (float(t) for t in tau_p)
         self.pub_force.publish(w)
+        # every force sent is one step of sam-admittance: the replay needs all of them
+        try:
+            self.predictor.sent(stamp.sec * 1_000_000_000 + stamp.nanosec, np.asarray(tau_p, dtype=float))
+        except (AdmittanceError, RiggingError) as exc:
+            self._replay_failed += 1
+            self.predictor.clear()
+            self.get_logger().error(f'admittance prediction failed: {exc}: using the reference as is',
+                                    throttle_duration_sec=self._throttle)
 
     def _publish_hold(self, tau_g: np.ndarray) -> None:
         # trigger = joint_state: answer the joint state (lockstep pairing), as a control step does
@@ -372,6 +452,17 @@ class WbcNode(Node):
         values = {'steps': self._steps, 'tasks_enabled': ','.join(self.controller.tasks_enabled)}
         values.update({f'rejected {k}': v for k, v in self._rejected.items()})
         values['projected targets'] = self._projected
+        ages, replays = self._ref_age, self._replayed
+        self._ref_age, self._replayed = [], []
+        values['latency_compensation'] = self._compensate
+        if ages:
+            values['reference age last [ms]'] = f'{ages[-1] * 1e3:.2f}'
+            values['reference age max [ms]'] = f'{max(ages) * 1e3:.2f}'
+        if replays:
+            values['replay length last [steps]'] = replays[-1]
+            values['replay length max [steps]'] = max(replays)
+        values['references used as is'] = self._unmatched
+        values['replay failures'] = self._replay_failed
         if self._last is not None:
             values.update(sigma_min=f'{self._sigma:.4g}', min_pivot=f'{self._last.min_pivot:.4g}',
                           regularization=f'{self._last.damping:.3g}', saturated=self._last.saturated)
