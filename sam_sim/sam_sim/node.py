@@ -73,10 +73,10 @@ from __future__ import annotations
 
 import hashlib
 import math
-from array import array
 import sys
 import threading
 import time
+from array import array
 from typing import Any
 
 import numpy as np
@@ -92,10 +92,10 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from sam_description.cli import exit_if_help
 from sensor_msgs.msg import Imu, JointState
 
 from sam_description import Rigging, RiggingError, load_config
-from sam_description.cli import exit_if_help
 from sam_msgs.msg import SimGroundTruth, WinchCommand
 
 from .errors import SimConfigError, SimError, SimInputError

@@ -65,11 +65,12 @@ class SoakResult:
         keys = ('overruns', 'overruns_per_min', 'max_lateness_ms', 'reanchors', 'time_lost_s', 'can_resyncs',
                 'can_setpoints_dropped', 'can_sync_gaps', 'sync_wait_s', 'drive_errors', 'step_cpu_us')
         return [f'window {self.seconds:.1f} s: faults {len(self.faults)} {self.faults}',
-                f'winch/joint_states {self.joint_state_rate_hz:.1f} Hz, max cable error '
-                f'{1e3 * self.max_length_error_m:.2f} mm, cable strokes {np.round(1e3 * self.length_span_m).tolist()} mm',
+                (f'winch/joint_states {self.joint_state_rate_hz:.1f} Hz, max cable error '
+                 f'{1e3 * self.max_length_error_m:.2f} mm, cable strokes '
+                 f'{np.round(1e3 * self.length_span_m).tolist()} mm'),
                 'sim: ' + ', '.join(f'{k}={self.sim.get(k, "?")}' for k in keys),
-                f'driver: {self.sync_cycles} SYNC cycles ({self.sync_cycles / self.seconds:.1f} /s), '
-                f'{self.sync_late} late',
+                (f'driver: {self.sync_cycles} SYNC cycles ({self.sync_cycles / self.seconds:.1f} /s), '
+                 f'{self.sync_late} late'),
                 f'CPU: {cpu}; sim {self.sim_cpu_per_step_us:.0f} us per step', *self.sim_log]
 
 
@@ -236,7 +237,6 @@ def main(argv: list[str] | None = None) -> int:
         sim_args += ['-p', kv]
     import rclpy
     from rclpy.context import Context
-
     from sam_description.testing import EntryPointProcess, claim_ros_domain
 
     claim_ros_domain()

@@ -358,7 +358,7 @@ def test_hub_path_at_500_hz_commanded_motion_without_faults(spawn, ros_context) 
     """
     from sam_sim.soak import run
 
-    def start(cmd: str, *args: str, name: str):  # noqa: ANN202
+    def start(cmd: str, *args: str, name: str):
         return spawn(_entry(cmd, 'sam_sim' if cmd == 'sam-sim' else 'sam_winch_driver'), *args, name=name)
 
     res = run(15.0, 500.0, start=start, context=ros_context, heartbeat_timeout_s=1.0)
