@@ -181,7 +181,8 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
                'heartbeat_timeout_s': 1.0}
         drv.update(run.driver)
         p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
-    adm: dict[str, Any] = {'winches_enabled': run.winches_enabled}
+    # one admittance step per platform force, replayed by sam-wbc with the same dt: one rate for both
+    adm: dict[str, Any] = {'winches_enabled': run.winches_enabled, 'rate_hz': run.control_rate_hz}
     if ideal:
         from sam_description import load_config
 
