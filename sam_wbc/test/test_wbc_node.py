@@ -258,8 +258,8 @@ def test_non_finite_platform_reference_is_rejected(system):
     spin_until(ex, lambda: peer.states, 10.0)
     ref = PlatformReference()
     ref.position.x = float('nan')
-    peer.ref_pub.publish(ref)
-    spin_until(ex, lambda: wbc._rejected.get('platform reference', 0) >= 1, 5.0)
+    # the peer streams good references too (keep last 1 at the WBC): resend until one is taken
+    spin_until(ex, lambda: peer.ref_pub.publish(ref) or wbc._rejected.get('platform reference', 0) >= 1, 5.0)
     assert np.all(np.isfinite(wbc._x_p))
 
 
