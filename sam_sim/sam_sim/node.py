@@ -115,6 +115,9 @@ MODES = ('real_time', 'lockstep')
 #: Below the drives' stall credit (Epos4Drive.STALL_S): waiting for a silent master must not
 #: hide it from their heartbeat supervision.
 SYNC_WAIT_MAX_S = 0.04
+#: real_time with the emulated drives: more queued set-points than this while on schedule are
+#: stale (delivered after a re-anchor, or in a burst) and dropped; fewer are drained.
+STALE_BACKLOG = 10
 _THROTTLE_S = 2.0
 
 
@@ -665,6 +668,11 @@ class SimNode(Node):
                 if on_time is not draining:
                     bank.set_sync_drain(1 if on_time else None)
                     draining = on_time
+                if on_time and bank.sync_backlog() > STALE_BACKLOG:
+                    # On schedule with a pile of set-points: the receive thread delivered the
+                    # SYNCs of a stall after the schedule re-anchored (or in a burst). They are
+                    # past: drop them, the drives catch up on the newest.
+                    self.can_setpoints_dropped += bank.resync_sync_queue()
                 # The drives' time is the SYNCs' (the EPOS4's loop is locked to them): a step
                 # never outruns the set-points. Catching up, this process's CAN receive thread
                 # may not have handled SYNCs sent long ago; on time, the SYNC may be late (hub,

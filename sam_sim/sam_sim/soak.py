@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -178,8 +179,12 @@ class SoakProbe:
 
 
 def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: Any,
-        sim_args: tuple[str, ...] = (), heartbeat_timeout_s: float = 0.35) -> SoakResult:
+        sim_args: tuple[str, ...] = (), heartbeat_timeout_s: float = 0.35,
+        stalls: tuple[tuple[float, float], ...] = ()) -> SoakResult:
     """Start hub, sim and driver, command the oscillation for ``seconds``, return what was measured.
+
+    ``stalls``: (at [s] into the window, for [s]) pairs: the sim process is stopped (SIGSTOP)
+    that long, as a scheduling hiccup of a loaded machine would (all its threads at once).
 
     ``start(cmd, *args, name=...)`` starts an entry point and returns a
     :class:`sam_description.testing.EntryPointProcess` (the caller stops it: the test's
@@ -206,8 +211,19 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
         m0 = dict(probe.master_diag)
         js0, t0 = probe.joint_states, time.monotonic()
         steps0 = float(probe.sim_diag.get('sim_time_s', 'nan')) * rate_hz
-        probe.spin_until(lambda: time.monotonic() - t0 >= seconds or not (sim.alive() and drv.alive()),
-                         seconds + 30.0, 'the soak window')
+        pending = sorted(stalls)
+
+        def window_over() -> bool:
+            now = time.monotonic() - t0
+            if pending and now >= pending[0][0]:
+                _, length = pending.pop(0)
+                os.kill(sim.pid, signal.SIGSTOP)
+                try:
+                    time.sleep(length)  # the stall itself (not a wait for a condition)
+                finally:
+                    os.kill(sim.pid, signal.SIGCONT)
+            return now >= seconds or not (sim.alive() and drv.alive())
+        probe.spin_until(window_over, seconds + 30.0, 'the soak window')
         wall = time.monotonic() - t0
         res = SoakResult(seconds=wall, faults=list(probe.faults), sim=dict(probe.sim_diag),
                          joint_state_rate_hz=(probe.joint_states - js0) / wall, max_length_error_m=probe.max_error,
@@ -231,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--seconds', type=float, default=60.0, help='measured window [s] (default 60)')
     ap.add_argument('--rate', type=float, default=500.0, help='sim step rate = SYNC rate [Hz] (default 500)')
     ap.add_argument('--sim-arg', action='append', default=[], help='extra -p NAME:=VALUE for sam-sim')
+    ap.add_argument('--stall', action='append', default=[], metavar='AT:FOR',
+                    help='stop the sim process (SIGSTOP) FOR seconds at AT seconds into the window')
     a = ap.parse_args(argv)
     sim_args: list[str] = []
     for kv in a.sim_arg:
@@ -249,7 +267,9 @@ def main(argv: list[str] | None = None) -> int:
             procs.append(p)
             return p
         try:
-            res = run(a.seconds, a.rate, start=start, context=ctx, sim_args=tuple(sim_args))
+            stalls = tuple(tuple(float(x) for x in st.split(':')) for st in a.stall)
+            res = run(a.seconds, a.rate, start=start, context=ctx, sim_args=tuple(sim_args),
+                      stalls=stalls)  # type: ignore[arg-type]
         finally:
             for p in reversed(procs):
                 p.stop()

@@ -368,3 +368,29 @@ def test_hub_path_at_500_hz_commanded_motion_without_faults(spawn, ros_context) 
     assert res.joint_state_rate_hz > 0.8 * 100.0, report  # the driver's publish_rate_hz
     assert np.all(res.length_span_m > 0.05), report  # +-8 cm of platform motion: each cable moved
     assert res.sync_cycles > 0.8 * 500 * res.seconds, report
+
+
+@pytest.mark.system
+@pytest.mark.timeout(300)
+def test_hub_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> None:
+    """The artefact this design removes: the sim process stopped (SIGSTOP) while the cables move
+    at full speed. Short stalls (40-150 ms, 6-25x the 2000-increment following-error window's
+    worth of motion at 0.23 m/s) are caught up by replaying the queued set-points; a 0.5 s stall
+    (> max_catch_up_s) re-anchors the sim's schedule and the drives catch up on the live
+    set-points. No drive faults; the sim reports the overruns and the re-anchor."""
+    from sam_sim.soak import run
+
+    def start(cmd: str, *args: str, name: str):  # noqa: ANN202
+        return spawn(_entry(cmd, 'sam_sim' if cmd == 'sam-sim' else 'sam_winch_driver'), *args, name=name)
+
+    stalls = ((2.0, 0.04), (4.0, 0.1), (6.0, 0.15), (8.0, 0.5))
+    res = run(12.0, 500.0, start=start, context=ros_context, heartbeat_timeout_s=1.0, stalls=stalls,
+              sim_args=('-p', 'overrun_report_period_s:=1.0'))
+    report = '\n'.join(res.lines())
+    assert not res.faults, report
+    assert res.sim.get('drive_errors') == '0x0000 0x0000 0x0000', report
+    assert int(res.sim['overruns']) > 0 and float(res.sim['max_lateness_ms']) > 400.0, report
+    assert int(res.sim['reanchors']) >= 1 and int(res.sim['can_resyncs']) >= 1, report
+    assert np.all(res.length_span_m > 0.05), report
+    overrun_lines = [ln for ln in res.sim_log if 'real-time overrun' in ln]
+    assert overrun_lines and all('worst' in ln and 'in total' in ln for ln in overrun_lines), report
