@@ -380,7 +380,7 @@ def test_hub_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> Non
     set-points. No drive faults; the sim reports the overruns and the re-anchor."""
     from sam_sim.soak import run
 
-    def start(cmd: str, *args: str, name: str):  # noqa: ANN202
+    def start(cmd: str, *args: str, name: str):
         return spawn(_entry(cmd, 'sam_sim' if cmd == 'sam-sim' else 'sam_winch_driver'), *args, name=name)
 
     stalls = ((2.0, 0.04), (4.0, 0.1), (6.0, 0.15), (8.0, 0.5))
