@@ -27,9 +27,9 @@ Parameters (name, default, unit):
 
 - ``rate_hz`` 1000.0 Hz: the admittance step ``dt = 1 / rate_hz`` and the rate of the timer that
   detects a stale force and publishes held references. Must equal sam-wbc's ``rate_hz`` (one step
-  per force, and sam-wbc replays with the same dt): if the median interval of the received force
-  stamps differs from ``dt`` by more than a factor 1.5 the node refuses to integrate (holds) and
-  reports the mismatch. Start-up only.
+  per force, and sam-wbc replays with the same dt; give both the same value, as tools/sam_graph.py
+  and the params files do). A sender faster than dt (lower quartile of the force-stamp intervals
+  below dt / 1.5) is reported as a rate mismatch (error log, diagnostics). Start-up only.
 - ``winches_enabled`` true: false = winches off (lengths frozen, reference held)
 - ``force_timeout_s`` 0.1 s: an older force -> hold
 - ``max_speed_mps`` sam.yaml ``cable.max_rate`` m/s: platform speed limit
@@ -241,24 +241,31 @@ class AdmittanceNode(Node):
         return ''
 
     def _check_rate(self, stamp_ns: int) -> None:
-        """Refuse a sender whose force interval (median, sender's stamps) is not this node's dt."""
+        """Report a sender whose force interval (sender's stamps) does not match this node's dt.
+
+        A diagnostic, not a refusal: on a loaded machine sam-wbc's timer runs late and its median
+        interval grows (measured: > 1.5 dt for seconds at 500 Hz on 2 shared cores) although both
+        nodes are configured alike; refusing then would stop the loop exactly when it is stressed.
+        The rate is made consistent by construction instead: one ``rate_hz`` for both (tools/sam_graph.py,
+        sam_description/config/*.params.yaml). What this catches is a sender configured *faster*
+        than dt, the one mismatch load cannot produce: the lower quartile of its intervals is below dt / 1.5.
+        """
         stamps = self._force_stamps
         if stamp_ns <= 0 or (stamps and stamp_ns <= stamps[-1]):
             return  # unstamped (tests, tools) or out of order: no rate to measure
         stamps.append(stamp_ns)
         if len(stamps) < RATE_CHECK_SAMPLES:
             return
-        median = float(np.median(np.diff(np.asarray(stamps, dtype=np.int64)))) * 1e-9
-        if not (self._dt / RATE_CHECK_FACTOR <= median <= self._dt * RATE_CHECK_FACTOR):
+        low = float(np.percentile(np.diff(np.asarray(stamps, dtype=np.int64)), 25)) * 1e-9
+        if low < self._dt / RATE_CHECK_FACTOR:
             if not self._rate_mismatch:
                 self.get_logger().error(
-                    f'wbc/platform_force arrives every {median * 1e3:.2f} ms (median of the stamps) but rate_hz = '
-                    f'{1.0 / self._dt:g} Hz (dt {self._dt * 1e3:.2f} ms): sam-wbc and sam-admittance must use the '
-                    'same rate_hz (one admittance step per force, replayed by sam-wbc with the same dt); holding')
-            self._rate_mismatch = (f'rate mismatch: forces every {median * 1e3:.2f} ms, dt {self._dt * 1e3:.2f} ms '
-                                   '(set the same rate_hz on sam-wbc and sam-admittance): holding')
+                    f'wbc/platform_force arrives every {low * 1e3:.2f} ms (lower quartile of the stamps) but '
+                    f'rate_hz = {1.0 / self._dt:g} Hz (dt {self._dt * 1e3:.2f} ms): sam-wbc and sam-admittance must '
+                    'use the same rate_hz (one admittance step per force, replayed by sam-wbc with the same dt)')
+            self._rate_mismatch = f'rate mismatch: forces every {low * 1e3:.2f} ms, dt {self._dt * 1e3:.2f} ms'
         elif self._rate_mismatch:
-            self.get_logger().info('force rate matches rate_hz again: integrating')
+            self.get_logger().info('force rate matches rate_hz again')
             self._rate_mismatch = ''
 
     def _hold_reason(self) -> str:
@@ -270,7 +277,7 @@ class AdmittanceNode(Node):
         why = self._winches_not_following()
         if why:
             return f'{why}: reference held at the measured platform position'
-        return self._rate_mismatch
+        return ''
 
     def _on_force(self, msg: WrenchStamped) -> None:
         """One admittance step with this force; the reference carries the force's stamp."""
@@ -326,9 +333,6 @@ class AdmittanceNode(Node):
                     pass
             self._reason = f'{why}: reference held at the measured platform position'
             self.get_logger().warning(self._reason, throttle_duration_sec=self._throttle)
-        elif self._rate_mismatch:
-            state = self.core.hold()
-            self._reason = self._rate_mismatch
         elif age > self._timeout:
             state = self.core.hold()
             self._reason = (f'platform force stale ({age:.3f} s > {self._timeout} s): holding'
