@@ -9,7 +9,7 @@ import pytest
 from sam_description.cli import help_requested
 from sam_description.testing import venv_bin
 
-NODES = ['sam-winch-driver', 'sam-sim']
+NODES = ['sam-winch-driver', 'sam-sim', 'sam-wbc', 'sam-admittance', 'sam-teleop', 'sam-joy', 'sam-trajectory']
 
 
 @pytest.mark.parametrize('entry_point', NODES)

@@ -4,6 +4,25 @@ Thin rclpy wrapper around :class:`sam_wbc.joy.JoystickReader`, which runs in its
 (it blocks in ``select`` on the device; the executor only serves parameters and diagnostics).
 Parameters are named like ``joy_node``'s: ``dev``, ``deadzone``, ``autorepeat_rate``,
 ``coalesce_interval_ms``.
+
+Topics:
+
+- pub ``/joy`` sensor_msgs/Joy (reliable, depth 10, as ROS ``joy_node``)
+- pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray
+
+Parameters (name, default: description with the unit in brackets):
+
+- ``dev`` '/dev/input/js0': joystick device (Linux joydev, /dev/input/jsN)
+- ``deadzone`` 0.05: axis deadzone as a fraction of full deflection [-], [0, 1); values beyond it are
+  rescaled
+- ``autorepeat_rate`` 20.0: re-publish the unchanged state at this rate [Hz], [0, 1000]; 0 = only on
+  change
+- ``coalesce_interval_ms`` 1: combine axis events arriving within this interval into one message [ms],
+  [0, 1000]
+- ``retry_interval_s`` 1.0: retry period while the device is missing or lost [s], (0, 60]
+- ``frame_id`` 'joy': header.frame_id of the published Joy messages
+
+Services: none.
 """
 
 from __future__ import annotations
@@ -16,6 +35,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from sam_description.cli import exit_if_help
 from sensor_msgs.msg import Joy
 
 from .joy import JoyConfig, JoySample, JoystickReader, ReaderStatus
@@ -128,6 +148,7 @@ class JoyNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    exit_if_help(args, 'sam-joy', __doc__)
     return run_node(JoyNode, args)
 
 

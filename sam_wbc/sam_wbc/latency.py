@@ -10,6 +10,12 @@ dt) with every force sent after that stamp. The result is, bit for bit, the refe
 admittance will publish once those forces arrive: the one the next force acts on, as in the
 single-process loop. No model beyond the admittance's own (limits and clamps included) is used.
 
+The replay itself is only run when needed: the prediction advances by one step per force sent, and
+each kept force remembers the state predicted after it. A reference that equals (bit for bit) the
+state predicted for its stamp confirms the prediction, which is then already the replay's result;
+only a reference that differs (the first one, a reset or hold of sam-admittance) is replayed. So
+the cost is one admittance step (~40 us) per control cycle, not one per force in flight.
+
 If the stamp is not among the forces kept (a held reference of sam-admittance, stamped with its
 own clock; a restart; lost messages; older than the replay bound) the reference is used as is.
 """
@@ -53,6 +59,9 @@ class ReferencePredictor:
         # (stamp [ns], tau_p [N]); the reference's own force plus max_replay after it
         self._stamps: deque[int] = deque(maxlen=self.max_replay + 1)
         self._forces: deque[np.ndarray] = deque(maxlen=self.max_replay + 1)
+        # the state (x, xd) predicted after each kept force (None: not tracking when it was sent)
+        self._states: deque[tuple[np.ndarray, np.ndarray] | None] = deque(maxlen=self.max_replay + 1)
+        self.replays = 0  #: references that needed a replay (differed from the prediction)
         self._tracking = False  # the prediction follows the sent forces (last reference matched)
         self.prediction: Prediction | None = None
 
@@ -60,6 +69,7 @@ class ReferencePredictor:
         """Forget the history (e.g. after a restart of the loop)."""
         self._stamps.clear()
         self._forces.clear()
+        self._states.clear()
         self._tracking = False
         self.prediction = None
 
@@ -74,8 +84,11 @@ class ReferencePredictor:
         if self._tracking and self.prediction is not None:
             s = self.core.step(tau)
             self.prediction = Prediction(s.position, s.velocity, self.prediction.replayed + 1, True)
+            self._states.append((s.position, s.velocity))
             if self.prediction.replayed > self.max_replay:
                 self._tracking = False  # beyond the bound: keep the last value until a reference
+        else:
+            self._states.append(None)
 
     def replay(self, x: np.ndarray, v: np.ndarray, forces: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """The admittance's state after stepping ``forces`` from (x [m], xd [m/s])."""
@@ -90,10 +103,23 @@ class ReferencePredictor:
         """A reference produced by the force stamped ``stamp_ns``: the predicted current one."""
         i = bisect.bisect_left(self._stamps, int(stamp_ns))
         if i < len(self._stamps) and self._stamps[i] == stamp_ns:
-            forces = list(self._forces)[i + 1:]
-            px, pv = self.replay(x, v, forces)
+            n = len(self._stamps) - i - 1
+            known = self._states[i]
+            if (self._tracking and self.prediction is not None and known is not None
+                    and np.array_equal(known[0], x) and np.array_equal(known[1], v)):
+                # the admittance did what was predicted: the prediction is the replay's result
+                self.prediction = Prediction(self.prediction.position, self.prediction.velocity, n, True)
+                return self.prediction
+            self.replays += 1
+            core = self.core
+            core.x = np.array(x, dtype=float)
+            core.v = np.array(v, dtype=float)
+            self._states[i] = (core.x, core.v)
+            for j in range(i + 1, len(self._stamps)):
+                s = core.step(self._forces[j])
+                self._states[j] = (s.position, s.velocity)
             self._tracking = True
-            self.prediction = Prediction(px, pv, len(forces), True)
+            self.prediction = Prediction(core.x.copy(), core.v.copy(), n, True)
         else:
             self._tracking = False
             self.prediction = Prediction(np.array(x, dtype=float), np.array(v, dtype=float), 0, False)

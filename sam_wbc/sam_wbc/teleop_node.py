@@ -4,6 +4,55 @@ Thin rclpy wrapper around :class:`sam_wbc.teleop.Teleop`: parameters -> :class:`
 ``/sam/wbc/state`` (``ee_pose``) -> anchor and leash, ``/joy`` -> twist, a timer at ``rate_hz``
 -> integrate and publish. Also home of the small rclpy helpers the joystick and trajectory
 nodes share (:class:`ParamTable`, pose conversions, the ``main`` runner).
+
+Topics (QoS in parentheses):
+
+- sub ``/joy`` sensor_msgs/Joy (reliable, depth 10: a deadman release must not be dropped)
+- sub ``wbc/state`` sam_msgs/WbcState (best effort, keep last 1): ``ee_pose`` anchors the target,
+  ``platform_position`` gives the shoulder for the reach limit
+- pub ``ee/target_pose`` geometry_msgs/PoseStamped in ``hook`` (reliable, keep last 1)
+- pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray
+
+Parameters (name, default: description with the unit in brackets):
+
+- ``enable_button`` 4: deadman button index: motion only while held
+- ``enable_turbo_button`` 5: button index selecting the turbo scales while the enable button is held (-1
+  = none)
+- ``axis_linear.x`` 1: Joy axis index driving x (-1 = unused)
+- ``axis_linear.y`` 0: Joy axis index driving y (-1 = unused)
+- ``axis_linear.z`` 4: Joy axis index driving z (-1 = unused)
+- ``axis_angular.roll`` -1: Joy axis index driving roll (-1 = unused)
+- ``axis_angular.pitch`` -1: Joy axis index driving pitch (-1 = unused)
+- ``axis_angular.yaw`` 3: Joy axis index driving yaw (-1 = unused)
+- ``scale_linear.x`` 0.05: x speed at full deflection [m/s]
+- ``scale_linear.y`` 0.05: y speed at full deflection [m/s]
+- ``scale_linear.z`` 0.05: z speed at full deflection [m/s]
+- ``scale_linear_turbo.x`` 0.15: x speed at full deflection with turbo [m/s]
+- ``scale_linear_turbo.y`` 0.15: y speed at full deflection with turbo [m/s]
+- ``scale_linear_turbo.z`` 0.15: z speed at full deflection with turbo [m/s]
+- ``scale_angular.roll`` 0.2: roll speed at full deflection [rad/s]
+- ``scale_angular.pitch`` 0.2: pitch speed at full deflection [rad/s]
+- ``scale_angular.yaw`` 0.2: yaw speed at full deflection [rad/s]
+- ``scale_angular_turbo.roll`` 0.5: roll speed at full deflection with turbo [rad/s]
+- ``scale_angular_turbo.pitch`` 0.5: pitch speed at full deflection with turbo [rad/s]
+- ``scale_angular_turbo.yaw`` 0.5: yaw speed at full deflection with turbo [rad/s]
+- ``velocity_frame`` 'hook': frame of the commanded twist: 'hook' or 'ee'
+- ``rate_hz`` 50.0: target integration and publication rate [Hz], (0, 1000]
+- ``timeout_s`` 0.5: no valid Joy for this long -> hold the target [s]
+- ``state_timeout_s`` 1.0: no /sam/wbc/state for this long -> hold the target [s]; 0 disables
+- ``max_lead_m`` 0.2: the target stays within this distance of the measured EE [m]; 0 disables
+- ``anchor_max_error_m`` 0.01: anchor only once sam-wbc tracks within this EE position error [m]
+  (wbc/state ee_error), [0, 1]; 0 = anchor on the first state
+- ``workspace_min`` [-0.9, -0.9, -2.25]: lower corner of the EE target box in hook [m] (x, y, z)
+- ``workspace_max`` [0.9, 0.9, -1.05]: upper corner of the EE target box in hook [m] (x, y, z); the
+  platform bottom is at z = -1.025 at its nominal height
+- ``reach_radius_m`` 0.93: EE targets stay within this distance [m] of the arm shoulder (from wbc/state
+  platform_position; [0.0, -0.0, -1.3355] m at the nominal platform position; kinematic reach 0.968 m,
+  sam-wbc projects targets beyond ee_max_reach onto its reach sphere); 0 disables
+
+Services:
+
+- ``~/reanchor`` std_srvs/Trigger: re-anchor the target on the measured EE pose
 """
 
 from __future__ import annotations
@@ -22,6 +71,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sam_description.cli import exit_if_help
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
@@ -463,6 +513,7 @@ class TeleopNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    exit_if_help(args, 'sam-teleop', __doc__)
     return run_node(TeleopNode, args)
 
 

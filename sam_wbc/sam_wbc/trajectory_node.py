@@ -5,6 +5,40 @@ pose on ``/sam/wbc/state``, anchors the path on it, then publishes the target at
 with the time since the anchor (node clock: ``use_sim_time`` gives reproducible bags), logs
 progress at every segment, and exits (or, with ``hold_final``, keeps publishing the final pose)
 when done. The trajectory parameters are fixed once the node has started.
+
+Topics (QoS in parentheses):
+
+- sub ``wbc/state`` sam_msgs/WbcState (best effort, keep last 1): the measured EE pose to anchor on
+- pub ``ee/target_pose`` geometry_msgs/PoseStamped in ``hook`` (reliable, keep last 1)
+- pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray
+
+Parameters (name, default: description with the unit in brackets):
+
+- ``shape`` 'lateral': path: one of ['lateral', 'pick_and_place']
+- ``timing`` 'minimum_jerk': timing law of every segment: one of ['minimum_jerk', 'sinusoidal']
+- ``amplitude_m`` 0.15: lateral displacement, or pick-to-place distance [m], (0, 0.6]
+- ``duration_s`` 30.0: duration of one repetition incl. pauses [s]
+- ``repetitions`` 1: number of repetitions, [1, 10000]
+- ``start_delay_s`` 1.0: hold at the anchor before the first repetition [s]
+- ``direction`` [0.0, 1.0, 0.0]: displacement direction in hook (normalised) [-]
+- ``symmetric`` False: lateral: go to +amplitude, then -amplitude, then back
+- ``lift_m`` 0.1: pick_and_place: descend/lift height [m]
+- ``grasp_pause_s`` 1.0: pick_and_place: each grasp/release pause [s]
+- ``max_speed_mps`` 0.25: largest allowed EE speed of the path [m/s]
+- ``rate_hz`` 100.0: target publication rate [Hz], (0, 1000]
+- ``hold_final`` False: when done keep publishing the final pose instead of exiting
+- ``anchor_max_error_m`` 0.01: anchor only once sam-wbc tracks within this EE position error [m]
+  (wbc/state ee_error), [0, 1]; 0 = anchor on the first state
+- ``anchor_timeout_s`` 0.0: give up (exit 1) if wbc/state does not arrive within this time [s]; 0 = wait
+  forever
+- ``workspace_min`` [-0.9, -0.9, -2.25]: lower corner of the EE target box in hook [m] (x, y, z)
+- ``workspace_max`` [0.9, 0.9, -1.05]: upper corner of the EE target box in hook [m] (x, y, z); the
+  platform bottom is at z = -1.025 at its nominal height
+- ``reach_radius_m`` 0.93: EE targets stay within this distance [m] of the arm shoulder (from wbc/state
+  platform_position; [0.0, -0.0, -1.3355] m at the nominal platform position; kinematic reach 0.968 m,
+  sam-wbc projects targets beyond ee_max_reach onto its reach sphere); 0 disables
+
+Services: none.
 """
 
 from __future__ import annotations
@@ -16,6 +50,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
+from sam_description.cli import exit_if_help
 
 from sam_description import load_config
 from sam_msgs.msg import WbcState
@@ -198,6 +233,7 @@ class TrajectoryNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    exit_if_help(args, 'sam-trajectory', __doc__)
     holder: dict[str, TrajectoryNode] = {}
 
     def make() -> TrajectoryNode:

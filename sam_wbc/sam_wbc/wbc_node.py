@@ -46,24 +46,33 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sam_admittance.errors import AdmittanceError
+from sam_description.cli import exit_if_help
+from sam_description.model import load_reduced_model, robot_description
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from sam_admittance.errors import AdmittanceError
-from sam_description import RiggingError
-from sam_description.model import load_reduced_model, robot_description
-from sam_msgs.msg import PlatformReference, WbcState
-
 from sam_admittance import Admittance, AdmittanceConfig
+from sam_description import RiggingError
+from sam_msgs.msg import PlatformReference, WbcState
 
 from .config import WbcConfig
 from .controller import WholeBodyController
-from .errors import FrameError, InputShapeError, JointNamesError, NonFiniteInputError, WbcError
+from .errors import (
+    FrameError,
+    InputShapeError,
+    JointNamesError,
+    NonFiniteInputError,
+    WbcError,
+)
 from .latency import ReferencePredictor
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -485,6 +494,7 @@ def _pose(msg: Any, p: np.ndarray, R: np.ndarray) -> None:
 
 
 def main(args: list[str] | None = None) -> int:
+    exit_if_help(args, 'sam-wbc', __doc__)
     rclpy.init(args=args)
     node = None
     rc = 0

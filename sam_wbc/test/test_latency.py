@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sam_wbc.latency import ReferencePredictor
 
 from sam_admittance import Admittance, AdmittanceConfig
 from sam_description import load_config
-from sam_wbc.latency import ReferencePredictor
 
 CFG = load_config()
 RATE = 500.0
@@ -18,7 +18,7 @@ def _pair() -> tuple[Admittance, ReferencePredictor]:
     return Admittance(config), ReferencePredictor(Admittance(config), max_replay=50)
 
 
-def _run(forces: np.ndarray, delay: int) -> tuple[list[np.ndarray], list[np.ndarray], list[bool]]:
+def _run(forces: np.ndarray, delay: int) -> tuple[list[np.ndarray], list[np.ndarray], list[bool], int]:
     """The admittance steps every force; the predictor sees each reference ``delay`` forces late."""
     adm, pred = _pair()
     refs = []  # (stamp, x, v) as published
@@ -37,22 +37,23 @@ def _run(forces: np.ndarray, delay: int) -> tuple[list[np.ndarray], list[np.ndar
             predicted.append(np.concatenate((p.position, p.velocity)))
         else:
             predicted.append(None)
-    return truth, predicted, clamped
+    return truth, predicted, clamped, pred.replays
 
 
 @pytest.mark.parametrize('delay', [0, 1, 10, 25])
 def test_replay_reproduces_the_admittance_bit_for_bit(delay: int) -> None:
     rng = np.random.default_rng(delay)
     forces = rng.normal(0.0, 3.0, (400, 3))
-    truth, predicted, _ = _run(forces, delay)
+    truth, predicted, _, replays = _run(forces, delay)
     for k in range(delay, len(forces)):
         assert np.array_equal(predicted[k], truth[k]), k  # exact, not close
+    assert replays == 1  # every later reference confirmed the prediction: no replay needed
 
 
 def test_replay_reproduces_the_clamped_admittance_bit_for_bit() -> None:
     # a large steady force drives the platform into its speed limit and then the box/cable limits
     forces = np.tile([60.0, 40.0, -80.0], (1500, 1))
-    truth, predicted, clamped = _run(forces, 20)
+    truth, predicted, clamped, _ = _run(forces, 20)
     assert any(clamped[20:]), 'the case must exercise the limits'
     for k in range(20, len(forces)):
         assert np.array_equal(predicted[k], truth[k]), k
@@ -75,6 +76,28 @@ def test_prediction_follows_the_forces_sent_after_the_reference() -> None:
     assert np.array_equal(pred.prediction.position, s.position)
     assert np.array_equal(pred.prediction.velocity, s.velocity)
     assert pred.prediction.replayed == 3
+
+
+def test_a_reference_that_differs_from_the_prediction_is_replayed() -> None:
+    adm, pred = _pair()
+    taus = [np.array([3.0, 0.0, 0.0])] * 6
+    refs = []
+    for k, tau in enumerate(taus):
+        pred.sent(k + 1, tau)
+        s = adm.step(tau)
+        refs.append((s.position.copy(), s.velocity.copy()))
+    pred.reference(1, *refs[0])
+    assert pred.replays == 1
+    pred.reference(2, *refs[1])
+    assert pred.replays == 1  # confirmed
+    # sam-admittance was re-anchored (held at rest elsewhere) and integrated forces 4..6 from there
+    adm.reset(np.asarray(CFG.platform.nominal_position) + [0.0, 0.01, 0.0])
+    s3 = adm.state
+    for tau in taus[3:]:
+        s = adm.step(tau)
+    p = pred.reference(3, s3.position, s3.velocity)
+    assert pred.replays == 2 and p.replayed == 3
+    assert np.array_equal(p.position, s.position) and np.array_equal(p.velocity, s.velocity)
 
 
 def test_unknown_or_too_old_stamps_are_used_as_is() -> None:

@@ -21,15 +21,15 @@ import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
-
 from sam_admittance.node import AdmittanceNode
-from sam_description import load_config
 from sam_description.model import load_reduced_model
 from sam_description.testing import spin_until
-from sam_msgs.msg import PlatformReference
 from sam_wbc.reduced_dynamics import ArmOnAdmittancePlatform
 from sam_wbc.wbc_node import WbcNode
+from sensor_msgs.msg import JointState
+
+from sam_description import load_config
+from sam_msgs.msg import PlatformReference
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 CFG = load_config()
@@ -82,10 +82,10 @@ class DelayedPlant:
                                                             np.concatenate((x, self.plant.q)))).copy())
             self.prev_v = v
         self.tick_n += 1
-        t = self.tick_n / RATE  # simulated time: stamps (and so the force stamps) exactly 1/RATE apart
+        ns = self.tick_n * round(1e9 / RATE)  # simulated time: stamps (so the force stamps) exactly 1/RATE apart
         m = JointState(name=self.names, position=[float(a) for a in self.plant.q],
                        velocity=[float(a) for a in self.plant.dq])
-        m.header.stamp = Time(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
+        m.header.stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
         self.pub_js.publish(m)
 
 
