@@ -6,6 +6,10 @@ on the hub's bus, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-t
 graph over ROS from this process, and ends every process it started by its PID.
 
 Bounds and why:
+- the EE runs experiment 1's lateral path (``sam-trajectory``, a closed path: out and back), then
+  moves the same ``amplitude`` sideways again and *holds* there (minimum-jerk target ramp from
+  this process), so the steady state has the arm's weight displaced: the path alone ends where it
+  started, with nothing displaced, and the winches-off static estimate would be ~0;
 - winches on, steady state (after the lateral EE move, held): horizontal COM offset from the hook
   axis < 1 mm (rigging frame, as the controller regulates it; `sam-analyze` on the bag) and tilt
   < 0.1° (ground truth);
@@ -83,6 +87,26 @@ def _com_and_platform(monitor: Monitor) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(com).copy(), x_p
 
 
+AMPLITUDE_M = 0.12
+DIRECTION = np.array([0.0, 1.0, 0.0])  # sam-trajectory's default direction (hook)
+
+
+def _move_and_hold(monitor: Monitor, offset: np.ndarray, duration: float, rate_hz: float = 50.0) -> None:
+    """Move the EE target by ``offset`` [m] from the measured pose (minimum jerk) and hold it there."""
+    ws = monitor.get('wbc/state')
+    p0 = np.array([ws.ee_pose.position.x, ws.ee_pose.position.y, ws.ee_pose.position.z])
+    o = ws.ee_pose.orientation
+    quat = [o.x, o.y, o.z, o.w]
+    t0 = time.monotonic()
+    while True:
+        tau = min((time.monotonic() - t0) / duration, 1.0)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        monitor.publish_target(p0 + s * offset, quat)
+        if tau >= 1.0:
+            return
+        time.sleep(1.0 / rate_hz)  # paces the target stream (not a wait on a condition)
+
+
 def _run_lateral(tmp_path: Path, monitor: Monitor, *, winches: bool, settle_s: float) -> dict:
     bag = tmp_path / ('on' if winches else 'off')
     out: dict = {'bag': bag}
@@ -93,6 +117,7 @@ def _run_lateral(tmp_path: Path, monitor: Monitor, *, winches: bool, settle_s: f
         out['start_lengths'] = np.array(monitor.get('sim/ground_truth').cable_lengths)
         traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory')
         assert wait_exit(traj, 90) == 0, traj.output()[-2000:]
+        _move_and_hold(monitor, AMPLITUDE_M * DIRECTION, 5.0)
         time.sleep(settle_s)  # steady state: the COM task and the pendulum settle (the loop keeps running)
         out['tilt_steady'] = _steady_tilt(monitor, 2.0)
         out['com'], out['x_p'] = _com_and_platform(monitor)

@@ -65,7 +65,12 @@ class Monitor:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
 
-        from sam_msgs.msg import PlatformReference, SimGroundTruth, WbcState, WinchStatus
+        from sam_msgs.msg import (
+            PlatformReference,
+            SimGroundTruth,
+            WbcState,
+            WinchStatus,
+        )
 
         self._rclpy = rclpy
         self.context = rclpy.context.Context()
@@ -79,6 +84,12 @@ class Monitor:
                            ('sim/ground_truth', SimGroundTruth), ('arm/joint_states', JointState),
                            ('platform/reference', PlatformReference)):
             self.node.create_subscription(typ, topic, lambda m, t=topic: self._on(t, m), qos)
+        from geometry_msgs.msg import PoseStamped
+
+        self._pose_type = PoseStamped
+        # reliable like sam-wbc's subscription: a held target is published once per change
+        self._pub_target = self.node.create_publisher(PoseStamped, 'ee/target_pose',
+                                                      QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
@@ -93,6 +104,22 @@ class Monitor:
     def _spin(self) -> None:
         while not self._stop.is_set() and self.context.ok():
             self.executor.spin_once(timeout_sec=0.05)
+
+    def publish_target(self, position: Any, quaternion_xyzw: Any) -> None:
+        """An EE target pose in ``hook`` on ``ee/target_pose`` ([m], unit quaternion x y z w)."""
+        m = self._pose_type()
+        m.header.frame_id = 'hook'
+        m.header.stamp = self.node.get_clock().now().to_msg()
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in position)
+        o = m.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in quaternion_xyzw)
+        self._pub_target.publish(m)
+
+    def reset(self) -> None:
+        """Forget every count and last message (a new run: nothing of the previous graph may count)."""
+        with self.lock:
+            self.count.clear()
+            self.last.clear()
 
     def get(self, topic: str) -> Any:
         with self.lock:
@@ -162,6 +189,9 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     it starts from the FK of the lengths the driver measures.
     """
     ideal = run.sim.get('winches') == 'ideal'
+    # a monitor shared by consecutive runs would otherwise count the previous graph's messages
+    # (e.g. the last ground truth of the previous run taken as this run's start)
+    monitor.reset()
     p: dict[str, EntryPointProcess] = {}
     url = ''
     if not ideal:
