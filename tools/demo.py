@@ -53,12 +53,14 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
             wait_exit(traj, timeout_s)
             if traj.proc.returncode != 0:
                 raise RuntimeError(f'sam-trajectory failed:\n{traj.output()[-2000:]}')
+            g.stop(traj)  # finished by design: not a death of the graph below
         if joy_bag is not None:
             g.start('sam-teleop', name='sam-teleop')
             rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10', name='sam-replay')
             wait_exit(rep, timeout_s)
             if rep.proc.returncode != 0:
                 raise RuntimeError(f'sam-replay failed:\n{rep.output()[-2000:]}')
+            g.stop(rep)  # finished by design
         deadline = time.monotonic() + settle_s
         while time.monotonic() < deadline:
             dead = g.dead()
