@@ -233,7 +233,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         drives_ok = ideal or bool(st is not None and st.enabled)
         # the WBC controls (not the gravity hold it keeps until the platform reference arrives)
         return bool(drives_ok and ws is not None and ws.tasks_enabled and monitor.n('wbc/state') > 10
-                    and monitor.n('sim/ground_truth') > 10)
+                    and monitor.n('sim/ground_truth') > 10 and monitor.get('platform/reference') is not None)
 
     wait_for(closed, timeout, interval=0.1, message='the closed loop (drives enabled, WBC and sim publishing)')
     return p

@@ -27,7 +27,7 @@ Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.c
 - ``joint_state_timeout_s`` 0.2 s: older joint states -> gravity-compensation hold
 - ``platform_timeout_s`` 0.2 s: older platform reference -> its position at rest
 - ``latency_compensation`` true: replay the admittance over the forces in flight (see above)
-- ``max_replay_s`` 0.1 s: longest latency replayed; an older reference is used as is
+- ``max_replay_s`` 0.5 s: longest latency replayed (the history kept); an older reference is used as is
 - ``state_decimation`` 10: publish wbc/state every N steps
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
 - the gains and targets of ``GAIN_PARAMETERS`` (units in their descriptions)
@@ -93,6 +93,9 @@ TARGET_FRAME = 'hook'
 #: (real-time kernel, dedicated cores) 0.02 s is appropriate.
 JOINT_STATE_TIMEOUT_S = 0.2
 
+#: Default ``max_replay_s`` [s] (see its declaration).
+MAX_REPLAY_S = 0.5
+
 #: WbcConfig fields exposed as parameters, with their descriptions (units).
 GAIN_PARAMETERS: dict[str, str] = {
     'ee_stiffness': 'task 1 stiffness x y z [N/m], rx ry rz [N m/rad]',
@@ -130,7 +133,11 @@ class WbcNode(Node):
                                d(description='platform reference older than this [s] -> treated as at rest'))
         self.declare_parameter('latency_compensation', True,
                                d(description='replay the admittance over the forces sent after the reference stamp'))
-        self.declare_parameter('max_replay_s', 0.1, d(description='longest reference latency replayed [s]'))
+        # 0.5 s: sam-admittance stalls of 250 ms were measured on the loaded machine, and with 0.1 s
+        # their references fell back to "as is" (uncompensated, the stiff COM loop rang). A long
+        # history costs nothing per cycle: a replay runs only when a reference disagrees with the
+        # prediction (worst case 250 steps x ~40 us once, after a reset of sam-admittance).
+        self.declare_parameter('max_replay_s', MAX_REPLAY_S, d(description='longest reference latency replayed [s]'))
         self.declare_parameter('state_decimation', 10, d(description='publish wbc/state every N steps [-]'))
         self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
         for name, text in GAIN_PARAMETERS.items():
