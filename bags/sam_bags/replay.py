@@ -101,6 +101,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
         return err(str(exc))
 
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException
 
     from .ros import qos_from_dict
@@ -159,6 +160,10 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, lambda *_: player.stop() if player else None)
         stats = player.run()
+        # Reliable subscribers must get the tail of the stream before the publishers go away:
+        # destroying a publisher drops what DDS has not delivered yet.
+        for pub in pubs.values():
+            pub.wait_for_all_acked(Duration(seconds=2.0))
         if not quiet:
             print(f'[sam-replay] done: {stats.total} messages'
                   f'{f", {stats.clock_ticks} /clock ticks" if clock_hz else ""}', flush=True)
