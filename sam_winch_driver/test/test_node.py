@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import uuid
 from collections.abc import Iterator
 from typing import Any
@@ -19,8 +20,12 @@ def setup(ros_context: Any) -> Iterator[tuple[Any, Any, Any, ScriptedDrives]]:
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
+    from sam_winch_driver.driver import GIL_SWITCH_INTERVAL_S
     from sam_winch_driver.node import WinchDriverNode
 
+    # as main() does: the SYNC thread shares this process with the executor and the scripted drives
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     channel = f'node-{uuid.uuid4().hex[:8]}'
     with ScriptedDrives(channel) as drives:
         node = WinchDriverNode(context=ros_context, parameter_overrides=[
@@ -39,6 +44,7 @@ def setup(ros_context: Any) -> Iterator[tuple[Any, Any, Any, ScriptedDrives]]:
             ex.shutdown()
             node.destroy_node()
             peer.destroy_node()
+            sys.setswitchinterval(previous)
 
 
 def call(ex: Any, cli: Any) -> Any:
