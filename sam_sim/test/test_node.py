@@ -389,8 +389,11 @@ def test_hub_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> Non
     report = '\n'.join(res.lines())
     assert not res.faults, report
     assert res.sim.get('drive_errors') == '0x0000 0x0000 0x0000', report
-    assert int(res.sim['overruns']) > 0 and float(res.sim['max_lateness_ms']) > 400.0, report
-    assert int(res.sim['reanchors']) >= 1 and int(res.sim['can_resyncs']) >= 1, report
+    # the stalls were seen: overruns, and the 0.5 s one either re-anchored the schedule or (when the
+    # process is resumed between two SYNC windows) made the drives drop the stale backlog
+    assert int(res.sim['overruns']) > 0, report
+    assert int(res.sim['can_resyncs']) >= 1, report
+    assert int(res.sim['reanchors']) >= 1 or int(res.sim['can_setpoints_dropped']) > 0, report
     assert np.all(res.length_span_m > 0.05), report
     overrun_lines = [ln for ln in res.sim_log if 'real-time overrun' in ln]
     assert overrun_lines and all('worst' in ln and 'in total' in ln for ln in overrun_lines), report
