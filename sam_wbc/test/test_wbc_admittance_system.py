@@ -48,18 +48,22 @@ def test_wbc_and_admittance_processes_bring_the_com_under_the_hook(ros_context, 
     states: list[WbcState] = []
     node.create_subscription(JointState, '/sam/arm/effort_command',
                              lambda m: latest.__setitem__('tau', np.array(m.effort)), 10)
-    node.create_subscription(PlatformReference, '/sam/platform/reference', lambda m: latest.__setitem__('ref', m), 10)
+    first_ref: list[PlatformReference] = []
+
+    def on_ref(m: PlatformReference) -> None:
+        latest['ref'] = m
+        if not first_ref:
+            first_ref.append(m)
+
+    node.create_subscription(PlatformReference, '/sam/platform/reference', on_ref, 10)
     node.create_subscription(WbcState, '/sam/wbc/state', states.append, 50)
     pub = node.create_publisher(JointState, '/sam/arm/joint_states', 10)
     pub_winch = node.create_publisher(JointState, '/sam/winch/joint_states', 10)
     prev_v = np.zeros(3)
-    first_ref: list[PlatformReference] = []
 
     def tick() -> None:
         nonlocal prev_v
         ref = latest['ref']
-        if ref is not None and not first_ref:
-            first_ref.append(ref)
         x_p = x_start if ref is None else np.array([ref.position.x, ref.position.y, ref.position.z])
         pub_winch.publish(JointState(name=['winch_1', 'winch_2', 'winch_3'],
                                      position=[float(a) for a in rigging.ik(x_p).lengths]))
@@ -82,7 +86,9 @@ def test_wbc_and_admittance_processes_bring_the_com_under_the_hook(ros_context, 
         assert com0 > 0.05
         # sam-admittance started where the (ideal) winches put the platform, not at the nominal position
         p0 = first_ref[0].position
-        assert np.allclose([p0.x, p0.y, p0.z], x_start, atol=1e-9)
+        # the admittance integrates one step per force it receives, so its first reference may already be
+        # a few steps on: micrometres, against the 22 mm between x_start and the nominal position
+        assert np.allclose([p0.x, p0.y, p0.z], x_start, atol=1e-4)
         spin_until(ex, lambda: np.hypot(states[-1].com.x, states[-1].com.y) < 0.01, 40.0,
                    message='the COM within 10 mm of the hook axis')
         last = states[-1]
