@@ -48,18 +48,12 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sam_description.cli import exit_if_help
+from sam_description.cli import run_node
 from sensor_msgs.msg import JointState
 
 from sam_description import Rigging, RiggingError, load_config
@@ -383,31 +377,7 @@ class AdmittanceNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    exit_if_help(args, 'sam-admittance', __doc__)
-    rclpy.init(args=args)
-    node = None
-    rc = 0
-    try:
-        node = AdmittanceNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        # Ctrl-C/SIGINT landing inside rclpy's C++ message conversion surfaces as a RuntimeError
-        # ("Unable to convert call argument") after the context was shut down: a clean stop.
-        if rclpy.ok():
-            raise
-    except AdmittanceError as exc:  # invalid parameters: stop with the reason
-        print(f'ERROR: sam-admittance: {exc}', flush=True)
-        rc = 1
-    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        print(f'ERROR: sam-admittance: {exc} (floating-point parameters need a decimal point, e.g. 500.0)', flush=True)
-        rc = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    return run_node('sam-admittance', AdmittanceNode, (AdmittanceError,), args, __doc__)
 
 
 if __name__ == '__main__':

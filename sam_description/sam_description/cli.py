@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import sys
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 ROS_ARGS_HELP = """\
 ROS arguments (after --ros-args):
@@ -40,3 +41,45 @@ def exit_if_help(argv: Sequence[str] | None, prog: str, doc: str | None) -> None
         print(body + '\n')
     print(ROS_ARGS_HELP)
     raise SystemExit(0)
+
+
+def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseException], ...],
+             argv: Sequence[str] | None = None, doc: str | None = None) -> int:
+    """The Jazzy node ``main()``: --help, init, spin, clean shutdown; exit 1 naming a start-up error.
+
+    ``errors`` are the node's own start-up errors (invalid parameters ...): printed as one
+    ``ERROR: prog: ...`` line. rclpy's parameter type/value exceptions get the same treatment, with
+    the usual cause (a float parameter written without a decimal point) spelled out.
+    """
+    import rclpy
+    from rclpy.exceptions import (
+        InvalidParameterTypeException,
+        InvalidParameterValueException,
+    )
+    from rclpy.executors import ExternalShutdownException
+
+    exit_if_help(argv, prog, doc)
+    rclpy.init(args=list(argv) if argv is not None else None)
+    node = None
+    rc = 0
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError:
+        # Ctrl-C/SIGINT landing inside rclpy's C++ message conversion surfaces as a RuntimeError
+        # ("Unable to convert call argument") after the context was shut down: a clean stop.
+        if rclpy.ok():
+            raise
+    except errors as exc:
+        print(f'ERROR: {prog}: {exc}', flush=True)
+        rc = 1
+    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        print(f'ERROR: {prog}: {exc} (floating-point parameters need a decimal point, e.g. 500.0)', flush=True)
+        rc = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc

@@ -42,19 +42,13 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_admittance.errors import AdmittanceError
-from sam_description.cli import exit_if_help
+from sam_description.cli import run_node
 from sam_description.model import load_reduced_model, robot_description
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -501,31 +495,7 @@ def _pose(msg: Any, p: np.ndarray, R: np.ndarray) -> None:
 
 
 def main(args: list[str] | None = None) -> int:
-    exit_if_help(args, 'sam-wbc', __doc__)
-    rclpy.init(args=args)
-    node = None
-    rc = 0
-    try:
-        node = WbcNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        # Ctrl-C/SIGINT landing inside rclpy's C++ message conversion surfaces as a RuntimeError
-        # ("Unable to convert call argument") after the context was shut down: a clean stop.
-        if rclpy.ok():
-            raise
-    except WbcError as exc:  # invalid parameters: stop with the reason
-        print(f'ERROR: sam-wbc: {exc}', flush=True)
-        rc = 1
-    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        print(f'ERROR: sam-wbc: {exc} (floating-point parameters need a decimal point, e.g. 500.0)', flush=True)
-        rc = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    return run_node('sam-wbc', WbcNode, (WbcError,), args, __doc__)
 
 
 if __name__ == '__main__':
