@@ -82,9 +82,11 @@ class SoakProbe:
         context: an initialised rclpy context.
         config: SAM constants.
         period_s: command period [s].
+        peak_speed: peak platform speed of the oscillation [m/s].
     """
 
-    def __init__(self, context: Any, config: SamConfig | None = None, period_s: float = 0.01) -> None:
+    def __init__(self, context: Any, config: SamConfig | None = None, period_s: float = 0.01,
+                 peak_speed: float = PEAK_SPEED) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -104,6 +106,7 @@ class SoakProbe:
         self.sim_diag: dict[str, str] = {}
         self.master_diag: dict[str, str] = {}
         self.moving = False
+        self.peak_speed = float(peak_speed)
         self.t0 = 0.0
         self.x0 = np.asarray(self.cfg.platform.nominal_position, dtype=float)
         self.max_error = 0.0
@@ -150,7 +153,7 @@ class SoakProbe:
         if not self.moving:
             return
         t = time.monotonic() - self.t0
-        w = PEAK_SPEED / AMPLITUDE
+        w = self.peak_speed / AMPLITUDE
         # smooth start: the amplitude ramps in over the first 2 s (no step in speed)
         ramp = min(1.0, t / 2.0)
         y = AMPLITUDE * ramp * math.sin(w * t)
@@ -180,11 +183,12 @@ class SoakProbe:
 
 def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: Any,
         sim_args: tuple[str, ...] = (), heartbeat_timeout_s: float = 0.35,
-        stalls: tuple[tuple[float, float], ...] = ()) -> SoakResult:
+        stalls: tuple[tuple[float, float], ...] = (), peak_speed: float = PEAK_SPEED) -> SoakResult:
     """Start hub, sim and driver, command the oscillation for ``seconds``, return what was measured.
 
     ``stalls``: (at [s] into the window, for [s]) pairs: the sim process is stopped (SIGSTOP)
     that long, as a scheduling hiccup of a loaded machine would (all its threads at once).
+    ``peak_speed``: peak platform speed of the commanded oscillation [m/s].
 
     ``start(cmd, *args, name=...)`` starts an entry point and returns a
     :class:`sam_description.testing.EntryPointProcess` (the caller stops it: the test's
@@ -202,7 +206,7 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
                     '-p', 'auto_enable:=true', '-p', f'sync_period_s:={1.0 / rate_hz}',
                     '-p', f'heartbeat_timeout_s:={heartbeat_timeout_s}', name='sam-winch-driver')
         drv.wait_for_output('drives enabled', 60.0)
-        probe = SoakProbe(ctx)
+        probe = SoakProbe(ctx, peak_speed=peak_speed)
         probe.spin_until(lambda: probe.last_lengths is not None and probe.sim_diag and probe.master_diag, 30.0,
                          'joint states and diagnostics')
         probe.start_motion()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 import time
 from pathlib import Path
@@ -373,19 +374,43 @@ def test_hub_path_at_500_hz_commanded_motion_without_faults(spawn, ros_context) 
 @pytest.mark.system
 @pytest.mark.timeout(300)
 def test_hub_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> None:
-    """The artefact this design removes: the sim process stopped (SIGSTOP) while the cables move
-    at full speed. Short stalls (40-150 ms, 6-25x the 2000-increment following-error window's
-    worth of motion at 0.23 m/s) are caught up by replaying the queued set-points; a 0.5 s stall
-    (> max_catch_up_s) re-anchors the sim's schedule and the drives catch up on the live
-    set-points. No drive faults; the sim reports the overruns and the re-anchor."""
-    from sam_sim.soak import run
+    """The artefact this design removes: the sim process stopped (SIGSTOP) while the cables move.
+    Short stalls (0.1 and 0.2 s, 2-4x the 2000-increment following-error window's worth of
+    motion) are caught up by replaying the queued set-points; a 0.5 s stall (> max_catch_up_s)
+    re-anchors the sim's schedule and the drives catch up on the live set-points. No drive
+    faults; the sim reports the overruns and the re-anchor.
+
+    The cables move at 80 % of the one speed at which a drive survives *any* gap in the master's
+    SYNCs (sqrt(2 a W): a motor on the reference stops within the window W when the set-points
+    stop): on a loaded 2-core machine the driver and hub processes are starved too, for tens of
+    ms, and at the full 0.23 m/s that alone is a genuine following error (seen in CI) — a fault
+    of the driver's process, not the sim stall this test is about. Full speed is
+    test_hub_path_at_500_hz_commanded_motion_without_faults.
+    """
+    from sam_description import Rigging, load_config
+    from sam_sim.soak import AMPLITUDE, DIRECTION, run
 
     def start(cmd: str, *args: str, name: str):
         return spawn(_entry(cmd, 'sam_sim' if cmd == 'sam-sim' else 'sam_winch_driver'), *args, name=name)
 
-    stalls = ((2.0, 0.04), (4.0, 0.1), (6.0, 0.15), (8.0, 0.5))
+    cfg = load_config()
+    w = cfg.winch
+    inc_per_m = w.increments_per_turn * w.gear_ratio / (2.0 * math.pi * w.spool_radius)
+    accel = w.motor_max_acceleration * w.increments_per_turn / (2.0 * math.pi)  # [inc/s^2]
+    cable_safe = math.sqrt(2.0 * accel * w.following_error_window) / inc_per_m  # [m/s]
+    rig = Rigging.from_config(cfg)
+    x0 = np.asarray(cfg.platform.nominal_position, dtype=float)
+    ratio = max(float(np.abs(rig.ik_jacobian(x0 + y * DIRECTION) @ DIRECTION).max())
+                for y in np.linspace(-AMPLITUDE, AMPLITUDE, 41))  # cable speed per platform speed
+    peak = 0.8 * cable_safe / ratio
+    # at the speed peaks (the window starts 2 s into the motion), the 0.2 s stall spans more than
+    # twice the window's worth of motion: without the queue it would fault
+    half = math.pi * AMPLITUDE / peak  # half a period of the oscillation [s]
+    stalls = ((half - 2.0, 0.1), (2.0 * half - 2.0, 0.2), (3.0 * half - 2.0, 0.5))
+    assert stalls[-1][0] < 11.0
+    assert 0.2 * peak * ratio * inc_per_m > 2 * w.following_error_window
     res = run(12.0, 500.0, start=start, context=ros_context, heartbeat_timeout_s=1.0, stalls=stalls,
-              sim_args=('-p', 'overrun_report_period_s:=1.0'))
+              sim_args=('-p', 'overrun_report_period_s:=1.0'), peak_speed=peak)
     report = '\n'.join(res.lines())
     assert not res.faults, report
     assert res.sim.get('drive_errors') == '0x0000 0x0000 0x0000', report
