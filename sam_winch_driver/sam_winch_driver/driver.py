@@ -11,7 +11,9 @@
    lock-stepped caller): supervise (heartbeat age, NMT state, TPDO1 age, CiA 402 fault, limit
    sensor plausibility) -> per drive a controlword and a target (the command through a
    velocity/acceleration-limited profile, :mod:`.ramp`) -> one RPDO per drive -> SYNC -> master
-   heartbeat when due. TPDOs are decoded in the python-can notifier thread into plain attributes.
+   heartbeat when due. TPDOs are decoded in the python-can notifier thread into plain attributes,
+   straight from the frame (:class:`FrameDispatch`, a table by COB-ID); every other frame (SDO,
+   NMT heartbeat, EMCY) goes on to canopen.
 3. ``enable()`` / ``disable()`` / ``halt()`` / ``recover()`` change the driver mode; the cycle
    carries the drives through the CiA 402 transitions.
 
@@ -184,7 +186,7 @@ class Mode(Enum):
 
 @dataclass
 class Drive:
-    """Master-side image of one drive; written by the notifier thread (TPDO, heartbeat, EMCY)."""
+    """Master-side image of one drive; written by the receive thread (TPDO, heartbeat, EMCY)."""
 
     node_id: int
     name: str
@@ -205,7 +207,6 @@ class Drive:
     fault: str = ''  #: latched reason this drive stopped the system, '' = none
     error_code: int = 0  #: last EMCY code (0 = none since the last recovery)
     emcy_log: list[Emergency] = field(default_factory=list)
-    rx_cpu_ns: int = 0  #: CPU spent decoding this drive's TPDOs (benchmarks) [ns]
     _reset_edge: int = 0  #: fault reset: cycles spent in the bit-7-low phase
     # Velocity estimate: positions sampled every cycle over a short window.
     _vel_pos: list[int] = field(default_factory=lambda: [0] * 16)
@@ -272,6 +273,46 @@ class _Command:
     increments: tuple[int, ...]
     inc_rates: tuple[float, ...]
     stamp: float  #: monotonic reception time [s]
+
+
+class FrameDispatch(can.Listener):
+    """The driver's receive listener: cyclic TPDOs decoded straight from the frame, the rest to canopen.
+
+    It takes the place of canopen's ``MessageListener`` in ``network.listeners`` (so the notifier
+    thread canopen starts, or any caller pumping those listeners, feeds it). A data frame whose
+    standard COB-ID has a handler goes to that handler with its payload and nothing else runs:
+    canopen's generic path for a TPDO (listener -> ``Network.notify`` -> ``PdoMap.on_message``:
+    a condition variable, the map's own copy, period bookkeeping, then the callbacks) costs
+    several times the decode itself at 1 kHz x 3 drives. Every other frame (SDO, heartbeat,
+    EMCY, NMT, a remote or extended frame) goes to canopen unchanged.
+
+    A handler that raises (e.g. a TPDO of the wrong length) is counted and logged, rate-limited,
+    and the frame dropped: as with canopen, one bad frame never stops reception.
+    """
+
+    def __init__(self, network: canopen.Network) -> None:
+        self.network = network
+        self._canopen = canopen.network.MessageListener(network)
+        self.handlers: dict[int, Callable[[bytearray], None]] = {}  #: COB-ID -> payload handler
+        self.errors = 0  #: frames a handler rejected
+
+    def on_message_received(self, msg: can.Message) -> None:
+        handler = self.handlers.get(msg.arbitration_id)
+        if handler is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._canopen.on_message_received(msg)
+            return
+        try:
+            handler(msg.data)
+        except Exception as exc:  # noqa: BLE001  # the receive thread must go on
+            self.errors += 1
+            if self.errors < 10 or self.errors % 1000 == 0:
+                logger.error('frame 0x%03X rejected (%d so far): %s', msg.arbitration_id, self.errors, exc)
+
+    # python-can's Notifier calls listener(msg): skip Listener.__call__'s extra frame
+    __call__ = on_message_received
+
+    def stop(self) -> None:
+        """Nothing to release (Listener interface)."""
 
 
 class CycleStats:
@@ -355,12 +396,18 @@ class WinchDriver:
         self._tpdo2_struct = None
         self._rpdo_maps: list = []
         # Cyclic frames built once: the COB-IDs come from canopen's maps (RPDO) and services
-        # (SYNC, heartbeat); only the payload bytes change per cycle. Every python-can backend
-        # copies or serialises a message in send(), so reusing the object is safe.
+        # (SYNC, heartbeat); only the payload changes per cycle. Every python-can backend
+        # copies or serialises a message in send(), so reusing the object is safe. The payloads
+        # are immutable ``bytes`` (a fresh one per cycle from struct.pack) rather than the
+        # bytearray Message makes: a backend's copy of bytes is free (the virtual backend's
+        # deepcopy of a bytearray payload was a third of its send; SocketCAN's bytes(data) and
+        # python-can-remote's list(data) read either alike).
         self._rpdo_msgs: list[can.Message] = []
-        self._sync_msg = can.Message(arbitration_id=0x80, data=b'', is_extended_id=False)
-        self._hb_msg = can.Message(arbitration_id=0x700 + self.config.master_node_id, data=b'\x05',
-                                   is_extended_id=False)  # NMT state OPERATIONAL
+        self._sync_msg = can.Message(arbitration_id=0x80, is_extended_id=False)
+        self._sync_msg.data = b''
+        self._hb_msg = can.Message(arbitration_id=0x700 + self.config.master_node_id, dlc=1, is_extended_id=False)
+        self._hb_msg.data = b'\x05'  # NMT state OPERATIONAL
+        self.dispatch: FrameDispatch | None = None  #: the receive listener (set by start())
         self._supervising = False  # off until every drive is OPERATIONAL (start-up is not a fault)
         self._power_off = False  # disable() while FAULTED
         self.cycle_errors = 0
@@ -398,6 +445,8 @@ class WinchDriver:
         self._rpdo_maps, self._rpdo_msgs = [], []
         self._cycle_count = 0
         net = canopen.Network(self.bus)
+        self.dispatch = FrameDispatch(net)
+        net.listeners = [self.dispatch]  # instead of canopen's MessageListener, which it wraps
         net.connect()
         self.network = net
         try:
@@ -515,39 +564,42 @@ class WinchDriver:
                          d.state.label, error_name(d.error_code), d.error_code)
 
     def _install_pdos(self, d: Drive) -> None:
+        # The TPDO maps give the COB-IDs and the codec; reception is FrameDispatch's, not canopen's.
         rmap = pdo.install_local_map(d.node, pdo.rpdo1(), tpdo=False)
-        t1 = pdo.install_local_map(d.node, pdo.tpdo1(), tpdo=True)
-        t2 = pdo.install_local_map(d.node, pdo.tpdo2(self.config.tpdo2_divider), tpdo=True)
+        t1 = pdo.install_local_map(d.node, pdo.tpdo1(), tpdo=True, subscribe=False)
+        t2 = pdo.install_local_map(d.node, pdo.tpdo2(self.config.tpdo2_divider), tpdo=True, subscribe=False)
         self._rpdo_struct = pdo.map_struct(rmap)
         self._tpdo1_struct = pdo.map_struct(t1)
         self._tpdo2_struct = pdo.map_struct(t2)
         self._rpdo_maps.append(rmap)
-        self._rpdo_msgs.append(can.Message(arbitration_id=rmap.cob_id, data=bytearray(len(rmap.data)),
-                                           is_extended_id=False))
-        t1.add_callback(self._tpdo1_callback(d))
-        t2.add_callback(self._tpdo2_callback(d))
+        msg = can.Message(arbitration_id=rmap.cob_id, dlc=len(rmap.data), is_extended_id=False)
+        msg.data = bytes(len(rmap.data))  # immutable payload: cycle() puts in a new one (see __init__)
+        self._rpdo_msgs.append(msg)
+        assert self.dispatch is not None
+        self.dispatch.handlers[t1.cob_id] = self._tpdo1_handler(d)
+        self.dispatch.handlers[t2.cob_id] = self._tpdo2_handler(d)
 
     # ------------------------------------------------------------------ receive (notifier thread)
-    def _tpdo1_callback(self, d: Drive) -> Callable[[object], None]:
+    def _tpdo1_handler(self, d: Drive) -> Callable[[bytearray], None]:
+        """TPDO1 payload -> statusword, state, position, reception time (FrameDispatch handler)."""
         unpack = self._tpdo1_struct.unpack_from  # type: ignore[union-attr]
-        clock, states, cpu = self._clock, _STATE_OF_STATUSWORD, time.thread_time_ns
+        clock, states = self._clock, _STATE_OF_STATUSWORD
 
-        def on_tpdo1(pdo_map) -> None:  # type: ignore[no-untyped-def]
-            t0 = cpu()
-            sw, pos = unpack(pdo_map.data)
+        def on_tpdo1(data: bytearray) -> None:
+            sw, pos = unpack(data)
             d.statusword, d.position = sw, pos
             d.state = states[sw & 0x7F]
             d.tpdo1_time = clock()
             d.tpdo1_count += 1
-            d.rx_cpu_ns += cpu() - t0
 
         return on_tpdo1
 
-    def _tpdo2_callback(self, d: Drive) -> Callable[[object], None]:
+    def _tpdo2_handler(self, d: Drive) -> Callable[[bytearray], None]:
+        """TPDO2 payload -> motor current, digital inputs (FrameDispatch handler)."""
         unpack = self._tpdo2_struct.unpack_from  # type: ignore[union-attr]
 
-        def on_tpdo2(pdo_map) -> None:  # type: ignore[no-untyped-def]
-            d.current_raw, d.digital_inputs = unpack(pdo_map.data)
+        def on_tpdo2(data: bytearray) -> None:
+            d.current_raw, d.digital_inputs = unpack(data)
             d.tpdo2_count += 1
 
         return on_tpdo2
@@ -763,7 +815,8 @@ class WinchDriver:
             if self._supervising:
                 mode = self._supervise(t, mode)
             cmd = self._command
-            pack = self._rpdo_struct.pack_into  # type: ignore[union-attr]
+            pack = self._rpdo_struct.pack  # type: ignore[union-attr]
+            msgs = self._rpdo_msgs
             bus, lock = net.bus, net.send_lock
             k = self._cycle_count % self.VELOCITY_WINDOW
             all_enabled = True
@@ -795,10 +848,7 @@ class WinchDriver:
                     target = actual if st is not DriveState.OPERATION_ENABLED else d.target
                 d.controlword = cw
                 d.target = target
-                msg = self._rpdo_msgs[i]
-                pack(msg.data, 0, cw, target)
-                with lock:
-                    bus.send(msg)
+                msgs[i].data = pack(cw, target)
             if (mode is Mode.ENABLING or mode is Mode.RECOVERING) and self.drives:
                 if all_enabled:
                     self._enabled_at = t
@@ -813,7 +863,9 @@ class WinchDriver:
                     self._set_mode(Mode.HALTED)
                     self._transition_error = StateTransitionError('OPERATION ENABLED', stuck, self.ENABLE_TIMEOUT)
                     self._fault_message = str(self._transition_error)
-        with lock:
+        with lock:  # one acquisition for the cycle's frames, back to back on the bus
+            for msg in msgs:
+                bus.send(msg)
             bus.send(self._sync_msg)  # after the RPDOs: the drives apply this cycle's targets at it
             # From the very first cycle: a drive's consumer (0x1016) only starts at the first heartbeat.
             if self._cycle_count % self._hb_every == 0:

@@ -8,9 +8,11 @@ ships with RPDO2-4 / TPDO2-4 valid, and an unused event-driven TPDO would eat th
 
 The mapping is written with :class:`~sam_winch_driver.sdo.SdoConfigurator` (retries, errors
 naming the object) rather than ``PdoMap.save()``; the same layout is then installed in the local
-``canopen`` PdoMap (``subscribe()``, no SDO) so reception and COB-IDs stay canopen's. The codec
-packs/unpacks the map's bytes with one precompiled ``struct`` built from the map's variables:
-canopen's per-variable ``.raw`` path costs ~10x more, which matters at 1 kHz x 3 drives.
+``canopen`` PdoMap (no SDO), which gives the COB-IDs and the codec. The codec packs/unpacks the
+map's bytes with one precompiled ``struct`` built from the map's variables: canopen's
+per-variable ``.raw`` path costs ~10x more, which matters at 1 kHz x 3 drives. The driver
+receives its TPDOs itself (``subscribe=False``, see ``driver.FrameDispatch``); a subscribed map
+is fed by canopen as usual.
 """
 
 from __future__ import annotations
@@ -79,8 +81,12 @@ def write_mapping(sdo: SdoConfigurator, node_id: int, rpdos: list[PdoLayout], tp
             sdo.write(comm + n - 1, 1, cid)
 
 
-def install_local_map(node: RemoteNode, layout: PdoLayout, *, tpdo: bool) -> PdoMap:
-    """Mirror a layout already written to the drive into canopen's local PdoMap (no SDO)."""
+def install_local_map(node: RemoteNode, layout: PdoLayout, *, tpdo: bool, subscribe: bool = True) -> PdoMap:
+    """Mirror a layout already written to the drive into canopen's local PdoMap (no SDO).
+
+    ``subscribe``: a TPDO map is fed by canopen's reception (``PdoMap.on_message``); False leaves
+    reception to the caller (the map then only describes the layout and COB-ID).
+    """
     pdo_map = (node.tpdo if tpdo else node.rpdo)[layout.number]
     pdo_map.clear()
     for index, subindex, bits in layout.entries:
@@ -88,7 +94,7 @@ def install_local_map(node: RemoteNode, layout: PdoLayout, *, tpdo: bool) -> Pdo
     pdo_map.cob_id = cob_id(node.id, layout.number, tpdo)
     pdo_map.trans_type = layout.trans_type
     pdo_map.enabled = True
-    if tpdo:
+    if tpdo and subscribe:
         pdo_map.subscribe()
     return pdo_map
 
