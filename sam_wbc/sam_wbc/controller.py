@@ -56,7 +56,7 @@ from sam_description.model import SamModel, load_reduced_model
 
 from .config import WbcConfig
 from .errors import InputShapeError, NonFiniteInputError, QuaternionNormError, WorkspaceError
-from .hierarchy import Decoupling, decouple, smallest_singular_value, task_layout
+from .hierarchy import Decoupler, Decoupling, HierarchyError, smallest_singular_value, task_layout
 from .kinematics import Kinematics, RobotState
 from .tasks import ComTask, EePoseTask, JointDampingTask
 
@@ -131,7 +131,7 @@ class WholeBodyController:
         self.arm = pin.buildReducedModel(self.model, locked, pin.neutral(self.model))
         self.arm.armature = self.model.armature[self.aidx].copy()
         self.arm_data = self.arm.createData()
-        self._triu = np.triu_indices(7, 1)
+        self._lower7 = np.tril(np.ones((7, 7), dtype=bool), -1)
         self.ee_task = EePoseTask(self.config.ee_stiffness, self.config.ee_damping)
         self.com_task = ComTask(self.config.com_stiffness, self.config.com_damping,
                                 self.config.com_target_xy, self.config.com_height)
@@ -139,14 +139,17 @@ class WholeBodyController:
                                            index=3 + ELBOW_JOINT, nv=10)
         self.layout_full = task_layout((6, 3, 1))
         self.layout_locked = task_layout((6, 1))
-        # Preallocated model of the closed loop (M~^-1, C~) and task stack buffers.
+        # Preallocated model of the closed loop (M~^-1, C~) and the task stacks (the decouplers'
+        # workspaces): only the state-dependent blocks are written per step. The elbow rows are
+        # constant (J: a unit row, dJ: zero).
         self._Minv = np.zeros((10, 10))
         self._Minv[:3, :3] = np.diag(1.0 / self.config.admittance_mass)
         self._C = np.zeros((10, 10))
-        self._J = np.zeros((10, 10))
-        self._Jd = np.zeros((10, 10))
-        self._gamma = np.zeros(10)
-        self._gamma_dot = np.zeros(10)
+        self._Minv_arm = np.zeros((7, 7))
+        self._dec_full = Decoupler(self.layout_full)
+        self._dec_full.J[9] = self.elbow_task.J[0]
+        self._dec_locked = Decoupler(self.layout_locked)
+        self._dec_locked.J[6] = self.elbow_task.J[0, 3:]
         self._acc = np.zeros(10)
         self._inv_mv = 1.0 / self.config.admittance_mass
         self._has_target = False
@@ -180,6 +183,9 @@ class WholeBodyController:
         self._D_full = np.concatenate((ee.damping, com.damping, el.damping))
         self._K_locked = np.concatenate((ee.stiffness, el.stiffness))
         self._D_locked = np.concatenate((ee.damping, el.damping))
+        # F = -K p - D v as (-K) p + (-D) v: the same numbers, two operations fewer
+        self._neg_K_full, self._neg_D_full = -self._K_full, -self._D_full
+        self._neg_K_locked, self._neg_D_locked = -self._K_locked, -self._D_locked
 
     # ------------------------------------------------------------------ targets
     @property
@@ -238,25 +244,31 @@ class WholeBodyController:
         """Arm gravity compensation g_a(q) [N m] (the safe hold on stale input)."""
         return pin.computeGeneralizedGravity(self.arm, self.arm_data, np.asarray(q, dtype=float)).copy()
 
-    def _closed_loop_terms(self, st: RobotState) -> ClosedLoopTerms:
+    def _load_terms(self, st: RobotState) -> tuple[Decoupler, np.ndarray, np.ndarray, np.ndarray]:
+        """Write the task stack and M~^-1, C~ of ``st`` into the workspace: (decoupler, M~^-1, C~, C_0)."""
         q_a, dq_a = st.gamma[3:], st.gamma_dot[3:]
         # Fixed-base arm: M_aa^-1 (Pinocchio fills the upper triangle only) and C_0.
         Mi_a = pin.computeMinverse(self.arm, self.arm_data, q_a)
-        Mi_a[self._triu[1], self._triu[0]] = Mi_a[self._triu]
         C_a = pin.computeCoriolisMatrix(self.arm, self.arm_data, q_a, dq_a)
         if self.config.com_task_enabled:
-            J, Jd = self._J, self._Jd
+            dec = self._dec_full
+            J, Jd = dec.J, dec.J_dot
             J[:6] = st.J_ee
             J[6:9] = st.J_com
-            J[9:] = self.elbow_task.J
             Jd[:6] = st.J_ee_dot
             Jd[6:9] = st.J_com_dot
-            self._Minv[3:, 3:] = Mi_a
-            self._C[3:, 3:] = C_a
-            return ClosedLoopTerms(J, Jd, self._Minv, self._C)
-        J = np.concatenate((st.J_ee[:, 3:], self.elbow_task.J[:, 3:]))
-        Jd = np.concatenate((st.J_ee_dot[:, 3:], np.zeros((1, 7))))
-        return ClosedLoopTerms(J, Jd, Mi_a, C_a)
+            M_inv, C = self._Minv, self._C
+            M_aa_inv = M_inv[3:, 3:]
+            C[3:, 3:] = C_a
+        else:
+            dec = self._dec_locked
+            dec.J[:6] = st.J_ee[:, 3:]
+            dec.J_dot[:6] = st.J_ee_dot[:, 3:]
+            M_inv = M_aa_inv = self._Minv_arm
+            C = C_a
+        M_aa_inv[...] = Mi_a
+        np.copyto(M_aa_inv, Mi_a.T, where=self._lower7)
+        return dec, M_inv, C, C_a
 
     def closed_loop_terms(self, q: np.ndarray, dq: np.ndarray, x_p: np.ndarray,
                           dx_p: np.ndarray) -> ClosedLoopTerms:
@@ -265,8 +277,8 @@ class WholeBodyController:
         10 generalized coordinates [x_p; q] with the COM task on, the 7 arm joints with it off.
         """
         st = self.kin.update(np.concatenate((x_p, q)), np.concatenate((dx_p, dq)))
-        t = self._closed_loop_terms(st)
-        return ClosedLoopTerms(t.J.copy(), t.J_dot.copy(), t.M_inv.copy(), t.C.copy())
+        dec, M_inv, C, _ = self._load_terms(st)
+        return ClosedLoopTerms(dec.J.copy(), dec.J_dot.copy(), M_inv.copy(), C.copy())
 
     def step(self, q: np.ndarray, dq: np.ndarray, x_p: np.ndarray, dx_p: np.ndarray,
              ddx_p: np.ndarray | None = None, *, with_sigma: bool = False, dt: float | None = None) -> WbcOutput:
@@ -279,14 +291,18 @@ class WholeBodyController:
             with_sigma: also compute sigma_min of J_bar (an SVD, ~10 us).
             dt: time since the previous step [s] (advances the COM target ramp); default
                 ``config.control_period_s``.
+
+        Raises:
+            InputShapeError: the state does not have 3 + 7 coordinates.
+            NonFiniteInputError: NaN/Inf in the state (or a non-finite torque computed from it).
+            HierarchyError: the task stack cannot be decoupled even regularised.
         """
         cfg = self.config
-        g, gd = self._gamma, self._gamma_dot
-        g[:3] = x_p
-        g[3:] = q
-        gd[:3] = dx_p
-        gd[3:] = dq
-        st = self.kin.update(g, gd)
+        g = np.concatenate((x_p, q), dtype=float)  # fresh: the returned state keeps them
+        gd = np.concatenate((dx_p, dq), dtype=float)
+        if g.shape != (10,) or gd.shape != (10,):
+            raise InputShapeError('state [x_p; q] and [dx_p; dq]', min(g.size, gd.size), 10)
+        st = self.kin.update_owned(g, gd)
         if not self._started:
             self.com_task.hold_height(st)
             if cfg.com_target_rate_mps > 0.0:
@@ -302,49 +318,63 @@ class WholeBodyController:
         if self._hold_requested:
             self.ee_task.set_target(st.ee_position, st.ee_rotation)
             self._hold_requested = False
-        terms = self._closed_loop_terms(st)
-        C0_dq = terms.C[-7:, -7:] @ gd[3:]
-        p1 = self.ee_task.compute_error(st)
-        p3 = self.elbow_task.compute_error(st)
+        dec, M_inv, C, C_a = self._load_terms(st)
+        # the stacked task error [p_1; p_2; p_3] (p_2 only with the COM task on)
+        p = np.empty(dec.n)
+        ee_quat = self.ee_task.write_error(st, p[:6])
+        self.elbow_task.write_error(st, p[-1:])
         acc = self._acc
-        if cfg.com_task_enabled:
-            dec = decouple(terms.J, terms.J_dot, terms.M_inv, terms.C, gd, self.layout_full,
-                           pivot_threshold=cfg.pivot_threshold, regularization=cfg.regularization)
-            p2 = self.com_task.compute_error(st)
-            # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
-            F = -self._K_full * np.concatenate((p1, p2, p3)) - self._D_full * dec.v
-            f1, f2, f3 = F[:6], F[6:9], F[9:]
-            tau = dec.tau_mu + dec.J_bar.T @ F
-            tau_p = tau[:3].copy()
-            acc[:3] = (tau_p - cfg.admittance_damping * gd[:3]) * self._inv_mv
-            tau_task_a = tau[3:]
-        else:
-            dec = decouple(terms.J, terms.J_dot, terms.M_inv, terms.C, gd[3:], self.layout_locked,
-                           pivot_threshold=cfg.pivot_threshold, regularization=cfg.regularization)
-            p2 = self.com_task.compute_error(st)
-            F = -self._K_locked * np.concatenate((p1, p3)) - self._D_locked * dec.v
-            f1, f2, f3 = F[:6], np.zeros(3), F[6:]
-            tau_task_a = dec.tau_mu + dec.J_bar.T @ F
-            tau_p = np.zeros(3)
-            acc[:3] = 0.0 if ddx_p is None else ddx_p
+        try:
+            if cfg.com_task_enabled:
+                self.com_task.write_error(st, p[6:9])
+                d = dec.decouple(M_inv, C, gd, pivot_threshold=cfg.pivot_threshold,
+                                 regularization=cfg.regularization)
+                # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
+                F = self._neg_K_full * p + self._neg_D_full * d.v
+                p2, f2 = p[6:9], F[6:9]
+                # tau~ = tau_mu + J_bar^T F = J_bar^T (mu_off v + F)
+                tau = np.dot(d.mu_off_v + F, d.J_bar)
+                tau_p = tau[:3]
+                np.multiply(tau_p - cfg.admittance_damping * gd[:3], self._inv_mv, out=acc[:3])
+                tau_task_a = tau[3:]
+            else:
+                d = dec.decouple(M_inv, C, gd[3:], pivot_threshold=cfg.pivot_threshold,
+                                 regularization=cfg.regularization)
+                p2 = self.com_task.compute_error(st)
+                F = self._neg_K_locked * p + self._neg_D_locked * d.v
+                f2 = np.zeros(3)
+                tau_task_a = np.dot(d.mu_off_v + F, d.J_bar)
+                tau_p = np.zeros(3)
+                acc[:3] = 0.0 if ddx_p is None else ddx_p
+        except HierarchyError:
+            _require_finite(g, gd)  # a NaN state makes J M^-1 J^T "not positive definite": say so
+            raise
         # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd (module doc).
         rnea = pin.rnea(self.model, self.data_rnea, g, gd, acc)
-        tau_m = tau_task_a + rnea[3:] - C0_dq
+        tau_m = tau_task_a + rnea[3:] - np.dot(C_a, gd[3:])
         lim = cfg.torque_limit
         saturated = not (np.abs(tau_m) <= lim).all()  # also true for NaN
         if saturated:
             if not np.isfinite(tau_m).all():  # never command NaN: the caller holds (node: gravity hold)
                 raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
             tau_m = np.clip(tau_m, -lim, lim)
-        sigma = smallest_singular_value(dec.J_bar) if with_sigma else math.nan
-        ee_err = p1.copy()
-        ee_err[3:] = self.ee_task.rotation_vector_error(st)
+        sigma = smallest_singular_value(d.J_bar) if with_sigma else math.nan
+        ee_err = np.empty(6)
+        ee_err[:3] = p[:3]
+        ee_err[3], ee_err[4], ee_err[5] = EePoseTask.rotation_vector(ee_quat)
         return WbcOutput(arm_torque=tau_m, platform_force=tau_p, platform_acceleration=acc[:3].copy(),
                          ee_position=st.ee_position, ee_rotation=st.ee_rotation, ee_error=ee_err,
-                         ee_force=f1, com=st.com, com_target=self.com_task.target.copy(), com_error=p2,
-                         com_force=f2, elbow_force=float(f3[0]), saturated=saturated,
-                         min_pivot=dec.min_pivot, damping=dec.damping, sigma_min=sigma,
-                         holding=not self._has_target, decoupling=dec, state=st)
+                         ee_force=F[:6], com=st.com, com_target=self.com_task.target.copy(), com_error=p2,
+                         com_force=f2, elbow_force=float(F[-1]), saturated=saturated,
+                         min_pivot=d.min_pivot, damping=d.damping, sigma_min=sigma,
+                         holding=not self._has_target, decoupling=d, state=st)
+
+
+def _require_finite(gamma: np.ndarray, gamma_dot: np.ndarray) -> None:
+    """Raise NonFiniteInputError if the state holds NaN/Inf (the slow path of a failed step)."""
+    for name, a in (('state [x_p; q]', gamma), ('state [dx_p; dq]', gamma_dot)):
+        if not np.isfinite(a).all():
+            raise NonFiniteInputError(name, a)
 
 
 def _vector(name: str, x: object, n: int) -> np.ndarray:

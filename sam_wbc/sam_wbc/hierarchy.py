@@ -29,6 +29,13 @@ coupling, so the closed loop is ``Lambda_i dv_i + mu_ii v_i = F_i`` per task wit
 ``v = J_bar qd``. ``mu + mu^T = dLambda`` (block-diagonal), so ``mu_off`` is skew-symmetric and
 ``qd^T tau_mu = 0``: the decoupling does no work. ``J_bar^T F = sum_i N_i J_i^T F_i``.
 
+The control step needs only ``mu_off v``, not ``mu``. ``Lambda`` is block-diagonal and
+``lower(X)`` strictly block-lower, so ``mu_off = Lambda Z Lambda`` with
+``Z = (lower(X) - S)_off = lower(S^T) - upper(S)`` (strict block parts): ``Z`` is skew, and
+``mu_off v = Lambda (Z (Lambda v))`` costs three matrix-vector products. ``J_bar``, ``Y`` and ``K``
+come from one product ``L^-1 [J, J M^-1, dJ]``, and ``S = (K - Y C) Y^T``. ``mu`` and ``lower(X)``
+are formed only when asked for (:class:`Decoupling` computes them on first access).
+
 Near a singularity of the stack (e.g. ``[J_1; J_com]`` losing rank) ``W`` loses rank: when the
 smallest Cholesky pivot ``p`` falls below ``pivot_threshold``, ``lambda2 = regularization *
 (1 - p/p0)^2`` is added to the diagonal of ``W`` (damped least squares in the M^-1 metric), which
@@ -37,39 +44,25 @@ keeps ``J_bar``, ``Lambda`` and ``tau_mu`` bounded at the price of exact decoupl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from itertools import pairwise
 
+import eigenpy
 import numpy as np
 
 from .errors import WbcError
 
 try:
-    # NumPy's own LAPACK gufuncs (what numpy.linalg.cholesky/solve call): without the Python
-    # wrapper they cost ~2 us instead of ~8 us at 10x10, a third of the decoupling's budget.
-    # Failures are detected from the result (NaN), not from exceptions.
+    # NumPy's own LAPACK gufuncs (what numpy.linalg.svd calls): without the Python wrapper.
     from numpy.linalg import _umath_linalg as _lapack
 except ImportError:  # pragma: no cover - a NumPy without the private module: public API
     _lapack = None
 
-
-def _cholesky(W: np.ndarray) -> np.ndarray | None:
-    """Lower Cholesky factor of ``W``, or None if it is not (numerically) positive definite."""
-    if _lapack is None:  # pragma: no cover
-        try:
-            return np.linalg.cholesky(W)
-        except np.linalg.LinAlgError:
-            return None
-    with np.errstate(invalid='ignore'):
-        R = _lapack.cholesky_lo(W, signature='d->d')
-    return R if R[0, 0] == R[0, 0] else None  # LAPACK failure -> all NaN
-
-
-def _inverse(A: np.ndarray) -> np.ndarray:
-    if _lapack is None:  # pragma: no cover
-        return np.linalg.inv(A)
-    return _lapack.inv(A, signature='d->d')
+# Eigen's LLT and LU (eigenpy, which Pinocchio is built on): at 10x10 a factorisation through
+# eigenpy costs ~0.5 us against ~2.5 us for the LAPACK gufunc, whose per-call set-up dominates.
+_LLT_SUCCESS = eigenpy.ComputationInfo.Success
 
 
 def smallest_singular_value(A: np.ndarray) -> float:
@@ -93,6 +86,7 @@ class TaskLayout:
     strict_lower: np.ndarray  #: (n, n) 1 strictly below the diagonal blocks
     off_diag: np.ndarray  #: (n, n) 1 outside the diagonal blocks
     eye: np.ndarray  #: (n, n) identity
+    strict_upper: np.ndarray  #: (n, n) 1 strictly above the diagonal blocks
 
     @property
     def n(self) -> int:
@@ -106,7 +100,8 @@ def task_layout(sizes: tuple[int, ...]) -> TaskLayout:
     owner = np.repeat(np.arange(len(sizes)), sizes)
     bd = (owner[:, None] == owner[None, :]).astype(float)
     lower = (owner[:, None] > owner[None, :]).astype(float)
-    for a in (bd, lower):
+    upper = lower.T.copy()
+    for a in (bd, lower, upper):
         a.setflags(write=False)
     off = 1.0 - bd
     off.setflags(write=False)
@@ -114,22 +109,55 @@ def task_layout(sizes: tuple[int, ...]) -> TaskLayout:
     eye = np.eye(n)
     eye.setflags(write=False)
     return TaskLayout(sizes, tuple(slice(int(a), int(b)) for a, b in pairwise(ends)),
-                      bd, lower, off, eye)
+                      bd, lower, off, eye, upper)
 
 
-@dataclass
 class Decoupling:
-    """Result of :func:`decouple` (all in the stacked task coordinates, priority order)."""
+    """Result of :func:`decouple` (all in the stacked task coordinates, priority order).
 
-    J_bar: np.ndarray  #: (n, n) extended Jacobian
-    Lambda: np.ndarray  #: (n, n) block-diagonal task inertia
-    mu: np.ndarray  #: (n, n) task-space Coriolis/centrifugal matrix
-    v: np.ndarray  #: (n,) task velocities J_bar qd
-    tau_mu: np.ndarray  #: (n,) generalized force cancelling the off-diagonal blocks of mu
-    min_pivot: float  #: smallest Cholesky pivot of J M^-1 J^T (before regularisation)
-    damping: float  #: lambda^2 added to the diagonal of J M^-1 J^T (0 = exact)
-    K: np.ndarray  #: (n, n) L^-1 dJ (for dJ_bar)
-    lower_X: np.ndarray  #: (n, n) strictly block-lower part of L^-1 dW L^-T (for dJ_bar)
+    ``J_bar``, ``Lambda``, ``v``, ``mu_off_v``, ``K`` are computed by the decoupling; ``mu``,
+    ``lower_X`` and ``tau_mu`` are formed from them on first access (the control step does not
+    need them). The arrays are owned by this object: a later decoupling does not overwrite them.
+    """
+
+    __slots__ = ('J_bar', 'Lambda', 'v', 'mu_off_v', 'min_pivot', 'damping', 'K', 'S', 'layout',
+                 '_lower_X', '_mu', '_tau_mu')
+
+    def __init__(self, J_bar: np.ndarray, Lambda: np.ndarray, v: np.ndarray, mu_off_v: np.ndarray,
+                 min_pivot: float, damping: float, K: np.ndarray, S: np.ndarray, layout: TaskLayout) -> None:
+        self.J_bar = J_bar  #: (n, n) extended Jacobian
+        self.Lambda = Lambda  #: (n, n) block-diagonal task inertia
+        self.v = v  #: (n,) task velocities J_bar qd
+        self.mu_off_v = mu_off_v  #: (n,) mu_off v: the task-space force of tau_mu (tau_mu = J_bar^T mu_off v)
+        self.min_pivot = min_pivot  #: smallest Cholesky pivot of J M^-1 J^T (before regularisation)
+        self.damping = damping  #: lambda^2 added to the diagonal of J M^-1 J^T (0 = exact)
+        self.K = K  #: (n, n) L^-1 dJ (for dJ_bar)
+        self.S = S  #: (n, n) K Y^T - E (X = S + S^T)
+        self.layout = layout
+        self._lower_X: np.ndarray | None = None
+        self._mu: np.ndarray | None = None
+        self._tau_mu: np.ndarray | None = None
+
+    @property
+    def lower_X(self) -> np.ndarray:
+        """(n, n) strictly block-lower part of ``X = L^-1 dW L^-T`` (for dJ_bar)."""
+        if self._lower_X is None:
+            self._lower_X = (self.S + self.S.T) * self.layout.strict_lower
+        return self._lower_X
+
+    @property
+    def mu(self) -> np.ndarray:
+        """(n, n) task-space Coriolis/centrifugal matrix ``Lambda (lower(X) - S) Lambda``."""
+        if self._mu is None:
+            self._mu = self.Lambda @ (self.lower_X - self.S) @ self.Lambda
+        return self._mu
+
+    @property
+    def tau_mu(self) -> np.ndarray:
+        """(n,) generalized force cancelling the off-diagonal blocks of mu, ``J_bar^T mu_off v``."""
+        if self._tau_mu is None:
+            self._tau_mu = self.J_bar.T @ self.mu_off_v
+        return self._tau_mu
 
     def J_bar_dot(self) -> np.ndarray:
         """Time derivative of the extended Jacobian, ``K - lower(X) Lambda J_bar`` (n, n)."""
@@ -138,6 +166,71 @@ class Decoupling:
     def J_bar_inv(self, M_inv: np.ndarray) -> np.ndarray:
         """``J_bar^-1 = M^-1 J_bar^T Lambda`` (exact when not regularised)."""
         return M_inv @ self.J_bar.T @ self.Lambda
+
+
+class Decoupler:
+    """The decoupling of one task layout with its workspace (what the control step calls).
+
+    The caller writes the task stack into :attr:`J` and :attr:`J_dot` (views of one preallocated
+    ``[J, J M^-1, dJ]`` block, so that ``L^-1`` multiplies all three in one product) and calls
+    :meth:`decouple`. Holds Eigen factorisation objects: one instance per controller (not shared
+    between threads).
+    """
+
+    def __init__(self, layout: TaskLayout) -> None:
+        n = layout.n
+        self.layout = layout
+        self.n = n
+        self._B = np.zeros((n, 3 * n))
+        self.J = self._B[:, :n]  #: (n, n) stacked task Jacobians, priority order (write here)
+        self._JM = self._B[:, n:2 * n]
+        self.J_dot = self._B[:, 2 * n:]  #: (n, n) their time derivatives (write here)
+        self._llt = eigenpy.LLT(n)
+        self._lu = eigenpy.PartialPivLU(n)
+
+    def _cholesky(self, W: np.ndarray) -> tuple[np.ndarray | None, float]:
+        """Lower Cholesky factor of ``W`` and its smallest pivot squared; (None, 0) if not positive definite."""
+        llt = self._llt
+        # W is symmetric up to round-off; W.T hands Eigen the triangle LAPACK's potrf reads from
+        # W (eigenpy maps the C-ordered array transposed), which keeps the former round-off.
+        llt.compute(W.T)
+        if llt.info() != _LLT_SUCCESS:
+            return None, 0.0
+        R = llt.matrixL()
+        diag = R.diagonal().tolist()
+        p = min(diag)
+        if not (p > 0.0 and math.isfinite(sum(diag))):  # NaN/Inf in W: Eigen reports success
+            return None, 0.0
+        return R, p * p
+
+    def decouple(self, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray, *, pivot_threshold: float = 1e-5,
+                 regularization: float = 1e-4) -> Decoupling:
+        """Decoupling of the stack in :attr:`J`, :attr:`J_dot` (see :func:`decouple`)."""
+        lay, n = self.layout, self.n
+        J = self.J
+        np.matmul(J, M_inv, out=self._JM)
+        W = np.dot(self._JM, J.T)
+        damping = 0.0
+        R, min_pivot = self._cholesky(W)
+        if min_pivot < pivot_threshold:
+            damping = regularization * (1.0 - min_pivot / pivot_threshold) ** 2
+            R, _ = self._cholesky(W + damping * lay.eye)
+            if R is None:
+                msg = f'J M^-1 J^T is not positive definite even with damping {damping:g}'
+                raise HierarchyError(msg)
+        lu = self._lu
+        lu.compute(R)
+        T = lu.inverse()  # R^-1, lower triangular; its diagonal blocks are R_d^-1
+        L_inv = np.dot(R * lay.block_diag, T)
+        P = np.dot(L_inv, self._B)  # [J_bar, Y = J_bar M^-1, K = L^-1 dJ]
+        J_bar, Y, K = P[:, :n], P[:, n:2 * n], P[:, 2 * n:]
+        Td = T * lay.block_diag
+        Lam = np.dot(Td.T, Td)
+        S = np.dot(K - np.dot(Y, C), Y.T)  # K Y^T - E, E = Y C Y^T
+        Z = S.T * lay.strict_lower - S * lay.strict_upper  # (lower(X) - S)_off
+        v = np.dot(J_bar, qd)
+        mu_off_v = np.dot(Lam, np.dot(Z, np.dot(Lam, v)))
+        return Decoupling(J_bar, Lam, v, mu_off_v, min_pivot, damping, K, S, lay)
 
 
 def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray,
@@ -159,32 +252,13 @@ def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray,
             even after the maximal damping.
     """
     n = layout.n
+    J, J_dot, M_inv, C = (np.asarray(a, dtype=float) for a in (J, J_dot, M_inv, C))
     if J.shape != (n, n) or J_dot.shape != (n, n) or M_inv.shape != (n, n) or C.shape != (n, n):
         msg = (f'task stack must be square {n}x{n}: J {J.shape}, J_dot {J_dot.shape}, '
                f'M_inv {M_inv.shape}, C {C.shape}')
         raise HierarchyError(msg)
-    JM = J @ M_inv
-    W = JM @ J.T
-    damping = 0.0
-    R = _cholesky(W)
-    min_pivot = 0.0 if R is None else float(R.diagonal().min()) ** 2
-    if min_pivot < pivot_threshold:
-        damping = regularization * (1.0 - min_pivot / pivot_threshold) ** 2
-        R = _cholesky(W + damping * layout.eye)
-        if R is None:
-            msg = f'J M^-1 J^T is not positive definite even with damping {damping:g}'
-            raise HierarchyError(msg)
-    T = _inverse(R)  # R^-1, lower triangular; its diagonal blocks are R_d^-1
-    L_inv = (R * layout.block_diag) @ T
-    J_bar = L_inv @ J
-    K = L_inv @ J_dot
-    Td = T * layout.block_diag
-    Lam = Td.T @ Td
-    Y = J_bar @ M_inv
-    E = Y @ C @ Y.T
-    S = K @ Y.T - E  # X = S + S^T
-    lower_X = (S + S.T) * layout.strict_lower
-    mu = Lam @ (lower_X - S) @ Lam
-    v = J_bar @ qd
-    tau_mu = J_bar.T @ ((mu * layout.off_diag) @ v)
-    return Decoupling(J_bar, Lam, mu, v, tau_mu, min_pivot, damping, K, lower_X)
+    d = Decoupler(layout)
+    d.J[:] = J
+    d.J_dot[:] = J_dot
+    return d.decouple(M_inv, C, np.asarray(qd, dtype=float), pivot_threshold=pivot_threshold,
+                      regularization=regularization)

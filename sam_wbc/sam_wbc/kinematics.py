@@ -1,7 +1,7 @@
 """One Pinocchio pass per control step: every kinematic quantity the tasks read.
 
 :class:`Kinematics` wraps the reduced model (``gamma = [x_c, y_c, z_c, q_1..q_7]``, root frame
-``hook``) and fills a :class:`RobotState` with the EE pose, its Jacobian and Jacobian time
+``hook``) and fills a :class:`RobotState`, from one Pinocchio pass, with the EE pose, its Jacobian and Jacobian time
 variation (``LOCAL_WORLD_ALIGNED``: linear velocity of the ``ee`` origin and angular velocity,
 both in ``hook``), and the system COM with its Jacobian and time variation (from the centroidal
 map: ``A_g[:3] = m J_com``, ``dA_g[:3] = m dJ_com``). Tasks never call Pinocchio themselves.
@@ -19,7 +19,7 @@ from sam_description.model import SamModel
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
-@dataclass
+@dataclass(slots=True)
 class RobotState:
     """Kinematics of the reduced model at one instant (frame ``hook``, SI units)."""
 
@@ -36,28 +36,35 @@ class RobotState:
 
 
 class Kinematics:
-    """Evaluates :class:`RobotState` for the reduced model (two Data objects, no allocation of models)."""
+    """Evaluates :class:`RobotState` for the reduced model (one Data object, no allocation of models).
+
+    One Pinocchio pass: ``computeCentroidalMapTimeVariation`` runs the forward kinematics with
+    velocities and fills the joint Jacobians and their time variation as well as ``Ag``, ``dAg``
+    and the COM, so the EE frame quantities are read from the same Data.
+    """
 
     def __init__(self, sam: SamModel) -> None:
         self.sam = sam
         self.model = sam.model
         self.data = self.model.createData()
-        self.data_com = self.model.createData()
         self.ee_frame = sam.ee_frame
         self.shoulder_joint = self.model.getJointId(sam.config.arm.joint_names[1])
         self.mass = float(sum(inertia.mass for inertia in self.model.inertias))
         self.inv_mass = 1.0 / self.mass
 
     def update(self, gamma: np.ndarray, gamma_dot: np.ndarray) -> RobotState:
-        m, d, dc = self.model, self.data, self.data_com
-        pin.computeJointJacobiansTimeVariation(m, d, gamma, gamma_dot)
-        pin.updateFramePlacement(m, d, self.ee_frame)
-        J_ee = pin.getFrameJacobian(m, d, self.ee_frame, _LWA)
-        J_ee_dot = pin.getFrameJacobianTimeVariation(m, d, self.ee_frame, _LWA)
-        pin.computeCentroidalMapTimeVariation(m, dc, gamma, gamma_dot)
+        """Kinematics at (gamma, gamma_dot) (10,) each; the state holds copies of them."""
+        return self.update_owned(np.array(gamma, dtype=float), np.array(gamma_dot, dtype=float))
+
+    def update_owned(self, gamma: np.ndarray, gamma_dot: np.ndarray) -> RobotState:
+        """:meth:`update` for fresh float arrays the state may keep (no copies: the control step)."""
+        m, d, f = self.model, self.data, self.ee_frame
+        pin.computeCentroidalMapTimeVariation(m, d, gamma, gamma_dot)
+        oMf = pin.updateFramePlacement(m, d, f)
         inv_mass = self.inv_mass
-        oMf = d.oMf[self.ee_frame]
-        return RobotState(gamma=gamma.copy(), gamma_dot=gamma_dot.copy(), ee_position=oMf.translation.copy(),
-                          ee_rotation=oMf.rotation.copy(), J_ee=J_ee, J_ee_dot=J_ee_dot,
-                          com=dc.com[0].copy(), J_com=dc.Ag[:3] * inv_mass, J_com_dot=dc.dAg[:3] * inv_mass,
+        return RobotState(gamma=gamma, gamma_dot=gamma_dot, ee_position=oMf.translation.copy(),
+                          ee_rotation=oMf.rotation.copy(),
+                          J_ee=pin.getFrameJacobian(m, d, f, _LWA),
+                          J_ee_dot=pin.getFrameJacobianTimeVariation(m, d, f, _LWA),
+                          com=d.com[0].copy(), J_com=d.Ag[:3] * inv_mass, J_com_dot=d.dAg[:3] * inv_mass,
                           shoulder=d.oMi[self.shoulder_joint].translation.copy())

@@ -58,6 +58,10 @@ class Task(abc.ABC):
         """Drift acceleration ``dJ gamma_dot`` (dim,)."""
         return self.compute_jacobian_derivative(state) @ state.gamma_dot
 
+    def write_error(self, state: RobotState, out: np.ndarray) -> None:
+        """Write the task error ``p`` into ``out`` (dim,) (the control step's stacked error)."""
+        out[:] = self.compute_error(state)
+
     def compute_force(self, error: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """Impedance force ``-K p - D v`` (dim,)."""
         return -self.stiffness * error - self.damping * velocity
@@ -89,12 +93,34 @@ class EePoseTask(Task):
         self.set_target(position, pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
 
     def compute_error(self, state: RobotState) -> np.ndarray:
-        eps, _ = quaternion_error(state.ee_rotation, self.target_rotation)
-        return np.concatenate((state.ee_position - self.target_position, 2.0 * eps))
+        out = np.empty(6)
+        self.write_error(state, out)
+        return out
+
+    def write_error(self, state: RobotState, out: np.ndarray) -> tuple[float, float, float, float]:
+        """Write the error into ``out`` (6,); return the error quaternion (x, y, z, w), ``w >= 0``."""
+        x, y, z, w = pin.Quaternion(state.ee_rotation @ self.target_rotation.T).coeffs().tolist()
+        if w < 0.0:
+            x, y, z, w = -x, -y, -z, -w
+        np.subtract(state.ee_position, self.target_position, out=out[:3])
+        out[3], out[4], out[5] = 2.0 * x, 2.0 * y, 2.0 * z
+        return x, y, z, w
 
     def rotation_vector_error(self, state: RobotState) -> np.ndarray:
         """Orientation error as a rotation vector log(R R_d^T) [rad] (for reporting)."""
         return pin.log3(state.ee_rotation @ self.target_rotation.T)
+
+    @staticmethod
+    def rotation_vector(quaternion: tuple[float, float, float, float]) -> tuple[float, float, float]:
+        """``log`` of a unit quaternion (x, y, z, w), ``w >= 0``, as a rotation vector [rad].
+
+        The same as :meth:`rotation_vector_error` from the quaternion :meth:`write_error` returns
+        (angle ``2 atan2(|eps|, eta)`` about ``eps``), without a second matrix product.
+        """
+        x, y, z, w = quaternion
+        s = math.sqrt(x * x + y * y + z * z)
+        k = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0  # 2 eps to first order
+        return k * x, k * y, k * z
 
     def compute_jacobian(self, state: RobotState) -> np.ndarray:
         return state.J_ee
@@ -153,6 +179,9 @@ class ComTask(Task):
     def compute_error(self, state: RobotState) -> np.ndarray:
         return state.com - self.target
 
+    def write_error(self, state: RobotState, out: np.ndarray) -> None:
+        np.subtract(state.com, self.target, out=out)
+
     def compute_jacobian(self, state: RobotState) -> np.ndarray:
         return state.J_com
 
@@ -183,6 +212,10 @@ class JointDampingTask(Task):
         if math.isnan(self.target):
             return np.zeros(1)
         return np.array([state.gamma[self.index] - self.target])
+
+    def write_error(self, state: RobotState, out: np.ndarray) -> None:
+        t = self.target
+        out[0] = 0.0 if math.isnan(t) else float(state.gamma[self.index]) - t
 
     def compute_jacobian(self, state: RobotState) -> np.ndarray:
         return self.J

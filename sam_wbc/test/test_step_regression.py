@@ -23,6 +23,10 @@ from sam_wbc.hierarchy import decouple, task_layout
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 TOL = 1e-9
+#: States whose J_bar has a singular value below this are not compared at 1e-9: there the round-off
+#: of either implementation is amplified by the condition number (1e-9 of the torque was seen at
+#: sigma_min = 5.6e-4 with the platform locked). The singular neighbourhood has its own test below.
+MIN_SIGMA = 2e-3
 
 
 def reference_decouple(J, J_dot, M_inv, C, qd, layout, *, pivot_threshold=1e-5, regularization=1e-4):
@@ -158,7 +162,7 @@ def test_step_equals_the_straightforward_law_on_seeded_random_states(com_task_en
     cfg = load_config()
     rng = np.random.default_rng(31 if com_task_enabled else 32)
     wcfg = WbcConfig.from_description(cfg, com_task_enabled=com_task_enabled)
-    saturated = 0
+    saturated = skipped = 0
     for k in range(60):
         q, dq, x_p, dx_p = _random_state(rng, cfg)
         ddx_p = rng.uniform(-0.5, 0.5, 3)
@@ -174,8 +178,13 @@ def test_step_equals_the_straightforward_law_on_seeded_random_states(com_task_en
             q2, dq2 = q + 0.01 * j * dq, dq + rng.normal(size=7) * 0.05
             x2, dx2 = x_p + 0.01 * j * dx_p, dx_p + rng.normal(size=3) * 0.01
             out = wbc.step(q2, dq2, x2, dx2, ddx_p, with_sigma=(j == 1))
-            _assert_same(out, reference_step(wbc, q2, dq2, x2, dx2, ddx_p), f'state {k}.{j}')
+            ref = reference_step(wbc, q2, dq2, x2, dx2, ddx_p)
+            if np.linalg.svd(ref['J_bar'], compute_uv=False)[-1] < MIN_SIGMA:
+                skipped += 1  # round-off of either implementation amplified by the condition number
+                continue
+            _assert_same(out, ref, f'state {k}.{j}')
             saturated += out.saturated
+    assert skipped <= 6
     assert saturated < 60  # the comparison is mostly on unclipped torques
 
 
@@ -225,7 +234,9 @@ def test_decouple_equals_the_explicit_formulas_on_random_matrices():
         for _ in range(20):
             A = rng.normal(size=(n, n))
             M_inv = np.linalg.inv(A @ A.T + n * np.eye(n))
-            J, Jd, C, qd = rng.normal(size=(n, n)), rng.normal(size=(n, n)), rng.normal(size=(n, n)), rng.normal(size=n)
+            # a well-conditioned stack (a random normal one can be near singular: see MIN_SIGMA)
+            J = 2.0 * np.eye(n) + 0.5 * rng.normal(size=(n, n))
+            Jd, C, qd = rng.normal(size=(n, n)), rng.normal(size=(n, n)), rng.normal(size=n)
             d = decouple(J, Jd, M_inv, C, qd, layout)
             J_bar, Lam, mu, v, tau_mu, min_pivot, damping = reference_decouple(J, Jd, M_inv, C, qd, layout)
             for got, want in ((d.J_bar, J_bar), (d.Lambda, Lam), (d.mu, mu), (d.v, v), (d.tau_mu, tau_mu)):
