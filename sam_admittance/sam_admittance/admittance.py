@@ -129,6 +129,10 @@ class Admittance:
         self._e = e
         self._pos_v = (1.0 - e) / a
         self._inv_d = 1.0 / c.damping
+        # The same coefficients and limits as Python floats for the per-step scalar path.
+        self._coef = tuple(zip(self._inv_d.tolist(), self._pos_v.tolist(), e.tolist(), strict=True))
+        self._box = tuple(zip(c.workspace_min.tolist(), c.workspace_max.tolist(), strict=True))
+        self._dt, self._max_speed = c.dt, c.max_speed
         self.frozen = False
         self.reset(load_config().platform.nominal_position if x0 is None else x0)
 
@@ -150,33 +154,69 @@ class Admittance:
         return self.state
 
     def step(self, tau_p: np.ndarray) -> AdmittanceState:
-        """Integrate one step with the force ``tau_p`` [N] (frame ``hook``) held constant."""
-        tau = np.asarray(tau_p, dtype=float)
-        if tau.shape != (3,) or not np.isfinite(tau).all():
-            raise NonFiniteForceError(tau)
-        c = self.config
-        v_inf = tau * self._inv_d
-        dv = self.v - v_inf
-        x = self.x + v_inf * c.dt + dv * self._pos_v
-        v = v_inf + dv * self._e
-        reasons: list[str] = []
-        speed = math.sqrt(float(v @ v))
-        if speed > c.max_speed:
-            v = v * (c.max_speed / speed)
-            reasons.append('speed')
-        lo, hi = c.workspace_min, c.workspace_max
-        if (x < lo).any() or (x > hi).any():
-            x = np.clip(x, lo, hi)
-            v = np.where(((x <= lo) & (v < 0.0)) | ((x >= hi) & (v > 0.0)), 0.0, v)
-            reasons.append('workspace')
-        ik, J = self.rigging.ik_with_jacobian(x)
-        if not ik.ok.all():
-            x, v, ik = self._correct_cables(x, v, ik)
-            reasons.append('cable')
-            J = self.rigging.ik_jacobian(x)
-        acc = (v - self.v) / c.dt
-        self.x, self.v = x, v
-        self.state = AdmittanceState(x, v, acc, ik.lengths, J @ v, bool(reasons), tuple(reasons))
+        """Integrate one step with the force ``tau_p`` [N] (frame ``hook``) held constant.
+
+        Three axes, a 3x3 IK Jacobian: the step runs on Python floats (numpy's per-call overhead
+        would be most of its cost); only a cable-range correction takes the array path.
+        """
+        if type(tau_p) is np.ndarray and tau_p.shape == (3,) and tau_p.dtype == np.float64:
+            t = tau_p.tolist()
+        else:
+            tau = np.asarray(tau_p, dtype=float)
+            if tau.shape != (3,):
+                raise NonFiniteForceError(tau)
+            t = tau.tolist()
+        if not (math.isfinite(t[0]) and math.isfinite(t[1]) and math.isfinite(t[2])):
+            raise NonFiniteForceError(np.asarray(tau_p, dtype=float))
+        dt = self._dt
+        x0, x1, x2 = self.x.tolist()
+        w0, w1, w2 = self.v.tolist()
+        (d0, p0, e0), (d1, p1, e1), (d2, p2, e2) = self._coef
+        # exact ZOH (module doc), axis by axis: v_inf = tau / d, dv = v - v_inf
+        vi0, vi1, vi2 = t[0] * d0, t[1] * d1, t[2] * d2
+        dv0, dv1, dv2 = w0 - vi0, w1 - vi1, w2 - vi2
+        x = [x0 + vi0 * dt + dv0 * p0, x1 + vi1 * dt + dv1 * p1, x2 + vi2 * dt + dv2 * p2]
+        v = [vi0 + dv0 * e0, vi1 + dv1 * e1, vi2 + dv2 * e2]
+        reasons: tuple[str, ...] = ()
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        if speed > self._max_speed:
+            k = self._max_speed / speed
+            v = [v[0] * k, v[1] * k, v[2] * k]
+            reasons += ('speed',)
+        (lo0, hi0), (lo1, hi1), (lo2, hi2) = box = self._box
+        if x[0] < lo0 or x[0] > hi0 or x[1] < lo1 or x[1] > hi1 or x[2] < lo2 or x[2] > hi2:
+            for i, (lo, hi) in enumerate(box):
+                xi = min(max(x[i], lo), hi)
+                x[i] = xi
+                if (xi <= lo and v[i] < 0.0) or (xi >= hi and v[i] > 0.0):
+                    v[i] = 0.0  # outward velocity zeroed
+            reasons += ('workspace',)
+        rig = self.rigging
+        in_range = False
+        if math.isfinite(x[0] + x[1] + x[2]):
+            (l0, l1, l2), (u0, u1, u2) = rig.ik_jacobian_single(x[0], x[1], x[2])
+            lo, hi = rig.length_min, rig.length_max
+            in_range = lo <= l0 <= hi and lo <= l1 <= hi and lo <= l2 <= hi
+        if in_range:
+            a0, a1, a2 = v
+            # one array for the five published vectors (views): x, xd, xdd, l, ld
+            out = np.array((*x, a0, a1, a2, (a0 - w0) / dt, (a1 - w1) / dt, (a2 - w2) / dt, l0, l1, l2,
+                            u0[0] * a0 + u0[1] * a1 + u0[2] * a2, u1[0] * a0 + u1[1] * a1 + u1[2] * a2,
+                            u2[0] * a0 + u2[1] * a1 + u2[2] * a2))
+            x_new, v_new, acc, lengths, rates = out[0:3], out[3:6], out[6:9], out[9:12], out[12:15]
+        else:
+            # the array path: the checked IK, then the cable-range correction if a cable is out
+            x_new, v_new = np.array(x), np.array(v)
+            ik, J = rig.ik_with_jacobian(x_new)
+            if not ik.ok.all():
+                x_new, v_new, ik = self._correct_cables(x_new, v_new, ik)
+                reasons += ('cable',)
+                J = rig.ik_jacobian(x_new)
+            rates = J @ v_new
+            lengths = ik.lengths
+            acc = (v_new - self.v) / dt
+        self.x, self.v = x_new, v_new
+        self.state = AdmittanceState(x_new, v_new, acc, lengths, rates, bool(reasons), reasons)
         return self.state
 
     def _correct_cables(self, x: np.ndarray, v: np.ndarray, ik: IkResult) -> tuple[np.ndarray, np.ndarray, IkResult]:

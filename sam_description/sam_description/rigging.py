@@ -130,20 +130,32 @@ class Rigging:
         if isinstance(x_p, np.ndarray) and x_p.shape == (3,):
             x0, x1, x2 = float(x_p[0]), float(x_p[1]), float(x_p[2])
             if math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2):
-                J = np.empty((3, 3))
-                lengths = np.empty(3)
-                for i, (a0, a1, a2) in enumerate(self._attachments_list):
-                    v0, v1, v2 = x0 + a0, x1 + a1, x2 + a2
-                    n = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-                    lengths[i] = n
-                    J[i, 0], J[i, 1], J[i, 2] = v0 / n, v1 / n, v2 / n
+                l_list, rows = self.ik_jacobian_single(x0, x1, x2)
+                lengths = np.array(l_list)
                 ok = (lengths >= self.length_min) & (lengths <= self.length_max)
-                return IkResult(lengths, ok), J
+                return IkResult(lengths, ok), np.array(rows)
         x = as_vectors('x_p', x_p)
         v = x[..., None, :] + self.attachments
         lengths = np.sqrt(np.einsum('...ij,...ij->...i', v, v))
         ok = (lengths >= self.length_min) & (lengths <= self.length_max)
         return IkResult(lengths, ok), v / lengths[..., None]
+
+    def ik_jacobian_single(self, x0: float, x1: float, x2: float) -> tuple[list[float], list[tuple[float, float, float]]]:
+        """Scalar IK and IK Jacobian of one finite platform position (x0, x1, x2) [m] in ``hook``.
+
+        Returns the three cable lengths [m] and the rows of ``dl/dx_p`` (unit vectors along the
+        cables) as Python floats: the per-step path of a controller, which must not pay numpy's
+        per-call overhead for nine numbers. The caller guarantees finite input; the values are
+        those of :meth:`ik_with_jacobian`.
+        """
+        lengths: list[float] = []
+        rows: list[tuple[float, float, float]] = []
+        for a0, a1, a2 in self._attachments_list:
+            v0, v1, v2 = x0 + a0, x1 + a1, x2 + a2
+            n = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            lengths.append(n)
+            rows.append((v0 / n, v1 / n, v2 / n))
+        return lengths, rows
 
     def ik_jacobian(self, x_p: np.ndarray) -> np.ndarray:
         """dl/dx_p (..., 3, 3): row i is the unit vector along cable i, l_dot = J x_dot."""
