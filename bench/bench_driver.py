@@ -6,8 +6,11 @@ sine command streamed at 100 Hz, as the node would run.
 
 - ``driver_cycle_cpu_*_us``: CPU per SYNC cycle for 3 drives = CPU time of the cycle thread's
   ``cycle()`` (per cycle: supervision, 3 controlwords/targets, 3 RPDO + SYNC sends through the
-  virtual backend, which deep-copies every frame) + the driver's receive thread CPU averaged
-  per cycle (3 TPDO1, TPDO2, heartbeats, EMCY decoding incl. python-can's dispatch).
+  virtual backend, which deep-copies every frame; median / p99 of the per-cycle samples) + all
+  the rest of the driver's CPU averaged per cycle: the cycle thread outside ``cycle()`` (its
+  reception between cycles: 3 TPDO1, TPDO2, heartbeats, EMCY incl. python-can's recv; its
+  waits and bookkeeping) and any receive thread of the driver (canopen's notifier, if running).
+- ``driver_cpu_per_cycle_mean_us``: everything the driver's threads used over the run / cycles.
 - ``driver_cycle_cpu_nullbus_median_us``: the same ``cycle()`` with a bus whose ``send`` does
   nothing: the driver's own share, without the virtual backend's copies.
 - ``driver_max_sync_hz``: highest SYNC rate (of 1000, 500, 250, 100 Hz) at which fewer than
@@ -139,18 +142,22 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated') -> dict:
         try:
             drv.enable()
             start = bank.cable_lengths()
-            reader = drv.network.notifier._readers[0]  # the driver's receive thread
-            rx0, c0, n0, late0 = _thread_cpu(reader.ident), drv.stats.count, drv.stats.count, drv.stats.late
+            # Every thread of the driver: the cycle thread and canopen's notifier thread if it runs
+            # (the driver receives in the cycle thread; an older one had a receive thread).
+            notifier = drv.network.notifier
+            rx_threads = [r.ident for r in notifier._readers] if notifier is not None else []
+            sync_ident = drv._thread.ident
+            n0, late0 = drv.stats.count, drv.stats.late
+            sy0, rx0 = _thread_cpu(sync_ident), sum(_thread_cpu(i) for i in rx_threads)
             t0 = time.monotonic()
             while (t := time.monotonic() - t0) < duration:
                 drv.command(start + 0.01 * np.sin(2 * np.pi * 0.5 * t))
                 time.sleep(0.01)
-            rx = _thread_cpu(reader.ident) - rx0
+            sy, rx = _thread_cpu(sync_ident) - sy0, sum(_thread_cpu(i) for i in rx_threads) - rx0
             n = drv.stats.count - n0
             late = drv.stats.late - late0
             lateness, cpu = drv.stats.samples()
-            k = min(n, drv.stats.size)
-            lateness, cpu = lateness[-k:], cpu[-k:]  # ring buffer order does not matter for percentiles
+            lateness, cpu = lateness[n0:n0 + n], cpu[n0:n0 + n]  # this run's cycles (n0 + n < ring size)
             faults = drv.status().message if drv.mode.value != 'enabled' else ''
             # a cheap null-bus figure on the same driver (after the timed run)
             null_cpu: list[float] = []
@@ -164,9 +171,12 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated') -> dict:
                     null_cpu.append((time.thread_time_ns() - a) * 1e-3)
                 drv.network.bus = real
                 drv._thread = None
-            return {'cycles': n, 'late': late, 'rx_per_cycle_s': rx / max(n, 1), 'cpu': cpu, 'lateness': lateness,
+            outside = max(sy - float(np.sum(cpu)), 0.0)  # cycle thread CPU outside cycle() (receive, waits)
+            return {'cycles': n, 'late': late, 'rx_per_cycle_s': (outside + rx) / max(n, 1),
+                    'rx_thread_per_cycle_s': rx / max(n, 1), 'all_per_cycle_s': (sy + rx) / max(n, 1),
+                    'cpu': cpu, 'lateness': lateness,
                     'skipped': drv.stats.skipped, 'faults': faults, 'null_cpu_us': np.array(null_cpu),
-                    'c0': c0}
+                    'c0': n0}
         finally:
             drv.stop()
 
@@ -213,11 +223,16 @@ def _figures(quick: bool) -> dict[str, dict]:
     return {
         'driver_cycle_cpu_median_us': {
             'value': tx_med + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
-            'note': f'3 emulated drives, virtual bus, 1 kHz, {r1k["cycles"]} cycles: cycle thread median '
-                    f'{tx_med:.1f} us + receive thread {rx_us:.1f} us per cycle (mean){load_note}'},
+            'note': f'3 emulated drives, virtual bus, 1 kHz, {r1k["cycles"]} cycles: cycle() median '
+                    f'{tx_med:.1f} us + reception and the rest {rx_us:.1f} us per cycle (mean; of it a separate '
+                    f'receive thread {r1k["rx_thread_per_cycle_s"] * 1e6:.1f} us){load_note}'},
         'driver_cycle_cpu_p99_us': {
             'value': tx_p99 + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
-            'note': f'cycle thread p99 {tx_p99:.1f} us + receive thread mean {rx_us:.1f} us per cycle'},
+            'note': f'cycle() p99 {tx_p99:.1f} us + reception and the rest {rx_us:.1f} us per cycle (mean)'},
+        'driver_cpu_per_cycle_mean_us': {
+            'value': r1k['all_per_cycle_s'] * 1e6, 'unit': 'us', 'goal': 100, 'better': 'lower',
+            'note': 'all CPU of the driver\'s threads (cycle thread whole, receive thread if any) over the 1 kHz '
+                    'run / cycles'},
         'driver_cycle_cpu_nullbus_median_us': {
             'value': float(np.median(r1k['null_cpu_us'])), 'unit': 'us', 'goal': 100, 'better': 'lower',
             'note': 'cycle() alone with a no-op bus send (the driver\'s own share, no virtual-backend copies); '

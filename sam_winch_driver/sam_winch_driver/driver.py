@@ -11,9 +11,12 @@
    lock-stepped caller): supervise (heartbeat age, NMT state, TPDO1 age, CiA 402 fault, limit
    sensor plausibility) -> per drive a controlword and a target (the command through a
    velocity/acceleration-limited profile, :mod:`.ramp`) -> one RPDO per drive -> SYNC -> master
-   heartbeat when due. TPDOs are decoded in the python-can notifier thread into plain attributes,
-   straight from the frame (:class:`FrameDispatch`, a table by COB-ID); every other frame (SDO,
-   NMT heartbeat, EMCY) goes on to canopen.
+   heartbeat when due. Between two cycles the same thread waits on the bus instead of sleeping
+   and hands each frame to :class:`FrameDispatch`: TPDOs are decoded straight from the frame into
+   plain attributes (a table by COB-ID), every other frame (SDO, NMT heartbeat, EMCY) goes on to
+   canopen. One thread, no receive thread: no wake-up of a second thread and no hand-over of
+   the interpreter lock between the two for every TPDO burst. Before the cycle thread starts
+   (boot, SDO configuration) and after it stops, canopen's notifier thread receives.
 3. ``enable()`` / ``disable()`` / ``halt()`` / ``recover()`` change the driver mode; the cycle
    carries the drives through the CiA 402 transitions.
 
@@ -278,10 +281,10 @@ class _Command:
 class FrameDispatch(can.Listener):
     """The driver's receive listener: cyclic TPDOs decoded straight from the frame, the rest to canopen.
 
-    It takes the place of canopen's ``MessageListener`` in ``network.listeners`` (so the notifier
-    thread canopen starts, or any caller pumping those listeners, feeds it). A data frame whose
-    standard COB-ID has a handler goes to that handler with its payload and nothing else runs:
-    canopen's generic path for a TPDO (listener -> ``Network.notify`` -> ``PdoMap.on_message``:
+    It takes the place of canopen's ``MessageListener`` in ``network.listeners``: the cycle thread
+    feeds it between cycles, canopen's notifier thread before and after, and a lock-stepped
+    caller that pumps those listeners feeds it too. A data frame whose standard COB-ID has a
+    handler goes to that handler with its payload and nothing else runs: canopen's generic path for a TPDO (listener -> ``Network.notify`` -> ``PdoMap.on_message``:
     a condition variable, the map's own copy, period bookkeeping, then the callbacks) costs
     several times the decode itself at 1 kHz x 3 drives. Every other frame (SDO, heartbeat,
     EMCY, NMT, a remote or extended frame) goes to canopen unchanged.
@@ -357,6 +360,9 @@ class WinchDriver:
     ENABLE_TIMEOUT: float = 2.0  #: CiA 402 enable sequence of all drives [s]
     FAULT_RESET_CYCLES: int = 3  #: cycles with controlword bit 7 low before the rising edge
     LATE_FRACTION: float = 0.5  #: a cycle starting later than this fraction of a period is late
+    NOTIFIER_CYCLE: float = 0.05  #: receive timeout of canopen's notifier thread (bounds its hand-over) [s]
+    RECEIVE_POLL_S: float = 0.002  #: longest wait for a received frame while the cycle thread receives [s]
+    DRAIN_MAX: int = 256  #: frames taken in per drain at most (a flood cannot hold up the SYNC)
     VELOCITY_WINDOW: int = 16  #: cycles over which the cable rate is differenced
     LIMIT_PLAUSIBILITY: float = 0.02  #: a limit sensor active farther than this inside its trip point is stuck [m]
 
@@ -410,7 +416,9 @@ class WinchDriver:
         self.dispatch: FrameDispatch | None = None  #: the receive listener (set by start())
         self._supervising = False  # off until every drive is OPERATIONAL (start-up is not a fault)
         self._power_off = False  # disable() while FAULTED
+        self._closing = False  # _teardown(): the cycle thread does not hand reception back
         self.cycle_errors = 0
+        self.receive_errors = 0  #: bus.recv failures in the cycle thread
 
     def _plausible_limit_windows(self) -> list[tuple[int, int]]:
         """Per drive, (highest position where the negative sensor may be active, lowest for the positive) [inc].
@@ -445,9 +453,10 @@ class WinchDriver:
         self._rpdo_maps, self._rpdo_msgs = [], []
         self._cycle_count = 0
         net = canopen.Network(self.bus)
+        net.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE
         self.dispatch = FrameDispatch(net)
         net.listeners = [self.dispatch]  # instead of canopen's MessageListener, which it wraps
-        net.connect()
+        net.connect()  # canopen's notifier thread receives until the cycle thread takes over
         self.network = net
         try:
             self.drives = []
@@ -508,10 +517,12 @@ class WinchDriver:
 
     def _teardown(self) -> None:
         self._supervising = False
+        self._closing = True
         self._stop.set()
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
+        self._closing = False
         if self.network is not None:
             net, self.network = self.network, None
             if net.notifier is not None:
@@ -760,10 +771,43 @@ class WinchDriver:
     # ------------------------------------------------------------------ the cycle
     def _start_thread(self) -> None:
         self._stop.clear()
+        self._stop_notifier()  # the cycle thread receives from now on: one reader of the bus at a time
         self._thread = threading.Thread(target=self._run, name='winch-sync', daemon=True)
         self._thread.start()
 
+    def _drain(self, recv: Callable[[float], can.Message | None], dispatch: Callable[[can.Message], None]) -> None:
+        """Hand every frame waiting on the bus to the dispatch (never blocks; at most DRAIN_MAX)."""
+        try:
+            for _ in range(self.DRAIN_MAX):
+                msg = recv(0.0)
+                if msg is None:
+                    return
+                dispatch(msg)
+        except Exception as exc:  # noqa: BLE001  # a broken bus: keep the SYNC schedule, say so (rate-limited)
+            self.receive_errors += 1
+            if self.receive_errors < 10 or self.receive_errors % 1000 == 0:
+                logger.error('receive failed (%d so far): %s', self.receive_errors, exc)
+
+    def _stop_notifier(self) -> None:
+        net = self.network
+        if net is not None and net.notifier is not None:
+            net.notifier.stop(self.NOTIFIER_CYCLE + 1.0)  # its reader returns within one receive timeout
+            net.notifier = None
+
+    def _start_notifier(self) -> None:
+        """canopen's notifier thread receives again (the cycle thread stopped, the bus is still in use)."""
+        net = self.network
+        if net is not None and net.notifier is None:
+            net.notifier = can.Notifier(net.bus, net.listeners, self.NOTIFIER_CYCLE)
+
     def _run(self) -> None:
+        try:
+            self._loop()
+        finally:
+            if not self._closing:
+                self._start_notifier()  # e.g. a lock-stepped caller from here on: SDO etc. still answered
+
+    def _loop(self) -> None:
         _reduce_timer_slack()
         prio = self.config.realtime_priority
         if prio:
@@ -777,11 +821,20 @@ class WinchDriver:
         late_after = self.LATE_FRACTION * period
         clock, sleep, cpu = self._clock, time.sleep, time.thread_time_ns
         st = self.stats
+        net = self.network
+        assert net is not None and self.dispatch is not None
+        recv, dispatch = net.bus.recv, self.dispatch.on_message_received
+        poll, drain = self.RECEIVE_POLL_S, self._drain
         slot = clock() + period
         while not self._stop.is_set():
-            delay = slot - clock()
-            if delay > 0:
-                sleep(delay)
+            # Sleep to the slot (in steps of at most RECEIVE_POLL_S, each followed by a drain, so
+            # that SDO answers etc. wait no longer than that at slow SYNC rates), then take in
+            # everything that came since the last cycle: the TPDOs of the last SYNC first.
+            while (delay := slot - clock()) > 0:
+                sleep(min(delay, poll))
+                if delay > poll:
+                    drain(recv, dispatch)
+            drain(recv, dispatch)
             now = clock()
             lateness = now - slot
             t0 = cpu()
@@ -871,7 +924,7 @@ class WinchDriver:
             if self._cycle_count % self._hb_every == 0:
                 bus.send(self._hb_msg)
         self._cycle_count += 1
-        net.check()  # re-raise a receive-thread failure here rather than run blind
+        net.check()  # lock-stepped (canopen's notifier receives): re-raise its failure rather than run blind
 
     def _follow(self, i: int, d: Drive, cmd: _Command | None, t: float) -> int:
         """Next target [inc] of drive i: the command (+ feed-forward) through the v/a-limited profile.

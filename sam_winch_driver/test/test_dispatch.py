@@ -184,3 +184,85 @@ def test_a_drive_whose_tpdos_stop_is_detected_by_the_watchdog(driver: WinchDrive
     assert driver.mode is Mode.FAULTED
     assert 'winch_3 (node 3): no TPDO1' in st.message and 'heartbeat is fine' in st.message
     assert 'winch_1' not in st.message.split('->')[0] and 'winch_2' not in st.message.split('->')[0]
+
+
+# ---------------------------------------------------------------- reception in the cycle thread
+def running_driver(channel: str, **overrides: object) -> WinchDriver:
+    d = WinchDriver(DriverConfig.from_sam_config(**overrides), can.Bus(interface='virtual', channel=channel),
+                    own_bus=True)
+    d.start()
+    return d
+
+
+def test_the_cycle_thread_is_the_only_reader_while_it_runs(channel: str, drives: ScriptedDrives) -> None:
+    d = running_driver(channel)
+    try:
+        assert d.network is not None and d.network.notifier is None  # canopen's notifier handed over
+        drives.nodes[1].position = 31337
+        wait_for(lambda: d.drives[0].position == 31337, 2, message='TPDO1 received by the cycle thread')
+        ages = [dr.heartbeat.age(time.monotonic()) for dr in d.drives]
+        assert max(ages) < 3 * drives.HEARTBEAT_PERIOD  # heartbeats go on arriving
+    finally:
+        d.stop()
+    assert d.network is None
+
+
+def test_sdo_answers_wait_at_most_a_poll_step_at_a_slow_sync_rate(channel: str, drives: ScriptedDrives) -> None:
+    """0.2 s SYNC: the cycle thread sleeps in steps of RECEIVE_POLL_S and takes in frames after each."""
+    from sam_winch_driver.sdo import SdoConfigurator
+
+    d = running_driver(channel, sync_period_s=0.2, command_timeout_s=0.5, heartbeat_timeout_s=1.0)
+    try:
+        sdo = SdoConfigurator(d.drives[1].node)
+        times = []
+        for _ in range(10):
+            t0 = time.monotonic()
+            assert sdo.read(obj.DEVICE_TYPE) == 0x00020192
+            times.append(time.monotonic() - t0)
+        # a whole SYNC period (0.2 s) per answer would be the cost of draining only at the slot
+        assert sorted(times)[5] < 10 * WinchDriver.RECEIVE_POLL_S, times
+    finally:
+        d.stop()
+
+
+def test_reception_goes_back_to_canopens_notifier_when_the_cycle_thread_stops(channel: str,
+                                                                               drives: ScriptedDrives) -> None:
+    from sam_winch_driver.sdo import SdoConfigurator
+
+    d = running_driver(channel)
+    try:
+        d._stop.set()  # as a caller taking over the cycle (lock-step) would
+        d._thread.join(2.0)  # type: ignore[union-attr]
+        assert d.network is not None and d.network.notifier is not None
+        assert SdoConfigurator(d.drives[0].node).read(obj.DEVICE_TYPE) == 0x00020192
+        d._thread = None
+    finally:
+        d.stop()  # clean release by SDO, through the notifier
+    assert [n.values[(0x1016, 1)] for n in drives.nodes.values()] == [0, 0, 0]
+
+
+def test_a_failing_bus_recv_does_not_stop_the_sync(channel: str, drives: ScriptedDrives) -> None:
+    bus = can.Bus(interface='virtual', channel=channel)
+    real_recv, failing = bus.recv, [False]
+    calls = [0]
+
+    def recv(timeout: float | None = None) -> can.Message | None:
+        calls[0] += 1
+        if failing[0] and calls[0] % 7 == 0:
+            msg = 'bus error (test)'
+            raise can.CanOperationError(msg)
+        return real_recv(timeout)
+
+    bus.recv = recv  # type: ignore[method-assign]
+    d = WinchDriver(DriverConfig.from_sam_config(), bus, own_bus=True)
+    d.start()
+    try:
+        failing[0] = True
+        n_sync = drives.sync_count
+        wait_for(lambda: d.receive_errors >= 20, 5, message='receive errors')
+        assert drives.sync_count > n_sync + 20 and d.mode is Mode.DISABLED  # SYNCs go on, no fault
+        position = d.drives[0].tpdo1_count
+        wait_for(lambda: d.drives[0].tpdo1_count > position + 20, 2, message='reception goes on')
+    finally:
+        failing[0] = False
+        d.stop()
