@@ -83,7 +83,7 @@ class CheckedTarget(NamedTuple):
     distance: float  #: requested distance from the shoulder [m] (NaN if not checked)
 
 
-@dataclass
+@dataclass(slots=True)
 class WbcOutput:
     """One control step's result (frame ``hook``, SI units)."""
 
@@ -151,7 +151,7 @@ class WholeBodyController:
         self._dec_locked = Decoupler(self.layout_locked)
         self._dec_locked.J[6] = self.elbow_task.J[0, 3:]
         self._acc = np.zeros(10)
-        self._inv_mv = 1.0 / self.config.admittance_mass
+        self._set_admittance(self.config)
         self._has_target = False
         self._hold_requested = True
         self._started = False
@@ -173,8 +173,14 @@ class WholeBodyController:
             self._restart_com_ramp = True  # winches back on: ramp from wherever the COM is now
         self._com_enabled = config.com_task_enabled
         self._Minv[:3, :3] = np.diag(1.0 / config.admittance_mass)
-        self._inv_mv = 1.0 / config.admittance_mass
+        self._set_admittance(config)
         self._stack_gains()
+
+    def _set_admittance(self, config: WbcConfig) -> None:
+        self._inv_mv = 1.0 / config.admittance_mass
+        # the same as floats for the per-step xdd_p
+        self._adm_inv_mass = tuple(self._inv_mv.tolist())
+        self._adm_damping = tuple(config.admittance_damping.tolist())
 
     def _stack_gains(self) -> None:
         """Task gains stacked in priority order (full stack and locked-platform stack)."""
@@ -335,7 +341,11 @@ class WholeBodyController:
                 # tau~ = tau_mu + J_bar^T F = J_bar^T (mu_off v + F)
                 tau = np.dot(d.mu_off_v + F, d.J_bar)
                 tau_p = tau[:3]
-                np.multiply(tau_p - cfg.admittance_damping * gd[:3], self._inv_mv, out=acc[:3])
+                # xdd_p = M_v^-1 (tau_p - D_v xd_p), per axis (diagonal M_v, D_v)
+                t0, t1, t2 = tau_p.tolist()
+                (m0, m1, m2), (b0, b1, b2) = self._adm_inv_mass, self._adm_damping
+                v0, v1, v2 = gd[:3].tolist()
+                acc[0], acc[1], acc[2] = (t0 - b0 * v0) * m0, (t1 - b1 * v1) * m1, (t2 - b2 * v2) * m2
                 tau_task_a = tau[3:]
             else:
                 d = dec.decouple(M_inv, C, gd[3:], pivot_threshold=cfg.pivot_threshold,
@@ -353,21 +363,20 @@ class WholeBodyController:
         rnea = pin.rnea(self.model, self.data_rnea, g, gd, acc)
         tau_m = tau_task_a + rnea[3:] - np.dot(C_a, gd[3:])
         lim = cfg.torque_limit
-        saturated = not (np.abs(tau_m) <= lim).all()  # also true for NaN
+        # min(lim - |tau_m|) < 0: a joint at its limit; NaN propagates through the minimum
+        saturated = not _minimum(lim - np.abs(tau_m)) >= 0.0
         if saturated:
             if not np.isfinite(tau_m).all():  # never command NaN: the caller holds (node: gravity hold)
                 raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
             tau_m = np.clip(tau_m, -lim, lim)
         sigma = smallest_singular_value(d.J_bar) if with_sigma else math.nan
-        ee_err = np.empty(6)
-        ee_err[:3] = p[:3]
-        ee_err[3], ee_err[4], ee_err[5] = EePoseTask.rotation_vector(ee_quat)
-        return WbcOutput(arm_torque=tau_m, platform_force=tau_p, platform_acceleration=acc[:3].copy(),
-                         ee_position=st.ee_position, ee_rotation=st.ee_rotation, ee_error=ee_err,
-                         ee_force=F[:6], com=st.com, com_target=self.com_task.target.copy(), com_error=p2,
-                         com_force=f2, elbow_force=float(F[-1]), saturated=saturated,
-                         min_pivot=d.min_pivot, damping=d.damping, sigma_min=sigma,
-                         holding=not self._has_target, decoupling=d, state=st)
+        ee_err = np.array((*p[:3].tolist(), *EePoseTask.rotation_vector(ee_quat)))
+        return WbcOutput(tau_m, tau_p, acc[:3].copy(), st.ee_position, st.ee_rotation, ee_err, F[:6], st.com,
+                         self.com_task.target.copy(), p2, f2, float(F[-1]), saturated, d.min_pivot, d.damping,
+                         sigma, not self._has_target, d, st)
+
+
+_minimum = np.minimum.reduce
 
 
 def _require_finite(gamma: np.ndarray, gamma_dot: np.ndarray) -> None:

@@ -60,11 +60,8 @@ class Kinematics:
         """:meth:`update` for fresh float arrays the state may keep (no copies: the control step)."""
         m, d, f = self.model, self.data, self.ee_frame
         pin.computeCentroidalMapTimeVariation(m, d, gamma, gamma_dot)
-        oMf = pin.updateFramePlacement(m, d, f)
+        H = pin.updateFramePlacement(m, d, f).homogeneous  # a fresh 4x4: pose views need no copy
         inv_mass = self.inv_mass
-        return RobotState(gamma=gamma, gamma_dot=gamma_dot, ee_position=oMf.translation.copy(),
-                          ee_rotation=oMf.rotation.copy(),
-                          J_ee=pin.getFrameJacobian(m, d, f, _LWA),
-                          J_ee_dot=pin.getFrameJacobianTimeVariation(m, d, f, _LWA),
-                          com=d.com[0].copy(), J_com=d.Ag[:3] * inv_mass, J_com_dot=d.dAg[:3] * inv_mass,
-                          shoulder=d.oMi[self.shoulder_joint].translation.copy())
+        return RobotState(gamma, gamma_dot, H[:3, 3], H[:3, :3], pin.getFrameJacobian(m, d, f, _LWA),
+                          pin.getFrameJacobianTimeVariation(m, d, f, _LWA), d.com[0].copy(), d.Ag[:3] * inv_mass,
+                          d.dAg[:3] * inv_mass, d.oMi[self.shoulder_joint].translation.copy())

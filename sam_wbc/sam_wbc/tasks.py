@@ -99,7 +99,7 @@ class EePoseTask(Task):
 
     def write_error(self, state: RobotState, out: np.ndarray) -> tuple[float, float, float, float]:
         """Write the error into ``out`` (6,); return the error quaternion (x, y, z, w), ``w >= 0``."""
-        x, y, z, w = pin.Quaternion(state.ee_rotation @ self.target_rotation.T).coeffs().tolist()
+        x, y, z, w = pin.Quaternion(np.dot(state.ee_rotation, self.target_rotation.T)).coeffs().tolist()
         if w < 0.0:
             x, y, z, w = -x, -y, -z, -w
         np.subtract(state.ee_position, self.target_position, out=out[:3])
@@ -168,13 +168,18 @@ class ComTask(Task):
 
     def advance(self, dt: float, rate: float) -> None:
         """Move the target towards the goal by at most ``rate * dt`` [m] (``rate`` 0: jump to it)."""
-        delta = self.goal - self.target
-        dist = math.sqrt(float(delta @ delta))
+        g0, g1, g2 = goal = self.goal.tolist()
+        t0, t1, t2 = self.target.tolist()
+        if goal == [t0, t1, t2]:
+            return  # arrived (every step after the ramp)
+        d0, d1, d2 = g0 - t0, g1 - t1, g2 - t2
+        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         step = rate * dt
         if rate <= 0.0 or dist <= step:
             self.target[:] = self.goal
         else:
-            self.target += delta * (step / dist)
+            k = step / dist
+            self.target[:] = (t0 + d0 * k, t1 + d1 * k, t2 + d2 * k)
 
     def compute_error(self, state: RobotState) -> np.ndarray:
         return state.com - self.target
