@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import can
 import canopen
 import numpy as np
 from canopen.objectdictionary import ODVariable, datatypes
@@ -1160,9 +1161,17 @@ class Epos4Drive:
             frames, self._outbox = self._outbox, []
         if not self._on_bus:
             return
+        net = self.network
         for cob_id, data in frames:
+            # canopen's send_message, with the payload kept as immutable bytes: python-can's
+            # Message would make it a bytearray, and the virtual backend's deep copy of a
+            # bytearray costs more than the rest of the copy (a fresh Message per frame: a
+            # backend may keep the object, e.g. an in-process pair bus).
+            msg = can.Message(arbitration_id=cob_id, is_extended_id=False, dlc=len(data))
+            msg.data = bytes(data)
             try:
-                self.network.send_message(cob_id, data)
+                with net.send_lock:
+                    net.bus.send(msg)
             except Exception as exc:  # noqa: BLE001 - a bus error must never kill the caller's thread
                 logger.warning('node %d: could not send 0x%03X: %s', self.node_id, cob_id, exc)
 
