@@ -22,7 +22,12 @@ model's own coupling no longer holds; the arm instead feels the platform's motio
     tau_m = tau~_a + M_ap xdd_p + c_a
           = tau~_a - g_a + RNEA(gamma, gammad, [xdd_p; 0])_a - C_0(q, qd) qd
 
-turns (A) into ``M_aa qdd + C_0 qd + g_a = tau~_a``. Together with (P) the closed loop is the
+turns (A) into ``M_aa qdd + C_0 qd + g_a = tau~_a``. The step evaluates the compensation as
+``RNEA(gamma, 0, [xdd_p; 0])_a = M_ap xdd_p + g_a``: for a platform that only translates,
+``c_a = 0`` (with ``M_pa = m J_com,a`` the terms ``m dJ_com,a^T xd_p`` and
+``-d/dq (m xd_p^T J_com,a qd)`` cancel, the COM Hessian being symmetric: Galilean invariance), so
+``RNEA(gamma, gammad, .)_a - C_0 qd`` and ``RNEA(gamma, 0, .)_a`` are the same number (to
+round-off) and the velocity pass and the product ``C_0 qd`` are saved. Together with (P) the closed loop is the
 mechanical system
 
     M~ gammadd + C~ gammad + D~ gammad + g~ = tau~,
@@ -151,6 +156,8 @@ class WholeBodyController:
         self._dec_locked = Decoupler(self.layout_locked)
         self._dec_locked.J[6] = self.elbow_task.J[0, 3:]
         self._acc = np.zeros(10)
+        self._zero_velocity = np.zeros(10)
+        self._zero_velocity.setflags(write=False)
         self._set_admittance(self.config)
         self._has_target = False
         self._hold_requested = True
@@ -324,7 +331,7 @@ class WholeBodyController:
         if self._hold_requested:
             self.ee_task.set_target(st.ee_position, st.ee_rotation)
             self._hold_requested = False
-        dec, M_inv, C, C_a = self._load_terms(st)
+        dec, M_inv, C, _ = self._load_terms(st)
         # the stacked task error [p_1; p_2; p_3] (p_2 only with the COM task on)
         p = np.empty(dec.n)
         ee_quat = self.ee_task.write_error(st, p[:6])
@@ -359,9 +366,9 @@ class WholeBodyController:
         except HierarchyError:
             _require_finite(g, gd)  # a NaN state makes J M^-1 J^T "not positive definite": say so
             raise
-        # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd (module doc).
-        rnea = pin.rnea(self.model, self.data_rnea, g, gd, acc)
-        tau_m = tau_task_a + rnea[3:] - np.dot(C_a, gd[3:])
+        # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd
+        # = RNEA(gamma, 0, [xdd_p; 0])_a = M_ap xdd_p + g_a (module doc: c_a = 0).
+        tau_m = tau_task_a + pin.rnea(self.model, self.data_rnea, g, self._zero_velocity, acc)[3:]
         lim = cfg.torque_limit
         # min(lim - |tau_m|) < 0: a joint at its limit; NaN propagates through the minimum
         saturated = not _minimum(lim - np.abs(tau_m)) >= 0.0

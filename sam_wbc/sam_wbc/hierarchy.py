@@ -187,6 +187,7 @@ class Decoupler:
         self.J_dot = self._B[:, 2 * n:]  #: (n, n) their time derivatives (write here)
         self._llt = eigenpy.LLT(n)
         self._lu = eigenpy.PartialPivLU(n)
+        self._bd, self._upper, self._eye = layout.block_diag, layout.strict_upper, layout.eye
 
     def _cholesky(self, W: np.ndarray) -> tuple[np.ndarray | None, float]:
         """Lower Cholesky factor of ``W`` and its smallest pivot squared; (None, 0) if not positive definite."""
@@ -206,31 +207,31 @@ class Decoupler:
     def decouple(self, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray, *, pivot_threshold: float = 1e-5,
                  regularization: float = 1e-4) -> Decoupling:
         """Decoupling of the stack in :attr:`J`, :attr:`J_dot` (see :func:`decouple`)."""
-        lay, n = self.layout, self.n
-        J = self.J
-        np.matmul(J, M_inv, out=self._JM)
-        W = np.dot(self._JM, J.T)
+        n, bd = self.n, self._bd
+        J, JM = self.J, self._JM
+        np.matmul(J, M_inv, out=JM)
+        W = np.dot(JM, J.T)
         damping = 0.0
         R, min_pivot = self._cholesky(W)
         if min_pivot < pivot_threshold:
             damping = regularization * (1.0 - min_pivot / pivot_threshold) ** 2
-            R, _ = self._cholesky(W + damping * lay.eye)
+            R, _ = self._cholesky(W + damping * self._eye)
             if R is None:
                 msg = f'J M^-1 J^T is not positive definite even with damping {damping:g}'
                 raise HierarchyError(msg)
         lu = self._lu
         lu.compute(R)
         T = lu.inverse()  # R^-1, lower triangular; its diagonal blocks are R_d^-1
-        L_inv = np.dot(R * lay.block_diag, T)
-        P = np.dot(L_inv, self._B)  # [J_bar, Y = J_bar M^-1, K = L^-1 dJ]
+        P = np.dot(np.dot(R * bd, T), self._B)  # L^-1 [J, J M^-1, dJ] = [J_bar, Y = J_bar M^-1, K]
         J_bar, Y, K = P[:, :n], P[:, n:2 * n], P[:, 2 * n:]
-        Td = T * lay.block_diag
+        Td = T * bd
         Lam = np.dot(Td.T, Td)
         S = np.dot(K - np.dot(Y, C), Y.T)  # K Y^T - E, E = Y C Y^T
-        Z = S.T * lay.strict_lower - S * lay.strict_upper  # (lower(X) - S)_off
+        U = S * self._upper
+        Z = U.T - U  # (lower(X) - S)_off = lower(S^T) - upper(S)
         v = np.dot(J_bar, qd)
         mu_off_v = np.dot(Lam, np.dot(Z, np.dot(Lam, v)))
-        return Decoupling(J_bar, Lam, v, mu_off_v, min_pivot, damping, K, S, lay)
+        return Decoupling(J_bar, Lam, v, mu_off_v, min_pivot, damping, K, S, self.layout)
 
 
 def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray,

@@ -51,6 +51,11 @@ class Kinematics:
         self.shoulder_joint = self.model.getJointId(sam.config.arm.joint_names[1])
         self.mass = float(sum(inertia.mass for inertia in self.model.inertias))
         self.inv_mass = 1.0 / self.mass
+        # Views of the Data members read every step (Pinocchio's Data is allocated once and its
+        # storage never moves): the per-step accessor calls are then saved. Copied before returning.
+        d = self.data
+        self._Ag, self._dAg, self._com = d.Ag, d.dAg, d.com[0]
+        self._shoulder = d.oMi[self.shoulder_joint].translation
 
     def update(self, gamma: np.ndarray, gamma_dot: np.ndarray) -> RobotState:
         """Kinematics at (gamma, gamma_dot) (10,) each; the state holds copies of them."""
@@ -62,6 +67,7 @@ class Kinematics:
         pin.computeCentroidalMapTimeVariation(m, d, gamma, gamma_dot)
         H = pin.updateFramePlacement(m, d, f).homogeneous  # a fresh 4x4: pose views need no copy
         inv_mass = self.inv_mass
+        # (A_g / m)[:3]: scaling the whole (column-major) A_g and slicing after is the cheaper order
         return RobotState(gamma, gamma_dot, H[:3, 3], H[:3, :3], pin.getFrameJacobian(m, d, f, _LWA),
-                          pin.getFrameJacobianTimeVariation(m, d, f, _LWA), d.com[0].copy(), d.Ag[:3] * inv_mass,
-                          d.dAg[:3] * inv_mass, d.oMi[self.shoulder_joint].translation.copy())
+                          pin.getFrameJacobianTimeVariation(m, d, f, _LWA), self._com.copy(),
+                          (self._Ag * inv_mass)[:3], (self._dAg * inv_mass)[:3], self._shoulder.copy())
