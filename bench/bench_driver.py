@@ -24,6 +24,7 @@ sine command streamed at 100 Hz, as the node would run.
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 import uuid
@@ -106,6 +107,10 @@ class _ScriptedPeer:
         sys.modules[spec.name] = module  # type: ignore[union-attr]
         spec.loader.exec_module(module)  # type: ignore[union-attr]
         self.drives = module.ScriptedDrives(channel)
+        # The tests' peer records every frame the master sends (for their assertions): over a
+        # timing run that list grows by 5 frames a cycle and the interpreter's full collections,
+        # which stop every thread, grow with it (tens of ms after a few s). Keep the last few only.
+        self.drives.frames = collections.deque(maxlen=1000)
         for n in self.drives.nodes.values():
             n.position = 225000
 
