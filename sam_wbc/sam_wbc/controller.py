@@ -126,7 +126,6 @@ class WholeBodyController:
         self.config = config if config is not None else WbcConfig.from_description(self.sam.config)
         self.model = self.sam.model
         self.kin = Kinematics(self.sam)
-        self.data_rnea = self.model.createData()
         self.pidx, self.aidx = self.sam.platform_idx, self.sam.arm_idx
         if not (np.array_equal(self.pidx, [0, 1, 2]) and np.array_equal(self.aidx, np.arange(3, 10))):
             msg = f'expected gamma = [x_p; q]: platform {self.pidx}, arm {self.aidx}'
@@ -311,10 +310,11 @@ class WholeBodyController:
             HierarchyError: the task stack cannot be decoupled even regularised.
         """
         cfg = self.config
-        g = np.concatenate((x_p, q), dtype=float)  # fresh: the returned state keeps them
-        gd = np.concatenate((dx_p, dq), dtype=float)
-        if g.shape != (10,) or gd.shape != (10,):
-            raise InputShapeError('state [x_p; q] and [dx_p; dq]', min(g.size, gd.size), 10)
+        # one fresh array for [x_p; q; dx_p; dq]: the returned state keeps views of it
+        state = np.concatenate((x_p, q, dx_p, dq), dtype=float)
+        if state.shape != (20,) or len(x_p) != 3 or len(dx_p) != 3:
+            raise InputShapeError('state [x_p; q; dx_p; dq]', state.size, 20)
+        g, gd = state[:10], state[10:]
         st = self.kin.update_owned(g, gd)
         if not self._started:
             self.com_task.hold_height(st)
@@ -367,8 +367,9 @@ class WholeBodyController:
             _require_finite(g, gd)  # a NaN state makes J M^-1 J^T "not positive definite": say so
             raise
         # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd
-        # = RNEA(gamma, 0, [xdd_p; 0])_a = M_ap xdd_p + g_a (module doc: c_a = 0).
-        tau_m = tau_task_a + pin.rnea(self.model, self.data_rnea, g, self._zero_velocity, acc)[3:]
+        # = RNEA(gamma, 0, [xdd_p; 0])_a = M_ap xdd_p + g_a (module doc: c_a = 0). On the
+        # kinematics' Data: everything of this step has been read from it (one Data less in cache).
+        tau_m = tau_task_a + pin.rnea(self.model, self.kin.data, g, self._zero_velocity, acc)[3:]
         lim = cfg.torque_limit
         # min(lim - |tau_m|) < 0: a joint at its limit; NaN propagates through the minimum
         saturated = not _minimum(lim - np.abs(tau_m)) >= 0.0

@@ -33,7 +33,7 @@ The control step needs only ``mu_off v``, not ``mu``. ``Lambda`` is block-diagon
 ``lower(X)`` strictly block-lower, so ``mu_off = Lambda Z Lambda`` with
 ``Z = (lower(X) - S)_off = lower(S^T) - upper(S)`` (strict block parts): ``Z`` is skew, and
 ``mu_off v = Lambda (Z (Lambda v))`` costs three matrix-vector products. ``J_bar``, ``Y`` and ``K``
-come from one product ``L^-1 [J, J M^-1, dJ]``, and ``S = (K - Y C) Y^T``. ``mu`` and ``lower(X)``
+come from one (broadcast) product ``L^-1 [J, J M^-1, dJ]``, and ``S = (K - Y C) Y^T``. ``mu`` and ``lower(X)``
 are formed only when asked for (:class:`Decoupling` computes them on first access).
 
 Near a singularity of the stack (e.g. ``[J_1; J_com]`` losing rank) ``W`` loses rank: when the
@@ -181,10 +181,12 @@ class Decoupler:
         n = layout.n
         self.layout = layout
         self.n = n
-        self._B = np.zeros((n, 3 * n))
-        self.J = self._B[:, :n]  #: (n, n) stacked task Jacobians, priority order (write here)
-        self._JM = self._B[:, n:2 * n]
-        self.J_dot = self._B[:, 2 * n:]  #: (n, n) their time derivatives (write here)
+        # [J, J M^-1, dJ] as one (3, n, n) block: each matrix contiguous, L^-1 applied to all three
+        # by one broadcast product
+        self._B = np.zeros((3, n, n))
+        self.J = self._B[0]  #: (n, n) stacked task Jacobians, priority order (write here)
+        self._JM = self._B[1]
+        self.J_dot = self._B[2]  #: (n, n) their time derivatives (write here)
         self._llt = eigenpy.LLT(n)
         self._lu = eigenpy.PartialPivLU(n)
         self._bd, self._upper, self._eye = layout.block_diag, layout.strict_upper, layout.eye
@@ -207,9 +209,9 @@ class Decoupler:
     def decouple(self, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray, *, pivot_threshold: float = 1e-5,
                  regularization: float = 1e-4) -> Decoupling:
         """Decoupling of the stack in :attr:`J`, :attr:`J_dot` (see :func:`decouple`)."""
-        n, bd = self.n, self._bd
+        bd = self._bd
         J, JM = self.J, self._JM
-        np.matmul(J, M_inv, out=JM)
+        np.dot(J, M_inv, out=JM)
         W = np.dot(JM, J.T)
         damping = 0.0
         R, min_pivot = self._cholesky(W)
@@ -222,8 +224,8 @@ class Decoupler:
         lu = self._lu
         lu.compute(R)
         T = lu.inverse()  # R^-1, lower triangular; its diagonal blocks are R_d^-1
-        P = np.dot(np.dot(R * bd, T), self._B)  # L^-1 [J, J M^-1, dJ] = [J_bar, Y = J_bar M^-1, K]
-        J_bar, Y, K = P[:, :n], P[:, n:2 * n], P[:, 2 * n:]
+        # L^-1 [J, J M^-1, dJ] = [J_bar, Y = J_bar M^-1, K]
+        J_bar, Y, K = np.matmul(np.dot(R * bd, T), self._B)
         Td = T * bd
         Lam = np.dot(Td.T, Td)
         S = np.dot(K - np.dot(Y, C), Y.T)  # K Y^T - E, E = Y C Y^T

@@ -82,6 +82,8 @@ class EePoseTask(Task):
         super().__init__(stiffness, damping)
         self.target_position = np.zeros(3)
         self.target_rotation = np.eye(3)
+        self._conj_of: np.ndarray | None = None  # the target_rotation _target_conj belongs to
+        self._target_conj = pin.Quaternion(1.0, 0.0, 0.0, 0.0)
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
         """Target pose: position [m] and rotation matrix hook <- ee."""
@@ -99,7 +101,12 @@ class EePoseTask(Task):
 
     def write_error(self, state: RobotState, out: np.ndarray) -> tuple[float, float, float, float]:
         """Write the error into ``out`` (6,); return the error quaternion (x, y, z, w), ``w >= 0``."""
-        x, y, z, w = pin.Quaternion(np.dot(state.ee_rotation, self.target_rotation.T)).coeffs().tolist()
+        Rt = self.target_rotation
+        if self._conj_of is not Rt:  # conj(q_d), once per target
+            self._target_conj = pin.Quaternion(Rt).conjugate()
+            self._conj_of = Rt
+        # quaternion of R R_d^T = q(R) conj(q(R_d)) (up to the sign, fixed below)
+        x, y, z, w = (pin.Quaternion(state.ee_rotation) * self._target_conj).coeffs().tolist()
         if w < 0.0:
             x, y, z, w = -x, -y, -z, -w
         np.subtract(state.ee_position, self.target_position, out=out[:3])
