@@ -17,6 +17,9 @@ import numpy as np
 import pytest
 from sam_winch_driver.cia402 import DriveState
 from sam_winch_driver.driver import DriverConfig, Mode, WinchDriver
+from sam_winch_driver.sdo import SdoConfigurator
+
+from sam_winch_driver import objects as obj
 
 epos4 = pytest.importorskip('sam_sim.epos4')
 pytestmark = pytest.mark.timeout(120)
@@ -281,3 +284,21 @@ def test_stop_releases_the_drives_without_a_fault(rig: Rig) -> None:
     assert [d.nmt_state for d in rig.bank.drives] == ['PRE-OPERATIONAL'] * 3
     assert all(d.error_code == 0 for d in rig.bank.drives)
     assert rig.states() == ['READY_TO_SWITCH_ON'] * 3
+
+
+def test_a_drive_whose_tpdo1_stops_is_detected_and_recovered(rig: Rig) -> None:
+    """Node 2 keeps its heartbeat but its TPDO1 is switched off (COB-ID bit 31): the PDO watchdog."""
+    rig.driver.enable()
+    d2 = rig.driver.drives[1]
+    sdo = SdoConfigurator(d2.node)
+    sdo.write(obj.TPDO_COMM, 1, 0x182 | obj.PDO_NOT_VALID)
+    count = d2.tpdo1_count
+    rig.until(lambda: rig.driver.mode is Mode.FAULTED, 3, 'PDO watchdog')
+    st = rig.driver.status()
+    assert 'winch_2 (node 2): no TPDO1' in st.message and 'heartbeat is fine' in st.message, st.message
+    assert st.drives[1].nmt_state == 'OPERATIONAL' and d2.tpdo1_count <= count + 2
+    assert rig.driver.drives[0].tpdo1_count > count + 100  # the others went on being decoded
+    sdo.write(obj.TPDO_COMM, 1, 0x182)
+    rig.driver.recover()
+    assert rig.states() == [OE] * 3 and rig.driver.status().enabled
+    rig.reach(rig.bank.cable_lengths() - 0.005, what='motion after recovery')
