@@ -345,8 +345,7 @@ class WholeBodyController:
                 # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
                 F = self._neg_K_full * p + self._neg_D_full * d.v
                 p2, f2 = p[6:9], F[6:9]
-                # tau~ = tau_mu + J_bar^T F = J_bar^T (mu_off v + F)
-                tau = np.dot(d.mu_off_v + F, d.J_bar)
+                tau = d.task_torque(F)  # tau~ = tau_mu + J_bar^T F
                 tau_p = tau[:3]
                 # xdd_p = M_v^-1 (tau_p - D_v xd_p), per axis (diagonal M_v, D_v)
                 t0, t1, t2 = tau_p.tolist()
@@ -360,7 +359,7 @@ class WholeBodyController:
                 p2 = self.com_task.compute_error(st)
                 F = self._neg_K_locked * p + self._neg_D_locked * d.v
                 f2 = np.zeros(3)
-                tau_task_a = np.dot(d.mu_off_v + F, d.J_bar)
+                tau_task_a = d.task_torque(F)
                 tau_p = np.zeros(3)
                 acc[:3] = 0.0 if ddx_p is None else ddx_p
         except HierarchyError:

@@ -32,9 +32,13 @@ coupling, so the closed loop is ``Lambda_i dv_i + mu_ii v_i = F_i`` per task wit
 The control step needs only ``mu_off v``, not ``mu``. ``Lambda`` is block-diagonal and
 ``lower(X)`` strictly block-lower, so ``mu_off = Lambda Z Lambda`` with
 ``Z = (lower(X) - S)_off = lower(S^T) - upper(S)`` (strict block parts): ``Z`` is skew, and
-``mu_off v = Lambda (Z (Lambda v))`` costs three matrix-vector products. ``J_bar``, ``Y`` and ``K``
-come from one (broadcast) product ``L^-1 [J, J M^-1, dJ]``, and ``S = (K - Y C) Y^T``. ``mu`` and ``lower(X)``
-are formed only when asked for (:class:`Decoupling` computes them on first access).
+``mu_off v = Lambda (Z (Lambda v))``. The step evaluates it in the coordinates whitened by the
+Cholesky factor, ``J^ = R^-1 J`` (``J^ M^-1 J^^T = I``): with ``L^-1 = R_d R^-1`` and
+``Lambda = R_d^-T R_d^-1``, every block-diagonal factor cancels, ``mu_off v = R_d^-T Z^ v^`` and
+``tau_mu + J_bar^T F = J^^T (Z^ v^ + R_d^T F)`` with ``v^ = J^ qd``, ``v = R_d v^`` and ``Z^``
+formed from ``S^ = (K^ - Y^ C) Y^^T`` (``K^ = R^-1 dJ``, ``Y^ = R^-1 J M^-1``; one broadcast
+product ``R^-1 [J, J M^-1, dJ]``). ``J_bar``, ``Lambda``, ``mu`` and ``lower(X)`` are formed only
+when asked for (:class:`Decoupling` computes them on first access).
 
 Near a singularity of the stack (e.g. ``[J_1; J_com]`` losing rank) ``W`` loses rank: when the
 smallest Cholesky pivot ``p`` falls below ``pivot_threshold``, ``lambda2 = regularization *
@@ -115,28 +119,66 @@ def task_layout(sizes: tuple[int, ...]) -> TaskLayout:
 class Decoupling:
     """Result of :func:`decouple` (all in the stacked task coordinates, priority order).
 
-    ``J_bar``, ``Lambda``, ``v``, ``mu_off_v``, ``K`` are computed by the decoupling; ``mu``,
-    ``lower_X`` and ``tau_mu`` are formed from them on first access (the control step does not
-    need them). The arrays are owned by this object: a later decoupling does not overwrite them.
+    Computed in the whitened coordinates of the Cholesky factor ``R`` (module doc): ``J^ = R^-1 J``,
+    ``K^ = R^-1 dJ``, ``S^ = R_d^-1 S R_d^-T`` and ``z^ = Z^ v^``. Since ``R_d`` is block-diagonal,
+    ``J_bar = R_d J^``, ``S = R_d S^ R_d^T``, ``Z = R_d Z^ R_d^T``, ``Lambda = R_d^-T R_d^-1`` and so
+    ``mu_off v = R_d^-T z^`` and ``tau_mu = J^^T z^``: the step needs neither ``Lambda`` nor ``J_bar``.
+    ``J_bar``, ``Lambda``, ``K``, ``S``, ``mu_off_v``, ``mu``, ``lower_X`` and ``tau_mu`` are formed
+    on first access. The arrays are owned by this object: a later decoupling does not overwrite them.
     """
 
-    __slots__ = ('J_bar', 'Lambda', 'v', 'mu_off_v', 'min_pivot', 'damping', 'K', 'S', 'layout',
-                 '_lower_X', '_mu', '_tau_mu')
+    __slots__ = ('v', 'min_pivot', 'damping', 'layout', '_R_d', '_T', '_J_hat', '_K_hat', '_S_hat', '_z_hat',
+                 '_J_bar', '_Lambda', '_K', '_S', '_mu_off_v', '_lower_X', '_mu', '_tau_mu')
 
-    def __init__(self, J_bar: np.ndarray, Lambda: np.ndarray, v: np.ndarray, mu_off_v: np.ndarray,
-                 min_pivot: float, damping: float, K: np.ndarray, S: np.ndarray, layout: TaskLayout) -> None:
-        self.J_bar = J_bar  #: (n, n) extended Jacobian
-        self.Lambda = Lambda  #: (n, n) block-diagonal task inertia
+    def __init__(self, v: np.ndarray, min_pivot: float, damping: float, layout: TaskLayout, R_d: np.ndarray,
+                 T: np.ndarray, J_hat: np.ndarray, K_hat: np.ndarray, S_hat: np.ndarray, z_hat: np.ndarray) -> None:
         self.v = v  #: (n,) task velocities J_bar qd
-        self.mu_off_v = mu_off_v  #: (n,) mu_off v: the task-space force of tau_mu (tau_mu = J_bar^T mu_off v)
         self.min_pivot = min_pivot  #: smallest Cholesky pivot of J M^-1 J^T (before regularisation)
         self.damping = damping  #: lambda^2 added to the diagonal of J M^-1 J^T (0 = exact)
-        self.K = K  #: (n, n) L^-1 dJ (for dJ_bar)
-        self.S = S  #: (n, n) K Y^T - E (X = S + S^T)
         self.layout = layout
-        self._lower_X: np.ndarray | None = None
-        self._mu: np.ndarray | None = None
-        self._tau_mu: np.ndarray | None = None
+        self._R_d, self._T, self._J_hat, self._K_hat, self._S_hat, self._z_hat = R_d, T, J_hat, K_hat, S_hat, z_hat
+        self._J_bar = self._Lambda = self._K = self._S = self._mu_off_v = None
+        self._lower_X = self._mu = self._tau_mu = None
+
+    def task_torque(self, F: np.ndarray) -> np.ndarray:
+        """``tau_mu + J_bar^T F = J^^T (z^ + R_d^T F)`` (n,) for task forces ``F`` (n,)."""
+        return np.dot(self._z_hat + np.dot(F, self._R_d), self._J_hat)
+
+    @property
+    def J_bar(self) -> np.ndarray:
+        """(n, n) extended Jacobian ``R_d R^-1 J``."""
+        if self._J_bar is None:
+            self._J_bar = self._R_d @ self._J_hat
+        return self._J_bar
+
+    @property
+    def Lambda(self) -> np.ndarray:
+        """(n, n) block-diagonal task inertia ``T_d^T T_d`` (``T_d = R_d^-1``)."""
+        if self._Lambda is None:
+            Td = self._T * self.layout.block_diag
+            self._Lambda = Td.T @ Td
+        return self._Lambda
+
+    @property
+    def K(self) -> np.ndarray:
+        """(n, n) ``L^-1 dJ`` (for dJ_bar)."""
+        if self._K is None:
+            self._K = self._R_d @ self._K_hat
+        return self._K
+
+    @property
+    def S(self) -> np.ndarray:
+        """(n, n) ``K Y^T - E`` (``X = S + S^T``)."""
+        if self._S is None:
+            self._S = self._R_d @ self._S_hat @ self._R_d.T
+        return self._S
+
+    @property
+    def mu_off_v(self) -> np.ndarray:
+        """(n,) ``mu_off v``, the task-space force of tau_mu (``tau_mu = J_bar^T mu_off v``)."""
+        if self._mu_off_v is None:
+            self._mu_off_v = (self._T * self.layout.block_diag).T @ self._z_hat
+        return self._mu_off_v
 
     @property
     def lower_X(self) -> np.ndarray:
@@ -154,9 +196,9 @@ class Decoupling:
 
     @property
     def tau_mu(self) -> np.ndarray:
-        """(n,) generalized force cancelling the off-diagonal blocks of mu, ``J_bar^T mu_off v``."""
+        """(n,) generalized force cancelling the off-diagonal blocks of mu, ``J_bar^T mu_off v = J^^T z^``."""
         if self._tau_mu is None:
-            self._tau_mu = self.J_bar.T @ self.mu_off_v
+            self._tau_mu = self._J_hat.T @ self._z_hat
         return self._tau_mu
 
     def J_bar_dot(self) -> np.ndarray:
@@ -224,16 +266,15 @@ class Decoupler:
         lu = self._lu
         lu.compute(R)
         T = lu.inverse()  # R^-1, lower triangular; its diagonal blocks are R_d^-1
-        # L^-1 [J, J M^-1, dJ] = [J_bar, Y = J_bar M^-1, K]
-        J_bar, Y, K = np.matmul(np.dot(R * bd, T), self._B)
-        Td = T * bd
-        Lam = np.dot(Td.T, Td)
-        S = np.dot(K - np.dot(Y, C), Y.T)  # K Y^T - E, E = Y C Y^T
-        U = S * self._upper
-        Z = U.T - U  # (lower(X) - S)_off = lower(S^T) - upper(S)
-        v = np.dot(J_bar, qd)
-        mu_off_v = np.dot(Lam, np.dot(Z, np.dot(Lam, v)))
-        return Decoupling(J_bar, Lam, v, mu_off_v, min_pivot, damping, K, S, self.layout)
+        # whitened stack (class Decoupling): R^-1 [J, J M^-1, dJ] = [J^, Y^, K^]
+        J_hat, Y_hat, K_hat = np.matmul(T, self._B)
+        S_hat = np.dot(K_hat - np.dot(Y_hat, C), Y_hat.T)  # R_d^-1 (K Y^T - Y C Y^T) R_d^-T
+        U = S_hat * self._upper
+        v_hat = np.dot(J_hat, qd)
+        z_hat = np.dot(U.T - U, v_hat)  # Z^ v^, Z^ = lower(S^^T) - upper(S^)
+        R_d = R * bd
+        v = np.dot(R_d, v_hat)  # J_bar qd
+        return Decoupling(v, min_pivot, damping, self.layout, R_d, T, J_hat, K_hat, S_hat, z_hat)
 
 
 def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray,

@@ -89,6 +89,7 @@ class EePoseTask(Task):
         """Target pose: position [m] and rotation matrix hook <- ee."""
         self.target_position = np.array(position, dtype=float)
         self.target_rotation = np.array(rotation, dtype=float)
+        self.target_rotation.setflags(write=False)  # replaced, never edited: its quaternion is kept
 
     def set_target_quaternion(self, position: np.ndarray, quaternion_xyzw: np.ndarray) -> None:
         x, y, z, w = (float(v) for v in quaternion_xyzw)
