@@ -11,12 +11,14 @@
    lock-stepped caller): supervise (heartbeat age, NMT state, TPDO1 age, CiA 402 fault, limit
    sensor plausibility) -> per drive a controlword and a target (the command through a
    velocity/acceleration-limited profile, :mod:`.ramp`) -> one RPDO per drive -> SYNC -> master
-   heartbeat when due. Between two cycles the same thread waits on the bus instead of sleeping
-   and hands each frame to :class:`FrameDispatch`: TPDOs are decoded straight from the frame into
-   plain attributes (a table by COB-ID), every other frame (SDO, NMT heartbeat, EMCY) goes on to
-   canopen. One thread, no receive thread: no wake-up of a second thread and no hand-over of
-   the interpreter lock between the two for every TPDO burst. Before the cycle thread starts
-   (boot, SDO configuration) and after it stops, canopen's notifier thread receives.
+   heartbeat when due. Before each cycle the same thread takes in, without blocking, every frame
+   that came since the last one and hands it to :class:`FrameDispatch`: TPDOs are decoded
+   straight from the frame into plain attributes (a table by COB-ID), every other frame (SDO,
+   NMT heartbeat, EMCY) goes on to canopen. One thread and one wake-up per cycle, no receive
+   thread woken for every TPDO burst and no hand-over of the interpreter lock between the two
+   (at slow SYNC rates the thread also takes frames in every ``RECEIVE_POLL_S`` while it waits,
+   so SDO answers are not held for a period). Before the cycle thread starts (boot, SDO
+   configuration) and after it stops, canopen's notifier thread receives.
 3. ``enable()`` / ``disable()`` / ``halt()`` / ``recover()`` change the driver mode; the cycle
    carries the drives through the CiA 402 transitions.
 
@@ -189,7 +191,7 @@ class Mode(Enum):
 
 @dataclass
 class Drive:
-    """Master-side image of one drive; written by the receive thread (TPDO, heartbeat, EMCY)."""
+    """Master-side image of one drive; written by the receiving thread (TPDO, heartbeat, EMCY)."""
 
     node_id: int
     name: str
@@ -284,9 +286,10 @@ class FrameDispatch(can.Listener):
     It takes the place of canopen's ``MessageListener`` in ``network.listeners``: the cycle thread
     feeds it between cycles, canopen's notifier thread before and after, and a lock-stepped
     caller that pumps those listeners feeds it too. A data frame whose standard COB-ID has a
-    handler goes to that handler with its payload and nothing else runs: canopen's generic path for a TPDO (listener -> ``Network.notify`` -> ``PdoMap.on_message``:
-    a condition variable, the map's own copy, period bookkeeping, then the callbacks) costs
-    several times the decode itself at 1 kHz x 3 drives. Every other frame (SDO, heartbeat,
+    handler goes to that handler with its payload and nothing else runs: canopen's generic path
+    for a TPDO (listener -> ``Network.notify`` -> ``PdoMap.on_message``: a condition variable,
+    the map's own copy, period bookkeeping, then the callbacks) costs several times the decode
+    itself at 1 kHz x 3 drives. Every other frame (SDO, heartbeat,
     EMCY, NMT, a remote or extended frame) goes to canopen unchanged.
 
     A handler that raises (e.g. a TPDO of the wrong length) is counted and logged, rate-limited,
