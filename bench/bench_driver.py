@@ -16,6 +16,8 @@ sine command streamed at 100 Hz, as the node would run.
 - ``driver_max_sync_hz``: highest SYNC rate (of 1000, 500, 250, 100 Hz) at which fewer than
   0.1 % of the cycles started more than half a period late (``WinchDriver.LATE_FRACTION``), with
   the SYNC thread at SCHED_FIFO priority ``RT_PRIORITY`` (the robot set-up, ``realtime_priority``).
+  A cycle starts after the reception that precedes it (the frames since the last cycle): its
+  lateness includes that. With ``--quick`` (2 s) 0.1 % at 1 kHz is 2 cycles; the full run has 6000.
   ``driver_max_sync_hz_scripted_peer``: the same with the tests' frame-scripted drives.
 - ``can_bus_load_*_pct``: the computed load of the chosen mapping (SYNC + RPDO1 6 B + TPDO1 6 B
   per drive per cycle, TPDO2 8 B every 10th cycle, heartbeats at 10 Hz) at 1 Mbit/s, worst-case
