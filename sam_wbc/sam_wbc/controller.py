@@ -333,13 +333,12 @@ class WholeBodyController:
             self._hold_requested = False
         dec, M_inv, C, _ = self._load_terms(st)
         # the stacked task error [p_1; p_2; p_3] (p_2 only with the COM task on)
-        p = np.empty(dec.n)
-        ee_quat = self.ee_task.write_error(st, p[:6])
-        self.elbow_task.write_error(st, p[-1:])
+        p_ee, ee_quat = self.ee_task.error_with_quaternion(st)
+        p_el = self.elbow_task.error_values(st)
         acc = self._acc
         try:
             if cfg.com_task_enabled:
-                self.com_task.write_error(st, p[6:9])
+                p = np.array(p_ee + self.com_task.error_values(st) + p_el)
                 d = dec.decouple(M_inv, C, gd, pivot_threshold=cfg.pivot_threshold,
                                  regularization=cfg.regularization)
                 # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
@@ -354,6 +353,7 @@ class WholeBodyController:
                 acc[0], acc[1], acc[2] = (t0 - b0 * v0) * m0, (t1 - b1 * v1) * m1, (t2 - b2 * v2) * m2
                 tau_task_a = tau[3:]
             else:
+                p = np.array(p_ee + p_el)
                 d = dec.decouple(M_inv, C, gd[3:], pivot_threshold=cfg.pivot_threshold,
                                  regularization=cfg.regularization)
                 p2 = self.com_task.compute_error(st)
@@ -377,7 +377,7 @@ class WholeBodyController:
                 raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
             tau_m = np.clip(tau_m, -lim, lim)
         sigma = smallest_singular_value(d.J_bar) if with_sigma else math.nan
-        ee_err = np.array((*p[:3].tolist(), *EePoseTask.rotation_vector(ee_quat)))
+        ee_err = np.array((*p_ee[:3], *EePoseTask.rotation_vector(ee_quat)))
         return WbcOutput(tau_m, tau_p, acc[:3].copy(), st.ee_position, st.ee_rotation, ee_err, F[:6], st.com,
                          self.com_task.target.copy(), p2, f2, float(F[-1]), saturated, d.min_pivot, d.damping,
                          sigma, not self._has_target, d, st)

@@ -58,9 +58,9 @@ class Task(abc.ABC):
         """Drift acceleration ``dJ gamma_dot`` (dim,)."""
         return self.compute_jacobian_derivative(state) @ state.gamma_dot
 
-    def write_error(self, state: RobotState, out: np.ndarray) -> None:
-        """Write the task error ``p`` into ``out`` (dim,) (the control step's stacked error)."""
-        out[:] = self.compute_error(state)
+    def error_values(self, state: RobotState) -> tuple[float, ...]:
+        """The task error ``p`` as Python floats (the control step stacks all tasks' in one array)."""
+        return tuple(self.compute_error(state).tolist())
 
     def compute_force(self, error: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """Impedance force ``-K p - D v`` (dim,)."""
@@ -96,12 +96,13 @@ class EePoseTask(Task):
         self.set_target(position, pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
 
     def compute_error(self, state: RobotState) -> np.ndarray:
-        out = np.empty(6)
-        self.write_error(state, out)
-        return out
+        return np.array(self.error_with_quaternion(state)[0])
 
-    def write_error(self, state: RobotState, out: np.ndarray) -> tuple[float, float, float, float]:
-        """Write the error into ``out`` (6,); return the error quaternion (x, y, z, w), ``w >= 0``."""
+    def error_values(self, state: RobotState) -> tuple[float, ...]:
+        return self.error_with_quaternion(state)[0]
+
+    def error_with_quaternion(self, state: RobotState) -> tuple[tuple[float, ...], tuple[float, float, float, float]]:
+        """The error (6 floats) and the error quaternion (x, y, z, w) of ``R R_d^T``, ``w >= 0``."""
         Rt = self.target_rotation
         if self._conj_of is not Rt:  # conj(q_d), once per target
             self._target_conj = pin.Quaternion(Rt).conjugate()
@@ -110,9 +111,9 @@ class EePoseTask(Task):
         x, y, z, w = (pin.Quaternion(state.ee_rotation) * self._target_conj).coeffs().tolist()
         if w < 0.0:
             x, y, z, w = -x, -y, -z, -w
-        np.subtract(state.ee_position, self.target_position, out=out[:3])
-        out[3], out[4], out[5] = 2.0 * x, 2.0 * y, 2.0 * z
-        return x, y, z, w
+        p0, p1, p2 = state.ee_position.tolist()
+        t0, t1, t2 = self.target_position.tolist()
+        return (p0 - t0, p1 - t1, p2 - t2, 2.0 * x, 2.0 * y, 2.0 * z), (x, y, z, w)
 
     def rotation_vector_error(self, state: RobotState) -> np.ndarray:
         """Orientation error as a rotation vector log(R R_d^T) [rad] (for reporting)."""
@@ -122,7 +123,7 @@ class EePoseTask(Task):
     def rotation_vector(quaternion: tuple[float, float, float, float]) -> tuple[float, float, float]:
         """``log`` of a unit quaternion (x, y, z, w), ``w >= 0``, as a rotation vector [rad].
 
-        The same as :meth:`rotation_vector_error` from the quaternion :meth:`write_error` returns
+        The same as :meth:`rotation_vector_error` from the quaternion :meth:`error_with_quaternion` returns
         (angle ``2 atan2(|eps|, eta)`` about ``eps``), without a second matrix product.
         """
         x, y, z, w = quaternion
@@ -192,8 +193,10 @@ class ComTask(Task):
     def compute_error(self, state: RobotState) -> np.ndarray:
         return state.com - self.target
 
-    def write_error(self, state: RobotState, out: np.ndarray) -> None:
-        np.subtract(state.com, self.target, out=out)
+    def error_values(self, state: RobotState) -> tuple[float, ...]:
+        c0, c1, c2 = state.com.tolist()
+        t0, t1, t2 = self.target.tolist()
+        return c0 - t0, c1 - t1, c2 - t2
 
     def compute_jacobian(self, state: RobotState) -> np.ndarray:
         return state.J_com
@@ -226,9 +229,9 @@ class JointDampingTask(Task):
             return np.zeros(1)
         return np.array([state.gamma[self.index] - self.target])
 
-    def write_error(self, state: RobotState, out: np.ndarray) -> None:
+    def error_values(self, state: RobotState) -> tuple[float, ...]:
         t = self.target
-        out[0] = 0.0 if math.isnan(t) else float(state.gamma[self.index]) - t
+        return (0.0,) if math.isnan(t) else (float(state.gamma[self.index]) - t,)
 
     def compute_jacobian(self, state: RobotState) -> np.ndarray:
         return self.J
