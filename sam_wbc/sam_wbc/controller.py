@@ -97,7 +97,6 @@ class WbcOutput:
     platform_acceleration: np.ndarray  #: (3,) xdd_p the admittance will apply [m/s^2]
     ee_position: np.ndarray  #: (3,) [m]
     ee_rotation: np.ndarray  #: (3, 3)
-    ee_error: np.ndarray  #: (6,) position [m], rotation vector [rad]
     ee_force: np.ndarray  #: (6,) F_1 [N, N m]
     com: np.ndarray  #: (3,) [m]
     com_target: np.ndarray  #: (3,) [m]
@@ -111,6 +110,18 @@ class WbcOutput:
     holding: bool  #: targets frozen at a measured pose (start-up or hold())
     decoupling: Decoupling = field(repr=False)
     state: RobotState = field(repr=False)
+    #: EE error terms (p_1 as floats, error quaternion) until :attr:`ee_error` forms the array
+    _ee_error: tuple | np.ndarray = field(repr=False)
+
+    @property
+    def ee_error(self) -> np.ndarray:
+        """(6,) EE error: position [m], rotation vector [rad] (for reporting; formed on first access)."""
+        e = self._ee_error
+        if type(e) is tuple:
+            p_ee, quaternion = e
+            e = np.array((*p_ee[:3], *EePoseTask.rotation_vector(quaternion)))
+            self._ee_error = e
+        return e
 
 
 class WholeBodyController:
@@ -157,7 +168,7 @@ class WholeBodyController:
         self._acc = np.zeros(10)
         self._zero_velocity = np.zeros(10)
         self._zero_velocity.setflags(write=False)
-        self._set_admittance(self.config)
+        self._cache_config(self.config)
         self._has_target = False
         self._hold_requested = True
         self._started = False
@@ -179,14 +190,15 @@ class WholeBodyController:
             self._restart_com_ramp = True  # winches back on: ramp from wherever the COM is now
         self._com_enabled = config.com_task_enabled
         self._Minv[:3, :3] = np.diag(1.0 / config.admittance_mass)
-        self._set_admittance(config)
+        self._cache_config(config)
         self._stack_gains()
 
-    def _set_admittance(self, config: WbcConfig) -> None:
+    def _cache_config(self, config: WbcConfig) -> None:
+        """Per-step constants of ``config`` as Python floats (xdd_p, the saturation check)."""
         self._inv_mv = 1.0 / config.admittance_mass
-        # the same as floats for the per-step xdd_p
         self._adm_inv_mass = tuple(self._inv_mv.tolist())
         self._adm_damping = tuple(config.admittance_damping.tolist())
+        self._torque_limit = tuple(config.torque_limit.tolist())
 
     def _stack_gains(self) -> None:
         """Task gains stacked in priority order (full stack and locked-platform stack)."""
@@ -264,11 +276,8 @@ class WholeBodyController:
         C_a = pin.computeCoriolisMatrix(self.arm, self.arm_data, q_a, dq_a)
         if self.config.com_task_enabled:
             dec = self._dec_full
-            J, Jd = dec.J, dec.J_dot
-            J[:6] = st.J_ee
-            J[6:9] = st.J_com
-            Jd[:6] = st.J_ee_dot
-            Jd[6:9] = st.J_com_dot
+            np.concatenate((st.J_ee, st.J_com), out=dec.J[:9])
+            np.concatenate((st.J_ee_dot, st.J_com_dot), out=dec.J_dot[:9])
             M_inv, C = self._Minv, self._C
             M_aa_inv = M_inv[3:, 3:]
             C[3:, 3:] = C_a
@@ -369,21 +378,20 @@ class WholeBodyController:
         # = RNEA(gamma, 0, [xdd_p; 0])_a = M_ap xdd_p + g_a (module doc: c_a = 0). On the
         # kinematics' Data: everything of this step has been read from it (one Data less in cache).
         tau_m = tau_task_a + pin.rnea(self.model, self.kin.data, g, self._zero_velocity, acc)[3:]
-        lim = cfg.torque_limit
-        # min(lim - |tau_m|) < 0: a joint at its limit; NaN propagates through the minimum
-        saturated = not _minimum(lim - np.abs(tau_m)) >= 0.0
+        saturated = False
+        for t, lim_j in zip(tau_m.tolist(), self._torque_limit, strict=True):
+            if not -lim_j <= t <= lim_j:  # also true for NaN
+                saturated = True
+                break
         if saturated:
+            lim = cfg.torque_limit
             if not np.isfinite(tau_m).all():  # never command NaN: the caller holds (node: gravity hold)
                 raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
             tau_m = np.clip(tau_m, -lim, lim)
         sigma = smallest_singular_value(d.J_bar) if with_sigma else math.nan
-        ee_err = np.array((*p_ee[:3], *EePoseTask.rotation_vector(ee_quat)))
-        return WbcOutput(tau_m, tau_p, acc[:3].copy(), st.ee_position, st.ee_rotation, ee_err, F[:6], st.com,
+        return WbcOutput(tau_m, tau_p, acc[:3].copy(), st.ee_position, st.ee_rotation, F[:6], st.com,
                          self.com_task.target.copy(), p2, f2, float(F[-1]), saturated, d.min_pivot, d.damping,
-                         sigma, not self._has_target, d, st)
-
-
-_minimum = np.minimum.reduce
+                         sigma, not self._has_target, d, st, (p_ee, ee_quat))
 
 
 def _require_finite(gamma: np.ndarray, gamma_dot: np.ndarray) -> None:
