@@ -230,7 +230,6 @@ class Decoupler:
         self._JM = self._B[1]
         self.J_dot = self._B[2]  #: (n, n) their time derivatives (write here)
         self._llt = eigenpy.LLT(n)
-        self._lu = eigenpy.PartialPivLU(n)
         self._bd, self._upper, self._eye = layout.block_diag, layout.strict_upper, layout.eye
 
     def _cholesky(self, W: np.ndarray) -> tuple[np.ndarray | None, float]:
@@ -263,9 +262,9 @@ class Decoupler:
             if R is None:
                 msg = f'J M^-1 J^T is not positive definite even with damping {damping:g}'
                 raise HierarchyError(msg)
-        lu = self._lu
-        lu.compute(R)
-        T = lu.inverse()  # R^-1, lower triangular; its diagonal blocks are R_d^-1
+        # R^-1 = (W^-1 R)^T (lower triangular; its diagonal blocks are R_d^-1): two triangular
+        # solves on the factorisation already made
+        T = self._llt.solve(R).T
         # whitened stack (class Decoupling): R^-1 [J, J M^-1, dJ] = [J^, Y^, K^]
         J_hat, Y_hat, K_hat = np.matmul(T, self._B)
         S_hat = np.dot(K_hat - np.dot(Y_hat, C), Y_hat.T)  # R_d^-1 (K Y^T - Y C Y^T) R_d^-T
