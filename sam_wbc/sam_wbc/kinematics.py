@@ -33,6 +33,8 @@ class RobotState:
     J_com: np.ndarray  #: (3, 10)
     J_com_dot: np.ndarray  #: (3, 10)
     shoulder: np.ndarray  #: (3,) position of arm joint 2 [m] (reach checks)
+    #: the EE quaternion hook <- ee (x, y, z, w) of ``ee_rotation`` as floats (empty: not given)
+    ee_quaternion: tuple[float, ...] = ()
 
 
 class Kinematics:
@@ -65,9 +67,11 @@ class Kinematics:
         """:meth:`update` for fresh float arrays the state may keep (no copies: the control step)."""
         m, d, f = self.model, self.data, self.ee_frame
         pin.computeCentroidalMapTimeVariation(m, d, gamma, gamma_dot)
-        H = pin.updateFramePlacement(m, d, f).homogeneous  # a fresh 4x4: pose views need no copy
+        oMf = pin.updateFramePlacement(m, d, f)
+        H = oMf.homogeneous  # a fresh 4x4: pose views need no copy
+        quaternion = tuple(pin.SE3ToXYZQUAT(oMf).tolist()[3:])
         inv_mass = self.inv_mass
         # (A_g / m)[:3]: scaling the whole (column-major) A_g and slicing after is the cheaper order
         return RobotState(gamma, gamma_dot, H[:3, 3], H[:3, :3], pin.getFrameJacobian(m, d, f, _LWA),
                           pin.getFrameJacobianTimeVariation(m, d, f, _LWA), self._com.copy(),
-                          (self._Ag * inv_mass)[:3], (self._dAg * inv_mass)[:3], self._shoulder.copy())
+                          (self._Ag * inv_mass)[:3], (self._dAg * inv_mass)[:3], self._shoulder.copy(), quaternion)

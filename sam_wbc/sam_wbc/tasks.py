@@ -83,7 +83,7 @@ class EePoseTask(Task):
         self.target_position = np.zeros(3)
         self.target_rotation = np.eye(3)
         self._conj_of: np.ndarray | None = None  # the target_rotation _target_conj belongs to
-        self._target_conj = pin.Quaternion(1.0, 0.0, 0.0, 0.0)
+        self._target_conj = (0.0, 0.0, 0.0, 1.0)  # conj(q_d) (x, y, z, w)
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
         """Target pose: position [m] and rotation matrix hook <- ee."""
@@ -105,10 +105,16 @@ class EePoseTask(Task):
         """The error (6 floats) and the error quaternion (x, y, z, w) of ``R R_d^T``, ``w >= 0``."""
         Rt = self.target_rotation
         if self._conj_of is not Rt:  # conj(q_d), once per target
-            self._target_conj = pin.Quaternion(Rt).conjugate()
+            xt, yt, zt, wt = pin.Quaternion(Rt).coeffs().tolist()
+            self._target_conj = (-xt, -yt, -zt, wt)
             self._conj_of = Rt
-        # quaternion of R R_d^T = q(R) conj(q(R_d)) (up to the sign, fixed below)
-        x, y, z, w = (pin.Quaternion(state.ee_rotation) * self._target_conj).coeffs().tolist()
+        # quaternion of R R_d^T = q(R) conj(q(R_d)) (Hamilton product; the sign is fixed below)
+        x1, y1, z1, w1 = state.ee_quaternion or pin.Quaternion(state.ee_rotation).coeffs().tolist()
+        x2, y2, z2, w2 = self._target_conj
+        x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+        y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+        z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+        w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
         if w < 0.0:
             x, y, z, w = -x, -y, -z, -w
         p0, p1, p2 = state.ee_position.tolist()

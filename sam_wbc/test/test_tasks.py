@@ -115,3 +115,22 @@ def test_orientation_spring_derives_from_the_potential_4k_1_minus_eta():
             Vm = 4 * k * (1 - quaternion_error(pin.exp3(-e) @ R, Rt)[1])
             grad[i] = (Vp - Vm) / (2 * H)
         assert np.allclose(-grad, -2 * k * eps, atol=1e-6)
+
+
+def test_ee_error_from_the_state_quaternion_equals_the_matrix_error(kin):
+    """The step's quaternion path (q(R) conj(q_d) on floats) against quaternion_error(R, R_d)."""
+    import dataclasses
+
+    rng = np.random.default_rng(14)
+    ee = EePoseTask(np.ones(6), np.ones(6))
+    for g, gd in states(30, seed=15):
+        st = kin.update(g, gd)
+        ee.set_target(st.ee_position + rng.normal(size=3) * 0.1,
+                      st.ee_rotation @ pin.rpy.rpyToMatrix(*rng.uniform(-3.0, 3.0, 3)))
+        eps, eta = quaternion_error(st.ee_rotation, ee.target_rotation)
+        want = np.concatenate((st.ee_position - ee.target_position, 2.0 * eps))
+        for state in (st, dataclasses.replace(st, ee_quaternion=())):  # with and without the state's quaternion
+            values, quat = ee.error_with_quaternion(state)
+            assert np.allclose(values, want, atol=1e-12)
+            assert quat[3] >= 0.0 and abs(quat[3] - eta) < 1e-12
+            assert np.allclose(EePoseTask.rotation_vector(quat), ee.rotation_vector_error(state), atol=1e-9)
