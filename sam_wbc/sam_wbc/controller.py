@@ -165,6 +165,9 @@ class WholeBodyController:
         self._dec_full.J[9] = self.elbow_task.J[0]
         self._dec_locked = Decoupler(self.layout_locked)
         self._dec_locked.J[6] = self.elbow_task.J[0, 3:]
+        # views of the blocks written per step
+        self._Minv_aa, self._C_aa = self._Minv[3:, 3:], self._C[3:, 3:]
+        self._J_tasks12, self._J_dot_tasks12 = self._dec_full.J[:9], self._dec_full.J_dot[:9]
         self._acc = np.zeros(10)
         self._zero_velocity = np.zeros(10)
         self._zero_velocity.setflags(write=False)
@@ -276,11 +279,10 @@ class WholeBodyController:
         C_a = pin.computeCoriolisMatrix(self.arm, self.arm_data, q_a, dq_a)
         if self.config.com_task_enabled:
             dec = self._dec_full
-            np.concatenate((st.J_ee, st.J_com), out=dec.J[:9])
-            np.concatenate((st.J_ee_dot, st.J_com_dot), out=dec.J_dot[:9])
-            M_inv, C = self._Minv, self._C
-            M_aa_inv = M_inv[3:, 3:]
-            C[3:, 3:] = C_a
+            np.concatenate((st.J_ee, st.J_com), out=self._J_tasks12)
+            np.concatenate((st.J_ee_dot, st.J_com_dot), out=self._J_dot_tasks12)
+            M_inv, C, M_aa_inv = self._Minv, self._C, self._Minv_aa
+            self._C_aa[...] = C_a
         else:
             dec = self._dec_locked
             dec.J[:6] = st.J_ee[:, 3:]
