@@ -22,12 +22,14 @@ model's own coupling no longer holds; the arm instead feels the platform's motio
     tau_m = tau~_a + M_ap xdd_p + c_a
           = tau~_a - g_a + RNEA(gamma, gammad, [xdd_p; 0])_a - C_0(q, qd) qd
 
-turns (A) into ``M_aa qdd + C_0 qd + g_a = tau~_a``. The step evaluates the compensation as
-``RNEA(gamma, 0, [xdd_p; 0])_a = M_ap xdd_p + g_a``: for a platform that only translates,
-``c_a = 0`` (with ``M_pa = m J_com,a`` the terms ``m dJ_com,a^T xd_p`` and
-``-d/dq (m xd_p^T J_com,a qd)`` cancel, the COM Hessian being symmetric: Galilean invariance), so
-``RNEA(gamma, gammad, .)_a - C_0 qd`` and ``RNEA(gamma, 0, .)_a`` are the same number (to
-round-off) and the velocity pass and the product ``C_0 qd`` are saved. Together with (P) the closed loop is the
+turns (A) into ``M_aa qdd + C_0 qd + g_a = tau~_a``. The step evaluates the compensation in
+closed form. The platform only translates, so its generalized momentum is the system's linear
+momentum: ``M_pa = m J_com,a`` (``m`` the total mass), and ``c_a = 0`` (the terms
+``m dJ_com,a^T xd_p`` and ``-d/dq (m xd_p^T J_com,a qd)`` cancel, the COM Hessian being
+symmetric: Galilean invariance); uniform gravity acts through the COM, ``g_a = -m J_com,a^T g``.
+Hence ``RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd = M_ap xdd_p + g_a = m J_com,a^T (xdd_p - g)``,
+equal to round-off (the regression test checks it against the RNEA form) and without a
+Pinocchio pass. Together with (P) the closed loop is the
 mechanical system
 
     M~ gammadd + C~ gammad + D~ gammad + g~ = tau~,
@@ -168,9 +170,7 @@ class WholeBodyController:
         # views of the blocks written per step
         self._Minv_aa, self._C_aa = self._Minv[3:, 3:], self._C[3:, 3:]
         self._J_tasks12, self._J_dot_tasks12 = self._dec_full.J[:9], self._dec_full.J_dot[:9]
-        self._acc = np.zeros(10)
-        self._zero_velocity = np.zeros(10)
-        self._zero_velocity.setflags(write=False)
+        self._gravity = tuple(self.model.gravity.linear.tolist())
         self._cache_config(self.config)
         self._has_target = False
         self._hold_requested = True
@@ -346,7 +346,6 @@ class WholeBodyController:
         # the stacked task error [p_1; p_2; p_3] (p_2 only with the COM task on)
         p_ee, ee_quat = self.ee_task.error_with_quaternion(st)
         p_el = self.elbow_task.error_values(st)
-        acc = self._acc
         try:
             if cfg.com_task_enabled:
                 p = np.array(p_ee + self.com_task.error_values(st) + p_el)
@@ -361,7 +360,7 @@ class WholeBodyController:
                 t0, t1, t2 = tau_p.tolist()
                 (m0, m1, m2), (b0, b1, b2) = self._adm_inv_mass, self._adm_damping
                 v0, v1, v2 = gd[:3].tolist()
-                acc[0], acc[1], acc[2] = (t0 - b0 * v0) * m0, (t1 - b1 * v1) * m1, (t2 - b2 * v2) * m2
+                a0, a1, a2 = (t0 - b0 * v0) * m0, (t1 - b1 * v1) * m1, (t2 - b2 * v2) * m2
                 tau_task_a = tau[3:]
             else:
                 p = np.array(p_ee + p_el)
@@ -372,14 +371,16 @@ class WholeBodyController:
                 f2 = np.zeros(3)
                 tau_task_a = d.task_torque(F)
                 tau_p = np.zeros(3)
-                acc[:3] = 0.0 if ddx_p is None else ddx_p
+                a0, a1, a2 = (0.0, 0.0, 0.0) if ddx_p is None else _vector('ddx_p', ddx_p, 3).tolist()
         except HierarchyError:
             _require_finite(g, gd)  # a NaN state makes J M^-1 J^T "not positive definite": say so
             raise
         # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd
-        # = RNEA(gamma, 0, [xdd_p; 0])_a = M_ap xdd_p + g_a (module doc: c_a = 0). On the
-        # kinematics' Data: everything of this step has been read from it (one Data less in cache).
-        tau_m = tau_task_a + pin.rnea(self.model, self.kin.data, g, self._zero_velocity, acc)[3:]
+        # = M_ap xdd_p + g_a = m J_com,a^T (xdd_p - g) (module doc: c_a = 0, M_pa = m J_com,a)
+        gx, gy, gz = self._gravity
+        mass = self.kin.mass
+        tau_m = tau_task_a + np.dot(np.array(((a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass)),
+                                    st.J_com[:, 3:])
         saturated = False
         for t, lim_j in zip(tau_m.tolist(), self._torque_limit, strict=True):
             if not -lim_j <= t <= lim_j:  # also true for NaN
@@ -391,7 +392,7 @@ class WholeBodyController:
                 raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
             tau_m = np.clip(tau_m, -lim, lim)
         sigma = smallest_singular_value(d.J_bar) if with_sigma else math.nan
-        return WbcOutput(tau_m, tau_p, acc[:3].copy(), st.ee_position, st.ee_rotation, F[:6], st.com,
+        return WbcOutput(tau_m, tau_p, np.array((a0, a1, a2)), st.ee_position, st.ee_rotation, F[:6], st.com,
                          self.com_task.target.copy(), p2, f2, float(F[-1]), saturated, d.min_pivot, d.damping,
                          sigma, not self._has_target, d, st, (p_ee, ee_quat))
 
