@@ -67,6 +67,9 @@ from .hierarchy import Decoupler, Decoupling, HierarchyError, smallest_singular_
 from .kinematics import Kinematics, RobotState
 from .tasks import ComTask, EePoseTask, JointDampingTask
 
+_minverse = pin.computeMinverse
+_coriolis_matrix = pin.computeCoriolisMatrix
+
 #: Arm joint carrying the damping task (joint 3, the elbow roll of the LWR), 0-based in q.
 ELBOW_JOINT = 2
 
@@ -275,8 +278,9 @@ class WholeBodyController:
         """Write the task stack and M~^-1, C~ of ``st`` into the workspace: (decoupler, M~^-1, C~, C_0)."""
         q_a, dq_a = st.gamma[3:], st.gamma_dot[3:]
         # Fixed-base arm: M_aa^-1 (Pinocchio fills the upper triangle only) and C_0.
-        Mi_a = pin.computeMinverse(self.arm, self.arm_data, q_a)
-        C_a = pin.computeCoriolisMatrix(self.arm, self.arm_data, q_a, dq_a)
+        arm, arm_data = self.arm, self.arm_data
+        Mi_a = _minverse(arm, arm_data, q_a)
+        C_a = _coriolis_matrix(arm, arm_data, q_a, dq_a)
         if self.config.com_task_enabled:
             dec = self._dec_full
             np.concatenate((st.J_ee, st.J_com), out=self._J_tasks12)

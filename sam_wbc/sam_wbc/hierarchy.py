@@ -137,8 +137,7 @@ class Decoupling:
         self.damping = damping  #: lambda^2 added to the diagonal of J M^-1 J^T (0 = exact)
         self.layout = layout
         self._R_d, self._T, self._J_hat, self._K_hat, self._S_hat, self._z_hat = R_d, T, J_hat, K_hat, S_hat, z_hat
-        self._J_bar = self._Lambda = self._K = self._S = self._mu_off_v = None
-        self._lower_X = self._mu = self._tau_mu = None
+        # the derived arrays (J_bar, Lambda, ...) are unset slots until first access
 
     def task_torque(self, F: np.ndarray) -> np.ndarray:
         """``tau_mu + J_bar^T F = J^^T (z^ + R_d^T F)`` (n,) for task forces ``F`` (n,)."""
@@ -147,59 +146,75 @@ class Decoupling:
     @property
     def J_bar(self) -> np.ndarray:
         """(n, n) extended Jacobian ``R_d R^-1 J``."""
-        if self._J_bar is None:
+        try:
+            return self._J_bar
+        except AttributeError:
             self._J_bar = self._R_d @ self._J_hat
-        return self._J_bar
+            return self._J_bar
 
     @property
     def Lambda(self) -> np.ndarray:
         """(n, n) block-diagonal task inertia ``T_d^T T_d`` (``T_d = R_d^-1``)."""
-        if self._Lambda is None:
+        try:
+            return self._Lambda
+        except AttributeError:
             Td = self._T * self.layout.block_diag
             self._Lambda = Td.T @ Td
-        return self._Lambda
+            return self._Lambda
 
     @property
     def K(self) -> np.ndarray:
         """(n, n) ``L^-1 dJ`` (for dJ_bar)."""
-        if self._K is None:
+        try:
+            return self._K
+        except AttributeError:
             self._K = self._R_d @ self._K_hat
-        return self._K
+            return self._K
 
     @property
     def S(self) -> np.ndarray:
         """(n, n) ``K Y^T - E`` (``X = S + S^T``)."""
-        if self._S is None:
+        try:
+            return self._S
+        except AttributeError:
             self._S = self._R_d @ self._S_hat @ self._R_d.T
-        return self._S
+            return self._S
 
     @property
     def mu_off_v(self) -> np.ndarray:
         """(n,) ``mu_off v``, the task-space force of tau_mu (``tau_mu = J_bar^T mu_off v``)."""
-        if self._mu_off_v is None:
+        try:
+            return self._mu_off_v
+        except AttributeError:
             self._mu_off_v = (self._T * self.layout.block_diag).T @ self._z_hat
-        return self._mu_off_v
+            return self._mu_off_v
 
     @property
     def lower_X(self) -> np.ndarray:
         """(n, n) strictly block-lower part of ``X = L^-1 dW L^-T`` (for dJ_bar)."""
-        if self._lower_X is None:
+        try:
+            return self._lower_X
+        except AttributeError:
             self._lower_X = (self.S + self.S.T) * self.layout.strict_lower
-        return self._lower_X
+            return self._lower_X
 
     @property
     def mu(self) -> np.ndarray:
         """(n, n) task-space Coriolis/centrifugal matrix ``Lambda (lower(X) - S) Lambda``."""
-        if self._mu is None:
+        try:
+            return self._mu
+        except AttributeError:
             self._mu = self.Lambda @ (self.lower_X - self.S) @ self.Lambda
-        return self._mu
+            return self._mu
 
     @property
     def tau_mu(self) -> np.ndarray:
         """(n,) generalized force cancelling the off-diagonal blocks of mu, ``J_bar^T mu_off v = J^^T z^``."""
-        if self._tau_mu is None:
+        try:
+            return self._tau_mu
+        except AttributeError:
             self._tau_mu = self._J_hat.T @ self._z_hat
-        return self._tau_mu
+            return self._tau_mu
 
     def J_bar_dot(self) -> np.ndarray:
         """Time derivative of the extended Jacobian, ``K - lower(X) Lambda J_bar`` (n, n)."""

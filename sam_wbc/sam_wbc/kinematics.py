@@ -17,6 +17,12 @@ import pinocchio as pin
 from sam_description.model import SamModel
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+# the per-step Pinocchio calls, bound once
+_centroidal_map_time_variation = pin.computeCentroidalMapTimeVariation
+_update_frame_placement = pin.updateFramePlacement
+_frame_jacobian = pin.getFrameJacobian
+_frame_jacobian_time_variation = pin.getFrameJacobianTimeVariation
+_se3_to_xyzquat = pin.SE3ToXYZQUAT
 
 
 @dataclass(slots=True)
@@ -66,12 +72,12 @@ class Kinematics:
     def update_owned(self, gamma: np.ndarray, gamma_dot: np.ndarray) -> RobotState:
         """:meth:`update` for fresh float arrays the state may keep (no copies: the control step)."""
         m, d, f = self.model, self.data, self.ee_frame
-        pin.computeCentroidalMapTimeVariation(m, d, gamma, gamma_dot)
-        oMf = pin.updateFramePlacement(m, d, f)
+        _centroidal_map_time_variation(m, d, gamma, gamma_dot)
+        oMf = _update_frame_placement(m, d, f)
         H = oMf.homogeneous  # a fresh 4x4: pose views need no copy
-        quaternion = tuple(pin.SE3ToXYZQUAT(oMf).tolist()[3:])
+        quaternion = tuple(_se3_to_xyzquat(oMf).tolist()[3:])
         inv_mass = self.inv_mass
         # (A_g / m)[:3]: scaling the whole (column-major) A_g and slicing after is the cheaper order
-        return RobotState(gamma, gamma_dot, H[:3, 3], H[:3, :3], pin.getFrameJacobian(m, d, f, _LWA),
-                          pin.getFrameJacobianTimeVariation(m, d, f, _LWA), self._com.copy(),
+        return RobotState(gamma, gamma_dot, H[:3, 3], H[:3, :3], _frame_jacobian(m, d, f, _LWA),
+                          _frame_jacobian_time_variation(m, d, f, _LWA), self._com.copy(),
                           (self._Ag * inv_mass)[:3], (self._dAg * inv_mass)[:3], self._shoulder.copy(), quaternion)
