@@ -127,8 +127,8 @@ class Decoupling:
     on first access. The arrays are owned by this object: a later decoupling does not overwrite them.
     """
 
-    __slots__ = ('v', 'min_pivot', 'damping', 'layout', '_R_d', '_T', '_J_hat', '_K_hat', '_S_hat', '_z_hat',
-                 '_J_bar', '_Lambda', '_K', '_S', '_mu_off_v', '_lower_X', '_mu', '_tau_mu')
+    __slots__ = ('_J_bar', '_J_hat', '_K', '_K_hat', '_Lambda', '_R_d', '_S', '_S_hat', '_T', '_lower_X', '_mu',
+                 '_mu_off_v', '_tau_mu', '_z_hat', 'damping', 'layout', 'min_pivot', 'v')
 
     def __init__(self, v: np.ndarray, min_pivot: float, damping: float, layout: TaskLayout, R_d: np.ndarray,
                  T: np.ndarray, J_hat: np.ndarray, K_hat: np.ndarray, S_hat: np.ndarray, z_hat: np.ndarray) -> None:
