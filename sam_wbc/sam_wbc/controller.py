@@ -327,10 +327,12 @@ class WholeBodyController:
         cfg = self.config
         # one fresh array for [x_p; q; dx_p; dq]: the returned state keeps views of it
         state = np.concatenate((x_p, q, dx_p, dq), dtype=float)
-        if state.shape != (20,) or len(x_p) != 3 or len(dx_p) != 3:
+        if state.shape != (20,) or len(x_p) != 3 or len(q) != 7 or len(dx_p) != 3:
             raise InputShapeError('state [x_p; q; dx_p; dq]', state.size, 20)
         g, gd = state[:10], state[10:]
         st = self.kin.update_owned(g, gd)
+        if not self._started or self._hold_requested or self._restart_com_ramp:
+            _require_finite(g, gd)  # never latch a target at a NaN state (these steps are rare)
         if not self._started:
             self.com_task.hold_height(st)
             if cfg.com_target_rate_mps > 0.0:

@@ -243,3 +243,21 @@ def test_decouple_equals_the_explicit_formulas_on_random_matrices():
                 assert np.abs(got - want).max() <= TOL * max(1.0, float(np.abs(want).max()))
             assert d.min_pivot == pytest.approx(min_pivot, rel=1e-9)
             assert d.damping == pytest.approx(damping, rel=1e-9, abs=1e-18)
+
+
+def test_bad_state_shapes_and_nan_are_rejected_with_wbc_errors():
+    from sam_wbc.errors import InputShapeError, NonFiniteInputError
+
+    cfg = load_config()
+    wbc = WholeBodyController()
+    q, dq, x_p = cfg.arm.home_position, np.zeros(7), cfg.platform.nominal_position
+    for args in ((q[:6], np.zeros(8), x_p, np.zeros(3)), (q, dq, x_p[:2], np.zeros(4)), (q, dq[:6], x_p, np.zeros(3))):
+        with pytest.raises(InputShapeError):
+            wbc.step(*args)
+    for i in range(4):
+        args = [np.array(a, dtype=float) for a in (q, dq, x_p, np.zeros(3))]
+        args[i][0] = np.nan
+        with pytest.raises(NonFiniteInputError):
+            wbc.step(*args)
+    out = wbc.step(q, dq, x_p, np.zeros(3))  # and the controller still works afterwards
+    assert np.all(np.isfinite(out.arm_torque))
