@@ -172,7 +172,8 @@ class WholeBodyController:
         self._dec_locked.J[6] = self.elbow_task.J[0, 3:]
         # views of the blocks written per step
         self._Minv_aa, self._C_aa = self._Minv[3:, 3:], self._C[3:, 3:]
-        self._J_tasks12, self._J_dot_tasks12 = self._dec_full.J[:9], self._dec_full.J_dot[:9]
+        self._J_and_J_dot = self._dec_full.J_and_J_dot
+        self._elbow_row, self._zero_row = self.elbow_task.J, np.zeros((1, 10))
         self._gravity = tuple(self.model.gravity.linear.tolist())
         self._cache_config(self.config)
         self._has_target = False
@@ -283,8 +284,9 @@ class WholeBodyController:
         C_a = _coriolis_matrix(arm, arm_data, q_a, dq_a)
         if self.config.com_task_enabled:
             dec = self._dec_full
-            np.concatenate((st.J_ee, st.J_com), out=self._J_tasks12)
-            np.concatenate((st.J_ee_dot, st.J_com_dot), out=self._J_dot_tasks12)
+            # [J; dJ] = [J_ee; J_com; e_elbow; dJ_ee; dJ_com; 0] in one copy
+            np.concatenate((st.J_ee, st.J_com, self._elbow_row, st.J_ee_dot, st.J_com_dot, self._zero_row),
+                           out=self._J_and_J_dot)
             M_inv, C, M_aa_inv = self._Minv, self._C, self._Minv_aa
             self._C_aa[...] = C_a
         else:

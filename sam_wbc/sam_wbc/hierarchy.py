@@ -238,12 +238,13 @@ class Decoupler:
         n = layout.n
         self.layout = layout
         self.n = n
-        # [J, J M^-1, dJ] as one (3, n, n) block: each matrix contiguous, L^-1 applied to all three
-        # by one broadcast product
+        # [J, dJ, J M^-1] as one (3, n, n) block: each matrix contiguous, R^-1 applied to all three
+        # by one broadcast product; J and dJ adjacent, so that one copy can write both
         self._B = np.zeros((3, n, n))
         self.J = self._B[0]  #: (n, n) stacked task Jacobians, priority order (write here)
-        self._JM = self._B[1]
-        self.J_dot = self._B[2]  #: (n, n) their time derivatives (write here)
+        self.J_dot = self._B[1]  #: (n, n) their time derivatives (write here)
+        self.J_and_J_dot = self._B[:2].reshape(2 * n, n)  #: (2n, n) view: [J; dJ]
+        self._JM = self._B[2]
         self._llt = eigenpy.LLT(n)
         self._bd, self._upper, self._eye = layout.block_diag, layout.strict_upper, layout.eye
 
@@ -270,7 +271,17 @@ class Decoupler:
         np.dot(J, M_inv, out=JM)
         W = np.dot(JM, J.T)
         damping = 0.0
-        R, min_pivot = self._cholesky(W)
+        llt = self._llt
+        # W is symmetric up to round-off; W.T hands Eigen the triangle LAPACK's potrf reads from
+        # W (eigenpy maps the C-ordered array transposed), which keeps the former round-off.
+        llt.compute(W.T)
+        R, min_pivot = None, 0.0
+        if llt.info() == _LLT_SUCCESS:
+            R = llt.matrixL()
+            diag = R.diagonal().tolist()
+            p = min(diag)
+            if p > 0.0 and math.isfinite(sum(diag)):  # NaN/Inf in W: Eigen reports success
+                min_pivot = p * p
         if min_pivot < pivot_threshold:
             damping = regularization * (1.0 - min_pivot / pivot_threshold) ** 2
             R, _ = self._cholesky(W + damping * self._eye)
@@ -279,9 +290,9 @@ class Decoupler:
                 raise HierarchyError(msg)
         # R^-1 = (W^-1 R)^T (lower triangular; its diagonal blocks are R_d^-1): two triangular
         # solves on the factorisation already made
-        T = self._llt.solve(R).T
-        # whitened stack (class Decoupling): R^-1 [J, J M^-1, dJ] = [J^, Y^, K^]
-        J_hat, Y_hat, K_hat = np.matmul(T, self._B)
+        T = llt.solve(R).T
+        # whitened stack (class Decoupling): R^-1 [J, dJ, J M^-1] = [J^, K^, Y^]
+        J_hat, K_hat, Y_hat = np.matmul(T, self._B)
         S_hat = np.dot(K_hat - np.dot(Y_hat, C), Y_hat.T)  # R_d^-1 (K Y^T - Y C Y^T) R_d^-T
         U = S_hat * self._upper
         v_hat = np.dot(J_hat, qd)
