@@ -4,6 +4,24 @@ The WBC step is timed inside a running closed loop (reduced dynamics + admittanc
 change every step, as on the robot), exactly as ``sam-wbc`` calls it: sigma_min of J_bar (an SVD)
 on every 10th step, the default ``state_decimation``. The same run times Pinocchio's
 ``computeAllTerms`` on the reduced model as the reference for "how fast can Python call Pinocchio".
+
+Notes (issue #3). At ~10 DOF the step's cost is the number of Python -> C calls (each numpy or
+Pinocchio call on a 10x10 array costs 0.3-1 us, the arithmetic itself is negligible), so the step
+was rewritten to make fewer of them, with the law unchanged (``sam_wbc/test/test_step_regression``
+compares it with the former straightforward implementation to 1e-9): three Pinocchio passes (the
+centroidal-map time variation of the reduced model, which also yields the frame Jacobians and their
+derivatives; M_aa^-1 and C_0 of the fixed-base arm) instead of five; the coupling compensation in
+closed form, ``m J_com,a^T (xdd_p - g)``, instead of an RNEA pass; the decoupling in the coordinates
+whitened by the Cholesky factor (Eigen's LLT through eigenpy, one broadcast product for
+``R^-1 [J, dJ, J M^-1]``, no explicit mu, Lambda or J_bar in the step); task errors and the small
+vectors on Python floats. The admittance step runs on floats (3 axes, a 3x3 IK Jacobian from
+``Rigging.ik_jacobian_single``); only a cable-range correction takes the array path.
+
+Measured before/after in alternating runs on the shared 2-CPU machine (1-min load average 6.4 from
+other work; full runs, 10000 steps): WBC step median 92.5-95.5 -> 51.6-51.9 us, p99 230-259 ->
+132-144 us (goals 50 / 150); admittance + IK 22.0-22.5 -> 7.7-7.8 us (goal 10). The same step
+timed alone (one state repeated) takes ~43 us: the loop (plant and admittance between the steps)
+costs it ~20 % in cache misses, and the SVD steps (every 10th) ~+20 us each.
 """
 
 from __future__ import annotations
