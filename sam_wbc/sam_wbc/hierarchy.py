@@ -8,7 +8,7 @@ extended Jacobian ``J_bar = [J_1 N_1^T; ...; J_k N_k^T]``, the block-diagonal ta
 ``Lambda = (J_bar M^-1 J_bar^T)^-1`` and
 ``mu = J_bar^-T (C - M J_bar^-1 dJ_bar) J_bar^-1``.
 
-How it is computed (no explicit projector, one Cholesky, one triangular inverse). Stack
+How it is computed (no explicit projector, one Cholesky, its triangular inverse). Stack
 ``J = [J_1; ...; J_k]`` and ``W = J M^-1 J^T``. Row ``i`` of ``J_bar`` is ``J_i`` minus its
 M^-1-orthogonal projection on the rows of the higher-priority tasks, i.e. a block Gram-Schmidt
 in the M^-1 metric, which is the block LDL^T factorisation ``W = L D L^T`` (``L`` unit block
@@ -37,7 +37,7 @@ Cholesky factor, ``J^ = R^-1 J`` (``J^ M^-1 J^^T = I``): with ``L^-1 = R_d R^-1`
 ``Lambda = R_d^-T R_d^-1``, every block-diagonal factor cancels, ``mu_off v = R_d^-T Z^ v^`` and
 ``tau_mu + J_bar^T F = J^^T (Z^ v^ + R_d^T F)`` with ``v^ = J^ qd``, ``v = R_d v^`` and ``Z^``
 formed from ``S^ = (K^ - Y^ C) Y^^T`` (``K^ = R^-1 dJ``, ``Y^ = R^-1 J M^-1``; one broadcast
-product ``R^-1 [J, J M^-1, dJ]``). ``J_bar``, ``Lambda``, ``mu`` and ``lower(X)`` are formed only
+product ``R^-1 [J, dJ, J M^-1]``). ``J_bar``, ``Lambda``, ``mu`` and ``lower(X)`` are formed only
 when asked for (:class:`Decoupling` computes them on first access).
 
 Near a singularity of the stack (e.g. ``[J_1; J_com]`` losing rank) ``W`` loses rank: when the
@@ -229,9 +229,9 @@ class Decoupler:
     """The decoupling of one task layout with its workspace (what the control step calls).
 
     The caller writes the task stack into :attr:`J` and :attr:`J_dot` (views of one preallocated
-    ``[J, J M^-1, dJ]`` block, so that ``L^-1`` multiplies all three in one product) and calls
-    :meth:`decouple`. Holds Eigen factorisation objects: one instance per controller (not shared
-    between threads).
+    ``[J, dJ, J M^-1]`` block, so that ``R^-1`` multiplies all three in one product) and calls
+    :meth:`decouple`. Holds an Eigen factorisation object: one instance per controller (not
+    shared between threads).
     """
 
     def __init__(self, layout: TaskLayout) -> None:
@@ -271,17 +271,7 @@ class Decoupler:
         np.dot(J, M_inv, out=JM)
         W = np.dot(JM, J.T)
         damping = 0.0
-        llt = self._llt
-        # W is symmetric up to round-off; W.T hands Eigen the triangle LAPACK's potrf reads from
-        # W (eigenpy maps the C-ordered array transposed), which keeps the former round-off.
-        llt.compute(W.T)
-        R, min_pivot = None, 0.0
-        if llt.info() == _LLT_SUCCESS:
-            R = llt.matrixL()
-            diag = R.diagonal().tolist()
-            p = min(diag)
-            if p > 0.0 and math.isfinite(sum(diag)):  # NaN/Inf in W: Eigen reports success
-                min_pivot = p * p
+        R, min_pivot = self._cholesky(W)
         if min_pivot < pivot_threshold:
             damping = regularization * (1.0 - min_pivot / pivot_threshold) ** 2
             R, _ = self._cholesky(W + damping * self._eye)
@@ -290,7 +280,7 @@ class Decoupler:
                 raise HierarchyError(msg)
         # R^-1 = (W^-1 R)^T (lower triangular; its diagonal blocks are R_d^-1): two triangular
         # solves on the factorisation already made
-        T = llt.solve(R).T
+        T = self._llt.solve(R).T
         # whitened stack (class Decoupling): R^-1 [J, dJ, J M^-1] = [J^, K^, Y^]
         J_hat, K_hat, Y_hat = np.matmul(T, self._B)
         S_hat = np.dot(K_hat - np.dot(Y_hat, C), Y_hat.T)  # R_d^-1 (K Y^T - Y C Y^T) R_d^-T
