@@ -357,8 +357,7 @@ class WholeBodyController:
         try:
             if cfg.com_task_enabled:
                 p = np.array(p_ee + self.com_task.error_values(st) + p_el)
-                d = dec.decouple(M_inv, C, gd, pivot_threshold=cfg.pivot_threshold,
-                                 regularization=cfg.regularization)
+                d = dec.decouple(M_inv, C, gd, cfg.pivot_threshold, cfg.regularization)
                 # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
                 F = self._neg_K_full * p + self._neg_D_full * d.v
                 p2, f2 = p[6:9], F[6:9]
@@ -372,8 +371,7 @@ class WholeBodyController:
                 tau_task_a = tau[3:]
             else:
                 p = np.array(p_ee + p_el)
-                d = dec.decouple(M_inv, C, gd[3:], pivot_threshold=cfg.pivot_threshold,
-                                 regularization=cfg.regularization)
+                d = dec.decouple(M_inv, C, gd[3:], cfg.pivot_threshold, cfg.regularization)
                 p2 = self.com_task.compute_error(st)
                 F = self._neg_K_locked * p + self._neg_D_locked * d.v
                 f2 = np.zeros(3)
@@ -387,8 +385,8 @@ class WholeBodyController:
         # = M_ap xdd_p + g_a = m J_com,a^T (xdd_p - g) (module doc: c_a = 0, M_pa = m J_com,a)
         gx, gy, gz = self._gravity
         mass = self.kin.mass
-        tau_m = tau_task_a + np.dot(np.array(((a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass)),
-                                    st.J_com[:, 3:])
+        tau_m = tau_task_a  # a view of this step's fresh tau~: updated in place
+        tau_m += np.dot(np.array(((a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass)), st.J_com[:, 3:])
         saturated = False
         for t, lim_j in zip(tau_m.tolist(), self._torque_limit, strict=True):
             if not -lim_j <= t <= lim_j:  # also true for NaN

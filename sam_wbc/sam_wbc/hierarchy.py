@@ -263,7 +263,7 @@ class Decoupler:
             return None, 0.0
         return R, p * p
 
-    def decouple(self, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray, *, pivot_threshold: float = 1e-5,
+    def decouple(self, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray, pivot_threshold: float = 1e-5,
                  regularization: float = 1e-4) -> Decoupling:
         """Decoupling of the stack in :attr:`J`, :attr:`J_dot` (see :func:`decouple`)."""
         bd = self._bd

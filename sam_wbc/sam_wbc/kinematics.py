@@ -9,6 +9,7 @@ map: ``A_g[:3] = m J_com``, ``dA_g[:3] = m dJ_com``). Tasks never call Pinocchio
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +41,7 @@ class RobotState:
     J_com_dot: np.ndarray  #: (3, 10)
     shoulder: np.ndarray  #: (3,) position of arm joint 2 [m] (reach checks)
     #: the EE quaternion hook <- ee (x, y, z, w) of ``ee_rotation`` as floats (empty: not given)
-    ee_quaternion: tuple[float, ...] = ()
+    ee_quaternion: Sequence[float] = ()
 
 
 class Kinematics:
@@ -75,7 +76,7 @@ class Kinematics:
         _centroidal_map_time_variation(m, d, gamma, gamma_dot)
         oMf = _update_frame_placement(m, d, f)
         H = oMf.homogeneous  # a fresh 4x4: pose views need no copy
-        quaternion = tuple(_se3_to_xyzquat(oMf).tolist()[3:])
+        quaternion = _se3_to_xyzquat(oMf).tolist()[3:]
         inv_mass = self.inv_mass
         # (A_g / m)[:3]: scaling the whole (column-major) A_g and slicing after is the cheaper order
         return RobotState(gamma, gamma_dot, H[:3, 3], H[:3, :3], _frame_jacobian(m, d, f, _LWA),
