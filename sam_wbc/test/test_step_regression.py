@@ -183,6 +183,9 @@ def test_step_equals_the_straightforward_law_on_seeded_random_states(com_task_en
                 skipped += 1  # round-off of either implementation amplified by the condition number
                 continue
             _assert_same(out, ref, f'state {k}.{j}')
+            assert np.array_equal(out.com_target, wbc.com_task.target) and out.holding is False
+            assert (out.sigma_min > 0.0) if j == 1 else math.isnan(out.sigma_min)
+            assert out.state.gamma.tolist() == [*x2, *q2] and out.state.gamma_dot.tolist() == [*dx2, *dq2]
             saturated += out.saturated
     assert skipped <= 6
     assert saturated < 60  # the comparison is mostly on unclipped torques
