@@ -17,11 +17,12 @@ whitened by the Cholesky factor (Eigen's LLT through eigenpy, one broadcast prod
 vectors on Python floats. The admittance step runs on floats (3 axes, a 3x3 IK Jacobian from
 ``Rigging.ik_jacobian_single``); only a cable-range correction takes the array path.
 
-Measured before/after in alternating runs on the shared 2-CPU machine (1-min load average 6.4 from
-other work; full runs, 10000 steps): WBC step median 92.5-95.5 -> 51.6-51.9 us, p99 230-259 ->
-132-144 us (goals 50 / 150); admittance + IK 22.0-22.5 -> 7.7-7.8 us (goal 10). The same step
-timed alone (one state repeated) takes ~43 us: the loop (plant and admittance between the steps)
-costs it ~20 % in cache misses, and the SVD steps (every 10th) ~+20 us each.
+Measured before/after in alternating runs on the shared 2-CPU machine (1-min load average 6.4-6.9
+from other work; full runs, 10000 steps; the former code's median was 91.8 us on the idle machine
+too): WBC step median 90.7-101 -> 51.1-52.6 us, p99 230-263 -> 130-144 us (goals 50 / 150; one
+run disturbed by the other work: 75.8 / 949 us); admittance + IK 21.9-22.8 -> 7.7-8.0 us (goal
+10). The same step timed alone (one state repeated) takes ~43 us: the loop (plant and admittance
+between the steps) costs it ~20 % in cache misses, and the SVD steps (every 10th) ~+20 us each.
 """
 
 from __future__ import annotations
