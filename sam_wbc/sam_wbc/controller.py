@@ -102,21 +102,48 @@ class WbcOutput:
     platform_acceleration: np.ndarray  #: (3,) xdd_p the admittance will apply [m/s^2]
     ee_position: np.ndarray  #: (3,) [m]
     ee_rotation: np.ndarray  #: (3, 3)
-    ee_force: np.ndarray  #: (6,) F_1 [N, N m]
     com: np.ndarray  #: (3,) [m]
     com_target: np.ndarray  #: (3,) [m]
-    com_error: np.ndarray  #: (3,) [m]
-    com_force: np.ndarray  #: (3,) F_2 [N] (0 when the COM task is off)
-    elbow_force: float  #: F_3 [N m]
     saturated: bool  #: a joint torque hit its limit
-    min_pivot: float  #: smallest Cholesky pivot of J M~^-1 J^T
-    damping: float  #: regularisation added (0 = exact decoupling)
     sigma_min: float  #: smallest singular value of J_bar (NaN unless asked for)
     holding: bool  #: targets frozen at a measured pose (start-up or hold())
     decoupling: Decoupling = field(repr=False)
     state: RobotState = field(repr=False)
     #: EE error terms (p_1 as floats, error quaternion) until :attr:`ee_error` forms the array
     _ee_error: tuple | np.ndarray = field(repr=False)
+    _F: np.ndarray = field(repr=False)  #: the stacked task forces [F_1; F_2; F_3] (F_2 only with the COM task)
+    _com_error: np.ndarray = field(repr=False)  #: (3,) COM error [m]
+
+    # the task forces and the decoupling's figures, as views of the arrays the step made
+    @property
+    def ee_force(self) -> np.ndarray:
+        """(6,) F_1 [N, N m]."""
+        return self._F[:6]
+
+    @property
+    def com_force(self) -> np.ndarray:
+        """(3,) F_2 [N] (0 when the COM task is off)."""
+        return self._F[6:9] if self._F.shape[0] == 10 else np.zeros(3)
+
+    @property
+    def elbow_force(self) -> float:
+        """F_3 [N m]."""
+        return float(self._F[-1])
+
+    @property
+    def com_error(self) -> np.ndarray:
+        """(3,) [m]."""
+        return self._com_error
+
+    @property
+    def min_pivot(self) -> float:
+        """Smallest Cholesky pivot of J M~^-1 J^T."""
+        return self.decoupling.min_pivot
+
+    @property
+    def damping(self) -> float:
+        """Regularisation added (0 = exact decoupling)."""
+        return self.decoupling.damping
 
     @property
     def ee_error(self) -> np.ndarray:
@@ -360,7 +387,7 @@ class WholeBodyController:
                 d = dec.decouple(M_inv, C, gd, cfg.pivot_threshold, cfg.regularization)
                 # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
                 F = self._neg_K_full * p + self._neg_D_full * d.v
-                p2, f2 = p[6:9], F[6:9]
+                p2 = p[6:9]
                 tau = d.task_torque(F)  # tau~ = tau_mu + J_bar^T F
                 tau_p = tau[:3]
                 # xdd_p = M_v^-1 (tau_p - D_v xd_p), per axis (diagonal M_v, D_v)
@@ -374,7 +401,6 @@ class WholeBodyController:
                 d = dec.decouple(M_inv, C, gd[3:], cfg.pivot_threshold, cfg.regularization)
                 p2 = self.com_task.compute_error(st)
                 F = self._neg_K_locked * p + self._neg_D_locked * d.v
-                f2 = np.zeros(3)
                 tau_task_a = d.task_torque(F)
                 tau_p = np.zeros(3)
                 a0, a1, a2 = (0.0, 0.0, 0.0) if ddx_p is None else _vector('ddx_p', ddx_p, 3).tolist()
@@ -398,9 +424,9 @@ class WholeBodyController:
                 raise NonFiniteInputError('arm torque computed from the inputs', tau_m)
             tau_m = np.clip(tau_m, -lim, lim)
         sigma = smallest_singular_value(d.J_bar) if with_sigma else math.nan
-        return WbcOutput(tau_m, tau_p, np.array((a0, a1, a2)), st.ee_position, st.ee_rotation, F[:6], st.com,
-                         self.com_task.target.copy(), p2, f2, float(F[-1]), saturated, d.min_pivot, d.damping,
-                         sigma, not self._has_target, d, st, (p_ee, ee_quat))
+        return WbcOutput(tau_m, tau_p, np.array((a0, a1, a2)), st.ee_position, st.ee_rotation, st.com,
+                         self.com_task.target.copy(), saturated, sigma, not self._has_target, d, st, (p_ee, ee_quat),
+                         F, p2)
 
 
 def _require_finite(gamma: np.ndarray, gamma_dot: np.ndarray) -> None:
