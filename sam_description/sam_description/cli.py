@@ -43,6 +43,31 @@ def exit_if_help(argv: Sequence[str] | None, prog: str, doc: str | None) -> None
     raise SystemExit(0)
 
 
+def make_executor(context: Any = None) -> Any:
+    """The executor the nodes spin in: rclpy's C++ ``EventsExecutor`` unless ``SAM_EXECUTOR=single``."""
+    import os
+
+    if os.environ.get('SAM_EXECUTOR', 'events') == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor(context=context)
+
+
+def spin(executor: Any, until: Callable[[], bool] | None = None) -> None:
+    """Spin ``executor`` until its context shuts down (or ``until()`` is true).
+
+    A loop of ``spin_once`` rather than ``spin()``: the Jazzy ``EventsExecutor``'s own ``spin()``
+    delivers no callbacks (rclpy 7.1.6, seen here), its ``spin_once`` does.
+    """
+    import rclpy
+
+    while rclpy.ok() and not (until is not None and until()):
+        executor.spin_once(timeout_sec=0.1)
+
+
 def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseException], ...],
              argv: Sequence[str] | None = None, doc: str | None = None) -> int:
     """The Jazzy node ``main()``: --help, init, spin, clean shutdown; exit 1 naming a start-up error.
@@ -64,7 +89,9 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
     rc = 0
     try:
         node = make_node()
-        rclpy.spin(node)
+        executor = make_executor()
+        executor.add_node(node)
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:

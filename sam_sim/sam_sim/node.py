@@ -88,11 +88,11 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sam_description.cli import exit_if_help
+from sam_description.cli import exit_if_help, make_executor, spin
 from sensor_msgs.msg import Imu, JointState
 
 from sam_description import Rigging, RiggingError, load_config
@@ -800,10 +800,9 @@ def main(args: list[str] | None = None) -> int:
             # (as the standalone drive runner and the driver do)
             sys.setswitchinterval(5e-4)
         node.start()
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
-        while rclpy.ok() and not node.finished.is_set():
-            executor.spin_once(timeout_sec=0.05)
+        spin(executor, until=node.finished.is_set)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
