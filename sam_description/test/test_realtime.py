@@ -1,0 +1,55 @@
+"""sam_description.realtime: SCHED_FIFO for a whole node process, or a clear refusal."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from sam_description.realtime import (
+    MAX_PRIORITY,
+    can_use_realtime,
+    make_process_realtime,
+    process_policy,
+    validate_priority,
+)
+
+
+@pytest.mark.parametrize('bad', [-1, MAX_PRIORITY + 1, 1.5, '10', True, None])
+def test_invalid_priorities_are_refused_with_the_range(bad) -> None:
+    with pytest.raises(ValueError, match=r'realtime_priority must be 0 .* 1\.\.98'):
+        validate_priority(bad)
+
+
+def test_zero_is_normal_scheduling_and_changes_nothing() -> None:
+    before = process_policy()
+    assert make_process_realtime(0) == ''
+    assert process_policy() == before
+
+
+def test_every_thread_of_the_process_is_switched_or_none_is() -> None:
+    """In a child process (this one keeps normal scheduling): threads started before and after the
+    call are all SCHED_FIFO when permitted; when refused, none is and the reason is returned."""
+    code = textwrap.dedent('''
+        import os, threading, time
+        from sam_description.realtime import make_process_realtime, process_policy
+        stop = threading.Event()
+        before = threading.Thread(target=stop.wait); before.start()
+        why = make_process_realtime(5)
+        after_policy = []
+        t = threading.Thread(target=lambda: after_policy.append(os.sched_getscheduler(0))); t.start(); t.join()
+        pol = process_policy()
+        stop.set(); before.join()
+        print(repr(why), sorted(pol), after_policy)
+    ''')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60, check=True).stdout
+    why, rest = out.split(' ', 1)
+    if can_use_realtime():
+        assert why == "''", out
+        assert rest.strip() == f'[{os.SCHED_FIFO}] [{os.SCHED_FIFO}]', out
+    else:
+        assert 'refused' in why, out
+        assert str(os.SCHED_FIFO) not in rest, out
