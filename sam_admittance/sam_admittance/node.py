@@ -35,6 +35,8 @@ Parameters (name, default, unit):
 - ``max_speed_mps`` sam.yaml ``cable.max_rate`` m/s: platform speed limit
 - ``initial_position`` [0.0] m: start x_p in ``hook``; [0.0] = FK of the measured lengths. Start-up only.
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
+- ``realtime_priority`` 0: SCHED_FIFO priority (1..98) of every thread of the process, 0 = normal
+  scheduling; needs root or CAP_SYS_NICE, else a warning (:mod:`sam_description.realtime`). Start-up only.
 - ``winch_timeout_s`` 0.5 s: ``winch/joint_states`` older than this -> winches not following; 0 = never
 
 Services: none (besides rclpy's parameter services).
@@ -54,6 +56,11 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_description.cli import run_node
+from sam_description.realtime import (
+    MAX_PRIORITY,
+    make_process_realtime,
+    validate_priority,
+)
 from sensor_msgs.msg import JointState
 
 from sam_description import Rigging, RiggingError, load_config
@@ -95,6 +102,13 @@ class AdmittanceNode(Node):
         self.declare_parameter('winch_timeout_s', 0.5,
                                d(description='winch/joint_states older than this [s] (once received) -> the winches '
                                              'are not following: re-anchor on the measured lengths; 0 = never'))
+        self.declare_parameter('realtime_priority', 0, d(
+            description=f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling'))
+        prio = self.get_parameter('realtime_priority').value
+        try:
+            validate_priority(prio)
+        except ValueError:
+            raise AdmittanceConfigError('realtime_priority', prio, f'0 (normal scheduling) or 1..{MAX_PRIORITY}') from None
         self.rigging = Rigging.from_config(cfg)
         rate = self.get_parameter('rate_hz').value
         if not (isinstance(rate, float) and 1.0 <= rate <= 5000.0):
@@ -134,6 +148,11 @@ class AdmittanceNode(Node):
         self.create_timer(1.0 / rate, self._step)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        why = make_process_realtime(prio)
+        if why:
+            self.get_logger().warning(f'realtime_priority {prio}: {why}')
+        elif prio:
+            self.get_logger().info(f'every thread of sam-admittance at SCHED_FIFO priority {prio}')
         where = (f'x_p = {self.core.x.tolist()} m (initial_position)' if self.started else
                  'waiting for winch/joint_states to start from the measured cable lengths')
         self.get_logger().info(f'sam-admittance ready at {rate:g} Hz, winches '
@@ -180,8 +199,8 @@ class AdmittanceNode(Node):
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
         try:
-            if 'rate_hz' in changes or 'initial_position' in changes:
-                raise AdmittanceConfigError('rate_hz/initial_position', None, 'set at start-up only')
+            if any(n in changes for n in ('rate_hz', 'initial_position', 'realtime_priority')):
+                raise AdmittanceConfigError('rate_hz/initial_position/realtime_priority', None, 'set at start-up only')
             config = self._config(changes)
             timeout = self._positive('force_timeout_s', changes.get('force_timeout_s'))
             throttle = self._positive('log_throttle_s', changes.get('log_throttle_s'))

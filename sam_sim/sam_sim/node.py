@@ -12,7 +12,9 @@ Topics:
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray  1 Hz: mode, sim time, real-time factor, overruns
                           (count, per minute, worst lateness, re-anchors, sim time lost), step CPU [us],
                           process CPU [%], drive error codes, CAN set-point backlog / resyncs / drops /
-                          gaps, SYNC wait, lockstep timeouts, holds, rejected commands
+                          gaps, SYNC wait, lockstep timeouts, holds, rejected commands, steps since
+                          the first effort command and how many of them had no fresh one
+                          (command_steps, commands_missed: the controller's missed cycles)
   sub  arm/effort_command sensor_msgs/JointState      name + effort [N m]; missing or stale -> the arm holds
   sub  winch/command      sam_msgs/WinchCommand       only with winches:=ideal (lengths [m], rates [m/s])
 
@@ -44,6 +46,8 @@ Parameters (name, default, unit; read-only after start-up except the two damping
   payload_com                 3 x 0.0        payload COM in frame ee [m]
   imu_rate_hz                 200.0          [Hz], <= rate_hz
   ground_truth_rate_hz        100.0          [Hz], <= rate_hz
+  realtime_priority           0              SCHED_FIFO priority (1..98) of every thread; 0 = normal scheduling
+                                             (needs root or CAP_SYS_NICE, else a warning)
 An invalid value stops the node at start-up naming the parameter and its range (exit code 1).
 
 Modes:
@@ -93,6 +97,11 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import exit_if_help, make_executor, spin
+from sam_description.realtime import (
+    MAX_PRIORITY,
+    make_process_realtime,
+    validate_priority,
+)
 from sensor_msgs.msg import Imu, JointState
 
 from sam_description import Rigging, RiggingError, load_config
@@ -156,6 +165,10 @@ class SimNode(Node):
         self._state_ns = -1  # stamp of the last published state [ns of sim time]
         self._replied_ns = -2  # stamp of the state the last accepted lockstep command answers
         self.late_replies = 0
+        self._cmd_seq = 0  # effort commands accepted so far
+        self._cmd_seq_stepped = 0  # ... as of the previous step
+        self.command_steps = 0  #: steps since the first effort command
+        self.commands_missed = 0  #: of which no fresh effort command had arrived since the step before
         self._cmd_cond = threading.Condition(self._lock)
         self._stop = threading.Event()
         self.finished = threading.Event()  #: set when ``duration_s`` of sim time has run
@@ -275,6 +288,8 @@ class SimNode(Node):
                                                 'the count and the worst lateness [s], in [0.1, 3600]'))
         d('imu_rate_hz', 200.0, desc('IMU publication rate [Hz], in (0, rate_hz]'))
         d('ground_truth_rate_hz', 100.0, desc('ground truth publication rate [Hz], in (0, rate_hz]'))
+        d('realtime_priority', 0, desc(f'SCHED_FIFO priority of every thread of the process (physics, CAN, '
+                                       f'executor, DDS), 1..{MAX_PRIORITY}; 0 = normal scheduling'))
 
     def _p(self, name: str) -> Any:
         return self.get_parameter(name).value
@@ -370,6 +385,11 @@ class SimNode(Node):
         if not (math.isfinite(orp) and 0.1 <= orp <= 3600.0):
             raise SimConfigError('overrun_report_period_s', orp, 'a period in [0.1, 3600] s')
         s['overrun_report_period_s'] = orp
+        prio = self._p('realtime_priority')
+        try:
+            s['realtime_priority'] = validate_priority(prio)
+        except ValueError:
+            raise SimConfigError('realtime_priority', prio, f'0 (normal scheduling) or 1..{MAX_PRIORITY}') from None
         for name in ('imu_rate_hz', 'ground_truth_rate_hz'):
             v = float(self._p(name))
             if not (math.isfinite(v) and 0.0 < v <= rate):
@@ -441,6 +461,7 @@ class SimNode(Node):
                 self._throttled('error', f'rejected effort command: {exc}; holding the last good one')
                 return
             self._replied_ns = self._state_ns
+            self._cmd_seq += 1
             self._cmd_cond.notify_all()
 
     def _on_winch_command(self, msg: WinchCommand) -> None:
@@ -580,6 +601,8 @@ class SimNode(Node):
             KeyValue(key='process_cpu_percent', value=f'{proc_pct:.1f}'),
             KeyValue(key='lockstep_timeouts', value=str(self.lockstep_timeouts)),
             KeyValue(key='late_replies', value=str(self.late_replies)),
+            KeyValue(key='command_steps', value=str(self.command_steps)),
+            KeyValue(key='commands_missed', value=str(self.commands_missed)),
             KeyValue(key='hold_events', value=str(self.sim.hold_events)),
             KeyValue(key='commands_rejected', value=str(self.sim.commands_rejected)),
             KeyValue(key='fk_failures', value=str(ph.fk_failures)),
@@ -598,10 +621,23 @@ class SimNode(Node):
             f'dt={self.sim.physics.dt:g} s')
         self._thread = threading.Thread(target=self._run, name='sam-sim-physics', daemon=True)
         self._thread.start()
+        prio = s['realtime_priority']
+        why = make_process_realtime(prio)  # every thread, the physics thread included
+        if why:
+            self.get_logger().warning(f'realtime_priority {prio}: {why}')
+        elif prio:
+            self.get_logger().info(f'every thread of sam-sim at SCHED_FIFO priority {prio}')
 
     def _step(self) -> bool:
         """One locked step; False when the simulation must stop."""
         with self._lock:
+            if self._cmd_seq:
+                # the controller's missed cycles as the arm sees them: a step without a command
+                # newer than the one the previous step had
+                self.command_steps += 1
+                if self._cmd_seq == self._cmd_seq_stepped:
+                    self.commands_missed += 1
+                self._cmd_seq_stepped = self._cmd_seq
             try:
                 self.sim.step()
             except SimError as exc:

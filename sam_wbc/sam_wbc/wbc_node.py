@@ -30,6 +30,9 @@ Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.c
 - ``max_replay_s`` 0.5 s: longest latency replayed (the history kept); an older reference is used as is
 - ``state_decimation`` 10: publish wbc/state every N steps
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
+- ``realtime_priority`` 0: SCHED_FIFO priority (1..98) of every thread of the process (the executor
+  and the DDS threads), 0 = normal scheduling; needs root or CAP_SYS_NICE, else a warning and normal
+  scheduling (:mod:`sam_description.realtime`). Start-up only.
 - the gains and targets of ``GAIN_PARAMETERS`` (units in their descriptions)
 
 Diagnostics report the reference age (now - stamp) and the replay length (last and max over 1 s).
@@ -50,6 +53,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sam_admittance.errors import AdmittanceError
 from sam_description.cli import run_node
 from sam_description.model import load_reduced_model, robot_description
+from sam_description.realtime import (
+    MAX_PRIORITY,
+    make_process_realtime,
+    validate_priority,
+)
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -134,6 +142,8 @@ class WbcNode(Node):
         self.declare_parameter('max_replay_s', MAX_REPLAY_S, d(description='longest reference latency replayed [s]'))
         self.declare_parameter('state_decimation', 10, d(description='publish wbc/state every N steps [-]'))
         self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
+        self.declare_parameter('realtime_priority', 0, d(
+            description=f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling'))
         for name, text in GAIN_PARAMETERS.items():
             value = getattr(defaults, name)
             if isinstance(value, np.ndarray):
@@ -141,7 +151,7 @@ class WbcNode(Node):
             self.declare_parameter(name, value, d(description=text))
         self._check_node_parameters({p: self.get_parameter(p).value for p in
                                      ('rate_hz', 'trigger', 'joint_state_timeout_s', 'platform_timeout_s',
-                                      'state_decimation', 'log_throttle_s', 'max_replay_s')})
+                                      'state_decimation', 'log_throttle_s', 'max_replay_s', 'realtime_priority')})
         self.controller = WholeBodyController(self._config_from({}), self.sam)
         self.joint_names = list(self.sam.config.arm.joint_names)
         self._throttle = float(self.get_parameter('log_throttle_s').value)
@@ -191,6 +201,12 @@ class WbcNode(Node):
             self.create_timer(1.0 / float(self.get_parameter('rate_hz').value), self._control)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        prio = int(self.get_parameter('realtime_priority').value)
+        why = make_process_realtime(prio)
+        if why:
+            self.get_logger().warning(f'realtime_priority {prio}: {why}')
+        elif prio:
+            self.get_logger().info(f'every thread of sam-wbc at SCHED_FIFO priority {prio}')
         self.get_logger().info(
             f'sam-wbc ready: tasks {self.controller.tasks_enabled}, trigger '
             f'{self.get_parameter("trigger").value}, holding the current pose until a target arrives')
@@ -208,6 +224,11 @@ class WbcNode(Node):
         if not (isinstance(p['state_decimation'], int) and p['state_decimation'] >= 1):
             raise WbcError(f"parameter 'state_decimation' = {p['state_decimation']!r} is invalid: expected an "
                            'integer >= 1')
+        if 'realtime_priority' in p:
+            try:
+                validate_priority(p['realtime_priority'])
+            except ValueError as exc:
+                raise WbcError(f"parameter 'realtime_priority' = {p['realtime_priority']!r} is invalid: {exc}") from None
 
     def _config_from(self, changes: dict[str, Any]) -> WbcConfig:
         values = {n: changes.get(n, self.get_parameter(n).value) for n in GAIN_PARAMETERS}
@@ -222,8 +243,8 @@ class WbcNode(Node):
                            ('rate_hz', 'trigger', 'joint_state_timeout_s', 'platform_timeout_s',
                             'state_decimation', 'log_throttle_s', 'max_replay_s')}
             self._check_node_parameters(node_params)
-            if any(n in changes for n in ('rate_hz', 'trigger', 'max_replay_s')):
-                raise WbcError('rate_hz, trigger and max_replay_s are read at start-up only')
+            if any(n in changes for n in ('rate_hz', 'trigger', 'max_replay_s', 'realtime_priority')):
+                raise WbcError('rate_hz, trigger, max_replay_s and realtime_priority are read at start-up only')
             config = self._config_from(changes)
         except (WbcError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))

@@ -73,9 +73,19 @@ class CanHub:
         self.stop()
 
 
-def command(port: int = DEFAULT_PORT, *, verbose: bool = False) -> int:
-    """Run the hub until SIGINT/SIGTERM; returns the exit code."""
+def command(port: int = DEFAULT_PORT, *, verbose: bool = False, realtime_priority: int = 0) -> int:
+    """Run the hub until SIGINT/SIGTERM; returns the exit code.
+
+    ``realtime_priority`` > 0: every thread (the server's and each client's, created later, inherit
+    it) under SCHED_FIFO at that priority: the hub stands for a CAN bus, which a loaded machine
+    must not delay (:mod:`sam_description.realtime`).
+    """
+    from sam_description.realtime import make_process_realtime
+
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format='[sam-can-hub] %(message)s')
+    why = make_process_realtime(realtime_priority)
+    if why:
+        print(f'sam-can-hub: WARNING: --realtime-priority {realtime_priority}: {why}', file=sys.stderr, flush=True)
     try:
         hub = CanHub(port)
     except (OSError, ValueError) as exc:
@@ -103,8 +113,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('-p', '--port', type=int, default=DEFAULT_PORT,
                     help=f'TCP port on {HOST} (default {DEFAULT_PORT}; 0 = any free port)')
     ap.add_argument('-v', '--verbose', action='store_true', help='log client connections')
+    ap.add_argument('--realtime-priority', type=int, default=0, metavar='N',
+                    help='SCHED_FIFO priority 1..98 of every thread (needs root or CAP_SYS_NICE); 0 = normal '
+                         'scheduling (default)')
     args = ap.parse_args(argv)
-    return command(args.port, verbose=args.verbose)
+    from sam_description.realtime import validate_priority
+
+    try:
+        validate_priority(args.realtime_priority)
+    except ValueError as exc:
+        ap.error(str(exc))
+    return command(args.port, verbose=args.verbose, realtime_priority=args.realtime_priority)
 
 
 if __name__ == '__main__':
