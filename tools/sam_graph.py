@@ -53,6 +53,11 @@ class RunConfig:
     admittance: dict[str, Any] = field(default_factory=dict)
     driver: dict[str, Any] = field(default_factory=dict)
     record: bool = True
+    #: SCHED_FIFO priority of the loop's critical path (every thread of sam-can-hub, sam-sim,
+    #: sam-admittance and sam-wbc; the driver's SYNC thread), None = 20 where this process may
+    #: use SCHED_FIFO, else 0 (off). Default 0: with five busy processes on two cores, the normally
+    #: scheduled rest (the driver's ROS side, the recorder) starves (see README, Rates)
+    realtime_priority: int | None = 0
 
 
 class Monitor:
@@ -60,7 +65,6 @@ class Monitor:
 
     def __init__(self, namespace: str = '/sam') -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -90,7 +94,9 @@ class Monitor:
         # reliable like sam-wbc's subscription: a held target is published once per change
         self._pub_target = self.node.create_publisher(PoseStamped, 'ee/target_pose',
                                                       QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-        self.executor = SingleThreadedExecutor(context=self.context)
+        from sam_description.cli import make_executor
+
+        self.executor = make_executor(self.context)  # the C++ one: this process counts ~1500 messages/s
         self.executor.add_node(self.node)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name='monitor', daemon=True)
@@ -192,27 +198,34 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     # a monitor shared by consecutive runs would otherwise count the previous graph's messages
     # (e.g. the last ground truth of the previous run taken as this run's start)
     monitor.reset()
+    prio = run.realtime_priority
+    if prio is None:
+        from sam_description.realtime import can_use_realtime
+
+        prio = 20 if can_use_realtime() else 0
     p: dict[str, EntryPointProcess] = {}
     url = ''
     if not ideal:
         port = free_port()
         url = f'ws://127.0.0.1:{port}/'
-        p['hub'] = graph.start('sam-can-hub', '--port', str(port), name='sam-can-hub', ready=r'ws://127\.0\.0\.1')
+        p['hub'] = graph.start('sam-can-hub', '--port', str(port), '--realtime-priority', str(prio), name='sam-can-hub',
+                               ready=r'ws://127\.0\.0\.1')
     if bag_dir is not None and run.record:
         p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5', name='sam-record',
                                   ready=r'(?i)record')
-    sim: dict[str, Any] = {'mode': 'real_time', 'rate_hz': run.control_rate_hz}
+    sim: dict[str, Any] = {'mode': 'real_time', 'rate_hz': run.control_rate_hz, 'realtime_priority': prio}
     if not ideal:
         sim.update(can_interface='remote', can_channel=url)
     sim.update(run.sim)
     p['sim'] = graph.start('sam-sim', '--ros-args', *ros_params(sim), name='sam-sim')
     if not ideal:
         drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
-               'heartbeat_timeout_s': 1.0}
+               'heartbeat_timeout_s': 1.0, 'realtime_priority': prio}
         drv.update(run.driver)
         p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
     # one admittance step per platform force, replayed by sam-wbc with the same dt: one rate for both
-    adm: dict[str, Any] = {'winches_enabled': run.winches_enabled, 'rate_hz': run.control_rate_hz}
+    adm: dict[str, Any] = {'winches_enabled': run.winches_enabled, 'rate_hz': run.control_rate_hz,
+                           'realtime_priority': prio}
     if ideal:
         from sam_description import load_config
 
@@ -220,7 +233,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
                                    run.sim.get('initial_platform_position', load_config().platform.nominal_position)]
     adm.update(run.admittance)
     p['admittance'] = graph.start('sam-admittance', '--ros-args', *ros_params(adm), name='sam-admittance')
-    wbc = {'rate_hz': run.control_rate_hz, 'com_task_enabled': run.winches_enabled}
+    wbc = {'rate_hz': run.control_rate_hz, 'com_task_enabled': run.winches_enabled, 'realtime_priority': prio}
     wbc.update(run.wbc)
     p['wbc'] = graph.start('sam-wbc', '--ros-args', *ros_params(wbc), name='sam-wbc')
 

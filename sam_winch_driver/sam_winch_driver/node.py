@@ -6,7 +6,8 @@ Topics (relative, namespace ``/sam`` by default):
 - pub ``winch/joint_states`` (sensor_msgs/JointState): ``winch_1..3``, position = cable length [m],
   velocity = cable rate [m/s], effort = motor current [A]
 - pub ``winch/status`` (sam_msgs/WinchStatus), ``/diagnostics`` (diagnostic_msgs/DiagnosticArray)
-- services ``~/enable``, ``~/disable``, ``~/recover``, ``~/halt`` (std_srvs/Trigger)
+- services ``~/enable``, ``~/disable``, ``~/recover``, ``~/halt`` (std_srvs/Trigger); they block the
+  node's (single-threaded) executor until they answer (recover: the drives reboot), the SYNC thread runs on
 
 The SYNC cycle runs in the driver's own thread on a monotonic schedule, never in the executor:
 the node only hands commands in (``driver.command``) and snapshots out (``driver.status``).
@@ -30,14 +31,14 @@ from rcl_interfaces.msg import (
 )
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sam_description.cli import exit_if_help, make_executor, spin
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from sam_description.cli import exit_if_help
 from sam_description.config import load_config
 from sam_msgs.msg import DriveStatus as DriveStatusMsg
 from sam_msgs.msg import WinchCommand, WinchStatus
@@ -282,9 +283,12 @@ def main(args: list[str] | None = None) -> int:
     rc = 0
     try:
         node = WinchDriverNode()
-        executor = MultiThreadedExecutor(num_threads=2)
+        # the C++ executor: winch/command at the control rate costs a third of what the Python
+        # executors cost. One thread: a service that blocks (recover reboots the drives) holds
+        # the topics until it answers; the SYNC thread and the drives' supervision go on.
+        executor = make_executor()
         executor.add_node(node)
-        executor.spin()
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (WinchError, ParameterException, can.CanError, OSError) as exc:
