@@ -4,8 +4,16 @@ Starts the graph as a user would (``sam-can-hub``, ``sam-sim`` real time with th
 the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``; ``tools/sam_graph.py``), holds the
 arm still for a measurement window and records, in this process, the receive time of every
 ``/sam/arm/effort_command`` (what the arm gets from ``sam-wbc``). A cycle is the interval between two
-commands; a missed cycle is an interval longer than 1.5 control periods (each counted once per
-period it spans). Also reported: the simulator's own count of late steps from ``/diagnostics``.
+commands as received here; ``ros_loop_receiver_missed_pct`` counts intervals longer than 1.5 control
+periods (each once per period it spans) — that includes this measuring process's own scheduling.
+
+``ros_loop_missed_pct`` is the plant's count (``sam-sim``'s ``/diagnostics``): simulator steps that had
+no effort command newer than the one of the step before, out of all steps — the controller's missed
+cycles as the arm sees them.
+
+Both are measured twice: every process normally scheduled (the default), and with the loop's critical
+path under SCHED_FIFO (``realtime_priority`` 20 for sam-can-hub, sam-sim, sam-admittance, sam-wbc and the
+driver's SYNC thread; ``_rt`` keys), where this process may use it.
 """
 
 from __future__ import annotations
@@ -26,14 +34,23 @@ RATE_HZ = 500.0
 
 
 def run(args) -> dict[str, dict]:
+    from sam_description.realtime import can_use_realtime
+
+    out = _run(args, 0)
+    if can_use_realtime():
+        out.update({f'{k}_rt': v for k, v in _run(args, 20).items()})
+    return out
+
+
+def _run(args, prio: int) -> dict[str, dict]:
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sam_description.testing import claim_ros_domain
     from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
     from sensor_msgs.msg import JointState
-
-    from sam_description.testing import claim_ros_domain
 
     claim_ros_domain()
     window_s = 15.0 if getattr(args, 'quick', False) else 60.0
@@ -46,6 +63,14 @@ def run(args) -> dict[str, dict]:
     node.create_subscription(JointState, 'arm/effort_command',
                              lambda m: (lock.acquire(), stamps.append(time.monotonic_ns()), lock.release()),
                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    diag: dict[str, str] = {}
+
+    def on_diag(msg) -> None:
+        for st in msg.status:
+            if st.name == 'sam_sim':
+                with lock:
+                    diag.update({kv.key: kv.value for kv in st.values})
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     stop = threading.Event()
@@ -59,18 +84,22 @@ def run(args) -> dict[str, dict]:
     logs = Path(tempfile.mkdtemp(prefix='sam-bench-ros-loop-'))
     try:
         with Graph(logs, say=lambda m: None) as g:
-            start_closed_loop(g, RunConfig('bench', control_rate_hz=RATE_HZ, can_rate_hz=RATE_HZ), None, monitor)
+            start_closed_loop(g, RunConfig('bench', control_rate_hz=RATE_HZ, can_rate_hz=RATE_HZ,
+                                           realtime_priority=prio), None, monitor)
             time.sleep(3.0)  # settle after start-up (the measured window starts after it)
             with lock:
                 stamps.clear()
+                d0 = dict(diag)
             t_end = time.monotonic() + window_s
             while time.monotonic() < t_end:
                 dead = g.dead()
                 if dead:
                     raise RuntimeError(f'{dead[0].name} died during the measurement:\n{dead[0].output()[-2000:]}')
                 time.sleep(0.2)
+            time.sleep(1.5)  # the sim's next 1 Hz diagnostics
             with lock:
                 t = np.array(stamps, dtype=np.int64)
+                d1 = dict(diag)
     finally:
         stop.set()
         spin.join(timeout=5)
@@ -80,14 +109,21 @@ def run(args) -> dict[str, dict]:
         monitor.close()
     if t.size < 10:
         raise RuntimeError(f'only {t.size} effort commands received in {window_s} s')
+    if 'command_steps' not in d0 or 'command_steps' not in d1:
+        raise RuntimeError('no sam-sim diagnostics received')
+    steps = int(d1['command_steps']) - int(d0['command_steps'])
+    plant_missed = int(d1['commands_missed']) - int(d0['commands_missed'])
+    overruns = int(d1['overruns']) - int(d0['overruns'])
     dt_ms = np.diff(t) / 1e6
     period_ms = 1000.0 / RATE_HZ
     expected = int(window_s * RATE_HZ)
     late = dt_ms > 1.5 * period_ms
     missed = int(np.sum(np.floor(dt_ms[late] / period_ms + 0.5) - 1))
     missed = max(missed, expected - t.size)
-    note = (f'{window_s:.0f} s at {RATE_HZ:.0f} Hz, {t.size} commands (expected {expected}); '
-            f'cycle median {np.median(dt_ms):.3f} ms, max {dt_ms.max():.1f} ms; logs {logs}; '
+    sched = f'SCHED_FIFO {prio}' if prio else 'normal scheduling'
+    note = (f'{window_s:.0f} s at {RATE_HZ:.0f} Hz, {sched}: sim {steps} steps, {plant_missed} without a fresh command, '
+            f'{overruns} overruns; received here {t.size} commands (expected {expected}); '
+            f'cycle median {np.median(dt_ms):.3f} ms, max {dt_ms.max():.1f} ms; '
             f'load average {os.getloadavg()[0]:.1f}')
     return {
         'ros_loop_cycle_median_ms': {'value': float(np.median(dt_ms)), 'unit': 'ms', 'goal': period_ms * 1.1,
@@ -95,6 +131,8 @@ def run(args) -> dict[str, dict]:
         'ros_loop_cycle_p99_ms': {'value': float(np.percentile(dt_ms, 99)), 'unit': 'ms', 'goal': 2 * period_ms,
                                   'better': 'lower', 'note': note},
         'ros_loop_cycle_max_ms': {'value': float(dt_ms.max()), 'unit': 'ms', 'goal': None, 'better': 'lower'},
-        'ros_loop_missed_pct': {'value': 100.0 * missed / expected, 'unit': '%', 'goal': 1.0, 'better': 'lower',
-                                'note': note},
+        'ros_loop_receiver_missed_pct': {'value': 100.0 * missed / expected, 'unit': '%', 'goal': None,
+                                         'better': 'lower', 'note': note},
+        'ros_loop_missed_pct': {'value': 100.0 * plant_missed / max(steps, 1), 'unit': '%', 'goal': 1.0,
+                                'better': 'lower', 'note': note},
     }
