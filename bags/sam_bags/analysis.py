@@ -10,7 +10,9 @@ arm sample: the COM is nonlinear in q). The platform tilt comes from the IMU ori
 ``/sam/wbc/state``. :func:`compute_metrics` reduces it all to the numbers of ``metrics.json``.
 
 Time axis: seconds since the first sample of the run, from the header stamps when every
-analysed topic has them, else from the bag's receive times.
+analysed topic has them on one clock, else from the bag's receive times (a simulator running in
+real time stamps with sim time, the other nodes with the wall clock: those stamps cannot be
+compared, the receive times can).
 """
 
 from __future__ import annotations
@@ -78,6 +80,22 @@ def _stamps(f: dict[str, Any]) -> np.ndarray:
         f['header.stamp.nanosec'], dtype=np.int64)
 
 
+#: Header stamps of two topics are on one clock when their median offsets from the receive times
+#: differ by less than this [ns] (latency and stalls are far below; sim time vs wall time is years).
+SAME_CLOCK_NS = 1_000_000_000
+
+
+def _one_header_clock(decoded: dict[str, tuple[np.ndarray, dict[str, Any]]]) -> bool:
+    """Whether every topic has header stamps and they are all on one clock (comparable)."""
+    offsets = []
+    for lt, f in decoded.values():
+        st = _stamps(f)
+        if not len(st) or not np.all(st > 0):
+            return False
+        offsets.append(float(np.median(np.asarray(lt, dtype=np.int64) - st)))
+    return bool(offsets) and max(offsets) - min(offsets) < SAME_CLOCK_NS
+
+
 def load_run(bag: Bag, *, topics: dict[str, str] | None = None, time_source: str = 'auto',
              progress: Callable[[int], None] | None = None) -> RunData:
     """Decode the analysed topics of ``bag`` (vectorised where the layout allows).
@@ -112,7 +130,10 @@ def load_run(bag: Bag, *, topics: dict[str, str] | None = None, time_source: str
         msg = f'{names["winch"]}: no usable cable lengths ({"; ".join(notes)})'
         raise AnalysisError(msg)
     if time_source == 'auto':
-        time_source = 'header' if all(np.all(_stamps(f) > 0) for _, f in decoded.values()) else 'log'
+        time_source = 'header' if _one_header_clock(decoded) else 'log'
+        if time_source == 'log':
+            notes.append('time axis: receive times (the topics\' header stamps are missing or on different '
+                         'clocks, e.g. a real-time simulator\'s sim time beside wall-clock nodes)')
     if time_source not in ('header', 'log'):
         msg = f"time source must be 'auto', 'header' or 'log', got {time_source!r}"
         raise AnalysisError(msg)

@@ -72,11 +72,13 @@ def write_synthetic_run(path: Path, *, duration_s: float = 10.0, rate_hz: float 
                         ref_offset: tuple[float, float, float] = (0.002, -0.001, 0.0005), seed: int = 0,
                         start_ns: int = 1_700_000_000_000_000_000, amplitude_m: float = 0.05,
                         topics: tuple[str, ...] = ('winch', 'reference', 'arm', 'imu', 'wbc', 'ground_truth'),
-                        latency_ns: int = 200_000) -> SyntheticTruth:
+                        latency_ns: int = 200_000, sim_time_topics: tuple[str, ...] = ()) -> SyntheticTruth:
     """Write a synthetic run to the bag directory ``path`` and return the truth it encodes.
 
     Every topic is sampled at ``rate_hz`` on the same time grid; the receive time (log time)
-    is the header stamp plus ``latency_ns``.
+    is the header stamp plus ``latency_ns``. The topics in ``sim_time_topics`` (keys as in
+    ``topics``) are stamped with sim time instead, from 1 ms at the first sample, as a real-time
+    simulator beside wall-clock nodes stamps them (their receive times stay on the wall clock).
     """
     from builtin_interfaces.msg import Time  # noqa: F401 - makes sure the generated messages import
     from sensor_msgs.msg import Imu, JointState
@@ -103,27 +105,33 @@ def write_synthetic_run(path: Path, *, duration_s: float = 10.0, rate_hz: float 
     truth = SyntheticTruth(t, x_p, lengths, x_ref, q_arm, tilt, tilt_gt, ee_error)
 
     gens: dict[str, tuple[str, Any, dict[str, np.ndarray]]] = {}
-    st = stamp_values(t_ns)
+    st_wall = stamp_values(t_ns)
+    st_sim = stamp_values(1_000_000 + np.round(t * 1e9).astype(np.int64))
     if 'winch' in topics:
+        st = st_sim if 'winch' in sim_time_topics else st_wall
         msg = JointState(name=['winch_1', 'winch_2', 'winch_3'], position=[0.9] * 3, velocity=[0.0] * 3,
                          effort=[0.0] * 3)
         msg.header.frame_id = 'platform'
         gens['/sam/winch/joint_states'] = ('winch', msg, {**st, 'position': lengths})
     if 'reference' in topics:
+        st = st_sim if 'reference' in sim_time_topics else st_wall
         msg = PlatformReference()
         msg.header.frame_id = 'hook'
         gens['/sam/platform/reference'] = ('reference', msg, {
             **st, 'position.x': x_ref[:, 0], 'position.y': x_ref[:, 1], 'position.z': x_ref[:, 2]})
     if 'arm' in topics:
+        st = st_sim if 'arm' in sim_time_topics else st_wall
         msg = JointState(name=list(cfg.arm.joint_names), position=[0.0] * 7, velocity=[0.0] * 7, effort=[0.0] * 7)
         gens['/sam/arm/joint_states'] = ('arm', msg, {**st, 'position': q_arm})
     if 'imu' in topics:
+        st = st_sim if 'imu' in sim_time_topics else st_wall
         msg = Imu()
         msg.header.frame_id = 'platform'
         gens['/sam/platform/imu'] = ('imu', msg, {
             **st, 'orientation.x': np.sin(tilt / 2), 'orientation.y': np.zeros(n), 'orientation.z': np.zeros(n),
             'orientation.w': np.cos(tilt / 2)})
     if 'wbc' in topics:
+        st = st_sim if 'wbc' in sim_time_topics else st_wall
         msg = WbcState(tasks_enabled=['ee_pose', 'com', 'elbow'])
         msg.header.frame_id = 'hook'
         ee = x_p + np.array([0.0, 0.0, -0.6])
@@ -132,6 +140,7 @@ def write_synthetic_run(path: Path, *, duration_s: float = 10.0, rate_hz: float 
             'ee_pose.position.z': ee[:, 2] + ee_error[:, 2], 'ee_target.position.x': ee[:, 0],
             'ee_target.position.y': ee[:, 1], 'ee_target.position.z': ee[:, 2], 'ee_error': ee_error})
     if 'ground_truth' in topics:
+        st = st_sim if 'ground_truth' in sim_time_topics else st_wall
         msg = SimGroundTruth()
         msg.header.frame_id = 'world'
         gens['/sam/sim/ground_truth'] = ('ground_truth', msg, {

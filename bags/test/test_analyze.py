@@ -153,3 +153,22 @@ def test_decimate_keeps_peaks():
     y[54_321] = 5.0
     tt, yy = decimate(t, y, 1000)
     assert len(tt) <= 1100 and yy.max() == 5.0 and np.all(np.diff(tt) >= 0)
+
+
+def test_auto_time_axis_uses_receive_times_when_stamps_are_on_different_clocks(tmp_path):
+    """A real-time sam-sim stamps arm joint states, IMU and ground truth with sim time (from 0);
+    the driver and the admittance stamp with the wall clock. Mixing the two put the samples years
+    apart (the COM paired every arm sample with one platform sample): 'auto' must take the
+    receive times, and the results must equal those of the all-wall-clock run."""
+    sim_topics = ('arm', 'imu', 'ground_truth')
+    write_synthetic_run(tmp_path / 'mixed', duration_s=1.0, rate_hz=200.0, sim_time_topics=sim_topics)
+    write_synthetic_run(tmp_path / 'wall', duration_s=1.0, rate_hz=200.0)
+    mixed = load_run(Bag.open(tmp_path / 'mixed'))
+    assert mixed.time_source == 'log'
+    assert any('different clocks' in n for n in mixed.notes)
+    assert load_run(Bag.open(tmp_path / 'wall')).time_source == 'header'
+    a, b = analyse(mixed).metrics, analyse(load_run(Bag.open(tmp_path / 'wall'))).metrics
+    for key in ('com_dx_max_abs_m', 'com_dy_max_abs_m', 'com_dx_rmse_m', 'tilt_imu_max_rad', 'duration_s',
+                'platform_tracking_rmse_m'):
+        assert a[key] == pytest.approx(b[key], rel=1e-6, abs=1e-9), key
+    assert a['duration_s'] < 2.0
