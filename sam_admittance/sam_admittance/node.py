@@ -55,7 +55,7 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sam_description.cli import run_node
+from sam_description.cli import quiet_after_shutdown, run_node
 from sam_description.realtime import (
     MAX_PRIORITY,
     make_process_realtime,
@@ -296,6 +296,7 @@ class AdmittanceNode(Node):
             return f'{why}: reference held at the measured platform position'
         return ''
 
+    @quiet_after_shutdown
     def _on_force(self, msg: WrenchStamped) -> None:
         """One admittance step with this force; the reference carries the force's stamp."""
         f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
@@ -324,6 +325,7 @@ class AdmittanceNode(Node):
         self._steps += 1
         self._publish(state, msg.header.stamp)
 
+    @quiet_after_shutdown
     def _step(self) -> None:
         """Timer at rate_hz: hold (stale force, winches off or not following), publish held references."""
         if not self.started:

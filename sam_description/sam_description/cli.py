@@ -43,6 +43,24 @@ def exit_if_help(argv: Sequence[str] | None, prog: str, doc: str | None) -> None
     raise SystemExit(0)
 
 
+def quiet_after_shutdown(method: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorate a node's callback: an exception raised after its context shut down (Ctrl-C landing
+    inside the callback, a publish on the invalidated context) ends it silently instead of the
+    executor's FATAL traceback; any other exception propagates as before."""
+    import functools
+
+    @functools.wraps(method)
+    def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return method(self, *args, **kwargs)
+        except Exception:
+            if not self.context.ok():
+                return None
+            raise
+
+    return wrapper
+
+
 def make_executor(context: Any = None) -> Any:
     """The executor the nodes spin in: rclpy's C++ ``EventsExecutor`` unless ``SAM_EXECUTOR=single``."""
     import os

@@ -51,7 +51,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_admittance.errors import AdmittanceError
-from sam_description.cli import run_node
+from sam_description.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
 from sam_description.realtime import (
     MAX_PRIORITY,
@@ -263,6 +263,7 @@ class WbcNode(Node):
         self.get_logger().error(f'rejected {kind}: {exc} (holding the last good value)',
                                 throttle_duration_sec=self._throttle)
 
+    @quiet_after_shutdown
     def _on_joint_state(self, msg: JointState) -> None:
         try:
             names = list(msg.name)
@@ -343,6 +344,7 @@ class WbcNode(Node):
         return response
 
     # ------------------------------------------------------------------ control
+    @quiet_after_shutdown
     def _control(self) -> None:
         if self._q is None:
             self._reason = 'waiting for joint states'

@@ -35,7 +35,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.cli import exit_if_help, make_executor, spin
+from sam_description.cli import exit_if_help, make_executor, quiet_after_shutdown, spin
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -158,6 +158,7 @@ class WinchDriverNode(Node):
         return SetParametersResult(successful=False, reason=f'{names}: read-only while running; restart the driver')
 
     # ---------------------------------------------------------------- inputs
+    @quiet_after_shutdown
     def _on_command(self, msg: WinchCommand) -> None:
         try:
             r = self.driver.command(list(msg.length), list(msg.velocity))
@@ -196,6 +197,7 @@ class WinchDriverNode(Node):
         return 'faults reset, all drives OPERATION ENABLED'
 
     # ---------------------------------------------------------------- outputs
+    @quiet_after_shutdown
     def _publish(self) -> None:
         st = self.driver.status()
         stamp = self.get_clock().now().to_msg()
