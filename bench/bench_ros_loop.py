@@ -11,9 +11,10 @@ periods (each once per period it spans) — that includes this measuring process
 no effort command newer than the one of the step before, out of all steps — the controller's missed
 cycles as the arm sees them.
 
-Both are measured twice: every process normally scheduled (the default), and with the loop's critical
-path under SCHED_FIFO (``realtime_priority`` 20 for sam-can-hub, sam-sim, sam-admittance, sam-wbc and the
-driver's SYNC thread; ``_rt`` keys), where this process may use it.
+Both are measured twice: every process normally scheduled with sam-wbc on its timer (the default graph),
+and (``_rt`` keys, where this process may use SCHED_FIFO) with the loop under SCHED_FIFO — priority 20
+for every thread of sam-can-hub, sam-sim, sam-admittance, sam-wbc and the driver's SYNC thread, 10 for the
+driver's other threads — and sam-wbc stepping once per joint state (phase-locked to the plant).
 """
 
 from __future__ import annotations
@@ -84,8 +85,10 @@ def _run(args, prio: int) -> dict[str, dict]:
     logs = Path(tempfile.mkdtemp(prefix='sam-bench-ros-loop-'))
     try:
         with Graph(logs, say=lambda m: None) as g:
+            # real-time variant: also phase-locked to the plant (one WBC step per joint state)
             start_closed_loop(g, RunConfig('bench', control_rate_hz=RATE_HZ, can_rate_hz=RATE_HZ,
-                                           realtime_priority=prio), None, monitor)
+                                           realtime_priority=prio, wbc_trigger='joint_state' if prio else 'timer'),
+                              None, monitor)
             time.sleep(3.0)  # settle after start-up (the measured window starts after it)
             with lock:
                 stamps.clear()
@@ -120,7 +123,7 @@ def _run(args, prio: int) -> dict[str, dict]:
     late = dt_ms > 1.5 * period_ms
     missed = int(np.sum(np.floor(dt_ms[late] / period_ms + 0.5) - 1))
     missed = max(missed, expected - t.size)
-    sched = f'SCHED_FIFO {prio}' if prio else 'normal scheduling'
+    sched = f'SCHED_FIFO {prio}, WBC on each joint state' if prio else 'normal scheduling, WBC on its timer'
     note = (f'{window_s:.0f} s at {RATE_HZ:.0f} Hz, {sched}: sim {steps} steps, {plant_missed} without a fresh command, '
             f'{overruns} overruns; received here {t.size} commands (expected {expected}); '
             f'cycle median {np.median(dt_ms):.3f} ms, max {dt_ms.max():.1f} ms; '

@@ -58,6 +58,9 @@ class RunConfig:
     #: use SCHED_FIFO, else 0 (off). Default 0: with five busy processes on two cores, the normally
     #: scheduled rest (the driver's ROS side, the recorder) starves (see README, Rates)
     realtime_priority: int | None = 0
+    #: sam-wbc's trigger: 'timer' (its own rate_hz) or 'joint_state' (one step per simulator state:
+    #: phase-locked to the plant, as the LWR's FRI pairs them)
+    wbc_trigger: str = 'timer'
 
 
 class Monitor:
@@ -220,7 +223,8 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     p['sim'] = graph.start('sam-sim', '--ros-args', *ros_params(sim), name='sam-sim')
     if not ideal:
         drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
-               'heartbeat_timeout_s': 1.0, 'realtime_priority': prio}
+               'heartbeat_timeout_s': 1.0, 'realtime_priority': prio,
+               'process_realtime_priority': max(prio - 10, 1) if prio else 0}  # below the loop's path
         drv.update(run.driver)
         p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
     # one admittance step per platform force, replayed by sam-wbc with the same dt: one rate for both
@@ -233,7 +237,8 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
                                    run.sim.get('initial_platform_position', load_config().platform.nominal_position)]
     adm.update(run.admittance)
     p['admittance'] = graph.start('sam-admittance', '--ros-args', *ros_params(adm), name='sam-admittance')
-    wbc = {'rate_hz': run.control_rate_hz, 'com_task_enabled': run.winches_enabled, 'realtime_priority': prio}
+    wbc = {'rate_hz': run.control_rate_hz, 'trigger': run.wbc_trigger, 'com_task_enabled': run.winches_enabled,
+           'realtime_priority': prio}
     wbc.update(run.wbc)
     p['wbc'] = graph.start('sam-wbc', '--ros-args', *ros_params(wbc), name='sam-wbc')
 

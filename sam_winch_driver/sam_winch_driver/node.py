@@ -36,6 +36,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help, make_executor, quiet_after_shutdown, spin
+from sam_description.realtime import make_process_realtime
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -98,6 +99,8 @@ class WinchDriverNode(Node):
                       'status message changes)', floats=(0.01, 60.0))
         self._declare('realtime_priority', 0, 'SCHED_FIFO priority of the SYNC thread, 0 = normal scheduling '
                       '(needs CAP_SYS_NICE)', ints=(0, 99))
+        self._declare('process_realtime_priority', 0, 'SCHED_FIFO priority of every other thread of the process '
+                      '(executor, DDS, CAN receive), 0 = normal scheduling (needs CAP_SYS_NICE)', ints=(0, 98))
         self._declare('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset')
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -132,6 +135,10 @@ class WinchDriverNode(Node):
         self.get_logger().info(f'CAN {iface}:{channel}, drives {list(ids)}, SYNC {1e3 * self.config.sync_period_s:g} ms, '
                                f'computed bus load {100 * self.driver.bus_load.load:.1f} % '
                                f'(max {100 * self.config.max_bus_load:.0f} %)')
+        prio = int(p('process_realtime_priority').value)
+        why = make_process_realtime(prio)  # before start(): the SYNC thread sets its own realtime_priority
+        if why:
+            self.get_logger().warning(f'process_realtime_priority {prio}: {why}')
         self.driver.start()
         self.get_logger().info('drives booted, configured and OPERATIONAL (CSP, CiA 402 disabled)')
         if p('auto_enable').value:
