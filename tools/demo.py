@@ -87,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--settle', type=float, default=5.0, help='time after the motion, per run [s]')
     ap.add_argument('--skip-teleop', action='store_true', help='only the two experiment-1 runs')
     ap.add_argument('--output', type=Path, default=ROOT / 'out' / 'demo')
+    ap.add_argument('--realtime', action='store_true',
+                    help='the loop under SCHED_FIFO (hub, sim, admittance, WBC, driver) and the WBC stepping on each '
+                         'joint state: < 1 %% missed cycles here, but the normally scheduled recorder starves '
+                         '(fewer samples in the bags); needs root or CAP_SYS_NICE')
     args = ap.parse_args(argv)
     if args.duration <= 0 or args.settle < 0:
         ap.error('--duration must be > 0 and --settle >= 0')
@@ -98,14 +102,15 @@ def main(argv: list[str] | None = None) -> int:
     traj = ['-p', 'shape:=lateral', '-p', f'amplitude_m:={args.amplitude}', '-p', f'duration_s:={args.duration}',
             '-p', 'repetitions:=1', '-p', 'start_delay_s:=1.0']
     monitor = Monitor()
+    rt: dict = {'realtime_priority': None, 'wbc_trigger': 'joint_state'} if args.realtime else {}
     try:
-        on = run_once(RunConfig('winches_on', winches_enabled=True), out, monitor, trajectory=traj, joy_bag=None,
+        on = run_once(RunConfig('winches_on', winches_enabled=True, **rt), out, monitor, trajectory=traj, joy_bag=None,
                       settle_s=args.settle, timeout_s=args.duration + 60)
-        off = run_once(RunConfig('winches_off', winches_enabled=False), out, monitor, trajectory=traj,
+        off = run_once(RunConfig('winches_off', winches_enabled=False, **rt), out, monitor, trajectory=traj,
                        joy_bag=None, settle_s=args.settle, timeout_s=args.duration + 60)
         teleop = None
         if not args.skip_teleop:
-            teleop = run_once(RunConfig('teleop_pick_and_place'), out, monitor, trajectory=None, joy_bag=JOY_BAG,
+            teleop = run_once(RunConfig('teleop_pick_and_place', **rt), out, monitor, trajectory=None, joy_bag=JOY_BAG,
                               settle_s=args.settle, timeout_s=120)
     finally:
         monitor.close()
