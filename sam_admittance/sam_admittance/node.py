@@ -58,7 +58,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_description.cli import quiet_after_shutdown, run_node
 from sam_description.realtime import (
     MAX_PRIORITY,
-    make_process_realtime,
+    make_node_realtime,
     validate_priority,
 )
 from sensor_msgs.msg import JointState
@@ -148,11 +148,7 @@ class AdmittanceNode(Node):
         self.create_timer(1.0 / rate, self._step)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        why = make_process_realtime(prio)
-        if why:
-            self.get_logger().warning(f'realtime_priority {prio}: {why}')
-        elif prio:
-            self.get_logger().info(f'every thread of sam-admittance at SCHED_FIFO priority {prio}')
+        make_node_realtime(self, prio)
         where = (f'x_p = {self.core.x.tolist()} m (initial_position)' if self.started else
                  'waiting for winch/joint_states to start from the measured cable lengths')
         self.get_logger().info(f'sam-admittance ready at {rate:g} Hz, winches '

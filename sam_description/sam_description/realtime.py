@@ -17,6 +17,7 @@ runaway real-time process from locking the machine.
 from __future__ import annotations
 
 import os
+from typing import Any
 
 #: Highest SCHED_FIFO priority accepted (the Linux range is 1..99; 99 belongs to the kernel's watchdogs).
 MAX_PRIORITY = 98
@@ -68,6 +69,17 @@ def make_process_realtime(priority: int) -> str:
             return ('SCHED_FIFO refused (needs root, CAP_SYS_NICE or an rtprio limit): keeping normal '
                     'scheduling')
     return ''
+
+
+def make_node_realtime(node: Any, priority: int, parameter: str = 'realtime_priority') -> bool:
+    """:func:`make_process_realtime` for a ROS node's process, logged on ``node``'s logger: a
+    warning naming ``parameter`` when refused, one info line when done. True if applied."""
+    why = make_process_realtime(priority)
+    if why:
+        node.get_logger().warning(f'{parameter} {priority}: {why}')
+    elif priority:
+        node.get_logger().info(f'every thread of {node.get_name()} at SCHED_FIFO priority {priority}')
+    return bool(priority) and not why
 
 
 def process_policy() -> set[int]:

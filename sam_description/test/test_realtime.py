@@ -53,3 +53,38 @@ def test_every_thread_of_the_process_is_switched_or_none_is() -> None:
     else:
         assert 'refused' in why, out
         assert str(os.SCHED_FIFO) not in rest, out
+
+
+class _Logger:
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str]] = []
+
+    def warning(self, text: str) -> None:
+        self.lines.append(('warn', text))
+
+    def info(self, text: str) -> None:
+        self.lines.append(('info', text))
+
+
+class _Node:
+    def __init__(self) -> None:
+        self.log = _Logger()
+
+    def get_logger(self) -> _Logger:
+        return self.log
+
+    def get_name(self) -> str:
+        return 'sam_test'
+
+
+def test_node_helper_logs_a_refusal_naming_the_parameter(monkeypatch) -> None:
+    import sam_description.realtime as rt
+
+    node = _Node()
+    assert rt.make_node_realtime(node, 0) is False and node.log.lines == []
+    monkeypatch.setattr(rt, 'make_process_realtime', lambda prio: 'SCHED_FIFO refused (needs root)')
+    assert rt.make_node_realtime(node, 7, 'process_realtime_priority') is False
+    assert node.log.lines == [('warn', 'process_realtime_priority 7: SCHED_FIFO refused (needs root)')]
+    monkeypatch.setattr(rt, 'make_process_realtime', lambda prio: '')
+    assert rt.make_node_realtime(node, 7) is True
+    assert node.log.lines[-1] == ('info', 'every thread of sam_test at SCHED_FIFO priority 7')

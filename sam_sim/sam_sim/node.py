@@ -99,7 +99,7 @@ from rosgraph_msgs.msg import Clock
 from sam_description.cli import exit_if_help, make_executor, spin
 from sam_description.realtime import (
     MAX_PRIORITY,
-    make_process_realtime,
+    make_node_realtime,
     validate_priority,
 )
 from sensor_msgs.msg import Imu, JointState
@@ -622,11 +622,7 @@ class SimNode(Node):
         self._thread = threading.Thread(target=self._run, name='sam-sim-physics', daemon=True)
         self._thread.start()
         prio = s['realtime_priority']
-        why = make_process_realtime(prio)  # every thread, the physics thread included
-        if why:
-            self.get_logger().warning(f'realtime_priority {prio}: {why}')
-        elif prio:
-            self.get_logger().info(f'every thread of sam-sim at SCHED_FIFO priority {prio}')
+        make_node_realtime(self, prio)  # every thread, the physics thread included
 
     def _step(self) -> bool:
         """One locked step; False when the simulation must stop."""

@@ -55,7 +55,7 @@ from sam_description.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
 from sam_description.realtime import (
     MAX_PRIORITY,
-    make_process_realtime,
+    make_node_realtime,
     validate_priority,
 )
 from sensor_msgs.msg import JointState
@@ -202,11 +202,7 @@ class WbcNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         prio = int(self.get_parameter('realtime_priority').value)
-        why = make_process_realtime(prio)
-        if why:
-            self.get_logger().warning(f'realtime_priority {prio}: {why}')
-        elif prio:
-            self.get_logger().info(f'every thread of sam-wbc at SCHED_FIFO priority {prio}')
+        make_node_realtime(self, prio)
         self.get_logger().info(
             f'sam-wbc ready: tasks {self.controller.tasks_enabled}, trigger '
             f'{self.get_parameter("trigger").value}, holding the current pose until a target arrives')

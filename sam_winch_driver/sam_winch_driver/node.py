@@ -36,7 +36,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help, make_executor, quiet_after_shutdown, spin
-from sam_description.realtime import make_process_realtime
+from sam_description.realtime import make_node_realtime
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -136,9 +136,8 @@ class WinchDriverNode(Node):
                                f'computed bus load {100 * self.driver.bus_load.load:.1f} % '
                                f'(max {100 * self.config.max_bus_load:.0f} %)')
         prio = int(p('process_realtime_priority').value)
-        why = make_process_realtime(prio)  # before start(): the SYNC thread sets its own realtime_priority
-        if why:
-            self.get_logger().warning(f'process_realtime_priority {prio}: {why}')
+        # before start(): the SYNC thread sets its own realtime_priority
+        make_node_realtime(self, prio, 'process_realtime_priority')
         self.driver.start()
         self.get_logger().info('drives booted, configured and OPERATIONAL (CSP, CiA 402 disabled)')
         if p('auto_enable').value:
