@@ -354,9 +354,14 @@ def test_replayed_joy_sample_drives_sam_teleop(ros_context, spawn, entry):
                                  lambda m: targets.append((m.pose.position.x, m.pose.position.y, m.pose.position.z)),
                                  _reliable(100))
         teleop = spawn('sam-teleop', name='sam-teleop')
-        spin_until(ex, lambda: 'anchored' in teleop.output(), 60, message='sam-teleop to anchor')
-        spin_until(ex, lambda: len(targets) >= 1, 10, message='the anchor target')
-        anchor = np.array(targets[0])
+        # the anchoring itself, not the start-up line ('... anchored on wbc/state'); the anchor is
+        # the measured pose, published once: taken from the state, a one-shot message that left
+        # before discovery matched this subscriber cannot be missed
+        spin_until(ex, lambda: 'anchored the target' in teleop.output(), 60, message='sam-teleop to anchor')
+        from rclpy.serialization import deserialize_message
+
+        p = deserialize_message(state, WbcState).ee_pose.position
+        anchor = np.array([p.x, p.y, p.z])
         play = spawn(str(entry('sam-replay')), str(SAMPLES_DIR / 'pick_and_place_joy'), '--rate', '2',
                      '--wait-for-subscribers', '30', name='sam-replay')
         spin_until(ex, lambda: 'done:' in play.output(), 60, message='the replay to finish')
