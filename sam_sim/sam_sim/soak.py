@@ -38,6 +38,26 @@ AMPLITUDE = 0.08
 DIRECTION = np.array([0.0, 1.0, 2.0]) / math.sqrt(5.0)
 
 
+def gap_tolerant_peak_speed(cfg: SamConfig, margin: float = 0.8) -> tuple[float, float]:
+    """Peak platform speed [m/s] of the oscillation at which no gap in the master's SYNCs can fault a
+    drive, and the cable speed per platform speed along :data:`DIRECTION` (worst over the stroke).
+
+    A motor on its reference whose set-points stop brakes within v^2 / (2 a); below the
+    following-error window W that is harmless however long the gap. So the cables move at
+    ``margin`` x sqrt(2 a W). At the full speed limit (~0.23 m/s of cable) a starved master
+    process (tens of ms on a loaded 2-core machine) is a genuine following error instead.
+    """
+    w = cfg.winch
+    inc_per_m = w.increments_per_turn * w.gear_ratio / (2.0 * math.pi * w.spool_radius)
+    accel = w.motor_max_acceleration * w.increments_per_turn / (2.0 * math.pi)  # [inc/s^2]
+    cable_safe = math.sqrt(2.0 * accel * w.following_error_window) / inc_per_m  # [m/s]
+    rig = Rigging.from_config(cfg)
+    x0 = np.asarray(cfg.platform.nominal_position, dtype=float)
+    ratio = max(float(np.abs(rig.ik_jacobian(x0 + y * DIRECTION) @ DIRECTION).max())
+                for y in np.linspace(-AMPLITUDE, AMPLITUDE, 41))
+    return margin * cable_safe / ratio, ratio
+
+
 def clock_ticks(pid: int) -> float:
     """CPU time (user + system) of process ``pid`` so far [s] (from /proc/PID/stat)."""
     with open(f'/proc/{pid}/stat') as f:
