@@ -165,6 +165,7 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated') -> dict:
             late = drv.stats.late - late0
             lateness, cpu = drv.stats.samples()
             lateness, cpu = lateness[n0:n0 + n], cpu[n0:n0 + n]  # this run's cycles (n0 + n < ring size)
+            busy = drv.stats.busy[n0:n0 + n].copy()
             faults = drv.status().message if drv.mode.value != 'enabled' else ''
             # a cheap null-bus figure on the same driver (after the timed run)
             null_cpu: list[float] = []
@@ -178,10 +179,8 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated') -> dict:
                     null_cpu.append((time.thread_time_ns() - a) * 1e-3)
                 drv.network.bus = real
                 drv._thread = None
-            outside = max(sy - float(np.sum(cpu)), 0.0)  # cycle thread CPU outside cycle() (receive, waits)
-            return {'cycles': n, 'late': late, 'rx_per_cycle_s': (outside + rx) / max(n, 1),
-                    'rx_thread_per_cycle_s': rx / max(n, 1), 'all_per_cycle_s': (sy + rx) / max(n, 1),
-                    'cpu': cpu, 'lateness': lateness,
+            return {'cycles': n, 'late': late, 'rx_thread_per_cycle_s': rx / max(n, 1),
+                    'all_per_cycle_s': (sy + rx) / max(n, 1), 'cpu': cpu, 'busy': busy, 'lateness': lateness,
                     'skipped': drv.stats.skipped, 'faults': faults, 'null_cpu_us': np.array(null_cpu),
                     'c0': n0}
         finally:
@@ -209,9 +208,10 @@ def _figures(quick: bool) -> dict[str, dict]:
     results = {rate: _run(rate, duration) for rate in RATES_HZ}
     light = {rate: _run(rate, duration, 'scripted') for rate in RATES_HZ[:2]}
     r1k = results[RATES_HZ[0]]
-    tx_med = float(np.median(r1k['cpu'])) * 1e6
-    tx_p99 = float(np.percentile(r1k['cpu'], 99)) * 1e6
-    rx_us = r1k['rx_per_cycle_s'] * 1e6
+    cpu_med = float(np.median(r1k['cpu'])) * 1e6
+    cpu_p99 = float(np.percentile(r1k['cpu'], 99)) * 1e6
+    busy_med = float(np.median(r1k['busy'])) * 1e6
+    rx_us = r1k['rx_thread_per_cycle_s'] * 1e6  # a receive thread of the driver's, if any (none now)
     late_pct = {rate: 100.0 * r['late'] / max(r['cycles'], 1) for rate, r in results.items()}
     sustained = [rate for rate in RATES_HZ if late_pct[rate] < 0.1 and not results[rate]['faults']]
     max_hz = max(sustained) if sustained else 0
@@ -229,13 +229,14 @@ def _figures(quick: bool) -> dict[str, dict]:
     jitter_p99 = float(np.percentile(r1k['lateness'], 99)) * 1e6
     return {
         'driver_cycle_cpu_median_us': {
-            'value': tx_med + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
-            'note': f'3 emulated drives, virtual bus, 1 kHz, {r1k["cycles"]} cycles: cycle() median '
-                    f'{tx_med:.1f} us + reception and the rest {rx_us:.1f} us per cycle (mean; of it a separate '
-                    f'receive thread {r1k["rx_thread_per_cycle_s"] * 1e6:.1f} us){load_note}'},
+            'value': cpu_med + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
+            'note': f'3 emulated drives, virtual bus, 1 kHz, {r1k["cycles"]} cycles: median CPU of the SYNC '
+                    f'thread per cycle, all of it (wait, reception, cycle(), bookkeeping) {cpu_med:.1f} us '
+                    f'(+ a separate receive thread {rx_us:.1f} us/cycle); cycle() wall median {busy_med:.1f} us'
+                    f'{load_note}'},
         'driver_cycle_cpu_p99_us': {
-            'value': tx_p99 + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
-            'note': f'cycle() p99 {tx_p99:.1f} us + reception and the rest {rx_us:.1f} us per cycle (mean)'},
+            'value': cpu_p99 + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
+            'note': f'p99 of the same per-cycle CPU {cpu_p99:.1f} us (+ receive thread {rx_us:.1f} us/cycle mean)'},
         'driver_cpu_per_cycle_mean_us': {
             'value': r1k['all_per_cycle_s'] * 1e6, 'unit': 'us', 'goal': 100, 'better': 'lower',
             'note': 'all CPU of the driver\'s threads (cycle thread whole, receive thread if any) over the 1 kHz '

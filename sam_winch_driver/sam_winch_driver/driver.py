@@ -89,7 +89,44 @@ logger = logging.getLogger(__name__)
 #: waking for its slot would start that late whenever another thread is busy in Python.
 GIL_SWITCH_INTERVAL_S = 2.5e-4
 
+#: Longest ``sync_spin_s`` as a fraction of the SYNC period (the spin holds the interpreter lock).
+MAX_SPIN_FRACTION = 0.25
+
 _STATE_OF_STATUSWORD = [decode_state(sw) for sw in range(0x80)]  # state bits are in the low byte
+
+_new_object = object.__new__
+
+
+class CyclicFrame(can.Message):
+    """A frame the driver sends every cycle (SYNC, RPDO, heartbeat): a ``can.Message`` with a cheap copy.
+
+    python-can's ``virtual`` backend deep-copies every sent frame once per other bus on the
+    channel, in the sender's thread; ``Message.__deepcopy__`` goes through ``Message.__init__``
+    with keyword arguments and deep-copies channel and payload (a third of a virtual send).
+    This copy sets the same slots directly and shares the payload, which the driver keeps as
+    immutable ``bytes`` (a new one per cycle from ``struct.pack``). The copy is a plain
+    ``can.Message`` equal field by field to what python-can's own copy gives. Backends that
+    serialise instead (SocketCAN, python-can-remote) never copy and are unaffected.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict | None) -> can.Message:
+        c = _new_object(can.Message)
+        c.timestamp = self.timestamp
+        c.arbitration_id = self.arbitration_id
+        c.is_extended_id = self.is_extended_id
+        c.is_remote_frame = self.is_remote_frame
+        c.is_error_frame = self.is_error_frame
+        c.channel = self.channel
+        c.dlc = self.dlc
+        data = self.data
+        c.data = data if type(data) is bytes else bytearray(data)  # bytes: immutable, shared safely
+        c.is_fd = self.is_fd
+        c.is_rx = self.is_rx
+        c.bitrate_switch = self.bitrate_switch
+        c.error_state_indicator = self.error_state_indicator
+        return c
 
 
 @dataclass(frozen=True)
@@ -112,6 +149,11 @@ class DriverConfig:
     limit_sensor_margin: float = 0.005  #: the optical sensors trip this far from the range ends [m]
     eds_path: str = ''  #: vendor EDS for the drives; '' = the built-in object subset
     realtime_priority: int = 0  #: SCHED_FIFO priority of the SYNC thread (1..99), 0 = normal scheduling
+    #: Busy-wait this long before each SYNC instead of sleeping [s]: the thread sleeps to
+    #: ``slot - sync_spin_s``, takes in the received frames, then spins on the clock to the slot.
+    #: 0 = sleep to the slot. The spin is CPU the driver spends every cycle (counted in its CPU
+    #: figures); below ``MAX_SPIN_FRACTION`` of a period.
+    sync_spin_s: float = 0.0
 
     @classmethod
     def from_sam_config(cls, cfg: SamConfig | None = None, **overrides: object) -> DriverConfig:
@@ -164,6 +206,10 @@ class DriverConfig:
             raise ConfigurationError('max_accel', self.max_accel, '> 0 m/s^2')
         if not 0 <= self.realtime_priority <= 99:
             raise ConfigurationError('realtime_priority', self.realtime_priority, '0 (off) or 1..99 (SCHED_FIFO)')
+        spin_max = MAX_SPIN_FRACTION * self.sync_period_s
+        if not (math.isfinite(self.sync_spin_s) and 0.0 <= self.sync_spin_s <= spin_max):
+            raise ConfigurationError('sync_spin_s', self.sync_spin_s,
+                                     f'0 (sleep to the slot) .. {spin_max:g} s ({MAX_SPIN_FRACTION:g} of sync_period_s)')
         if self.eds_path and not Path(self.eds_path).is_file():
             raise ConfigurationError('eds_path', self.eds_path, 'an existing EDS file, or empty')
         return self
@@ -322,17 +368,26 @@ class FrameDispatch(can.Listener):
 
 
 class CycleStats:
-    """Timing of the cycle thread: lateness and CPU of the last ``size`` cycles (ring buffers)."""
+    """Timing of the cycle thread over the last ``size`` cycles (ring buffers).
+
+    ``cpu`` is the thread's CPU time of one whole turn of its loop: the wait for the slot (the
+    sleep's system call, any ``sync_spin_s`` spin), the reception before the cycle and the
+    cycle itself; one CPU-clock read per cycle (a system call: reading it around ``cycle()``
+    too would cost as much as the driver's own logic). ``busy`` is the wall time of
+    ``cycle()`` alone (the monotonic clock, no system call).
+    """
 
     def __init__(self, size: int = 1 << 16) -> None:
         self.size = size
         self.lateness = np.zeros(size)  #: [s] start of cycle minus its slot
-        self.cpu = np.zeros(size)  #: [s] thread CPU of cycle()
+        self.cpu = np.zeros(size)  #: [s] thread CPU of the loop turn that ended with this cycle
+        self.busy = np.zeros(size)  #: [s] wall time of cycle()
         self.count = 0
         self.late = 0
         self.skipped = 0  #: slots dropped after falling more than a period behind
 
     def samples(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lateness, cpu) of the recorded cycles, oldest first while the ring has not wrapped."""
         n = min(self.count, self.size)
         return self.lateness[:n].copy(), self.cpu[:n].copy()
 
@@ -410,11 +465,12 @@ class WinchDriver:
         # are immutable ``bytes`` (a fresh one per cycle from struct.pack) rather than the
         # bytearray Message makes: a backend's copy of bytes is free (the virtual backend's
         # deepcopy of a bytearray payload was a third of its send; SocketCAN's bytes(data) and
-        # python-can-remote's list(data) read either alike).
-        self._rpdo_msgs: list[can.Message] = []
-        self._sync_msg = can.Message(arbitration_id=0x80, is_extended_id=False)
+        # python-can-remote's list(data) read either alike). They are CyclicFrame, whose copy in
+        # the virtual backend is a slot copy instead of Message.__init__.
+        self._rpdo_msgs: list[CyclicFrame] = []
+        self._sync_msg = CyclicFrame(arbitration_id=0x80, is_extended_id=False)
         self._sync_msg.data = b''
-        self._hb_msg = can.Message(arbitration_id=0x700 + self.config.master_node_id, dlc=1, is_extended_id=False)
+        self._hb_msg = CyclicFrame(arbitration_id=0x700 + self.config.master_node_id, dlc=1, is_extended_id=False)
         self._hb_msg.data = b'\x05'  # NMT state OPERATIONAL
         self.dispatch: FrameDispatch | None = None  #: the receive listener (set by start())
         self._supervising = False  # off until every drive is OPERATIONAL (start-up is not a fault)
@@ -586,7 +642,7 @@ class WinchDriver:
         self._tpdo1_struct = pdo.map_struct(t1)
         self._tpdo2_struct = pdo.map_struct(t2)
         self._rpdo_maps.append(rmap)
-        msg = can.Message(arbitration_id=rmap.cob_id, dlc=len(rmap.data), is_extended_id=False)
+        msg = CyclicFrame(arbitration_id=rmap.cob_id, dlc=len(rmap.data), is_extended_id=False)
         msg.data = bytes(len(rmap.data))  # immutable payload: cycle() puts in a new one (see __init__)
         self._rpdo_msgs.append(msg)
         assert self.dispatch is not None
@@ -821,6 +877,7 @@ class WinchDriver:
             except (OSError, AttributeError) as exc:
                 logger.warning('SYNC thread: SCHED_FIFO priority %d refused (%s); running unprivileged', prio, exc)
         period = self.config.sync_period_s
+        spin = self.config.sync_spin_s
         late_after = self.LATE_FRACTION * period
         clock, sleep, cpu = self._clock, time.sleep, time.thread_time_ns
         st = self.stats
@@ -829,32 +886,41 @@ class WinchDriver:
         recv, dispatch = net.bus.recv, self.dispatch.on_message_received
         poll, drain = self.RECEIVE_POLL_S, self._drain
         slot = clock() + period
+        cpu_mark = cpu()
         while not self._stop.is_set():
-            # Sleep to the slot (in steps of at most RECEIVE_POLL_S, each followed by a drain, so
-            # that SDO answers etc. wait no longer than that at slow SYNC rates), then take in
-            # everything that came since the last cycle: the TPDOs of the last SYNC first.
-            while (delay := slot - clock()) > 0:
+            # Sleep to the slot (to sync_spin_s before it; in steps of at most RECEIVE_POLL_S, each
+            # followed by a drain, so that SDO answers etc. wait no longer than that at slow SYNC
+            # rates), then take in everything that came since the last cycle: the TPDOs of the
+            # last SYNC first; with a spin, busy-wait the rest of the way.
+            wake = slot - spin
+            while (delay := wake - clock()) > 0:
                 sleep(min(delay, poll))
                 if delay > poll:
                     drain(recv, dispatch)
             drain(recv, dispatch)
+            if spin:
+                while clock() < slot:
+                    pass
             now = clock()
             lateness = now - slot
-            t0 = cpu()
             try:
                 self.cycle(now)
             except Exception:  # never let one bad cycle kill the SYNC: the drives would time out
                 self.cycle_errors += 1
                 if self.cycle_errors < 10 or self.cycle_errors % 1000 == 0:
                     logger.exception('winch cycle failed (%d so far)', self.cycle_errors)
+            done = clock()
+            mark = cpu()
             k = st.count % st.size
             st.lateness[k] = lateness
-            st.cpu[k] = (cpu() - t0) * 1e-9
+            st.cpu[k] = (mark - cpu_mark) * 1e-9
+            st.busy[k] = done - now
+            cpu_mark = mark
             st.count += 1
             if lateness > late_after:
                 st.late += 1
             slot += period
-            behind = clock() - slot
+            behind = done - slot
             if behind > period:  # fell behind by whole slots: drop them instead of bursting SYNCs
                 missed = int(behind / period)
                 slot += missed * period

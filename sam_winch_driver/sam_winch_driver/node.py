@@ -99,6 +99,9 @@ class WinchDriverNode(Node):
                       'status message changes)', floats=(0.01, 60.0))
         self._declare('realtime_priority', 0, 'SCHED_FIFO priority of the SYNC thread, 0 = normal scheduling '
                       '(needs CAP_SYS_NICE)', ints=(0, 99))
+        self._declare('sync_spin_s', d.sync_spin_s, 'busy-wait this long before each SYNC instead of sleeping '
+                      '(after taking in the received frames) [s]; 0 = sleep to the slot; at most 1/4 of '
+                      'sync_period_s; costs that much CPU per cycle', floats=(0.0, 0.06375))
         self._declare('process_realtime_priority', 0, 'SCHED_FIFO priority of every other thread of the process '
                       '(executor, DDS, CAN receive), 0 = normal scheduling (needs CAP_SYS_NICE)', ints=(0, 98))
         self._declare('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset')
@@ -114,7 +117,8 @@ class WinchDriverNode(Node):
             heartbeat_period_s=p('heartbeat_period_s').value, heartbeat_timeout_s=p('heartbeat_timeout_s').value,
             command_timeout_s=p('command_timeout_s').value, max_bus_load=p('max_bus_load').value,
             tpdo2_divider=p('tpdo2_divider').value, max_rate=p('max_rate').value, max_accel=p('max_accel').value,
-            realtime_priority=p('realtime_priority').value, eds_path=p('eds_path').value).validate()
+            realtime_priority=p('realtime_priority').value, sync_spin_s=p('sync_spin_s').value,
+            eds_path=p('eds_path').value).validate()
         self.names = self.config.names
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

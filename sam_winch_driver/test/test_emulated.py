@@ -302,3 +302,21 @@ def test_a_drive_whose_tpdo1_stops_is_detected_and_recovered(rig: Rig) -> None:
     rig.driver.recover()
     assert rig.states() == [OE] * 3 and rig.driver.status().enabled
     rig.reach(rig.bank.cable_lengths() - 0.005, what='motion after recovery')
+
+
+def test_sync_spin_keeps_the_schedule_and_tracks() -> None:
+    """sync_spin_s > 0: the thread sleeps short of the slot, receives, spins to it; the cycle works as before."""
+    r = Rig([0.83, 0.83, 0.83], sync_spin_s=2e-4)
+    r.driver.start()
+    try:
+        r.driver.enable()
+        goal = r.bank.cable_lengths() + np.array([0.01, -0.01, 0.005])
+        r.reach(goal, 10)
+        st = r.driver.stats
+        n = min(st.count, st.size)
+        # never a SYNC before its slot (the spin ends at it) and the per-cycle CPU includes the spin
+        assert st.lateness[:n].min() >= 0.0
+        assert np.median(st.cpu[:n]) > 0.0 and np.median(st.busy[:n]) > 0.0
+        assert r.driver.status().enabled
+    finally:
+        r.close()

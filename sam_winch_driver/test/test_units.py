@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import struct
+import uuid
 
+import can
 import canopen
 import pytest
 from canopen.objectdictionary.eds import import_eds
@@ -20,7 +23,7 @@ from sam_winch_driver.cia402 import (
     controlword_towards_enabled,
     decode_state,
 )
-from sam_winch_driver.driver import DriverConfig, bus_load_of
+from sam_winch_driver.driver import CyclicFrame, DriverConfig, bus_load_of
 from sam_winch_driver.emcy import error_name
 from sam_winch_driver.errors import (
     BusLoadError,
@@ -137,10 +140,40 @@ def test_sdo_abort_meanings_and_message_names_node_and_object() -> None:
                                               ('heartbeat_timeout_s', 0.1), ('command_timeout_s', -1.0),
                                               ('max_bus_load', 1.5), ('tpdo2_divider', 0), ('master_node_id', 2),
                                               ('realtime_priority', 100), ('max_accel', 0.0),
+                                              ('sync_spin_s', -1e-6), ('sync_spin_s', 3e-4), ('sync_spin_s', math.inf),
                                               ('eds_path', '/nonexistent.eds')])
 def test_invalid_settings_name_the_field(field: str, value: object) -> None:
     with pytest.raises(ConfigurationError, match=field):
         DriverConfig.from_sam_config(**{field: value}).validate()
+
+
+def test_sync_spin_accepts_up_to_a_quarter_period() -> None:
+    assert DriverConfig.from_sam_config(sync_spin_s=2.5e-4).validate().sync_spin_s == 2.5e-4
+    assert DriverConfig.from_sam_config(sync_period_s=2e-3, sync_spin_s=5e-4).validate().sync_spin_s == 5e-4
+
+
+_FIELDS = [s for s in can.Message.__slots__ if s != '__weakref__']
+
+
+def test_cyclic_frame_copy_equals_python_cans_copy() -> None:
+    """The virtual backend's copy of a driver frame: a plain Message, field by field python-can's own."""
+    for data in (b'\x0f\x00\x10\x27\x00\x00', b'', bytearray(b'\x05')):
+        kw = {'arbitration_id': 0x201, 'dlc': len(data), 'is_extended_id': False, 'channel': 'c', 'timestamp': 1.5}
+        frame, msg = CyclicFrame(**kw), can.Message(**kw)
+        frame.data, msg.data = data, data
+        mine, theirs = copy.deepcopy(frame), copy.deepcopy(msg)
+        assert type(mine) is can.Message
+        assert {f: getattr(mine, f) for f in _FIELDS} == {f: getattr(theirs, f) for f in _FIELDS}
+        if isinstance(data, bytearray):
+            assert mine.data is not data  # a mutable payload is not shared
+    channel = f'frame-{uuid.uuid4().hex[:8]}'
+    with can.Bus(interface='virtual', channel=channel) as tx, can.Bus(interface='virtual', channel=channel) as rx:
+        frame = CyclicFrame(arbitration_id=0x181, dlc=2, is_extended_id=False)
+        frame.data = b'\x37\x06'
+        tx.send(frame)
+        got = rx.recv(1.0)
+        assert got is not None and got.arbitration_id == 0x181 and bytes(got.data) == b'\x37\x06' and got.is_rx
+        assert got.dlc == 2 and not got.is_extended_id
 
 
 def test_master_object_dictionary_agrees_with_the_emulated_epos4_eds() -> None:
