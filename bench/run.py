@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.monotonic()
         try:
             figures = _load(path).run(args)
-        except Exception:  # a broken benchmark must not hide the others
+        except Exception:  # noqa: BLE001 -- a broken benchmark must not hide the others
             traceback.print_exc()
             failed.append(name)
             continue

@@ -147,8 +147,8 @@ def fix_wheel_cmake_paths() -> None:
     if (STAMPS / 'cmake-fixed').exists():
         return
     out = subprocess.run(
-        [str(VPY), '-c', 'import sysconfig; print(sysconfig.get_paths()["include"]); '
-         'print(sysconfig.get_paths()["purelib"])'],
+        [str(VPY), '-c', ('import sysconfig; print(sysconfig.get_paths()["include"]); '
+                          'print(sysconfig.get_paths()["purelib"])')],
         capture_output=True, text=True, check=True,
     )
     include, site = out.stdout.split()

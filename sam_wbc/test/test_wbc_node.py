@@ -328,7 +328,7 @@ def test_entry_point_exits_with_the_parameter_and_range_on_invalid_parameters(sp
 
 
 def test_diagnostics_report_health_sigma_min_and_stale_input(system):
-    wbc, peer, ex = system
+    _wbc, peer, ex = system
     spin_until(ex, lambda: any(d.level == DiagnosticStatus.OK for d in peer.diagnostics), 10.0)
     ok = [d for d in peer.diagnostics if d.level == DiagnosticStatus.OK][-1]
     values = {kv.key: kv.value for kv in ok.values}
