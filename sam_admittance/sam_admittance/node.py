@@ -75,8 +75,11 @@ WINCH_NAMES = ('winch_1', 'winch_2', 'winch_3')
 #: node never drops a force (each one is an admittance step that sam-wbc replays).
 FORCE_QOS_DEPTH = 500
 FORCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=FORCE_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-#: Force stamps whose intervals are checked against dt (the median of the last ones).
+#: Force stamps whose intervals are checked against dt (the lower quartile of the last ones).
 RATE_CHECK_SAMPLES = 101
+#: The check runs once per this many forces (0.1 s at 500 Hz): a quartile on every force cost this
+#: node ~20 % of its CPU.
+RATE_CHECK_EVERY = 50
 #: Accepted ratio between the median force interval and dt (beyond: sam-wbc runs at another rate).
 RATE_CHECK_FACTOR = 1.5
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -130,6 +133,7 @@ class AdmittanceNode(Node):
         self._force_time = -math.inf
         self._dt = 1.0 / rate
         self._force_stamps: deque[int] = deque(maxlen=RATE_CHECK_SAMPLES)  # [ns], sender's clock
+        self._rate_checks = 0
         self._rate_mismatch = ''
         self._held = True  # the last published reference was a held one (the timer publishes)
         self._steps = 0
@@ -267,7 +271,8 @@ class AdmittanceNode(Node):
         if stamp_ns <= 0 or (stamps and stamp_ns <= stamps[-1]):
             return  # unstamped (tests, tools) or out of order: no rate to measure
         stamps.append(stamp_ns)
-        if len(stamps) < RATE_CHECK_SAMPLES:
+        self._rate_checks += 1
+        if len(stamps) < RATE_CHECK_SAMPLES or self._rate_checks % RATE_CHECK_EVERY:
             return
         low = float(np.percentile(np.diff(np.asarray(stamps, dtype=np.int64)), 25)) * 1e-9
         if low < self._dt / RATE_CHECK_FACTOR:

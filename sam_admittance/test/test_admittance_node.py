@@ -206,6 +206,29 @@ def test_non_finite_force_is_rejected(system):
     assert np.all(np.isfinite(_pos(peer.refs[-1])))
 
 
+def _stamped_force(t_ns: int) -> WrenchStamped:
+    m = WrenchStamped()
+    m.header.frame_id = 'hook'
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+    return m
+
+
+def test_a_sender_faster_than_dt_is_reported_and_the_report_clears(system):
+    """rate_hz 200: forces stamped every 1 ms (a sam-wbc at 1 kHz) are a mismatch; every 5 ms are not."""
+    from sam_admittance.node import RATE_CHECK_EVERY, RATE_CHECK_SAMPLES
+
+    node, _, _ = system
+    t = 1_000_000_000
+    for _ in range(RATE_CHECK_SAMPLES + RATE_CHECK_EVERY):
+        t += 1_000_000
+        node._on_force(_stamped_force(t))
+    assert node._rate_mismatch.startswith('rate mismatch: forces every 1.00 ms')
+    for _ in range(RATE_CHECK_SAMPLES + RATE_CHECK_EVERY):
+        t += 5_000_000
+        node._on_force(_stamped_force(t))
+    assert node._rate_mismatch == ''
+
+
 @pytest.mark.parametrize(('name', 'value', 'match'), [
     ('max_speed_mps', 0.0, 'max_speed_mps'),
     ('initial_position', [0.0, 0.0, -2.0], 'initial_position'),

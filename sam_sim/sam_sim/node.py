@@ -8,7 +8,8 @@ Topics:
   pub  arm/joint_states   sensor_msgs/JointState      lwr_joint_1..7: q [rad], dq [rad/s], applied tau [N m]; every step
   pub  platform/imu       sensor_msgs/Imu             frame platform, best effort; at imu_rate_hz
   pub  sim/ground_truth   sam_msgs/SimGroundTruth     frame world; at ground_truth_rate_hz
-  pub  /clock             rosgraph_msgs/Clock         sim time, every step
+  pub  /clock             rosgraph_msgs/Clock         sim time, every step while subscribed (checked every
+                          CLOCK_CHECK_STEPS steps: nobody uses sim time in the default graph)
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray  1 Hz: mode, sim time, real-time factor, overruns
                           (count, per minute, worst lateness, re-anchors, sim time lost), step CPU [us],
                           process CPU [%], drive error codes, CAN set-point backlog / resyncs / drops /
@@ -127,6 +128,9 @@ SYNC_WAIT_MAX_S = 0.04
 #: real_time with the emulated drives: more queued set-points than this while on schedule are
 #: stale (delivered after a re-anchor, or in a burst) and dropped; fewer are drained.
 STALE_BACKLOG = 10
+#: /clock is published while it has subscribers, looked up every this many steps (0.1 s at 500 Hz):
+#: a node started with use_sim_time gets its first clock within that.
+CLOCK_CHECK_STEPS = 50
 _THROTTLE_S = 2.0
 
 
@@ -206,6 +210,7 @@ class SimNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._js = JointState(name=self._joint_names)
         self._clock_msg = Clock()
+        self._clock_subscribed = True  # until the first check (step 0)
         self._imu_msg = Imu()
         self._imu_msg.header.frame_id = 'platform'
         self._gt_msg = SimGroundTruth()
@@ -507,10 +512,7 @@ class SimNode(Node):
         ph = self.sim.physics
         self._state_ns = t_ns = ph.steps * self._dt_ns  # exact integer sim time (no float round-off)
         sec, nanosec = divmod(t_ns, 1_000_000_000)
-        clk = self._clock_msg.clock
-        clk.sec, clk.nanosec = sec, nanosec
-        self.pub_clock.publish(self._clock_msg)
-        js = self._js
+        js = self._js  # first: the controller's input, the loop's critical path
         st = js.header.stamp
         st.sec, st.nanosec = sec, nanosec
         js.position = array('d', ph.q_arm.tobytes())
@@ -518,6 +520,12 @@ class SimNode(Node):
         js.effort = array('d', ph.tau_arm.tobytes())
         self.pub_joints.publish(js)
         k = ph.steps
+        if k % CLOCK_CHECK_STEPS == 0:  # a publication costs ~50 us: none while nobody listens
+            self._clock_subscribed = self.pub_clock.get_subscription_count() > 0
+        if self._clock_subscribed:
+            clk = self._clock_msg.clock
+            clk.sec, clk.nanosec = sec, nanosec
+            self.pub_clock.publish(self._clock_msg)
         if k % self._imu_every == 0:
             r = ph.imu()
             m = self._imu_msg
