@@ -1,8 +1,9 @@
 """The multi-process control loop's cycle times (DESIGN §13 ``ros_loop_*``).
 
-Starts the graph as a user would (``sam-can-hub``, ``sam-sim`` real time with the emulated drives on
-the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``; ``tools/sam_graph.py``), holds the
-arm still for a measurement window and records, in this process, the receive time of every
+Starts the graph as ``make demo`` does (``sam-can-hub``, ``sam-sim`` real time with the emulated drives on
+the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-record``; ``tools/sam_graph.py``,
+control and SYNC at 500 Hz, sam-wbc stepping once per joint state), holds the arm still for a
+measurement window and records, in this process, the receive time of every
 ``/sam/arm/effort_command`` (what the arm gets from ``sam-wbc``). A cycle is the interval between two
 commands as received here; ``ros_loop_receiver_missed_pct`` counts intervals longer than 1.5 control
 periods (each once per period it spans) — that includes this measuring process's own scheduling.
@@ -11,10 +12,11 @@ periods (each once per period it spans) — that includes this measuring process
 no effort command newer than the one of the step before, out of all steps — the controller's missed
 cycles as the arm sees them.
 
-Both are measured twice: every process normally scheduled with sam-wbc on its timer (the default graph),
-and (``_rt`` keys, where this process may use SCHED_FIFO) with the loop under SCHED_FIFO — priority 20
-for every thread of sam-can-hub, sam-sim, sam-admittance, sam-wbc and the driver's SYNC thread, 10 for the
-driver's other threads — and sam-wbc stepping once per joint state (phase-locked to the plant).
+Both are measured twice: in the graph's default configuration (every process of the loop under
+SCHED_FIFO 20 where this user may use it, else normally scheduled) and (``_normal_sched`` keys) with
+every process normally scheduled. This process stays normally scheduled either way (its receive times
+include its own delays; a 12th SCHED_FIFO consumer would also push the loop's CPUs towards the
+kernel's real-time throttle, 95 % of each CPU).
 """
 
 from __future__ import annotations
@@ -37,9 +39,9 @@ RATE_HZ = 500.0
 def run(args) -> dict[str, dict]:
     from sam_description.realtime import can_use_realtime
 
-    out = _run(args, 0)
+    out = _run(args, 20 if can_use_realtime() else 0)
     if can_use_realtime():
-        out.update({f'{k}_rt': v for k, v in _run(args, 20).items()})
+        out.update({f'{k}_normal_sched': v for k, v in _run(args, 0).items()})
     return out
 
 
@@ -85,10 +87,8 @@ def _run(args, prio: int) -> dict[str, dict]:
     logs = Path(tempfile.mkdtemp(prefix='sam-bench-ros-loop-'))
     try:
         with Graph(logs, say=lambda m: None) as g:
-            # real-time variant: also phase-locked to the plant (one WBC step per joint state)
             start_closed_loop(g, RunConfig('bench', control_rate_hz=RATE_HZ, can_rate_hz=RATE_HZ,
-                                           realtime_priority=prio, wbc_trigger='joint_state' if prio else 'timer'),
-                              None, monitor)
+                                           realtime_priority=prio), logs / 'bag', monitor)
             time.sleep(3.0)  # settle after start-up (the measured window starts after it)
             with lock:
                 stamps.clear()
@@ -123,8 +123,9 @@ def _run(args, prio: int) -> dict[str, dict]:
     late = dt_ms > 1.5 * period_ms
     missed = int(np.sum(np.floor(dt_ms[late] / period_ms + 0.5) - 1))
     missed = max(missed, expected - t.size)
-    sched = f'SCHED_FIFO {prio}, WBC on each joint state' if prio else 'normal scheduling, WBC on its timer'
-    note = (f'{window_s:.0f} s at {RATE_HZ:.0f} Hz, {sched}: sim {steps} steps, {plant_missed} without a fresh command, '
+    sched = f'every process SCHED_FIFO {prio}' if prio else 'normal scheduling'
+    note = (f'{window_s:.0f} s at {RATE_HZ:.0f} Hz, sam-wbc on each joint state, recording, {sched}: '
+            f'sim {steps} steps, {plant_missed} without a fresh command, '
             f'{overruns} overruns; received here {t.size} commands (expected {expected}); '
             f'cycle median {np.median(dt_ms):.3f} ms, max {dt_ms.max():.1f} ms; '
             f'load average {os.getloadavg()[0]:.1f}')

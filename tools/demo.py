@@ -27,9 +27,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit  # noqa: E402
+from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
 
-from sam_description.testing import claim_ros_domain, venv_bin  # noqa: E402
+from sam_description.testing import claim_ros_domain, venv_bin
 
 JOY_BAG = ROOT / 'bags' / 'samples' / 'pick_and_place_joy'
 
@@ -87,10 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--settle', type=float, default=5.0, help='time after the motion, per run [s]')
     ap.add_argument('--skip-teleop', action='store_true', help='only the two experiment-1 runs')
     ap.add_argument('--output', type=Path, default=ROOT / 'out' / 'demo')
-    ap.add_argument('--realtime', action='store_true',
-                    help='the loop under SCHED_FIFO (hub, sim, admittance, WBC, driver) and the WBC stepping on each '
-                         'joint state: < 1 %% missed cycles here, but the normally scheduled recorder starves '
-                         '(fewer samples in the bags); needs root or CAP_SYS_NICE')
+    ap.add_argument('--normal-scheduling', action='store_true',
+                    help='run every process normally scheduled (the default uses SCHED_FIFO where this user may, '
+                         'see the README, Known limits: normally scheduled, the loop misses ~15 %% of its cycles on '
+                         'a 2-core machine)')
     args = ap.parse_args(argv)
     if args.duration <= 0 or args.settle < 0:
         ap.error('--duration must be > 0 and --settle >= 0')
@@ -102,7 +102,18 @@ def main(argv: list[str] | None = None) -> int:
     traj = ['-p', 'shape:=lateral', '-p', f'amplitude_m:={args.amplitude}', '-p', f'duration_s:={args.duration}',
             '-p', 'repetitions:=1', '-p', 'start_delay_s:=1.0']
     monitor = Monitor()
-    rt: dict = {'realtime_priority': None, 'wbc_trigger': 'joint_state'} if args.realtime else {}
+    rt: dict = {'realtime_priority': 0} if args.normal_scheduling else {}
+    cfg = RunConfig('probe', **rt)
+    from sam_description.realtime import can_use_realtime
+
+    if args.normal_scheduling:
+        sched = 'normal scheduling (--normal-scheduling)'
+    elif can_use_realtime():
+        sched = 'SCHED_FIFO 20 for every process of the loop'
+    else:
+        sched = 'normal scheduling (this user may not use SCHED_FIFO: expect missed cycles, see the README)'
+    say(f'control rate {cfg.control_rate_hz:.0f} Hz, CAN SYNC {cfg.can_rate_hz:.0f} Hz, sam-wbc on '
+        f'{cfg.wbc_trigger}, {sched}')
     try:
         on = run_once(RunConfig('winches_on', winches_enabled=True, **rt), out, monitor, trajectory=traj, joy_bag=None,
                       settle_s=args.settle, timeout_s=args.duration + 60)

@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from sam_description.testing import EntryPointProcess, wait_for
 
@@ -46,21 +46,25 @@ class RunConfig:
 
     name: str
     winches_enabled: bool = True
-    control_rate_hz: float = 1000.0
-    can_rate_hz: float = 200.0  # the websocket hub carries ~0.15 ms per frame: 200 Hz keeps it below 50 %
+    control_rate_hz: float = 500.0
+    can_rate_hz: float = 500.0
     sim: dict[str, Any] = field(default_factory=dict)
     wbc: dict[str, Any] = field(default_factory=dict)
     admittance: dict[str, Any] = field(default_factory=dict)
     driver: dict[str, Any] = field(default_factory=dict)
     record: bool = True
-    #: SCHED_FIFO priority of the loop's critical path (every thread of sam-can-hub, sam-sim,
-    #: sam-admittance and sam-wbc; the driver's SYNC thread), None = 20 where this process may
-    #: use SCHED_FIFO, else 0 (off). Default 0: with five busy processes on two cores, the normally
-    #: scheduled rest (the driver's ROS side, the recorder) starves (see README, Rates)
-    realtime_priority: int | None = 0
-    #: sam-wbc's trigger: 'timer' (its own rate_hz) or 'joint_state' (one step per simulator state:
-    #: phase-locked to the plant, as the LWR's FRI pairs them)
-    wbc_trigger: str = 'timer'
+    #: SCHED_FIFO priority of every process of the graph (every thread of sam-can-hub, sam-sim,
+    #: sam-winch-driver, sam-admittance and sam-wbc), None = 20 where this process may use
+    #: SCHED_FIFO, else 0 (normal scheduling). One priority for all: SCHED_FIFO does not preempt
+    #: within a priority, so each process runs until it blocks on its next message, and none
+    #: starves another (with the driver's ROS side below the rest, its winch states and status
+    #: starved). Normally scheduled, five busy processes on two cores miss ~15 % of the cycles here
+    #: (README, Known limits).
+    realtime_priority: int | None = None
+    #: sam-wbc's trigger: 'joint_state' (one step per simulator state: phase-locked to the plant,
+    #: as the LWR's FRI pairs them) or 'timer' (its own rate_hz; the phase to the plant's steps
+    #: drifts and jitter near a step boundary counts as a missed cycle)
+    wbc_trigger: str = 'joint_state'
 
 
 class Monitor:
@@ -181,7 +185,7 @@ class Graph:
             codes[p.name] = self.stop(p)
         return codes
 
-    def __enter__(self) -> Graph:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -224,7 +228,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     if not ideal:
         drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
                'heartbeat_timeout_s': 1.0, 'realtime_priority': prio,
-               'process_realtime_priority': max(prio - 10, 1) if prio else 0}  # below the loop's path
+               'process_realtime_priority': prio}
         drv.update(run.driver)
         p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
     # one admittance step per platform force, replayed by sam-wbc with the same dt: one rate for both

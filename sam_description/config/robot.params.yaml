@@ -18,4 +18,5 @@
 /sam/sam_wbc:
   ros__parameters:
     rate_hz: 500.0
+    trigger: joint_state        # one step per arm state: the arm interface's cycle, which must be rate_hz
     com_task_enabled: true
