@@ -131,9 +131,12 @@ def _make_node(recording: Recording, selector: TopicSelector, *, discovery_s: fl
             self.done = False
             sim = self.get_parameter('use_sim_time').value
             self._sim_now = (lambda: self.get_clock().now().nanoseconds) if sim else None
+            from diagnostic_msgs.msg import DiagnosticArray
+
+            self._diag_type = DiagnosticArray
+            self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
             self.create_timer(discovery_s, self.discover)
-            if not quiet:
-                self.create_timer(status_s, self.print_status)
+            self.create_timer(status_s, self.print_status)
             if self._stop_at is not None:
                 self.create_timer(min(0.1, duration_s), self._check_duration)
             self.discover()
@@ -173,9 +176,32 @@ def _make_node(recording: Recording, selector: TopicSelector, *, discovery_s: fl
 
         def print_status(self) -> None:
             st = self.recording.status()
-            out(st.line())
+            if not quiet:
+                out(st.line())
+            self.publish_diagnostics(st)
             if self.recording.error is not None:
                 self.done = True
+
+        def publish_diagnostics(self, st) -> None:
+            """The recorder on ``/diagnostics`` (every status interval): totals, queue, skipped topics."""
+            from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+            d = DiagnosticStatus(name='sam_record: bag recorder', hardware_id='sam')
+            if self.recording.error is not None:
+                d.level, d.message = DiagnosticStatus.ERROR, f'writing failed: {self.recording.error}'
+            elif self.skipped:
+                d.level, d.message = DiagnosticStatus.WARN, f'not recording {", ".join(sorted(self.skipped))}'
+            else:
+                n = len(self.subscribed)
+                d.level, d.message = DiagnosticStatus.OK, f'recording {n} topic{"" if n == 1 else "s"}'
+            values = {'messages_written': st.written, 'messages_per_s': round(st.rate_hz, 1),
+                      'megabytes_written': round(st.bytes_written / 1e6, 3), 'queued': st.queued,
+                      'messages_on_disk': st.flushed, 'chunks': st.chunks, 'files': st.files,
+                      'topics': len(self.subscribed), 'skipped_topics': len(self.skipped)}
+            d.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+            arr = self._diag_type(status=[d])
+            arr.header.stamp = self.get_clock().now().to_msg()
+            self.pub_diag.publish(arr)
 
     return RecorderNode()
 

@@ -124,6 +124,41 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
         assert stamps[name] == list(range(N_1KHZ)), name
 
 
+def test_recorder_reports_on_diagnostics(tmp_path, ros_context, spawn, entry):
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.executors import SingleThreadedExecutor
+    from sam_description.testing import spin_until
+    from sensor_msgs.msg import Joy
+
+    rec = spawn(str(entry('sam-record')), '/joy', '/sam/unpublished', '-o', str(tmp_path / 'rec'), '-q',
+                '--status-interval', '0.2', '--discovery-interval', '0.2', name='sam-record')
+    node = rclpy.create_node('bag_test_diag', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    reports: list[DiagnosticStatus] = []
+    node.create_subscription(DiagnosticArray, '/diagnostics',
+                             lambda m: reports.extend(s for s in m.status if s.name.startswith('sam_record')), 10)
+    try:
+        pub = node.create_publisher(Joy, '/joy', _reliable())
+        spin_until(ex, lambda: pub.get_subscription_count() > 0, 30)
+        for _ in range(20):
+            pub.publish(Joy())
+
+        def written() -> int:
+            if not reports:
+                return -1
+            return int({kv.key: kv.value for kv in reports[-1].values}['messages_written'])
+        spin_until(ex, lambda: written() == 20, 30)
+        last = reports[-1]
+        assert last.level == DiagnosticStatus.OK and last.message == 'recording 1 topic'
+        assert {kv.key for kv in last.values} >= {'messages_per_s', 'queued', 'messages_on_disk', 'topics'}
+        assert rec.stop() == 0
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
 def test_kill_9_then_recover_keeps_every_closed_chunk(tmp_path, ros_context, spawn, entry):
     import rclpy
     from rosbags.highlevel import AnyReader
