@@ -39,16 +39,23 @@ from sam_winch_driver.driver import (
     WinchDriver,
     bus_load_of,
 )
+from sam_winch_driver.errors import WinchError
 
 RATES_HZ = (1000, 500, 250, 100)
 #: SCHED_FIFO priority of the SYNC thread in the timing runs, as on the robot
 #: (``realtime_priority``). On a shared machine a normally scheduled thread that sleeps to a
 #: 1 ms schedule is itself late several % of the time (see the baseline in the notes).
 RT_PRIORITY = 10
+#: ``sync_spin_s`` of the spin variant (the driver's default is 0: sleep to the slot).
+SPIN_S = 2e-4
+#: SCHED_FIFO priority of every other thread in the process-real-time variant (below the SYNC
+#: thread's, as sam-winch-driver's ``process_realtime_priority`` would be set).
+PEER_PRIORITY = 5
 
 
-def _sleep_baseline(priority: int, n: int = 3000, period: float = 1e-3) -> float:
-    """% of slots a bare sleep-to-schedule loop (no work) starts more than half a period late."""
+def _sleep_baseline(priority: int, n: int = 3000, period: float = 1e-3) -> tuple[float, float]:
+    """(% of slots a bare sleep-to-schedule loop (no work) starts more than half a period late,
+    its thread CPU per slot [us]: what one sleep to the next slot costs on this machine)."""
     import os
     import threading
 
@@ -61,18 +68,49 @@ def _sleep_baseline(priority: int, n: int = 3000, period: float = 1e-3) -> float
             except OSError:
                 pass
         late, slot = 0, time.monotonic() + period
+        c0 = time.thread_time()
         for _ in range(n):
             d = slot - time.monotonic()
             if d > 0:
                 time.sleep(d)
             late += time.monotonic() - slot > 0.5 * period
             slot += period
-        out.append(100.0 * late / n)
+        out.extend((100.0 * late / n, (time.thread_time() - c0) / n * 1e6))
 
     t = threading.Thread(target=loop)
     t.start()
     t.join()
-    return out[0]
+    return out[0], out[1]
+
+
+def _set_other_threads_fifo(priority: int, keep: set[int]) -> list[int]:
+    """Every thread of this process but ``keep`` (native ids) to SCHED_FIFO ``priority``; the ids switched.
+
+    As ``process_realtime_priority`` does in sam-winch-driver: here it also covers the emulated
+    drives' threads, which share the process (and its interpreter lock) with the driver.
+    """
+    import os
+
+    done = []
+    for tid in (int(t) for t in os.listdir('/proc/self/task')):
+        if tid in keep:
+            continue
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            done.append(tid)
+        except OSError:
+            pass
+    return done
+
+
+def _restore_threads(tids: list[int]) -> None:
+    import os
+
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
 
 
 class _NullBus(can.BusABC):
@@ -140,14 +178,47 @@ def _peer(kind: str, channel: str):  # type: ignore[no-untyped-def]
     return bank
 
 
-def _run(rate_hz: int, duration: float, peer: str = 'emulated') -> dict:
+def _failed(why: str) -> dict:
+    """A run that never cycled (its figures: 0 cycles, the reason as the fault)."""
+    empty = np.zeros(1)
+    return {'cycles': 0, 'late': 0, 'rx_thread_per_cycle_s': 0.0, 'sends': [], 'all_per_cycle_s': 0.0,
+            'cpu': empty, 'busy': empty, 'lateness': empty, 'skipped': 0, 'faults': why,
+            'null_cpu_us': empty, 'c0': 0}
+
+
+def _run(rate_hz: int, duration: float, peer: str = 'emulated', *, spin_s: float | None = None,
+         peer_priority: int = 0, time_sends: bool = False) -> dict:
+    """One timed run; ``spin_s`` None = the driver's default ``sync_spin_s``; ``peer_priority`` > 0:
+    every other thread of the process at that SCHED_FIFO priority; ``time_sends``: wall time of
+    each send of the SYNC thread (a wrapper around ``bus.send``: a diagnostic run, not a figure's)."""
     channel = f'bench-{uuid.uuid4().hex[:8]}'
+    switched: list[int] = []
+    sends: list[tuple[int, int]] = []
     with _peer(peer, channel) as bank:
-        cfg = DriverConfig.from_sam_config(sync_period_s=1.0 / rate_hz, max_rate=0.05, realtime_priority=RT_PRIORITY)
+        extra = {} if spin_s is None else {'sync_spin_s': spin_s}
+        cfg = DriverConfig.from_sam_config(sync_period_s=1.0 / rate_hz, max_rate=0.05, realtime_priority=RT_PRIORITY,
+                                           **extra)
         drv = WinchDriver(cfg, can.Bus(interface='virtual', channel=channel), own_bus=True)
-        drv.start()
         try:
-            drv.enable()
+            drv.start()
+        except WinchError as exc:  # e.g. starved at start-up on a loaded machine: say so, go on
+            return _failed(f'start failed: {exc}')
+        try:
+            if time_sends:
+                real_send, clock_ns = drv.network.bus.send, time.perf_counter_ns
+
+                def timed_send(msg: can.Message, timeout: float | None = None) -> None:
+                    a = clock_ns()
+                    real_send(msg, timeout)
+                    sends.append((msg.arbitration_id, clock_ns() - a))
+
+                drv.network.bus.send = timed_send
+            if peer_priority:
+                switched = _set_other_threads_fifo(peer_priority, {drv._thread.native_id})
+            try:
+                drv.enable()
+            except WinchError as exc:
+                return _failed(f'enable failed: {exc}')
             start = bank.cable_lengths()
             # Every thread of the driver: the cycle thread and canopen's notifier thread if it runs
             # (the driver receives in the cycle thread; an older one had a receive thread).
@@ -179,11 +250,12 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated') -> dict:
                     null_cpu.append((time.thread_time_ns() - a) * 1e-3)
                 drv.network.bus = real
                 drv._thread = None
-            return {'cycles': n, 'late': late, 'rx_thread_per_cycle_s': rx / max(n, 1),
+            return {'cycles': n, 'late': late, 'rx_thread_per_cycle_s': rx / max(n, 1), 'sends': sends,
                     'all_per_cycle_s': (sy + rx) / max(n, 1), 'cpu': cpu, 'busy': busy, 'lateness': lateness,
                     'skipped': drv.stats.skipped, 'faults': faults, 'null_cpu_us': np.array(null_cpu),
                     'c0': n0}
         finally:
+            _restore_threads(switched)
             drv.stop()
 
 
@@ -204,26 +276,45 @@ def _figures(quick: bool) -> dict[str, dict]:
     import os
 
     duration = 2.0 if quick else 6.0
-    base_normal, base_rt = _sleep_baseline(0), _sleep_baseline(RT_PRIORITY)
+    (base_normal, sleep_cpu_normal), (base_rt, sleep_cpu_rt) = _sleep_baseline(0), _sleep_baseline(RT_PRIORITY)
     results = {rate: _run(rate, duration) for rate in RATES_HZ}
     light = {rate: _run(rate, duration, 'scripted') for rate in RATES_HZ[:2]}
+    spin = {rate: _run(rate, duration, spin_s=SPIN_S) for rate in RATES_HZ[:2]}
+    prt = {rate: _run(rate, duration, peer_priority=PEER_PRIORITY) for rate in RATES_HZ[:2]}
+    timed = _run(RATES_HZ[0], min(duration, 2.0), time_sends=True)
     r1k = results[RATES_HZ[0]]
     cpu_med = float(np.median(r1k['cpu'])) * 1e6
     cpu_p99 = float(np.percentile(r1k['cpu'], 99)) * 1e6
     busy_med = float(np.median(r1k['busy'])) * 1e6
     rx_us = r1k['rx_thread_per_cycle_s'] * 1e6  # a receive thread of the driver's, if any (none now)
-    late_pct = {rate: 100.0 * r['late'] / max(r['cycles'], 1) for rate, r in results.items()}
-    sustained = [rate for rate in RATES_HZ if late_pct[rate] < 0.1 and not results[rate]['faults']]
-    max_hz = max(sustained) if sustained else 0
+    # wall time of each send by COB-ID: the first RPDO of a cycle wakes the emulated drives'
+    # receive thread (blocked in the virtual bus's queue), the others find it awake
+    by_id: dict[int, list[int]] = collections.defaultdict(list)
+    for cob, ns in timed['sends'][len(timed['sends']) // 4:]:
+        by_id[cob].append(ns)
+    first_cob = 0x200 + DriverConfig.from_sam_config().node_ids[0]
+    first_us = float(np.median(by_id.get(first_cob, [0]))) * 1e-3
+    other_us = float(np.median([ns for cob, v in by_id.items() if cob != first_cob and cob < 0x600 for ns in v]
+                               or [0])) * 1e-3
+
+    def pct(r: dict) -> float:
+        return 100.0 * r['late'] / max(r['cycles'], 1)
+
+    def sustained_of(runs: dict[int, dict]) -> int:
+        ok = [rate for rate, r in runs.items() if pct(r) < 0.1 and not r['faults']]
+        return max(ok) if ok else 0
+
+    def notes_of(runs: dict[int, dict], cpu: bool = False) -> str:
+        return ', '.join(f'{rate} Hz: {pct(r):.2f} % late of {r["cycles"]}'
+                         + (f' (CPU median {float(np.median(r["cpu"])) * 1e6:.0f} us/cycle)' if cpu else '')
+                         + (f' (FAULT {r["faults"]})' if r['faults'] else '') for rate, r in runs.items())
+
+    max_hz = sustained_of(results)
     load_note = (f'; SYNC thread SCHED_FIFO {RT_PRIORITY}; baseline: a bare 1 kHz sleep loop is late '
                  f'{base_normal:.2f} % (normal) / {base_rt:.2f} % (FIFO) here; machine load average '
                  f'{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores')
-    notes = ', '.join(f'{rate} Hz: {late_pct[rate]:.2f} % late of {results[rate]["cycles"]}'
-                      + (f' (FAULT {results[rate]["faults"]})' if results[rate]['faults'] else '')
-                      for rate in RATES_HZ)
-    light_pct = {rate: 100.0 * r['late'] / max(r['cycles'], 1) for rate, r in light.items()}
-    light_ok = [rate for rate in light if light_pct[rate] < 0.1 and not light[rate]['faults']]
-    light_notes = ', '.join(f'{rate} Hz: {light_pct[rate]:.2f} % late of {light[rate]["cycles"]}' for rate in light)
+    notes = notes_of(results)
+    light_notes = notes_of(light)
     l1k = bus_load_of(DriverConfig.from_sam_config(sync_period_s=1e-3))
     l500 = bus_load_of(DriverConfig.from_sam_config(sync_period_s=2e-3))
     jitter_p99 = float(np.percentile(r1k['lateness'], 99)) * 1e6
@@ -232,8 +323,11 @@ def _figures(quick: bool) -> dict[str, dict]:
             'value': cpu_med + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
             'note': f'3 emulated drives, virtual bus, 1 kHz, {r1k["cycles"]} cycles: median CPU of the SYNC '
                     f'thread per cycle, all of it (wait, reception, cycle(), bookkeeping) {cpu_med:.1f} us '
-                    f'(+ a separate receive thread {rx_us:.1f} us/cycle); cycle() wall median {busy_med:.1f} us'
-                    f'{load_note}'},
+                    f'(+ a separate receive thread {rx_us:.1f} us/cycle); cycle() wall median {busy_med:.1f} us. '
+                    f'Where it goes: one sleep to the slot costs {sleep_cpu_rt:.0f} us CPU here (bare loop, FIFO; '
+                    f'{sleep_cpu_normal:.0f} us normal); a send that wakes the emulated drives\' receive thread '
+                    f'(the first RPDO of each cycle) {first_us:.1f} us wall median, every other send '
+                    f'{other_us:.1f} us; the driver\'s own logic: driver_cycle_cpu_nullbus_median_us{load_note}'},
         'driver_cycle_cpu_p99_us': {
             'value': cpu_p99 + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
             'note': f'p99 of the same per-cycle CPU {cpu_p99:.1f} us (+ receive thread {rx_us:.1f} us/cycle mean)'},
@@ -249,8 +343,19 @@ def _figures(quick: bool) -> dict[str, dict]:
             'value': max_hz, 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
             'note': f'< 0.1 % of cycles later than half a period, in-process with the emulated drives; '
                     f'{notes}{load_note}'},
+        'driver_max_sync_hz_spin': {
+            'value': sustained_of(spin), 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
+            'note': f'as driver_max_sync_hz (1000, 500 Hz) with sync_spin_s = {SPIN_S * 1e6:.0f} us (sleep to '
+                    f'{SPIN_S * 1e6:.0f} us before the slot, receive, spin to it; the spin is in the CPU figures '
+                    f'given here); {notes_of(spin, cpu=True)}{load_note}'},
+        'driver_max_sync_hz_process_rt': {
+            'value': sustained_of(prt), 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
+            'note': f'as driver_max_sync_hz (1000, 500 Hz) with every other thread of the process (the emulated '
+                    f'drives\', the command stream) at SCHED_FIFO {PEER_PRIORITY}, as process_realtime_priority '
+                    f'sets them in sam-winch-driver: no thread holding the interpreter lock is preempted by the '
+                    f'machine\'s other processes; {notes_of(prt, cpu=True)}{load_note}'},
         'driver_max_sync_hz_scripted_peer': {
-            'value': max(light_ok) if light_ok else 0, 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
+            'value': sustained_of(light), 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
             'note': 'as driver_max_sync_hz with the frame-scripted drives of the tests instead of the emulator '
                     f'(isolates the driver from the emulator\'s share of the interpreter); {light_notes}{load_note}'},
         'driver_sync_lateness_p99_us': {
