@@ -70,6 +70,8 @@ from .tasks import ComTask, EePoseTask, JointDampingTask
 _minverse = pin.computeMinverse
 _coriolis_matrix = pin.computeCoriolisMatrix
 
+_FLOAT = np.dtype(float)
+
 #: Arm joint carrying the damping task (joint 3, the elbow roll of the LWR), 0-based in q.
 ELBOW_JOINT = 2
 
@@ -179,6 +181,7 @@ class WholeBodyController:
         self.arm.armature = self.model.armature[self.aidx].copy()
         self.arm_data = self.arm.createData()
         self._lower7 = np.tril(np.ones((7, 7), dtype=bool), -1)
+        self._minv_is_full = _minverse_fills_both_triangles(self.arm, self.arm_data)
         self.ee_task = EePoseTask(self.config.ee_stiffness, self.config.ee_damping)
         self.com_task = ComTask(self.config.com_stiffness, self.config.com_damping,
                                 self.config.com_target_xy, self.config.com_height)
@@ -199,8 +202,12 @@ class WholeBodyController:
         self._dec_locked.J[6] = self.elbow_task.J[0, 3:]
         # views of the blocks written per step
         self._Minv_aa, self._C_aa = self._Minv[3:, 3:], self._C[3:, 3:]
-        self._J_and_J_dot = self._dec_full.J_and_J_dot
-        self._elbow_row, self._zero_row = self.elbow_task.J, np.zeros((1, 10))
+        dec = self._dec_full
+        self._ee_rows, self._ee_dot_rows = dec.J[:6], dec.J_dot[:6]
+        self._com_rows, self._com_dot_rows = dec.J[6:9], dec.J_dot[6:9]
+        self._com_rows_arm = dec.J[6:9, 3:]  # J_com,a for the coupling compensation
+        dec = self._dec_locked
+        self._ee_rows_locked, self._ee_dot_rows_locked = dec.J[:6], dec.J_dot[:6]
         self._gravity = tuple(self.model.gravity.linear.tolist())
         self._cache_config(self.config)
         self._has_target = False
@@ -305,25 +312,28 @@ class WholeBodyController:
     def _load_terms(self, st: RobotState) -> tuple[Decoupler, np.ndarray, np.ndarray, np.ndarray]:
         """Write the task stack and M~^-1, C~ of ``st`` into the workspace: (decoupler, M~^-1, C~, C_0)."""
         q_a, dq_a = st.gamma[3:], st.gamma_dot[3:]
-        # Fixed-base arm: M_aa^-1 (Pinocchio fills the upper triangle only) and C_0.
+        # Fixed-base arm: M_aa^-1 and C_0.
         arm, arm_data = self.arm, self.arm_data
         Mi_a = _minverse(arm, arm_data, q_a)
         C_a = _coriolis_matrix(arm, arm_data, q_a, dq_a)
         if self.config.com_task_enabled:
             dec = self._dec_full
-            # [J; dJ] = [J_ee; J_com; e_elbow; dJ_ee; dJ_com; 0] in one copy
-            np.concatenate((st.J_ee, st.J_com, self._elbow_row, st.J_ee_dot, st.J_com_dot, self._zero_row),
-                           out=self._J_and_J_dot)
+            # J = [J_ee; J_com; e_elbow], dJ = [dJ_ee; dJ_com; 0]: the elbow rows are constant
+            self._ee_rows[...] = st.J_ee
+            self._com_rows[...] = st.J_com
+            self._ee_dot_rows[...] = st.J_ee_dot
+            self._com_dot_rows[...] = st.J_com_dot
             M_inv, C, M_aa_inv = self._Minv, self._C, self._Minv_aa
             self._C_aa[...] = C_a
         else:
             dec = self._dec_locked
-            dec.J[:6] = st.J_ee[:, 3:]
-            dec.J_dot[:6] = st.J_ee_dot[:, 3:]
+            self._ee_rows_locked[...] = st.J_ee[:, 3:]
+            self._ee_dot_rows_locked[...] = st.J_ee_dot[:, 3:]
             M_inv = M_aa_inv = self._Minv_arm
             C = C_a
         M_aa_inv[...] = Mi_a
-        np.copyto(M_aa_inv, Mi_a.T, where=self._lower7)
+        if not self._minv_is_full:  # Pinocchio < 4 fills the upper triangle only
+            np.copyto(M_aa_inv, Mi_a.T, where=self._lower7)
         return dec, M_inv, C, C_a
 
     def closed_loop_terms(self, q: np.ndarray, dq: np.ndarray, x_p: np.ndarray,
@@ -354,8 +364,11 @@ class WholeBodyController:
             HierarchyError: the task stack cannot be decoupled even regularised.
         """
         cfg = self.config
-        # one fresh array for [x_p; q; dx_p; dq]: the returned state keeps views of it
-        state = np.concatenate((x_p, q, dx_p, dq), dtype=float)
+        # one fresh array for [x_p; q; dx_p; dq]: the returned state keeps views of it. Without
+        # ``dtype=float`` the call costs a third less; integer input is converted after it (rare).
+        state = np.concatenate((x_p, q, dx_p, dq))
+        if state.dtype != _FLOAT:
+            state = state.astype(float)
         if state.shape != (20,) or len(x_p) != 3 or len(q) != 7 or len(dx_p) != 3:
             raise InputShapeError('state [x_p; q; dx_p; dq]', state.size, 20)
         g, gd = state[:10], state[10:]
@@ -408,13 +421,15 @@ class WholeBodyController:
             _require_finite(g, gd)  # a NaN state makes J M^-1 J^T "not positive definite": say so
             raise
         # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd
-        # = M_ap xdd_p + g_a = m J_com,a^T (xdd_p - g) (module doc: c_a = 0, M_pa = m J_com,a)
+        # = M_ap xdd_p + g_a = m J_com,a^T (xdd_p - g) (module doc: c_a = 0, M_pa = m J_com,a);
+        # J_com,a read from the task stack this step wrote (a view made once) when it holds it
         gx, gy, gz = self._gravity
         mass = self.kin.mass
+        J_com_a = self._com_rows_arm if cfg.com_task_enabled else st.J_com[:, 3:]
         tau_m = tau_task_a  # a view of this step's fresh tau~: updated in place
-        tau_m += np.dot(np.array(((a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass)), st.J_com[:, 3:])
+        tau_m += np.array(((a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass)).dot(J_com_a)
         saturated = False
-        for t, lim_j in zip(tau_m.tolist(), self._torque_limit, strict=True):
+        for t, lim_j in zip(tau_m.tolist(), self._torque_limit):  # 7 and 7 (checked shapes)
             if not -lim_j <= t <= lim_j:  # also true for NaN
                 saturated = True
                 break
@@ -427,6 +442,19 @@ class WholeBodyController:
         return WbcOutput(tau_m, tau_p, np.array((a0, a1, a2)), st.ee_position, st.ee_rotation, st.com,
                          self.com_task.target.copy(), saturated, sigma, not self._has_target, d, st, (p_ee, ee_quat),
                          F, p2)
+
+
+def _minverse_fills_both_triangles(arm: pin.Model, arm_data: pin.Data) -> bool:
+    """Whether ``computeMinverse`` returns the whole symmetric M^-1 or only its upper triangle.
+
+    Pinocchio 3 fills the upper triangle only; the 4.1 this project pins returns the full matrix.
+    Probed once, at a generic configuration: the step then skips the symmetrisation it does not need.
+    """
+    q = np.linspace(0.3, 0.9, arm.nq)
+    Mi = _minverse(arm, arm_data, q).copy()
+    M = pin.crba(arm, arm_data, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    return bool(np.array_equal(Mi, Mi.T) and np.allclose(Mi @ M, np.eye(arm.nv), atol=1e-9))
 
 
 def _require_finite(gamma: np.ndarray, gamma_dot: np.ndarray) -> None:

@@ -36,9 +36,15 @@ The control step needs only ``mu_off v``, not ``mu``. ``Lambda`` is block-diagon
 Cholesky factor, ``J^ = R^-1 J`` (``J^ M^-1 J^^T = I``): with ``L^-1 = R_d R^-1`` and
 ``Lambda = R_d^-T R_d^-1``, every block-diagonal factor cancels, ``mu_off v = R_d^-T Z^ v^`` and
 ``tau_mu + J_bar^T F = J^^T (Z^ v^ + R_d^T F)`` with ``v^ = J^ qd``, ``v = R_d v^`` and ``Z^``
-formed from ``S^ = (K^ - Y^ C) Y^^T`` (``K^ = R^-1 dJ``, ``Y^ = R^-1 J M^-1``; one broadcast
-product ``R^-1 [J, dJ, J M^-1]``). ``J_bar``, ``Lambda``, ``mu`` and ``lower(X)`` are formed only
-when asked for (:class:`Decoupling` computes them on first access).
+formed from ``S^ = (K^ - Y^ C) Y^^T`` (``K^ = R^-1 dJ``, ``Y^ = R^-1 J M^-1``; one matrix
+product ``[J^T; dJ^T; M^-1 J^T] R^-T`` whitens all three). ``J_bar``, ``Lambda``, ``mu`` and
+``lower(X)`` are formed only when asked for (:class:`Decoupling` computes them on first access).
+
+Storage (why transposed). At n = 10 every NumPy call costs 0.3-1 us and the arithmetic nothing,
+but an element-wise operation on a strided view or on operands of mixed memory order takes the
+slow iterator (~0.7 us against ~0.26 us). :class:`Decoupler` therefore keeps the whitened blocks
+transposed, ``J^^T``, ``K^^T``, ``Y^^T`` as contiguous row blocks of one product, and evaluates
+``S^^T = Y^ (K^^T - C^T Y^^T)``, ``U^T = S^^T * lower`` and ``z^ = U^T v^ - U v^`` on them.
 
 Near a singularity of the stack (e.g. ``[J_1; J_com]`` losing rank) ``W`` loses rank: when the
 smallest Cholesky pivot ``p`` falls below ``pivot_threshold``, ``lambda2 = regularization *
@@ -58,22 +64,22 @@ import numpy as np
 
 from .errors import WbcError
 
-try:
-    # NumPy's own LAPACK gufuncs (what numpy.linalg.svd calls): without the Python wrapper.
-    from numpy.linalg import _umath_linalg as _lapack
-except ImportError:  # pragma: no cover - a NumPy without the private module: public API
-    _lapack = None
-
 # Eigen's LLT and LU (eigenpy, which Pinocchio is built on): at 10x10 a factorisation through
 # eigenpy costs ~0.5 us against ~2.5 us for the LAPACK gufunc, whose per-call set-up dominates.
 _LLT_SUCCESS = eigenpy.ComputationInfo.Success
+_EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
 
 
 def smallest_singular_value(A: np.ndarray) -> float:
-    """sigma_min of a square matrix (singular values only, no U, V)."""
-    if _lapack is None:  # pragma: no cover
-        return float(np.linalg.svd(A, compute_uv=False)[-1])
-    return float(_lapack.svd(A, signature='d->d')[-1])
+    """sigma_min of a square matrix, as sqrt(lambda_min(A A^T)).
+
+    Eigen's self-adjoint eigensolver on the Gram matrix costs ~5 us at 10x10, a third of LAPACK's
+    SVD through NumPy (~9-16 us, most of it workspace set-up). Squaring costs digits only relative
+    to ``sigma_max``: the absolute error is ~1e-16 sigma_max^2 / sigma_min, i.e. below 1e-9 for
+    any sigma_min above 1e-6 with ||A|| ~ 1 (the figure is reported, not acted on).
+    """
+    lam = eigenpy.SelfAdjointEigenSolver(A.dot(A.T), _EIGENVALUES_ONLY).eigenvalues()[0]
+    return math.sqrt(max(lam, 0.0))  # round-off can make lambda_min of a singular A negative (NaN stays NaN)
 
 
 class HierarchyError(WbcError):
@@ -123,25 +129,28 @@ class Decoupling:
     ``K^ = R^-1 dJ``, ``S^ = R_d^-1 S R_d^-T`` and ``z^ = Z^ v^``. Since ``R_d`` is block-diagonal,
     ``J_bar = R_d J^``, ``S = R_d S^ R_d^T``, ``Z = R_d Z^ R_d^T``, ``Lambda = R_d^-T R_d^-1`` and so
     ``mu_off v = R_d^-T z^`` and ``tau_mu = J^^T z^``: the step needs neither ``Lambda`` nor ``J_bar``.
-    ``J_bar``, ``Lambda``, ``K``, ``S``, ``mu_off_v``, ``mu``, ``lower_X`` and ``tau_mu`` are formed
-    on first access. The arrays are owned by this object: a later decoupling does not overwrite them.
+    ``J^``, ``K^``, ``S^`` are held transposed (module doc, Storage). ``J_bar``, ``Lambda``, ``K``,
+    ``S``, ``mu_off_v``, ``mu``, ``lower_X`` and ``tau_mu`` are formed on first access. The arrays
+    are owned by this object: a later decoupling does not overwrite them.
     """
 
-    __slots__ = ('_J_bar', '_J_hat', '_K', '_K_hat', '_Lambda', '_R_d', '_S', '_S_hat', '_T', '_lower_X', '_mu',
-                 '_mu_off_v', '_tau_mu', '_z_hat', 'damping', 'layout', 'min_pivot', 'v')
+    __slots__ = ('_J_bar', '_J_hat_T', '_K', '_K_hat_T', '_Lambda', '_R_d', '_S', '_S_hat_T', '_T', '_lower_X',
+                 '_mu', '_mu_off_v', '_tau_mu', '_z_hat', 'damping', 'layout', 'min_pivot', 'v')
 
     def __init__(self, v: np.ndarray, min_pivot: float, damping: float, layout: TaskLayout, R_d: np.ndarray,
-                 T: np.ndarray, J_hat: np.ndarray, K_hat: np.ndarray, S_hat: np.ndarray, z_hat: np.ndarray) -> None:
+                 T: np.ndarray, J_hat_T: np.ndarray, K_hat_T: np.ndarray, S_hat_T: np.ndarray,
+                 z_hat: np.ndarray) -> None:
         self.v = v  #: (n,) task velocities J_bar qd
         self.min_pivot = min_pivot  #: smallest Cholesky pivot of J M^-1 J^T (before regularisation)
         self.damping = damping  #: lambda^2 added to the diagonal of J M^-1 J^T (0 = exact)
         self.layout = layout
-        self._R_d, self._T, self._J_hat, self._K_hat, self._S_hat, self._z_hat = R_d, T, J_hat, K_hat, S_hat, z_hat
+        self._R_d, self._T, self._z_hat = R_d, T, z_hat
+        self._J_hat_T, self._K_hat_T, self._S_hat_T = J_hat_T, K_hat_T, S_hat_T
         # the derived arrays (J_bar, Lambda, ...) are unset slots until first access
 
     def task_torque(self, F: np.ndarray) -> np.ndarray:
         """``tau_mu + J_bar^T F = J^^T (z^ + R_d^T F)`` (n,) for task forces ``F`` (n,)."""
-        return np.dot(self._z_hat + np.dot(F, self._R_d), self._J_hat)
+        return self._J_hat_T.dot(self._z_hat + F.dot(self._R_d))
 
     @property
     def J_bar(self) -> np.ndarray:
@@ -149,7 +158,7 @@ class Decoupling:
         try:
             return self._J_bar
         except AttributeError:
-            self._J_bar = self._R_d @ self._J_hat
+            self._J_bar = self._R_d @ self._J_hat_T.T
             return self._J_bar
 
     @property
@@ -168,7 +177,7 @@ class Decoupling:
         try:
             return self._K
         except AttributeError:
-            self._K = self._R_d @ self._K_hat
+            self._K = self._R_d @ self._K_hat_T.T
             return self._K
 
     @property
@@ -177,7 +186,7 @@ class Decoupling:
         try:
             return self._S
         except AttributeError:
-            self._S = self._R_d @ self._S_hat @ self._R_d.T
+            self._S = self._R_d @ self._S_hat_T.T @ self._R_d.T
             return self._S
 
     @property
@@ -213,7 +222,7 @@ class Decoupling:
         try:
             return self._tau_mu
         except AttributeError:
-            self._tau_mu = self._J_hat.T @ self._z_hat
+            self._tau_mu = self._J_hat_T @ self._z_hat
             return self._tau_mu
 
     def J_bar_dot(self) -> np.ndarray:
@@ -228,31 +237,28 @@ class Decoupling:
 class Decoupler:
     """The decoupling of one task layout with its workspace (what the control step calls).
 
-    The caller writes the task stack into :attr:`J` and :attr:`J_dot` (views of one preallocated
-    ``[J, dJ, J M^-1]`` block, so that ``R^-1`` multiplies all three in one product) and calls
-    :meth:`decouple`. Holds an Eigen factorisation object: one instance per controller (not
-    shared between threads).
+    The caller writes the task stack into :attr:`J` and :attr:`J_dot` and calls :meth:`decouple`.
+    Both are transposed views of one preallocated ``[J^T; dJ^T; M^-1 J^T]`` block (module doc,
+    Storage), so that one matrix product whitens all three. Holds an Eigen factorisation object:
+    one instance per controller (not shared between threads).
     """
 
     def __init__(self, layout: TaskLayout) -> None:
         n = layout.n
         self.layout = layout
         self.n = n
-        # [J, dJ, J M^-1] as one (3, n, n) block: each matrix contiguous, R^-1 applied to all three
-        # by one broadcast product; J and dJ adjacent, so that one copy can write both
-        self._B = np.zeros((3, n, n))
-        self.J = self._B[0]  #: (n, n) stacked task Jacobians, priority order (write here)
-        self.J_dot = self._B[1]  #: (n, n) their time derivatives (write here)
-        self.J_and_J_dot = self._B[:2].reshape(2 * n, n)  #: (2n, n) view: [J; dJ]
-        self._JM = self._B[2]
+        self._B_T = np.zeros((3 * n, n))  # [J^T; dJ^T; M^-1 J^T], each a contiguous row block
+        self.J = self._B_T[:n].T  #: (n, n) stacked task Jacobians, priority order (write here)
+        self.J_dot = self._B_T[n:2 * n].T  #: (n, n) their time derivatives (write here)
+        self._J_T, self._MJ_T = self._B_T[:n], self._B_T[2 * n:]
         self._llt = eigenpy.LLT(n)
-        self._bd, self._upper, self._eye = layout.block_diag, layout.strict_upper, layout.eye
+        self._bd, self._lower, self._eye = layout.block_diag, layout.strict_lower, layout.eye
 
     def _cholesky(self, W: np.ndarray) -> tuple[np.ndarray | None, float]:
         """Lower Cholesky factor of ``W`` and its smallest pivot squared; (None, 0) if not positive definite."""
         llt = self._llt
         # W is symmetric up to round-off; W.T hands Eigen the triangle LAPACK's potrf reads from
-        # W (eigenpy maps the C-ordered array transposed), which keeps the former round-off.
+        # W (eigenpy maps the C-ordered array transposed), as numpy.linalg.cholesky would.
         llt.compute(W.T)
         if llt.info() != _LLT_SUCCESS:
             return None, 0.0
@@ -265,11 +271,15 @@ class Decoupler:
 
     def decouple(self, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray, pivot_threshold: float = 1e-5,
                  regularization: float = 1e-4) -> Decoupling:
-        """Decoupling of the stack in :attr:`J`, :attr:`J_dot` (see :func:`decouple`)."""
-        bd = self._bd
-        J, JM = self.J, self._JM
-        np.dot(J, M_inv, out=JM)
-        W = np.dot(JM, J.T)
+        """Decoupling of the stack in :attr:`J`, :attr:`J_dot` (see :func:`decouple`).
+
+        ``M_inv`` must be symmetric (it is used as ``M^-T`` too).
+        """
+        # ndarray.dot throughout: at 10x10 np.dot's dispatch layer costs a third of the call and
+        # the @ operator (a gufunc) twice as much as the BLAS product itself
+        n, J_T = self.n, self._J_T
+        M_inv.dot(J_T, out=self._MJ_T)  # (J M^-1)^T, written in place into the block to whiten
+        W = self._MJ_T.T.dot(J_T)  # (J M^-1) J^T: the order of the reference formulas (same round-off)
         damping = 0.0
         R, min_pivot = self._cholesky(W)
         if min_pivot < pivot_threshold:
@@ -278,18 +288,20 @@ class Decoupler:
             if R is None:
                 msg = f'J M^-1 J^T is not positive definite even with damping {damping:g}'
                 raise HierarchyError(msg)
-        # R^-1 = (W^-1 R)^T (lower triangular; its diagonal blocks are R_d^-1): two triangular
-        # solves on the factorisation already made
-        T = self._llt.solve(R).T
-        # whitened stack (class Decoupling): R^-1 [J, dJ, J M^-1] = [J^, K^, Y^]
-        J_hat, K_hat, Y_hat = np.matmul(T, self._B)
-        S_hat = np.dot(K_hat - np.dot(Y_hat, C), Y_hat.T)  # R_d^-1 (K Y^T - Y C Y^T) R_d^-T
-        U = S_hat * self._upper
-        v_hat = np.dot(J_hat, qd)
-        z_hat = np.dot(U.T - U, v_hat)  # Z^ v^, Z^ = lower(S^^T) - upper(S^)
-        R_d = R * bd
-        v = np.dot(R_d, v_hat)  # J_bar qd
-        return Decoupling(v, min_pivot, damping, self.layout, R_d, T, J_hat, K_hat, S_hat, z_hat)
+        # R^-T = W^-1 R (upper triangular; T = R^-1 has the diagonal blocks R_d^-1): two
+        # triangular solves on the factorisation already made
+        T_T = self._llt.solve(R)
+        # whitened stack, transposed (class Decoupling): [J^T; dJ^T; M^-1 J^T] R^-T = [J^^T; K^^T; Y^^T]
+        P = self._B_T.dot(T_T)
+        J_hat_T, K_hat_T, Y_hat_T = P[:n], P[n:2 * n], P[2 * n:]
+        # S^^T = Y^ (K^ - Y^ C)^T, S^ = R_d^-1 (K Y^T - Y C Y^T) R_d^-T
+        S_hat_T = Y_hat_T.T.dot(K_hat_T - C.T.dot(Y_hat_T))
+        U_T = S_hat_T * self._lower  # upper(S^)^T
+        v_hat = qd.dot(J_hat_T)  # J^ qd
+        z_hat = U_T.dot(v_hat) - v_hat.dot(U_T)  # Z^ v^ = (U^T - U) v^, Z^ = lower(S^^T) - upper(S^)
+        R_d = R * self._bd
+        v = R_d.dot(v_hat)  # J_bar qd
+        return Decoupling(v, min_pivot, damping, self.layout, R_d, T_T.T, J_hat_T, K_hat_T, S_hat_T, z_hat)
 
 
 def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray,

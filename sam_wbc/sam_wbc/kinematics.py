@@ -60,6 +60,9 @@ class Kinematics:
         self.shoulder_joint = self.model.getJointId(sam.config.arm.joint_names[1])
         self.mass = float(sum(inertia.mass for inertia in self.model.inertias))
         self.inv_mass = 1.0 / self.mass
+        # 1/m as a 0-d array: NumPy 2 takes ~0.4 us longer to scale an array by a Python float
+        # (the weak-scalar promotion rules) than by an array of its dtype
+        self._inv_mass = np.array(self.inv_mass)
         # Views of the Data members read every step (Pinocchio's Data is allocated once and its
         # storage never moves): the per-step accessor calls are then saved. Copied before returning.
         d = self.data
@@ -77,7 +80,7 @@ class Kinematics:
         oMf = _update_frame_placement(m, d, f)
         H = oMf.homogeneous  # a fresh 4x4: pose views need no copy
         quaternion = _se3_to_xyzquat(oMf).tolist()[3:]
-        inv_mass = self.inv_mass
+        inv_mass = self._inv_mass
         # (A_g / m)[:3]: scaling the whole (column-major) A_g and slicing after is the cheaper order
         return RobotState(gamma, gamma_dot, H[:3, 3], H[:3, :3], _frame_jacobian(m, d, f, _LWA),
                           _frame_jacobian_time_variation(m, d, f, _LWA), self._com.copy(),
