@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -38,8 +40,27 @@ def say(msg: str) -> None:
     print(f'[demo] {msg}', flush=True)
 
 
+def _loop_counters(monitor: Monitor) -> dict[str, int] | None:
+    """sam-sim's cumulative step counters from its last /diagnostics (1 Hz), None before the first."""
+    d = monitor.diagnostic('sam_sim')
+    if d is None or 'command_steps' not in d:
+        return None
+    return {k: int(d[k]) for k in ('command_steps', 'commands_missed', 'overruns')}
+
+
+def _wait_counters(monitor: Monitor, after: dict[str, int] | None = None, timeout: float = 5.0) -> dict[str, int] | None:
+    """The next counters (newer than ``after``): the sim reports once per second."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        c = _loop_counters(monitor)
+        if c is not None and (after is None or c['command_steps'] > after['command_steps']):
+            return c
+        time.sleep(0.05)
+    return None
+
+
 def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[str] | None,
-             joy_bag: Path | None, settle_s: float, timeout_s: float) -> Path:
+             joy_bag: Path | None, settle_s: float, timeout_s: float) -> tuple[Path, dict[str, Any]]:
     bag = out / run.name
     if bag.exists():
         shutil.rmtree(bag)
@@ -48,6 +69,7 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
     with Graph(out / 'logs' / run.name, say=lambda m: say(m)) as g:
         start_closed_loop(g, run, bag, monitor)
         say(f'run "{run.name}": loop closed after {time.monotonic() - t0:.1f} s')
+        c0 = _wait_counters(monitor)
         if trajectory is not None:
             traj = g.start('sam-trajectory', '--ros-args', *trajectory, name='sam-trajectory')
             wait_exit(traj, timeout_s)
@@ -67,12 +89,56 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
             if dead:
                 raise RuntimeError(f'{dead[0].name} died:\n{dead[0].output()[-2000:]}')
             time.sleep(0.2)
+        c1 = _wait_counters(monitor, c0)
         codes = g.stop_all()
     bad = {k: v for k, v in codes.items() if v not in (0, -2, 130)}
     if bad:
         say(f'run "{run.name}": processes ended with {bad} (logs in {out / "logs" / run.name})')
+    loop: dict[str, Any] = {}
+    if c0 is not None and c1 is not None:
+        steps = c1['command_steps'] - c0['command_steps']
+        missed = c1['commands_missed'] - c0['commands_missed']
+        loop = {'sim_steps': steps, 'missed_cycles': missed, 'missed_pct': 100.0 * missed / max(steps, 1),
+                'overruns': c1['overruns'] - c0['overruns']}
+        say(f'run "{run.name}": the loop missed {loop["missed_pct"]:.2f} % of its cycles ({missed} of {steps} '
+            f'simulator steps without a fresh effort command), {loop["overruns"]} simulator overruns')
+    else:
+        say(f'run "{run.name}": no simulator diagnostics received: missed cycles unknown')
     say(f'run "{run.name}" done in {time.monotonic() - t0:.1f} s -> {bag}')
-    return bag
+    return bag, loop
+
+
+#: the headline of the paper's experiment 1 (issue bars): winches on, horizontal COM and tilt
+COM_BAR_M = 1e-3
+TILT_BAR_DEG = 0.1
+MISSED_BAR_PCT = 1.0
+
+
+def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]]) -> list[str]:
+    """Lines comparing the winches-on run with the bars (and winches off beside it)."""
+    runs = {r['label']: r['metrics'] for r in metrics['runs']}
+    on, off = runs.get('winches on', {}), runs.get('winches off', {})
+
+    def mark(ok: bool) -> str:
+        return 'met' if ok else 'NOT met'
+
+    lines = []
+    if on:
+        com = max(on['com_dx_max_abs_m'], on['com_dy_max_abs_m'])
+        tilt = math.degrees(on['tilt_imu_max_rad'])
+        lines.append(f'winches on:  horizontal COM max {1e3 * on["com_dx_max_abs_m"]:.2f} / '
+                     f'{1e3 * on["com_dy_max_abs_m"]:.2f} mm (x / y; bar < {1e3 * COM_BAR_M:g} mm: '
+                     f'{mark(com < COM_BAR_M)}), tilt max {tilt:.3f} deg (bar < {TILT_BAR_DEG} deg: '
+                     f'{mark(tilt < TILT_BAR_DEG)})')
+    if off:
+        lines.append(f'winches off: horizontal COM max {1e3 * off["com_dx_max_abs_m"]:.2f} / '
+                     f'{1e3 * off["com_dy_max_abs_m"]:.2f} mm, tilt max '
+                     f'{math.degrees(off["tilt_imu_max_rad"]):.3f} deg')
+    for name, loop in loops.items():
+        if loop:
+            lines.append(f'{name}: {loop["missed_pct"]:.2f} % missed cycles (bar < {MISSED_BAR_PCT:g} %: '
+                         f'{mark(loop["missed_pct"] < MISSED_BAR_PCT)})')
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -102,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     traj = ['-p', 'shape:=lateral', '-p', f'amplitude_m:={args.amplitude}', '-p', f'duration_s:={args.duration}',
             '-p', 'repetitions:=1', '-p', 'start_delay_s:=1.0']
     monitor = Monitor()
+    loops: dict[str, dict[str, Any]] = {}
     rt: dict = {'realtime_priority': 0} if args.normal_scheduling else {}
     cfg = RunConfig('probe', **rt)
     from sam_description.realtime import can_use_realtime
@@ -115,14 +182,17 @@ def main(argv: list[str] | None = None) -> int:
     say(f'control rate {cfg.control_rate_hz:.0f} Hz, CAN SYNC {cfg.can_rate_hz:.0f} Hz, sam-wbc on '
         f'{cfg.wbc_trigger}, {sched}')
     try:
-        on = run_once(RunConfig('winches_on', winches_enabled=True, **rt), out, monitor, trajectory=traj, joy_bag=None,
-                      settle_s=args.settle, timeout_s=args.duration + 60)
-        off = run_once(RunConfig('winches_off', winches_enabled=False, **rt), out, monitor, trajectory=traj,
-                       joy_bag=None, settle_s=args.settle, timeout_s=args.duration + 60)
+        on, loops['winches_on'] = run_once(RunConfig('winches_on', winches_enabled=True, **rt), out, monitor,
+                                           trajectory=traj, joy_bag=None, settle_s=args.settle,
+                                           timeout_s=args.duration + 60)
+        off, loops['winches_off'] = run_once(RunConfig('winches_off', winches_enabled=False, **rt), out, monitor,
+                                             trajectory=traj, joy_bag=None, settle_s=args.settle,
+                                             timeout_s=args.duration + 60)
         teleop = None
         if not args.skip_teleop:
-            teleop = run_once(RunConfig('teleop_pick_and_place', **rt), out, monitor, trajectory=None, joy_bag=JOY_BAG,
-                              settle_s=args.settle, timeout_s=120)
+            teleop, loops['teleop_pick_and_place'] = run_once(RunConfig('teleop_pick_and_place', **rt), out,
+                                                              monitor, trajectory=None, joy_bag=JOY_BAG,
+                                                              settle_s=args.settle, timeout_s=120)
     finally:
         monitor.close()
     say('analysing: sam-analyze winches_on --compare winches_off')
@@ -142,7 +212,10 @@ def main(argv: list[str] | None = None) -> int:
     metrics = out / 'analysis' / 'metrics.json'
     if metrics.exists():
         say(f'metrics: {metrics}')
-        json.loads(metrics.read_text())
+        lines = headline(json.loads(metrics.read_text()), loops)
+        say('headline (experiment 1, whole run including the motion):\n' + '\n'.join(f'  {x}' for x in lines))
+        (out / 'summary.json').write_text(json.dumps({'loops': loops, 'headline': lines, 'scheduling': sched,
+                                                      'control_rate_hz': cfg.control_rate_hz}, indent=2) + '\n')
     say(f'total {time.monotonic() - t0:.0f} s')
     return 0
 

@@ -54,8 +54,9 @@ class RunConfig:
     driver: dict[str, Any] = field(default_factory=dict)
     record: bool = True
     #: SCHED_FIFO priority of every process of the graph (every thread of sam-can-hub, sam-sim,
-    #: sam-winch-driver, sam-admittance and sam-wbc), None = 20 where this process may use
-    #: SCHED_FIFO, else 0 (normal scheduling). One priority for all: SCHED_FIFO does not preempt
+    #: sam-winch-driver, sam-admittance, sam-wbc through their own parameters; what the run starts
+    #: later through :attr:`Graph.realtime_priority`; not sam-record), None = 20 where this process
+    #: may use SCHED_FIFO, else 0 (normal scheduling). One priority for all: SCHED_FIFO does not preempt
     #: within a priority, so each process runs until it blocks on its next message, and none
     #: starves another (with the driver's ROS side below the rest, its winch states and status
     #: starved). Normally scheduled, five busy processes on two cores miss ~15 % of the cycles here
@@ -95,6 +96,11 @@ class Monitor:
                            ('sim/ground_truth', SimGroundTruth), ('arm/joint_states', JointState),
                            ('platform/reference', PlatformReference)):
             self.node.create_subscription(typ, topic, lambda m, t=topic: self._on(t, m), qos)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        #: the last /diagnostics status of each name: {'level', 'message', key: value, ...}
+        self.diagnostics: dict[str, dict[str, Any]] = {}
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         from geometry_msgs.msg import PoseStamped
 
         self._pose_type = PoseStamped
@@ -113,6 +119,19 @@ class Monitor:
         with self.lock:
             self.count[topic] = self.count.get(topic, 0) + 1
             self.last[topic] = msg
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        with self.lock:
+            for st in msg.status:
+                d = {kv.key: kv.value for kv in st.values}
+                d.update(level=st.level, message=st.message)
+                self.diagnostics[st.name] = d
+
+    def diagnostic(self, name: str) -> dict[str, Any] | None:
+        """The last /diagnostics status called ``name`` (its values by key, plus level and message)."""
+        with self.lock:
+            d = self.diagnostics.get(name)
+            return dict(d) if d is not None else None
 
     def _spin(self) -> None:
         while not self._stop.is_set() and self.context.ok():
@@ -133,6 +152,7 @@ class Monitor:
         with self.lock:
             self.count.clear()
             self.last.clear()
+            self.diagnostics.clear()
 
     def get(self, topic: str) -> Any:
         with self.lock:
@@ -159,12 +179,25 @@ class Graph:
         self.env = env
         self.say = say
         self.procs: list[EntryPointProcess] = []
+        #: SCHED_FIFO priority given to every process started from now on (0 = normal scheduling);
+        #: set by :func:`start_closed_loop`, so that the processes a run adds later (trajectory,
+        #: teleop, replay) are not starved by the loop
+        self.realtime_priority = 0
         log_dir.mkdir(parents=True, exist_ok=True)
 
     def start(self, cmd: str, *args: str, name: str | None = None, ready: str | None = None,
-              timeout: float = 60.0) -> EntryPointProcess:
+              timeout: float = 60.0, realtime_priority: int | None = None) -> EntryPointProcess:
+        """Start an entry point; ``realtime_priority`` None = :attr:`realtime_priority`."""
         p = EntryPointProcess(cmd, args, log_dir=self.log_dir, env=self.env, name=name)
         self.procs.append(p)
+        prio = self.realtime_priority if realtime_priority is None else realtime_priority
+        if prio:
+            # the child is still starting its interpreter (one thread): every thread it creates
+            # (executor, DDS, CAN) inherits the policy
+            try:
+                os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(prio))
+            except OSError as exc:
+                self.say(f'  {p.name}: SCHED_FIFO {prio} refused ({exc}): normal scheduling')
         self.say(f'  started {p.name} (pid {p.pid})')
         if ready:
             p.wait_for_output(ready, timeout)
@@ -210,6 +243,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         from sam_description.realtime import can_use_realtime
 
         prio = 20 if can_use_realtime() else 0
+    graph.realtime_priority = prio  # the recorder and what the run starts later: the same priority
     p: dict[str, EntryPointProcess] = {}
     url = ''
     if not ideal:
@@ -218,8 +252,11 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         p['hub'] = graph.start('sam-can-hub', '--port', str(port), '--realtime-priority', str(prio), name='sam-can-hub',
                                ready=r'ws://127\.0\.0\.1')
     if bag_dir is not None and run.record:
+        # normally scheduled: it takes ~3000 messages/s in bursts (each drain of its queues), which
+        # would push the loop's CPUs into the kernel's real-time throttle; its queues (1000 deep)
+        # absorb the delays
         p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5', name='sam-record',
-                                  ready=r'(?i)record')
+                                  ready=r'(?i)record', realtime_priority=0)
     sim: dict[str, Any] = {'mode': 'real_time', 'rate_hz': run.control_rate_hz, 'realtime_priority': prio}
     if not ideal:
         sim.update(can_interface='remote', can_channel=url)
