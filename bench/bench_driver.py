@@ -27,7 +27,9 @@ sine command streamed at 100 Hz, as the node would run.
 from __future__ import annotations
 
 import collections
+import gc
 import math
+import os
 import time
 import uuid
 
@@ -38,6 +40,7 @@ from sam_winch_driver.driver import (
     DriverConfig,
     WinchDriver,
     bus_load_of,
+    freeze_gc,
 )
 from sam_winch_driver.errors import WinchError
 
@@ -51,6 +54,8 @@ SPIN_S = 2e-4
 #: SCHED_FIFO priority of every other thread in the process-real-time variant (below the SYNC
 #: thread's, as sam-winch-driver's ``process_realtime_priority`` would be set).
 PEER_PRIORITY = 5
+#: Collect and freeze the start-up objects once the drives are enabled, as sam-winch-driver does.
+FREEZE_GC = os.environ.get('SAM_BENCH_DRIVER_FREEZE_GC', '1') != '0'
 
 
 def _sleep_baseline(priority: int, n: int = 3000, period: float = 1e-3) -> tuple[float, float]:
@@ -219,6 +224,8 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated', *, spin_s: float
                 drv.enable()
             except WinchError as exc:
                 return _failed(f'enable failed: {exc}')
+            if FREEZE_GC:
+                freeze_gc()  # as sam-winch-driver does after start()
             start = bank.cable_lengths()
             # Every thread of the driver: the cycle thread and canopen's notifier thread if it runs
             # (the driver receives in the cycle thread; an older one had a receive thread).
@@ -257,6 +264,8 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated', *, spin_s: float
         finally:
             _restore_threads(switched)
             drv.stop()
+            if FREEZE_GC:
+                gc.unfreeze()  # the next run's start-up objects are its own
 
 
 def run(args) -> dict[str, dict]:

@@ -30,6 +30,7 @@ Thread safety: ``command()``, ``status()`` and the mode calls may come from any 
 from __future__ import annotations
 
 import ctypes
+import gc
 import logging
 import math
 import os
@@ -213,6 +214,20 @@ class DriverConfig:
         if self.eds_path and not Path(self.eds_path).is_file():
             raise ConfigurationError('eds_path', self.eds_path, 'an existing EDS file, or empty')
         return self
+
+
+def freeze_gc() -> None:
+    """Collect now and move every surviving object to the collector's permanent generation.
+
+    For a process that hosts the driver (sam-winch-driver calls it). Start-up leaves thousands
+    of objects (object dictionaries, canopen, rclpy) that the cyclic
+    collector would otherwise traverse again and again while the SYNC thread runs: a
+    collection of the older generations holds the interpreter lock for about a millisecond
+    here, and the SYNC thread waits for it. Called before ``driver.start()`` (the node's own
+    objects) and right after it (the driver's, while the drives are still disabled).
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def bus_load_of(config: DriverConfig) -> BusLoad:

@@ -45,7 +45,7 @@ from sam_msgs.msg import DriveStatus as DriveStatusMsg
 from sam_msgs.msg import WinchCommand, WinchStatus
 
 from .cia402 import DriveState
-from .driver import GIL_SWITCH_INTERVAL_S, DriverConfig, DriverStatus, Mode, WinchDriver
+from .driver import GIL_SWITCH_INTERVAL_S, DriverConfig, DriverStatus, Mode, WinchDriver, freeze_gc
 from .errors import BusOpenError, CommandError, ConfigurationError, WinchError
 
 INTERFACES = ('socketcan', 'virtual', 'remote')
@@ -142,7 +142,9 @@ class WinchDriverNode(Node):
         prio = int(p('process_realtime_priority').value)
         # before start(): the SYNC thread sets its own realtime_priority
         make_node_realtime(self, prio, 'process_realtime_priority')
+        freeze_gc()  # the node's start-up objects: not traversed by the collector while the SYNC runs
         self.driver.start()
+        freeze_gc()  # the driver's (object dictionaries, canopen), once, while the drives are disabled
         self.get_logger().info('drives booted, configured and OPERATIONAL (CSP, CiA 402 disabled)')
         if p('auto_enable').value:
             self.driver.enable()
