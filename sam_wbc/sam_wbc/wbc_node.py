@@ -154,6 +154,13 @@ class WbcNode(Node):
                                       'state_decimation', 'log_throttle_s', 'max_replay_s', 'realtime_priority')})
         self.controller = WholeBodyController(self._config_from({}), self.sam)
         self.joint_names = list(self.sam.config.arm.joint_names)
+        self._js_names: list[str] | None = None  # the last accepted joint_states name list ...
+        self._js_order: list[int] = []  # ... and where each of joint_names is in it
+        # the two commands of every step, built once and updated in place (a message's
+        # constructor costs more than filling it)
+        self._effort_msg = JointState(name=self.joint_names)
+        self._force_msg = WrenchStamped()
+        self._force_msg.header.frame_id = TARGET_FRAME
         self._throttle = float(self.get_parameter('log_throttle_s').value)
         self._js_timeout = float(self.get_parameter('joint_state_timeout_s').value)
         self._pf_timeout = float(self.get_parameter('platform_timeout_s').value)
@@ -262,14 +269,18 @@ class WbcNode(Node):
     @quiet_after_shutdown
     def _on_joint_state(self, msg: JointState) -> None:
         try:
-            names = list(msg.name)
-            if sorted(names) != sorted(self.joint_names) or len(names) != len(self.joint_names):
-                raise JointNamesError(names, self.joint_names)
+            names = msg.name
+            if names != self._js_names:  # the order is checked and derived once per name list
+                names = list(names)
+                if sorted(names) != sorted(self.joint_names) or len(names) != len(self.joint_names):
+                    raise JointNamesError(names, self.joint_names)
+                self._js_order = [names.index(n) for n in self.joint_names]
+                self._js_names = names
             if len(msg.position) != len(names):
                 raise InputShapeError('joint_states.position', len(msg.position), len(names))
             if len(msg.velocity) != len(names):
                 raise InputShapeError('joint_states.velocity', len(msg.velocity), len(names))
-            order = [names.index(n) for n in self.joint_names]
+            order = self._js_order
             q = np.asarray(msg.position, dtype=float)[order]
             dq = np.asarray(msg.velocity, dtype=float)[order]
             for name, a in (('joint_states.position', q), ('joint_states.velocity', dq)):
@@ -407,15 +418,14 @@ class WbcNode(Node):
                                       throttle_duration_sec=self._throttle)
 
     def _publish_command(self, tau_m: np.ndarray, tau_p: np.ndarray, stamp: Any) -> None:
-        js = JointState()
+        js = self._effort_msg
         js.header.stamp = stamp
-        js.name = self.joint_names
-        js.effort = [float(t) for t in tau_m]
+        js.effort = np.asarray(tau_m, dtype=float).tolist()
         self.pub_effort.publish(js)
-        w = WrenchStamped()
+        w = self._force_msg
         w.header.stamp = stamp
-        w.header.frame_id = TARGET_FRAME
-        w.wrench.force.x, w.wrench.force.y, w.wrench.force.z = (float(t) for t in tau_p)
+        f = w.wrench.force
+        f.x, f.y, f.z = np.asarray(tau_p, dtype=float).tolist()
         self.pub_force.publish(w)
         # every force sent is one step of sam-admittance: the replay needs all of them
         try:
