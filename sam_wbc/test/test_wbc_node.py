@@ -176,6 +176,20 @@ def test_bad_joint_states_are_rejected_and_the_last_good_one_is_held(system, cas
     assert all(math.isfinite(e) for e in peer.efforts[-1].effort)
 
 
+def test_joint_states_in_another_order_are_mapped_by_name(system):
+    """A driver may list the joints in any order; each position goes to its joint, every time."""
+    wbc, peer, ex = system
+    spin_until(ex, lambda: len(peer.efforts) > 2, 10.0)
+    q = np.asarray(peer.q, dtype=float) + 0.01 * np.arange(7)
+    perm = [6, 0, 5, 1, 4, 2, 3]
+    peer.bad_js = peer.joint_state(q=q[perm], dq=0.001 * np.arange(7)[perm], names=[NAMES[i] for i in perm])
+    spin_until(ex, lambda: np.allclose(wbc._q, q), 5.0)
+    assert np.allclose(wbc._dq, 0.001 * np.arange(7))
+    peer.bad_js = None  # back to the configured order: the mapping follows
+    spin_until(ex, lambda: np.allclose(wbc._q, peer.q), 5.0)
+    assert not wbc._rejected.get('joint state', 0)
+
+
 def test_stale_joint_states_give_a_gravity_compensation_hold(system):
     wbc, peer, ex = system
     spin_until(ex, lambda: len(peer.efforts) > 2, 10.0)
