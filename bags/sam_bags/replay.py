@@ -147,12 +147,27 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
         def publish(topic: str, data: bytes) -> None:
             pubs[topic].publish(data)
 
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        diag_pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+
         def progress(t_ns: int, n: int) -> None:
-            print(f'[sam-replay] {(t_ns - bag.start_ns) * 1e-9:8.2f} / {bag.duration_s:.2f} s  {n} msgs', flush=True)
+            """About once per second: the progress line and the player on /diagnostics."""
+            played = (t_ns - bag.start_ns) * 1e-9
+            if not quiet:
+                print(f'[sam-replay] {played:8.2f} / {bag.duration_s:.2f} s  {n} msgs', flush=True)
+            st = DiagnosticStatus(name='sam_replay: bag player', hardware_id='sam', level=DiagnosticStatus.OK,
+                                  message=f'playing {bag_path.name} x{rate:g}')
+            values = {'bag_time_s': f'{played:.3f}', 'bag_duration_s': f'{bag.duration_s:.3f}',
+                      'messages_published': n, 'topics': len(pubs), 'rate': rate, 'loop': loop}
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+            arr = DiagnosticArray(status=[st])
+            arr.header.stamp = node.get_clock().now().to_msg()
+            diag_pub.publish(arr)
 
         player = Player(bag, names, publish, rate=rate, start_offset_s=start_offset_s, loop=loop,
                         clock_hz=clock_hz, publish_clock=publish_clock if clock_pub is not None else None,
-                        on_progress=None if quiet else progress)
+                        on_progress=progress)
         if not quiet:
             print(f'[sam-replay] playing {bag_path} ({bag.duration_s - start_offset_s:.2f} s at x{rate:g}'
                   f'{", looping" if loop else ""})', flush=True)

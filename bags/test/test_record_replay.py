@@ -317,10 +317,18 @@ def test_replay_topic_filter_remap_and_clock(tmp_path, ros_context, spawn, entry
         ticks: list[int] = []
         node.create_subscription(Clock, '/clock', lambda m: ticks.append(m.clock.sec * 10**9 + m.clock.nanosec),
                                  _reliable(100))
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        diags: list = []
+        node.create_subscription(DiagnosticArray, '/diagnostics',
+                                 lambda m: diags.extend(s for s in m.status if s.name.startswith('sam_replay')), 10)
         play = _play(spawn, entry, bag_path, '--topics', '/joy', '--remap', '/joy:=/teleop/joy', '--clock', '50')
         spin_until(ex, lambda: len(col.got['/teleop/joy']) == n_joy, 60, message='the remapped /joy stream')
         play.wait_for_output(r'done: \d+ messages', 30)
         _spin_for(ex, 0.3)  # anything else would have arrived by now
+        # about once per second of playback (the bag is 1.5 s): the player's progress on /diagnostics
+        assert diags, 'no sam_replay status on /diagnostics'
+        assert int({kv.key: kv.value for kv in diags[-1].values}['messages_published']) > 0
     finally:
         ex.shutdown()
         node.destroy_node()
