@@ -55,7 +55,7 @@ class RunConfig:
     record: bool = True
     #: SCHED_FIFO priority of every process of the graph (every thread of sam-can-hub, sam-sim,
     #: sam-winch-driver, sam-admittance, sam-wbc through their own parameters; what the run starts
-    #: later through :attr:`Graph.realtime_priority`; not sam-record), None = 20 where this process
+    #: later one below, through :attr:`Graph.realtime_priority`; not sam-record), None = 20 where this process
     #: may use SCHED_FIFO, else 0 (normal scheduling). One priority for all: SCHED_FIFO does not preempt
     #: within a priority, so each process runs until it blocks on its next message, and none
     #: starves another (with the driver's ROS side below the rest, its winch states and status
@@ -243,7 +243,10 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         from sam_description.realtime import can_use_realtime
 
         prio = 20 if can_use_realtime() else 0
-    graph.realtime_priority = prio  # the recorder and what the run starts later: the same priority
+    # what the run starts later (trajectory, teleop, replay) one below the loop: not starved by the
+    # normally scheduled rest, and never delaying the loop (at the loop's own priority, a process
+    # importing its modules holds a CPU for a second or two: SCHED_FIFO does not preempt equals)
+    graph.realtime_priority = max(prio - 1, 1) if prio else 0
     p: dict[str, EntryPointProcess] = {}
     url = ''
     if not ideal:
