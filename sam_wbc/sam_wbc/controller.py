@@ -385,7 +385,8 @@ class WholeBodyController:
             self._restart_com_ramp = False
             if cfg.com_target_rate_mps > 0.0:
                 self.com_task.start_ramp(st)
-        if cfg.com_task_enabled:
+        com_on = cfg.com_task_enabled
+        if com_on:
             self.com_task.advance(cfg.control_period_s if dt is None else dt, cfg.com_target_rate_mps)
         if self._hold_requested:
             self.ee_task.set_target(st.ee_position, st.ee_rotation)
@@ -395,7 +396,7 @@ class WholeBodyController:
         p_ee, ee_quat = self.ee_task.error_with_quaternion(st)
         p_el = self.elbow_task.error_values(st)
         try:
-            if cfg.com_task_enabled:
+            if com_on:
                 p = np.array(p_ee + self.com_task.error_values(st) + p_el)
                 d = dec.decouple(M_inv, C, gd, cfg.pivot_threshold, cfg.regularization)
                 # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
@@ -425,7 +426,7 @@ class WholeBodyController:
         # J_com,a read from the task stack this step wrote (a view made once) when it holds it
         gx, gy, gz = self._gravity
         mass = self.kin.mass
-        J_com_a = self._com_rows_arm if cfg.com_task_enabled else st.J_com[:, 3:]
+        J_com_a = self._com_rows_arm if com_on else st.J_com[:, 3:]
         tau_m = tau_task_a  # a view of this step's fresh tau~: updated in place
         tau_m += np.array(((a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass)).dot(J_com_a)
         saturated = False

@@ -183,10 +183,10 @@ class ComTask(Task):
 
     def advance(self, dt: float, rate: float) -> None:
         """Move the target towards the goal by at most ``rate * dt`` [m] (``rate`` 0: jump to it)."""
-        g0, g1, g2 = goal = self.goal.tolist()
-        t0, t1, t2 = self.target.tolist()
-        if goal == [t0, t1, t2]:
+        goal, target = self.goal.tolist(), self.target.tolist()
+        if goal == target:
             return  # arrived (every step after the ramp)
+        (g0, g1, g2), (t0, t1, t2) = goal, target
         d0, d1, d2 = g0 - t0, g1 - t1, g2 - t2
         dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         step = rate * dt
