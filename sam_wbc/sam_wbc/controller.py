@@ -354,7 +354,7 @@ class WholeBodyController:
             q, dq: measured arm joint positions [rad] and velocities [rad/s] (7,).
             x_p, dx_p: platform reference x_p^des [m], xd_p^des [m/s] from the admittance (3,).
             ddx_p: reference acceleration [m/s^2]; used only with the COM task off (locked platform).
-            with_sigma: also compute sigma_min of J_bar (an SVD, ~10 us).
+            with_sigma: also compute sigma_min of J_bar (a 10x10 symmetric eigenvalue problem, ~5 us).
             dt: time since the previous step [s] (advances the COM target ramp); default
                 ``config.control_period_s``.
 

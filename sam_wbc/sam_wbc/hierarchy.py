@@ -73,10 +73,11 @@ _EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
 def smallest_singular_value(A: np.ndarray) -> float:
     """sigma_min of a square matrix, as sqrt(lambda_min(A A^T)).
 
-    Eigen's self-adjoint eigensolver on the Gram matrix costs ~5 us at 10x10, a third of LAPACK's
-    SVD through NumPy (~9-16 us, most of it workspace set-up). Squaring costs digits only relative
-    to ``sigma_max``: the absolute error is ~1e-16 sigma_max^2 / sigma_min, i.e. below 1e-9 for
-    any sigma_min above 1e-6 with ||A|| ~ 1 (the figure is reported, not acted on).
+    Eigen's self-adjoint eigensolver on the Gram matrix costs ~5 us at 10x10 (the product
+    included) against ~8 us for LAPACK's SVD gufunc (singular values only). Squaring costs
+    digits only relative to ``sigma_max``: the absolute error is
+    ~1e-16 sigma_max^2 / sigma_min, below 1e-9 for any sigma_min above 1e-6 with ||A|| ~ 1
+    (the figure is reported, not acted on).
     """
     lam = eigenpy.SelfAdjointEigenSolver(A.dot(A.T), _EIGENVALUES_ONLY).eigenvalues()[0]
     return math.sqrt(max(lam, 0.0))  # round-off can make lambda_min of a singular A negative (NaN stays NaN)
