@@ -1,8 +1,8 @@
 """Whole-body controller step and admittance + IK step (DESIGN §13), with computeAllTerms as reference.
 
 The WBC step is timed inside a running closed loop (reduced dynamics + admittance, the states
-change every step, as on the robot), exactly as ``sam-wbc`` calls it: sigma_min of J_bar (an SVD)
-on every 10th step, the default ``state_decimation``. The same run times Pinocchio's
+change every step, as on the robot), exactly as ``sam-wbc`` calls it: sigma_min of J_bar on every
+10th step, the default ``state_decimation``. The same run times Pinocchio's
 ``computeAllTerms`` on the reduced model as the reference for "how fast can Python call Pinocchio".
 
 Notes (issue #3). At ~10 DOF the step's cost is the number of Python -> C calls (each numpy or
@@ -23,6 +23,32 @@ too): WBC step median 90.7-101 -> 51.1-52.6 us, p99 230-263 -> 130-144 us (goals
 run disturbed by the other work: 75.8 / 949 us); admittance + IK 21.9-22.8 -> 7.7-8.0 us (goal
 10). The same step timed alone (one state repeated) takes ~43 us: the loop (plant and admittance
 between the steps) costs it ~20 % in cache misses, and the SVD steps (every 10th) ~+20 us each.
+
+Second pass (issue #3, margin on the 50 us goal), law unchanged (same regression test, 1e-9; the
+torques of the two versions agree to ~1e-13 in the loop). What the per-call costs at 10x10 showed:
+``np.dot`` goes through a Python dispatch function (``ndarray.dot`` 0.37 us against 0.52 us) and
+``@``/``np.matmul`` is a gufunc (0.7 us, 1.0 us for a stacked (3, n, n) product); an element-wise
+operation on a strided view or on operands of mixed memory order takes NumPy's slow iterator
+(0.7 us against 0.26 us), and so does a matrix-vector product with a strided matrix (0.5 against
+0.3 us); scaling an array by a Python float costs 0.4 us more than by a 0-d array (NumPy 2's
+weak-scalar promotion). Hence: ``ndarray.dot`` everywhere; the whitened blocks kept transposed,
+``[J^T; dJ^T; M^-1 J^T] R^-T``, so that every block the law then multiplies, subtracts and masks
+is a contiguous row block of one product (and ``M^-1 J^T`` is written straight into it); 1/m as a
+0-d array; no symmetrisation of M_aa^-1 (the Pinocchio 4.1 pinned here returns the full matrix;
+probed once at construction, the copy stays for an older one); the state concatenated without
+``dtype=`` (converted only when not float64); sigma_min from Eigen's self-adjoint eigensolver on
+``J_bar J_bar^T`` (~5 us, against ~8 us for LAPACK's SVD gufunc). Alternating full runs, former /
+this code, 1-min load average 0.5-1.5: median 50.5-54.1 -> 43.1-44.2 us, p99 109-235 -> 92-171 us,
+thread-CPU median 51.1-54.8 -> 43.7-44.8 us, best 50-step batch 51.9-53.7 -> 43.4-44.6 us
+(admittance + IK unchanged, 7.5-7.8 us). Where the ~44 us go (closed loop; the step alone on the
+same recorded states takes ~38 us, the plant and admittance between the steps cost it ~7 us in
+cache misses): kinematics ~8 (computeCentroidalMapTimeVariation 2.2 of it when warm), the
+fixed-base arm's M_aa^-1 and C_0 ~7 (1.4 + 2.3 warm) with the stack writes, the decoupling ~14
+(Eigen's LLT, its check, L and the two triangular solves ~3.5; twelve small products and
+element-wise operations; the result object), the rest ~15 (task errors, forces, J_bar^T F,
+xdd_p, the coupling term, the torque-limit check, the output objects, and ~1.1 us to free the
+previous step's output). At nv = 10 that is ~85 Python -> C calls and ~1250 bytecodes a step:
+what is left is the count itself, not any one of them.
 """
 
 from __future__ import annotations

@@ -135,17 +135,17 @@ class Decoupling:
     are owned by this object: a later decoupling does not overwrite them.
     """
 
-    __slots__ = ('_J_bar', '_J_hat_T', '_K', '_K_hat_T', '_Lambda', '_R_d', '_S', '_S_hat_T', '_T', '_lower_X',
+    __slots__ = ('_J_bar', '_J_hat_T', '_K', '_K_hat_T', '_Lambda', '_R_d', '_S', '_S_hat_T', '_T_T', '_lower_X',
                  '_mu', '_mu_off_v', '_tau_mu', '_z_hat', 'damping', 'layout', 'min_pivot', 'v')
 
     def __init__(self, v: np.ndarray, min_pivot: float, damping: float, layout: TaskLayout, R_d: np.ndarray,
-                 T: np.ndarray, J_hat_T: np.ndarray, K_hat_T: np.ndarray, S_hat_T: np.ndarray,
+                 T_T: np.ndarray, J_hat_T: np.ndarray, K_hat_T: np.ndarray, S_hat_T: np.ndarray,
                  z_hat: np.ndarray) -> None:
         self.v = v  #: (n,) task velocities J_bar qd
         self.min_pivot = min_pivot  #: smallest Cholesky pivot of J M^-1 J^T (before regularisation)
         self.damping = damping  #: lambda^2 added to the diagonal of J M^-1 J^T (0 = exact)
         self.layout = layout
-        self._R_d, self._T, self._z_hat = R_d, T, z_hat
+        self._R_d, self._T_T, self._z_hat = R_d, T_T, z_hat  # T_T = R^-T
         self._J_hat_T, self._K_hat_T, self._S_hat_T = J_hat_T, K_hat_T, S_hat_T
         # the derived arrays (J_bar, Lambda, ...) are unset slots until first access
 
@@ -168,8 +168,8 @@ class Decoupling:
         try:
             return self._Lambda
         except AttributeError:
-            Td = self._T * self.layout.block_diag
-            self._Lambda = Td.T @ Td
+            Td_T = self._T_T * self.layout.block_diag  # (R_d^-1)^T
+            self._Lambda = Td_T @ Td_T.T
             return self._Lambda
 
     @property
@@ -196,7 +196,7 @@ class Decoupling:
         try:
             return self._mu_off_v
         except AttributeError:
-            self._mu_off_v = (self._T * self.layout.block_diag).T @ self._z_hat
+            self._mu_off_v = (self._T_T * self.layout.block_diag) @ self._z_hat
             return self._mu_off_v
 
     @property
@@ -302,7 +302,7 @@ class Decoupler:
         z_hat = U_T.dot(v_hat) - v_hat.dot(U_T)  # Z^ v^ = (U^T - U) v^, Z^ = lower(S^^T) - upper(S^)
         R_d = R * self._bd
         v = R_d.dot(v_hat)  # J_bar qd
-        return Decoupling(v, min_pivot, damping, self.layout, R_d, T_T.T, J_hat_T, K_hat_T, S_hat_T, z_hat)
+        return Decoupling(v, min_pivot, damping, self.layout, R_d, T_T, J_hat_T, K_hat_T, S_hat_T, z_hat)
 
 
 def decouple(J: np.ndarray, J_dot: np.ndarray, M_inv: np.ndarray, C: np.ndarray, qd: np.ndarray,
