@@ -205,7 +205,10 @@ class WholeBodyController:
         dec = self._dec_full
         self._ee_rows, self._ee_dot_rows = dec.J[:6], dec.J_dot[:6]
         self._com_rows, self._com_dot_rows = dec.J[6:9], dec.J_dot[6:9]
-        self._com_rows_arm = dec.J[6:9, 3:]  # J_com,a for the coupling compensation
+        # the coupling compensation m J_com,a^T c as J_a^T e with e = m c in the COM rows: J_a^T
+        # (the arm columns of the stack, rows 3: of J^T) is contiguous where J_com,a is a strided
+        # view, which makes the product 0.5 us cheaper
+        self._J_T_arm, self._e_com = dec.J_T[3:], np.zeros(10)
         dec = self._dec_locked
         self._ee_rows_locked, self._ee_dot_rows_locked = dec.J[:6], dec.J_dot[:6]
         self._gravity = tuple(self.model.gravity.linear.tolist())
@@ -426,9 +429,13 @@ class WholeBodyController:
         # J_com,a read from the task stack this step wrote (a view made once) when it holds it
         gx, gy, gz = self._gravity
         mass = self.kin.mass
-        J_com_a = self._com_rows_arm if com_on else st.J_com[:, 3:]
         tau_m = tau_task_a  # a view of this step's fresh tau~: updated in place
-        tau_m += np.array(((a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass)).dot(J_com_a)
+        if com_on:  # from the stack this step wrote (see __init__)
+            e = self._e_com
+            e[6], e[7], e[8] = (a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass
+            tau_m += self._J_T_arm.dot(e)
+        else:
+            tau_m += np.array(((a0 - gx) * mass, (a1 - gy) * mass, (a2 - gz) * mass)).dot(st.J_com[:, 3:])
         saturated = False
         for t, lim_j in zip(tau_m.tolist(), self._torque_limit):  # 7 and 7 (checked shapes)
             if not -lim_j <= t <= lim_j:  # also true for NaN

@@ -251,7 +251,8 @@ class Decoupler:
         self._B_T = np.zeros((3 * n, n))  # [J^T; dJ^T; M^-1 J^T], each a contiguous row block
         self.J = self._B_T[:n].T  #: (n, n) stacked task Jacobians, priority order (write here)
         self.J_dot = self._B_T[n:2 * n].T  #: (n, n) their time derivatives (write here)
-        self._J_T, self._MJ_T = self._B_T[:n], self._B_T[2 * n:]
+        self.J_T = self._B_T[:n]  #: (n, n) contiguous ``J^T``, the storage :attr:`J` is a view of
+        self._MJ_T = self._B_T[2 * n:]
         self._llt = eigenpy.LLT(n)
         self._bd, self._lower, self._eye = layout.block_diag, layout.strict_lower, layout.eye
 
@@ -278,7 +279,7 @@ class Decoupler:
         """
         # ndarray.dot throughout: at 10x10 np.dot's dispatch layer costs a third of the call and
         # the @ operator (a gufunc) twice as much as the BLAS product itself
-        n, J_T = self.n, self._J_T
+        n, J_T = self.n, self.J_T
         M_inv.dot(J_T, out=self._MJ_T)  # (J M^-1)^T, written in place into the block to whiten
         W = self._MJ_T.T.dot(J_T)  # (J M^-1) J^T: the order of the reference formulas (same round-off)
         damping = 0.0
