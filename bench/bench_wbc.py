@@ -37,15 +37,18 @@ is a contiguous row block of one product (and ``M^-1 J^T`` is written straight i
 0-d array; no symmetrisation of M_aa^-1 (the Pinocchio 4.1 pinned here returns the full matrix;
 probed once at construction, the copy stays for an older one); the state concatenated without
 ``dtype=`` (converted only when not float64); sigma_min from Eigen's self-adjoint eigensolver on
-``J_bar J_bar^T`` (~5 us, against ~8 us for LAPACK's SVD gufunc). Alternating full runs, former /
-this code, 1-min load average 0.5-1.5: median 50.5-54.1 -> 43.1-44.2 us, p99 109-235 -> 92-171 us,
-thread-CPU median 51.1-54.8 -> 43.7-44.8 us, best 50-step batch 51.9-53.7 -> 43.4-44.6 us
-(admittance + IK unchanged, 7.5-7.8 us). Where the ~44 us go (closed loop; the step alone on the
-same recorded states takes ~38 us, the plant and admittance between the steps cost it ~7 us in
-cache misses): kinematics ~8 (computeCentroidalMapTimeVariation 2.2 of it when warm), the
+``J_bar J_bar^T`` (~5 us, against ~8 us for LAPACK's SVD gufunc); the coupling term as
+``J_a^T e`` over the contiguous ``J^T`` storage (``e`` = m (xdd_p - g) in the COM rows) instead of a
+product with the strided ``J_com,a`` view. Three alternating pairs of full runs, former / this
+code, 1-min load average 0.44-0.48: median 50.3-51.1 -> 42.4-42.6 us, p99 112-132 -> 99-105 us,
+thread-CPU median 51.0-51.7 -> 43.0-43.2 us, best 50-step batch 51.4-52.2 -> 43.1-43.4 us
+(admittance + IK unchanged, 7.5-7.8 us); at load 0.5-1.5 earlier in the work the same comparison
+read 50.5-54.1 -> 43.1-44.2 us. Where the ~43 us go (closed loop; the step alone on the same
+recorded states takes ~38 us, the plant and admittance between the steps cost it ~7 us in cache
+misses): kinematics ~8 (computeCentroidalMapTimeVariation 2.2 of it when warm), the
 fixed-base arm's M_aa^-1 and C_0 ~7 (1.4 + 2.3 warm) with the stack writes, the decoupling ~14
 (Eigen's LLT, its check, L and the two triangular solves ~3.5; twelve small products and
-element-wise operations; the result object), the rest ~15 (task errors, forces, J_bar^T F,
+element-wise operations; the result object), the rest ~14 (task errors, forces, J_bar^T F,
 xdd_p, the coupling term, the torque-limit check, the output objects, and ~1.1 us to free the
 previous step's output). At nv = 10 that is ~85 Python -> C calls and ~1250 bytecodes a step:
 what is left is the count itself, not any one of them.
