@@ -335,7 +335,7 @@ class WholeBodyController:
             M_inv = M_aa_inv = self._Minv_arm
             C = C_a
         M_aa_inv[...] = Mi_a
-        if not self._minv_is_full:  # Pinocchio < 4 fills the upper triangle only
+        if not self._minv_is_full:  # an older Pinocchio fills the upper triangle only
             np.copyto(M_aa_inv, Mi_a.T, where=self._lower7)
         return dec, M_inv, C, C_a
 
@@ -425,8 +425,7 @@ class WholeBodyController:
             _require_finite(g, gd)  # a NaN state makes J M^-1 J^T "not positive definite": say so
             raise
         # Coupling compensation + gravity: RNEA(gamma, gammad, [xdd_p; 0])_a - C_0 qd
-        # = M_ap xdd_p + g_a = m J_com,a^T (xdd_p - g) (module doc: c_a = 0, M_pa = m J_com,a);
-        # J_com,a read from the task stack this step wrote (a view made once) when it holds it
+        # = M_ap xdd_p + g_a = m J_com,a^T (xdd_p - g) (module doc: c_a = 0, M_pa = m J_com,a)
         gx, gy, gz = self._gravity
         mass = self.kin.mass
         tau_m = tau_task_a  # a view of this step's fresh tau~: updated in place
@@ -455,8 +454,9 @@ class WholeBodyController:
 def _minverse_fills_both_triangles(arm: pin.Model, arm_data: pin.Data) -> bool:
     """Whether ``computeMinverse`` returns the whole symmetric M^-1 or only its upper triangle.
 
-    Pinocchio 3 fills the upper triangle only; the 4.1 this project pins returns the full matrix.
-    Probed once, at a generic configuration: the step then skips the symmetrisation it does not need.
+    Older Pinocchio fills the upper triangle only (the step used to symmetrise it every time); the
+    4.1 this project pins returns the full matrix. Probed once, at a generic configuration, so that
+    the step skips the copy only where it is not needed.
     """
     q = np.linspace(0.3, 0.9, arm.nq)
     Mi = _minverse(arm, arm_data, q).copy()
