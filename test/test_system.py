@@ -49,7 +49,7 @@ TRAJECTORY = ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.12', '-p', 'duration
 
 @pytest.fixture
 def monitor():
-    m = Monitor()
+    m = Monitor(fast_topics=True)  # the COM from the arm's joints, the platform reference
     try:
         yield m
     finally:

@@ -40,6 +40,10 @@ def ros_params(params: dict[str, Any]) -> list[str]:
     return out
 
 
+#: sam-admittance's /diagnostics status name
+ADMITTANCE_DIAGNOSTIC = 'sam_admittance: admittance + rigging IK'
+
+
 @dataclass
 class RunConfig:
     """One closed-loop run. Rates: the WBC and the simulator at ``control_rate_hz``, CAN at ``can_rate_hz``."""
@@ -71,7 +75,11 @@ class RunConfig:
 class Monitor:
     """An rclpy node in the orchestrating process counting and keeping the last of a few topics."""
 
-    def __init__(self, namespace: str = '/sam') -> None:
+    #: the loop's topics at the control rate: subscribed only on request (``fast_topics``), each
+    #: costs its publisher one more delivery and this process a receive per control cycle
+    FAST_TOPICS = ('arm/joint_states', 'platform/reference')
+
+    def __init__(self, namespace: str = '/sam', *, fast_topics: bool = False) -> None:
         import rclpy
         from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -91,10 +99,14 @@ class Monitor:
         self.lock = threading.Lock()
         self.count: dict[str, int] = {}
         self.last: dict[str, Any] = {}
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        for topic, typ in (('wbc/state', WbcState), ('winch/status', WinchStatus), ('winch/joint_states', JointState),
-                           ('sim/ground_truth', SimGroundTruth), ('arm/joint_states', JointState),
-                           ('platform/reference', PlatformReference)):
+        # reliable (every publisher here is) and deep: a normally scheduled observer next to a
+        # real-time loop is late in bursts, and its counts must be the publishers', not its own
+        qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+        topics = [('wbc/state', WbcState), ('winch/status', WinchStatus), ('winch/joint_states', JointState),
+                  ('sim/ground_truth', SimGroundTruth)]
+        if fast_topics:
+            topics += [('arm/joint_states', JointState), ('platform/reference', PlatformReference)]
+        for topic, typ in topics:
             self.node.create_subscription(typ, topic, lambda m, t=topic: self._on(t, m), qos)
         from diagnostic_msgs.msg import DiagnosticArray
 
@@ -294,8 +306,10 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         ws = monitor.get('wbc/state')
         drives_ok = ideal or bool(st is not None and st.enabled)
         # the WBC controls (not the gravity hold it keeps until the platform reference arrives)
+        # the admittance integrates (it reports 'started' once it has the measured start position)
+        adm = monitor.diagnostic(ADMITTANCE_DIAGNOSTIC)
         return bool(drives_ok and ws is not None and ws.tasks_enabled and monitor.n('wbc/state') > 10
-                    and monitor.n('sim/ground_truth') > 10 and monitor.get('platform/reference') is not None)
+                    and monitor.n('sim/ground_truth') > 10 and adm is not None and adm.get('started') == 'True')
 
     wait_for(closed, timeout, interval=0.1, message='the closed loop (drives enabled, WBC and sim publishing)')
     return p
