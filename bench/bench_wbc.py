@@ -42,8 +42,9 @@ probed once at construction, the copy stays for an older one); the state concate
 product with the strided ``J_com,a`` view. Three alternating pairs of full runs, former / this
 code, 1-min load average 0.44-0.48: median 50.3-51.1 -> 42.4-42.6 us, p99 112-132 -> 99-105 us,
 thread-CPU median 51.0-51.7 -> 43.0-43.2 us, best 50-step batch 51.4-52.2 -> 43.1-43.4 us
-(admittance + IK unchanged, 7.5-7.8 us); at load 0.5-1.5 earlier in the work the same comparison
-read 50.5-54.1 -> 43.1-44.2 us. Where the ~43 us go (closed loop; the step alone on the same
+(admittance + IK unchanged, 7.5-8.5 us); over all the quieter runs (load 0.4-1.5) the former code
+read 50.3-54.1 us and this one 42.3-45.4 us (the other work on the machine moves both by a few us
+from run to run). Where the ~43 us go (closed loop; the step alone on the same
 recorded states takes ~38 us, the plant and admittance between the steps cost it ~7 us in cache
 misses): kinematics ~8 (computeCentroidalMapTimeVariation 2.2 of it when warm), the
 fixed-base arm's M_aa^-1 and C_0 ~7 (1.4 + 2.3 warm) with the stack writes, the decoupling ~14
