@@ -2,26 +2,69 @@
 
 Set-up: ``WinchDriver`` and three emulated EPOS4 drives (``sam_sim.epos4.Epos4Bank``, wall-clock
 thread) in this process on a python-can ``virtual`` bus, drives enabled and tracking a slow
-sine command streamed at 100 Hz, as the node would run.
+sine command streamed at 100 Hz, as the node would run (GIL switch interval as the node sets
+it; start-up objects collected and frozen after enabling, as the node does, ``FREEZE_GC``).
 
-- ``driver_cycle_cpu_*_us``: CPU per SYNC cycle for 3 drives = CPU time of the cycle thread's
-  ``cycle()`` (per cycle: supervision, 3 controlwords/targets, 3 RPDO + SYNC sends through the
-  virtual backend, which deep-copies every frame; median / p99 of the per-cycle samples) + all
-  the rest of the driver's CPU averaged per cycle: the cycle thread outside ``cycle()`` (its
-  reception between cycles: 3 TPDO1, TPDO2, heartbeats, EMCY incl. python-can's recv; its
-  waits and bookkeeping) and any receive thread of the driver (canopen's notifier, if running).
+- ``driver_cycle_cpu_*_us``: CPU per SYNC cycle for 3 drives: the SYNC thread's CPU time of one
+  whole turn of its loop, read once per cycle by the driver (``CycleStats.cpu``): the sleep to
+  the slot (its system call), the reception before the cycle (3 TPDO1, every 10th cycle 3
+  TPDO2, heartbeats, EMCY, incl. python-can's ``recv``), ``cycle()`` (supervision, 3
+  controlwords/targets, 3 RPDO + SYNC sends through the virtual backend, which copies every
+  frame for the emulated drives' bus) and the bookkeeping; median / p99 of the per-cycle
+  samples, + the mean per cycle of any receive thread of the driver (canopen's notifier runs
+  only before and after cyclic operation: 0). The note says where the time goes: what a bare
+  sleep to a 1 kHz schedule costs on this machine, the wall time of the one send per cycle that
+  wakes the emulated drives' receive thread (blocked in the virtual bus's queue) and of the
+  other sends (a diagnostic run with ``bus.send`` wrapped, ``time_sends``).
 - ``driver_cpu_per_cycle_mean_us``: everything the driver's threads used over the run / cycles.
-- ``driver_cycle_cpu_nullbus_median_us``: the same ``cycle()`` with a bus whose ``send`` does
-  nothing: the driver's own share, without the virtual backend's copies.
+- ``driver_cycle_cpu_nullbus_median_us``: ``cycle()`` alone with a bus whose ``send`` does
+  nothing: the driver's own logic, without the virtual backend.
 - ``driver_max_sync_hz``: highest SYNC rate (of 1000, 500, 250, 100 Hz) at which fewer than
   0.1 % of the cycles started more than half a period late (``WinchDriver.LATE_FRACTION``), with
   the SYNC thread at SCHED_FIFO priority ``RT_PRIORITY`` (the robot set-up, ``realtime_priority``).
   A cycle starts after the reception that precedes it (the frames since the last cycle): its
   lateness includes that. With ``--quick`` (2 s) 0.1 % at 1 kHz is 2 cycles; the full run has 6000.
-  ``driver_max_sync_hz_scripted_peer``: the same with the tests' frame-scripted drives.
+  The notes give a bare sleep loop's late % in the same run: on a shared machine it moves
+  between 0.00 % and over 1 %, and no driver can be better than it.
+  ``driver_max_sync_hz_scripted_peer``: the same with the tests' frame-scripted drives;
+  ``driver_max_sync_hz_spin``: 1000 / 500 Hz with ``sync_spin_s = SPIN_S`` (the driver's
+  default is 0: the spin is CPU every cycle, see the note's CPU medians);
+  ``driver_max_sync_hz_process_rt``: 1000 / 500 Hz with every other thread of the process (the
+  emulated drives') at SCHED_FIFO ``PEER_PRIORITY``, as ``process_realtime_priority`` would.
+  A run whose driver cannot start or enable (starved by the machine) is reported with its
+  reason as the fault, not as an error of the whole bench.
 - ``can_bus_load_*_pct``: the computed load of the chosen mapping (SYNC + RPDO1 6 B + TPDO1 6 B
   per drive per cycle, TPDO2 8 B every 10th cycle, heartbeats at 10 Hz) at 1 Mbit/s, worst-case
   bit stuffing.
+
+Measured on the shared 2-core test machine (a VM; others' test suites and ROS graphs, some
+at SCHED_FIFO 20, ran on and off), the full run (6 s per rate):
+
+- Before (the driver with plain ``can.Message`` frames, CPU read around ``cycle()``, old figure
+  = ``cycle()`` median + the rest of the thread's CPU averaged): on an idle machine median 137
+  us (61.8 + 75.6), p99 235 us, mean 146 us, logic alone 5.4 us, 1000 Hz 0.51 % late, 500 Hz
+  sustained; the same code rerun at load average 1.9: median 123 us (59.0 + 64.0), p99 271 us,
+  mean 132 us, late 0.17 % (1000 Hz) / 0.13 % (500 Hz) / 0.07 % (250 Hz).
+- After (``CyclicFrame``, one CPU read per cycle, whole-turn figure) at load average 0.3, bare
+  sleep loop 0.00 % late at FIFO: median 104 us, p99 299 us, mean 119 us, logic alone 6.5 us,
+  late 0.15 % (1000 Hz) / 0.13 % (500 Hz) / 0.00 % (250 Hz): 250 Hz sustained. Spin variant
+  (200 us): 0.18 % / 0.23 % late for 255 / 241 us CPU per cycle. Process real time: 0.48 % /
+  0.07 % (500 Hz sustained). Scripted peer: 0.12 % / 0.27 %.
+- Old and new alternately, same harness, 1 kHz, load average 0.4-0.5: CPU mean per cycle
+  154.7 / 152.1 / 143.6 us before, 146.2 / 133.0 / 134.5 us after (-8 %); at load 1.0-1.3:
+  131.6 / 168.3 / 164.4 / 150.3 before, 132.8 / 139.3 / 153.0 / 133.0 after.
+- Where the ~104 us go (quiet machine): a bare sleep to a 1 kHz slot costs 20-40 us of CPU per
+  cycle on this VM by itself (33 us in that run; it varies with the machine's state); the one
+  send per cycle that wakes the emulated drives' receive thread 12-32 us wall (futex wake of a
+  thread on the other core), each other send 3-4 us (python-can's copy and queue); the
+  reception of ~3.3 frames 15-25 us; the driver's own logic 5-7 us. The wake-up and the other
+  core's share of the interpreter lock are the in-process emulator's, not the driver's: on the
+  robot the drives are on the wire.
+- The late cycles on a quiet machine (0.5-6 ms stalls, 0.1-0.6 % at 1 kHz) are not the
+  collector (its long collections all fall in the start-up, before the timed window) nor the
+  machine's scheduling alone (the bare FIFO loop is late 0.00 % in the same run); most likely
+  they are waits for the interpreter lock held by the emulated drives' threads sharing the
+  process (not proven: the lighter scripted peer is late about as often at 1 kHz).
 """
 
 from __future__ import annotations

@@ -219,12 +219,13 @@ class DriverConfig:
 def freeze_gc() -> None:
     """Collect now and move every surviving object to the collector's permanent generation.
 
-    For a process that hosts the driver (sam-winch-driver calls it). Start-up leaves thousands
-    of objects (object dictionaries, canopen, rclpy) that the cyclic
-    collector would otherwise traverse again and again while the SYNC thread runs: a
-    collection of the older generations holds the interpreter lock for about a millisecond
-    here, and the SYNC thread waits for it. Called before ``driver.start()`` (the node's own
-    objects) and right after it (the driver's, while the drives are still disabled).
+    For a process that hosts the driver (sam-winch-driver calls it). Start-up leaves tens of
+    thousands of objects (object dictionaries, canopen, rclpy) that every full collection of the
+    cyclic collector would traverse again while the SYNC thread waits for the interpreter lock:
+    13-17 ms for the benchmark's process, ~75 ms with rclpy imported, on the shared 2-core test
+    machine; after the freeze a full collection sees only what was made since. Called before
+    ``driver.start()`` (the node's own objects) and right after it (the driver's, while the
+    drives are still disabled: that one collection is the only long pause).
     """
     gc.collect()
     gc.freeze()
@@ -387,9 +388,8 @@ class CycleStats:
 
     ``cpu`` is the thread's CPU time of one whole turn of its loop: the wait for the slot (the
     sleep's system call, any ``sync_spin_s`` spin), the reception before the cycle and the
-    cycle itself; one CPU-clock read per cycle (a system call: reading it around ``cycle()``
-    too would cost as much as the driver's own logic). ``busy`` is the wall time of
-    ``cycle()`` alone (the monotonic clock, no system call).
+    cycle itself, with one CPU-clock read per cycle (a system call, unlike the monotonic
+    clock). ``busy`` is the wall time of ``cycle()`` alone (the monotonic clock).
     """
 
     def __init__(self, size: int = 1 << 16) -> None:
