@@ -45,7 +45,7 @@ Parameters (name, default, unit; read-only after start-up except the two damping
   payload_mass                0.0            payload gripped [kg], 0..20
   payload_time_s              -1.0           sim time of the pick-up [s]; -1 = never
   payload_com                 3 x 0.0        payload COM in frame ee [m]
-  imu_rate_hz                 200.0          [Hz], <= rate_hz
+  imu_rate_hz                 200.0          [Hz], <= rate_hz; exact on average (500 / 200: every 2nd or 3rd step)
   ground_truth_rate_hz        100.0          [Hz], <= rate_hz
   realtime_priority           0              SCHED_FIFO priority (1..98) of every thread; 0 = normal scheduling
                                              (needs root or CAP_SYS_NICE, else a warning)
@@ -82,6 +82,7 @@ import sys
 import threading
 import time
 from array import array
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -121,6 +122,18 @@ from .winches import (
 )
 
 MODES = ('real_time', 'lockstep')
+
+
+def _ratio(rate_hz: float, step_rate_hz: float) -> tuple[int, int]:
+    """``rate_hz / step_rate_hz`` as an exact fraction (numerator, denominator)."""
+    r = Fraction(rate_hz).limit_denominator(10**6) / Fraction(step_rate_hz).limit_denominator(10**6)
+    return r.numerator, r.denominator
+
+
+def _ticks(k: int, ratio: tuple[int, int]) -> bool:
+    """True at step ``k`` when a stream at ``ratio`` of the step rate is due (integer arithmetic)."""
+    n, d = ratio
+    return k == 0 or (k * n) // d != ((k - 1) * n) // d
 #: real_time with the emulated drives: longest wait of a step for the drives' SYNC set-point [s].
 #: Below the drives' stall credit (Epos4Drive.STALL_S): waiting for a silent master must not
 #: hide it from their heartbeat supervision.
@@ -215,8 +228,11 @@ class SimNode(Node):
         self._imu_msg.header.frame_id = 'platform'
         self._gt_msg = SimGroundTruth()
         self._gt_msg.header.frame_id = 'world'
-        self._imu_every = max(1, round(s['rate_hz'] / s['imu_rate_hz']))
-        self._gt_every = max(1, round(s['rate_hz'] / s['ground_truth_rate_hz']))
+        # decimation by step count: step k publishes when floor(k * f / rate_hz) advances, so the
+        # average rate is f exactly also when rate_hz / f is not an integer (500 / 200: every 2nd
+        # or 3rd step), not the nearest integer divisor's
+        self._imu_ratio = _ratio(s['imu_rate_hz'], s['rate_hz'])
+        self._gt_ratio = _ratio(s['ground_truth_rate_hz'], s['rate_hz'])
         self.create_timer(1.0, self._publish_diagnostics)
 
     def _throttled(self, level: str, text: str) -> None:
@@ -526,7 +542,7 @@ class SimNode(Node):
             clk = self._clock_msg.clock
             clk.sec, clk.nanosec = sec, nanosec
             self.pub_clock.publish(self._clock_msg)
-        if k % self._imu_every == 0:
+        if _ticks(k, self._imu_ratio):
             r = ph.imu()
             m = self._imu_msg
             st = m.header.stamp
@@ -537,7 +553,7 @@ class SimNode(Node):
             a.x, a.y, a.z = r.linear_acceleration.tolist()
             # noise-free simulation: covariances unknown-but-zero are reported as 0
             self.pub_imu.publish(m)
-        if k % self._gt_every == 0:
+        if _ticks(k, self._gt_ratio):
             self.pub_gt.publish(self._ground_truth_msg(sec, nanosec))
 
     def _ground_truth_msg(self, sec: int, nanosec: int) -> SimGroundTruth:

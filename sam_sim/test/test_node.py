@@ -421,3 +421,19 @@ def test_hub_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> Non
     assert np.all(res.length_span_m > 0.05), report
     overrun_lines = [ln for ln in res.sim_log if 'real-time overrun' in ln]
     assert overrun_lines and all('worst' in ln and 'in total' in ln for ln in overrun_lines), report
+
+
+@pytest.mark.parametrize(('rate_hz', 'stream_hz'), [(500.0, 200.0), (500.0, 100.0), (1000.0, 300.0), (500.0, 500.0),
+                                                    (1000.0, 7.0)])
+def test_decimated_streams_keep_their_rate_exactly(rate_hz, stream_hz) -> None:
+    """imu_rate_hz / ground_truth_rate_hz that do not divide rate_hz: the average is still the rate set
+    (500 / 200: every 2nd or 3rd step, not the nearest divisor's 250 Hz), the spacing never more than
+    one step off the ideal one."""
+    from sam_sim.node import _ratio, _ticks
+
+    ratio = _ratio(stream_hz, rate_hz)
+    due = [k for k in range(int(10 * rate_hz)) if _ticks(k, ratio)]
+    assert len(due) == round(10 * stream_hz)
+    gaps = np.diff(due)
+    ideal = rate_hz / stream_hz
+    assert gaps.min() >= math.floor(ideal) and gaps.max() <= math.ceil(ideal)
