@@ -6,11 +6,15 @@ control and SYNC at 500 Hz, sam-wbc stepping once per joint state), holds the ar
 measurement window and records, in this process, the receive time of every
 ``/sam/arm/effort_command`` (what the arm gets from ``sam-wbc``). A cycle is the interval between two
 commands as received here; ``ros_loop_receiver_missed_pct`` counts intervals longer than 1.5 control
-periods (each once per period it spans) — that includes this measuring process's own scheduling.
+periods (each once per period it spans) — that includes this measuring process's own scheduling
+(normally scheduled beside a real-time loop, it mostly measures its own delays; as a fourth
+SCHED_FIFO receiver of the commands it slowed the loop: 10 % missed cycles).
 
 ``ros_loop_missed_pct`` is the plant's count (``sam-sim``'s ``/diagnostics``): simulator steps that had
 no effort command newer than the one of the step before, out of all steps — the controller's missed
-cycles as the arm sees them.
+cycles as the arm sees them. ``ros_loop_cycle_*_ms`` are the plant's too: the wall-clock intervals
+between the effort commands ``sam-sim`` received over the last 60 s (its ``command_interval_ms_*``),
+read right after the window.
 
 Both are measured twice: in the graph's default configuration (every process of the loop under
 SCHED_FIFO 20 where this user may use it, else normally scheduled) and (``_normal_sched`` keys) with
@@ -124,17 +128,20 @@ def _run(args, prio: int) -> dict[str, dict]:
     missed = int(np.sum(np.floor(dt_ms[late] / period_ms + 0.5) - 1))
     missed = max(missed, expected - t.size)
     sched = f'every process SCHED_FIFO {prio}' if prio else 'normal scheduling'
+    if 'command_interval_ms_p99' not in d1:
+        raise RuntimeError('sam-sim reported no command intervals')
+    c50, c99, cmax = (float(d1[f'command_interval_ms_{k}']) for k in ('p50', 'p99', 'max'))
     note = (f'{window_s:.0f} s at {RATE_HZ:.0f} Hz, sam-wbc on each joint state, recording, {sched}: '
             f'sim {steps} steps, {plant_missed} without a fresh command, '
             f'{overruns} overruns; received here {t.size} commands (expected {expected}); '
-            f'cycle median {np.median(dt_ms):.3f} ms, max {dt_ms.max():.1f} ms; '
+            f'plant: command interval median {c50:.3f} ms, p99 {c99:.2f} ms, max {cmax:.1f} ms; '
+            f'here: median {np.median(dt_ms):.3f} ms, p99 {np.percentile(dt_ms, 99):.2f} ms, max {dt_ms.max():.1f} ms; '
             f'load average {os.getloadavg()[0]:.1f}')
     return {
-        'ros_loop_cycle_median_ms': {'value': float(np.median(dt_ms)), 'unit': 'ms', 'goal': period_ms * 1.1,
-                                     'better': 'lower', 'note': note},
-        'ros_loop_cycle_p99_ms': {'value': float(np.percentile(dt_ms, 99)), 'unit': 'ms', 'goal': 2 * period_ms,
-                                  'better': 'lower', 'note': note},
-        'ros_loop_cycle_max_ms': {'value': float(dt_ms.max()), 'unit': 'ms', 'goal': None, 'better': 'lower'},
+        'ros_loop_cycle_median_ms': {'value': c50, 'unit': 'ms', 'goal': period_ms * 1.1, 'better': 'lower',
+                                     'note': note},
+        'ros_loop_cycle_p99_ms': {'value': c99, 'unit': 'ms', 'goal': 2 * period_ms, 'better': 'lower', 'note': note},
+        'ros_loop_cycle_max_ms': {'value': cmax, 'unit': 'ms', 'goal': None, 'better': 'lower'},
         'ros_loop_receiver_missed_pct': {'value': 100.0 * missed / expected, 'unit': '%', 'goal': None,
                                          'better': 'lower', 'note': note},
         'ros_loop_missed_pct': {'value': 100.0 * plant_missed / max(steps, 1), 'unit': '%', 'goal': 1.0,

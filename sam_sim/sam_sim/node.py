@@ -15,7 +15,9 @@ Topics:
                           process CPU [%], drive error codes, CAN set-point backlog / resyncs / drops /
                           gaps, SYNC wait, lockstep timeouts, holds, rejected commands, steps since
                           the first effort command and how many of them had no fresh one
-                          (command_steps, commands_missed: the controller's missed cycles)
+                          (command_steps, commands_missed: the controller's missed cycles), and the
+                          wall-clock interval between effort commands over the last 60 s
+                          (command_interval_ms_p50 / _p99 / _max: its cycle time as the arm receives it)
   sub  arm/effort_command sensor_msgs/JointState      name + effort [N m]; missing or stale -> the arm holds
   sub  winch/command      sam_msgs/WinchCommand       only with winches:=ideal (lengths [m], rates [m/s])
 
@@ -141,6 +143,8 @@ SYNC_WAIT_MAX_S = 0.04
 #: real_time with the emulated drives: more queued set-points than this while on schedule are
 #: stale (delivered after a re-anchor, or in a burst) and dropped; fewer are drained.
 STALE_BACKLOG = 10
+#: the window of the effort-command interval statistics in /diagnostics [s]
+COMMAND_WINDOW_S = 60.0
 #: /clock is published while it has subscribers, looked up every this many steps (0.1 s at 500 Hz):
 #: a node started with use_sim_time gets its first clock within that.
 CLOCK_CHECK_STEPS = 50
@@ -186,6 +190,11 @@ class SimNode(Node):
         self._cmd_seq_stepped = 0  # ... as of the previous step
         self.command_steps = 0  #: steps since the first effort command
         self.commands_missed = 0  #: of which no fresh effort command had arrived since the step before
+        #: wall-clock intervals between accepted effort commands [ms], the last COMMAND_WINDOW_S of
+        #: them (a ring): the controller's cycle time as the arm receives it
+        self._cmd_intervals = np.zeros(max(1, int(COMMAND_WINDOW_S * float(self._settings['rate_hz']))))
+        self._cmd_intervals_n = 0
+        self._cmd_last_ns = 0
         self._cmd_cond = threading.Condition(self._lock)
         self._stop = threading.Event()
         self.finished = threading.Event()  #: set when ``duration_s`` of sim time has run
@@ -484,6 +493,11 @@ class SimNode(Node):
             self._replied_ns = self._state_ns
             self._cmd_seq += 1
             self._cmd_cond.notify_all()
+        now = time.monotonic_ns()
+        if self._cmd_last_ns:
+            self._cmd_intervals[self._cmd_intervals_n % self._cmd_intervals.size] = (now - self._cmd_last_ns) * 1e-6
+            self._cmd_intervals_n += 1
+        self._cmd_last_ns = now
 
     def _on_winch_command(self, msg: WinchCommand) -> None:
         lengths = np.asarray(msg.length, dtype=float)
@@ -627,6 +641,7 @@ class SimNode(Node):
             KeyValue(key='late_replies', value=str(self.late_replies)),
             KeyValue(key='command_steps', value=str(self.command_steps)),
             KeyValue(key='commands_missed', value=str(self.commands_missed)),
+            *self._command_interval_values(),
             KeyValue(key='hold_events', value=str(self.sim.hold_events)),
             KeyValue(key='commands_rejected', value=str(self.sim.commands_rejected)),
             KeyValue(key='fk_failures', value=str(ph.fk_failures)),
@@ -635,6 +650,18 @@ class SimNode(Node):
         msg = DiagnosticArray(status=[st])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(msg)
+
+    def _command_interval_values(self) -> list[KeyValue]:
+        """Median, p99 and max of the command intervals of the last COMMAND_WINDOW_S (diagnostics)."""
+        n = min(self._cmd_intervals_n, self._cmd_intervals.size)
+        if n == 0:
+            return []
+        w = self._cmd_intervals[:n]
+        p50, p99 = np.percentile(w, (50.0, 99.0))
+        return [KeyValue(key='command_intervals', value=str(n)),
+                KeyValue(key='command_interval_ms_p50', value=f'{p50:.3f}'),
+                KeyValue(key='command_interval_ms_p99', value=f'{p99:.3f}'),
+                KeyValue(key='command_interval_ms_max', value=f'{w.max():.3f}')]
 
     # ------------------------------------------------------------------ loop
     def start(self) -> None:

@@ -437,3 +437,38 @@ def test_decimated_streams_keep_their_rate_exactly(rate_hz, stream_hz) -> None:
     gaps = np.diff(due)
     ideal = rate_hz / stream_hz
     assert gaps.min() >= math.floor(ideal) and gaps.max() <= math.ceil(ideal)
+
+
+def test_missed_cycles_and_command_intervals_are_counted_as_the_arm_sees_them(ros_context) -> None:
+    """A controller answering every joint state: commands arrive about once per step and few steps
+    miss one; when it stops answering, every step counts as missed."""
+    sim = _sim(ros_context, rate_hz=250.0, command_timeout_s=0.5)
+    node = rclpy.create_node('answering_controller', context=ros_context, namespace='/sam')
+    pub = node.create_publisher(JointState, 'arm/effort_command', 10)
+    tau = sim.sim.physics.gravity_torque().tolist()
+    answering = [True]
+
+    def answer(js: JointState) -> None:
+        if answering[0]:
+            pub.publish(JointState(header=js.header, name=NAMES, effort=tau))
+    node.create_subscription(JointState, 'arm/joint_states', answer, 10)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(node)
+    try:
+        sim.start()
+        spin_until(ex, lambda: sim.command_steps >= 250, 30.0, message='a second of answered steps')
+        values = {kv.key: float(kv.value) for kv in sim._command_interval_values()}
+        assert values['command_intervals'] >= 200
+        assert 2.0 < values['command_interval_ms_p50'] < 8.0  # 4 ms steps
+        assert values['command_interval_ms_max'] >= values['command_interval_ms_p99'] >= values['command_interval_ms_p50']
+        assert sim.commands_missed < sim.command_steps
+        answering[0] = False
+        steps, missed = sim.command_steps, sim.commands_missed
+        spin_until(ex, lambda: sim.command_steps >= steps + 50, 30.0, message='50 unanswered steps')
+        assert sim.commands_missed - missed >= sim.command_steps - steps - 2  # one or two in flight
+    finally:
+        sim.stop()
+        ex.shutdown()
+        node.destroy_node()
+        sim.destroy_node()
