@@ -115,7 +115,7 @@ def _run_lateral(tmp_path: Path, monitor: Monitor, *, winches: bool, settle_s: f
                                                can_rate_hz=500.0), bag, monitor)
         n0, t0 = monitor.n('winch/joint_states'), time.monotonic()
         out['start_lengths'] = np.array(monitor.get('sim/ground_truth').cable_lengths)
-        traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory')
+        traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory', ready=r"trajectory '")
         assert wait_exit(traj, 90) == 0, traj.output()[-2000:]
         _move_and_hold(monitor, AMPLITUDE_M * DIRECTION, 5.0)
         time.sleep(settle_s)  # steady state: the COM task and the pendulum settle (the loop keeps running)

@@ -71,14 +71,14 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
         say(f'run "{run.name}": loop closed after {time.monotonic() - t0:.1f} s')
         c0 = _wait_counters(monitor)
         if trajectory is not None:
-            traj = g.start('sam-trajectory', '--ros-args', *trajectory, name='sam-trajectory')
+            traj = g.start('sam-trajectory', '--ros-args', *trajectory, name='sam-trajectory', ready=r"trajectory '")
             wait_exit(traj, timeout_s)
             if traj.proc.returncode != 0:
                 raise RuntimeError(f'sam-trajectory failed:\n{traj.output()[-2000:]}')
             g.stop(traj)  # finished by design: not a death of the graph below
         if joy_bag is not None:
-            g.start('sam-teleop', name='sam-teleop')
-            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10', name='sam-replay')
+            g.start('sam-teleop', name='sam-teleop', ready='teleop: hold')
+            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10', name='sam-replay', ready=' -> ')
             wait_exit(rep, timeout_s)
             if rep.proc.returncode != 0:
                 raise RuntimeError(f'sam-replay failed:\n{rep.output()[-2000:]}')

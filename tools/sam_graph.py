@@ -199,20 +199,21 @@ class Graph:
 
     def start(self, cmd: str, *args: str, name: str | None = None, ready: str | None = None,
               timeout: float = 60.0, realtime_priority: int | None = None) -> EntryPointProcess:
-        """Start an entry point; ``realtime_priority`` None = :attr:`realtime_priority`."""
+        """Start an entry point; wait for ``ready`` (a regex of its output); then put it under SCHED_FIFO
+        ``realtime_priority`` (None = :attr:`realtime_priority`; 0 = normal scheduling)."""
         p = EntryPointProcess(cmd, args, log_dir=self.log_dir, env=self.env, name=name)
         self.procs.append(p)
-        prio = self.realtime_priority if realtime_priority is None else realtime_priority
-        if prio:
-            # the child is still starting its interpreter (one thread): every thread it creates
-            # (executor, DDS, CAN) inherits the policy
-            try:
-                os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(prio))
-            except OSError as exc:
-                self.say(f'  {p.name}: SCHED_FIFO {prio} refused ({exc}): normal scheduling')
         self.say(f'  started {p.name} (pid {p.pid})')
         if ready:
             p.wait_for_output(ready, timeout)
+        prio = self.realtime_priority if realtime_priority is None else realtime_priority
+        if prio:
+            # after `ready`: a process importing its modules under SCHED_FIFO holds a CPU for a
+            # second or more, and that CPU's real-time share then trips the kernel's throttle
+            # (every SCHED_FIFO task on it stalls, the loop's included, whatever their priority)
+            why = _make_realtime(p.pid, prio)
+            if why:
+                self.say(f'  {p.name}: SCHED_FIFO {prio} refused ({why}): normal scheduling')
         return p
 
     def dead(self) -> list[EntryPointProcess]:
@@ -237,6 +238,20 @@ class Graph:
         self.stop_all()
 
 
+def _make_realtime(pid: int, priority: int) -> str:
+    """Every thread of process ``pid`` under SCHED_FIFO ``priority`` (threads it creates later inherit
+    it); '' or why not."""
+    try:
+        for tid in os.listdir(f'/proc/{pid}/task'):
+            try:
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                continue  # the thread ended meanwhile
+    except OSError as exc:
+        return str(exc)
+    return ''
+
+
 def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monitor: Monitor,
                       timeout: float = 90.0) -> dict[str, EntryPointProcess]:
     """Start hub, sim, driver, admittance, wbc (and the recorder); return when the loop is closed.
@@ -255,10 +270,6 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         from sam_description.realtime import can_use_realtime
 
         prio = 20 if can_use_realtime() else 0
-    # what the run starts later (trajectory, teleop, replay) one below the loop: not starved by the
-    # normally scheduled rest, and never delaying the loop (at the loop's own priority, a process
-    # importing its modules holds a CPU for a second or two: SCHED_FIFO does not preempt equals)
-    graph.realtime_priority = max(prio - 1, 1) if prio else 0
     p: dict[str, EntryPointProcess] = {}
     url = ''
     if not ideal:
@@ -271,7 +282,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         # would push the loop's CPUs into the kernel's real-time throttle; its queues (1000 deep)
         # absorb the delays
         p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5', name='sam-record',
-                                  ready=r'(?i)record', realtime_priority=0)
+                                  ready=r'(?i)record')
     sim: dict[str, Any] = {'mode': 'real_time', 'rate_hz': run.control_rate_hz, 'realtime_priority': prio}
     if not ideal:
         sim.update(can_interface='remote', can_channel=url)
@@ -312,6 +323,9 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
                     and monitor.n('sim/ground_truth') > 10 and adm is not None and adm.get('started') == 'True')
 
     wait_for(closed, timeout, interval=0.1, message='the closed loop (drives enabled, WBC and sim publishing)')
+    # what the run starts later (trajectory, teleop, replay) one below the loop, once started (see
+    # Graph.start): not starved by the normally scheduled rest, and never delaying the loop
+    graph.realtime_priority = max(prio - 1, 1) if prio else 0
     return p
 
 
