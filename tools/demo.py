@@ -136,8 +136,9 @@ def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]]) -> list[
                      f'{math.degrees(off["tilt_imu_max_rad"]):.3f} deg')
     for name, loop in loops.items():
         if loop:
-            lines.append(f'{name}: {loop["missed_pct"]:.2f} % missed cycles (bar < {MISSED_BAR_PCT:g} %: '
-                         f'{mark(loop["missed_pct"] < MISSED_BAR_PCT)})')
+            lines.append(f'{name}: {loop["missed_pct"]:.2f} % missed cycles over the run, start-ups of the '
+                         f'trajectory / teleop processes included (the < {MISSED_BAR_PCT:g} % bar is for 60 s '
+                         f'of steady operation: make bench, ros_loop_missed_pct)')
     return lines
 
 
