@@ -67,7 +67,7 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
     t0 = time.monotonic()
     say(f'run "{run.name}": starting the graph')
     with Graph(out / 'logs' / run.name, say=lambda m: say(m)) as g:
-        start_closed_loop(g, run, bag, monitor)
+        procs = start_closed_loop(g, run, bag, monitor)
         say(f'run "{run.name}": loop closed after {time.monotonic() - t0:.1f} s')
         c0 = _wait_counters(monitor)
         if trajectory is not None:
@@ -90,7 +90,9 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
                 raise RuntimeError(f'{dead[0].name} died:\n{dead[0].output()[-2000:]}')
             time.sleep(0.2)
         c1 = _wait_counters(monitor, c0)
-        codes = g.stop_all()
+        # the recorder first: the bag ends with the settled loop, not with its shutdown
+        rec_code = g.stop(procs['record']) if 'record' in procs else 0
+        codes = {'sam-record': rec_code, **g.stop_all()}
     bad = {k: v for k, v in codes.items() if v not in (0, -2, 130)}
     if bad:
         say(f'run "{run.name}": processes ended with {bad} (logs in {out / "logs" / run.name})')
@@ -126,12 +128,17 @@ def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]]) -> list[
     if on:
         com = max(on['com_dx_max_abs_m'], on['com_dy_max_abs_m'])
         tilt = math.degrees(on['tilt_imu_max_rad'])
-        lines.append(f'winches on:  horizontal COM max {1e3 * on["com_dx_max_abs_m"]:.2f} / '
-                     f'{1e3 * on["com_dy_max_abs_m"]:.2f} mm (x / y; bar < {1e3 * COM_BAR_M:g} mm: '
-                     f'{mark(com < COM_BAR_M)}), tilt max {tilt:.3f} deg (bar < {TILT_BAR_DEG} deg: '
-                     f'{mark(tilt < TILT_BAR_DEG)})')
+        lines.append(f'winches on, whole run (the motion included; the bars are for the steady state, which '
+                     f'the system tests check at the displaced pose): horizontal COM max '
+                     f'{1e3 * on["com_dx_max_abs_m"]:.2f} / {1e3 * on["com_dy_max_abs_m"]:.2f} mm (x / y; bar '
+                     f'< {1e3 * COM_BAR_M:g} mm: {mark(com < COM_BAR_M)}), tilt max {tilt:.3f} deg (bar < '
+                     f'{TILT_BAR_DEG} deg: {mark(tilt < TILT_BAR_DEG)})')
+    if on and 'steady_com_dx_max_abs_m' in on:
+        lines.append(f'winches on, back at the start pose (the last {on["steady_window_s"]:g} s): horizontal COM max '
+                     f'{1e3 * on["steady_com_dx_max_abs_m"]:.2f} / {1e3 * on["steady_com_dy_max_abs_m"]:.2f} mm, '
+                     f'tilt max {math.degrees(on["steady_tilt_imu_max_rad"]):.3f} deg')
     if off:
-        lines.append(f'winches off: horizontal COM max {1e3 * off["com_dx_max_abs_m"]:.2f} / '
+        lines.append(f'winches off, whole run: horizontal COM max {1e3 * off["com_dx_max_abs_m"]:.2f} / '
                      f'{1e3 * off["com_dy_max_abs_m"]:.2f} mm, tilt max '
                      f'{math.degrees(off["tilt_imu_max_rad"]):.3f} deg')
     for name, loop in loops.items():
@@ -198,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
         monitor.close()
     say('analysing: sam-analyze winches_on --compare winches_off')
     rc = subprocess.run([str(venv_bin('sam-analyze')), str(on), '--compare', str(off), '--labels', 'winches on',
-                         'winches off', '-o', str(out / 'analysis'), '--no-progress']).returncode
+                         'winches off', '-o', str(out / 'analysis'), '--no-progress',
+                         *(['--steady', f'{args.settle:g}'] if args.settle > 0 else [])]).returncode
     if rc != 0:
         say('ERROR: sam-analyze failed')
         return rc
@@ -214,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     if metrics.exists():
         say(f'metrics: {metrics}')
         lines = headline(json.loads(metrics.read_text()), loops)
-        say('headline (experiment 1, whole run including the motion):\n' + '\n'.join(f'  {x}' for x in lines))
+        say('headline (experiment 1):\n' + '\n'.join(f'  {x}' for x in lines))
         (out / 'summary.json').write_text(json.dumps({'loops': loops, 'headline': lines, 'scheduling': sched,
                                                       'control_rate_hz': cfg.control_rate_hz}, indent=2) + '\n')
     say(f'total {time.monotonic() - t0:.0f} s')

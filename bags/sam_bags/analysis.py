@@ -248,8 +248,9 @@ class RunAnalysis:
 
 
 def analyse(data: RunData, *, rigging: Any = None, model: Any = None, label: str = '',
-            progress: Callable[[int], None] | None = None) -> RunAnalysis:
-    """Run the FK, COM, tilt and EE computations on decoded run data."""
+            progress: Callable[[int], None] | None = None, steady_s: float | None = None) -> RunAnalysis:
+    """Run the FK, COM, tilt and EE computations on decoded run data (``steady_s``: see
+    :func:`compute_metrics`)."""
     from sam_description.model import load_reduced_model
 
     from sam_description import Rigging
@@ -292,7 +293,7 @@ def analyse(data: RunData, *, rigging: Any = None, model: Any = None, label: str
         res.ee_pos = w.vec('ee_pose.position.x', 'ee_pose.position.y', 'ee_pose.position.z')
         res.ee_target = w.vec('ee_target.position.x', 'ee_target.position.y', 'ee_target.position.z')
         res.ee_error = np.asarray(w.fields['ee_error'], dtype=float).reshape(len(w.t), 6)
-    res.metrics = compute_metrics(res)
+    res.metrics = compute_metrics(res, steady_s=steady_s)
     return res
 
 
@@ -319,14 +320,21 @@ METRICS: dict[str, tuple[str, str, float]] = {
     'ee_position_error_rmse_m': ('EE position error RMSE', 'mm', 1e3),
     'ee_orientation_error_max_rad': ('EE orientation error max', 'deg', 180 / np.pi),
     'ee_orientation_error_rmse_rad': ('EE orientation error RMSE', 'deg', 180 / np.pi),
+    'steady_window_s': ('steady state: the last', 's', 1.0),
+    'steady_com_dx_max_abs_m': ('steady state: COM max |Δx_com|', 'mm', 1e3),
+    'steady_com_dy_max_abs_m': ('steady state: COM max |Δy_com|', 'mm', 1e3),
+    'steady_tilt_imu_max_rad': ('steady state: tilt max (IMU)', 'deg', 180 / np.pi),
+    'steady_tilt_gt_max_rad': ('steady state: tilt max (ground truth)', 'deg', 180 / np.pi),
 }
 
 
-def compute_metrics(r: RunAnalysis) -> dict[str, float]:
+def compute_metrics(r: RunAnalysis, *, steady_s: float | None = None) -> dict[str, float]:
     """The numbers of ``metrics.json`` (SI units; keys of :data:`METRICS`, absent when the topic is).
 
     Δx_com, Δy_com are the horizontal COM coordinates in ``hook``: the offset from the vertical
-    through the suspension point A, which the COM task drives to zero.
+    through the suspension point A, which the COM task drives to zero. With ``steady_s``, the
+    ``steady_*`` keys repeat the COM and tilt maxima over the run's last ``steady_s`` seconds
+    (the steady state after a motion; the whole-run maxima include the COM task's lag behind it).
     """
     m: dict[str, float] = {}
     ts = [t for t in (r.t_platform, r.t_com, r.t_imu, r.t_gt, r.t_ee) if t is not None and len(t)]
@@ -359,6 +367,17 @@ def compute_metrics(r: RunAnalysis) -> dict[str, float]:
         m['ee_position_error_rmse_m'] = float(rms(ep))
         m['ee_orientation_error_max_rad'] = float(np.max(eo))
         m['ee_orientation_error_rmse_rad'] = float(rms(eo))
+    if steady_s is not None:
+        if not steady_s > 0:
+            msg = f'steady-state window must be > 0 s, got {steady_s}'
+            raise AnalysisError(msg)
+        t_from = max(t[-1] for t in ts) - steady_s
+        m['steady_window_s'] = float(steady_s)
+        for key, t, v in (('com_dx_max_abs_m', r.t_com, None if r.com is None else r.com[:, 0]),
+                          ('com_dy_max_abs_m', r.t_com, None if r.com is None else r.com[:, 1]),
+                          ('tilt_imu_max_rad', r.t_imu, r.tilt_imu), ('tilt_gt_max_rad', r.t_gt, r.tilt_gt)):
+            if v is not None and np.any(t >= t_from):
+                m[f'steady_{key}'] = float(np.max(np.abs(v[t >= t_from])))
     return m
 
 

@@ -35,7 +35,8 @@ def _progress(total: int, desc: str, enabled: bool):
     return bar, bar.update
 
 
-def analyse_bag(path: Path, *, label: str, time_source: str = 'auto', progress: bool = True) -> RunAnalysis:
+def analyse_bag(path: Path, *, label: str, time_source: str = 'auto', progress: bool = True,
+                steady_s: float | None = None) -> RunAnalysis:
     bag = Bag.open(path)
     show = progress and bag.chunk_count > PROGRESS_MIN_CHUNKS
     bar, cb = _progress(bag.chunk_count, f'{label}: read', show)
@@ -47,7 +48,7 @@ def analyse_bag(path: Path, *, label: str, time_source: str = 'auto', progress: 
     n_arm = len(data.streams['arm'].t) if 'arm' in data.streams else 0
     bar, cb = _progress(n_arm, f'{label}: COM', show and n_arm > 0)
     try:
-        return analyse(data, label=label, progress=cb)
+        return analyse(data, label=label, progress=cb, steady_s=steady_s)
     finally:
         if bar is not None:
             bar.close()
@@ -55,10 +56,13 @@ def analyse_bag(path: Path, *, label: str, time_source: str = 'auto', progress: 
 
 def analyze_command(bag: Path, *, compare: Path | None = None, labels: Sequence[str] | None = None,
                     output: Path | None = None, plots: bool = True, time_source: str = 'auto',
-                    progress: bool = True) -> int:
+                    progress: bool = True, steady_s: float | None = None) -> int:
     """Analyse ``bag`` (and ``compare``), write metrics.json + PNGs, print the table; return the exit code."""
     paths = [Path(bag)] + ([Path(compare)] if compare is not None else [])
     labels = list(labels or [])
+    if steady_s is not None and not steady_s > 0:
+        print(f'ERROR: --steady must be > 0 s, got {steady_s}', file=sys.stderr)
+        return 1
     if labels and len(labels) != len(paths):
         print(f'ERROR: --labels needs {len(paths)} label(s), got {len(labels)}', file=sys.stderr)
         return 1
@@ -69,7 +73,7 @@ def analyze_command(bag: Path, *, compare: Path | None = None, labels: Sequence[
     out = Path(output) if output is not None else Path(f"{Path(bag).name}_analysis")
     t0 = time.perf_counter()
     try:
-        runs = [analyse_bag(p, label=lab, time_source=time_source, progress=progress)
+        runs = [analyse_bag(p, label=lab, time_source=time_source, progress=progress, steady_s=steady_s)
                 for p, lab in zip(paths, labels, strict=True)]
     except BagError as exc:
         print(f'ERROR: {exc}', file=sys.stderr)
@@ -106,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--time', choices=('auto', 'header', 'log'), default='auto',
                     help='time axis: header stamps, receive times, or header when all topics have stamps')
     ap.add_argument('--no-progress', action='store_true', help='no progress bar')
+    ap.add_argument('--steady', type=float, metavar='S',
+                    help='also report the COM and tilt maxima of the last S seconds (the steady state)')
     return ap
 
 
@@ -115,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     full = list(sys.argv if argv is None else argv)
     a = build_parser().parse_args(remove_ros_args(full)[1:])
     return analyze_command(a.bag, compare=a.compare, labels=a.labels, output=a.output, plots=not a.no_plots,
-                           time_source=a.time, progress=not a.no_progress)
+                           time_source=a.time, progress=not a.no_progress, steady_s=a.steady)
 
 
 if __name__ == '__main__':

@@ -67,6 +67,27 @@ def test_metrics_match_hand_computed_values(run):
     assert m['duration_s'] == pytest.approx(1.999, abs=1e-9)
 
 
+def test_steady_state_metrics_are_the_maxima_of_the_last_seconds(run, tmp_path, capsys):
+    path, truth = run
+    res = analyse(load_run(Bag.open(path)), steady_s=0.5)
+    m = res.metrics
+    assert m['steady_window_s'] == 0.5
+    t_end = max(res.t_platform[-1], res.t_com[-1], res.t_imu[-1], res.t_gt[-1], res.t_ee[-1])
+    last = res.t_com >= t_end - 0.5
+    assert 0 < last.sum() < len(last)
+    assert m['steady_com_dx_max_abs_m'] == pytest.approx(np.max(np.abs(res.com[last, 0])), abs=1e-15)
+    assert m['steady_com_dy_max_abs_m'] == pytest.approx(np.max(np.abs(res.com[last, 1])), abs=1e-15)
+    assert m['steady_com_dy_max_abs_m'] <= m['com_dy_max_abs_m']
+    last_imu = res.t_imu >= t_end - 0.5
+    assert m['steady_tilt_imu_max_rad'] == pytest.approx(np.max(truth.tilt[last_imu]), abs=1e-12)
+    assert 'steady_window_s' not in analyse(load_run(Bag.open(path))).metrics  # only on request
+    # the CLI: table rows, and a bad window is one clear error line
+    assert analyze_command(path, output=tmp_path / 'o', plots=False, progress=False, steady_s=0.5) == 0
+    assert 'steady state: COM max |Δy_com| [mm]' in capsys.readouterr().out
+    assert analyze_command(path, output=tmp_path / 'o', plots=False, progress=False, steady_s=0.0) == 1
+    assert capsys.readouterr().err.startswith('ERROR: --steady must be > 0 s')
+
+
 def test_com_follows_the_platform_translation():
     from sam_description.model import load_reduced_model
 
