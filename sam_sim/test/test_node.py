@@ -57,7 +57,9 @@ class Probe:
 
 
 def test_node_publishes_every_topic_and_applies_commands(ros_context) -> None:
-    sim = _sim(ros_context, ground_truth_rate_hz=100.0, imu_rate_hz=200.0)
+    # command timeout 0.5 s: the rejections below must be handled before the last good command
+    # goes stale (with the 0.05 s default a slow CI machine sometimes held first: not what is tested)
+    sim = _sim(ros_context, ground_truth_rate_hz=100.0, imu_rate_hz=200.0, command_timeout_s=0.5)
     probe = Probe(ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(sim)
