@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--output', type=Path, default=ROOT / 'out' / 'demo')
     ap.add_argument('--normal-scheduling', action='store_true',
                     help='run every process normally scheduled (the default uses SCHED_FIFO where this user may, '
-                         'see the README, Known limits: normally scheduled, the loop misses ~15 %% of its cycles on '
+                         'see the README, Known limits: normally scheduled, the loop misses ~40 %% of its cycles on '
                          'a 2-core machine)')
     args = ap.parse_args(argv)
     if args.duration <= 0 or args.settle < 0:

@@ -63,7 +63,7 @@ class RunConfig:
     #: may use SCHED_FIFO, else 0 (normal scheduling). One priority for all: SCHED_FIFO does not preempt
     #: within a priority, so each process runs until it blocks on its next message, and none
     #: starves another (with the driver's ROS side below the rest, its winch states and status
-    #: starved). Normally scheduled, five busy processes on two cores miss ~15 % of the cycles here
+    #: starved). Normally scheduled, the graph misses ~40 % of its cycles on two cores here
     #: (README, Known limits).
     realtime_priority: int | None = None
     #: sam-wbc's trigger: 'joint_state' (one step per simulator state: phase-locked to the plant,
