@@ -211,7 +211,9 @@ class Graph:
             # after `ready`: a process importing its modules under SCHED_FIFO holds a CPU for a
             # second or more, and that CPU's real-time share then trips the kernel's throttle
             # (every SCHED_FIFO task on it stalls, the loop's included, whatever their priority)
-            why = _make_realtime(p.pid, prio)
+            from sam_description.realtime import make_process_realtime
+
+            why = make_process_realtime(prio, pid=p.pid)
             if why:
                 self.say(f'  {p.name}: SCHED_FIFO {prio} refused ({why}): normal scheduling')
         return p
@@ -236,20 +238,6 @@ class Graph:
 
     def __exit__(self, *exc: object) -> None:
         self.stop_all()
-
-
-def _make_realtime(pid: int, priority: int) -> str:
-    """Every thread of process ``pid`` under SCHED_FIFO ``priority`` (threads it creates later inherit
-    it); '' or why not."""
-    try:
-        for tid in os.listdir(f'/proc/{pid}/task'):
-            try:
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-            except ProcessLookupError:
-                continue  # the thread ended meanwhile
-    except OSError as exc:
-        return str(exc)
-    return ''
 
 
 def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monitor: Monitor,

@@ -31,16 +31,17 @@ def validate_priority(priority: int) -> int:
     return priority
 
 
-def thread_ids() -> list[int]:
-    """Kernel thread ids of this process (``/proc/self/task``)."""
+def thread_ids(pid: int | None = None) -> list[int]:
+    """Kernel thread ids of process ``pid`` (None: this one; ``/proc/<pid>/task``)."""
     try:
-        return sorted(int(t) for t in os.listdir('/proc/self/task'))
+        return sorted(int(t) for t in os.listdir(f'/proc/{"self" if pid is None else pid}/task'))
     except OSError:
-        return [0]
+        return [0] if pid is None else [pid]
 
 
-def make_process_realtime(priority: int) -> str:
-    """Put every thread of this process under ``SCHED_FIFO`` at ``priority``; return '' or why not.
+def make_process_realtime(priority: int, pid: int | None = None) -> str:
+    """Put every thread of process ``pid`` (None: this one) under ``SCHED_FIFO`` at ``priority``;
+    return '' or why not. Threads the process creates later inherit the policy.
 
     ``priority`` 0 does nothing and returns ''. A refusal (no permission, no such policy on this
     platform) returns a one-line explanation for the node to log; the process keeps its
@@ -53,7 +54,7 @@ def make_process_realtime(priority: int) -> str:
         return 'SCHED_FIFO is not available on this platform'
     param = os.sched_param(priority)
     done: list[tuple[int, int, int]] = []
-    for tid in thread_ids():
+    for tid in thread_ids(pid):
         try:
             old = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
             os.sched_setscheduler(tid, os.SCHED_FIFO, param)

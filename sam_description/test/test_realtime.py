@@ -55,6 +55,27 @@ def test_every_thread_of_the_process_is_switched_or_none_is() -> None:
         assert str(os.SCHED_FIFO) not in rest, out
 
 
+def test_another_process_is_switched_by_pid() -> None:
+    """``pid``: every thread of a child (started before the call) under SCHED_FIFO, or a refusal."""
+    from sam_description.realtime import thread_ids
+
+    code = 'import threading, sys; t = threading.Thread(target=sys.stdin.read); t.start(); print("up", flush=True); t.join()'
+    child = subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == 'up'
+        tids = thread_ids(child.pid)
+        assert len(tids) >= 2
+        why = make_process_realtime(5, pid=child.pid)
+        policies = {os.sched_getscheduler(t) for t in tids}
+        if can_use_realtime():
+            assert why == '' and policies == {os.SCHED_FIFO}
+        else:
+            assert 'refused' in why and os.SCHED_FIFO not in policies
+    finally:
+        child.communicate('', timeout=30)
+    assert make_process_realtime(5, pid=child.pid) == ''  # ended: nothing left to switch
+
+
 class _Logger:
     def __init__(self) -> None:
         self.lines: list[tuple[str, str]] = []
