@@ -209,7 +209,9 @@ def test_lost_heartbeat_is_detected_and_the_drive_rebooted_on_recover(driver: Wi
     st = driver.status()
     assert 'winch_3 (node 3): heartbeat lost' in st.message
     assert st.drives[2].nmt_state == 'LOST'
-    assert st.drives[0].state is DriveState.QUICK_STOP_ACTIVE
+    # the quick stop is commanded when the loss is latched; the drives' statuswords confirm it a cycle later
+    wait_for(lambda: [d.state for d in driver.status().drives][:2] ==
+             [DriveState.QUICK_STOP_ACTIVE, DriveState.QUICK_STOP_ACTIVE], 2, message='quick stop of the others')
     drives.nodes[3].heartbeat = True
     resets_before = sum(1 for m in list(drives.frames) if m.arbitration_id == 0 and bytes(m.data) == b'\x82\x03')
     driver.recover()
