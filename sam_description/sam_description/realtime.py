@@ -1,4 +1,4 @@
-"""Real-time scheduling of a whole node process (``realtime_priority`` of sam-sim and sam-wbc).
+"""Real-time tuning of a whole node process: scheduling, CPU affinity, CPU wake-up latency.
 
 On a loaded machine the control loop's latency is the scheduler's: a normally scheduled
 process that wakes for its cycle waits behind whatever else runs (two cores, five busy
@@ -12,12 +12,25 @@ inherit the policy. Linux only; needs root or ``CAP_SYS_NICE`` (or an ``rtprio``
 ``/etc/security/limits.conf``); without them the node keeps normal scheduling and says why.
 The kernel's RT throttling (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) keeps a
 runaway real-time process from locking the machine.
+
+Two more knobs, as ``cyclictest -a CPU -m`` and real-time Linux guides use them:
+
+- :func:`set_process_affinity` (``cpu_affinity``): every thread of the process on the given
+  CPUs, as ``taskset -a -c`` does. Threads that wake each other (a cycle thread and the
+  receive threads it hands frames to) then never cross CPUs: no inter-processor wake-up, and
+  the interpreter lock passes between threads on one CPU.
+- :class:`CpuLatencyRequest` (``cpu_dma_latency_us``): the kernel's PM QoS request
+  (``/dev/cpu_dma_latency``): while it is held, no CPU enters an idle state whose exit latency
+  is above the limit; 0 keeps idle CPUs polling instead of halting. A thread that sleeps to a
+  1 ms schedule then wakes in microseconds, not after the CPU's (or, in a VM, the hypervisor's)
+  way back from a halt. The request is machine-wide and ends when its file is closed (also
+  when the process dies); it costs power on an idle machine.
 """
 
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, Self
 
 #: Highest SCHED_FIFO priority accepted (the Linux range is 1..99; 99 belongs to the kernel's watchdogs).
 MAX_PRIORITY = 98
@@ -111,3 +124,168 @@ def can_use_realtime() -> bool:
     t.start()
     t.join()
     return bool(ok and ok[0])
+
+
+# ---------------------------------------------------------------------------- CPU affinity
+def available_cpus() -> set[int]:
+    """The machine's online CPUs (``/sys/devices/system/cpu/online``; else 0 .. cpu_count - 1)."""
+    try:
+        with open('/sys/devices/system/cpu/online') as f:
+            text = f.read().strip()
+        out: set[int] = set()
+        for part in text.split(','):
+            lo, _, hi = part.partition('-')
+            out.update(range(int(lo), int(hi or lo) + 1))
+        return out
+    except (OSError, ValueError):
+        return set(range(os.cpu_count() or 1))
+
+
+def validate_cpus(cpus: object) -> set[int] | None:
+    """``cpus`` (a sequence of CPU numbers; empty = no change) as a set, or None for empty;
+    ValueError naming the CPUs this machine offers otherwise."""
+    if cpus is None:
+        return None
+    try:
+        items = list(cpus)  # type: ignore[call-overload]
+    except TypeError:
+        raise ValueError(f'cpu_affinity must be a list of CPU numbers, got {cpus!r}') from None
+    if not items:
+        return None
+    if any(isinstance(c, bool) or not isinstance(c, int) for c in items):
+        raise ValueError(f'cpu_affinity must be a list of CPU numbers (integers), got {items!r}')
+    wanted, have = set(items), available_cpus()
+    if not wanted <= have:
+        raise ValueError(f'cpu_affinity {sorted(wanted)}: CPU {sorted(wanted - have)} not on this machine '
+                         f'(CPUs {sorted(have)})')
+    return wanted
+
+
+def set_process_affinity(cpus: object, pid: int | None = None) -> str:
+    """Every thread of process ``pid`` (None: this one) on the CPUs ``cpus``; '' or why not.
+
+    Threads created later inherit the mask of the thread that creates them. An empty ``cpus``
+    does nothing. Invalid CPU numbers raise ValueError (a configuration error); a refusal by
+    the kernel returns a one-line explanation (threads already moved are moved back).
+    """
+    wanted = validate_cpus(cpus)
+    if wanted is None:
+        return ''
+    done: list[tuple[int, set[int]]] = []
+    for tid in thread_ids(pid):
+        try:
+            old = set(os.sched_getaffinity(tid))
+            os.sched_setaffinity(tid, wanted)
+            done.append((tid, old))
+        except ProcessLookupError:
+            continue  # the thread ended meanwhile
+        except OSError as exc:
+            for t, mask in done:
+                try:
+                    os.sched_setaffinity(t, mask)
+                except OSError:
+                    pass
+            return f'CPU affinity {sorted(wanted)} refused ({exc.strerror}): keeping the CPUs it had'
+    return ''
+
+
+def process_affinity(pid: int | None = None) -> list[set[int]]:
+    """The CPU mask of every thread of process ``pid`` (None: this one)."""
+    out = []
+    for tid in thread_ids(pid):
+        try:
+            out.append(set(os.sched_getaffinity(tid)))
+        except OSError:
+            pass
+    return out
+
+
+# ---------------------------------------------------------------------------- CPU wake-up latency
+class CpuLatencyRequest:
+    """A held PM QoS request: no CPU of the machine idles in a state slower to leave than
+    ``latency_us`` while this object is open (``close()``, ``with``, or the process ends).
+
+    Reading the device gives the machine's current limit, the lowest of all held requests
+    (:meth:`current`). Opening needs write access to ``/dev/cpu_dma_latency`` (root, or a udev
+    rule giving a group access): :meth:`open` returns the refusal instead of raising.
+    """
+
+    PATH = '/dev/cpu_dma_latency'
+    #: the largest request the kernel accepts (its "no constraint" default is 2000 s)
+    MAX_US = 2_000_000_000
+
+    def __init__(self, latency_us: int, *, path: str | None = None) -> None:
+        self._fd: int | None = None
+        self.latency_us = validate_latency(latency_us)
+        self.path = path or self.PATH
+        self._fd = os.open(self.path, os.O_WRONLY)
+        try:
+            os.write(self._fd, self.latency_us.to_bytes(4, 'little', signed=True))
+        except OSError:
+            self.close()
+            raise
+
+    @classmethod
+    def open(cls, latency_us: int, *, path: str | None = None) -> tuple[CpuLatencyRequest | None, str]:
+        """(the request, '') or (None, why not); -1 = no request: (None, '')."""
+        if validate_latency(latency_us, allow_none=True) < 0:
+            return None, ''
+        try:
+            return cls(latency_us, path=path), ''
+        except OSError as exc:
+            return None, (f'CPU wake-up latency request of {latency_us} us refused ({path or cls.PATH}: '
+                          f'{exc.strerror}; needs root or write access to it): CPUs may idle deeply')
+
+    @classmethod
+    def current(cls, path: str | None = None) -> int:
+        """The machine's current limit [us] (the lowest held request, or the kernel's default)."""
+        with open(path or cls.PATH, 'rb') as f:
+            return int.from_bytes(f.read(4), 'little', signed=True)
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if getattr(self, '_fd', None) is not None:
+            self.close()
+
+
+def validate_latency(latency_us: object, *, allow_none: bool = False) -> int:
+    """``latency_us`` as an int in 0 .. :attr:`CpuLatencyRequest.MAX_US` (-1 too with
+    ``allow_none``: no request); ValueError otherwise."""
+    low = -1 if allow_none else 0
+    if (isinstance(latency_us, bool) or not isinstance(latency_us, int)
+            or not low <= latency_us <= CpuLatencyRequest.MAX_US):
+        raise ValueError(f'cpu_dma_latency_us must be {"-1 (no request) or " if allow_none else ""}'
+                         f'0..{CpuLatencyRequest.MAX_US} [us], got {latency_us!r}')
+    return latency_us
+
+
+def tune_node_cpus(node: Any, cpus: object, latency_us: int) -> CpuLatencyRequest | None:
+    """``cpu_affinity`` and ``cpu_dma_latency_us`` for a ROS node's process, logged on the
+    node's logger (a warning when refused, one info line when applied). Returns the held
+    latency request (keep it for the node's lifetime) or None. ValueError on invalid values."""
+    why = set_process_affinity(cpus)
+    log = node.get_logger()
+    if why:
+        log.warning(f'cpu_affinity: {why}')
+    elif validate_cpus(cpus):
+        log.info(f'every thread of {node.get_name()} on CPU {sorted(validate_cpus(cpus) or ())}')
+    request, why = CpuLatencyRequest.open(latency_us)
+    if why:
+        log.warning(f'cpu_dma_latency_us: {why}')
+    elif request is not None:
+        log.info(f'CPU wake-up latency held at {latency_us} us (machine-wide, while {node.get_name()} runs)')
+    return request

@@ -109,3 +109,116 @@ def test_node_helper_logs_a_refusal_naming_the_parameter(monkeypatch) -> None:
     monkeypatch.setattr(rt, 'make_process_realtime', lambda prio: '')
     assert rt.make_node_realtime(node, 7) is True
     assert node.log.lines[-1] == ('info', 'every thread of sam_test at SCHED_FIFO priority 7')
+
+
+# ---------------------------------------------------------------------------- CPU affinity
+@pytest.mark.parametrize('bad', ['1', 1, [1.0], [True], [-1], [10_000]])
+def test_invalid_cpu_lists_are_refused_naming_the_machines_cpus(bad) -> None:
+    from sam_description.realtime import validate_cpus
+
+    with pytest.raises(ValueError, match='cpu_affinity'):
+        validate_cpus(bad)
+
+
+def test_empty_cpu_list_changes_nothing() -> None:
+    from sam_description.realtime import process_affinity, set_process_affinity, validate_cpus
+
+    assert validate_cpus([]) is None and validate_cpus(None) is None
+    before = process_affinity()
+    assert set_process_affinity([]) == ''
+    assert process_affinity() == before
+
+
+def test_every_thread_of_another_process_is_pinned_and_new_threads_inherit() -> None:
+    """In a child (this test process keeps its CPUs): the threads started before the call are
+    moved by pid; a thread the child starts afterwards has the same mask."""
+    from sam_description.realtime import available_cpus, process_affinity, set_process_affinity
+
+    cpu = max(available_cpus())
+    code = textwrap.dedent('''
+        import os, sys, threading
+        t = threading.Thread(target=sys.stdin.readline); t.start()
+        print("up", flush=True); t.join()
+        after = []
+        n = threading.Thread(target=lambda: after.append(sorted(os.sched_getaffinity(0)))); n.start(); n.join()
+        print(after[0], flush=True)
+        sys.stdin.read()
+    ''')
+    child = subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == 'up'
+        assert set_process_affinity([cpu], pid=child.pid) == ''
+        masks = process_affinity(child.pid)
+        assert len(masks) >= 2 and all(m == {cpu} for m in masks), masks
+        child.stdin.write('\n')
+        child.stdin.flush()
+        assert child.stdout.readline().strip() == f'[{cpu}]'
+    finally:
+        child.communicate('', timeout=30)
+
+
+# ---------------------------------------------------------------------------- wake-up latency
+@pytest.mark.parametrize('bad', [-2, 1.5, '0', True, None, 2_000_000_001])
+def test_invalid_latencies_are_refused_with_the_range(bad) -> None:
+    from sam_description.realtime import validate_latency
+
+    with pytest.raises(ValueError, match=r'cpu_dma_latency_us must be -1 \(no request\) or 0\.\.2000000000'):
+        validate_latency(bad, allow_none=True)
+
+
+def test_minus_one_is_no_request_and_an_unwritable_device_is_a_reason(tmp_path) -> None:
+    from sam_description.realtime import CpuLatencyRequest
+
+    assert CpuLatencyRequest.open(-1) == (None, '')
+    request, why = CpuLatencyRequest.open(0, path=str(tmp_path / 'missing' / 'cpu_dma_latency'))
+    assert request is None
+    assert 'request of 0 us refused' in why and 'No such file' in why and 'CPUs may idle deeply' in why
+
+
+def test_the_request_is_written_as_the_kernel_reads_it_and_released_on_close(tmp_path) -> None:
+    """On a regular file standing in for the device: a 32-bit little-endian int, as the kernel's
+    PM QoS interface takes it; closing ends the request (the descriptor is gone)."""
+    from sam_description.realtime import CpuLatencyRequest
+
+    fake = tmp_path / 'cpu_dma_latency'
+    fake.write_bytes(b'')
+    with CpuLatencyRequest(25, path=str(fake)) as request:
+        assert request.held and fake.read_bytes() == (25).to_bytes(4, 'little')
+        assert CpuLatencyRequest.current(str(fake)) == 25
+    assert not request.held
+    request.close()  # twice is harmless
+
+
+def test_the_machines_limit_is_held_while_open(tmp_path) -> None:
+    """On the real device where this user may write it: 0 while held (the lowest request wins)."""
+    from sam_description.realtime import CpuLatencyRequest
+
+    if not os.access(CpuLatencyRequest.PATH, os.W_OK):
+        request, why = CpuLatencyRequest.open(0)
+        assert request is None and 'refused' in why
+        return
+    before = CpuLatencyRequest.current()
+    with CpuLatencyRequest(0):
+        assert CpuLatencyRequest.current() == 0
+    assert 0 <= CpuLatencyRequest.current() <= before
+
+
+def test_node_cpu_helper_logs_what_it_applied_and_what_was_refused(monkeypatch, tmp_path) -> None:
+    import sam_description.realtime as rt
+
+    node = _Node()
+    assert rt.tune_node_cpus(node, None, -1) is None and node.log.lines == []
+    monkeypatch.setattr(rt, 'set_process_affinity', lambda cpus: 'CPU affinity [0] refused (Invalid argument)')
+    monkeypatch.setattr(rt.CpuLatencyRequest, 'PATH', str(tmp_path / 'none'))
+    assert rt.tune_node_cpus(node, [0], 0) is None
+    assert node.log.lines[0] == ('warn', 'cpu_affinity: CPU affinity [0] refused (Invalid argument)')
+    assert node.log.lines[1][0] == 'warn' and node.log.lines[1][1].startswith('cpu_dma_latency_us: CPU wake-up')
+    fake = tmp_path / 'dev'
+    fake.write_bytes(b'')
+    monkeypatch.setattr(rt.CpuLatencyRequest, 'PATH', str(fake))
+    monkeypatch.setattr(rt, 'set_process_affinity', lambda cpus: '')
+    request = rt.tune_node_cpus(node, [0], 0)
+    assert request is not None and request.held
+    assert node.log.lines[-2:] == [('info', 'every thread of sam_test on CPU [0]'),
+                                   ('info', 'CPU wake-up latency held at 0 us (machine-wide, while sam_test runs)')]
+    request.close()

@@ -36,7 +36,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help, make_executor, quiet_after_shutdown, spin
-from sam_description.realtime import make_node_realtime
+from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -104,6 +104,11 @@ class WinchDriverNode(Node):
                       'sync_period_s; costs that much CPU per cycle', floats=(0.0, 0.06375))
         self._declare('process_realtime_priority', 0, 'SCHED_FIFO priority of every other thread of the process '
                       '(executor, DDS, CAN receive), 0 = normal scheduling (needs CAP_SYS_NICE)', ints=(0, 98))
+        self._declare('cpu_affinity', Parameter.Type.INTEGER_ARRAY, 'CPUs for every thread of the process, '
+                      'e.g. [1] (as taskset -a -c); unset = all CPUs')
+        self._declare('cpu_dma_latency_us', -1, 'hold this CPU wake-up latency limit [us] machine-wide while the '
+                      'driver runs (/dev/cpu_dma_latency, needs write access); 0 = no deep idle; -1 = no request',
+                      ints=(-1, 2_000_000_000))
         self._declare('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset')
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -112,6 +117,13 @@ class WinchDriverNode(Node):
         if iface not in INTERFACES:
             raise ConfigurationError('interface', iface, f'one of {", ".join(INTERFACES)}')
         ids = tuple(int(i) for i in p('node_ids').value)
+        cpus = p('cpu_affinity').value
+        try:
+            validate_cpus(list(cpus) if cpus is not None else None)
+            validate_latency(p('cpu_dma_latency_us').value, allow_none=True)
+        except ValueError as exc:
+            name = 'cpu_affinity' if 'affinity' in str(exc) else 'cpu_dma_latency_us'
+            raise ConfigurationError(name, p(name).value, str(exc)) from None
         self.config = DriverConfig.from_sam_config(
             cfg, node_ids=ids, bitrate=p('bitrate').value, sync_period_s=p('sync_period_s').value,
             heartbeat_period_s=p('heartbeat_period_s').value, heartbeat_timeout_s=p('heartbeat_timeout_s').value,
@@ -142,6 +154,9 @@ class WinchDriverNode(Node):
         prio = int(p('process_realtime_priority').value)
         # before start(): the SYNC thread sets its own realtime_priority
         make_node_realtime(self, prio, 'process_realtime_priority')
+        # also before start(): the SYNC thread inherits the CPU mask
+        self._latency_request = tune_node_cpus(self, list(cpus) if cpus is not None else None,
+                                               int(p('cpu_dma_latency_us').value))
         freeze_gc()  # the node's start-up objects: not traversed by the collector while the SYNC runs
         self.driver.start()
         freeze_gc()  # the driver's (object dictionaries, canopen), once, while the drives are disabled
@@ -286,6 +301,9 @@ class WinchDriverNode(Node):
         driver = getattr(self, 'driver', None)
         if driver is not None:
             driver.stop()
+        request = getattr(self, '_latency_request', None)
+        if request is not None:
+            request.close()
         super().destroy_node()
 
 

@@ -132,3 +132,60 @@ def test_driver_exits_naming_the_silent_drives(spawn: Any) -> None:
     out = driver.output()
     assert driver.proc.returncode == 1, out
     assert 'no boot-up message' in out and 'node 1, node 2, node 3' in out
+
+
+def _threads_cpus(pid: int) -> list[str]:
+    out = []
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        try:
+            for line in (task / 'status').read_text().splitlines():
+                if line.startswith('Cpus_allowed_list:'):
+                    out.append(line.split(':', 1)[1].strip())
+        except OSError:
+            pass  # the thread ended meanwhile
+    return out
+
+
+def test_cpu_affinity_and_wake_up_latency_are_applied_and_released(spawn: Any) -> None:
+    """``cpu_affinity``: every thread of the driver (DDS, executor, SYNC) on the CPU given;
+    ``cpu_dma_latency_us``: the machine-wide limit held while the driver runs, released when it ends
+    (or a warning naming the parameter where this user may not write the device)."""
+    import os
+
+    from sam_description.realtime import CpuLatencyRequest, available_cpus
+
+    cpu = max(available_cpus())
+    try:
+        before = CpuLatencyRequest.current()
+        writable = os.access(CpuLatencyRequest.PATH, os.W_OK)
+    except OSError:
+        before, writable = None, False
+    _hub, url = start_hub(spawn)
+    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
+                   '--initial-lengths', '0.83', '0.83', '0.83', name='emulated-drives')
+    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
+                   '-p', 'sync_period_s:=0.005', '-p', f'cpu_affinity:=[{cpu}]', '-p', 'cpu_dma_latency_us:=0',
+                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
+    driver.wait_for_output('drives booted', 60)
+    assert f'on CPU [{cpu}]' in driver.output()
+    cpus = _threads_cpus(driver.proc.pid)
+    assert len(cpus) > 3 and set(cpus) == {str(cpu)}, cpus  # the SYNC thread and the DDS threads too
+    if writable:
+        assert 'CPU wake-up latency held at 0 us' in driver.output()
+        assert CpuLatencyRequest.current() == 0
+    else:
+        assert 'cpu_dma_latency_us: CPU wake-up latency request of 0 us refused' in driver.output()
+    assert driver.stop() == 0, driver.output()
+    if writable and before:
+        # released with the driver (unless another process holds a request of its own meanwhile)
+        assert 0 < CpuLatencyRequest.current() <= before
+
+
+def test_invalid_cpu_affinity_stops_the_driver_naming_it(spawn: Any) -> None:
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=virtual', '-p', 'channel:=cpus',
+                   '-p', 'cpu_affinity:=[999]', name='sam-winch-driver')
+    driver.proc.wait(60)
+    out = driver.output()
+    assert driver.proc.returncode == 1, out
+    assert 'ERROR: sam-winch-driver: cpu_affinity = [999] is invalid' in out and 'not on this machine' in out
