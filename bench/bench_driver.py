@@ -5,6 +5,18 @@ thread) in this process on a python-can ``virtual`` bus, drives enabled and trac
 sine command streamed at 100 Hz, as the node would run (GIL switch interval as the node sets
 it; start-up objects collected and frozen after enabling, as the node does, ``FREEZE_GC``).
 
+Two host configurations, both with the SYNC thread at SCHED_FIFO ``RT_PRIORITY``:
+
+- **tuned** (the main keys; what ``config/robot.params.yaml`` sets on sam-winch-driver, and
+  what cyclictest does for its own measurements): every thread of the process on one CPU
+  (``cpu_affinity``, the last CPU) and the machine's CPU wake-up latency held at 0 us
+  (``cpu_dma_latency_us``, PM QoS). Here that also puts the emulated drives' threads on the
+  driver's CPU: they compete with it for that CPU (on the robot they are on the wire), but a
+  frame to them no longer wakes a thread on the other CPU.
+- **untuned** (``*_untuned`` keys): no affinity, no latency request; the SYNC thread FIFO only.
+
+Figures:
+
 - ``driver_cycle_cpu_*_us``: CPU per SYNC cycle for 3 drives: the SYNC thread's CPU time of one
   whole turn of its loop, read once per cycle by the driver (``CycleStats.cpu``): the sleep to
   the slot (its system call), the reception before the cycle (3 TPDO1, every 10th cycle 3
@@ -12,69 +24,57 @@ it; start-up objects collected and frozen after enabling, as the node does, ``FR
   controlwords/targets, 3 RPDO + SYNC sends through the virtual backend, which copies every
   frame for the emulated drives' bus) and the bookkeeping; median / p99 of the per-cycle
   samples, + the mean per cycle of any receive thread of the driver (canopen's notifier runs
-  only before and after cyclic operation: 0). The note says where the time goes: what a bare
-  sleep to a 1 kHz schedule costs on this machine, the wall time of the one send per cycle that
-  wakes the emulated drives' receive thread (blocked in the virtual bus's queue) and of the
-  other sends (a diagnostic run with ``bus.send`` wrapped, ``time_sends``).
+  only before and after cyclic operation: 0). The note says what a bare sleep to a 1 kHz
+  schedule costs on this machine in the same configuration.
 - ``driver_cpu_per_cycle_mean_us``: everything the driver's threads used over the run / cycles.
 - ``driver_cycle_cpu_nullbus_median_us``: ``cycle()`` alone with a bus whose ``send`` does
   nothing: the driver's own logic, without the virtual backend.
 - ``driver_max_sync_hz``: highest SYNC rate (of 1000, 500, 250, 100 Hz) at which fewer than
-  0.1 % of the cycles started more than half a period late (``WinchDriver.LATE_FRACTION``), with
-  the SYNC thread at SCHED_FIFO priority ``RT_PRIORITY`` (the robot set-up, ``realtime_priority``).
+  0.1 % of the cycles started more than half a period late (``WinchDriver.LATE_FRACTION``).
   A cycle starts after the reception that precedes it (the frames since the last cycle): its
-  lateness includes that. With ``--quick`` (2 s) 0.1 % at 1 kHz is 2 cycles; the full run has 6000.
-  The notes give a bare sleep loop's late % in the same run: on a shared machine it moves
-  between 0.00 % and over 1 %, and no driver can be better than it.
-  ``driver_max_sync_hz_scripted_peer``: the same with the tests' frame-scripted drives;
-  ``driver_max_sync_hz_spin``: 1000 / 500 Hz with ``sync_spin_s = SPIN_S`` (the driver's
-  default is 0: the spin is CPU every cycle, see the note's CPU medians);
-  ``driver_max_sync_hz_process_rt``: 1000 / 500 Hz with every other thread of the process (the
-  emulated drives') at SCHED_FIFO ``PEER_PRIORITY``, as ``process_realtime_priority`` would.
-  A run whose driver cannot start or enable (starved by the machine) is reported with its
-  reason as the fault, not as an error of the whole bench.
+  lateness includes that. With ``--quick`` (2 s) 0.1 % at 1 kHz is 2 cycles; the full run has
+  6000. The notes give a bare sleep loop's late % in the same configuration and run: no driver
+  can be better than it. ``driver_max_sync_hz_scripted_peer``: the same (tuned) with the tests'
+  frame-scripted drives (a far lighter peer than the emulator).
 - ``can_bus_load_*_pct``: the computed load of the chosen mapping (SYNC + RPDO1 6 B + TPDO1 6 B
   per drive per cycle, TPDO2 8 B every 10th cycle, heartbeats at 10 Hz) at 1 Mbit/s, worst-case
   bit stuffing.
 
-Measured on the shared 2-core test machine (a VM; others' test suites and ROS graphs, some
-at SCHED_FIFO 20, ran on and off), the full run (6 s per rate):
+What the two knobs do on this machine (a 2-core VM, session 4, quiet machine, 6-20 s runs at 1 kHz):
 
-- Before (the driver with plain ``can.Message`` frames, CPU read around ``cycle()``, old figure
-  = ``cycle()`` median + the rest of the thread's CPU averaged): on an idle machine median 137
-  us (61.8 + 75.6), p99 235 us, mean 146 us, logic alone 5.4 us, 1000 Hz 0.51 % late, 500 Hz
-  sustained; the same code rerun at load average 1.9: median 123 us (59.0 + 64.0), p99 271 us,
-  mean 132 us, late 0.17 % (1000 Hz) / 0.13 % (500 Hz) / 0.07 % (250 Hz).
-- After (``CyclicFrame``, one CPU read per cycle, whole-turn figure) at load average 0.3, bare
-  sleep loop 0.00 % late at FIFO: median 104 us, p99 299 us, mean 119 us, logic alone 6.5 us,
-  late 0.15 % (1000 Hz) / 0.13 % (500 Hz) / 0.00 % (250 Hz): 250 Hz sustained. Spin variant
-  (200 us): 0.18 % / 0.23 % late for 255 / 241 us CPU per cycle. Process real time: 0.48 % /
-  0.07 % (500 Hz sustained). Scripted peer: 0.12 % / 0.27 %.
-- Old and new alternately, same harness, 1 kHz, load average 0.4-0.5: CPU mean per cycle
-  154.7 / 152.1 / 143.6 us before, 146.2 / 133.0 / 134.5 us after (-8 %); at load 1.0-1.3:
-  131.6 / 168.3 / 164.4 / 150.3 before, 132.8 / 139.3 / 153.0 / 133.0 after.
-- Where the ~104 us go (quiet machine): a bare sleep to a 1 kHz slot costs 20-40 us of CPU per
-  cycle on this VM by itself (33 us in that run; it varies with the machine's state); the one
-  send per cycle that wakes the emulated drives' receive thread 12-32 us wall (futex wake of a
-  thread on the other core), each other send 3-4 us (python-can's copy and queue); the
-  reception of ~3.3 frames 15-25 us; the driver's own logic 5-7 us. The wake-up and the other
-  core's share of the interpreter lock are the in-process emulator's, not the driver's: on the
-  robot the drives are on the wire.
-- The late cycles on a quiet machine (0.5-6 ms stalls, 0.1-0.6 % at 1 kHz) are not the
-  collector (its long collections all fall in the start-up, before the timed window) nor the
-  machine's scheduling alone (the bare FIFO loop is late 0.00 % in the same run); most likely
-  they are waits for the interpreter lock held by the emulated drives' threads sharing the
-  process (not proven: the lighter scripted peer is late about as often at 1 kHz).
+- A bare sleep-to-schedule loop is late (> 0.5 ms) 0.3-4.5 % of the slots untuned, in 1-8 ms
+  gaps, and costs 32-44 us of CPU per sleep. A normally scheduled busy-wait loop is late 0.00 %:
+  the gaps are the way back of a halted virtual CPU, not the scheduler. Held at 0 us of wake-up
+  latency, the idle CPUs poll (cpuidle haltpoll, POLL state) instead of halting: the same loop
+  is late 0.00-0.18 % for 17-22 us per sleep.
+- The driver, untuned: 109-161 us CPU median per cycle, late 0.02-2.1 %; pinned only: 75-115
+  us, 0.4-0.7 %; latency only: 84-86 us, 0.05-0.08 %; both: 52-54 us (p99 76-142 us), late
+  0.00-0.03 %. The pinning removes the cross-CPU wake-up of the emulated drives' receive thread
+  (28 us a cycle before, an inter-processor interrupt, which a VM exits for) and the interpreter
+  lock's trips between CPUs; the latency request halves the cost of the sleep.
+- The late cycles left (tuned) are stalls of 0.6-2.5 ms, one or two a second. A bare sleep loop
+  in the same configuration (pinned, SCHED_FIFO, wake-up latency 0; also with a SCHED_IDLE
+  busy loop keeping its CPU from idling) has as many: 0.04-0.22 % of 1 kHz slots over 20 s runs,
+  counted as the driver counts. A loop that never sleeps has none (0.00 % over 6 s, twice).
+  This VM's wake-up timer is sometimes that late; only a whole core of busy-waiting avoids it.
+  So the < 0.1 % criterion at 1 kHz is at this machine's floor: ``driver_late_pct_1khz`` is
+  reported beside ``sleep_loop_late_pct_1khz`` of the same run.
+- Earlier (session 3, untuned only): ``CyclicFrame`` pre-built frames and one CPU read per cycle
+  took the median from ~137 to ~104-139 us; a 200 us spin before each SYNC
+  (``sync_spin_s``) cut the late cycles to 0.12 % for 250 us of CPU per cycle; the other
+  threads of the process at SCHED_FIFO 5 gave 0.33 %. Neither is needed with the two knobs.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import gc
 import math
 import os
 import time
 import uuid
+from collections.abc import Iterator
 
 import can
 import numpy as np
@@ -92,22 +92,46 @@ RATES_HZ = (1000, 500, 250, 100)
 #: (``realtime_priority``). On a shared machine a normally scheduled thread that sleeps to a
 #: 1 ms schedule is itself late several % of the time (see the baseline in the notes).
 RT_PRIORITY = 10
-#: ``sync_spin_s`` of the spin variant (the driver's default is 0: sleep to the slot).
-SPIN_S = 2e-4
-#: SCHED_FIFO priority of every other thread in the process-real-time variant (below the SYNC
-#: thread's, as sam-winch-driver's ``process_realtime_priority`` would be set).
-PEER_PRIORITY = 5
+#: The tuned configuration's wake-up latency request [us] (``cpu_dma_latency_us``).
+TUNED_LATENCY_US = 0
 #: Collect and freeze the start-up objects once the drives are enabled, as sam-winch-driver does.
 FREEZE_GC = os.environ.get('SAM_BENCH_DRIVER_FREEZE_GC', '1') != '0'
 
 
-def _sleep_baseline(priority: int, n: int = 3000, period: float = 1e-3) -> tuple[float, float]:
+@contextlib.contextmanager
+def _host(tuned: bool) -> Iterator[str]:
+    """The tuned configuration for the duration of the block (every thread of this process on
+    the last CPU, the wake-up latency request held), or nothing; yields what was applied or refused."""
+    from sam_description.realtime import CpuLatencyRequest, available_cpus, process_affinity, set_process_affinity
+
+    if not tuned:
+        yield 'untuned (all CPUs, no wake-up latency request)'
+        return
+    cpu = max(available_cpus())
+    before = sorted(set().union(*process_affinity()))
+    why = set_process_affinity([cpu])
+    request, why_latency = CpuLatencyRequest.open(TUNED_LATENCY_US)
+    try:
+        yield (f'tuned: {why or f"every thread on CPU {cpu}"}; '
+               f'{why_latency or f"wake-up latency held at {TUNED_LATENCY_US} us"}')
+    finally:
+        if request is not None:
+            request.close()
+        set_process_affinity(before)
+
+
+def _sleep_baseline(priority: int, duration: float, period: float = 1e-3) -> tuple[float, float]:
     """(% of slots a bare sleep-to-schedule loop (no work) starts more than half a period late,
-    its thread CPU per slot [us]: what one sleep to the next slot costs on this machine)."""
+    its thread CPU per slot [us]: what one sleep to the next slot costs on this machine).
+
+    Counted as the driver counts (``WinchDriver._loop``): after a stall the slots already past
+    are dropped, not each counted late, so that one stall is one late cycle in both figures.
+    """
     import os
     import threading
 
     out: list[float] = []
+    n = max(1, round(duration / period))
 
     def loop() -> None:
         if priority:
@@ -121,44 +145,17 @@ def _sleep_baseline(priority: int, n: int = 3000, period: float = 1e-3) -> tuple
             d = slot - time.monotonic()
             if d > 0:
                 time.sleep(d)
-            late += time.monotonic() - slot > 0.5 * period
+            now = time.monotonic()
+            late += now - slot > 0.5 * period
             slot += period
+            if now - slot > period:
+                slot += int((now - slot) / period) * period
         out.extend((100.0 * late / n, (time.thread_time() - c0) / n * 1e6))
 
     t = threading.Thread(target=loop)
     t.start()
     t.join()
     return out[0], out[1]
-
-
-def _set_other_threads_fifo(priority: int, keep: set[int]) -> list[int]:
-    """Every thread of this process but ``keep`` (native ids) to SCHED_FIFO ``priority``; the ids switched.
-
-    As ``process_realtime_priority`` does in sam-winch-driver: here it also covers the emulated
-    drives' threads, which share the process (and its interpreter lock) with the driver.
-    """
-    import os
-
-    done = []
-    for tid in (int(t) for t in os.listdir('/proc/self/task')):
-        if tid in keep:
-            continue
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            done.append(tid)
-        except OSError:
-            pass
-    return done
-
-
-def _restore_threads(tids: list[int]) -> None:
-    import os
-
-    for tid in tids:
-        try:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
 
 
 class _NullBus(can.BusABC):
@@ -234,35 +231,23 @@ def _failed(why: str) -> dict:
             'null_cpu_us': empty, 'c0': 0}
 
 
-def _run(rate_hz: int, duration: float, peer: str = 'emulated', *, spin_s: float | None = None,
-         peer_priority: int = 0, time_sends: bool = False) -> dict:
-    """One timed run; ``spin_s`` None = the driver's default ``sync_spin_s``; ``peer_priority`` > 0:
-    every other thread of the process at that SCHED_FIFO priority; ``time_sends``: wall time of
-    each send of the SYNC thread (a wrapper around ``bus.send``: a diagnostic run, not a figure's)."""
+def _run(rate_hz: int, duration: float, peer: str = 'emulated', *, tuned: bool = True) -> dict:
+    """One timed run in the tuned or untuned host configuration (:func:`_host`)."""
+    with _host(tuned) as host:
+        return {**_timed(rate_hz, duration, peer, null_bus=rate_hz == RATES_HZ[0] and peer == 'emulated'),
+                'host': host}
+
+
+def _timed(rate_hz: int, duration: float, peer: str, *, null_bus: bool) -> dict:
     channel = f'bench-{uuid.uuid4().hex[:8]}'
-    switched: list[int] = []
-    sends: list[tuple[int, int]] = []
     with _peer(peer, channel) as bank:
-        extra = {} if spin_s is None else {'sync_spin_s': spin_s}
-        cfg = DriverConfig.from_sam_config(sync_period_s=1.0 / rate_hz, max_rate=0.05, realtime_priority=RT_PRIORITY,
-                                           **extra)
+        cfg = DriverConfig.from_sam_config(sync_period_s=1.0 / rate_hz, max_rate=0.05, realtime_priority=RT_PRIORITY)
         drv = WinchDriver(cfg, can.Bus(interface='virtual', channel=channel), own_bus=True)
         try:
             drv.start()
         except WinchError as exc:  # e.g. starved at start-up on a loaded machine: say so, go on
             return _failed(f'start failed: {exc}')
         try:
-            if time_sends:
-                real_send, clock_ns = drv.network.bus.send, time.perf_counter_ns
-
-                def timed_send(msg: can.Message, timeout: float | None = None) -> None:
-                    a = clock_ns()
-                    real_send(msg, timeout)
-                    sends.append((msg.arbitration_id, clock_ns() - a))
-
-                drv.network.bus.send = timed_send
-            if peer_priority:
-                switched = _set_other_threads_fifo(peer_priority, {drv._thread.native_id})
             try:
                 drv.enable()
             except WinchError as exc:
@@ -290,7 +275,7 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated', *, spin_s: float
             faults = drv.status().message if drv.mode.value != 'enabled' else ''
             # a cheap null-bus figure on the same driver (after the timed run)
             null_cpu: list[float] = []
-            if rate_hz == RATES_HZ[0] and peer == 'emulated':
+            if null_bus:
                 drv._stop.set()
                 drv._thread.join()
                 real, drv.network.bus = drv.network.bus, _NullBus()
@@ -300,12 +285,11 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated', *, spin_s: float
                     null_cpu.append((time.thread_time_ns() - a) * 1e-3)
                 drv.network.bus = real
                 drv._thread = None
-            return {'cycles': n, 'late': late, 'rx_thread_per_cycle_s': rx / max(n, 1), 'sends': sends,
+            return {'cycles': n, 'late': late, 'rx_thread_per_cycle_s': rx / max(n, 1),
                     'all_per_cycle_s': (sy + rx) / max(n, 1), 'cpu': cpu, 'busy': busy, 'lateness': lateness,
                     'skipped': drv.stats.skipped, 'faults': faults, 'null_cpu_us': np.array(null_cpu),
                     'c0': n0}
         finally:
-            _restore_threads(switched)
             drv.stop()
             if FREEZE_GC:
                 gc.unfreeze()  # the next run's start-up objects are its own
@@ -313,7 +297,6 @@ def _run(rate_hz: int, duration: float, peer: str = 'emulated', *, spin_s: float
 
 def run(args) -> dict[str, dict]:
     import sys
-
 
     quick = getattr(args, 'quick', False)
     previous = sys.getswitchinterval()
@@ -324,30 +307,24 @@ def run(args) -> dict[str, dict]:
         sys.setswitchinterval(previous)
 
 
+def _baseline(tuned: bool, duration: float) -> tuple[float, float]:
+    with _host(tuned):
+        return _sleep_baseline(RT_PRIORITY, duration)
+
+
 def _figures(quick: bool) -> dict[str, dict]:
     import os
 
-    duration = 2.0 if quick else 6.0
-    (base_normal, sleep_cpu_normal), (base_rt, sleep_cpu_rt) = _sleep_baseline(0), _sleep_baseline(RT_PRIORITY)
+    duration = 2.0 if quick else 10.0
+    (base_tuned, sleep_cpu_tuned) = _baseline(True, duration)
+    (base_untuned, sleep_cpu_untuned) = _baseline(False, duration)
     results = {rate: _run(rate, duration) for rate in RATES_HZ}
     light = {rate: _run(rate, duration, 'scripted') for rate in RATES_HZ[:2]}
-    spin = {rate: _run(rate, duration, spin_s=SPIN_S) for rate in RATES_HZ[:2]}
-    prt = {rate: _run(rate, duration, peer_priority=PEER_PRIORITY) for rate in RATES_HZ[:2]}
-    timed = _run(RATES_HZ[0], min(duration, 2.0), time_sends=True)
-    r1k = results[RATES_HZ[0]]
-    cpu_med = float(np.median(r1k['cpu'])) * 1e6
-    cpu_p99 = float(np.percentile(r1k['cpu'], 99)) * 1e6
-    busy_med = float(np.median(r1k['busy'])) * 1e6
-    rx_us = r1k['rx_thread_per_cycle_s'] * 1e6  # a receive thread of the driver's, if any (none now)
-    # wall time of each send by COB-ID: the first RPDO of a cycle wakes the emulated drives'
-    # receive thread (blocked in the virtual bus's queue), the others find it awake
-    by_id: dict[int, list[int]] = collections.defaultdict(list)
-    for cob, ns in timed['sends'][len(timed['sends']) // 4:]:
-        by_id[cob].append(ns)
-    first_cob = 0x200 + DriverConfig.from_sam_config().node_ids[0]
-    first_us = float(np.median(by_id.get(first_cob, [0]))) * 1e-3
-    other_us = float(np.median([ns for cob, v in by_id.items() if cob != first_cob and cob < 0x600 for ns in v]
-                               or [0])) * 1e-3
+    untuned = {rate: _run(rate, duration, tuned=False) for rate in RATES_HZ[:2]}
+    r1k, u1k = results[RATES_HZ[0]], untuned[RATES_HZ[0]]
+
+    def us(x: np.ndarray, q: float) -> float:
+        return float(np.percentile(x, q)) * 1e6
 
     def pct(r: dict) -> float:
         return 100.0 * r['late'] / max(r['cycles'], 1)
@@ -356,63 +333,69 @@ def _figures(quick: bool) -> dict[str, dict]:
         ok = [rate for rate, r in runs.items() if pct(r) < 0.1 and not r['faults']]
         return max(ok) if ok else 0
 
-    def notes_of(runs: dict[int, dict], cpu: bool = False) -> str:
-        return ', '.join(f'{rate} Hz: {pct(r):.2f} % late of {r["cycles"]}'
-                         + (f' (CPU median {float(np.median(r["cpu"])) * 1e6:.0f} us/cycle)' if cpu else '')
+    def notes_of(runs: dict[int, dict]) -> str:
+        return ', '.join(f'{rate} Hz: {pct(r):.2f} % late of {r["cycles"]} (CPU median {us(r["cpu"], 50):.0f} us)'
                          + (f' (FAULT {r["faults"]})' if r['faults'] else '') for rate, r in runs.items())
 
-    max_hz = sustained_of(results)
-    load_note = (f'; SYNC thread SCHED_FIFO {RT_PRIORITY}; baseline: a bare 1 kHz sleep loop is late '
-                 f'{base_normal:.2f} % (normal) / {base_rt:.2f} % (FIFO) here; machine load average '
-                 f'{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores')
-    notes = notes_of(results)
-    light_notes = notes_of(light)
+    machine = f'; machine load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores'
+    tuned_note = (f'; {r1k["host"]}; SYNC thread SCHED_FIFO {RT_PRIORITY}; a bare 1 kHz sleep loop in the same '
+                  f'configuration: {base_tuned:.2f} % late, {sleep_cpu_tuned:.0f} us CPU per sleep{machine}')
+    untuned_note = (f'; {u1k["host"]}; SYNC thread SCHED_FIFO {RT_PRIORITY}; a bare 1 kHz sleep loop in the same '
+                    f'configuration: {base_untuned:.2f} % late, {sleep_cpu_untuned:.0f} us CPU per sleep{machine}')
     l1k = bus_load_of(DriverConfig.from_sam_config(sync_period_s=1e-3))
     l500 = bus_load_of(DriverConfig.from_sam_config(sync_period_s=2e-3))
-    jitter_p99 = float(np.percentile(r1k['lateness'], 99)) * 1e6
+    rx_us = r1k['rx_thread_per_cycle_s'] * 1e6  # a receive thread of the driver's, if any (none now)
+
+    def cpu_note(r: dict) -> str:
+        return (f'3 emulated drives, virtual bus, 1 kHz, {r["cycles"]} cycles: CPU of the SYNC thread per cycle, all '
+                f'of it (sleep, reception, cycle(), bookkeeping), median {us(r["cpu"], 50):.1f} us, p99 '
+                f'{us(r["cpu"], 99):.1f} us (+ a separate receive thread {r["rx_thread_per_cycle_s"] * 1e6:.1f} '
+                f'us/cycle); cycle() wall median {us(r["busy"], 50):.1f} us')
+
     return {
         'driver_cycle_cpu_median_us': {
-            'value': cpu_med + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
-            'note': f'3 emulated drives, virtual bus, 1 kHz, {r1k["cycles"]} cycles: median CPU of the SYNC '
-                    f'thread per cycle, all of it (wait, reception, cycle(), bookkeeping) {cpu_med:.1f} us '
-                    f'(+ a separate receive thread {rx_us:.1f} us/cycle); cycle() wall median {busy_med:.1f} us. '
-                    f'Where it goes: one sleep to the slot costs {sleep_cpu_rt:.0f} us CPU here (bare loop, FIFO; '
-                    f'{sleep_cpu_normal:.0f} us normal); a send that wakes the emulated drives\' receive thread '
-                    f'(the first RPDO of each cycle) {first_us:.1f} us wall median, every other send '
-                    f'{other_us:.1f} us; the driver\'s own logic: driver_cycle_cpu_nullbus_median_us{load_note}'},
+            'value': us(r1k['cpu'], 50) + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
+            'note': cpu_note(r1k) + "; the driver's own logic: driver_cycle_cpu_nullbus_median_us" + tuned_note},
         'driver_cycle_cpu_p99_us': {
-            'value': cpu_p99 + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
-            'note': f'p99 of the same per-cycle CPU {cpu_p99:.1f} us (+ receive thread {rx_us:.1f} us/cycle mean)'},
+            'value': us(r1k['cpu'], 99) + rx_us, 'unit': 'us', 'goal': 100, 'better': 'lower',
+            'note': 'p99 of the per-cycle CPU of driver_cycle_cpu_median_us' + tuned_note},
         'driver_cpu_per_cycle_mean_us': {
             'value': r1k['all_per_cycle_s'] * 1e6, 'unit': 'us', 'goal': 100, 'better': 'lower',
-            'note': 'all CPU of the driver\'s threads (cycle thread whole, receive thread if any) over the 1 kHz '
-                    'run / cycles'},
+            'note': "all CPU of the driver's threads (cycle thread whole, receive thread if any) over the 1 kHz "
+                    'run / cycles' + tuned_note},
         'driver_cycle_cpu_nullbus_median_us': {
             'value': float(np.median(r1k['null_cpu_us'])), 'unit': 'us', 'goal': 100, 'better': 'lower',
-            'note': 'cycle() alone with a no-op bus send (the driver\'s own share, no virtual-backend copies); '
+            'note': "cycle() alone with a no-op bus send (the driver's own share, no virtual-backend copies); "
                     f'p99 {float(np.percentile(r1k["null_cpu_us"], 99)):.1f} us'},
         'driver_max_sync_hz': {
-            'value': max_hz, 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
-            'note': f'< 0.1 % of cycles later than half a period, in-process with the emulated drives; '
-                    f'{notes}{load_note}'},
-        'driver_max_sync_hz_spin': {
-            'value': sustained_of(spin), 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
-            'note': f'as driver_max_sync_hz (1000, 500 Hz) with sync_spin_s = {SPIN_S * 1e6:.0f} us (sleep to '
-                    f'{SPIN_S * 1e6:.0f} us before the slot, receive, spin to it; the spin is in the CPU figures '
-                    f'given here); {notes_of(spin, cpu=True)}{load_note}'},
-        'driver_max_sync_hz_process_rt': {
-            'value': sustained_of(prt), 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
-            'note': f'as driver_max_sync_hz (1000, 500 Hz) with every other thread of the process (the emulated '
-                    f'drives\', the command stream) at SCHED_FIFO {PEER_PRIORITY}, as process_realtime_priority '
-                    f'sets them in sam-winch-driver: no thread holding the interpreter lock is preempted by the '
-                    f'machine\'s other processes; {notes_of(prt, cpu=True)}{load_note}'},
+            'value': sustained_of(results), 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
+            'note': '< 0.1 % of cycles later than half a period, in-process with the emulated drives; '
+                    f'{notes_of(results)}' + tuned_note},
         'driver_max_sync_hz_scripted_peer': {
             'value': sustained_of(light), 'unit': 'Hz', 'goal': 1000, 'better': 'higher',
-            'note': 'as driver_max_sync_hz with the frame-scripted drives of the tests instead of the emulator '
-                    f'(isolates the driver from the emulator\'s share of the interpreter); {light_notes}{load_note}'},
+            'note': 'as driver_max_sync_hz with the frame-scripted drives of the tests instead of the emulator; '
+                    f'{notes_of(light)}' + tuned_note},
+        'driver_late_pct_1khz': {
+            'value': pct(r1k), 'unit': '%', 'goal': 0.1, 'better': 'lower',
+            'note': f'cycles at 1 kHz starting more than half a period late, of {r1k["cycles"]}; compare '
+                    'sleep_loop_late_pct_1khz, the floor of this machine' + tuned_note},
+        'sleep_loop_late_pct_1khz': {
+            'value': base_tuned, 'unit': '%', 'goal': None, 'better': 'lower',
+            'note': f'a bare sleep-to-schedule loop (no work) at 1 kHz for {duration:g} s in the tuned configuration, '
+                    'counted as the driver counts: what any thread that sleeps to a 1 kHz schedule gets here '
+                    f'(untuned: {base_untuned:.2f} %){machine}'},
         'driver_sync_lateness_p99_us': {
-            'value': jitter_p99, 'unit': 'us', 'goal': 500, 'better': 'lower',
-            'note': 'SYNC start minus its slot at 1 kHz (late = more than 500 us)'},
+            'value': us(r1k['lateness'], 99), 'unit': 'us', 'goal': 500, 'better': 'lower',
+            'note': 'SYNC start minus its slot at 1 kHz (late = more than 500 us)' + tuned_note},
+        'driver_cycle_cpu_median_us_untuned': {
+            'value': us(u1k['cpu'], 50), 'unit': 'us', 'goal': None, 'better': 'lower',
+            'note': cpu_note(u1k) + untuned_note},
+        'driver_max_sync_hz_untuned': {
+            'value': sustained_of(untuned), 'unit': 'Hz', 'goal': None, 'better': 'higher',
+            'note': f'as driver_max_sync_hz (1000, 500 Hz), untuned; {notes_of(untuned)}' + untuned_note},
+        'driver_sync_lateness_p99_us_untuned': {
+            'value': us(u1k['lateness'], 99), 'unit': 'us', 'goal': None, 'better': 'lower',
+            'note': 'SYNC start minus its slot at 1 kHz, untuned' + untuned_note},
         'can_bus_load_1khz_pct': {
             'value': 100 * l1k.load, 'unit': '%', 'goal': 80, 'better': 'lower', 'note': l1k.describe()},
         'can_bus_load_500hz_pct': {
