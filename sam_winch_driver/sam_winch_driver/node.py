@@ -30,7 +30,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -117,7 +117,10 @@ class WinchDriverNode(Node):
         if iface not in INTERFACES:
             raise ConfigurationError('interface', iface, f'one of {", ".join(INTERFACES)}')
         ids = tuple(int(i) for i in p('node_ids').value)
-        cpus = p('cpu_affinity').value
+        try:
+            cpus = p('cpu_affinity').value
+        except ParameterUninitializedException:
+            cpus = None  # not set: all CPUs
         try:
             validate_cpus(list(cpus) if cpus is not None else None)
             validate_latency(p('cpu_dma_latency_us').value, allow_none=True)
