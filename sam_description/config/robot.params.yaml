@@ -11,6 +11,10 @@
     sync_period_s: 0.002        # 500 Hz: 39.5 % bus load (1 kHz: 78.8 %, just under the 80 % budget)
     auto_enable: false          # enable explicitly: call /sam/winch_driver/enable once the arm is up
     realtime_priority: 80       # SCHED_FIFO for the SYNC thread (needs CAP_SYS_NICE or an rtprio limit)
+    cpu_affinity: [1]           # every thread of the driver on one CPU (ideally one kept free: isolcpus=1)
+    cpu_dma_latency_us: 0       # CPUs poll instead of halting while the driver runs (write access to
+                                # /dev/cpu_dma_latency); on the test VM these two halve the CPU per
+                                # cycle and cut late SYNCs ~5x (bench/bench_driver.py)
 /sam/sam_admittance:
   ros__parameters:
     rate_hz: 500.0
