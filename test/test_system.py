@@ -173,7 +173,15 @@ def test_killing_the_driver_holds_and_a_restart_recovers(tmp_path: Path, monitor
     from sam_msgs.msg import DriveStatus
 
     with Graph(tmp_path / 'logs', say=lambda m: None) as g:
-        procs = start_closed_loop(g, RunConfig('kill', control_rate_hz=500.0, can_rate_hz=500.0), None, monitor)
+        run = RunConfig('kill', control_rate_hz=500.0, can_rate_hz=500.0)
+        procs = start_closed_loop(g, run, None, monitor)
+        # the graph's driver runs pinned (RunConfig.driver_cpus): every thread of it
+        from sam_description.realtime import process_affinity
+
+        pinned = set(run.resolved_driver_cpus())
+        if pinned:
+            masks = process_affinity(procs['driver'].pid)
+            assert masks and all(m == pinned for m in masks), masks
         ref0 = monitor.get('platform/reference').position
         procs['driver'].send_signal(signal.SIGKILL)
         wait_for(lambda: not procs['driver'].alive(), 10, message='driver killed')

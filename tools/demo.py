@@ -187,8 +187,10 @@ def main(argv: list[str] | None = None) -> int:
         sched = 'SCHED_FIFO 20 for every process of the loop'
     else:
         sched = 'normal scheduling (this user may not use SCHED_FIFO: expect missed cycles, see the README)'
+    pinned = cfg.resolved_driver_cpus()
     say(f'control rate {cfg.control_rate_hz:.0f} Hz, CAN SYNC {cfg.can_rate_hz:.0f} Hz, sam-wbc on '
-        f'{cfg.wbc_trigger}, {sched}')
+        f'{cfg.wbc_trigger}, {sched}; sam-winch-driver on CPU {pinned or "any"}, CPU wake-up latency '
+        f'{cfg.cpu_latency_us} us while it runs (where permitted)')
     try:
         on, loops['winches_on'] = run_once(RunConfig('winches_on', winches_enabled=True, **rt), out, monitor,
                                            trajectory=traj, joy_bag=None, settle_s=args.settle,

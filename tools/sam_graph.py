@@ -70,6 +70,24 @@ class RunConfig:
     #: as the LWR's FRI pairs them) or 'timer' (its own rate_hz; the phase to the plant's steps
     #: drifts and jitter near a step boundary counts as a missed cycle)
     wbc_trigger: str = 'joint_state'
+    #: sam-winch-driver's ``cpu_affinity``: None = the machine's last CPU where it has more than
+    #: one, [] = all CPUs. Pinned, its SYNC thread, CAN receive thread and DDS threads never wake
+    #: one another across CPUs (bench/bench_driver.py: half the CPU per cycle). Measured here, 60 s
+    #: windows alternating: 0.71-1.28 % missed cycles pinned (with cpu_latency_us 0), 0.80-4.10 %
+    #: not (README, Known limits). sam-can-hub pinned beside it was no better (0.78, 2.78 %).
+    driver_cpus: list[int] | None = None
+    #: sam-winch-driver's ``cpu_dma_latency_us`` (held machine-wide while it runs: idle CPUs
+    #: poll instead of halting); -1 = no request
+    cpu_latency_us: int = 0
+
+    def resolved_driver_cpus(self) -> list[int]:
+        """:attr:`driver_cpus` with None resolved ([] = all CPUs)."""
+        if self.driver_cpus is not None:
+            return list(self.driver_cpus)
+        from sam_description.realtime import available_cpus
+
+        cpus = sorted(available_cpus())
+        return cpus[-1:] if len(cpus) > 1 else []
 
 
 class Monitor:
@@ -260,6 +278,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         prio = 20 if can_use_realtime() else 0
     p: dict[str, EntryPointProcess] = {}
     url = ''
+    driver_cpus = run.resolved_driver_cpus()
     if not ideal:
         port = free_port()
         url = f'ws://127.0.0.1:{port}/'
@@ -279,7 +298,9 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     if not ideal:
         drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
                'heartbeat_timeout_s': 1.0, 'realtime_priority': prio,
-               'process_realtime_priority': prio}
+               'process_realtime_priority': prio, 'cpu_dma_latency_us': run.cpu_latency_us}
+        if driver_cpus:
+            drv['cpu_affinity'] = list(driver_cpus)
         drv.update(run.driver)
         p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
     # one admittance step per platform force, replayed by sam-wbc with the same dt: one rate for both
