@@ -7,7 +7,7 @@ it; start-up objects collected and frozen after enabling, as the node does, ``FR
 
 Two host configurations, both with the SYNC thread at SCHED_FIFO ``RT_PRIORITY``:
 
-- **tuned** (the main keys; what ``config/robot.params.yaml`` sets on sam-winch-driver, and
+- **tuned** (the main keys; what ``sam_description/config/robot.params.yaml`` sets on sam-winch-driver, and
   what cyclictest does for its own measurements): every thread of the process on one CPU
   (``cpu_affinity``, the last CPU) and the machine's CPU wake-up latency held at 0 us
   (``cpu_dma_latency_us``, PM QoS). Here that also puts the emulated drives' threads on the
