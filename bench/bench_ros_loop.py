@@ -128,6 +128,9 @@ def _run(args, prio: int) -> dict[str, dict]:
     missed = int(np.sum(np.floor(dt_ms[late] / period_ms + 0.5) - 1))
     missed = max(missed, expected - t.size)
     sched = f'every process SCHED_FIFO {prio}' if prio else 'normal scheduling'
+    run = RunConfig('bench')
+    sched += (f', sam-winch-driver on CPU {run.resolved_driver_cpus() or "any"} with the CPU wake-up latency '
+              f'held at {run.cpu_latency_us} us')
     if 'command_interval_ms_p99' not in d1:
         raise RuntimeError('sam-sim reported no command intervals')
     c50, c99, cmax = (float(d1[f'command_interval_ms_{k}']) for k in ('p50', 'p99', 'max'))
