@@ -277,12 +277,13 @@ def tune_node_cpus(node: Any, cpus: object, latency_us: int) -> CpuLatencyReques
     """``cpu_affinity`` and ``cpu_dma_latency_us`` for a ROS node's process, logged on the
     node's logger (a warning when refused, one info line when applied). Returns the held
     latency request (keep it for the node's lifetime) or None. ValueError on invalid values."""
+    wanted = validate_cpus(cpus)
     why = set_process_affinity(cpus)
     log = node.get_logger()
     if why:
         log.warning(f'cpu_affinity: {why}')
-    elif validate_cpus(cpus):
-        log.info(f'every thread of {node.get_name()} on CPU {sorted(validate_cpus(cpus) or ())}')
+    elif wanted:
+        log.info(f'every thread of {node.get_name()} on CPU {sorted(wanted)}')
     request, why = CpuLatencyRequest.open(latency_us)
     if why:
         log.warning(f'cpu_dma_latency_us: {why}')

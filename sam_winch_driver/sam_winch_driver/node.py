@@ -118,15 +118,16 @@ class WinchDriverNode(Node):
             raise ConfigurationError('interface', iface, f'one of {", ".join(INTERFACES)}')
         ids = tuple(int(i) for i in p('node_ids').value)
         try:
-            cpus = p('cpu_affinity').value
+            cpus: list[int] | None = list(p('cpu_affinity').value)
         except ParameterUninitializedException:
             cpus = None  # not set: all CPUs
-        try:
-            validate_cpus(list(cpus) if cpus is not None else None)
-            validate_latency(p('cpu_dma_latency_us').value, allow_none=True)
-        except ValueError as exc:
-            name = 'cpu_affinity' if 'affinity' in str(exc) else 'cpu_dma_latency_us'
-            raise ConfigurationError(name, p(name).value, str(exc)) from None
+        for name, check in (('cpu_affinity', lambda: validate_cpus(cpus)),
+                            ('cpu_dma_latency_us',
+                             lambda: validate_latency(p('cpu_dma_latency_us').value, allow_none=True))):
+            try:
+                check()
+            except ValueError as exc:
+                raise ConfigurationError(name, p(name).value, str(exc)) from None
         self.config = DriverConfig.from_sam_config(
             cfg, node_ids=ids, bitrate=p('bitrate').value, sync_period_s=p('sync_period_s').value,
             heartbeat_period_s=p('heartbeat_period_s').value, heartbeat_timeout_s=p('heartbeat_timeout_s').value,
@@ -158,8 +159,7 @@ class WinchDriverNode(Node):
         # before start(): the SYNC thread sets its own realtime_priority
         make_node_realtime(self, prio, 'process_realtime_priority')
         # also before start(): the SYNC thread inherits the CPU mask
-        self._latency_request = tune_node_cpus(self, list(cpus) if cpus is not None else None,
-                                               int(p('cpu_dma_latency_us').value))
+        self._latency_request = tune_node_cpus(self, cpus, int(p('cpu_dma_latency_us').value))
         freeze_gc()  # the node's start-up objects: not traversed by the collector while the SYNC runs
         self.driver.start()
         freeze_gc()  # the driver's (object dictionaries, canopen), once, while the drives are disabled

@@ -114,36 +114,28 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
     assert rc == 0, driver.output()
 
 
-def test_driver_refuses_a_configuration_above_the_bus_budget(spawn: Any) -> None:
-    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=virtual', '-p', 'channel:=budget',
-                   '-p', 'sync_period_s:=0.0005', name='sam-winch-driver')
+def refused_start(spawn: Any, channel: str, *params: str) -> str:
+    """Start sam-winch-driver on an empty virtual bus with ``params`` (``name:=value``); it must
+    exit 1; its output."""
+    args = [a for kv in params for a in ('-p', kv)]
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=virtual', '-p', f'channel:={channel}',
+                   *args, name='sam-winch-driver')
     driver.proc.wait(60)
     out = driver.output()
     assert driver.proc.returncode == 1, out
+    return out
+
+
+def test_driver_refuses_a_configuration_above_the_bus_budget(spawn: Any) -> None:
+    out = refused_start(spawn, 'budget', 'sync_period_s:=0.0005')
     assert 'ERROR: sam-winch-driver: computed CAN bus load 157.4 % exceeds max_bus_load 80.0 %' in out
     assert 'RPDO1: 3 x 6 B every 0.5 ms = 69.0 %' in out and 'Lengthen sync_period_s' in out
     assert 'not properly shut down' not in out
 
 
 def test_driver_exits_naming_the_silent_drives(spawn: Any) -> None:
-    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=virtual', '-p', 'channel:=empty',
-                   name='sam-winch-driver')
-    driver.proc.wait(60)
-    out = driver.output()
-    assert driver.proc.returncode == 1, out
+    out = refused_start(spawn, 'empty')
     assert 'no boot-up message' in out and 'node 1, node 2, node 3' in out
-
-
-def _threads_cpus(pid: int) -> list[str]:
-    out = []
-    for task in Path(f'/proc/{pid}/task').iterdir():
-        try:
-            for line in (task / 'status').read_text().splitlines():
-                if line.startswith('Cpus_allowed_list:'):
-                    out.append(line.split(':', 1)[1].strip())
-        except OSError:
-            pass  # the thread ended meanwhile
-    return out
 
 
 def test_cpu_affinity_and_wake_up_latency_are_applied_and_released(spawn: Any) -> None:
@@ -152,7 +144,7 @@ def test_cpu_affinity_and_wake_up_latency_are_applied_and_released(spawn: Any) -
     (or a warning naming the parameter where this user may not write the device)."""
     import os
 
-    from sam_description.realtime import CpuLatencyRequest, available_cpus
+    from sam_description.realtime import CpuLatencyRequest, available_cpus, process_affinity
 
     cpu = max(available_cpus())
     try:
@@ -169,8 +161,8 @@ def test_cpu_affinity_and_wake_up_latency_are_applied_and_released(spawn: Any) -
                    '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
     driver.wait_for_output('drives booted', 60)
     assert f'on CPU [{cpu}]' in driver.output()
-    cpus = _threads_cpus(driver.proc.pid)
-    assert len(cpus) > 3 and set(cpus) == {str(cpu)}, cpus  # the SYNC thread and the DDS threads too
+    masks = process_affinity(driver.proc.pid)
+    assert len(masks) > 3 and all(m == {cpu} for m in masks), masks  # the SYNC thread and the DDS threads too
     if writable:
         assert 'CPU wake-up latency held at 0 us' in driver.output()
         assert CpuLatencyRequest.current() == 0
@@ -183,9 +175,5 @@ def test_cpu_affinity_and_wake_up_latency_are_applied_and_released(spawn: Any) -
 
 
 def test_invalid_cpu_affinity_stops_the_driver_naming_it(spawn: Any) -> None:
-    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=virtual', '-p', 'channel:=cpus',
-                   '-p', 'cpu_affinity:=[999]', name='sam-winch-driver')
-    driver.proc.wait(60)
-    out = driver.output()
-    assert driver.proc.returncode == 1, out
+    out = refused_start(spawn, 'cpus', 'cpu_affinity:=[999]')
     assert 'ERROR: sam-winch-driver: cpu_affinity = [999] is invalid' in out and 'not on this machine' in out
