@@ -86,6 +86,23 @@ def spin(executor: Any, until: Callable[[], bool] | None = None) -> None:
         executor.spin_once(timeout_sec=0.1)
 
 
+def spin_node(node: Any, until: Callable[[], bool] | None = None) -> None:
+    """:func:`spin` ``node`` in its own :func:`make_executor`, which lets go of the node's
+    entities when it ends, however it ends.
+
+    The ``EventsExecutor`` registers a callback with rcl for every entity of its nodes; destroyed
+    with one still registered it aborts the process ("Destroying callback manager with callbacks
+    remaining"), e.g. when Ctrl-C lands between a node's destruction and the executor's.
+    """
+    executor = make_executor(node.context)
+    executor.add_node(node)
+    try:
+        spin(executor, until)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+
+
 def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseException], ...],
              argv: Sequence[str] | None = None, doc: str | None = None) -> int:
     """The Jazzy node ``main()``: --help, init, spin, clean shutdown; exit 1 naming a start-up error.
@@ -107,9 +124,7 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
     rc = 0
     try:
         node = make_node()
-        executor = make_executor()
-        executor.add_node(node)
-        spin(executor)
+        spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:

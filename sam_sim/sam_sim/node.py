@@ -100,7 +100,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sam_description.cli import exit_if_help, make_executor, spin
+from sam_description.cli import exit_if_help, spin_node
 from sam_description.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
@@ -883,9 +883,7 @@ def main(args: list[str] | None = None) -> int:
             # (as the standalone drive runner and the driver do)
             sys.setswitchinterval(5e-4)
         node.start()
-        executor = make_executor()
-        executor.add_node(node)
-        spin(executor, until=node.finished.is_set)
+        spin_node(node, until=node.finished.is_set)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -35,7 +35,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.cli import exit_if_help, make_executor, quiet_after_shutdown, spin
+from sam_description.cli import exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -321,9 +321,7 @@ def main(args: list[str] | None = None) -> int:
         # the C++ executor: winch/command at the control rate costs a third of what the Python
         # executors cost. One thread: a service that blocks (recover reboots the drives) holds
         # the topics until it answers; the SYNC thread and the drives' supervision go on.
-        executor = make_executor()
-        executor.add_node(node)
-        spin(executor)
+        spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (WinchError, ParameterException, can.CanError, OSError) as exc:
