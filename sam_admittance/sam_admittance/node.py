@@ -16,17 +16,18 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
   re-anchored on FK of the measured lengths, at rest, so sam-wbc's model stays the real platform
 - sub ``winch/status`` sam_msgs/WinchStatus (``enabled``, ``message``)
 - pub ``platform/reference`` sam_msgs/PlatformReference (reliable, keep last 1).
-  ``header.stamp`` = the stamp of the tau_p whose step produced it; a held reference (stale force,
-  winches off or not following, not started) is published by the timer at ``rate_hz``, stamped
-  with the current time (it matches no force sam-wbc sent, so sam-wbc uses it as is)
+  ``header.stamp`` = the stamp of the tau_p whose step produced it. A held reference is stamped
+  with the current time (it matches no force sam-wbc sent, so sam-wbc uses it as is): one per
+  received force while the winches are off or not following, and while no fresh force arrives
+  (stale, ``force_timeout_s``) one per tick of a watchdog timer at ``HOLD_WATCHDOG_HZ`` = 50 Hz
+  (``rate_hz`` if lower). Nothing is published before the start position is known.
 - pub ``winch/command`` sam_msgs/WinchCommand: lengths from ``Rigging.ik``, rates from
   ``Rigging.ik_jacobian`` (reliable, keep last 1)
 - pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz)
 
 Parameters (name, default, unit):
 
-- ``rate_hz`` 1000.0 Hz: the admittance step ``dt = 1 / rate_hz`` and the rate of the timer that
-  detects a stale force and publishes held references. Must equal sam-wbc's ``rate_hz`` (one step
+- ``rate_hz`` 1000.0 Hz: the admittance step ``dt = 1 / rate_hz``. Must equal sam-wbc's ``rate_hz`` (one step
   per force, and sam-wbc replays with the same dt; give both the same value, as tools/sam_graph.py
   and the params files do). A sender faster than dt (lower quartile of the force-stamp intervals
   below dt / 1.5) is reported as a rate mismatch (error log, diagnostics). Start-up only.
@@ -55,13 +56,16 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sam_description.cli import quiet_after_shutdown, run_node
+from sam_description.wire import FixedLayout
 from sam_description.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
     validate_priority,
 )
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 
 from sam_description import Rigging, RiggingError, load_config
 from sam_msgs.msg import PlatformReference, WinchCommand, WinchStatus
@@ -82,6 +86,9 @@ RATE_CHECK_SAMPLES = 101
 RATE_CHECK_EVERY = 50
 #: Accepted ratio between the median force interval and dt (beyond: sam-wbc runs at another rate).
 RATE_CHECK_FACTOR = 1.5
+#: the rate of the timer that detects a stale force and then publishes held references [Hz]
+#: (at most rate_hz); while forces arrive, each one is a step and publishes its reference
+HOLD_WATCHDOG_HZ = 50.0
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -143,13 +150,19 @@ class AdmittanceNode(Node):
         self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', COMMAND_QOS)
         self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force, FORCE_QOS)
+        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
+        # ~70 us of CPU per message on the loop's machine); both outputs are packed the same way
+        self._force_layout: FixedLayout | None = None
+        self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force_raw, FORCE_QOS, raw=True)
+        self._ref_layout = FixedLayout.of_message(PlatformReference(header=Header(frame_id='hook')))
+        self._cmd_layout = FixedLayout.of_message(WinchCommand(length=[0.0] * 3, velocity=[0.0] * 3))
         if not self.started:
             self._reason = 'waiting for winch/joint_states (measured cable lengths) to start'
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(JointState, 'winch/joint_states', self._on_lengths, reliable)
         self.create_subscription(WinchStatus, 'winch/status', self._on_winch_status, reliable)
-        self.create_timer(1.0 / rate, self._step)
+        # a watchdog, not the step clock (each force is one step): 50 Hz, or rate_hz if lower
+        self.create_timer(1.0 / min(rate, HOLD_WATCHDOG_HZ), self._step)
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         make_node_realtime(self, prio)
@@ -298,18 +311,36 @@ class AdmittanceNode(Node):
         return ''
 
     @quiet_after_shutdown
+    def _on_force_raw(self, raw: bytes) -> None:
+        layout = self._force_layout
+        v = layout.unpack(raw) if layout is not None else None
+        if v is None:  # the first force, or another layout (frame_id): rclpy
+            msg = deserialize_message(raw, WrenchStamped)
+            self._force_layout = layout = FixedLayout.learn(WrenchStamped, raw)
+            if layout is not None:
+                self._force_i, self._force_sec = layout.span('wrench.force.x').start, layout.span('header.stamp.sec').start
+            self._on_force(msg)
+            return
+        i, k = self._force_i, self._force_sec
+        self._integrate(np.array(v[i:i + 3], dtype=float), (v[k], v[k + 1]))
+
     def _on_force(self, msg: WrenchStamped) -> None:
         """One admittance step with this force; the reference carries the force's stamp."""
-        f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
+        self._integrate(np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z]),
+                        (msg.header.stamp.sec, msg.header.stamp.nanosec))
+
+    def _integrate(self, f: np.ndarray, stamp: tuple[int, int]) -> None:
         if not np.all(np.isfinite(f)):
             self._rejected += 1
             self.get_logger().error(f'rejected platform force: {NonFiniteForceError(f)} (not integrated)',
                                     throttle_duration_sec=self._throttle)
             return
         self._force_time = time.monotonic()
-        self._check_rate(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        self._check_rate(stamp[0] * 1_000_000_000 + stamp[1])
         if self._hold_reason():
-            return  # the timer publishes the held reference
+            if self.started:  # winches off or not following: one held reference per force
+                self._publish_held()
+            return
         try:
             state = self.core.step(f)
         except (AdmittanceError, RiggingError) as exc:
@@ -324,17 +355,23 @@ class AdmittanceNode(Node):
             self.get_logger().warning(f'reference limited by {", ".join(state.reasons)}: publishing the '
                                       'reachable one', throttle_duration_sec=self._throttle)
         self._steps += 1
-        self._publish(state, msg.header.stamp)
+        self._publish(state, stamp)
 
     @quiet_after_shutdown
     def _step(self) -> None:
-        """Timer at rate_hz: hold (stale force, winches off or not following), publish held references."""
+        """Watchdog timer: while no fresh force arrives, hold and publish held references."""
         if not self.started:
             # Publishing a guessed position would make sam-wbc latch its hold pose on it and the
             # winches drive the platform there: publish nothing until it is measured.
             self.get_logger().warning(f'{self._reason} (set initial_position to override)',
                                       throttle_duration_sec=max(self._throttle, 5.0))
             return
+        if time.monotonic() - self._force_time <= self._timeout:
+            return  # fresh forces: each one is integrated, or held, and published by _integrate
+        self._publish_held()
+
+    def _publish_held(self) -> None:
+        """Publish a held reference: winches off, winches not following, or a stale force."""
         age = time.monotonic() - self._force_time
         why = self._winches_not_following() if self.winches_enabled else ''
         if not self.winches_enabled:
@@ -353,34 +390,23 @@ class AdmittanceNode(Node):
                     pass
             self._reason = f'{why}: reference held at the measured platform position'
             self.get_logger().warning(self._reason, throttle_duration_sec=self._throttle)
-        elif age > self._timeout:
+        else:
             state = self.core.hold()
             self._reason = (f'platform force stale ({age:.3f} s > {self._timeout} s): holding'
                             if math.isfinite(age) else 'waiting for wbc/platform_force: holding')
             if math.isfinite(age):
                 self.get_logger().warning(self._reason, throttle_duration_sec=self._throttle)
-        else:
-            return  # fresh forces: each one is integrated and published by _on_force
         self._held = True
         self._publish(state, None)
 
-    def _publish(self, s: AdmittanceState, stamp: Any) -> None:
-        """Reference + winch command; ``stamp`` = the integrated force's stamp (None: now, held)."""
+    def _publish(self, s: AdmittanceState, stamp: tuple[int, int] | None) -> None:
+        """Reference + winch command; ``stamp`` = (sec, nanosec) of the integrated force (None: now, held)."""
         if stamp is None:
-            stamp = self.get_clock().now().to_msg()
-        ref = PlatformReference()
-        ref.header.stamp = stamp
-        ref.header.frame_id = 'hook'
-        ref.position.x, ref.position.y, ref.position.z = (float(v) for v in s.position)
-        ref.velocity.x, ref.velocity.y, ref.velocity.z = (float(v) for v in s.velocity)
-        ref.acceleration.x, ref.acceleration.y, ref.acceleration.z = (float(v) for v in s.acceleration)
-        ref.clamped = bool(s.clamped)
-        self.pub_ref.publish(ref)
-        cmd = WinchCommand()
-        cmd.header.stamp = stamp
-        cmd.length = [float(v) for v in s.lengths]
-        cmd.velocity = [float(v) for v in s.length_rates]
-        self.pub_cmd.publish(cmd)
+            stamp = self.get_clock().now().seconds_nanoseconds()
+        self.pub_ref.publish(self._ref_layout.pack((*stamp, *s.position.tolist(), *s.velocity.tolist(),
+                                                    *s.acceleration.tolist(), bool(s.clamped))))
+        self.pub_cmd.publish(self._cmd_layout.pack((*stamp, *np.asarray(s.lengths, dtype=float).tolist(),
+                                                    *np.asarray(s.length_rates, dtype=float).tolist())))
 
     def _publish_diagnostics(self) -> None:
         st = DiagnosticStatus(name='sam_admittance: admittance + rigging IK', hardware_id='sam')

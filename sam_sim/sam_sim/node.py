@@ -83,7 +83,6 @@ import math
 import sys
 import threading
 import time
-from array import array
 from fractions import Fraction
 from typing import Any
 
@@ -99,8 +98,10 @@ from rcl_interfaces.msg import (
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import exit_if_help, spin_node
+from sam_description.wire import FixedLayout
 from sam_description.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
@@ -226,11 +227,18 @@ class SimNode(Node):
         self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'arm/effort_command', self._on_command, 10)
+        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
+        # ~70 us of CPU per message on the loop's machine)
+        self.create_subscription(JointState, 'arm/effort_command', self._on_command_raw, 10, raw=True)
+        #: the layout of the last accepted effort command and where its efforts go (None: in order)
+        self._cmd_layout: FixedLayout | None = None
+        self._cmd_order: list[int] | None = None
         if isinstance(self.winches, IdealWinches):  # no CAN: the sim is the winch driver too
             self.create_subscription(WinchCommand, 'winch/command', self._on_winch_command, 10)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._js = JointState(name=self._joint_names)
+        # the joint state, serialized once; each step writes its numbers into a copy
+        self._js_layout = FixedLayout.of_message(JointState(name=self._joint_names, position=[0.0] * len(self._joint_names),
+                                                            velocity=[0.0] * len(self._joint_names), effort=[0.0] * len(self._joint_names)))
         self._clock_msg = Clock()
         self._clock_subscribed = True  # until the first check (step 0)
         self._imu_msg = Imu()
@@ -471,11 +479,33 @@ class SimNode(Node):
         return bank
 
     # ------------------------------------------------------------------ command input
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command_raw(self, raw: bytes) -> None:
+        layout = self._cmd_layout
+        v = layout.unpack(raw) if layout is not None else None
+        if v is None:  # the first command, or another layout: rclpy and every check
+            self._on_command(deserialize_message(raw, JointState), raw)
+            return
+        # the names and length of an accepted command: only the numbers are new
+        tau = np.array(v[self._cmd_effort], dtype=float)
+        if self._cmd_order is not None:
+            tau = tau[self._cmd_order]
+        if not math.isfinite(tau.sum()):
+            self._reject_efforts(tau)
+            return
+        i = self._cmd_sec
+        self._apply_command(tau, v[i] * 1_000_000_000 + v[i + 1])
+
+    def _on_command(self, msg: JointState, raw: bytes | None = None) -> None:
         tau = self._parse_command(msg)
         if tau is None:
             return
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if raw is not None:
+            self._cmd_layout = layout = FixedLayout.learn(JointState, raw)
+            if layout is not None:
+                self._cmd_effort, self._cmd_sec = layout.span('effort'), layout.span('header.stamp.sec').start
+        self._apply_command(tau, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def _apply_command(self, tau: np.ndarray, stamp_ns: int) -> None:
         with self._cmd_cond:
             if self._replied_ns == self._state_ns and self._settings['mode'] == 'lockstep':
                 # a second command for the same state (or a late reply after a timeout): it
@@ -522,33 +552,35 @@ class SimNode(Node):
                     f'rejected effort command: names {names} / {len(eff)} efforts must cover exactly '
                     f'{self._joint_names}; holding the last good one')
                 return None
-            order = [names.index(n) for n in self._joint_names]
+            order: list[int] | None = [names.index(n) for n in self._joint_names]
             eff = eff[order]
+        else:
+            order = None
         if eff.shape != (7,) or not np.all(np.isfinite(eff)):
-            self.sim.commands_rejected += 1
-            self._throttled('error', f'rejected effort command: need 7 finite efforts [N m], got {eff.tolist()}; '
-                                    'holding the last good one')
+            self._reject_efforts(eff)
             return None
+        self._cmd_order = order
         return eff
+
+    def _reject_efforts(self, eff: np.ndarray) -> None:
+        self.sim.commands_rejected += 1
+        self._throttled('error', f'rejected effort command: need 7 finite efforts [N m], got {eff.tolist()}; '
+                                 'holding the last good one')
 
     # ------------------------------------------------------------------ outputs
     def _publish_state(self) -> None:
         """Publish the state of the current step (called under the lock by the physics thread).
 
-        Hot path (every step): the messages are built once and updated in place (a message's
-        constructor costs more than its publication), the stamp is set field by field, and the
-        joint vectors go in as ``array('d')`` (what rclpy stores them as, no per-element checks).
+        Hot path (every step): the joint state is packed into its serialized layout
+        (sam_description.wire, no message object); the others are built once and updated in place
+        (a message's constructor costs more than its publication), the stamp field by field.
         """
         ph = self.sim.physics
         self._state_ns = t_ns = ph.steps * self._dt_ns  # exact integer sim time (no float round-off)
         sec, nanosec = divmod(t_ns, 1_000_000_000)
-        js = self._js  # first: the controller's input, the loop's critical path
-        st = js.header.stamp
-        st.sec, st.nanosec = sec, nanosec
-        js.position = array('d', ph.q_arm.tobytes())
-        js.velocity = array('d', ph.v_arm.tobytes())
-        js.effort = array('d', ph.tau_arm.tobytes())
-        self.pub_joints.publish(js)
+        # first: the controller's input, the loop's critical path
+        self.pub_joints.publish(self._js_layout.pack((sec, nanosec, *ph.q_arm.tolist(), *ph.v_arm.tolist(),
+                                                      *ph.tau_arm.tolist())))
         k = ph.steps
         if k % CLOCK_CHECK_STEPS == 0:  # a publication costs ~50 us: none while nobody listens
             self._clock_subscribed = self.pub_clock.get_subscription_count() > 0

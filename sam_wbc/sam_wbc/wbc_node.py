@@ -47,12 +47,15 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
+from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sam_admittance.errors import AdmittanceError
 from sam_description.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
+from sam_description.wire import FixedLayout
 from sam_description.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
@@ -158,15 +161,20 @@ class WbcNode(Node):
         self._js_order: list[int] = []  # ... and where each of joint_names is in it
         # the two commands of every step, built once and updated in place (a message's
         # constructor costs more than filling it)
-        self._effort_msg = JointState(name=self.joint_names)
-        self._force_msg = WrenchStamped()
-        self._force_msg.header.frame_id = TARGET_FRAME
+        # (serialized once; each step writes its numbers into a copy: sam_description.wire)
+        self._effort_layout = FixedLayout.of_message(JointState(name=self.joint_names, effort=[0.0] * len(self.joint_names)))
+        force = WrenchStamped()
+        force.header.frame_id = TARGET_FRAME
+        self._force_layout = FixedLayout.of_message(force)
+        #: the layout of the last accepted joint state (its names, lengths and frame): its successors
+        #: are unpacked at fixed offsets; any other layout goes through rclpy and every check again
+        self._js_layout: FixedLayout | None = None
         self._throttle = float(self.get_parameter('log_throttle_s').value)
         self._js_timeout = float(self.get_parameter('joint_state_timeout_s').value)
         self._pf_timeout = float(self.get_parameter('platform_timeout_s').value)
         self._decimation = int(self.get_parameter('state_decimation').value)
         self._q: np.ndarray | None = None
-        self._js_stamp: Any = None
+        self._js_stamp: tuple[int, int] | None = None  # (sec, nanosec) of the last joint state
         self._dq = np.zeros(7)
         self._js_time = -math.inf
         self._x_p = np.array(self.sam.config.platform.nominal_position, dtype=float)
@@ -199,11 +207,15 @@ class WbcNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS)
         self.pub_description.publish(String(data=robot_description('reduced')))
-        self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state, SENSOR_QOS)
+        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
+        # ~70 us of CPU per message on the loop's machine)
+        self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state_raw, SENSOR_QOS, raw=True)
         self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target, COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)
         self._on_js_trigger = self.get_parameter('trigger').value == 'joint_state'
-        self.create_subscription(PlatformReference, 'platform/reference', self._on_reference, SENSOR_QOS)
+        self._ref_layout: FixedLayout | None = None
+        self.create_subscription(PlatformReference, 'platform/reference', self._on_reference_raw, SENSOR_QOS,
+                                 raw=True)
         if not self._on_js_trigger:
             self.create_timer(1.0 / float(self.get_parameter('rate_hz').value), self._control)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -267,7 +279,29 @@ class WbcNode(Node):
                                 throttle_duration_sec=self._throttle)
 
     @quiet_after_shutdown
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state_raw(self, raw: bytes) -> None:
+        layout = self._js_layout
+        v = layout.unpack(raw) if layout is not None else None
+        if v is None:  # the first message, or another layout: rclpy and every check
+            if self._on_joint_state(deserialize_message(raw, JointState)):
+                self._js_layout = layout = FixedLayout.learn(JointState, raw)
+                if layout is not None:
+                    self._js_q, self._js_dq = layout.span('position'), layout.span('velocity')
+                    self._js_sec = layout.span('header.stamp.sec').start
+            return
+        # the names, their order and the lengths of an accepted message: only the numbers are new
+        order = self._js_order
+        q = np.array(v[self._js_q], dtype=float)[order]
+        dq = np.array(v[self._js_dq], dtype=float)[order]
+        if not (math.isfinite(q.sum()) and math.isfinite(dq.sum())):  # a NaN or an inf anywhere
+            name, a = ('joint_states.position', q) if not np.all(np.isfinite(q)) else ('joint_states.velocity', dq)
+            self._reject('joint state', NonFiniteInputError(name, a))
+            return
+        i = self._js_sec
+        self._accept_joint_state(q, dq, (v[i], v[i + 1]))
+
+    def _on_joint_state(self, msg: JointState) -> bool:
+        """A deserialized joint state, checked in full; True when accepted."""
         try:
             names = msg.name
             if names != self._js_names:  # the order is checked and derived once per name list
@@ -288,22 +322,42 @@ class WbcNode(Node):
                     raise NonFiniteInputError(name, a)
         except WbcError as exc:
             self._reject('joint state', exc)
-            return
+            return False
+        self._accept_joint_state(q, dq, (msg.header.stamp.sec, msg.header.stamp.nanosec))
+        return True
+
+    def _accept_joint_state(self, q: np.ndarray, dq: np.ndarray, stamp: tuple[int, int]) -> None:
         self._q, self._dq, self._js_time = q, dq, time.monotonic()
-        self._js_stamp = msg.header.stamp
+        self._js_stamp = stamp
         if self._on_js_trigger:
             self._control()
 
+    @quiet_after_shutdown
+    def _on_reference_raw(self, raw: bytes) -> None:
+        layout = self._ref_layout
+        v = layout.unpack(raw) if layout is not None else None
+        if v is None:  # the first reference, or another layout (frame_id): rclpy
+            msg = deserialize_message(raw, PlatformReference)
+            self._ref_layout = layout = FixedLayout.learn(PlatformReference, raw)
+            if layout is not None:
+                self._ref_x, self._ref_sec = layout.span('position.x').start, layout.span('header.stamp.sec').start
+            self._on_reference(msg)
+            return
+        i, k = self._ref_x, self._ref_sec
+        self._use_reference(np.array(v[i:i + 9], dtype=float), v[k] * 1_000_000_000 + v[k + 1])
+
     def _on_reference(self, msg: PlatformReference) -> None:
-        x = np.array([msg.position.x, msg.position.y, msg.position.z])
-        v = np.array([msg.velocity.x, msg.velocity.y, msg.velocity.z])
-        a = np.array([msg.acceleration.x, msg.acceleration.y, msg.acceleration.z])
-        stacked = np.concatenate((x, v, a))
+        p, v, a = msg.position, msg.velocity, msg.acceleration
+        self._use_reference(np.array([p.x, p.y, p.z, v.x, v.y, v.z, a.x, a.y, a.z]),
+                            msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def _use_reference(self, stacked: np.ndarray, stamp_ns: int) -> None:
+        """A platform reference: ``stacked`` = [x, v, a] (9,), stamped ``stamp_ns``."""
         if not np.all(np.isfinite(stacked)):
             self._reject('platform reference', NonFiniteInputError('platform reference [x, v, a]', stacked))
             return
+        x, v, a = stacked[:3].copy(), stacked[3:6].copy(), stacked[6:].copy()
         self._x_p, self._v_p, self._a_p, self._pf_time = x, v, a, time.monotonic()
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         self._ref_age.append((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
         if not self._compensate or not self.controller.config.com_task_enabled:
             return  # platform locked (winches off): the reference is at rest, nothing to predict
@@ -409,7 +463,7 @@ class WbcNode(Node):
         self._steps += 1
         # trigger = joint_state: the command carries the stamp of the state it answers (lockstep
         # simulators pair them); timer: the time it was computed
-        stamp = self._js_stamp if self._on_js_trigger else self.get_clock().now().to_msg()
+        stamp = self._js_stamp if self._on_js_trigger else self.get_clock().now().seconds_nanoseconds()
         self._publish_command(out.arm_torque, out.platform_force, stamp)
         if want_state:
             self.pub_state.publish(self._state_msg(out, compute_time, stamp))
@@ -417,19 +471,13 @@ class WbcNode(Node):
             self.get_logger().warning('joint torque command clipped to the torque limits',
                                       throttle_duration_sec=self._throttle)
 
-    def _publish_command(self, tau_m: np.ndarray, tau_p: np.ndarray, stamp: Any) -> None:
-        js = self._effort_msg
-        js.header.stamp = stamp
-        js.effort = np.asarray(tau_m, dtype=float).tolist()
-        self.pub_effort.publish(js)
-        w = self._force_msg
-        w.header.stamp = stamp
-        f = w.wrench.force
-        f.x, f.y, f.z = np.asarray(tau_p, dtype=float).tolist()
-        self.pub_force.publish(w)
+    def _publish_command(self, tau_m: np.ndarray, tau_p: np.ndarray, stamp: tuple[int, int]) -> None:
+        """Effort command, then the platform force, stamped ``stamp`` = (sec, nanosec)."""
+        self.pub_effort.publish(self._effort_layout.pack((*stamp, *np.asarray(tau_m, dtype=float).tolist())))
+        self.pub_force.publish(self._force_layout.pack((*stamp, *np.asarray(tau_p, dtype=float).tolist(), 0.0, 0.0, 0.0)))
         # every force sent is one step of sam-admittance: the replay needs all of them
         try:
-            self.predictor.sent(stamp.sec * 1_000_000_000 + stamp.nanosec, np.asarray(tau_p, dtype=float))
+            self.predictor.sent(stamp[0] * 1_000_000_000 + stamp[1], np.asarray(tau_p, dtype=float))
         except (AdmittanceError, RiggingError) as exc:
             self._replay_failed += 1
             self.predictor.clear()
@@ -438,14 +486,15 @@ class WbcNode(Node):
 
     def _publish_hold(self, tau_g: np.ndarray) -> None:
         # trigger = joint_state: answer the joint state (lockstep pairing), as a control step does
-        stamp = self._js_stamp if self._on_js_trigger and self._js_stamp is not None else self.get_clock().now().to_msg()
+        stamp = self._js_stamp if self._on_js_trigger and self._js_stamp is not None else \
+            self.get_clock().now().seconds_nanoseconds()
         self._publish_command(tau_g, np.zeros(3), stamp)
         last = self._last
         self._hold_cycles += 1
         if last is None or (self._hold_cycles - 1) % self._decimation:
             return  # no measured pose to report yet (never publish an invalid one), or decimated
         msg = WbcState()
-        msg.header.stamp = stamp
+        msg.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
         msg.header.frame_id = TARGET_FRAME
         # the last measured pose (teleop/trajectory anchor on ee_pose), no task forces: holding
         _pose(msg.ee_pose, last.ee_position, last.ee_rotation)
@@ -459,9 +508,9 @@ class WbcNode(Node):
         msg.tasks_enabled = []
         self.pub_state.publish(msg)
 
-    def _state_msg(self, out: Any, compute_time: float, stamp: Any) -> WbcState:
+    def _state_msg(self, out: Any, compute_time: float, stamp: tuple[int, int]) -> WbcState:
         m = WbcState()
-        m.header.stamp = stamp
+        m.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
         m.header.frame_id = TARGET_FRAME
         _pose(m.ee_pose, out.ee_position, out.ee_rotation)
         _pose(m.ee_target, self.controller.ee_task.target_position, self.controller.ee_task.target_rotation)

@@ -35,8 +35,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sam_description.cli import exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
+from sam_description.wire import FixedLayout
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -141,8 +143,12 @@ class WinchDriverNode(Node):
         self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', reliable)
         self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
-        self.create_subscription(WinchCommand, 'winch/command', self._on_command,
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
+        # ~70 us of CPU per message on the loop's machine)
+        self._cmd_layout: FixedLayout | None = None
+        self._cmd_spans = (slice(0), slice(0))
+        self.create_subscription(WinchCommand, 'winch/command', self._on_command_raw,
+                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         # Services may block (recover reboots drives): their own group, so publishing goes on.
         services = MutuallyExclusiveCallbackGroup()
         for name, fn in (('~/enable', self._enable), ('~/disable', self._disable),
@@ -189,9 +195,25 @@ class WinchDriverNode(Node):
 
     # ---------------------------------------------------------------- inputs
     @quiet_after_shutdown
+    def _on_command_raw(self, raw: bytes) -> None:
+        layout = self._cmd_layout
+        v = layout.unpack(raw) if layout is not None else None
+        if v is None:  # the first command, or other lengths: rclpy (the driver checks every command)
+            msg = deserialize_message(raw, WinchCommand)
+            self._cmd_layout = layout = FixedLayout.learn(WinchCommand, raw)
+            if layout is not None:
+                self._cmd_spans = tuple(layout.span(f) if f in layout.paths else slice(0) for f in ('length', 'velocity'))
+            self._on_command(msg)
+            return
+        lengths, rates = self._cmd_spans
+        self._command(list(v[lengths]), list(v[rates]))
+
     def _on_command(self, msg: WinchCommand) -> None:
+        self._command(list(msg.length), list(msg.velocity))
+
+    def _command(self, lengths: list[float], rates: list[float]) -> None:
         try:
-            r = self.driver.command(list(msg.length), list(msg.velocity))
+            r = self.driver.command(lengths, rates)
         except CommandError as exc:
             self.get_logger().error(f'winch command rejected: {exc}', throttle_duration_sec=1.0)
             return
