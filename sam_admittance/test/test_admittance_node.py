@@ -31,10 +31,12 @@ class Peer:
         self.node.create_subscription(PlatformReference, '/sam/platform/reference', self.refs.append, 10)
         self.node.create_subscription(WinchCommand, '/sam/winch/command', self.cmds.append, 10)
         self.force = None
+        self.forces_sent = 0
         self.node.create_timer(0.005, self._tick)
 
     def _tick(self) -> None:
         if self.force is not None:
+            self.forces_sent += 1
             m = WrenchStamped()
             m.header.frame_id = 'hook'
             m.wrench.force.x, m.wrench.force.y, m.wrench.force.z = (float(v) for v in self.force)
@@ -196,6 +198,22 @@ def test_winches_off_freezes_lengths_and_reference(system):
     lengths = [tuple(c.length) for c in peer.cmds[n + 1:]]
     assert len(set(lengths)) == 1  # frozen while the force keeps coming
     assert all(v == 0.0 for v in peer.cmds[-1].velocity)
+
+
+def test_winches_off_publish_one_held_reference_per_force(system):
+    """Held, the reference still answers each force (phase-locked to sam-wbc, as when integrating);
+    the timer is only the watchdog for forces that stop."""
+    node, peer, ex = system
+    peer.force = np.array([0.0, 0.3, 0.0])
+    spin_until(ex, lambda: len(peer.refs) > 5, 10.0)
+    assert node.set_parameters([Parameter('winches_enabled', value=False)])[0].successful
+    spin_until(ex, lambda: 'winches off' in node._reason, 5.0)
+    n_refs, n_forces = len(peer.refs), peer.forces_sent
+    spin_until(ex, lambda: peer.forces_sent > n_forces + 40, 10.0)
+    spin_until(ex, lambda: len(peer.refs) - n_refs >= peer.forces_sent - n_forces - 2, 5.0)
+    held, sent = len(peer.refs) - n_refs, peer.forces_sent - n_forces
+    assert sent - 2 <= held <= sent + 2  # one per force (a few in flight), no timer-driven extras
+    assert all(np.all(_vel(r) == 0.0) for r in peer.refs[n_refs + 2:])
 
 
 def test_non_finite_force_is_rejected(system):
