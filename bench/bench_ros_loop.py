@@ -2,13 +2,12 @@
 
 Starts the graph as ``make demo`` does (``sam-can-hub``, ``sam-sim`` real time with the emulated drives on
 the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-record``; ``tools/sam_graph.py``,
-control and SYNC at 500 Hz, sam-wbc stepping once per joint state), holds the arm still for a
-measurement window and records, in this process, the receive time of every
-``/sam/arm/effort_command`` (what the arm gets from ``sam-wbc``). A cycle is the interval between two
-commands as received here; ``ros_loop_receiver_missed_pct`` counts intervals longer than 1.5 control
-periods (each once per period it spans) — that includes this measuring process's own scheduling
-(normally scheduled beside a real-time loop, it mostly measures its own delays; as a fourth
-SCHED_FIFO receiver of the commands it slowed the loop: 10 % missed cycles).
+control and SYNC at 500 Hz, sam-wbc stepping once per joint state) and holds the arm still for a
+measurement window. This process subscribes to ``/diagnostics`` only: an earlier version also took
+every ``/sam/arm/effort_command`` here, a third reader of the loop's reliable command stream in a
+normally scheduled Python process; it measured mostly its own scheduling (45-95 % "missed") and
+added a delivery to sam-wbc's critical path (1.70 % missed cycles with it against 0.36-0.86 % in the
+same hour without it).
 
 ``ros_loop_missed_pct`` is the plant's count (``sam-sim``'s ``/diagnostics``): simulator steps that had
 no effort command newer than the one of the step before, out of all steps — the controller's missed
@@ -32,7 +31,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / 'tools'))
@@ -54,22 +52,16 @@ def _run(args, prio: int) -> dict[str, dict]:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sam_description.testing import claim_ros_domain
     from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
-    from sensor_msgs.msg import JointState
 
     claim_ros_domain()
     window_s = 15.0 if getattr(args, 'quick', False) else 60.0
-    stamps: list[int] = []
     lock = threading.Lock()
     monitor = Monitor()
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     node = Node('bench_ros_loop', namespace='/sam', context=ctx)
-    node.create_subscription(JointState, 'arm/effort_command',
-                             lambda m: (lock.acquire(), stamps.append(time.monotonic_ns()), lock.release()),
-                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
     diag: dict[str, str] = {}
 
     def on_diag(msg) -> None:
@@ -95,7 +87,6 @@ def _run(args, prio: int) -> dict[str, dict]:
                                            realtime_priority=prio), logs / 'bag', monitor)
             time.sleep(3.0)  # settle after start-up (the measured window starts after it)
             with lock:
-                stamps.clear()
                 d0 = dict(diag)
             t_end = time.monotonic() + window_s
             while time.monotonic() < t_end:
@@ -105,7 +96,6 @@ def _run(args, prio: int) -> dict[str, dict]:
                 time.sleep(0.2)
             time.sleep(1.5)  # the sim's next 1 Hz diagnostics
             with lock:
-                t = np.array(stamps, dtype=np.int64)
                 d1 = dict(diag)
     finally:
         stop.set()
@@ -114,19 +104,12 @@ def _run(args, prio: int) -> dict[str, dict]:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         monitor.close()
-    if t.size < 10:
-        raise RuntimeError(f'only {t.size} effort commands received in {window_s} s')
     if 'command_steps' not in d0 or 'command_steps' not in d1:
         raise RuntimeError('no sam-sim diagnostics received')
     steps = int(d1['command_steps']) - int(d0['command_steps'])
     plant_missed = int(d1['commands_missed']) - int(d0['commands_missed'])
     overruns = int(d1['overruns']) - int(d0['overruns'])
-    dt_ms = np.diff(t) / 1e6
     period_ms = 1000.0 / RATE_HZ
-    expected = int(window_s * RATE_HZ)
-    late = dt_ms > 1.5 * period_ms
-    missed = int(np.sum(np.floor(dt_ms[late] / period_ms + 0.5) - 1))
-    missed = max(missed, expected - t.size)
     sched = f'every process SCHED_FIFO {prio}' if prio else 'normal scheduling'
     run = RunConfig('bench')
     sched += (f', sam-winch-driver on CPU {run.resolved_driver_cpus() or "any"} with the CPU wake-up latency '
@@ -136,17 +119,13 @@ def _run(args, prio: int) -> dict[str, dict]:
     c50, c99, cmax = (float(d1[f'command_interval_ms_{k}']) for k in ('p50', 'p99', 'max'))
     note = (f'{window_s:.0f} s at {RATE_HZ:.0f} Hz, sam-wbc on each joint state, recording, {sched}: '
             f'sim {steps} steps, {plant_missed} without a fresh command, '
-            f'{overruns} overruns; received here {t.size} commands (expected {expected}); '
-            f'plant: command interval median {c50:.3f} ms, p99 {c99:.2f} ms, max {cmax:.1f} ms; '
-            f'here: median {np.median(dt_ms):.3f} ms, p99 {np.percentile(dt_ms, 99):.2f} ms, max {dt_ms.max():.1f} ms; '
-            f'load average {os.getloadavg()[0]:.1f}')
+            f'{overruns} overruns; command interval as sam-sim receives them: median {c50:.3f} ms, p99 {c99:.2f} ms, '
+            f'max {cmax:.1f} ms; load average {os.getloadavg()[0]:.1f}')
     return {
         'ros_loop_cycle_median_ms': {'value': c50, 'unit': 'ms', 'goal': period_ms * 1.1, 'better': 'lower',
                                      'note': note},
         'ros_loop_cycle_p99_ms': {'value': c99, 'unit': 'ms', 'goal': 2 * period_ms, 'better': 'lower', 'note': note},
         'ros_loop_cycle_max_ms': {'value': cmax, 'unit': 'ms', 'goal': None, 'better': 'lower'},
-        'ros_loop_receiver_missed_pct': {'value': 100.0 * missed / expected, 'unit': '%', 'goal': None,
-                                         'better': 'lower', 'note': note},
         'ros_loop_missed_pct': {'value': 100.0 * plant_missed / max(steps, 1), 'unit': '%', 'goal': 1.0,
                                 'better': 'lower', 'note': note},
     }
