@@ -151,7 +151,7 @@ class AdmittanceNode(Node):
         self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # ~70 us of CPU per message on the loop's machine); both outputs are packed the same way
+        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py); both outputs are packed the same way
         self._force_layout: FixedLayout | None = None
         self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force_raw, FORCE_QOS, raw=True)
         self._ref_layout = FixedLayout.of_message(PlatformReference(header=Header(frame_id='hook')))

@@ -1,9 +1,10 @@
 """Fixed-layout fast path for the control loop's serialized messages (CDR bytes in, numbers out, and back).
 
 rclpy turns every message it takes into Python objects (one class instance per nested message, one
-property setter per field) and every message it publishes back into C: on the 2-core machine that is
-~70 us of CPU per message received and ~30 us per message published, in the cold caches of a
-500 Hz loop shared by six processes, whatever the message's size (``bench/bench_wire.py``). The
+property setter per field) and every message it publishes back into C: on the 2-core machine,
+at 500 Hz between two processes (``bench/bench_wire.py``), that is 30-75 us more CPU per message
+received (of ~200 us in all, the DDS delivery and the thread wake-ups being the rest) and 15-50 us
+more per message published than the bytes path below, whatever the message's size. The
 loop's topics carry messages whose layout never changes from one message to the next (the same
 frame_id, the same joint names, the same array lengths), so their numbers sit at the same offsets
 in every message. A :class:`FixedLayout` is learnt from one serialized message and proven on it

@@ -228,7 +228,7 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # ~70 us of CPU per message on the loop's machine)
+        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
         self.create_subscription(JointState, 'arm/effort_command', self._on_command_raw, 10, raw=True)
         #: the layout of the last accepted effort command and where its efforts go (None: in order)
         self._cmd_layout: FixedLayout | None = None

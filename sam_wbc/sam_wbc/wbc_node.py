@@ -208,7 +208,7 @@ class WbcNode(Node):
         self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS)
         self.pub_description.publish(String(data=robot_description('reduced')))
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # ~70 us of CPU per message on the loop's machine)
+        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
         self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state_raw, SENSOR_QOS, raw=True)
         self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target, COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)

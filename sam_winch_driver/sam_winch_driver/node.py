@@ -144,7 +144,7 @@ class WinchDriverNode(Node):
         self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # ~70 us of CPU per message on the loop's machine)
+        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
         self._cmd_layout: FixedLayout | None = None
         self._cmd_spans = (slice(0), slice(0))
         self.create_subscription(WinchCommand, 'winch/command', self._on_command_raw,
