@@ -489,7 +489,7 @@ class SimNode(Node):
         tau = np.array(v[self._cmd_effort], dtype=float)
         if self._cmd_order is not None:
             tau = tau[self._cmd_order]
-        if not math.isfinite(tau.sum()):
+        if not math.isfinite(tau.sum()) and not np.all(np.isfinite(tau)):  # cheap pre-check, then exact
             self._reject_efforts(tau)
             return
         i = self._cmd_sec

@@ -293,10 +293,11 @@ class WbcNode(Node):
         order = self._js_order
         q = np.array(v[self._js_q], dtype=float)[order]
         dq = np.array(v[self._js_dq], dtype=float)[order]
-        if not (math.isfinite(q.sum()) and math.isfinite(dq.sum())):  # a NaN or an inf anywhere
-            name, a = ('joint_states.position', q) if not np.all(np.isfinite(q)) else ('joint_states.velocity', dq)
-            self._reject('joint state', NonFiniteInputError(name, a))
-            return
+        if not (math.isfinite(q.sum()) and math.isfinite(dq.sum())):  # cheap pre-check, exact below
+            for name, a in (('joint_states.position', q), ('joint_states.velocity', dq)):
+                if not np.all(np.isfinite(a)):
+                    self._reject('joint state', NonFiniteInputError(name, a))
+                    return
         i = self._js_sec
         self._accept_joint_state(q, dq, (v[i], v[i + 1]))
 
