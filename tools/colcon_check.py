@@ -44,7 +44,7 @@ def main() -> int:
     subprocess.run([str(VPY), '-m', 'pip', 'install', '--quiet', '-r', str(ROOT / 'requirements-colcon.txt'),
                     '-c', str(ROOT / 'requirements.lock')], check=True)
     t0 = time.monotonic()
-    cmd = [str(VENV / 'bin' / 'colcon'), '--log-base', str(OUT / 'log'), 'build', '--base-paths', str(ROOT),
+    cmd = [str(VENV / 'bin' / 'colcon'), '--log-base', str(OUT / 'log'), 'build',
            '--build-base', str(OUT / 'build'), '--install-base', str(OUT / 'install'),
            '--paths', *[str(p.parent) for p in sorted(ROOT.glob('*/package.xml'))],
            '--cmake-args', f'-DPython3_EXECUTABLE={VPY}', '-DBUILD_TESTING=OFF']
