@@ -95,12 +95,30 @@ def spin_node(node: Any, until: Callable[[], bool] | None = None) -> None:
     remaining"), e.g. when Ctrl-C lands between a node's destruction and the executor's.
     """
     executor = make_executor(node.context)
-    executor.add_node(node)
     try:
+        executor.add_node(node)
         spin(executor, until)
     finally:
-        executor.remove_node(node)
-        executor.shutdown()
+        # Ctrl-C: rclpy's C handler shuts the context down at once (the loop ends), the Python
+        # KeyboardInterrupt comes at the next bytecode, which may be in here: a teardown it cut
+        # short left callbacks registered and the executor aborted the process when this frame
+        # released it (a clean-clone CI run, twice). Each step is finished whatever interrupts it;
+        # the interrupt is raised again after.
+        interrupted = _finish(lambda: executor.remove_node(node))
+        interrupted = _finish(executor.shutdown) or interrupted
+        if interrupted:
+            raise KeyboardInterrupt
+
+
+def _finish(step: Callable[[], Any]) -> bool:
+    """Run ``step`` to its end, retrying it after any KeyboardInterrupt; True if one came."""
+    interrupted = False
+    while True:
+        try:
+            step()
+            return interrupted
+        except KeyboardInterrupt:
+            interrupted = True
 
 
 def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseException], ...],
