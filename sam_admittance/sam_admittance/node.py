@@ -56,9 +56,8 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from sam_description.cli import quiet_after_shutdown, run_node
-from sam_description.wire import FixedLayout
+from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
@@ -152,7 +151,7 @@ class AdmittanceNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
         # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py); both outputs are packed the same way
-        self._force_layout: FixedLayout | None = None
+        self._force_in = RawInput(WrenchStamped, 'wrench.force')
         self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force_raw, FORCE_QOS, raw=True)
         self._ref_layout = FixedLayout.of_message(PlatformReference(header=Header(frame_id='hook')))
         self._cmd_layout = FixedLayout.of_message(WinchCommand(length=[0.0] * 3, velocity=[0.0] * 3))
@@ -312,17 +311,15 @@ class AdmittanceNode(Node):
 
     @quiet_after_shutdown
     def _on_force_raw(self, raw: bytes) -> None:
-        layout = self._force_layout
-        v = layout.unpack(raw) if layout is not None else None
+        force = self._force_in
+        v = force.unpack(raw)
         if v is None:  # the first force, or another layout (frame_id): rclpy
-            msg = deserialize_message(raw, WrenchStamped)
-            self._force_layout = layout = FixedLayout.learn(WrenchStamped, raw)
-            if layout is not None:
-                self._force_i, self._force_sec = layout.span('wrench.force.x').start, layout.span('header.stamp.sec').start
+            msg = force.deserialize(raw)
+            force.learn(raw, msg)
             self._on_force(msg)
             return
-        i, k = self._force_i, self._force_sec
-        self._integrate(np.array(v[i:i + 3], dtype=float), (v[k], v[k + 1]))
+        (f,) = force.spans
+        self._integrate(np.array(v[f], dtype=float), force.stamp(v))
 
     def _on_force(self, msg: WrenchStamped) -> None:
         """One admittance step with this force; the reference carries the force's stamp."""

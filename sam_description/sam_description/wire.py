@@ -185,15 +185,18 @@ class FixedLayout:
             k += n
 
     @classmethod
-    def learn(cls, msg_class: type, raw: bytes) -> FixedLayout | None:
-        """The layout of ``raw``, proven against rclpy's deserializer on it; None when it cannot be used."""
+    def learn(cls, msg_class: type, raw: bytes, msg: Any = None) -> FixedLayout | None:
+        """The layout of ``raw``, proven against rclpy's deserializer on it (``msg``: ``raw`` already
+        deserialized); None when it cannot be used."""
         try:
             layout = cls(msg_class, raw)
         except (ValueError, struct.error):
             return None
-        from rclpy.serialization import deserialize_message
+        if msg is None:
+            from rclpy.serialization import deserialize_message
 
-        return layout if layout.matches(deserialize_message(raw, msg_class), raw) else None
+            msg = deserialize_message(raw, msg_class)
+        return layout if layout.matches(msg, raw) else None
 
     @classmethod
     def of_message(cls, msg: Any) -> FixedLayout:
@@ -227,8 +230,15 @@ class FixedLayout:
         return frozenset(self._spans)
 
     def span(self, path: str) -> slice:
-        """The slice of the flat value tuple holding field ``path``."""
-        return self._spans[path]
+        """The slice of the flat value tuple holding field ``path``: a number, an array, or a nested
+        message (all its numbers: they are contiguous). KeyError when it holds none."""
+        s = self._spans.get(path)
+        if s is not None:
+            return s
+        inside = [sl for p, sl in self._spans.items() if p.startswith((path + '.', path + '['))]
+        if not inside:
+            raise KeyError(path)
+        return slice(inside[0].start, inside[-1].stop)
 
     def unpack(self, raw: bytes) -> tuple | None:
         """Every number of ``raw`` in field order, or None when ``raw`` does not have this layout."""
@@ -249,6 +259,65 @@ class FixedLayout:
         return bytes(buf)
 
 
+class RawInput:
+    """One subscription's serialized messages: unpacked with the layout last learnt, the rest left to rclpy.
+
+    The nodes subscribe with ``raw=True`` and, per message::
+
+        v = self._in.unpack(raw)
+        if v is None:  # the first message, or another layout: rclpy and the node's full checks
+            msg = self._in.deserialize(raw)
+            if <msg accepted>:
+                self._in.learn(raw, msg)  # its successors take the fast path
+            return
+        <the numbers: v[span] for span in self._in.spans, self._in.stamp(v)>
+
+    ``fields``: the fields the node reads; :attr:`spans` holds their slices of the unpacked values
+    (a nested message's are all its numbers; a field without numbers, e.g. an empty sequence, is
+    an empty slice).
+    """
+
+    def __init__(self, msg_class: type, *fields: str) -> None:
+        self.msg_class = msg_class
+        self.fields = fields
+        self.layout: FixedLayout | None = None
+        self.spans: tuple[slice, ...] = ()
+        self._sec = -1
+
+    def unpack(self, raw: bytes) -> tuple | None:
+        """The numbers of ``raw`` if it has the learnt layout, else None."""
+        layout = self.layout
+        return layout.unpack(raw) if layout is not None else None
+
+    def deserialize(self, raw: bytes) -> Any:
+        from rclpy.serialization import deserialize_message
+
+        return deserialize_message(raw, self.msg_class)
+
+    def learn(self, raw: bytes, msg: Any = None) -> None:
+        """Take the layout of ``raw`` (``msg``: it deserialized) for the messages that follow;
+        none when it has no usable one (they all go through rclpy then)."""
+        layout = FixedLayout.learn(self.msg_class, raw, msg)
+        if layout is not None:
+            self.spans = tuple(_span_or_empty(layout, f) for f in self.fields)
+            self._sec = layout.span('header.stamp.sec').start if 'header.stamp.sec' in layout.paths else -1
+        self.layout = layout
+
+    def stamp(self, values: tuple) -> tuple[int, int]:
+        """``header.stamp`` (sec, nanosec) of unpacked ``values``."""
+        i = self._sec
+        if i < 0:
+            raise KeyError(f'{self.msg_class.__name__} has no header.stamp')
+        return values[i], values[i + 1]
+
+
+def _span_or_empty(layout: FixedLayout, path: str) -> slice:
+    try:
+        return layout.span(path)
+    except KeyError:
+        return slice(0, 0)
+
+
 def _get(msg: Any, path: str) -> Any:
     for part in path.split('.'):
         if part.endswith(']'):
@@ -259,4 +328,4 @@ def _get(msg: Any, path: str) -> Any:
     return msg
 
 
-__all__ = ['FixedLayout', 'LayoutUnsupported', 'Leaf']
+__all__ = ['FixedLayout', 'LayoutUnsupported', 'Leaf', 'RawInput']

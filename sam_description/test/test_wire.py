@@ -126,3 +126,31 @@ def test_pack_refuses_the_wrong_number_of_values():
 def test_not_a_cdr_message_is_not_learnt():
     assert FixedLayout.learn(JointState, b'') is None
     assert FixedLayout.learn(JointState, b'\x07\x07\x00\x00' + bytes(40)) is None
+
+
+def test_a_nested_message_spans_all_its_numbers():
+    layout = FixedLayout.of_message(PlatformReference())
+    assert layout.span('position') == slice(2, 5)
+    assert layout.span('acceleration') == slice(8, 11)
+    with pytest.raises(KeyError):
+        layout.span('nothing')
+
+
+def test_raw_input_follows_the_learnt_layout_and_leaves_the_rest_to_rclpy():
+    from sam_description.wire import RawInput
+
+    inp = RawInput(WinchCommand, 'length', 'velocity')
+    cmd = WinchCommand(length=[0.9, 1.0, 1.1])
+    cmd.header.stamp.sec, cmd.header.stamp.nanosec = 7, 8
+    raw = serialize_message(cmd)
+    assert inp.unpack(raw) is None  # nothing learnt yet
+    msg = inp.deserialize(raw)
+    assert msg == cmd
+    inp.learn(raw, msg)
+    v = inp.unpack(raw)
+    lengths, rates = inp.spans
+    assert list(v[lengths]) == [0.9, 1.0, 1.1] and list(v[rates]) == []  # an empty sequence: empty slice
+    assert inp.stamp(v) == (7, 8)
+    assert inp.unpack(serialize_message(WinchCommand(length=[1.0, 1.0]))) is None  # other lengths
+    inp.learn(b'')  # no usable layout: every message goes to rclpy again
+    assert inp.layout is None and inp.unpack(raw) is None

@@ -98,10 +98,9 @@ from rcl_interfaces.msg import (
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import exit_if_help, spin_node
-from sam_description.wire import FixedLayout
+from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
@@ -231,7 +230,7 @@ class SimNode(Node):
         # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
         self.create_subscription(JointState, 'arm/effort_command', self._on_command_raw, 10, raw=True)
         #: the layout of the last accepted effort command and where its efforts go (None: in order)
-        self._cmd_layout: FixedLayout | None = None
+        self._cmd_in = RawInput(JointState, 'effort')
         self._cmd_order: list[int] | None = None
         if isinstance(self.winches, IdealWinches):  # no CAN: the sim is the winch driver too
             self.create_subscription(WinchCommand, 'winch/command', self._on_winch_command, 10)
@@ -480,30 +479,31 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ command input
     def _on_command_raw(self, raw: bytes) -> None:
-        layout = self._cmd_layout
-        v = layout.unpack(raw) if layout is not None else None
+        cmd = self._cmd_in
+        v = cmd.unpack(raw)
         if v is None:  # the first command, or another layout: rclpy and every check
-            self._on_command(deserialize_message(raw, JointState), raw)
+            msg = cmd.deserialize(raw)
+            if self._on_command(msg):
+                cmd.learn(raw, msg)
             return
         # the names and length of an accepted command: only the numbers are new
-        tau = np.array(v[self._cmd_effort], dtype=float)
+        (effort,) = cmd.spans
+        tau = np.array(v[effort], dtype=float)
         if self._cmd_order is not None:
             tau = tau[self._cmd_order]
         if not math.isfinite(tau.sum()) and not np.all(np.isfinite(tau)):  # cheap pre-check, then exact
             self._reject_efforts(tau)
             return
-        i = self._cmd_sec
-        self._apply_command(tau, v[i] * 1_000_000_000 + v[i + 1])
+        sec, nanosec = cmd.stamp(v)
+        self._apply_command(tau, sec * 1_000_000_000 + nanosec)
 
-    def _on_command(self, msg: JointState, raw: bytes | None = None) -> None:
+    def _on_command(self, msg: JointState) -> bool:
+        """A deserialized effort command, checked in full; True when accepted."""
         tau = self._parse_command(msg)
         if tau is None:
-            return
-        if raw is not None:
-            self._cmd_layout = layout = FixedLayout.learn(JointState, raw)
-            if layout is not None:
-                self._cmd_effort, self._cmd_sec = layout.span('effort'), layout.span('header.stamp.sec').start
+            return False
         self._apply_command(tau, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        return True
 
     def _apply_command(self, tau: np.ndarray, stamp_ns: int) -> None:
         with self._cmd_cond:

@@ -51,11 +51,10 @@ from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from sam_admittance.errors import AdmittanceError
 from sam_description.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
-from sam_description.wire import FixedLayout
+from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
@@ -168,7 +167,7 @@ class WbcNode(Node):
         self._force_layout = FixedLayout.of_message(force)
         #: the layout of the last accepted joint state (its names, lengths and frame): its successors
         #: are unpacked at fixed offsets; any other layout goes through rclpy and every check again
-        self._js_layout: FixedLayout | None = None
+        self._js_in = RawInput(JointState, 'position', 'velocity')
         self._throttle = float(self.get_parameter('log_throttle_s').value)
         self._js_timeout = float(self.get_parameter('joint_state_timeout_s').value)
         self._pf_timeout = float(self.get_parameter('platform_timeout_s').value)
@@ -213,7 +212,7 @@ class WbcNode(Node):
         self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target, COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)
         self._on_js_trigger = self.get_parameter('trigger').value == 'joint_state'
-        self._ref_layout: FixedLayout | None = None
+        self._ref_in = RawInput(PlatformReference, 'position', 'velocity', 'acceleration')
         self.create_subscription(PlatformReference, 'platform/reference', self._on_reference_raw, SENSOR_QOS,
                                  raw=True)
         if not self._on_js_trigger:
@@ -280,26 +279,24 @@ class WbcNode(Node):
 
     @quiet_after_shutdown
     def _on_joint_state_raw(self, raw: bytes) -> None:
-        layout = self._js_layout
-        v = layout.unpack(raw) if layout is not None else None
+        js = self._js_in
+        v = js.unpack(raw)
         if v is None:  # the first message, or another layout: rclpy and every check
-            if self._on_joint_state(deserialize_message(raw, JointState)):
-                self._js_layout = layout = FixedLayout.learn(JointState, raw)
-                if layout is not None:
-                    self._js_q, self._js_dq = layout.span('position'), layout.span('velocity')
-                    self._js_sec = layout.span('header.stamp.sec').start
+            msg = js.deserialize(raw)
+            if self._on_joint_state(msg):
+                js.learn(raw, msg)
             return
         # the names, their order and the lengths of an accepted message: only the numbers are new
         order = self._js_order
-        q = np.array(v[self._js_q], dtype=float)[order]
-        dq = np.array(v[self._js_dq], dtype=float)[order]
+        pos, vel = js.spans
+        q = np.array(v[pos], dtype=float)[order]
+        dq = np.array(v[vel], dtype=float)[order]
         if not (math.isfinite(q.sum()) and math.isfinite(dq.sum())):  # cheap pre-check, exact below
             for name, a in (('joint_states.position', q), ('joint_states.velocity', dq)):
                 if not np.all(np.isfinite(a)):
                     self._reject('joint state', NonFiniteInputError(name, a))
                     return
-        i = self._js_sec
-        self._accept_joint_state(q, dq, (v[i], v[i + 1]))
+        self._accept_joint_state(q, dq, js.stamp(v))
 
     def _on_joint_state(self, msg: JointState) -> bool:
         """A deserialized joint state, checked in full; True when accepted."""
@@ -335,17 +332,16 @@ class WbcNode(Node):
 
     @quiet_after_shutdown
     def _on_reference_raw(self, raw: bytes) -> None:
-        layout = self._ref_layout
-        v = layout.unpack(raw) if layout is not None else None
+        ref = self._ref_in
+        v = ref.unpack(raw)
         if v is None:  # the first reference, or another layout (frame_id): rclpy
-            msg = deserialize_message(raw, PlatformReference)
-            self._ref_layout = layout = FixedLayout.learn(PlatformReference, raw)
-            if layout is not None:
-                self._ref_x, self._ref_sec = layout.span('position.x').start, layout.span('header.stamp.sec').start
+            msg = ref.deserialize(raw)
+            ref.learn(raw, msg)
             self._on_reference(msg)
             return
-        i, k = self._ref_x, self._ref_sec
-        self._use_reference(np.array(v[i:i + 9], dtype=float), v[k] * 1_000_000_000 + v[k + 1])
+        x, _, a = ref.spans  # position, velocity, acceleration: contiguous
+        sec, nanosec = ref.stamp(v)
+        self._use_reference(np.array(v[x.start:a.stop], dtype=float), sec * 1_000_000_000 + nanosec)
 
     def _on_reference(self, msg: PlatformReference) -> None:
         p, v, a = msg.position, msg.velocity, msg.acceleration

@@ -109,8 +109,10 @@ def _quat_of(pose) -> np.ndarray:
 
 
 def test_inputs_in_right_outputs_out(system):
-    _, peer, ex = system
+    wbc, peer, ex = system
     spin_until(ex, lambda: len(peer.states) > 3 and peer.efforts and peer.forces and peer.descriptions, 10.0)
+    # the peer's fixed-layout inputs take the fast path (sam_description.wire) after the first message
+    assert wbc._js_in.layout is not None and wbc._ref_in.layout is not None
     cmd = peer.efforts[-1]
     assert list(cmd.name) == NAMES and len(cmd.effort) == 7 and all(math.isfinite(e) for e in cmd.effort)
     assert peer.forces[-1].header.frame_id == 'hook'

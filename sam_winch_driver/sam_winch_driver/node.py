@@ -35,10 +35,9 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from sam_description.cli import exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
-from sam_description.wire import FixedLayout
+from sam_description.wire import RawInput
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -145,8 +144,7 @@ class WinchDriverNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
         # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
-        self._cmd_layout: FixedLayout | None = None
-        self._cmd_spans = (slice(0), slice(0))
+        self._cmd_in = RawInput(WinchCommand, 'length', 'velocity')
         self.create_subscription(WinchCommand, 'winch/command', self._on_command_raw,
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         # Services may block (recover reboots drives): their own group, so publishing goes on.
@@ -196,16 +194,14 @@ class WinchDriverNode(Node):
     # ---------------------------------------------------------------- inputs
     @quiet_after_shutdown
     def _on_command_raw(self, raw: bytes) -> None:
-        layout = self._cmd_layout
-        v = layout.unpack(raw) if layout is not None else None
+        cmd = self._cmd_in
+        v = cmd.unpack(raw)
         if v is None:  # the first command, or other lengths: rclpy (the driver checks every command)
-            msg = deserialize_message(raw, WinchCommand)
-            self._cmd_layout = layout = FixedLayout.learn(WinchCommand, raw)
-            if layout is not None:
-                self._cmd_spans = tuple(layout.span(f) if f in layout.paths else slice(0) for f in ('length', 'velocity'))
+            msg = cmd.deserialize(raw)
+            cmd.learn(raw, msg)
             self._on_command(msg)
             return
-        lengths, rates = self._cmd_spans
+        lengths, rates = cmd.spans
         self._command(list(v[lengths]), list(v[rates]))
 
     def _on_command(self, msg: WinchCommand) -> None:
