@@ -11,6 +11,11 @@ on the hub's CAN bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc`` and
 
 Then ``sam-analyze --compare`` of runs 1 and 2 prints the comparison table and writes the plots.
 Everything goes to ``out/demo/`` (bags, analysis, one log per process).
+
+By default the graph runs on simulation time: sam-sim in lockstep owns ``/clock`` and every node
+runs with ``use_sim_time``, so the figures are the same on any machine and under any load (only
+the wall time differs). ``--real-time`` runs the wall-clock graph instead (SCHED_FIFO where
+permitted), the hardware-like timing, whose figures depend on the host.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
+from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
 
 from sam_description.testing import claim_ros_domain, venv_bin
 
@@ -38,6 +43,48 @@ JOY_BAG = ROOT / 'bags' / 'samples' / 'pick_and_place_joy'
 
 def say(msg: str) -> None:
     print(f'[demo] {msg}', flush=True)
+
+
+def _sim_time(monitor: Monitor) -> float | None:
+    """The graph's sim time [s] as of the last ground truth (None before the first)."""
+    gt = monitor.get('sim/ground_truth')
+    return None if gt is None else gt.header.stamp.sec + gt.header.stamp.nanosec * 1e-9
+
+
+class Progress:
+    """A progress line at least every ``period`` [s] of wall time: sim time, real-time factor, steps."""
+
+    def __init__(self, name: str, monitor: Monitor, period: float = 5.0) -> None:
+        self.name, self.monitor, self.period = name, monitor, period
+        self._last = (time.monotonic(), _sim_time(monitor) or 0.0)
+
+    def tick(self) -> None:
+        now = time.monotonic()
+        w0, t0 = self._last
+        if now - w0 < self.period:
+            return
+        t = _sim_time(self.monitor)
+        d = self.monitor.diagnostic('sam_sim') or {}
+        if t is None:
+            say(f'run "{self.name}": waiting for the simulator')
+        else:
+            wait = f', waiting for {d["waiting_for"]}' if d.get('waiting_for') else ''
+            say(f'run "{self.name}": sim time {t:6.1f} s, real-time factor {(t - t0) / (now - w0):.2f}, '
+                f'{d.get("command_steps", "?")} controlled steps{wait}')
+        self._last = (now, t if t is not None else t0)
+
+
+def _watch(g: Graph, progress: Progress, done: Any, timeout_s: float, what: str) -> None:
+    """Wait until ``done()``, printing progress; a dead process of the graph ends the run with its log."""
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        dead = g.dead()
+        if dead:
+            raise RuntimeError(f'{dead[0].name} exited with {dead[0].proc.returncode}:\n{dead[0].output()[-3000:]}')
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'{what} did not finish within {timeout_s:.0f} s of wall time')
+        progress.tick()
+        time.sleep(0.1)
 
 
 def _loop_counters(monitor: Monitor) -> dict[str, int] | None:
@@ -66,29 +113,35 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
         shutil.rmtree(bag)
     t0 = time.monotonic()
     say(f'run "{run.name}": starting the graph')
+    # the processes a run adds on simulation time take the graph's clock as well
+    clock = ['-p', 'use_sim_time:=true'] if run.sim_time else []
     with Graph(out / 'logs' / run.name, say=lambda m: say(m)) as g:
         procs = start_closed_loop(g, run, bag, monitor)
         say(f'run "{run.name}": loop closed after {time.monotonic() - t0:.1f} s')
+        progress = Progress(run.name, monitor)
         c0 = _wait_counters(monitor)
         if trajectory is not None:
-            traj = g.start('sam-trajectory', '--ros-args', *trajectory, name='sam-trajectory', ready=r"trajectory '")
-            wait_exit(traj, timeout_s)
+            traj = g.start('sam-trajectory', '--ros-args', *trajectory, *clock, name='sam-trajectory',
+                           ready=r"trajectory '")
+            _watch(g, progress, lambda: not traj.alive(), timeout_s, 'sam-trajectory')
             if traj.proc.returncode != 0:
                 raise RuntimeError(f'sam-trajectory failed:\n{traj.output()[-2000:]}')
             g.stop(traj)  # finished by design: not a death of the graph below
         if joy_bag is not None:
-            g.start('sam-teleop', name='sam-teleop', ready='teleop: hold')
-            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10', name='sam-replay', ready=' -> ')
-            wait_exit(rep, timeout_s)
+            g.start('sam-teleop', *(['--ros-args', *clock] if clock else []), name='sam-teleop', ready='teleop: hold')
+            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10',
+                          *(['--ros-args', *clock] if clock else []), name='sam-replay', ready=' -> ')
+            _watch(g, progress, lambda: not rep.alive(), timeout_s, 'sam-replay')
             if rep.proc.returncode != 0:
                 raise RuntimeError(f'sam-replay failed:\n{rep.output()[-2000:]}')
             g.stop(rep)  # finished by design
-        deadline = time.monotonic() + settle_s
-        while time.monotonic() < deadline:
-            dead = g.dead()
-            if dead:
-                raise RuntimeError(f'{dead[0].name} died:\n{dead[0].output()[-2000:]}')
-            time.sleep(0.2)
+        # settle: sim time on simulation time, wall time else
+        if run.sim_time:
+            t_end = (_sim_time(monitor) or 0.0) + settle_s
+            _watch(g, progress, lambda: (_sim_time(monitor) or 0.0) >= t_end, timeout_s, 'the settling time')
+        else:
+            deadline = time.monotonic() + settle_s
+            _watch(g, progress, lambda: time.monotonic() >= deadline, settle_s + 10.0, 'the settling time')
         c1 = _wait_counters(monitor, c0)
         # the recorder first: the bag ends with the settled loop, not with its shutdown
         rec_code = g.stop(procs['record']) if 'record' in procs else 0
@@ -110,42 +163,50 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
     return bag, loop
 
 
-#: the headline of the paper's experiment 1 (issue bars): winches on, horizontal COM and tilt
-COM_BAR_M = 1e-3
+#: the headline: the paper's hardware figures (experiment 1 winches on, and the pick and place):
+#: horizontal COM max per axis (x, y), tilt max, and the pick and place's COM RMSE
+COM_BAR_M = (0.77e-3, 0.85e-3)
 TILT_BAR_DEG = 0.1
+RMSE_BAR_M = 0.13e-3
 MISSED_BAR_PCT = 1.0
 
 
-def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]]) -> list[str]:
-    """Lines comparing the winches-on run with the bars (and winches off beside it)."""
+def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]],
+             teleop: dict[str, Any] | None = None) -> list[str]:
+    """Lines comparing the runs with the paper's hardware figures (COM per axis, tilt, RMSE)."""
     runs = {r['label']: r['metrics'] for r in metrics['runs']}
     on, off = runs.get('winches on', {}), runs.get('winches off', {})
 
     def mark(ok: bool) -> str:
         return 'met' if ok else 'NOT met'
 
+    def com(m: dict[str, Any]) -> str:
+        x, y = m['com_dx_max_abs_m'], m['com_dy_max_abs_m']
+        return (f'horizontal COM max {1e3 * x:.2f} / {1e3 * y:.2f} mm (x / y; bar < {1e3 * COM_BAR_M[0]:g} / '
+                f'{1e3 * COM_BAR_M[1]:g} mm: {mark(x < COM_BAR_M[0] and y < COM_BAR_M[1])})')
+
     lines = []
     if on:
-        com = max(on['com_dx_max_abs_m'], on['com_dy_max_abs_m'])
         tilt = math.degrees(on['tilt_imu_max_rad'])
-        lines.append(f'winches on, whole run (the motion included; the bars are for the steady state, which '
-                     f'the system tests check at the displaced pose): horizontal COM max '
-                     f'{1e3 * on["com_dx_max_abs_m"]:.2f} / {1e3 * on["com_dy_max_abs_m"]:.2f} mm (x / y; bar '
-                     f'< {1e3 * COM_BAR_M:g} mm: {mark(com < COM_BAR_M)}), tilt max {tilt:.3f} deg (bar < '
-                     f'{TILT_BAR_DEG} deg: {mark(tilt < TILT_BAR_DEG)})')
+        lines.append(f'experiment 1, winches on, whole run (the motion included): {com(on)}, tilt max {tilt:.3f} deg '
+                     f'(bar < {TILT_BAR_DEG} deg: {mark(tilt < TILT_BAR_DEG)})')
     if on and 'steady_com_dx_max_abs_m' in on:
-        lines.append(f'winches on, back at the start pose (the last {on["steady_window_s"]:g} s): horizontal COM max '
-                     f'{1e3 * on["steady_com_dx_max_abs_m"]:.2f} / {1e3 * on["steady_com_dy_max_abs_m"]:.2f} mm, '
-                     f'tilt max {math.degrees(on["steady_tilt_imu_max_rad"]):.3f} deg')
+        lines.append(f'experiment 1, winches on, back at the start pose (the last {on["steady_window_s"]:g} s): '
+                     f'horizontal COM max {1e3 * on["steady_com_dx_max_abs_m"]:.2f} / '
+                     f'{1e3 * on["steady_com_dy_max_abs_m"]:.2f} mm, tilt max '
+                     f'{math.degrees(on["steady_tilt_imu_max_rad"]):.3f} deg')
     if off:
-        lines.append(f'winches off, whole run: horizontal COM max {1e3 * off["com_dx_max_abs_m"]:.2f} / '
+        lines.append(f'experiment 1, winches off, whole run: horizontal COM max {1e3 * off["com_dx_max_abs_m"]:.2f} / '
                      f'{1e3 * off["com_dy_max_abs_m"]:.2f} mm, tilt max '
-                     f'{math.degrees(off["tilt_imu_max_rad"]):.3f} deg')
+                     f'{math.degrees(off["tilt_imu_max_rad"]):.3f} deg (the platform tilts)')
+    if teleop:
+        rx, ry = teleop['com_dx_rmse_m'], teleop['com_dy_rmse_m']
+        lines.append(f'teleoperated pick and place, whole run: {com(teleop)}, COM RMSE {1e3 * rx:.3f} / '
+                     f'{1e3 * ry:.3f} mm (bar < {1e3 * RMSE_BAR_M:g} mm: {mark(max(rx, ry) < RMSE_BAR_M)})')
     for name, loop in loops.items():
         if loop:
-            lines.append(f'{name}: {loop["missed_pct"]:.2f} % missed cycles over the run, start-ups of the '
-                         f'trajectory / teleop processes included (the < {MISSED_BAR_PCT:g} % bar is for 60 s '
-                         f'of steady operation: make bench, ros_loop_missed_pct)')
+            lines.append(f'{name}: {loop["missed_pct"]:.2f} % missed cycles over the run ({loop["missed_cycles"]} of '
+                         f'{loop["sim_steps"]} simulator steps without a fresh effort command)')
     return lines
 
 
@@ -161,10 +222,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--settle', type=float, default=5.0, help='time after the motion, per run [s]')
     ap.add_argument('--skip-teleop', action='store_true', help='only the two experiment-1 runs')
     ap.add_argument('--output', type=Path, default=ROOT / 'out' / 'demo')
+    ap.add_argument('--real-time', action='store_true',
+                    help='the wall-clock graph instead of simulation time: hardware-like timing, SCHED_FIFO where '
+                         'this user may; its figures depend on the machine and its load')
     ap.add_argument('--normal-scheduling', action='store_true',
-                    help='run every process normally scheduled (the default uses SCHED_FIFO where this user may, '
-                         'see the README, Known limits: normally scheduled, the loop misses ~40 %% of its cycles on '
-                         'a 2-core machine)')
+                    help='with --real-time: every process normally scheduled (expect missed cycles on a 2-core '
+                         'machine)')
+    ap.add_argument('--timeout', type=float, default=900.0,
+                    help='wall time a run may take at most [s] (default 900: a loaded machine is slow, not wrong)')
     args = ap.parse_args(argv)
     if args.duration <= 0 or args.settle < 0:
         ap.error('--duration must be > 0 and --settle >= 0')
@@ -177,32 +242,39 @@ def main(argv: list[str] | None = None) -> int:
             '-p', 'repetitions:=1', '-p', 'start_delay_s:=1.0']
     monitor = Monitor()
     loops: dict[str, dict[str, Any]] = {}
-    rt: dict = {'realtime_priority': 0} if args.normal_scheduling else {}
+    rt: dict = {'sim_time': not args.real_time}
+    if args.normal_scheduling:
+        rt['realtime_priority'] = 0
     cfg = RunConfig('probe', **rt)
     from sam_description.realtime import can_use_realtime
 
-    if args.normal_scheduling:
-        sched = 'normal scheduling (--normal-scheduling)'
-    elif can_use_realtime():
-        sched = 'SCHED_FIFO 20 for every process of the loop'
+    if not args.real_time:
+        say(f'simulation time: sam-sim in lockstep at {cfg.control_rate_hz:.0f} Hz owns /clock, every node on '
+            f'use_sim_time, the CAN SYNC every {1e3 / cfg.can_rate_hz:g} ms of it; normally scheduled (the figures '
+            'do not depend on the machine; --real-time for the wall-clock graph)')
     else:
-        sched = 'normal scheduling (this user may not use SCHED_FIFO: expect missed cycles, see the README)'
-    pinned = cfg.resolved_driver_cpus()
-    say(f'control rate {cfg.control_rate_hz:.0f} Hz, CAN SYNC {cfg.can_rate_hz:.0f} Hz, sam-wbc on '
-        f'{cfg.wbc_trigger}, {sched}; sam-winch-driver on CPU {pinned or "any"}, CPU wake-up latency '
-        f'{cfg.cpu_latency_us} us while it runs (where permitted)')
+        if args.normal_scheduling:
+            sched = 'normal scheduling (--normal-scheduling)'
+        elif can_use_realtime():
+            sched = 'SCHED_FIFO 20 for every process of the loop'
+        else:
+            sched = 'normal scheduling (this user may not use SCHED_FIFO: expect missed cycles, see the README)'
+        pinned = cfg.resolved_driver_cpus()
+        say(f'real time: control rate {cfg.control_rate_hz:.0f} Hz, CAN SYNC {cfg.can_rate_hz:.0f} Hz, sam-wbc on '
+            f'{cfg.wbc_trigger}, {sched}; sam-winch-driver on CPU {pinned or "any"}, CPU wake-up latency '
+            f'{cfg.cpu_latency_us} us while it runs (where permitted)')
     try:
         on, loops['winches_on'] = run_once(RunConfig('winches_on', winches_enabled=True, **rt), out, monitor,
                                            trajectory=traj, joy_bag=None, settle_s=args.settle,
-                                           timeout_s=args.duration + 60)
+                                           timeout_s=args.timeout)
         off, loops['winches_off'] = run_once(RunConfig('winches_off', winches_enabled=False, **rt), out, monitor,
                                              trajectory=traj, joy_bag=None, settle_s=args.settle,
-                                             timeout_s=args.duration + 60)
+                                             timeout_s=args.timeout)
         teleop = None
         if not args.skip_teleop:
             teleop, loops['teleop_pick_and_place'] = run_once(RunConfig('teleop_pick_and_place', **rt), out,
                                                               monitor, trajectory=None, joy_bag=JOY_BAG,
-                                                              settle_s=args.settle, timeout_s=120)
+                                                              settle_s=args.settle, timeout_s=args.timeout)
     finally:
         monitor.close()
     say('analysing: sam-analyze winches_on --compare winches_off')
@@ -223,9 +295,12 @@ def main(argv: list[str] | None = None) -> int:
     metrics = out / 'analysis' / 'metrics.json'
     if metrics.exists():
         say(f'metrics: {metrics}')
-        lines = headline(json.loads(metrics.read_text()), loops)
+        tele = out / 'analysis_teleop' / 'metrics.json'
+        tele_m = json.loads(tele.read_text())['runs'][0]['metrics'] if teleop is not None and tele.exists() else None
+        lines = headline(json.loads(metrics.read_text()), loops, tele_m)
         say('headline (experiment 1):\n' + '\n'.join(f'  {x}' for x in lines))
-        (out / 'summary.json').write_text(json.dumps({'loops': loops, 'headline': lines, 'scheduling': sched,
+        (out / 'summary.json').write_text(json.dumps({'loops': loops, 'headline': lines,
+                                                      'clock': 'real time' if args.real_time else 'simulation time',
                                                       'control_rate_hz': cfg.control_rate_hz}, indent=2) + '\n')
     say(f'total {time.monotonic() - t0:.0f} s')
     return 0

@@ -50,6 +50,11 @@ class RunConfig:
 
     name: str
     winches_enabled: bool = True
+    #: simulation time (the default): sam-sim in lockstep owns /clock, every node runs with
+    #: use_sim_time, the driver's SYNC follows /clock; the result does not depend on the machine's
+    #: speed or load, and no cycle can be missed. False: the real-time (wall-clock) graph, with
+    #: the real-time host knobs below.
+    sim_time: bool = True
     control_rate_hz: float = 500.0
     can_rate_hz: float = 500.0
     sim: dict[str, Any] = field(default_factory=dict)
@@ -272,10 +277,13 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     # (e.g. the last ground truth of the previous run taken as this run's start)
     monitor.reset()
     prio = run.realtime_priority
+    if prio is None and run.sim_time:
+        prio = 0  # lockstep: nothing to be late for; normally scheduled, beside whatever else runs
     if prio is None:
         from sam_description.realtime import can_use_realtime
 
         prio = 20 if can_use_realtime() else 0
+    sim_time = {'use_sim_time': True} if run.sim_time else {}
     p: dict[str, EntryPointProcess] = {}
     url = ''
     driver_cpus = run.resolved_driver_cpus()
@@ -288,9 +296,11 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         # normally scheduled: it takes ~3000 messages/s in bursts (each drain of its queues), which
         # would push the loop's CPUs into the kernel's real-time throttle; its queues (1000 deep)
         # absorb the delays
-        p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5', name='sam-record',
+        p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5',
+                                  *(['--ros-args', *ros_params(sim_time)] if sim_time else []), name='sam-record',
                                   ready=r'(?i)record')
-    sim: dict[str, Any] = {'mode': 'real_time', 'rate_hz': run.control_rate_hz, 'realtime_priority': prio}
+    sim: dict[str, Any] = {'mode': 'lockstep' if run.sim_time else 'real_time', 'rate_hz': run.control_rate_hz,
+                           'realtime_priority': prio}
     if not ideal:
         sim.update(can_interface='remote', can_channel=url)
     sim.update(run.sim)
@@ -298,14 +308,16 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     if not ideal:
         drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
                'heartbeat_timeout_s': 1.0, 'realtime_priority': prio,
-               'process_realtime_priority': prio, 'cpu_dma_latency_us': run.cpu_latency_us}
-        if driver_cpus:
-            drv['cpu_affinity'] = list(driver_cpus)
+               'process_realtime_priority': prio, **sim_time}
+        if not run.sim_time:  # the real-time host knobs
+            drv['cpu_dma_latency_us'] = run.cpu_latency_us
+            if driver_cpus:
+                drv['cpu_affinity'] = list(driver_cpus)
         drv.update(run.driver)
         p['driver'] = graph.start('sam-winch-driver', '--ros-args', *ros_params(drv), name='sam-winch-driver')
     # one admittance step per platform force, replayed by sam-wbc with the same dt: one rate for both
     adm: dict[str, Any] = {'winches_enabled': run.winches_enabled, 'rate_hz': run.control_rate_hz,
-                           'realtime_priority': prio}
+                           'realtime_priority': prio, **sim_time}
     if ideal:
         from sam_description import load_config
 
@@ -314,7 +326,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     adm.update(run.admittance)
     p['admittance'] = graph.start('sam-admittance', '--ros-args', *ros_params(adm), name='sam-admittance')
     wbc = {'rate_hz': run.control_rate_hz, 'trigger': run.wbc_trigger, 'com_task_enabled': run.winches_enabled,
-           'realtime_priority': prio}
+           'realtime_priority': prio, **sim_time}
     wbc.update(run.wbc)
     p['wbc'] = graph.start('sam-wbc', '--ros-args', *ros_params(wbc), name='sam-wbc')
 

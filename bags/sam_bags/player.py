@@ -47,12 +47,15 @@ class Player:
         loop: start again at the end, until stopped.
         clock_hz: publish the bag time this often in bag time through ``publish_clock(ns)``; 0 = off.
         on_progress: called with (bag time [ns], messages published) about once per second.
+        clock: the playback clock [s] (default the monotonic wall clock); e.g. a node's ROS time
+            on simulated time, so that a bag plays in step with a simulation, whatever its speed.
     """
 
     def __init__(self, bag: Bag, topics: Iterable[str], publish: Callable[[str, bytes], None], *, rate: float = 1.0,
                  start_offset_s: float = 0.0, loop: bool = False, clock_hz: float = 0.0,
                  publish_clock: Callable[[int], None] | None = None,
-                 on_progress: Callable[[int, int], None] | None = None, record_lateness: bool = False) -> None:
+                 on_progress: Callable[[int, int], None] | None = None, record_lateness: bool = False,
+                 clock: Callable[[], float] | None = None) -> None:
         if not rate > 0:
             msg = f'rate must be > 0, got {rate}'
             raise ValueError(msg)
@@ -72,6 +75,9 @@ class Player:
         self.publish_clock = publish_clock
         self.on_progress = on_progress
         self.record_lateness = record_lateness
+        self.clock = clock if clock is not None else time.monotonic
+        #: longest single wait [s]: on another clock than the wall clock, the wait is a poll
+        self._max_wait = MAX_SLEEP_S if clock is None else 0.002
         self.stop_event = threading.Event()
         self.stats = PlayStats({t: 0 for t in self.topics})
 
@@ -79,12 +85,12 @@ class Player:
         self.stop_event.set()
 
     def _sleep_until(self, target: float) -> bool:
-        """Sleep until monotonic time ``target``; False if stopped meanwhile."""
+        """Sleep until ``target`` on :attr:`clock`; False if stopped meanwhile."""
         while True:
-            dt = target - time.monotonic()
+            dt = target - self.clock()
             if dt <= 0:
                 return not self.stop_event.is_set()
-            if self.stop_event.wait(min(dt, MAX_SLEEP_S)):
+            if self.stop_event.wait(min(dt, self._max_wait)):
                 return False
 
     def _events(self) -> Iterator[tuple[int, RawMessage | None]]:
@@ -150,7 +156,7 @@ class Player:
             first = next(events, None)  # the clock starts once the first chunk is decoded
             if first is None:
                 break
-            t0 = time.monotonic()
+            t0 = self.clock()
             last_report = t0
             for t_bag, msg in itertools.chain([first], events):
                 target = t0 + (t_bag - self.start_ns) / self.rate * 1e-9
@@ -164,7 +170,7 @@ class Player:
                 self.publish(msg.topic, msg.data)
                 self.stats.published[msg.topic] += 1
                 if self.record_lateness:
-                    self.stats.lateness_s.append(time.monotonic() - target)
+                    self.stats.lateness_s.append(self.clock() - target)
                 if self.on_progress is not None and target - last_report >= 1.0:
                     last_report = target
                     self.on_progress(t_bag, self.stats.total)

@@ -109,7 +109,35 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
     rclpy.init(args=list(ros_args) if ros_args is not None else None)
     node = rclpy.create_node('sam_replay')
     player: Player | None = None
+    spinner: threading.Thread | None = None
+    spinning = threading.Event()
     try:
+        play_clock = None
+        if node.get_parameter('use_sim_time').value:
+            # simulated time: play on the node's ROS time (/clock), received by an executor thread
+            from rclpy.executors import SingleThreadedExecutor
+
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+
+            def spin() -> None:
+                try:
+                    while rclpy.ok() and not spinning.is_set():
+                        executor.spin_once(timeout_sec=0.05)
+                except Exception:  # noqa: BLE001 - shutdown under a spin: the playback ends anyway
+                    pass
+
+            spinner = threading.Thread(target=spin, name='sam-replay-clock', daemon=True)
+            spinner.start()
+            deadline = time.monotonic() + 30.0
+            while node.get_clock().now().nanoseconds == 0 and time.monotonic() < deadline:
+                time.sleep(0.01)  # the first /clock
+            if node.get_clock().now().nanoseconds == 0:
+                return err('use_sim_time is set but no /clock arrived within 30 s')
+
+            def play_clock() -> float:
+                return node.get_clock().now().nanoseconds * 1e-9
+
         pubs = {}
         for t in names:
             info = bag.topics[t]
@@ -167,7 +195,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
 
         player = Player(bag, names, publish, rate=rate, start_offset_s=start_offset_s, loop=loop,
                         clock_hz=clock_hz, publish_clock=publish_clock if clock_pub is not None else None,
-                        on_progress=progress)
+                        on_progress=progress, clock=play_clock)
         if not quiet:
             print(f'[sam-replay] playing {bag_path} ({bag.duration_s - start_offset_s:.2f} s at x{rate:g}'
                   f'{", looping" if loop else ""})', flush=True)
@@ -185,6 +213,9 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        spinning.set()
+        if spinner is not None:
+            spinner.join(timeout=2.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

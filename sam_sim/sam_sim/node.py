@@ -171,6 +171,7 @@ class SimNode(Node):
         s = self._settings
         rig = Rigging.from_config(self.cfg)
         lengths = self._initial_lengths(rig)
+        self._sim_t = 0.0  #: sim time of the current step [s]: the emulated drives' clock in lockstep
         self.winches = self._make_winches(lengths)
         try:
             physics = SamPhysics(self.winches, params=PhysicsParams(
@@ -219,6 +220,16 @@ class SimNode(Node):
             self.winches.set_sync_queue(s['max_catch_up_s'] + 0.1)  # type: ignore[attr-defined]
         self._thread: threading.Thread | None = None
         self._wall_start = 0.0
+        self._lockstep = s['mode'] == 'lockstep'
+        #: lockstep: what the current step waits for ('' = nothing), since when [monotonic s]
+        self.waiting_for = ''
+        self._waiting_since = 0.0
+        self.lockstep_wait_s = 0.0  #: wall time spent waiting for the graph's inputs [s]
+        self.lockstep_waits: dict[str, float] = {}
+        self.failed = ''  #: why the run stopped on its own (lockstep: an input that never came)
+        #: lockstep with the emulated drives: SYNC periods per step divisor (set at the first SYNC)
+        self._sync_every = 0
+        self._progress = (0.0, 0.0, 0)  # wall [s], sim [s], steps at the last progress line
 
         best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', 10)
@@ -289,8 +300,13 @@ class SimNode(Node):
         d('mode', 'real_time', desc(f'stepping mode: {" | ".join(MODES)}'))
         d('rate_hz', 1000.0, desc('physics step rate [Hz], in [100, 10000]'))
         d('duration_s', -1.0, desc('stop after this much sim time [s] (-1: run until shut down)'))
-        d('lockstep_timeout_s', 1.0, desc('lockstep: wall time to wait for the command of a step [s], > 0'))
-        d('lockstep_startup_timeout_s', 10.0, desc('lockstep: wall time to wait for a controller to connect [s], > 0'))
+        d('lockstep_timeout_s', 10.0, desc('lockstep: wall time to wait for one input of a step (the effort '
+                                           "command, the CAN master's SYNC) before the run stops with an error "
+                                           'naming it [s], > 0'))
+        d('lockstep_startup_timeout_s', 60.0, desc('lockstep: wall time to wait for a controller (and the CAN '
+                                                   "master's first SYNC) at t = 0 [s], > 0"))
+        d('progress_period_s', 5.0, desc('lockstep: a progress line (sim time, steps, real-time factor) every '
+                                         'this many seconds of wall time [s]; 0 = none'))
         d('command_timeout_s', 0.05, desc('effort command older than this (sim time) is stale -> hold [s], > 0'))
         d('hold_stiffness', 100.0, desc('hold law: joint stiffness around the held pose [N m/rad], >= 0'))
         d('hold_damping', 10.0, desc('hold law: joint damping [N m s/rad], >= 0'))
@@ -353,6 +369,10 @@ class SimNode(Node):
         if not (math.isfinite(lst) and lst > 0.0):
             raise SimConfigError('lockstep_startup_timeout_s', lst, 'a timeout > 0 s')
         s['lockstep_startup_timeout_s'] = lst
+        pp = float(self._p('progress_period_s'))
+        if not (math.isfinite(pp) and pp >= 0.0):
+            raise SimConfigError('progress_period_s', pp, 'a period >= 0 s (0 = no progress lines)')
+        s['progress_period_s'] = pp
         s['hold'] = HoldSettings(float(self._p('command_timeout_s')), float(self._p('hold_stiffness')),
                                  float(self._p('hold_damping'))).validated()
         winches = self._p('winches')
@@ -472,7 +492,11 @@ class SimNode(Node):
             return FrozenWinches(lengths)
         if s['winches'] == 'ideal':
             return IdealWinches(lengths, config=self.cfg)
-        bank = open_epos4_bank(lengths, interface=s['can_interface'], channel=s['can_channel'], config=self.cfg)
+        # lockstep: the drives' bus timers (heartbeats produced and watched) count sim time, as the
+        # master's do with use_sim_time; a paused simulation then times nothing out
+        clock = (lambda: self._sim_t) if s['mode'] == 'lockstep' else None
+        bank = open_epos4_bank(lengths, interface=s['can_interface'], channel=s['can_channel'], config=self.cfg,
+                               clock=clock)
         self.get_logger().info(f'3 emulated EPOS4 drives on {s["can_interface"]}:{s["can_channel"]} '
                                f'(node ids {list(self.cfg.can.node_ids)})')
         return bank
@@ -520,7 +544,8 @@ class SimNode(Node):
             except SimInputError as exc:
                 self._throttled('error', f'rejected effort command: {exc}; holding the last good one')
                 return
-            self._replied_ns = self._state_ns
+            if not (self._lockstep and 0 < stamp_ns < self._state_ns):  # a reply to an older state answers none
+                self._replied_ns = self._state_ns
             self._cmd_seq += 1
             self._cmd_cond.notify_all()
         now = time.monotonic_ns()
@@ -577,17 +602,21 @@ class SimNode(Node):
         """
         ph = self.sim.physics
         self._state_ns = t_ns = ph.steps * self._dt_ns  # exact integer sim time (no float round-off)
+        self._sim_t = t_ns * 1e-9
         sec, nanosec = divmod(t_ns, 1_000_000_000)
+        k = ph.steps
+        if self._lockstep:
+            # the graph's time: the CAN master's SYNC of this period answers it, as the controller
+            # answers the joint state (both paths in parallel)
+            self._publish_clock(sec, nanosec)
         # first: the controller's input, the loop's critical path
         self.pub_joints.publish(self._js_layout.pack((sec, nanosec, *ph.q_arm.tolist(), *ph.v_arm.tolist(),
                                                       *ph.tau_arm.tolist())))
-        k = ph.steps
-        if k % CLOCK_CHECK_STEPS == 0:  # a publication costs ~50 us: none while nobody listens
-            self._clock_subscribed = self.pub_clock.get_subscription_count() > 0
-        if self._clock_subscribed:
-            clk = self._clock_msg.clock
-            clk.sec, clk.nanosec = sec, nanosec
-            self.pub_clock.publish(self._clock_msg)
+        if not self._lockstep:
+            if k % CLOCK_CHECK_STEPS == 0:  # a publication costs ~50 us: none while nobody listens
+                self._clock_subscribed = self.pub_clock.get_subscription_count() > 0
+            if self._clock_subscribed:
+                self._publish_clock(sec, nanosec)
         if _ticks(k, self._imu_ratio):
             r = ph.imu()
             m = self._imu_msg
@@ -601,6 +630,11 @@ class SimNode(Node):
             self.pub_imu.publish(m)
         if _ticks(k, self._gt_ratio):
             self.pub_gt.publish(self._ground_truth_msg(sec, nanosec))
+
+    def _publish_clock(self, sec: int, nanosec: int) -> None:
+        clk = self._clock_msg.clock
+        clk.sec, clk.nanosec = sec, nanosec
+        self.pub_clock.publish(self._clock_msg)
 
     def _ground_truth_msg(self, sec: int, nanosec: int) -> SimGroundTruth:
         g = self.sim.physics.ground_truth()
@@ -658,6 +692,10 @@ class SimNode(Node):
                       KeyValue(key='sync_wait_s', value=f'{self.sync_wait_s:.3f}')]
         if self.sim.holding:
             level, message = DiagnosticStatus.WARN, 'no fresh effort command: arm holding (gravity compensation)'
+        if self.waiting_for:
+            level, message = DiagnosticStatus.WARN, f'lockstep: waiting for {self.waiting_for}'
+        if self.failed:
+            level, message = DiagnosticStatus.ERROR, self.failed
         st = DiagnosticStatus(level=level, name='sam_sim', message=message, hardware_id='simulator', values=[
             KeyValue(key='mode', value=self._settings['mode']),
             KeyValue(key='sim_time_s', value=f'{ph.t:.3f}'),
@@ -670,6 +708,9 @@ class SimNode(Node):
             KeyValue(key='step_cpu_us', value=f'{step_us:.1f}'),
             KeyValue(key='process_cpu_percent', value=f'{proc_pct:.1f}'),
             KeyValue(key='lockstep_timeouts', value=str(self.lockstep_timeouts)),
+            KeyValue(key='waiting_for', value=self.waiting_for),
+            KeyValue(key='lockstep_wait_s', value=f'{self.lockstep_wait_s:.3f}'),
+            KeyValue(key='lockstep_waits', value=str({k: round(v, 3) for k, v in self.lockstep_waits.items()})),
             KeyValue(key='late_replies', value=str(self.late_replies)),
             KeyValue(key='command_steps', value=str(self.command_steps)),
             KeyValue(key='commands_missed', value=str(self.commands_missed)),
@@ -821,45 +862,133 @@ class SimNode(Node):
             f'time lost{dropped})')
         win[0], win[1], win[2] = 0, 0.0, now
 
-    def _wait_for_controller(self, timeout: float) -> None:
-        """Lockstep start: wait until a controller is connected both ways, so step 0 is not lost."""
+    def _wait_for_graph(self, bank: Any, timeout: float) -> bool:
+        """Lockstep start at t = 0: wait until the graph is there, so that no step runs without it.
+
+        A controller connected both ways (a subscriber of ``arm/joint_states``, a publisher of
+        ``arm/effort_command``) and, with the emulated drives, the CAN master's first SYNC (its
+        cycle runs on this clock). /clock = 0 is published meanwhile, so that nodes on sim time
+        have a time. False (and :attr:`failed` set) when ``timeout`` [s, wall] passes first.
+        """
         topic = self.resolve_topic_name('arm/effort_command')
-        deadline = time.monotonic() + timeout
-        self.get_logger().info(f'lockstep: waiting up to {timeout:g} s for a controller on {topic}')
-        while not self._stop.is_set() and time.monotonic() < deadline:
-            if self.pub_joints.get_subscription_count() > 0 and self.count_publishers(topic) > 0:
-                self._stop.wait(0.3)  # let discovery finish in the other direction as well
-                return
-            self._stop.wait(0.01)
-        self._throttled('warn', f'lockstep: no controller connected after {timeout:g} s; stepping with timeouts')
+        t0 = time.monotonic()
+        deadline = t0 + timeout
+        self.get_logger().info(f'lockstep: waiting up to {timeout:g} s for a controller on {topic}'
+                               + (' and the CAN master\'s SYNC' if bank is not None else ''))
+        connected_at = None
+        while not self._stop.is_set():
+            now = time.monotonic()
+            controller = self.pub_joints.get_subscription_count() > 0 and self.count_publishers(topic) > 0
+            if controller and connected_at is None:
+                connected_at = now
+            master = bank is None or bank.sync_count() >= 1
+            # 0.3 s after the controller appeared: discovery in the other direction is done as well
+            if master and connected_at is not None and now - connected_at >= 0.3:
+                if bank is not None:
+                    return self._check_sync_period(bank)
+                return True
+            missing = [what for what, ok in ((f'a controller on {topic} (sam-wbc)', controller),
+                                             ("the CAN master's first SYNC (sam-winch-driver)", master)) if not ok]
+            self.waiting_for = ' and '.join(missing)
+            if now > deadline:
+                self._fail(f'lockstep: no {self.waiting_for} within lockstep_startup_timeout_s = {timeout:g} s')
+                return False
+            if now - t0 > 5.0:
+                self._throttled('warn', f'lockstep: still waiting for {self.waiting_for} ({now - t0:.0f} s)')
+            self._publish_clock(0, 0)
+            self._stop.wait(0.05)
+        return False
+
+    def _check_sync_period(self, bank: Any) -> bool:
+        """The master's SYNC period (0x60C2, which it configured) must be a whole number of steps."""
+        dt = self.sim.physics.dt
+        period = float(bank.interpolation_period())
+        n = round(period / dt)
+        if n < 1 or abs(n * dt - period) > 1e-9:
+            self._fail(f'lockstep: the CAN master\'s SYNC period {period:g} s (0x60C2) is not a whole number of '
+                       f'steps of {dt:g} s: give sam-winch-driver sync_period_s = a multiple of 1 / rate_hz')
+            return False
+        self._sync_every = n
+        return True
+
+    def _fail(self, why: str) -> None:
+        self.failed = why
+        self.waiting_for = ''
+        self.get_logger().fatal(why)
+
+    def _await(self, what: str, wait: Any, timeout: float) -> bool:
+        """Wait for one input of the step (``wait(seconds)`` -> arrived); False after ``timeout``.
+
+        Past a second it is named in the log (throttled) and in /diagnostics (``waiting_for``);
+        past ``timeout`` [s, wall] the run stops with an error naming it.
+        """
+        if wait(0.0):
+            return True
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            left = t0 + timeout - time.monotonic()
+            if left <= 0.0:
+                self.lockstep_timeouts += 1
+                self._fail(f'lockstep: no {what} within lockstep_timeout_s = {timeout:g} s; stopping the run')
+                return False
+            if wait(min(left, 1.0)):
+                waited = time.monotonic() - t0
+                self.lockstep_wait_s += waited
+                self.lockstep_waits[what.split(' ', 1)[0]] = self.lockstep_waits.get(what.split(' ', 1)[0], 0.0) + waited
+                self.waiting_for = ''
+                return True
+            self.waiting_for = what
+            self._throttled('warn', f'lockstep: waiting for {what} ({time.monotonic() - t0:.0f} s)')
+        return False
 
     def _run_lockstep(self) -> None:
         timeout = self._settings['lockstep_timeout_s']
-        # the emulated drives' heartbeats must go on while nothing steps (a driver is watching)
-        keep_alive = getattr(self.winches, 'start_realtime', None)
-        if keep_alive is not None:
-            keep_alive(self.sim.physics.dt)
-        try:
-            self._wait_for_controller(self._settings['lockstep_startup_timeout_s'])
-        finally:
-            if keep_alive is not None:
-                self.winches.stop_realtime()  # type: ignore[attr-defined]
+        bank = self.winches if hasattr(self.winches, 'wait_for_syncs') else None
+        if not self._wait_for_graph(bank, self._settings['lockstep_startup_timeout_s']):
+            return
         with self._lock:
             self._publish_state()
         self._wall_start = time.monotonic()
+        self._progress = (self._wall_start, 0.0, 0)
+        cond, stop = self._cmd_cond, self._stop.is_set
+        topic = self.resolve_topic_name('arm/effort_command')
+
+        def answered(seconds: float) -> bool:
+            with cond:
+                return cond.wait_for(lambda: self._replied_ns == self._state_ns or stop(), seconds) and not stop()
+
+        period = self._settings['progress_period_s']
+        k = 0
         while not self._stop.is_set():
-            with self._cmd_cond:
-                got = self._cmd_cond.wait_for(
-                    lambda: self._replied_ns == self._state_ns or self._stop.is_set(), timeout)
-            if self._stop.is_set():
+            t = self.sim.physics.t
+            if not self._await(f'{topic} answering the state of t = {t:.3f} s (sam-wbc)', answered, timeout):
                 return
-            if not got:
-                self.lockstep_timeouts += 1
-                self._throttled("warn",
-                    f'lockstep: no effort command within lockstep_timeout_s = {timeout} s at t = '
-                    f'{self.sim.physics.t:.3f} s ({self.lockstep_timeouts} timeouts)')
+            if bank is not None:
+                need = k // self._sync_every + 1
+                if not self._await(f"the CAN master's SYNC of t = {t:.3f} s (sam-winch-driver)",
+                                   lambda sec, need=need: bank.wait_for_syncs(need, sec, stop), timeout):
+                    return
+            c0 = time.thread_time_ns()
             if not self._step():
                 return
+            self.step_cpu_ns += time.thread_time_ns() - c0
+            self.step_count += 1
+            k += 1
+            if period > 0 and k % 50 == 0:
+                self._report_progress(period)
+
+    def _report_progress(self, period: float) -> None:
+        """A progress line every ``period`` [s, wall]: sim time, steps, real-time factor."""
+        now = time.monotonic()
+        w0, t0, k0 = self._progress
+        if now - w0 < period:
+            return
+        ph = self.sim.physics
+        dur = self._settings['duration_s']
+        total = f' of {dur:g}' if dur > 0 else ''
+        self.get_logger().info(f'sim time {ph.t:.1f}{total} s, {ph.steps} steps, real-time factor '
+                               f'{(ph.t - t0) / (now - w0):.2f} over the last {now - w0:.1f} s')
+        self._progress = (now, ph.t, ph.steps)
 
     def state_digest(self) -> str:
         """SHA-256 of the exact state bytes (q, v, cable lengths): equal digests = bit-identical runs."""
@@ -910,9 +1039,9 @@ def main(args: list[str] | None = None) -> int:
         except (SimError, RiggingError) as exc:
             print(f'ERROR: sam-sim: {exc}', file=sys.stderr)
             return 1
-        if node._queued:
-            # the CAN receive thread must get the interpreter promptly while the physics steps
-            # (as the standalone drive runner and the driver do)
+        if node._queued or node._lockstep:
+            # the CAN receive thread (and in lockstep the executor) must get the interpreter
+            # promptly while the physics steps (as the standalone drive runner and the driver do)
             sys.setswitchinterval(5e-4)
         node.start()
         spin_node(node, until=node.finished.is_set)
@@ -922,6 +1051,9 @@ def main(args: list[str] | None = None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if node is not None and node.failed:
+        print(f'ERROR: sam-sim: {node.failed}', file=sys.stderr, flush=True)
+        return 1
     return 0
 
 

@@ -14,6 +14,7 @@ platform's motion relative to the cable tripod.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -137,10 +138,11 @@ CAN_DEFAULT_CHANNELS = {'virtual': 'sam', 'remote': 'ws://127.0.0.1:54701/', 'so
 
 
 def open_epos4_bank(lengths: np.ndarray, *, interface: str = 'virtual', channel: str | None = None,
-                    config: SamConfig | None = None) -> WinchBackend:
+                    config: SamConfig | None = None, clock: Callable[[], float] | None = None) -> WinchBackend:
     """Three emulated EPOS4 drives (``sam_sim.epos4.Epos4Bank``) on a CAN bus, at ``lengths`` [m].
 
-    The bank is the owner of its bus and threads: call its ``close()`` when done.
+    The bank is the owner of its bus and threads: call its ``close()`` when done. ``clock`` [s]
+    times the drives' bus timers (default the wall clock).
     """
     from .epos4 import (
         Epos4Bank,  # the drives pull in canopen; not needed by the pure physics
@@ -151,6 +153,8 @@ def open_epos4_bank(lengths: np.ndarray, *, interface: str = 'virtual', channel:
 
         raise SimConfigError('can_interface', interface, f'one of {sorted(CAN_DEFAULT_CHANNELS)}')
     ch = channel or CAN_DEFAULT_CHANNELS[interface]
-    kwargs = {} if config is None else {'config': config}
+    kwargs: dict = {} if config is None else {'config': config}
+    if clock is not None:  # the drives' bus timers (heartbeats): e.g. simulated time
+        kwargs['clock'] = clock
     return Epos4Bank.open(interface=interface, channel=ch, initial_lengths=np.asarray(lengths, dtype=float).tolist(),
                           **kwargs)

@@ -339,7 +339,36 @@ class CommandResult:
 class _Command:
     increments: tuple[int, ...]
     inc_rates: tuple[float, ...]
-    stamp: float  #: monotonic reception time [s]
+    stamp: float  #: reception time on the driver's clock [s]; on simulated time the message's stamp
+
+
+class SimClock:
+    """A simulated clock (ROS time on ``/clock``) that the cycle waits on; thread-safe.
+
+    The node sets it from every ``/clock`` message; the driver's cycle then runs one SYNC per
+    ``sync_period_s`` of this clock instead of the wall clock, and every timeout of the driver
+    (heartbeat, TPDO, command, enable) counts this time. :attr:`cv` is also notified when a TPDO1
+    or a command arrives: the cycle waits on it for the inputs of its period.
+    """
+
+    def __init__(self, t: float = 0.0) -> None:
+        self._t = float(t)
+        self.cv = threading.Condition()
+
+    def now(self) -> float:
+        """The current simulated time [s]."""
+        return self._t
+
+    def set(self, t: float) -> None:
+        """The clock reads ``t`` [s] from now on (a time behind the current one is ignored)."""
+        with self.cv:
+            if t > self._t:
+                self._t = t
+                self.cv.notify_all()
+
+    def notify(self) -> None:
+        with self.cv:
+            self.cv.notify_all()
 
 
 class FrameDispatch(can.Listener):
@@ -426,6 +455,8 @@ class WinchDriver:
             unless ``own_bus``.
         rigging: cable length <-> increments conversion (default: from sam.yaml).
         clock: monotonic clock [s] (injectable for tests).
+        sim_clock: run on simulated time (see :class:`SimClock` and :meth:`_loop_sim`); ``clock``
+            is then ignored.
     """
 
     BOOT_TIMEOUT: float = 2.0  #: wait for boot-up after NMT reset communication [s]
@@ -438,10 +469,17 @@ class WinchDriver:
     DRAIN_MAX: int = 256  #: frames taken in per drain at most (a flood cannot hold up the SYNC)
     VELOCITY_WINDOW: int = 16  #: cycles over which the cable rate is differenced
     LIMIT_PLAUSIBILITY: float = 0.02  #: a limit sensor active farther than this inside its trip point is stuck [m]
+    #: simulated time: longest wall-time wait of a cycle for the previous SYNC's TPDO1s, and for the
+    #: command that answers the previous period [s]; past it the cycle runs without (counted)
+    SIM_INPUT_TIMEOUT_S: float = 2.0
 
     def __init__(self, config: DriverConfig, bus: can.BusABC, *, rigging: Rigging | None = None,
-                 clock: Callable[[], float] = time.monotonic, own_bus: bool = False) -> None:
+                 clock: Callable[[], float] = time.monotonic, own_bus: bool = False,
+                 sim_clock: SimClock | None = None) -> None:
         self.config = config.validate()
+        self._sim_clock = sim_clock
+        if sim_clock is not None:
+            clock = sim_clock.now
         self.bus = bus
         self._own_bus = own_bus
         self.rigging = rigging if rigging is not None else Rigging.from_config()
@@ -493,6 +531,9 @@ class WinchDriver:
         self._closing = False  # _teardown(): the cycle thread does not hand reception back
         self.cycle_errors = 0
         self.receive_errors = 0  #: bus.recv failures in the cycle thread
+        self._cmd_stream = False  #: simulated time: commands arrive one per period (the cycle waits for each)
+        self.sim_tpdo_timeouts = 0  #: simulated time: cycles run without a TPDO1 answer to the last SYNC
+        self.sim_command_timeouts = 0  #: simulated time: cycles run without the command of the last period
 
     def _plausible_limit_windows(self) -> list[tuple[int, int]]:
         """Per drive, (highest position where the negative sensor may be active, lowest for the positive) [inc].
@@ -545,24 +586,40 @@ class WinchDriver:
                 self._configure(d)
             for d in self.drives:
                 self._install_pdos(d)
-            # The master's heartbeat must run before the drives' consumers (0x1016) start
-            # counting in OPERATIONAL; it is sent from the cycle, so start the cycle first.
             with self._lock:
                 self._set_mode(Mode.DISABLED)
-            if thread:
-                self._start_thread()
-            for d in self.drives:
-                start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
+            if self._sim_clock is None:
+                # The master's heartbeat must run before the drives' consumers (0x1016) start
+                # counting in OPERATIONAL; it is sent from the cycle, so start the cycle first.
+                if thread:
+                    self._start_thread()
+                for d in self.drives:
+                    start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
+            else:
+                # Simulated time: the drives' consumers count the same clock, which stands still
+                # until this master's first SYNC (a simulator in lockstep waits for it). So the
+                # drives go OPERATIONAL first and the cycle's first SYNC is one they take; with
+                # ``enable`` the enable sequence is set before it, so that it runs on the same
+                # cycles in every run.
+                for d in self.drives:
+                    start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
             now = self._clock()
             for d in self.drives:
                 d.tpdo1_time = max(d.tpdo1_time, now)  # the PDO watchdog starts now
             self._supervising = True
+            if self._sim_clock is not None:
+                if enable:
+                    with self._lock:
+                        self._set_mode(Mode.ENABLING, self.ENABLE_TIMEOUT)
+                if thread:
+                    self._start_thread()
         except BaseException:
             self._teardown()
             raise
-        logger.info('winch driver started: %d drives, SYNC %.3g ms, computed bus load %.1f %%',
-                    self._n, 1e3 * self.config.sync_period_s, 100 * load.load)
-        if enable:
+        logger.info('winch driver started: %d drives, SYNC %.3g ms%s, computed bus load %.1f %%',
+                    self._n, 1e3 * self.config.sync_period_s,
+                    ' of simulated time' if self._sim_clock is not None else '', 100 * load.load)
+        if enable and self._sim_clock is None:
             self.enable()
 
     def stop(self) -> None:
@@ -677,7 +734,16 @@ class WinchDriver:
             d.tpdo1_time = clock()
             d.tpdo1_count += 1
 
-        return on_tpdo1
+        sc = self._sim_clock
+        if sc is None:
+            return on_tpdo1
+
+        def on_tpdo1_sim(data: bytearray) -> None:
+            with sc.cv:  # the cycle waits for the drives' answers to its last SYNC
+                on_tpdo1(data)
+                sc.cv.notify_all()
+
+        return on_tpdo1_sim
 
     def _tpdo2_handler(self, d: Drive) -> Callable[[bytearray], None]:
         """TPDO2 payload -> motor current, digital inputs (FrameDispatch handler)."""
@@ -702,8 +768,12 @@ class WinchDriver:
 
     # ------------------------------------------------------------------ commands (any thread)
     def command(self, lengths: Sequence[float] | np.ndarray, velocity: Sequence[float] | np.ndarray | None = None,
-                ) -> CommandResult:
+                stamp: float | None = None) -> CommandResult:
         """Set the desired cable lengths [m] (+ optional feed-forward rates [m/s]).
+
+        ``stamp`` [s]: the time the command is for, on the driver's clock (None = now). On
+        simulated time the node passes the message's stamp (the step whose force produced it),
+        so that the cycle uses the same command at the same period in every run.
 
         Out-of-range lengths are clamped into the cable range and reported; NaN/Inf or a wrong
         count raise :class:`CommandError` and the previous command stays in force.
@@ -729,11 +799,17 @@ class WinchDriver:
             v = np.where(was, 0.0, v)  # no feed-forward beyond the range
         inc = self.rigging.lengths_to_increments(clamped)
         rates = self.rigging.rates_to_increments(v)
-        cmd = _Command(tuple(int(x) for x in inc), tuple(float(x) for x in rates), self._clock())
+        cmd = _Command(tuple(int(x) for x in inc), tuple(float(x) for x in rates),
+                       self._clock() if stamp is None else float(stamp))
         with self._lock:
             self._command = cmd
             self._clamped = was
             self._command_note = message
+        sc = self._sim_clock
+        if sc is not None:
+            with sc.cv:
+                self._cmd_stream = True
+                sc.cv.notify_all()
         return CommandResult(clamped, was, message)
 
     def enable(self, *, wait: bool = True, timeout: float | None = None) -> None:
@@ -845,7 +921,8 @@ class WinchDriver:
     # ------------------------------------------------------------------ the cycle
     def _start_thread(self) -> None:
         self._stop.clear()
-        self._stop_notifier()  # the cycle thread receives from now on: one reader of the bus at a time
+        if self._sim_clock is None:
+            self._stop_notifier()  # the cycle thread receives from now on: one reader of the bus at a time
         self._thread = threading.Thread(target=self._run, name='winch-sync', daemon=True)
         self._thread.start()
 
@@ -876,7 +953,10 @@ class WinchDriver:
 
     def _run(self) -> None:
         try:
-            self._loop()
+            if self._sim_clock is not None:
+                self._loop_sim(self._sim_clock)
+            else:
+                self._loop()
         finally:
             if not self._closing:
                 self._start_notifier()  # e.g. a lock-stepped caller from here on: SDO etc. still answered
@@ -940,6 +1020,72 @@ class WinchDriver:
                 missed = int(behind / period)
                 slot += missed * period
                 st.skipped += missed
+
+    def _loop_sim(self, sc: SimClock) -> None:
+        """The cycle on simulated time: one SYNC per ``sync_period_s`` of ``sc``, at its exact slot times.
+
+        Slots are the whole multiples of the period (a simulator in lockstep counts on it). Before
+        the cycle of slot k·T it waits (up to ``SIM_INPUT_TIMEOUT_S`` of wall time each) for:
+        the clock to reach the slot; a TPDO1 from every drive that took the SYNC of slot (k−1)·T
+        (the state this cycle acts on, whatever the scheduling of the processes); while the drives
+        follow commands, the command stamped (k−1)·T or later (the answer to that period's
+        force). canopen's notifier thread receives meanwhile. Nothing here is late: the lateness
+        statistics stay 0, ``stats.busy`` holds the cycle's duration.
+        """
+        _reduce_timer_slack()
+        period = self.config.sync_period_s
+        cv, stop = sc.cv, self._stop.is_set
+        st, cpu = self.stats, time.thread_time_ns
+        k = max(0, math.ceil(sc.now() / period - 1e-9))
+        expect: list[tuple[Drive, int]] = []
+        timeout = self.SIM_INPUT_TIMEOUT_S
+        while not stop():
+            slot = k * period
+            with cv:
+                while sc.now() < slot - 1e-9 * period and not stop():
+                    cv.wait(0.1)
+                if stop():
+                    return
+                deadline = time.monotonic() + timeout
+                while not all(d.tpdo1_count >= n for d, n in expect):
+                    left = deadline - time.monotonic()
+                    if left <= 0.0 or stop():
+                        self.sim_tpdo_timeouts += 1
+                        silent = [d.node_id for d, n in expect if d.tpdo1_count < n]
+                        logger.warning('simulated time %.3f s: no TPDO1 of nodes %s after the last SYNC within '
+                                       '%g s; cycling on (the supervision judges them)', slot, silent, timeout)
+                        break
+                    cv.wait(left)
+                if self._cmd_stream and self._mode is Mode.ENABLED:
+                    want = slot - period * (1.0 + 1e-9)
+                    deadline = time.monotonic() + timeout
+                    while (cmd := self._command) is None or cmd.stamp < want:
+                        left = deadline - time.monotonic()
+                        if left <= 0.0 or stop():
+                            self._cmd_stream = False  # until the next command: no wait per cycle
+                            self.sim_command_timeouts += 1
+                            logger.warning('simulated time %.3f s: no winch command for %.3f s within %g s; '
+                                           'holding (command_timeout_s) until commands come again',
+                                           slot, slot - period, timeout)
+                            break
+                        cv.wait(left)
+            # the drives that will answer this SYNC (operational, counted before it is sent)
+            before = [(d, d.tpdo1_count) for d in self.drives
+                      if d.heartbeat.state == STATE_OPERATIONAL and not d.fault]
+            c0, w0 = cpu(), time.monotonic()
+            try:
+                self.cycle(slot)
+            except Exception:  # never let one bad cycle kill the SYNC: the simulation would wait on it
+                self.cycle_errors += 1
+                if self.cycle_errors < 10 or self.cycle_errors % 1000 == 0:
+                    logger.exception('winch cycle failed (%d so far)', self.cycle_errors)
+            expect = [(d, n + 1) for d, n in before]
+            i = st.count % st.size
+            st.lateness[i] = 0.0
+            st.cpu[i] = (cpu() - c0) * 1e-9
+            st.busy[i] = time.monotonic() - w0
+            st.count += 1
+            k += 1
 
     def cycle(self, now: float | None = None) -> None:
         """One SYNC cycle: supervise, one RPDO per drive, SYNC, master heartbeat when due."""

@@ -63,11 +63,15 @@ class HeartbeatMonitor:
         return float('inf') if self.last is None else now - self.last
 
     def wait_for_state(self, state: int, timeout: float) -> bool:
-        """Wait until a heartbeat reports ``state``; False on timeout."""
-        deadline = self._clock() + timeout
+        """Wait until a heartbeat reports ``state``; False after ``timeout`` [s] of wall time.
+
+        Wall time, not the monitor's clock: on a simulated clock that is paused (a simulator
+        waiting for this master at start-up) a silent node must still be noticed.
+        """
+        deadline = time.monotonic() + timeout
         with self.heard:
             while self.state != state:
-                left = deadline - self._clock()
+                left = deadline - time.monotonic()
                 if left <= 0:
                     return False
                 self.heard.wait(left)

@@ -11,11 +11,19 @@ Topics (relative, namespace ``/sam`` by default):
 
 The SYNC cycle runs in the driver's own thread on a monotonic schedule, never in the executor:
 the node only hands commands in (``driver.command``) and snapshots out (``driver.status``).
+
+With ``use_sim_time:=true`` the cycle runs on simulated time instead (``/clock``, e.g. from sam-sim
+in lockstep): one SYNC per ``sync_period_s`` of that clock, at its whole multiples; each cycle
+first waits for the drives' answers to the last SYNC and, while commands come one per period, for
+the command stamped with the last period (:meth:`WinchDriver._loop_sim`); every timeout
+(heartbeat, TPDO, command, enable) counts simulated time; the commands' stamps are their time.
+With ``auto_enable`` the drives are enabled in the first cycles (not awaited at start-up).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -35,6 +43,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 from sam_description.cli import exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_description.wire import RawInput
@@ -46,10 +55,12 @@ from sam_msgs.msg import DriveStatus as DriveStatusMsg
 from sam_msgs.msg import WinchCommand, WinchStatus
 
 from .cia402 import DriveState
-from .driver import GIL_SWITCH_INTERVAL_S, DriverConfig, DriverStatus, Mode, WinchDriver, freeze_gc
+from .driver import GIL_SWITCH_INTERVAL_S, DriverConfig, DriverStatus, Mode, SimClock, WinchDriver, freeze_gc
 from .errors import BusOpenError, CommandError, ConfigurationError, WinchError
 
 INTERFACES = ('socketcan', 'virtual', 'remote')
+#: builtin_interfaces/Time in a serialized rosgraph_msgs/Clock (after the CDR header)
+_CLOCK = struct.Struct('<iI')
 
 
 def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
@@ -154,8 +165,15 @@ class WinchDriverNode(Node):
             self.create_service(Trigger, name, self._trigger(fn), callback_group=services)
 
         channel = p('channel').value
+        #: on simulated time (use_sim_time): the cycle's clock, set from /clock
+        self.sim_clock: SimClock | None = None
+        if self.get_parameter('use_sim_time').value:
+            self.sim_clock = SimClock(self.get_clock().now().nanoseconds * 1e-9)
+            # raw: one struct unpack per tick (builtin_interfaces/Time after the 4-byte CDR header)
+            self.create_subscription(Clock, '/clock', self._on_clock_raw,
+                                     QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         self.driver = WinchDriver(self.config, bus if bus is not None else open_bus(iface, channel, self.config.bitrate),
-                                  own_bus=bus is None)
+                                  own_bus=bus is None, sim_clock=self.sim_clock)
         self.get_logger().info(f'CAN {iface}:{channel}, drives {list(ids)}, SYNC {1e3 * self.config.sync_period_s:g} ms, '
                                f'computed bus load {100 * self.driver.bus_load.load:.1f} % '
                                f'(max {100 * self.config.max_bus_load:.0f} %)')
@@ -165,12 +183,19 @@ class WinchDriverNode(Node):
         # also before start(): the SYNC thread inherits the CPU mask
         self._latency_request = tune_node_cpus(self, cpus, int(p('cpu_dma_latency_us').value))
         freeze_gc()  # the node's start-up objects: not traversed by the collector while the SYNC runs
-        self.driver.start()
+        auto = bool(p('auto_enable').value)
+        # simulated time: enabling takes cycles, and cycles take simulated time, which the
+        # simulator advances once this node runs: the enable sequence is set before the first
+        # cycle and not waited for here (its timeout counts simulated time)
+        self.driver.start(enable=auto and self.sim_clock is not None)
         freeze_gc()  # the driver's (object dictionaries, canopen), once, while the drives are disabled
         self.get_logger().info('drives booted, configured and OPERATIONAL (CSP, CiA 402 disabled)')
-        if p('auto_enable').value:
+        if auto and self.sim_clock is None:
             self.driver.enable()
             self.get_logger().info('drives enabled (OPERATION ENABLED)')
+        elif auto:
+            self.get_logger().info('on simulated time: SYNC per period of /clock; enabling the drives in the first '
+                                   'cycles')
         self._last_message = ''
         self._diag_due = 0.0
         self._diag_period = float(p('diagnostics_period_s').value)
@@ -192,6 +217,10 @@ class WinchDriverNode(Node):
         return SetParametersResult(successful=False, reason=f'{names}: read-only while running; restart the driver')
 
     # ---------------------------------------------------------------- inputs
+    def _on_clock_raw(self, raw: bytes) -> None:
+        sec, nanosec = _CLOCK.unpack_from(raw, 4)
+        self.sim_clock.set(sec + nanosec * 1e-9)  # type: ignore[union-attr]
+
     @quiet_after_shutdown
     def _on_command_raw(self, raw: bytes) -> None:
         cmd = self._cmd_in
@@ -202,14 +231,16 @@ class WinchDriverNode(Node):
             self._on_command(msg)
             return
         lengths, rates = cmd.spans
-        self._command(list(v[lengths]), list(v[rates]))
+        sec, nanosec = cmd.stamp(v)
+        self._command(list(v[lengths]), list(v[rates]), sec + nanosec * 1e-9)
 
     def _on_command(self, msg: WinchCommand) -> None:
-        self._command(list(msg.length), list(msg.velocity))
+        self._command(list(msg.length), list(msg.velocity), msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
 
-    def _command(self, lengths: list[float], rates: list[float]) -> None:
+    def _command(self, lengths: list[float], rates: list[float], stamp: float) -> None:
         try:
-            r = self.driver.command(lengths, rates)
+            # on simulated time the message's stamp (the step it answers), else the time of arrival
+            r = self.driver.command(lengths, rates, stamp if self.sim_clock is not None else None)
         except CommandError as exc:
             self.get_logger().error(f'winch command rejected: {exc}', throttle_duration_sec=1.0)
             return

@@ -68,6 +68,9 @@ class Epos4Bank:
                        clock=clock) for i, node_id in enumerate(ids))
         self._by_id = {d.node_id: d for d in self._drives}
         self._setpoint_event = threading.Event()
+        self._sync_cv = threading.Condition()
+        for d in self._drives:
+            d.sync_listener = self._on_sync
         if power_on:
             self.power_on()
 
@@ -145,6 +148,36 @@ class Epos4Bank:
             raise Epos4InputError('tensions', tensions, 'three tensions [N]')
         for d, value in zip(self._drives, t, strict=True):
             d.set_cable_tension(float(value))
+
+    # ---------------------------------------------------------------- the master's cycles
+    def _on_sync(self) -> None:
+        with self._sync_cv:
+            self._sync_cv.notify_all()
+
+    def sync_count(self) -> int:
+        """SYNCs every drive has taken in NMT OPERATIONAL (the fewest of the three)."""
+        return min(d.sync_count for d in self._drives)
+
+    def wait_for_syncs(self, count: int, timeout: float, stop: Callable[[], bool] | None = None) -> bool:
+        """Wait up to ``timeout`` [s, wall] until :meth:`sync_count` >= ``count`` (or ``stop()``).
+
+        For a simulator in lockstep with the CANopen master: a step of simulated time is taken only
+        once the master's SYNC of that period (after its RPDOs) has reached every drive.
+        """
+        deadline = time.monotonic() + timeout
+        with self._sync_cv:
+            while self.sync_count() < count:
+                if stop is not None and stop():
+                    return False
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return False
+                self._sync_cv.wait(min(left, 0.1))
+        return True
+
+    def interpolation_period(self) -> float:
+        """0x60C2 of the drives [s] (the SYNC period the master configured); the first drive's."""
+        return self._drives[0]._ref_period
 
     # ---------------------------------------------------------------- SYNC-queued time
     def set_sync_queue(self, max_backlog_s: float | None) -> None:

@@ -236,6 +236,9 @@ class Epos4Drive:
         self.sync_targets_dropped = 0  #: queued mode: set-points skipped by those resyncs
         #: queued mode: set after each queued set-point (:meth:`Epos4Bank.wait_for_setpoints`)
         self.setpoint_event: threading.Event | None = None
+        self.sync_count = 0  #: SYNCs received in NMT OPERATIONAL (the master's cycles this drive took part in)
+        #: called (no arguments, outside the drive's lock) after each such SYNC has been handled
+        self.sync_listener: Callable[[], None] | None = None
         self._after_stop = Cia402State.QUICK_STOP_ACTIVE
         self._fault_code = od.ERR_NONE
         self._error_register = 0
@@ -866,6 +869,7 @@ class Epos4Drive:
         if target not in (0, self.node_id):
             return
         with self._lock:
+            before = self._nmt
             if cs == od.NMT_CS_START:
                 if self._nmt != od.NMT_OPERATIONAL:
                     for pdo in self._tpdos:
@@ -882,7 +886,20 @@ class Epos4Drive:
                 self._reset(application=False)
             else:
                 logger.info('node %d: unknown NMT command 0x%02X ignored', self.node_id, cs)
+            if self._nmt != before and cs in (od.NMT_CS_START, od.NMT_CS_STOP, od.NMT_CS_PRE_OPERATIONAL):
+                self._heartbeat_now()
         self._flush()
+
+    def _heartbeat_now(self) -> None:
+        """Send the heartbeat at once and restart its period (on an NMT state change).
+
+        As CANopenNode-based devices do: the master learns the new state without waiting for the
+        next period, and a master on simulated time (a paused clock at start-up) sees OPERATIONAL
+        before any time has passed. A reset's boot-up message is its own announcement.
+        """
+        if self._hb_period > 0 and self._heartbeat_enabled:
+            self._queue(0x700 + self.node_id, bytes((self._nmt,)))
+            self._hb_next = self._clock() + self._hb_period
 
     # ================================================================ SDO
     def _on_sdo(self, can_id: int, data: bytes, timestamp: float) -> None:
@@ -1108,7 +1125,11 @@ class Epos4Drive:
                 # after sampling the TPDOs: they report the state at the SYNC, as on the drive
                 self._step_motion(self._ref_period)
                 self._last_sync_step = self._clock()
+            self.sync_count += 1
         self._flush()
+        listener = self.sync_listener
+        if listener is not None:
+            listener()
 
     def _on_master_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
         if self._on_bus:
