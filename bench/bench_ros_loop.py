@@ -84,7 +84,7 @@ def _run(args, prio: int) -> dict[str, dict]:
     try:
         with Graph(logs, say=lambda m: None) as g:
             start_closed_loop(g, RunConfig('bench', control_rate_hz=RATE_HZ, can_rate_hz=RATE_HZ,
-                                           realtime_priority=prio), logs / 'bag', monitor)
+                                           realtime_priority=prio, sim_time=False), logs / 'bag', monitor)
             time.sleep(3.0)  # settle after start-up (the measured window starts after it)
             with lock:
                 d0 = dict(diag)
@@ -111,7 +111,7 @@ def _run(args, prio: int) -> dict[str, dict]:
     overruns = int(d1['overruns']) - int(d0['overruns'])
     period_ms = 1000.0 / RATE_HZ
     sched = f'every process SCHED_FIFO {prio}' if prio else 'normal scheduling'
-    run = RunConfig('bench')
+    run = RunConfig('bench', sim_time=False)
     sched += (f', sam-winch-driver on CPU {run.resolved_driver_cpus() or "any"} with the CPU wake-up latency '
               f'held at {run.cpu_latency_us} us')
     if 'command_interval_ms_p99' not in d1:

@@ -1,4 +1,6 @@
-"""End to end: the closed loop as separate processes, exactly as `make demo` runs it (shorter).
+"""End to end: the real-time (wall-clock) closed loop as separate processes (`make demo --real-time`, shorter).
+
+The simulation-time graph (`make demo`'s default) has its own tests in ``test_sim_time_graph.py``.
 
 Each test starts the real entry points (``sam-can-hub``, ``sam-sim`` with the emulated EPOS4 drives
 on the hub's bus, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-trajectory``,
@@ -112,7 +114,7 @@ def _run_lateral(tmp_path: Path, monitor: Monitor, *, winches: bool, settle_s: f
     out: dict = {'bag': bag}
     with Graph(tmp_path / 'logs' / bag.name, say=lambda m: None) as g:
         procs = start_closed_loop(g, RunConfig(bag.name, winches_enabled=winches, control_rate_hz=500.0,
-                                               can_rate_hz=500.0), bag, monitor)
+                                               can_rate_hz=500.0, sim_time=False), bag, monitor)
         n0, t0 = monitor.n('winch/joint_states'), time.monotonic()
         out['start_lengths'] = np.array(monitor.get('sim/ground_truth').cable_lengths)
         traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory', ready=r"trajectory '")
@@ -173,7 +175,7 @@ def test_killing_the_driver_holds_and_a_restart_recovers(tmp_path: Path, monitor
     from sam_msgs.msg import DriveStatus
 
     with Graph(tmp_path / 'logs', say=lambda m: None) as g:
-        run = RunConfig('kill', control_rate_hz=500.0, can_rate_hz=500.0)
+        run = RunConfig('kill', control_rate_hz=500.0, can_rate_hz=500.0, sim_time=False)
         procs = start_closed_loop(g, run, None, monitor)
         # the graph's driver runs pinned (RunConfig.driver_cpus): every thread of it
         from sam_description.realtime import process_affinity

@@ -296,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     if metrics.exists():
         say(f'metrics: {metrics}')
         tele = out / 'analysis_teleop' / 'metrics.json'
-        tele_m = json.loads(tele.read_text())['runs'][0]['metrics'] if teleop is not None and tele.exists() else None
+        tele_m = json.loads(tele.read_text())['metrics'] if teleop is not None and tele.exists() else None
         lines = headline(json.loads(metrics.read_text()), loops, tele_m)
         say('headline (experiment 1):\n' + '\n'.join(f'  {x}' for x in lines))
         (out / 'summary.json').write_text(json.dumps({'loops': loops, 'headline': lines,

@@ -8,8 +8,8 @@ Topics:
   pub  arm/joint_states   sensor_msgs/JointState      lwr_joint_1..7: q [rad], dq [rad/s], applied tau [N m]; every step
   pub  platform/imu       sensor_msgs/Imu             frame platform, best effort; at imu_rate_hz
   pub  sim/ground_truth   sam_msgs/SimGroundTruth     frame world; at ground_truth_rate_hz
-  pub  /clock             rosgraph_msgs/Clock         sim time, every step while subscribed (checked every
-                          CLOCK_CHECK_STEPS steps: nobody uses sim time in the default graph)
+  pub  /clock             rosgraph_msgs/Clock         sim time; lockstep: every step (before the joint state),
+                          real_time: every step while subscribed (checked every CLOCK_CHECK_STEPS steps)
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray  1 Hz: mode, sim time, real-time factor, overruns
                           (count, per minute, worst lateness, re-anchors, sim time lost), step CPU [us],
                           process CPU [%], drive error codes, CAN set-point backlog / resyncs / drops /
@@ -28,8 +28,10 @@ Parameters (name, default, unit; read-only after start-up except the two damping
   max_catch_up_s              0.25           real_time: stall caught up with back-to-back steps up to this [s]
   can_sync_queue              true           real_time + epos4: queue SYNC set-points, steps wait for them
   overrun_report_period_s     5.0            real_time: one overrun log line per this period [s]
-  lockstep_timeout_s          1.0            lockstep: wall time to wait for each step's command [s]
-  lockstep_startup_timeout_s  10.0           lockstep: wall time to wait for a controller [s]
+  lockstep_timeout_s          10.0           lockstep: wall time to wait for one input of a step; past it the
+                                             run stops with an error naming the input (exit code 1) [s]
+  lockstep_startup_timeout_s  60.0           lockstep: wall time to wait at t = 0 for the graph [s]
+  progress_period_s           5.0            lockstep: a progress line every this many s of wall time; 0 = none
   command_timeout_s           0.05           effort command older than this (sim time) -> hold [s]
   hold_stiffness              100.0          hold law stiffness [N m/rad] (0: gravity compensation only)
   hold_damping                10.0           hold law damping [N m s/rad]
@@ -62,12 +64,19 @@ Modes:
              interpolation period of sim time, and a step waits (up to 40 ms) for the SYNC of
              its period: a stalled sim replays the real set-point sequence instead of faulting
              the drives, while set-points the motor cannot follow (a jump, a jam) still fault.
-  lockstep   after publishing the state of step k, waits (up to lockstep_timeout_s of wall
-             time) for the first effort command received after that publication, then steps;
-             controllers should copy joint_states.header.stamp into the command. With a
+  lockstep   simulation time for the whole graph: this node owns /clock, every other node runs
+             with use_sim_time. At t = 0 it waits for a controller (and, with winches:=epos4, for
+             the CAN master's first SYNC: sam-winch-driver with use_sim_time cycles on /clock);
+             then, after publishing /clock and the state of step k, it steps only once (a) an
+             effort command answering that state has arrived (stamped with it, or unstamped; a
+             reply to an older state answers none) and (b) with the emulated drives, the
+             master's SYNC of that period has reached every drive (one per 0x60C2 period, the
+             slots at whole multiples of it). The drives' bus timers count sim time. No cycle can
+             be missed; the graph runs as fast as it answers (progress lines say how fast).
+             Waiting longer than a second names the input in the log and in /diagnostics
+             (waiting_for); past lockstep_timeout_s the run stops with an error naming it. With a
              deterministic controller two runs are bit-identical (the end-of-run log prints a
-             SHA-256 digest); it runs as fast as the graph answers. On timeout the step proceeds
-             with the last fresh command, else the hold law.
+             SHA-256 digest).
 
 The physics runs in its own thread; the executor (main thread) serves the subscriptions.
 

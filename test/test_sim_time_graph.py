@@ -1,0 +1,114 @@
+"""End to end on simulation time: the graph as `make demo` runs it by default, every node a process.
+
+sam-sim in lockstep owns ``/clock``; sam-winch-driver, sam-admittance, sam-wbc, sam-trajectory and
+sam-record run with ``use_sim_time``. What must hold, whatever the machine's speed or load:
+- no missed cycle (every simulator step had the controller's answer and the master's SYNC);
+- one clock in the bag: every log time and every header stamp is simulation time (read with
+  ``mcap`` and ``mcap_ros2``, not our reader);
+- a node that stops answering stops the run with an error naming the missing input, instead of
+  hanging the graph in silence.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / 'tools'))
+
+from sam_description.testing import wait_for
+from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
+
+pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(600)]
+
+TRAJECTORY = ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.05', '-p', 'duration_s:=2.0', '-p', 'repetitions:=1',
+              '-p', 'start_delay_s:=0.2', '-p', 'hold_final:=false', '-p', 'use_sim_time:=true']
+
+
+@pytest.fixture
+def monitor():
+    m = Monitor()
+    try:
+        yield m
+    finally:
+        m.close()
+
+
+def _sim_counters(monitor: Monitor, after: int = -1) -> dict:
+    """sam-sim's next /diagnostics with more steps than ``after``."""
+    out: dict = {}
+
+    def fresh() -> bool:
+        d = monitor.diagnostic('sam_sim')
+        if d is None or int(d.get('command_steps', -1)) <= after:
+            return False
+        out.update(d)
+        return True
+
+    wait_for(fresh, 30, interval=0.1, message='sam-sim diagnostics')
+    return out
+
+
+def test_sim_time_graph_misses_no_cycle_and_records_on_one_clock(tmp_path: Path, monitor: Monitor) -> None:
+    bag = tmp_path / 'bag'
+    with Graph(tmp_path / 'logs', say=lambda m: None) as g:
+        procs = start_closed_loop(g, RunConfig('sim_time', record=True), bag, monitor, timeout=180)
+        d0 = _sim_counters(monitor)
+        traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory', ready=r"trajectory '")
+        assert wait_exit(traj, 300) == 0, traj.output()[-2000:]
+        d1 = _sim_counters(monitor, int(d0['command_steps']))
+        assert not g.dead(), [p.name for p in g.dead()]
+        t_end = float(d1['sim_time_s'])
+        g.stop(procs['record'])
+        codes = g.stop_all()
+    assert d1['mode'] == 'lockstep'
+    assert int(d1['command_steps']) > 1000  # more than 2 s of sim time at 500 Hz were controlled
+    assert int(d1['commands_missed']) == 0, d1
+    assert int(d1['lockstep_timeouts']) == 0, d1
+    assert all(c in (0, -2) for c in codes.values()), codes
+
+    # one clock: every log time and header stamp in [0, the sim time at the end] (wall clock would be ~1.8e9 s)
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    files = sorted(bag.glob('*.mcap'))
+    assert files
+    counts: dict[str, int] = {}
+    for f in files:
+        with f.open('rb') as fh:
+            for _schema, channel, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]) \
+                    .iter_decoded_messages():
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                assert 0 <= message.log_time <= (t_end + 5.0) * 1e9, (channel.topic, message.log_time)
+                header = getattr(decoded, 'header', None)
+                if header is not None:
+                    stamp = header.stamp.sec + header.stamp.nanosec * 1e-9
+                    assert 0.0 <= stamp <= t_end + 5.0, (channel.topic, stamp)
+    for topic in ('/sam/arm/joint_states', '/sam/sim/ground_truth', '/sam/winch/joint_states',
+                  '/sam/ee/target_pose', '/sam/platform/reference'):
+        assert counts.get(topic, 0) > 0, (topic, counts)
+
+
+def test_a_controller_that_stops_answering_stops_the_run_naming_it(tmp_path: Path, monitor: Monitor) -> None:
+    with Graph(tmp_path / 'logs', say=lambda m: None) as g:
+        procs = start_closed_loop(g, RunConfig('stall', record=False, sim={'lockstep_timeout_s': 3.0}), None,
+                                  monitor, timeout=180)
+        procs['wbc'].send_signal(signal.SIGSTOP)  # alive, silent
+        try:
+            def named() -> bool:
+                d = monitor.diagnostic('sam_sim') or {}
+                return 'arm/effort_command' in d.get('waiting_for', '')
+
+            wait_for(named, 20, interval=0.1, message="sam-sim's diagnostics naming the missing effort command")
+            rc = wait_exit(procs['sim'], 30)
+        finally:
+            procs['wbc'].send_signal(signal.SIGCONT)
+        out = procs['sim'].output()
+        g.stop(procs['sim'])
+    assert rc == 1, out[-2000:]
+    assert 'no /sam/arm/effort_command answering the state of t =' in out, out[-2000:]
+    assert 'lockstep_timeout_s = 3' in out
