@@ -60,6 +60,7 @@ def test_sim_time_graph_misses_no_cycle_and_records_on_one_clock(tmp_path: Path,
         d0 = _sim_counters(monitor)
         traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory', ready=r"trajectory '")
         assert wait_exit(traj, 300) == 0, traj.output()[-2000:]
+        g.stop(traj)  # finished by design
         d1 = _sim_counters(monitor, int(d0['command_steps']))
         assert not g.dead(), [p.name for p in g.dead()]
         t_end = float(d1['sim_time_s'])
