@@ -124,8 +124,9 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
                 try:
                     while rclpy.ok() and not spinning.is_set():
                         executor.spin_once(timeout_sec=0.05)
-                except Exception:  # noqa: BLE001 - shutdown under a spin: the playback ends anyway
-                    pass
+                except Exception as exc:  # noqa: BLE001 - shutdown under a spin: the playback ends anyway
+                    if rclpy.ok() and not spinning.is_set():
+                        print(f'WARNING: sam-replay: the clock executor stopped: {exc}', file=sys.stderr, flush=True)
 
             spinner = threading.Thread(target=spin, name='sam-replay-clock', daemon=True)
             spinner.start()

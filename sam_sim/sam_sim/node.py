@@ -989,7 +989,7 @@ class SimNode(Node):
     def _report_progress(self, period: float) -> None:
         """A progress line every ``period`` [s, wall]: sim time, steps, real-time factor."""
         now = time.monotonic()
-        w0, t0, k0 = self._progress
+        w0, t0, _k0 = self._progress
         if now - w0 < period:
             return
         ph = self.sim.physics
