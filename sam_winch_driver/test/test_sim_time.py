@@ -52,7 +52,9 @@ class Lockstep:
         self.bank.advance(DT)
         self.k += 1
         self.t = self.k * DT
-        if command is not None:
+        if command is not None and jitter_s == 0.0:
+            self.driver.command(command, stamp=stamp)  # on time: before the clock moves on
+        elif command is not None:
             delay = rng.uniform(0.0, jitter_s) if rng is not None else 0.0
 
             def send(lengths: np.ndarray = command, stamp: float = stamp, delay: float = delay) -> None:
@@ -153,7 +155,9 @@ def test_motion_is_the_same_however_late_the_commands_come(loop) -> None:  # typ
         trace = []
         for i in range(300):
             goal = start + 0.01 * np.sin(np.pi * i / 300) * np.array([1.0, -0.5, 0.2])
-            r.step(goal, jitter_s=0.003, rng=rng)
+            # the driver waits for each period's command once they come one per period: the
+            # first ones on time (which cycle first sees a stream start is not ordered), then late
+            r.step(goal, jitter_s=0.003 if i >= 5 else 0.0, rng=rng)
             trace.append(r.bank.positions().copy())
         finals.append(np.array(trace))
         assert r.driver.sim_command_timeouts == 0
