@@ -230,15 +230,15 @@ class SimNode(Node):
         self._thread: threading.Thread | None = None
         self._wall_start = 0.0
         self._lockstep = s['mode'] == 'lockstep'
-        #: lockstep: what the current step waits for ('' = nothing), since when [monotonic s]
+        #: lockstep: what the current step waits for ('' = nothing)
         self.waiting_for = ''
-        self._waiting_since = 0.0
         self.lockstep_wait_s = 0.0  #: wall time spent waiting for the graph's inputs [s]
+        #: ... per input ('effort_command', 'sync') [s]
         self.lockstep_waits: dict[str, float] = {}
         self.failed = ''  #: why the run stopped on its own (lockstep: an input that never came)
         #: lockstep with the emulated drives: SYNC periods per step divisor (set at the first SYNC)
         self._sync_every = 0
-        self._progress = (0.0, 0.0, 0)  # wall [s], sim [s], steps at the last progress line
+        self._progress = (0.0, 0.0)  # wall [s], sim [s] at the last progress line
 
         best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', 10)
@@ -925,14 +925,16 @@ class SimNode(Node):
         self.waiting_for = ''
         self.get_logger().fatal(why)
 
-    def _await(self, what: str, wait: Any, timeout: float) -> bool:
+    def _await(self, key: str, describe: Any, wait: Any, timeout: float) -> bool:
         """Wait for one input of the step (``wait(seconds)`` -> arrived); False after ``timeout``.
 
-        Past a second it is named in the log (throttled) and in /diagnostics (``waiting_for``);
-        past ``timeout`` [s, wall] the run stops with an error naming it.
+        Past a second it is named (``describe()``) in the log (throttled) and in /diagnostics
+        (``waiting_for``); past ``timeout`` [s, wall] the run stops with an error naming it. The
+        wait is summed under ``key`` (``lockstep_waits``).
         """
         if wait(0.0):
             return True
+        what = describe()
         t0 = time.monotonic()
         while not self._stop.is_set():
             left = t0 + timeout - time.monotonic()
@@ -943,7 +945,7 @@ class SimNode(Node):
             if wait(min(left, 1.0)):
                 waited = time.monotonic() - t0
                 self.lockstep_wait_s += waited
-                self.lockstep_waits[what.split(' ', 1)[0]] = self.lockstep_waits.get(what.split(' ', 1)[0], 0.0) + waited
+                self.lockstep_waits[key] = self.lockstep_waits.get(key, 0.0) + waited
                 self.waiting_for = ''
                 return True
             self.waiting_for = what
@@ -958,24 +960,32 @@ class SimNode(Node):
         with self._lock:
             self._publish_state()
         self._wall_start = time.monotonic()
-        self._progress = (self._wall_start, 0.0, 0)
+        self._progress = (self._wall_start, 0.0)
         cond, stop = self._cmd_cond, self._stop.is_set
         topic = self.resolve_topic_name('arm/effort_command')
+        need = 0  # SYNCs the drives must have taken before this step
 
         def answered(seconds: float) -> bool:
             with cond:
                 return cond.wait_for(lambda: self._replied_ns == self._state_ns or stop(), seconds) and not stop()
 
+        def synced(seconds: float) -> bool:
+            return bank.wait_for_syncs(need, seconds, stop)
+
+        def effort_missing() -> str:
+            return f'{topic} answering the state of t = {self.sim.physics.t:.3f} s (sam-wbc)'
+
+        def sync_missing() -> str:
+            return f"the CAN master's SYNC of t = {self.sim.physics.t:.3f} s (sam-winch-driver)"
+
         period = self._settings['progress_period_s']
         k = 0
         while not self._stop.is_set():
-            t = self.sim.physics.t
-            if not self._await(f'{topic} answering the state of t = {t:.3f} s (sam-wbc)', answered, timeout):
+            if not self._await('effort_command', effort_missing, answered, timeout):
                 return
             if bank is not None:
                 need = k // self._sync_every + 1
-                if not self._await(f"the CAN master's SYNC of t = {t:.3f} s (sam-winch-driver)",
-                                   lambda sec, need=need: bank.wait_for_syncs(need, sec, stop), timeout):
+                if not self._await('sync', sync_missing, synced, timeout):
                     return
             c0 = time.thread_time_ns()
             if not self._step():
@@ -989,7 +999,7 @@ class SimNode(Node):
     def _report_progress(self, period: float) -> None:
         """A progress line every ``period`` [s, wall]: sim time, steps, real-time factor."""
         now = time.monotonic()
-        w0, t0, _k0 = self._progress
+        w0, t0 = self._progress
         if now - w0 < period:
             return
         ph = self.sim.physics
@@ -997,7 +1007,7 @@ class SimNode(Node):
         total = f' of {dur:g}' if dur > 0 else ''
         self.get_logger().info(f'sim time {ph.t:.1f}{total} s, {ph.steps} steps, real-time factor '
                                f'{(ph.t - t0) / (now - w0):.2f} over the last {now - w0:.1f} s')
-        self._progress = (now, ph.t, ph.steps)
+        self._progress = (now, ph.t)
 
     def state_digest(self) -> str:
         """SHA-256 of the exact state bytes (q, v, cable lengths): equal digests = bit-identical runs."""

@@ -366,10 +366,6 @@ class SimClock:
                 self._t = t
                 self.cv.notify_all()
 
-    def notify(self) -> None:
-        with self.cv:
-            self.cv.notify_all()
-
 
 class FrameDispatch(can.Listener):
     """The driver's receive listener: cyclic TPDOs decoded straight from the frame, the rest to canopen.
@@ -588,21 +584,16 @@ class WinchDriver:
                 self._install_pdos(d)
             with self._lock:
                 self._set_mode(Mode.DISABLED)
-            if self._sim_clock is None:
-                # The master's heartbeat must run before the drives' consumers (0x1016) start
-                # counting in OPERATIONAL; it is sent from the cycle, so start the cycle first.
-                if thread:
-                    self._start_thread()
-                for d in self.drives:
-                    start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
-            else:
-                # Simulated time: the drives' consumers count the same clock, which stands still
-                # until this master's first SYNC (a simulator in lockstep waits for it). So the
-                # drives go OPERATIONAL first and the cycle's first SYNC is one they take; with
-                # ``enable`` the enable sequence is set before it, so that it runs on the same
-                # cycles in every run.
-                for d in self.drives:
-                    start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
+            # The master's heartbeat must run before the drives' consumers (0x1016) start
+            # counting in OPERATIONAL; it is sent from the cycle, so start the cycle first. On
+            # simulated time the consumers count the same clock, which stands still until this
+            # master's first SYNC (a simulator in lockstep waits for it): the drives go
+            # OPERATIONAL first, so that the cycle's first SYNC is one they take, and with
+            # ``enable`` the enable sequence is set before it (the same cycles in every run).
+            if thread and self._sim_clock is None:
+                self._start_thread()
+            for d in self.drives:
+                start_and_wait_operational(d.node, d.heartbeat, self.NMT_START_TIMEOUT)
             now = self._clock()
             for d in self.drives:
                 d.tpdo1_time = max(d.tpdo1_time, now)  # the PDO watchdog starts now
@@ -998,12 +989,7 @@ class WinchDriver:
                     pass
             now = clock()
             lateness = now - slot
-            try:
-                self.cycle(now)
-            except Exception:  # never let one bad cycle kill the SYNC: the drives would time out
-                self.cycle_errors += 1
-                if self.cycle_errors < 10 or self.cycle_errors % 1000 == 0:
-                    logger.exception('winch cycle failed (%d so far)', self.cycle_errors)
+            self._guarded_cycle(now)
             done = clock()
             mark = cpu()
             k = st.count % st.size
@@ -1073,12 +1059,7 @@ class WinchDriver:
             before = [(d, d.tpdo1_count) for d in self.drives
                       if d.heartbeat.state == STATE_OPERATIONAL and not d.fault]
             c0, w0 = cpu(), time.monotonic()
-            try:
-                self.cycle(slot)
-            except Exception:  # never let one bad cycle kill the SYNC: the simulation would wait on it
-                self.cycle_errors += 1
-                if self.cycle_errors < 10 or self.cycle_errors % 1000 == 0:
-                    logger.exception('winch cycle failed (%d so far)', self.cycle_errors)
+            self._guarded_cycle(slot)
             expect = [(d, n + 1) for d, n in before]
             i = st.count % st.size
             st.lateness[i] = 0.0
@@ -1086,6 +1067,16 @@ class WinchDriver:
             st.busy[i] = time.monotonic() - w0
             st.count += 1
             k += 1
+
+    def _guarded_cycle(self, now: float) -> None:
+        """:meth:`cycle`, never letting one bad cycle kill the SYNC (the drives, or a simulator in
+        lockstep, would wait on it): the failure is counted and logged, rate-limited."""
+        try:
+            self.cycle(now)
+        except Exception:
+            self.cycle_errors += 1
+            if self.cycle_errors < 10 or self.cycle_errors % 1000 == 0:
+                logger.exception('winch cycle failed (%d so far)', self.cycle_errors)
 
     def cycle(self, now: float | None = None) -> None:
         """One SYNC cycle: supervise, one RPDO per drive, SYNC, master heartbeat when due."""

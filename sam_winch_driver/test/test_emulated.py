@@ -93,7 +93,9 @@ def rig() -> Iterator[Rig]:
 
 def test_boot_to_operation_enabled(rig: Rig) -> None:
     assert [d.nmt_state for d in rig.bank.drives] == ['OPERATIONAL'] * 3
-    assert [d.state.name for d in rig.bank.drives] == ['READY_TO_SWITCH_ON'] * 3  # disabled after start
+    # disabled after start: the cycle walks the drives there (a few SYNCs after they went OPERATIONAL,
+    # which they announce at once with a heartbeat)
+    rig.until(lambda: rig.states() == ['READY_TO_SWITCH_ON'] * 3, 2.0, 'drives disabled after start')
     rig.driver.enable()
     assert rig.states() == [OE] * 3
     st = rig.driver.status()
