@@ -318,7 +318,9 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     # one admittance step per platform force, replayed by sam-wbc with the same dt: one rate for both
     adm: dict[str, Any] = {'winches_enabled': run.winches_enabled, 'rate_hz': run.control_rate_hz,
                            'realtime_priority': prio, **sim_time}
-    if ideal:
+    if ideal or run.sim_time:
+        # ideal: no winch/joint_states to start from; sim time: the start position known at t = 0
+        # (the simulator's), so that the admittance's start does not wait for a measurement
         from sam_description import load_config
 
         adm['initial_position'] = [float(v) for v in

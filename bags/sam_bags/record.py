@@ -135,10 +135,15 @@ def _make_node(recording: Recording, selector: TopicSelector, *, discovery_s: fl
 
             self._diag_type = DiagnosticArray
             self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-            self.create_timer(discovery_s, self.discover)
-            self.create_timer(status_s, self.print_status)
+            # wall-clock timers whatever the node's clock: on sim time a simulation waiting at t = 0
+            # would otherwise hold back the discovery, and the bag would miss its beginning
+            from rclpy.clock import Clock, ClockType
+
+            wall = Clock(clock_type=ClockType.STEADY_TIME)
+            self.create_timer(discovery_s, self.discover, clock=wall)
+            self.create_timer(status_s, self.print_status, clock=wall)
             if self._stop_at is not None:
-                self.create_timer(min(0.1, duration_s), self._check_duration)
+                self.create_timer(min(0.1, duration_s), self._check_duration, clock=wall)
             self.discover()
 
         def _check_duration(self) -> None:

@@ -69,6 +69,7 @@ from std_msgs.msg import Header
 from sam_description import Rigging, RiggingError, load_config
 from sam_msgs.msg import PlatformReference, WinchCommand, WinchStatus
 
+from . import stamps
 from .admittance import Admittance, AdmittanceConfig, AdmittanceState
 from .errors import AdmittanceConfigError, AdmittanceError, NonFiniteForceError
 
@@ -146,6 +147,14 @@ class AdmittanceNode(Node):
         self._clamped_steps = 0
         self._rejected = 0
         self._reason = 'waiting for wbc/platform_force'
+        #: simulation time (use_sim_time): every input is taken at the step its stamp says. The
+        #: driver's winch/joint_states and winch/status stamped s act on the forces stamped after
+        #: s (in lockstep they always arrive before those forces); the supervision counts the
+        #: forces' stamps; held references carry the stamps of sam_admittance.stamps. So a run
+        #: does not depend on the processes' scheduling.
+        self._sim = bool(self.get_parameter('use_sim_time').value)
+        self._inputs: deque[tuple[int, Any, Any]] = deque()  # sim time: (stamp [ns], apply, msg) in arrival order
+        self._force_ns = -1  # stamp of the last force received [ns]
         self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', COMMAND_QOS)
         self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -158,8 +167,14 @@ class AdmittanceNode(Node):
         if not self.started:
             self._reason = 'waiting for winch/joint_states (measured cable lengths) to start'
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(JointState, 'winch/joint_states', self._on_lengths, reliable)
-        self.create_subscription(WinchStatus, 'winch/status', self._on_winch_status, reliable)
+        self.create_subscription(JointState, 'winch/joint_states', self._stamped(self._on_lengths), reliable)
+        self.create_subscription(WinchStatus, 'winch/status', self._stamped(self._on_winch_status), reliable)
+        if self._sim and self.started:
+            # sim time: the start reference before any force and any time (the graph waits at
+            # t = 0 for sam-wbc, which waits for it), on the wall clock until the first force
+            from rclpy.clock import Clock, ClockType
+
+            self._bootstrap = self.create_timer(0.1, self._publish_start, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # a watchdog, not the step clock (each force is one step): 50 Hz, or rate_hz if lower
         self.create_timer(1.0 / min(rate, HOLD_WATCHDOG_HZ), self._step)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -229,6 +244,39 @@ class AdmittanceNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ loop
+    def _stamped(self, apply: Any) -> Any:
+        """A subscription callback: at once, or on sim time queued until a later force (see __init__)."""
+        if not self._sim:
+            return apply
+
+        def queue(msg: Any) -> None:
+            self._inputs.append((msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, apply, msg))
+
+        return queue
+
+    def _take_inputs(self, before_ns: int) -> None:
+        """Sim time: apply the queued driver messages stamped before ``before_ns``."""
+        q = self._inputs
+        while q and q[0][0] < before_ns:
+            _, apply, msg = q.popleft()
+            apply(msg)
+
+    def _now(self) -> float:
+        """The supervision's time [s]: the last force's stamp on sim time, else the monotonic clock."""
+        return self._force_ns * 1e-9 if self._sim else time.monotonic()
+
+    def _clock_s(self) -> float:
+        """The force watchdog's clock [s]: the node's clock on sim time (a force stamped t comes
+        before /clock passes t + dt in lockstep), else the monotonic clock."""
+        return self.get_clock().now().nanoseconds * 1e-9 if self._sim else time.monotonic()
+
+    def _publish_start(self) -> None:
+        """Sim time, until the first force: the start reference, at rest (the bootstrap timer)."""
+        if self._force_ns >= 0:
+            self._bootstrap.cancel()
+            return
+        self._publish(self.core.hold(), None)
+
     def _on_lengths(self, msg: JointState) -> None:
         """Measured cable lengths: the start position (FK) and the winch supervision."""
         try:
@@ -249,7 +297,8 @@ class AdmittanceNode(Node):
             self._rejected_lengths += 1
             self.get_logger().error(f'rejected winch/joint_states: {exc} (ignored)', throttle_duration_sec=self._throttle)
             return
-        self._measured, self._measured_time = lengths, time.monotonic()
+        self._measured = lengths
+        self._measured_time = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 if self._sim else time.monotonic()
         if x0 is not None:
             self.started = True
             self._reason = ''
@@ -264,7 +313,7 @@ class AdmittanceNode(Node):
         if self._driver_enabled is False:
             return f'winch driver not enabled ({self._driver_message or "no reason given"})'
         if self._winch_timeout > 0.0 and self._measured is not None:
-            age = time.monotonic() - self._measured_time
+            age = self._now() - self._measured_time
             if age > self._winch_timeout:
                 return f'winch/joint_states stale ({age:.2f} s > {self._winch_timeout} s)'
         return ''
@@ -332,8 +381,12 @@ class AdmittanceNode(Node):
             self.get_logger().error(f'rejected platform force: {NonFiniteForceError(f)} (not integrated)',
                                     throttle_duration_sec=self._throttle)
             return
-        self._force_time = time.monotonic()
-        self._check_rate(stamp[0] * 1_000_000_000 + stamp[1])
+        stamp_ns = stamp[0] * 1_000_000_000 + stamp[1]
+        if self._sim:
+            self._force_ns = max(self._force_ns, stamp_ns)
+            self._take_inputs(stamp_ns)
+        self._force_time = self._clock_s()
+        self._check_rate(stamp_ns)
         if self._hold_reason():
             if self.started:  # winches off or not following: one held reference per force
                 self._publish_held()
@@ -363,13 +416,13 @@ class AdmittanceNode(Node):
             self.get_logger().warning(f'{self._reason} (set initial_position to override)',
                                       throttle_duration_sec=max(self._throttle, 5.0))
             return
-        if time.monotonic() - self._force_time <= self._timeout:
+        if self._clock_s() - self._force_time <= self._timeout:
             return  # fresh forces: each one is integrated, or held, and published by _integrate
         self._publish_held()
 
     def _publish_held(self) -> None:
         """Publish a held reference: winches off, winches not following, or a stale force."""
-        age = time.monotonic() - self._force_time
+        age = self._clock_s() - self._force_time
         why = self._winches_not_following() if self.winches_enabled else ''
         if not self.winches_enabled:
             state = self.core.hold()
@@ -398,7 +451,9 @@ class AdmittanceNode(Node):
 
     def _publish(self, s: AdmittanceState, stamp: tuple[int, int] | None) -> None:
         """Reference + winch command; ``stamp`` = (sec, nanosec) of the integrated force (None: now, held)."""
-        if stamp is None:
+        if stamp is None and self._sim:  # held: a stamp no force has (sam_admittance.stamps)
+            stamp = divmod(stamps.held_ns(self._force_ns), 1_000_000_000)
+        elif stamp is None:
             stamp = self.get_clock().now().seconds_nanoseconds()
         self.pub_ref.publish(self._ref_layout.pack((*stamp, *s.position.tolist(), *s.velocity.tolist(),
                                                     *s.acceleration.tolist(), bool(s.clamped))))

@@ -311,7 +311,7 @@ def test_lockstep_with_sam_wbc_is_bit_identical(spawn) -> None:
     digests = []
     for run in range(2):
         wbc = spawn(_entry('sam-wbc', 'sam_wbc'), '--ros-args', '-p', 'trigger:=joint_state',
-                    '-p', 'use_sim_time:=true', name=f'sam-wbc-{run}')
+                    '-p', 'use_sim_time:=true', '-p', 'start_reference_timeout_s:=0.0', name=f'sam-wbc-{run}')
         sim = spawn(_entry('sam-sim'), '--ros-args', '-p', 'mode:=lockstep', '-p', 'winches:=ideal',
                     '-p', 'duration_s:=0.5', '-p', 'lockstep_timeout_s:=5.0', name=f'sam-sim-{run}')
         m = sim.wait_for_output(r'sam-sim finished: .* lockstep_timeouts=(\d+) digest=([0-9a-f]{64})', 120.0)

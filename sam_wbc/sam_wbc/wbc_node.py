@@ -28,6 +28,8 @@ Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.c
 - ``platform_timeout_s`` 0.2 s: older platform reference -> its position at rest
 - ``latency_compensation`` true: replay the admittance over the forces in flight (see above)
 - ``max_replay_s`` 0.5 s: longest latency replayed (the history kept); an older reference is used as is
+- ``start_reference_timeout_s`` 10.0 s: on simulation time, the wall time the first step waits for
+  sam-admittance's start reference (0 = none: no admittance in the graph); see "Simulation time"
 - ``state_decimation`` 10: publish wbc/state every N steps
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
 - ``realtime_priority`` 0: SCHED_FIFO priority (1..98) of every thread of the process (the executor
@@ -36,10 +38,21 @@ Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.c
 - the gains and targets of ``GAIN_PARAMETERS`` (units in their descriptions)
 
 Diagnostics report the reference age (now - stamp) and the replay length (last and max over 1 s).
+
+Simulation time (``use_sim_time:=true`` with ``trigger:=joint_state``): every input acts at the step
+its stamp says, so that a run does not depend on the scheduling of the processes. The step on
+a joint state waits for sam-admittance's answer to the previous force (sam_admittance.stamps; up to
+1 s of wall time, then it steps on and counts it), the first step for its start reference (up to
+``start_reference_timeout_s``); the graph is in lockstep, so the wait costs no cycle. An EE
+target stamped later than the current state (a trajectory publishing ahead) is applied at the
+first state at or after its stamp; one that arrives after that state is applied at once and
+counted (``late_targets``). The dt between steps is the states' stamps'. The reference
+subscription is reliable. Timeouts count the node's clock.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from typing import Any
@@ -65,6 +78,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from sam_admittance import Admittance, AdmittanceConfig
+from sam_admittance import stamps as admittance_stamps
 from sam_description import RiggingError
 from sam_msgs.msg import PlatformReference, WbcState
 
@@ -142,6 +156,9 @@ class WbcNode(Node):
         # history costs nothing per cycle: a replay runs only when a reference disagrees with the
         # prediction (worst case 250 steps x ~40 us once, after a reset of sam-admittance).
         self.declare_parameter('max_replay_s', MAX_REPLAY_S, d(description='longest reference latency replayed [s]'))
+        self.declare_parameter('start_reference_timeout_s', 10.0, d(
+            description="sim time: wall time the first step waits for sam-admittance's start reference [s], "
+                        '0..600; 0 = no wait (no admittance in the graph)'))
         self.declare_parameter('state_decimation', 10, d(description='publish wbc/state every N steps [-]'))
         self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
         self.declare_parameter('realtime_priority', 0, d(
@@ -212,11 +229,37 @@ class WbcNode(Node):
         self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target, COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)
         self._on_js_trigger = self.get_parameter('trigger').value == 'joint_state'
+        #: on simulation time (use_sim_time, one step per joint state): every input is taken at the
+        #: step its stamp says, so that a run does not depend on the processes' scheduling (below)
+        self._sim = bool(self.get_parameter('use_sim_time').value) and self._on_js_trigger
+        self._last_force_ns: int | None = None  # stamp of the last platform force sent
+        self._ref_stamp_ns = -1  # stamp of the last platform reference received (the start one aside)
+        self._have_start = False  # sim time: sam-admittance's start reference has come
+        self._pending = False  # sim time: a joint state waits for the answer to the last force
+        self._pending_since = 0.0
+        self._ref_waits = 0  # ... how many states waited, and how many gave up
+        self._ref_wait_timeouts = 0
+        self._start_wait = float(self.get_parameter('start_reference_timeout_s').value)
+        if not 0.0 <= self._start_wait <= 600.0:
+            raise WbcError(f"parameter 'start_reference_timeout_s' = {self._start_wait} is invalid: expected "
+                           '0..600 s')
+        self._join = self._sim  # off after a wait timed out, until a reference comes again
+        #: sim time: targets stamped ahead of the state, applied at the first state at or after
+        #: their stamp (stamp order); a target that arrives after its stamp is applied at once, counted
+        self._targets: list[tuple[int, Any]] = []
+        self._late_targets = 0
+        self._state_ns = -1  # stamp of the last joint state stepped on
         self._ref_in = RawInput(PlatformReference, 'position', 'velocity', 'acceleration')
-        self.create_subscription(PlatformReference, 'platform/reference', self._on_reference_raw, SENSOR_QOS,
-                                 raw=True)
+        # sim time: reliable, since each step waits for the answer to its force (a lost one would
+        # cost a wait); on the wall clock a lost reference is replaced by the next one
+        self.create_subscription(PlatformReference, 'platform/reference', self._on_reference_raw,
+                                 COMMAND_QOS if self._sim else SENSOR_QOS, raw=True)
         if not self._on_js_trigger:
             self.create_timer(1.0 / float(self.get_parameter('rate_hz').value), self._control)
+        if self._sim:  # a wall-clock check: a reference that never comes must not stop the graph
+            from rclpy.clock import Clock, ClockType
+
+            self.create_timer(0.1, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         prio = int(self.get_parameter('realtime_priority').value)
@@ -324,10 +367,46 @@ class WbcNode(Node):
         self._accept_joint_state(q, dq, (msg.header.stamp.sec, msg.header.stamp.nanosec))
         return True
 
+    def _now(self) -> float:
+        """The time the input timeouts count [s]: the node's clock on sim time, else monotonic."""
+        return self.get_clock().now().nanoseconds * 1e-9 if self._sim else time.monotonic()
+
+    #: sim time: longest wall-time wait of a joint state for the answer to the last force [s]
+    REFERENCE_WAIT_S = 1.0
+
     def _accept_joint_state(self, q: np.ndarray, dq: np.ndarray, stamp: tuple[int, int]) -> None:
-        self._q, self._dq, self._js_time = q, dq, time.monotonic()
+        self._q, self._dq, self._js_time = q, dq, self._now()
         self._js_stamp = stamp
-        if self._on_js_trigger:
+        if not self._on_js_trigger:
+            return
+        if self._join and not self._reference_in() and (self._start_wait > 0 or self._last_force_ns is not None):
+            # Sim time: sam-admittance answers every force at once (integrated or held); the
+            # step waits for that answer, so that it acts on the same reference in every run
+            # (the graph is in lockstep: the plant waits for this step meanwhile).
+            if not self._pending:
+                self._pending, self._pending_since = True, time.monotonic()
+                self._ref_waits += 1
+            return
+        self._control()
+
+    def _reference_in(self) -> bool:
+        """Sim time: has the reference answering the last force sent arrived (or is none coming)?"""
+        if self._last_force_ns is None:
+            # the first step: sam-admittance's start reference (its discovery may come after the
+            # first state's; without an admittance the wait gives up after REFERENCE_WAIT_S)
+            return self._have_start or self._ref_stamp_ns >= 0
+        return self._ref_stamp_ns >= self._last_force_ns
+
+    def _check_pending(self) -> None:
+        limit = self.REFERENCE_WAIT_S if self._last_force_ns is not None else self._start_wait
+        if self._pending and time.monotonic() - self._pending_since > limit:
+            self._ref_wait_timeouts += 1
+            self._join = False  # until a reference comes again
+            what = ('no start reference on platform/reference' if self._last_force_ns is None else
+                    f'no platform/reference answering the force of {self._last_force_ns * 1e-9:.3f} s')
+            self.get_logger().error(f'{what} within {limit:g} s (wall time): stepping on without it (is '
+                                    'sam-admittance running?)', throttle_duration_sec=self._throttle)
+            self._pending = False
             self._control()
 
     @quiet_after_shutdown
@@ -354,7 +433,20 @@ class WbcNode(Node):
             self._reject('platform reference', NonFiniteInputError('platform reference [x, v, a]', stacked))
             return
         x, v, a = stacked[:3].copy(), stacked[3:6].copy(), stacked[6:].copy()
-        self._x_p, self._v_p, self._a_p, self._pf_time = x, v, a, time.monotonic()
+        self._x_p, self._v_p, self._a_p, self._pf_time = x, v, a, self._now()
+        if stamp_ns == admittance_stamps.START_NS:
+            self._have_start = True
+        else:
+            self._ref_stamp_ns = max(self._ref_stamp_ns, stamp_ns)
+        self._predict(stamp_ns, x, v)
+        if self._sim:
+            self._join = True
+            if self._pending and self._reference_in():  # the answer a waiting joint state needs
+                self._pending = False
+                self._control()
+
+    def _predict(self, stamp_ns: int, x: np.ndarray, v: np.ndarray) -> None:
+        """Latency compensation: the reference replayed over the forces sent after its stamp."""
         self._ref_age.append((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
         if not self._compensate or not self.controller.config.com_task_enabled:
             return  # platform locked (winches off): the reference is at rest, nothing to predict
@@ -378,6 +470,16 @@ class WbcNode(Node):
                                           throttle_duration_sec=max(self._throttle, 5.0))
 
     def _on_target(self, msg: PoseStamped) -> None:
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if self._sim and stamp_ns > self._state_ns:
+            # sim time: a target for a later step (a trajectory publishes ahead), applied there
+            bisect.insort(self._targets, (stamp_ns, id(msg), msg), key=lambda e: e[:2])
+            return
+        if self._sim and stamp_ns > 0 and stamp_ns < self._state_ns:
+            self._late_targets += 1  # arrived after the step it was for: applied at once
+        self._apply_target(msg)
+
+    def _apply_target(self, msg: PoseStamped) -> None:
         try:
             if msg.header.frame_id != TARGET_FRAME:
                 raise FrameError(msg.header.frame_id, TARGET_FRAME)
@@ -409,7 +511,11 @@ class WbcNode(Node):
             self.get_logger().warning('no joint state received yet on arm/joint_states',
                                       throttle_duration_sec=max(self._throttle, 5.0))
             return
-        now = time.monotonic()
+        if self._sim and self._js_stamp is not None:
+            self._state_ns = t_ns = self._js_stamp[0] * 1_000_000_000 + self._js_stamp[1]
+            while self._targets and self._targets[0][0] <= t_ns:
+                self._apply_target(self._targets.pop(0)[2])
+        now = self._now()
         age = now - self._js_time
         if age > self._js_timeout:
             self._reason = f'joint states stale ({age:.3f} s > {self._js_timeout} s): gravity-compensation hold'
@@ -439,7 +545,8 @@ class WbcNode(Node):
         want_state = self._steps % self._decimation == 0
         dt = None  # timer: the configured period
         if self._on_js_trigger:
-            t_now = self.get_clock().now().nanoseconds * 1e-9
+            # the plant's time between the two states (their stamps), not this process's clock
+            t_now = self._js_stamp[0] + self._js_stamp[1] * 1e-9 if self._js_stamp else 0.0
             if self._last_step_time is not None:
                 dt = min(max(t_now - self._last_step_time, 0.0), 0.1)
             self._last_step_time = t_now
@@ -472,6 +579,7 @@ class WbcNode(Node):
         """Effort command, then the platform force, stamped ``stamp`` = (sec, nanosec)."""
         self.pub_effort.publish(self._effort_layout.pack((*stamp, *np.asarray(tau_m, dtype=float).tolist())))
         self.pub_force.publish(self._force_layout.pack((*stamp, *np.asarray(tau_p, dtype=float).tolist(), 0.0, 0.0, 0.0)))
+        self._last_force_ns = stamp[0] * 1_000_000_000 + stamp[1]
         # every force sent is one step of sam-admittance: the replay needs all of them
         try:
             self.predictor.sent(stamp[0] * 1_000_000_000 + stamp[1], np.asarray(tau_p, dtype=float))
@@ -548,6 +656,9 @@ class WbcNode(Node):
             values['replay length max [steps]'] = max(replays)
         values['references used as is'] = self._unmatched
         values['replay failures'] = self._replay_failed
+        if self._sim:  # sim time: the steps that waited for the reference answering the last force
+            values.update(reference_waits=self._ref_waits, reference_wait_timeouts=self._ref_wait_timeouts,
+                          targets_ahead=len(self._targets), late_targets=self._late_targets)
         if self._last is not None:
             values.update(sigma_min=f'{self._sigma:.4g}', min_pivot=f'{self._last.min_pivot:.4g}',
                           regularization=f'{self._last.damping:.3g}', saturated=self._last.saturated)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import ctypes
 import gc
 import logging
+import collections
 import math
 import os
 import threading
@@ -528,8 +529,19 @@ class WinchDriver:
         self.cycle_errors = 0
         self.receive_errors = 0  #: bus.recv failures in the cycle thread
         self._cmd_stream = False  #: simulated time: commands arrive one per period (the cycle waits for each)
+        #: simulated time: the latest commands in arrival (= stamp) order; a cycle takes the newest
+        #: stamped at or before the last period, whichever have arrived by then
+        self._sim_cmds: collections.deque[_Command] = collections.deque(maxlen=16)
         self.sim_tpdo_timeouts = 0  #: simulated time: cycles run without a TPDO1 answer to the last SYNC
         self.sim_command_timeouts = 0  #: simulated time: cycles run without the command of the last period
+        #: simulated time: called (no arguments) before the first cycle; it may wait, e.g. until the
+        #: node's consumers are connected, so that the first cycle's status reaches them
+        self.sim_start_hook: Callable[[], None] | None = None
+        #: simulated time: ``(every, hook)``: ``hook(slot_time)`` is called every ``every``-th cycle, after
+        #: the inputs of the cycle are in and before its SYNC (the node publishes its status there: a
+        #: snapshot at a fixed point of the cycle, stamped with its slot, out before the SYNC lets the
+        #: simulation step on)
+        self.sim_cycle_hook: tuple[int, Callable[[float], None]] | None = None
 
     def _plausible_limit_windows(self) -> list[tuple[int, int]]:
         """Per drive, (highest position where the negative sensor may be active, lowest for the positive) [inc].
@@ -725,16 +737,21 @@ class WinchDriver:
             d.tpdo1_time = clock()
             d.tpdo1_count += 1
 
+        return self._notifying(on_tpdo1)
+
+    def _notifying(self, handler: Callable[[bytearray], None]) -> Callable[[bytearray], None]:
+        """On simulated time, ``handler`` notifying the cycle, which waits for the drives' answers to
+        its last SYNC; else ``handler`` itself."""
         sc = self._sim_clock
         if sc is None:
-            return on_tpdo1
+            return handler
 
-        def on_tpdo1_sim(data: bytearray) -> None:
-            with sc.cv:  # the cycle waits for the drives' answers to its last SYNC
-                on_tpdo1(data)
+        def notifying(data: bytearray) -> None:
+            with sc.cv:
+                handler(data)
                 sc.cv.notify_all()
 
-        return on_tpdo1_sim
+        return notifying
 
     def _tpdo2_handler(self, d: Drive) -> Callable[[bytearray], None]:
         """TPDO2 payload -> motor current, digital inputs (FrameDispatch handler)."""
@@ -744,7 +761,7 @@ class WinchDriver:
             d.current_raw, d.digital_inputs = unpack(data)
             d.tpdo2_count += 1
 
-        return on_tpdo2
+        return self._notifying(on_tpdo2)
 
     def _emcy_callback(self, d: Drive) -> Callable[[EmcyError], None]:
         def on_emcy(err: EmcyError) -> None:
@@ -792,13 +809,15 @@ class WinchDriver:
         rates = self.rigging.rates_to_increments(v)
         cmd = _Command(tuple(int(x) for x in inc), tuple(float(x) for x in rates),
                        self._clock() if stamp is None else float(stamp))
+        sc = self._sim_clock
         with self._lock:
-            self._command = cmd
+            if sc is None:  # on simulated time the cycle picks the command of its period
+                self._command = cmd
             self._clamped = was
             self._command_note = message
-        sc = self._sim_clock
         if sc is not None:
             with sc.cv:
+                self._sim_cmds.append(cmd)
                 self._cmd_stream = True
                 sc.cv.notify_all()
         return CommandResult(clamped, was, message)
@@ -1019,12 +1038,16 @@ class WinchDriver:
         statistics stay 0, ``stats.busy`` holds the cycle's duration.
         """
         _reduce_timer_slack()
+        if self.sim_start_hook is not None:
+            self.sim_start_hook()
         period = self.config.sync_period_s
         cv, stop = sc.cv, self._stop.is_set
         st, cpu = self.stats, time.thread_time_ns
         k = max(0, math.ceil(sc.now() / period - 1e-9))
-        expect: list[tuple[Drive, int]] = []
+        expect: list[tuple[Drive, int, int]] = []  # (drive, TPDO1 count, TPDO2 count) to reach
         timeout = self.SIM_INPUT_TIMEOUT_S
+        divider = self.config.tpdo2_divider
+        syncs = 0  # SYNCs sent since the drives went OPERATIONAL (their TPDO2 comes every divider-th)
         while not stop():
             slot = k * period
             with cv:
@@ -1033,19 +1056,19 @@ class WinchDriver:
                 if stop():
                     return
                 deadline = time.monotonic() + timeout
-                while not all(d.tpdo1_count >= n for d, n in expect):
+                while not all(d.tpdo1_count >= n1 and d.tpdo2_count >= n2 for d, n1, n2 in expect):
                     left = deadline - time.monotonic()
                     if left <= 0.0 or stop():
                         self.sim_tpdo_timeouts += 1
-                        silent = [d.node_id for d, n in expect if d.tpdo1_count < n]
+                        silent = [d.node_id for d, n1, n2 in expect if d.tpdo1_count < n1 or d.tpdo2_count < n2]
                         logger.warning('simulated time %.3f s: no TPDO1 of nodes %s after the last SYNC within '
                                        '%g s; cycling on (the supervision judges them)', slot, silent, timeout)
                         break
                     cv.wait(left)
+                want = slot - period * (1.0 - 1e-9)  # the command of the last period
                 if self._cmd_stream and self._mode is Mode.ENABLED:
-                    want = slot - period * (1.0 + 1e-9)
                     deadline = time.monotonic() + timeout
-                    while (cmd := self._command) is None or cmd.stamp < want:
+                    while not self._sim_cmds or self._sim_cmds[-1].stamp < want - 2e-9 * period:
                         left = deadline - time.monotonic()
                         if left <= 0.0 or stop():
                             self._cmd_stream = False  # until the next command: no wait per cycle
@@ -1055,12 +1078,30 @@ class WinchDriver:
                                            slot, slot - period, timeout)
                             break
                         cv.wait(left)
+                # the newest command of the last period or before: one that answers this period's
+                # force may already be in, and must wait for the next cycle in every run
+                chosen = None
+                for c in reversed(self._sim_cmds):
+                    if c.stamp <= want:
+                        chosen = c
+                        break
+                if chosen is not None:
+                    with self._lock:
+                        self._command = chosen
+            hook = self.sim_cycle_hook
+            if hook is not None and k % hook[0] == 0:
+                try:
+                    hook[1](slot)
+                except Exception:
+                    logger.exception('cycle hook failed at simulated time %.3f s', slot)
             # the drives that will answer this SYNC (operational, counted before it is sent)
-            before = [(d, d.tpdo1_count) for d in self.drives
+            syncs += 1
+            due2 = syncs % divider == 0
+            before = [(d, d.tpdo1_count, d.tpdo2_count) for d in self.drives
                       if d.heartbeat.state == STATE_OPERATIONAL and not d.fault]
             c0, w0 = cpu(), time.monotonic()
             self._guarded_cycle(slot)
-            expect = [(d, n + 1) for d, n in before]
+            expect = [(d, n1 + 1, n2 + due2) for d, n1, n2 in before]
             i = st.count % st.size
             st.lateness[i] = 0.0
             st.cpu[i] = (cpu() - c0) * 1e-9

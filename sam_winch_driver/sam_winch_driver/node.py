@@ -43,6 +43,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
@@ -149,22 +150,6 @@ class WinchDriverNode(Node):
             eds_path=p('eds_path').value).validate()
         self.names = self.config.names
 
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', reliable)
-        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable)
-        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
-        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
-        self._cmd_in = RawInput(WinchCommand, 'length', 'velocity')
-        self.create_subscription(WinchCommand, 'winch/command', self._on_command_raw,
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE), raw=True)
-        # Services may block (recover reboots drives): their own group, so publishing goes on.
-        services = MutuallyExclusiveCallbackGroup()
-        for name, fn in (('~/enable', self._enable), ('~/disable', self._disable),
-                         ('~/recover', self._recover), ('~/halt', self._halt)):
-            self.create_service(Trigger, name, self._trigger(fn), callback_group=services)
-
-        channel = p('channel').value
         #: on simulated time (use_sim_time): the cycle's clock, set from /clock
         self.sim_clock: SimClock | None = None
         if self.get_parameter('use_sim_time').value:
@@ -172,6 +157,25 @@ class WinchDriverNode(Node):
             # raw: one struct unpack per tick (builtin_interfaces/Time after the 4-byte CDR header)
             self.create_subscription(Clock, '/clock', self._on_clock_raw,
                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', reliable)
+        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
+        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
+        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
+        self._cmd_in = RawInput(WinchCommand, 'length', 'velocity')
+        # on simulated time every command counts (the cycle takes the one of its period): a queue,
+        # not the newest only
+        self.create_subscription(WinchCommand, 'winch/command', self._on_command_raw,
+                                 QoSProfile(depth=16 if self.sim_clock is not None else 1,
+                                            reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        # Services may block (recover reboots drives): their own group, so publishing goes on.
+        services = MutuallyExclusiveCallbackGroup()
+        for name, fn in (('~/enable', self._enable), ('~/disable', self._disable),
+                         ('~/recover', self._recover), ('~/halt', self._halt)):
+            self.create_service(Trigger, name, self._trigger(fn), callback_group=services)
+
+        channel = p('channel').value
         self.driver = WinchDriver(self.config, bus if bus is not None else open_bus(iface, channel, self.config.bitrate),
                                   own_bus=bus is None, sim_clock=self.sim_clock)
         self.get_logger().info(f'CAN {iface}:{channel}, drives {list(ids)}, SYNC {1e3 * self.config.sync_period_s:g} ms, '
@@ -182,6 +186,15 @@ class WinchDriverNode(Node):
         make_node_realtime(self, prio, 'process_realtime_priority')
         # also before start(): the SYNC thread inherits the CPU mask
         self._latency_request = tune_node_cpus(self, cpus, int(p('cpu_dma_latency_us').value))
+        self._last_message = ''
+        self._diag_due = 0.0
+        self._diag_period = float(p('diagnostics_period_s').value)
+        if self.sim_clock is not None:
+            # simulated time: published from the cycle (before its SYNC), stamped with its slot, so
+            # that every run publishes the same snapshots at the same times
+            every = max(1, round(1.0 / (p('publish_rate_hz').value * self.config.sync_period_s)))
+            self.driver.sim_cycle_hook = (every, self._publish_at)
+            self.driver.sim_start_hook = self._wait_for_consumers
         freeze_gc()  # the node's start-up objects: not traversed by the collector while the SYNC runs
         auto = bool(p('auto_enable').value)
         # simulated time: enabling takes cycles, and cycles take simulated time, which the
@@ -196,10 +209,8 @@ class WinchDriverNode(Node):
         elif auto:
             self.get_logger().info('on simulated time: SYNC per period of /clock; enabling the drives in the first '
                                    'cycles')
-        self._last_message = ''
-        self._diag_due = 0.0
-        self._diag_period = float(p('diagnostics_period_s').value)
-        self.create_timer(1.0 / p('publish_rate_hz').value, self._publish)
+        if self.sim_clock is None:
+            self.create_timer(1.0 / p('publish_rate_hz').value, self._publish)
 
     # ---------------------------------------------------------------- parameters
     def _declare(self, name: str, default: object, description: str, *, floats: tuple[float, float] | None = None,
@@ -276,10 +287,38 @@ class WinchDriverNode(Node):
         return 'faults reset, all drives OPERATION ENABLED'
 
     # ---------------------------------------------------------------- outputs
+    #: simulated time: longest wall-time wait before the first cycle for the command's publisher
+    #: and the status's subscriber (sam-admittance) [s]
+    CONSUMER_WAIT_S = 10.0
+
+    def _wait_for_consumers(self) -> None:
+        """Simulated time, before the first cycle: wait until sam-admittance is connected both ways.
+
+        The first cycle's status must reach it before the forces of the steps after it (it acts
+        on them by stamp), which a subscriber not yet matched would not get. The simulation waits
+        at t = 0 for this node's first SYNC meanwhile. Without an admittance: the cycle starts
+        after CONSUMER_WAIT_S.
+        """
+        topic = self.resolve_topic_name('winch/command')
+        deadline = time.monotonic() + self.CONSUMER_WAIT_S
+        while time.monotonic() < deadline:
+            if self.pub_status.get_subscription_count() > 0 and self.pub_joints.get_subscription_count() > 0 \
+                    and self.count_publishers(topic) > 0:
+                time.sleep(0.3)  # discovery in the other direction as well
+                return
+            time.sleep(0.02)
+        self.get_logger().warning(f'no winch/status subscriber and {topic} publisher after '
+                                  f'{self.CONSUMER_WAIT_S:g} s: cycling without them')
+
+    def _publish_at(self, t: float) -> None:
+        sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
+        self._publish(Time(sec=sec, nanosec=nanosec))
+
     @quiet_after_shutdown
-    def _publish(self) -> None:
+    def _publish(self, stamp: Time | None = None) -> None:
         st = self.driver.status()
-        stamp = self.get_clock().now().to_msg()
+        if stamp is None:
+            stamp = self.get_clock().now().to_msg()
         js = JointState()
         js.header.stamp = stamp
         js.name = list(self.names)
