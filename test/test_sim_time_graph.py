@@ -94,6 +94,51 @@ def test_sim_time_graph_misses_no_cycle_and_records_on_one_clock(tmp_path: Path,
         assert counts.get(topic, 0) > 0, (topic, counts)
 
 
+def _ground_truth(bag: Path) -> dict[int, bytes]:
+    """The bag's ``sim/ground_truth`` messages by header stamp [ns] (read with ``mcap``, raw CDR)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict[int, bytes] = {}
+    for f in sorted(bag.glob('*.mcap')):
+        with f.open('rb') as fh:
+            for _s, _c, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]) \
+                    .iter_decoded_messages(topics=['/sam/sim/ground_truth']):
+                out[decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec] = bytes(message.data)
+    return out
+
+
+def test_two_runs_of_an_experiment_are_bit_identical(tmp_path: Path, monitor: Monitor) -> None:
+    """The same short experiment 1 twice, every node a process: the same ground truth, bit for bit."""
+    import re
+
+    sim_end = 2.5
+    runs = []
+    for i in range(2):
+        bag = tmp_path / f'run{i}'
+        with Graph(tmp_path / f'logs{i}', say=lambda m: None) as g:
+            traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, '-p', 'anchor_at_s:=0.5', '-p', 'lead_s:=0.1',
+                           name='sam-trajectory', ready=r"trajectory '")
+            procs = start_closed_loop(g, RunConfig(f'det{i}', sim={'duration_s': sim_end}), bag, monitor, timeout=180)
+            assert wait_exit(procs['sim'], 400) == 0, procs['sim'].output()[-2000:]
+            digest = re.search(r'digest=([0-9a-f]{64})', procs['sim'].output())
+            wbc = monitor.diagnostic('sam_wbc: whole-body controller') or {}
+            g.stop(procs['record'])
+            traj_out = traj.output()
+            g.stop_all()
+        assert digest, procs['sim'].output()[-2000:]
+        assert 'anchored on the measured EE pose' in traj_out, traj_out[-2000:]
+        runs.append((digest.group(1), _ground_truth(bag), wbc))
+    (d0, gt0, w0), (d1, gt1, w1) = runs
+    assert w0.get('late_targets') == '0' and w1.get('late_targets') == '0', (w0, w1)
+    assert w0.get('reference_wait_timeouts') == '0' and w1.get('reference_wait_timeouts') == '0', (w0, w1)
+    assert d0 == d1, 'the final states differ'
+    common = sorted(set(gt0) & set(gt1))
+    assert len(common) > 0.9 * sim_end * 100, (len(gt0), len(gt1))  # 100 Hz; the recorder may miss a few
+    different = [t for t in common if gt0[t] != gt1[t]]
+    assert not different, f'{len(different)} of {len(common)} ground-truth messages differ, the first at {different[0]} ns'
+
+
 def test_a_controller_that_stops_answering_stops_the_run_naming_it(tmp_path: Path, monitor: Monitor) -> None:
     with Graph(tmp_path / 'logs', say=lambda m: None) as g:
         procs = start_closed_loop(g, RunConfig('stall', record=False, sim={'lockstep_timeout_s': 3.0}), None,

@@ -116,13 +116,20 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
     # the processes a run adds on simulation time take the graph's clock as well
     clock = ['-p', 'use_sim_time:=true'] if run.sim_time else []
     with Graph(out / 'logs' / run.name, say=lambda m: say(m)) as g:
+        traj = None
+        if trajectory is not None and run.sim_time:
+            # before the loop: it anchors at a fixed sim time and sends its targets ahead, so that
+            # the run is the same whenever its process got going (sam-trajectory, simulation time)
+            traj = g.start('sam-trajectory', '--ros-args', *trajectory, *clock, '-p', f'anchor_at_s:={ANCHOR_AT_S}',
+                           '-p', f'lead_s:={TARGET_LEAD_S}', name='sam-trajectory', ready=r"trajectory '")
         procs = start_closed_loop(g, run, bag, monitor)
         say(f'run "{run.name}": loop closed after {time.monotonic() - t0:.1f} s')
         progress = Progress(run.name, monitor)
         c0 = _wait_counters(monitor)
         if trajectory is not None:
-            traj = g.start('sam-trajectory', '--ros-args', *trajectory, *clock, name='sam-trajectory',
-                           ready=r"trajectory '")
+            if traj is None:
+                traj = g.start('sam-trajectory', '--ros-args', *trajectory, *clock, name='sam-trajectory',
+                               ready=r"trajectory '")
             _watch(g, progress, lambda: not traj.alive(), timeout_s, 'sam-trajectory')
             if traj.proc.returncode != 0:
                 raise RuntimeError(f'sam-trajectory failed:\n{traj.output()[-2000:]}')
@@ -162,6 +169,11 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
     say(f'run "{run.name}" done in {time.monotonic() - t0:.1f} s -> {bag}')
     return bag, loop
 
+
+#: simulation time: sam-trajectory anchors on the state of this sim time [s] (the loop settled), and
+#: sends each target this long ahead of its time [s] (sam-wbc applies it at its stamp)
+ANCHOR_AT_S = 1.0
+TARGET_LEAD_S = 0.1
 
 #: the headline: the paper's hardware figures (experiment 1 winches on, and the pick and place):
 #: horizontal COM max per axis (x, y), tilt max, and the pick and place's COM RMSE

@@ -31,6 +31,10 @@ Parameters (name, default: description with the unit in brackets):
   (wbc/state ee_error), [0, 1]; 0 = anchor on the first state
 - ``anchor_timeout_s`` 0.0: give up (exit 1) if wbc/state does not arrive within this time [s]; 0 = wait
   forever
+- ``anchor_at_s`` -1.0: anchor on the first settled wbc/state stamped at or after this time [s] of the
+  node's clock; -1 = the first settled one received
+- ``lead_s`` 0.0: publish each target this long [s] before its time, stamped with its time, in [0, 1];
+  sam-wbc on simulation time applies it at the state of that stamp (see below)
 - ``workspace_min`` [-0.9, -0.9, -2.25]: lower corner of the EE target box in hook [m] (x, y, z)
 - ``workspace_max`` [0.9, 0.9, -1.05]: upper corner of the EE target box in hook [m] (x, y, z); the
   platform bottom is at z = -1.025 at its nominal height
@@ -39,6 +43,13 @@ Parameters (name, default: description with the unit in brackets):
   sam-wbc projects targets beyond ee_max_reach onto its reach sphere); 0 disables
 
 Services: none.
+
+Simulation time (``use_sim_time:=true``): the path's time is the anchor state's stamp plus the
+samples' times on a grid of ``1 / rate_hz``; each timer tick publishes the grid points up to now
++ ``lead_s``, each stamped with its own time. What is published does not depend on when the
+ticks run, and with ``anchor_at_s`` nor on when this node started: two runs send the same
+targets with the same stamps (sam-wbc applies each at its stamp, and counts one that came too
+late). The first ``lead_s`` of the path is not sent (it lies in the start delay, at the anchor).
 """
 
 from __future__ import annotations
@@ -48,8 +59,10 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help
 
 from sam_description import load_config
@@ -103,6 +116,10 @@ def trajectory_specs() -> list[ParamSpec]:
         anchor_spec(),
         ParamSpec('anchor_timeout_s', 0.0, 'float',
                   f'give up (exit 1) if {STATE_TOPIC} does not arrive within this time [s]; 0 = wait forever'),
+        ParamSpec('anchor_at_s', -1.0, 'float', f'anchor on the first settled {STATE_TOPIC} stamped at or after '
+                  'this time [s] of the node clock; -1 = the first settled one'),
+        ParamSpec('lead_s', 0.0, 'float', 'publish each target this long before its time, stamped with its time '
+                  '[s], [0, 1]'),
         *workspace_specs(),
     ]
 
@@ -120,8 +137,12 @@ def trajectory_config(v: dict[str, Any]) -> tuple[TrajectoryConfig, Any, dict[st
     if not 0.0 <= v['anchor_timeout_s'] <= 3600.0:
         raise ParameterError('anchor_timeout_s', v['anchor_timeout_s'], '[0, 3600] s (0 = wait forever)')
     check_anchor_error(v['anchor_max_error_m'])
+    if not (v['anchor_at_s'] == -1.0 or 0.0 <= v['anchor_at_s'] <= 1e6):
+        raise ParameterError('anchor_at_s', v['anchor_at_s'], 'a time in [0, 1e6] s, or -1 (the first state)')
+    if not 0.0 <= v['lead_s'] <= 1.0:
+        raise ParameterError('lead_s', v['lead_s'], '[0, 1] s')
     return cfg, build_workspace(v), {k: v[k] for k in ('rate_hz', 'hold_final', 'anchor_timeout_s',
-                                                       'anchor_max_error_m')}
+                                                       'anchor_max_error_m', 'anchor_at_s', 'lead_s')}
 
 
 class TrajectoryNode(Node):
@@ -133,6 +154,10 @@ class TrajectoryNode(Node):
         self.config, self.workspace, opts = trajectory_config(self.params.values())
         self.rate_hz, self.hold_final = opts['rate_hz'], opts['hold_final']
         self.anchor_timeout_s, self.anchor_max_error_m = opts['anchor_timeout_s'], opts['anchor_max_error_m']
+        self.anchor_at_s, self.lead_s = opts['anchor_at_s'], opts['lead_s']
+        #: simulation time: the path runs on the anchor's stamp and a grid of 1 / rate_hz (module doc)
+        self._sim = bool(self.get_parameter('use_sim_time').value)
+        self._next = 0  # simulation time: the next grid point to publish
         install_param_validation(self, self.params, trajectory_config, None,
                                  fixed_reason='trajectory parameters are fixed at start-up: restart sam-trajectory')
         self.shoulder_offset = shoulder_offset(load_config())
@@ -145,7 +170,10 @@ class TrajectoryNode(Node):
         self._where: tuple[int, str] | None = None
         self._last_position: np.ndarray | None = None
         self._last_sample: Any = None
-        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, TARGET_QOS)
+        # targets sent ahead are several in flight: all of them kept until delivered
+        qos = TARGET_QOS if self.lead_s == 0.0 else QoSProfile(
+            depth=int(self.lead_s * self.rate_hz) + 10, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, qos)
         self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.state_topic = self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS).topic_name
@@ -169,13 +197,20 @@ class TrajectoryNode(Node):
             return
         if self.trajectory is not None:
             return
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if self.anchor_at_s >= 0.0 and stamp < self.anchor_at_s:
+            return
         unsettled = state_settled(msg, self.anchor_max_error_m)
         if unsettled:
             self.get_logger().info(f'waiting for sam-wbc to settle before anchoring: {unsettled}',
                                    throttle_duration_sec=2.0)
             return
         self.trajectory = tr = Trajectory(self.config, anchor)
-        self._t0 = self._now()
+        self._t0 = stamp if self._sim else self._now()
+        self._next = round(self.lead_s * self.rate_hz) if self._sim else 0
+        if self._sim and self._now() > self._t0 + self.lead_s:
+            self.get_logger().warning(f'anchored at t = {self._t0:.3f} s while the clock reads {self._now():.3f} s, '
+                                      f'more than lead_s = {self.lead_s:g} s later: the first targets come late')
         self._last_position = anchor.position
         self.get_logger().info(
             f'anchored on the measured EE pose {np.round(anchor.position, 4).tolist()} m (hook): '
@@ -201,14 +236,26 @@ class TrajectoryNode(Node):
             return
         if self.finished:
             return
-        s = tr.sample(self._now() - self._t0)
+        if not self._sim:
+            self._publish_sample(tr, self._now() - self._t0, self.get_clock().now().to_msg())
+            return
+        horizon = self._now() + self.lead_s
+        while not self.finished and self._t0 + self._next / self.rate_hz <= horizon + 1e-9:
+            t = self._next / self.rate_hz
+            sec, nanosec = divmod(round((self._t0 + t) * 1e9), 1_000_000_000)
+            self._publish_sample(tr, t, Time(sec=sec, nanosec=nanosec))
+            self._next += 1
+
+    def _publish_sample(self, tr: Trajectory, t: float, stamp: Time) -> None:
+        """The path's sample at ``t`` [s] after the anchor, stamped ``stamp``."""
+        s = tr.sample(t)
         self._last_sample = s
         position = self.workspace.clamp(s.pose.position, previous=self._last_position)
         if not np.allclose(position, s.pose.position, atol=1e-12, rtol=0.0):
             self.get_logger().warn(f'target clamped: {"; ".join(self.workspace.violations(s.pose.position))}',
                                    throttle_duration_sec=THROTTLE_S)
         self._last_position = position
-        self.pub.publish(pose_stamped(Pose(position, s.pose.orientation), self.get_clock().now().to_msg()))
+        self.pub.publish(pose_stamped(Pose(position, s.pose.orientation), stamp))
         self.published += 1
         where = (s.repetition, s.segment)
         if where != self._where:

@@ -226,7 +226,10 @@ class WbcNode(Node):
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
         # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
         self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state_raw, SENSOR_QOS, raw=True)
-        self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target, COMMAND_QOS)
+        # sim time: targets sent ahead (a trajectory's lead) are several in flight, each for its step
+        sim = bool(self.get_parameter('use_sim_time').value) and self.get_parameter('trigger').value == 'joint_state'
+        self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target,
+                                 QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE) if sim else COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)
         self._on_js_trigger = self.get_parameter('trigger').value == 'joint_state'
         #: on simulation time (use_sim_time, one step per joint state): every input is taken at the
