@@ -20,6 +20,7 @@ Topics:
                           (command_interval_ms_p50 / _p99 / _max: its cycle time as the arm receives it)
   sub  arm/effort_command sensor_msgs/JointState      name + effort [N m]; missing or stale -> the arm holds
   sub  winch/command      sam_msgs/WinchCommand       only with winches:=ideal (lengths [m], rates [m/s])
+  sub  /diagnostics       diagnostic_msgs/DiagnosticArray  lockstep: names a node stamping on another clock
 
 Parameters (name, default, unit; read-only after start-up except the two dampings):
   mode                        real_time      real_time | lockstep (below)
@@ -74,7 +75,9 @@ Modes:
              slots at whole multiples of it). The drives' bus timers count sim time. No cycle can
              be missed; the graph runs as fast as it answers (progress lines say how fast).
              Waiting longer than a second names the input in the log and in /diagnostics
-             (waiting_for); past lockstep_timeout_s the run stops with an error naming it. With a
+             (waiting_for); past lockstep_timeout_s the run stops with an error naming it. A node
+             stamping /diagnostics on another clock (started without use_sim_time) is named once
+             in the log and on /diagnostics (wrong_clock). With a
              deterministic controller two runs are bit-identical (the end-of-run log prints a
              SHA-256 digest).
 
@@ -255,6 +258,10 @@ class SimNode(Node):
         if isinstance(self.winches, IdealWinches):  # no CAN: the sim is the winch driver too
             self.create_subscription(WinchCommand, 'winch/command', self._on_winch_command, 10)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        #: lockstep: nodes seen stamping /diagnostics on another clock (started without use_sim_time)
+        self.wrong_clock: set[str] = set()
+        if self._lockstep:
+            self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         # the joint state, serialized once; each step writes its numbers into a copy
         self._js_layout = FixedLayout.of_message(JointState(name=self._joint_names, position=[0.0] * len(self._joint_names),
                                                             velocity=[0.0] * len(self._joint_names), effort=[0.0] * len(self._joint_names)))
@@ -640,6 +647,24 @@ class SimNode(Node):
         if _ticks(k, self._gt_ratio):
             self.pub_gt.publish(self._ground_truth_msg(sec, nanosec))
 
+    #: a /diagnostics stamp this far [s] from the sim time is on another clock (the wall clock reads
+    #: ~1.8e9 s; a simulation does not run for 11 days)
+    WRONG_CLOCK_S = 1e6
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """Lockstep: name a node that stamps its /diagnostics on another clock than /clock."""
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if abs(t - self._sim_t) < self.WRONG_CLOCK_S or not msg.status:
+            return
+        names = sorted({st.name.split(':', 1)[0] for st in msg.status} - {'sam_sim'})
+        new = [n for n in names if n not in self.wrong_clock]
+        if new:
+            self.wrong_clock.update(new)
+            self.get_logger().error(
+                f'{", ".join(new)}: /diagnostics stamped {t:.1f} s while /clock reads {self._sim_t:.3f} s: a node '
+                'on another clock in a lockstep graph (started without use_sim_time:=true?); its timeouts and '
+                'stamps do not follow the simulation')
+
     def _publish_clock(self, sec: int, nanosec: int) -> None:
         clk = self._clock_msg.clock
         clk.sec, clk.nanosec = sec, nanosec
@@ -703,6 +728,8 @@ class SimNode(Node):
             level, message = DiagnosticStatus.WARN, 'no fresh effort command: arm holding (gravity compensation)'
         if self.waiting_for:
             level, message = DiagnosticStatus.WARN, f'lockstep: waiting for {self.waiting_for}'
+        if self.wrong_clock:
+            level, message = DiagnosticStatus.ERROR, f'on another clock than /clock: {" ".join(sorted(self.wrong_clock))}'
         if self.failed:
             level, message = DiagnosticStatus.ERROR, self.failed
         st = DiagnosticStatus(level=level, name='sam_sim', message=message, hardware_id='simulator', values=[
@@ -718,6 +745,7 @@ class SimNode(Node):
             KeyValue(key='process_cpu_percent', value=f'{proc_pct:.1f}'),
             KeyValue(key='lockstep_timeouts', value=str(self.lockstep_timeouts)),
             KeyValue(key='waiting_for', value=self.waiting_for),
+            KeyValue(key='wrong_clock', value=' '.join(sorted(self.wrong_clock))),
             KeyValue(key='lockstep_wait_s', value=f'{self.lockstep_wait_s:.3f}'),
             KeyValue(key='lockstep_waits', value=str({k: round(v, 3) for k, v in self.lockstep_waits.items()})),
             KeyValue(key='late_replies', value=str(self.late_replies)),
