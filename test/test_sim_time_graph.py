@@ -112,13 +112,15 @@ def test_two_runs_of_an_experiment_are_bit_identical(tmp_path: Path, monitor: Mo
     """The same short experiment 1 twice, every node a process: the same ground truth, bit for bit."""
     import re
 
-    sim_end = 2.5
+    sim_end = 3.0
     runs = []
     for i in range(2):
         bag = tmp_path / f'run{i}'
         with Graph(tmp_path / f'logs{i}', say=lambda m: None) as g:
-            traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, '-p', 'anchor_at_s:=0.5', '-p', 'lead_s:=0.1',
-                           name='sam-trajectory', ready=r"trajectory '")
+            # anchored at 0.5 s of sim time, each target sent 0.5 s ahead (within the start delay): the
+            # trajectory's process may lag the simulation by that much without a target coming late
+            traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, '-p', 'anchor_at_s:=0.5', '-p', 'lead_s:=0.5',
+                           '-p', 'start_delay_s:=0.6', name='sam-trajectory', ready=r"trajectory '")
             procs = start_closed_loop(g, RunConfig(f'det{i}', sim={'duration_s': sim_end}), bag, monitor, timeout=180)
             assert wait_exit(procs['sim'], 400) == 0, procs['sim'].output()[-2000:]
             digest = re.search(r'digest=([0-9a-f]{64})', procs['sim'].output())

@@ -173,7 +173,7 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
 #: simulation time: sam-trajectory anchors on the state of this sim time [s] (the loop settled), and
 #: sends each target this long ahead of its time [s] (sam-wbc applies it at its stamp)
 ANCHOR_AT_S = 1.0
-TARGET_LEAD_S = 0.1
+TARGET_LEAD_S = 0.5
 
 #: the headline: the paper's hardware figures (experiment 1 winches on, and the pick and place):
 #: horizontal COM max per axis (x, y), tilt max, and the pick and place's COM RMSE
