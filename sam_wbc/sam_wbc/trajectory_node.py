@@ -8,7 +8,8 @@ when done. The trajectory parameters are fixed once the node has started.
 
 Topics (QoS in parentheses):
 
-- sub ``wbc/state`` sam_msgs/WbcState (best effort, keep last 1): the measured EE pose to anchor on
+- sub ``wbc/state`` sam_msgs/WbcState (best effort, keep last 1; with ``anchor_at_s``: reliable, depth 50,
+  so that the state of the anchor time is never skipped): the measured EE pose to anchor on
 - pub ``ee/target_pose`` geometry_msgs/PoseStamped in ``hook`` (reliable, keep last 1)
 - pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray
 
@@ -176,7 +177,10 @@ class TrajectoryNode(Node):
         self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, qos)
         self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.state_topic = self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS).topic_name
+        # anchoring at a given time: every state in order (best effort keep-last-1 may skip the one
+        # of the anchor time under load, and the path would anchor on a later pose)
+        state_qos = STATE_QOS if self.anchor_at_s < 0.0 else QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        self.state_topic = self.create_subscription(WbcState, STATE_TOPIC, self._on_state, state_qos).topic_name
         self.create_timer(1.0 / self.rate_hz, self._on_timer)
         self.create_timer(1.0, self._on_diagnostics)
         c = self.config
