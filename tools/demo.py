@@ -224,12 +224,11 @@ def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]],
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    # The defaults are sam-trajectory's experiment 1 (15 cm out and back in 30 s): the slow, smooth
-    # motion with which the COM stays within 1 mm of the hook axis (the COM lags a moving EE by
-    # ~0.9 v D/K of the COM task); a shorter --duration is quicker but lags proportionally more.
+    # The defaults are sam-trajectory's experiment 1 (15 cm out and back in 30 s), the paper's slow,
+    # smooth motion; a shorter --duration is quicker, with larger accelerations of the EE.
     ap.add_argument('--duration', type=float, default=30.0,
                     help='experiment-1 trajectory duration per run [s] (default 30; shorter = quicker demo, '
-                         'larger COM lag during the motion)')
+                         'a faster motion)')
     ap.add_argument('--amplitude', type=float, default=0.15, help='sideways EE displacement [m] (default 0.15)')
     ap.add_argument('--settle', type=float, default=5.0, help='time after the motion, per run [s]')
     ap.add_argument('--skip-teleop', action='store_true', help='only the two experiment-1 runs')

@@ -86,13 +86,18 @@ SAME_CLOCK_NS = 1_000_000_000
 
 
 def _one_header_clock(decoded: dict[str, tuple[np.ndarray, dict[str, Any]]]) -> bool:
-    """Whether every topic has header stamps and they are all on one clock (comparable)."""
+    """Whether every topic has header stamps and they are all on one clock (comparable).
+
+    A zero stamp is a missing one, except before a topic's first non-zero stamp: on simulation time
+    the messages of the first step are stamped t = 0.
+    """
     offsets = []
     for lt, f in decoded.values():
         st = _stamps(f)
-        if not len(st) or not np.all(st > 0):
+        stamped = st > 0
+        if not stamped.any() or not stamped[int(np.argmax(stamped)):].all():
             return False
-        offsets.append(float(np.median(np.asarray(lt, dtype=np.int64) - st)))
+        offsets.append(float(np.median(np.asarray(lt, dtype=np.int64)[stamped] - st[stamped])))
     return bool(offsets) and max(offsets) - min(offsets) < SAME_CLOCK_NS
 
 

@@ -327,9 +327,11 @@ class ClosedLoop:
         ph = self.physics
         ref = self.admittance.state
         if self._trajectory is not None:
-            pose = self._trajectory.sample(ph.t - self._trajectory_t0).pose  # type: ignore[attr-defined]
-            x, y, z, w = pose.orientation
-            self.wbc.set_ee_target(pose.position, pin.Quaternion(w, x, y, z).toRotationMatrix())
+            sample = self._trajectory.sample(ph.t - self._trajectory_t0)  # type: ignore[attr-defined]
+            x, y, z, w = sample.pose.orientation
+            # the path's own velocity (translation only: the paths hold the orientation)
+            self.wbc.set_ee_target(sample.pose.position, pin.Quaternion(w, x, y, z).toRotationMatrix(),
+                                   np.concatenate((sample.velocity, np.zeros(3))))
         out = self.wbc.step(ph.q_arm, ph.v_arm, ref.position, ref.velocity, ref.acceleration)
         self.last_output = out
         if self.winches_enabled and not self._enabling:

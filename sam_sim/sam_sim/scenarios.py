@@ -22,23 +22,25 @@ import pinocchio as pin
 
 from .closed_loop import ClosedLoop, Trace
 
-#: COM-task gains that keep the horizontal COM within 1 mm during experiment 1 (measured 0.63 mm,
-#: RMSE 0.33 mm, in the CAN closed loop). Why sam_wbc's first defaults (K = 60 N/m, D = 50 N s/m) gave ~30 mm:
-#: in the hierarchy the COM task's damping acts on its null-space velocity v_2 = J̄_2 γ̇, while its
-#: error moves with ṗ_2 = v_2 + c·v_1 (the EE task's motion shifts the COM). Holding ṗ_2 = 0 needs
-#: v_2 = −c·v_1, and the task's impedance K p_2 = −D v_2 then leaves a lag p_2 = (D/K)·c·v_1:
-#: c·v_1 ≈ 60 mm/s on this path, so D/K must stay below ~1/60 s for 1 mm. K = 5000, D = 50 gives
-#: D/K = 0.01 s (stable from an 86 mm start offset too, speed-limited by the admittance).
+#: COM-task gains of a lightly damped, small-lag COM task (K = 5000 N/m, D = 50 N s/m: D/K = 0.01 s).
+#: Under the regulation law (``target_velocity_feedforward`` off) the COM lags a moving EE by
+#: p_2 = (D/K)·c·v_1: the COM task's damping acts on its null-space velocity v_2 = J̄_2 γ̇, while its
+#: error moves with ṗ_2 = v_2 + c·v_1 (the EE task's motion shifts the COM), so holding ṗ_2 = 0
+#: needs v_2 = −c·v_1, which the damping resists. These gains shrink that lag (0.63 mm on
+#: experiment 1 in the CAN closed loop) but ring once the platform reference is 20 ms late;
+#: sam_wbc tracks the target's velocity instead and keeps its stiff, well-damped defaults.
 TRACKING_COM_GAINS = {'com_stiffness': np.full(3, 5000.0), 'com_damping': np.full(3, 50.0)}
 
 
 def tracking_wbc_config(**overrides: object) -> object:
-    """``WbcConfig.from_description()`` with :data:`TRACKING_COM_GAINS` (and any overrides)."""
+    """``WbcConfig.from_description()`` with :data:`TRACKING_COM_GAINS` under the regulation law
+    (``target_velocity_feedforward`` off), and any overrides."""
     from dataclasses import replace
 
     from sam_wbc.config import WbcConfig
 
-    return replace(WbcConfig.from_description(), **{**TRACKING_COM_GAINS, **overrides})
+    return replace(WbcConfig.from_description(),
+                   **{**TRACKING_COM_GAINS, 'target_velocity_feedforward': False, **overrides})
 
 
 class _Pose(NamedTuple):
@@ -48,6 +50,7 @@ class _Pose(NamedTuple):
 
 class _Sample(NamedTuple):
     pose: _Pose
+    velocity: np.ndarray  #: (3,) [m/s], frame ``hook``
 
 
 @dataclass(frozen=True)
@@ -66,7 +69,9 @@ class EeMove:
     def sample(self, t: float) -> _Sample:
         r = min(max(t / self.duration_s, 0.0), 1.0)
         s = r * r * r * (10.0 - 15.0 * r + 6.0 * r * r)
-        return _Sample(_Pose(self.start + s * np.asarray(self.offset, dtype=float), self.orientation))
+        ds = 30.0 * r * r * (1.0 - r) * (1.0 - r) / self.duration_s  # d s / d t (0 outside the move)
+        offset = np.asarray(self.offset, dtype=float)
+        return _Sample(_Pose(self.start + s * offset, self.orientation), ds * offset)
 
 
 def ee_anchor(loop: ClosedLoop) -> tuple[np.ndarray, np.ndarray]:

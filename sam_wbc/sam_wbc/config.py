@@ -40,15 +40,17 @@ class WbcConfig:
 
     Why the COM task is stiff (K = 8000 N/m, D = 300 N s/m, damping ratio ~0.4-0.6 over that
     inertia range). In the hierarchy the EE task's own motion moves the COM (with the light
-    admittance platform the EE task moves mostly the platform: ~0.9 m of COM per m of EE), and
-    the COM task only reacts to that, so while the EE moves at ``v`` the COM lags by about
-    ``0.9 v D/K``: D/K = 0.0375 s keeps the default experiment 1 (peak 0.019 m/s) within 0.61 mm
-    in the in-process closed loop (the old K = 60, D = 50 lagged ~30 mm). Not stiffer, and not
-    less damped: the platform reference reaches sam-wbc through two rclpy hops, late by tens of ms
-    on a loaded machine. These gains stay stable with it 20 ms late (0.85 mm on a 20 s path); a
-    lightly damped task of smaller lag (K = 5000, D = 50) rings at 20 ms, and nothing stiff
-    survives 50 ms (K = 1000, D = 40 does, but needs > 5 s to re-centre the COM after a large
-    EE step; K = 60, D = 50 does, with 10-30 mm of lag). See the README for the multi-process runs.
+    admittance platform the EE task moves mostly the platform: ~0.9 m of COM per m of EE). The
+    tasks track the EE target's velocity (``target_velocity_feedforward``), so at a steady speed
+    the COM task's damping force vanishes and the COM does not lag; what remains is the response
+    to the target's accelerations, of order ``Lambda_2 a / K``, and that is what the stiffness
+    keeps small (in the in-process closed loop experiment 1 stays within 0.01 mm). Without the
+    feed-forward (a target at rest, or the option off) the COM lags a moving EE by about
+    ``0.9 v D/K``: D/K = 0.0375 s gives 0.61 mm on the default experiment 1 (peak 0.019 m/s).
+    Not stiffer, and not less damped: the platform reference reaches sam-wbc through two rclpy
+    hops, late by tens of ms on a loaded real-time machine. These gains stay stable with it 20 ms
+    late; a lightly damped task (K = 5000, D = 50) rings at 20 ms, and nothing stiff survives
+    50 ms (K = 1000, D = 40 does, but needs > 5 s to re-centre the COM after a large EE step).
 
     ``com_target_rate_mps``: the COM target starts at the COM measured at the first step and
     moves towards (``com_target_xy``, height) at this speed, so a start-up offset (or a new
@@ -71,6 +73,11 @@ class WbcConfig:
     elbow_damping: float = 2.0
     #: False = "winches off": no COM task, the platform is treated as locked (tau_p = 0).
     com_task_enabled: bool = True
+    #: Track the EE target's velocity (the tracking form of the hierarchy, Dietrich & Ott 2019):
+    #: the tasks' damping acts on the velocity error against the target's motion, so neither the
+    #: EE nor the COM lags a moving target by ``D/K`` times its speed. False = pure regulation
+    #: (damping on the task velocities), as for a target at rest.
+    target_velocity_feedforward: bool = True
     #: Horizontal COM target relative to A [m] (0, 0 = under the hook).
     com_target_xy: np.ndarray = field(default_factory=lambda: _vec([0.0, 0.0], 2))
     #: COM height target [m] in ``hook``; NaN = hold the value at the first step.
@@ -112,6 +119,7 @@ class WbcConfig:
             except (TypeError, ValueError) as exc:
                 raise WbcConfigError(name, getattr(self, name), 'a number') from exc
         object.__setattr__(self, 'com_task_enabled', bool(self.com_task_enabled))
+        object.__setattr__(self, 'target_velocity_feedforward', bool(self.target_velocity_feedforward))
         self.validate()
 
     @classmethod

@@ -215,6 +215,11 @@ class WholeBodyController:
         self._cache_config(self.config)
         self._has_target = False
         self._hold_requested = True
+        # the EE target's twist (set_ee_target_velocity) and the stacked task velocities it asks,
+        # [xd_1; 0] (the COM target's own motion is a slow ramp and the elbow task rests)
+        self._xd_ee = np.zeros(6)
+        self._xd_moving = False
+        self._xd_full, self._xd_locked = np.zeros(10), np.zeros(7)
         self._started = False
         self._restart_com_ramp = False
         self._com_enabled = self.config.com_task_enabled
@@ -268,14 +273,50 @@ class WholeBodyController:
     def holding(self) -> bool:
         return not self._has_target
 
-    def set_ee_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
-        """New EE target (position [m], rotation hook <- ee); ends a hold."""
+    def set_ee_target(self, position: np.ndarray, rotation: np.ndarray,
+                      velocity: np.ndarray | None = None) -> None:
+        """New EE target (position [m], rotation hook <- ee); ends a hold.
+
+        ``velocity``: the target's own twist (6,) in ``hook``, [linear [m/s]; angular [rad/s]]
+        (``sam_wbc.target_velocity`` estimates it from a stamped target stream); None = at rest.
+        See :meth:`set_ee_target_velocity`.
+        """
         self.ee_task.set_target(position, rotation)
+        self.set_ee_target_velocity(velocity)
         self._has_target = True
         self._hold_requested = False
 
+    def set_ee_target_velocity(self, velocity: np.ndarray | None) -> None:
+        """The EE target's twist (6,) [m/s; rad/s] in ``hook``; None = at rest.
+
+        With ``config.target_velocity_feedforward`` the tasks track it (Dietrich & Ott 2019):
+        the EE task damps ``v_1 - xd_1``, and the COM task damps its extended velocity against
+        the one the EE's motion makes, ``-J_com M~^-1 J_1^T Lambda_1 xd_1`` (:meth:`Decoupling.
+        extended_velocity`). Without it the COM lags a moving EE by ``~0.9 v D/K`` (the damping
+        resists the COM motion that holds the COM under the hook). Raises NonFiniteInputError on
+        NaN/Inf, InputShapeError on a wrong length.
+        """
+        if velocity is None:
+            self._xd_ee[:] = 0.0
+            self._xd_moving = False
+            return
+        v = _vector('target velocity', velocity, 6)
+        self._xd_ee[:] = v
+        self._xd_moving = bool(np.any(v != 0.0))
+
+    @property
+    def ee_target_moving(self) -> bool:
+        """Whether the EE target has a non-zero twist (:meth:`set_ee_target_velocity`)."""
+        return self._xd_moving
+
+    @property
+    def ee_target_velocity(self) -> np.ndarray:
+        """The EE target twist (6,) the tasks track (zero: at rest); a copy."""
+        return self._xd_ee.copy()
+
     def request_hold(self) -> None:
-        """Freeze the EE target at the pose measured at the next step (``~/hold``)."""
+        """Freeze the EE target at the pose measured at the next step (``~/hold``), at rest."""
+        self.set_ee_target_velocity(None)
         self._hold_requested = True
         self._has_target = False
 
@@ -308,6 +349,19 @@ class WholeBodyController:
         return CheckedTarget(p, R, False, math.nan)
 
     # ------------------------------------------------------------------ the step
+    def _velocity_error(self, d: Decoupling, xd: np.ndarray, elbow: int) -> np.ndarray:
+        """``v - v_d``: the tasks' extended velocities against those of the target's motion.
+
+        ``v_d = L^-1 [xd_1; 0]`` with the elbow row zeroed (the damping task rests: the EE's motion
+        asks no self-motion of the arm). At rest (or with the feed-forward off) ``v`` itself.
+        """
+        if not (self._xd_moving and self.config.target_velocity_feedforward):
+            return d.v
+        xd[:6] = self._xd_ee
+        v_d = d.extended_velocity(xd)
+        v_d[elbow] = 0.0
+        return d.v - v_d
+
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
         """Arm gravity compensation g_a(q) [N m] (the safe hold on stale input)."""
         return pin.computeGeneralizedGravity(self.arm, self.arm_data, np.asarray(q, dtype=float)).copy()
@@ -402,8 +456,8 @@ class WholeBodyController:
             if com_on:
                 p = np.array(p_ee + self.com_task.error_values(st) + p_el)
                 d = dec.decouple(M_inv, C, gd, cfg.pivot_threshold, cfg.regularization)
-                # stacked impedance forces F_i = -K_i p_i - D_i v_i of the three tasks in one go
-                F = self._neg_K_full * p + self._neg_D_full * d.v
+                # stacked impedance forces F_i = -K_i p_i - D_i (v_i - v_d,i) of the three tasks in one go
+                F = self._neg_K_full * p + self._neg_D_full * self._velocity_error(d, self._xd_full, 9)
                 p2 = p[6:9]
                 tau = d.task_torque(F)  # tau~ = tau_mu + J_bar^T F
                 tau_p = tau[:3]
@@ -417,7 +471,7 @@ class WholeBodyController:
                 p = np.array(p_ee + p_el)
                 d = dec.decouple(M_inv, C, gd[3:], cfg.pivot_threshold, cfg.regularization)
                 p2 = self.com_task.compute_error(st)
-                F = self._neg_K_locked * p + self._neg_D_locked * d.v
+                F = self._neg_K_locked * p + self._neg_D_locked * self._velocity_error(d, self._xd_locked, 6)
                 tau_task_a = d.task_torque(F)
                 tau_p = np.zeros(3)
                 a0, a1, a2 = (0.0, 0.0, 0.0) if ddx_p is None else _vector('ddx_p', ddx_p, 3).tolist()

@@ -149,6 +149,15 @@ class Decoupling:
         self._J_hat_T, self._K_hat_T, self._S_hat_T = J_hat_T, K_hat_T, S_hat_T
         # the derived arrays (J_bar, Lambda, ...) are unset slots until first access
 
+    def extended_velocity(self, xd: np.ndarray) -> np.ndarray:
+        """``v_d = J_bar J^-1 xd = L^-1 xd = R_d R^-1 xd`` (n,): the extended task velocities of the
+        generalized velocity that moves every task at ``xd`` (n,), the stacked task velocities
+        ``J qd_d``. Row block ``i`` is ``xd_i`` minus the part of it the higher-priority tasks'
+        motion makes (for the COM task: ``xd_2 - J_2 M^-1 J_1^T Lambda_1 xd_1``); the damping of a
+        tracking task acts on ``v - v_d`` (Dietrich & Ott 2019).
+        """
+        return self._R_d.dot(xd.dot(self._T_T))
+
     def task_torque(self, F: np.ndarray) -> np.ndarray:
         """``tau_mu + J_bar^T F = J^^T (z^ + R_d^T F)`` (n,) for task forces ``F`` (n,)."""
         return self._J_hat_T.dot(self._z_hat + F.dot(self._R_d))

@@ -1,9 +1,10 @@
 """The controller's tasks, one class each (pink style): error, Jacobian, Jacobian derivative, force.
 
 Every task reads a :class:`~sam_wbc.kinematics.RobotState` (computed once per step) and returns
-numpy arrays in frame ``hook``. A task's impedance force is ``F = -K p - D v`` with ``p`` its
-error and ``v`` the task velocity the hierarchy assigns to it (``J_bar_i qd``, see
-:mod:`sam_wbc.hierarchy`).
+numpy arrays in frame ``hook``. A task's impedance force is ``F = -K p - D (v - v_d)`` with ``p``
+its error, ``v`` the task velocity the hierarchy assigns to it (``J_bar_i qd``, see
+:mod:`sam_wbc.hierarchy`) and ``v_d`` that of the target's motion (zero for a target at rest; the
+controller forms it, :meth:`sam_wbc.controller.WholeBodyController.set_ee_target_velocity`).
 
 Priorities (DESIGN §7): 1. :class:`EePoseTask` (6D), 2. :class:`ComTask` (3D),
 3. :class:`JointDampingTask` on arm joint 3 (1D), which makes the stack square.

@@ -64,9 +64,8 @@ class TrajectoryConfig:
     timing: str = 'minimum_jerk'
     amplitude_m: float = 0.15
     #: 30 s: 15 cm out in 15 s and back (peak EE speed 0.019 m/s), the slow, smooth arm motion of
-    #: the paper's experiment 1. The COM lags a moving EE by ~0.9 v D/K of the COM task: with the
-    #: default gains this keeps the horizontal COM within 0.61 mm (RMSE 0.37 mm) in the
-    #: in-process closed loop; 8 s (0.07 m/s) gave ~2.5 mm.
+    #: the paper's experiment 1. sam-wbc tracks the path's velocity (from the targets' stamps), so
+    #: the COM does not lag the moving EE (within 0.01 mm in the in-process closed loop).
     duration_s: float = 30.0
     repetitions: int = 1
     start_delay_s: float = 1.0

@@ -10,7 +10,9 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
   :class:`sam_admittance.Admittance` core and config, ``dt = 1 / rate_hz``) from that reference
   over the forces it sent after the stamp, and uses the predicted current x_p^des, xd_p^des
 - sub ``ee/target_pose`` geometry_msgs/PoseStamped in frame ``hook`` (reliable, keep last 1:
-  one-shot targets must not be lost; publishers must be reliable, rclpy's default)
+  one-shot targets must not be lost; publishers must be reliable, rclpy's default). A stream of
+  targets moves at the velocity its stamps say (:mod:`sam_wbc.target_velocity`), which the
+  controller tracks (``target_velocity_feedforward``); stamp the poses with their sample times
 - pub ``arm/effort_command`` sensor_msgs/JointState names + effort (reliable, keep last 1)
 - pub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p (reliable, keep last
   ``FORCE_QOS_DEPTH`` = 500: never dropped in a stall; every force is one admittance step)
@@ -92,6 +94,7 @@ from .errors import (
     WbcError,
 )
 from .latency import ReferencePredictor
+from .target_velocity import TargetVelocity
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -123,6 +126,7 @@ GAIN_PARAMETERS: dict[str, str] = {
     'elbow_stiffness': 'task 3 (arm joint 3) stiffness [N m/rad], 0 = pure damping',
     'elbow_damping': 'task 3 (arm joint 3) damping [N m s/rad]',
     'com_task_enabled': 'COM task on; false = winches off (platform locked, tau_p = 0)',
+    'target_velocity_feedforward': 'track the EE target stream\'s velocity (from its stamps); false = regulation',
     'com_target_xy': 'horizontal COM target relative to the hook [m]',
     'com_height': 'COM height target in hook [m]; NaN = hold the start value',
     'com_target_rate_mps': 'speed of the COM target from the measured start COM to its goal [m/s]; 0 = a step',
@@ -251,6 +255,8 @@ class WbcNode(Node):
         #: their stamp (stamp order); a target that arrives after its stamp is applied at once, counted
         self._targets: list[tuple[int, Any]] = []
         self._late_targets = 0
+        #: the EE target stream's velocity, tracked by the controller (target_velocity_feedforward)
+        self._target_velocity = TargetVelocity()
         self._state_ns = -1  # stamp of the last joint state stepped on
         self._ref_in = RawInput(PlatformReference, 'position', 'velocity', 'acceleration')
         # sim time: reliable, since each step waits for the answer to its force (a lost one would
@@ -497,10 +503,14 @@ class WbcNode(Node):
                 f'target [{p.x:.3f}, {p.y:.3f}, {p.z:.3f}] m is {checked.distance:.3f} m from the shoulder, beyond '
                 f'ee_max_reach {self.controller.config.ee_max_reach} m: projected onto the reach sphere',
                 throttle_duration_sec=self._throttle)
-        self.controller.set_ee_target(checked.position, checked.rotation)
+        stamp = msg.header.stamp
+        stamp_s = stamp.sec + stamp.nanosec * 1e-9
+        velocity = self._target_velocity.update(stamp_s, checked.position, checked.rotation)
+        self.controller.set_ee_target(checked.position, checked.rotation, velocity)
 
     def _on_hold(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.controller.request_hold()
+        self._target_velocity.reset()
         response.success = True
         response.message = 'holding the EE pose measured at the next step'
         self.get_logger().info(response.message)
@@ -519,6 +529,10 @@ class WbcNode(Node):
             while self._targets and self._targets[0][0] <= t_ns:
                 self._apply_target(self._targets.pop(0)[2])
         now = self._now()
+        # (the targets' stamps are on the ROS clock: the state's time on sim time)
+        if self.controller.ee_target_moving and self._target_velocity.expired(
+                self._state_ns * 1e-9 if self._sim else self.get_clock().now().nanoseconds * 1e-9):
+            self.controller.set_ee_target_velocity(None)  # the target stream stopped: at rest
         age = now - self._js_time
         if age > self._js_timeout:
             self._reason = f'joint states stale ({age:.3f} s > {self._js_timeout} s): gravity-compensation hold'
@@ -648,6 +662,10 @@ class WbcNode(Node):
         values = {'steps': self._steps, 'tasks_enabled': ','.join(self.controller.tasks_enabled)}
         values.update({f'rejected {k}': v for k, v in self._rejected.items()})
         values['projected targets'] = self._projected
+        tw = self.controller.ee_target_velocity
+        values['target speed [m/s]'] = f'{float(np.linalg.norm(tw[:3])):.4f}'
+        values['target angular speed [rad/s]'] = f'{float(np.linalg.norm(tw[3:])):.4f}'
+        values['target jumps'] = self._target_velocity.jumps
         ages, replays = self._ref_age, self._replayed
         self._ref_age, self._replayed = [], []
         values['latency_compensation'] = self._compensate

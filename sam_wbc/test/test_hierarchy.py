@@ -224,3 +224,20 @@ def test_task_space_closed_loop_is_decoupled(wbc):
         gdd0 = t.M_inv @ (d.J_bar.T @ F - t.C @ gd)
         lhs0 = d.Lambda @ (d.J_bar @ gdd0 + d.J_bar_dot() @ gd) + (d.mu * LAYOUT.block_diag) @ d.v
         assert not np.allclose(lhs0, F, atol=1e-6)
+
+
+def test_extended_velocity_is_J_bar_J_inverse_and_subtracts_the_higher_tasks_motion(wbc):
+    """v_d = J_bar J^-1 xd: the extended velocities of the motion that moves every task at xd."""
+    rng = np.random.default_rng(7)
+    for q, dq, x_p, dx_p in random_states(30, seed=7):
+        t = wbc.closed_loop_terms(q, dq, x_p, dx_p)
+        d = decouple(t.J, t.J_dot, t.M_inv, t.C, np.concatenate((dx_p, dq)), LAYOUT, pivot_threshold=1e-300)
+        xd = rng.normal(size=10)
+        v_d = d.extended_velocity(xd)
+        gd_d = np.linalg.solve(t.J, xd)  # the generalized velocity moving the tasks at xd
+        assert np.allclose(v_d, d.J_bar @ gd_d, rtol=1e-8, atol=1e-9)
+        # task 1 has no higher task; the COM task's is xd_2 - J_2 M^-1 J_1^T Lambda_1 xd_1
+        J1, J2 = t.J[:6], t.J[6:9]
+        Lam1 = np.linalg.inv(J1 @ t.M_inv @ J1.T)
+        assert np.allclose(v_d[:6], xd[:6], atol=1e-12)
+        assert np.allclose(v_d[6:9], xd[6:9] - J2 @ t.M_inv @ J1.T @ Lam1 @ xd[:6], rtol=1e-8, atol=1e-9)

@@ -73,9 +73,10 @@ class Peer:
         ref.position.x, ref.position.y, ref.position.z = (float(v) for v in CFG.platform.nominal_position)
         self.ref_pub.publish(ref)
 
-    def target(self, p, quat=(0.0, 0.0, 0.0, 1.0), frame='hook') -> None:
+    def target(self, p, quat=(0.0, 0.0, 0.0, 1.0), frame='hook', stamp_ns: int = 0) -> None:
         m = PoseStamped()
         m.header.frame_id = frame
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in p)
         (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
          m.pose.orientation.w) = (float(v) for v in quat)
@@ -353,3 +354,30 @@ def test_diagnostics_report_health_sigma_min_and_stale_input(system):
     peer.streaming = False
     spin_until(ex, lambda: peer.diagnostics[-1].level == DiagnosticStatus.ERROR, 10.0)
     assert 'stale' in peer.diagnostics[-1].message
+
+
+def test_a_stamped_target_stream_is_tracked_at_its_velocity_and_at_rest_once_it_stops(system):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: peer.states and not math.isnan(peer.states[-1].ee_pose.position.x), 10.0)
+    st = peer.states[-1]
+    p0 = np.array([st.ee_pose.position.x, st.ee_pose.position.y, st.ee_pose.position.z])
+    quat = _quat_of(st.ee_pose)
+    v = np.array([0.0, 0.02, -0.01])  # a stream at 50 Hz, stamped with its sample times
+    # stamped 2 s ahead: the stream is still "on" when the test looks, however slow the machine
+    t0 = wbc.get_clock().now().nanoseconds + 2_000_000_000
+    for k in range(10):  # one at a time: the subscription keeps the last one
+        p = p0 + v * 0.02 * k
+        peer.target(p, quat, stamp_ns=t0 + k * 20_000_000)
+        spin_until(ex, lambda p=p: np.allclose(wbc.controller.ee_task.target_position, p, atol=1e-12), 5.0)
+    assert wbc.controller.ee_target_moving
+    assert np.allclose(wbc.controller.ee_target_velocity[:3], v, atol=1e-6)
+    assert np.allclose(wbc.controller.ee_target_velocity[3:], 0.0, atol=1e-9)
+    # no further pose: the stream has stopped and the target is at rest (2.5 periods after the last stamp)
+    spin_until(ex, lambda: not wbc.controller.ee_target_moving, 10.0)
+    # a jump of 10 cm in 20 ms is a new target, not a 5 m/s stream
+    t1 = wbc.get_clock().now().nanoseconds
+    peer.target(p0, quat, stamp_ns=t1)
+    spin_until(ex, lambda: np.allclose(wbc.controller.ee_task.target_position, p0, atol=1e-12), 5.0)
+    peer.target(p0 + [0.1, 0.0, 0.0], quat, stamp_ns=t1 + 20_000_000)
+    spin_until(ex, lambda: wbc._target_velocity.jumps == 1, 5.0)
+    assert not wbc.controller.ee_target_moving
