@@ -143,6 +143,39 @@ def test_two_runs_of_an_experiment_are_bit_identical(tmp_path: Path, monitor: Mo
     assert not different, f'{len(different)} of {len(common)} ground-truth messages differ, the first at {different[0]} ns'
 
 
+def test_experiment1_meets_the_papers_bars_on_simulation_time(tmp_path: Path, monitor: Monitor) -> None:
+    """The headline of `make demo`, on a shorter path: the arm's weight shifted 15 cm sideways and
+    back in 8 s (2.9 times the demo's peak speed), winches on, every node a process on simulation
+    time. The bag, analysed as sam-analyze does, must meet the paper's hardware figures over the
+    whole run, the motion included: horizontal COM < 0.77 / 0.85 mm (x / y), tilt < 0.1 deg."""
+    import math
+
+    from sam_bags.bag import Bag
+    from sam_bags.analysis import analyse, load_run
+
+    bag = tmp_path / 'run'
+    path = ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.15', '-p', 'duration_s:=8.0', '-p', 'repetitions:=1',
+            '-p', 'start_delay_s:=1.0', '-p', 'hold_final:=false', '-p', 'use_sim_time:=true',
+            '-p', 'anchor_at_s:=0.5', '-p', 'lead_s:=0.5']
+    with Graph(tmp_path / 'logs', say=lambda m: None) as g:
+        g.start('sam-trajectory', '--ros-args', *path, name='sam-trajectory', ready=r"trajectory '")
+        procs = start_closed_loop(g, RunConfig('headline', sim={'duration_s': 11.0}), bag, monitor, timeout=180)
+        assert wait_exit(procs['sim'], 500) == 0, procs['sim'].output()[-2000:]
+        wbc = monitor.diagnostic('sam_wbc: whole-body controller') or {}
+        g.stop(procs['record'])
+        g.stop_all()
+    assert wbc.get('late_targets') == '0', wbc
+    data = load_run(Bag.open(bag))
+    assert data.time_source == 'header', data.notes  # one clock: the stamps are the time axis
+    m = analyse(data).metrics
+    # the platform really moved under the arm's weight (measured 10.9 / 8.4 mm in x / y)
+    assert max(m['platform_displacement_max_x_m'], m['platform_displacement_max_y_m']) > 5e-3, m
+    assert m['com_dx_max_abs_m'] < 0.77e-3 and m['com_dy_max_abs_m'] < 0.85e-3, m
+    assert math.degrees(m['tilt_imu_max_rad']) < 0.1, m
+    # and our own goal, 0.5 mm (measured: 0.18 mm, the home pose's start offset; 0.03 mm after it)
+    assert max(m['com_dx_max_abs_m'], m['com_dy_max_abs_m']) < 0.5e-3, m
+
+
 def test_a_node_on_the_wall_clock_is_named(tmp_path: Path, monitor: Monitor) -> None:
     """A node started without use_sim_time in the lockstep graph: sam-sim names it on /diagnostics."""
     with Graph(tmp_path / 'logs', say=lambda m: None) as g:

@@ -83,21 +83,29 @@ def _stamps(f: dict[str, Any]) -> np.ndarray:
 #: Header stamps of two topics are on one clock when their median offsets from the receive times
 #: differ by less than this [ns] (latency and stalls are far below; sim time vs wall time is years).
 SAME_CLOCK_NS = 1_000_000_000
+#: Stamps below this [ns] (~3 years) are simulation time, not the wall clock.
+SIM_TIME_MAX_NS = 100_000_000_000_000_000
 
 
 def _one_header_clock(decoded: dict[str, tuple[np.ndarray, dict[str, Any]]]) -> bool:
     """Whether every topic has header stamps and they are all on one clock (comparable).
 
-    A zero stamp is a missing one, except before a topic's first non-zero stamp: on simulation time
-    the messages of the first step are stamped t = 0.
+    A zero stamp is a missing one, except on simulation time in the first second of a topic: there
+    the messages of the first step are stamped t = 0 (and sam-admittance's start reference, sent
+    before them, a few ns).
     """
     offsets = []
     for lt, f in decoded.values():
         st = _stamps(f)
+        lt = np.asarray(lt, dtype=np.int64)
         stamped = st > 0
-        if not stamped.any() or not stamped[int(np.argmax(stamped)):].all():
+        if not stamped.any():
             return False
-        offsets.append(float(np.median(np.asarray(lt, dtype=np.int64)[stamped] - st[stamped])))
+        if not stamped.all():
+            on_sim_time = bool(np.max(st) < SIM_TIME_MAX_NS)
+            if not (on_sim_time and np.all(lt[~stamped] - lt.min() < 1_000_000_000)):
+                return False
+        offsets.append(float(np.median(lt[stamped] - st[stamped])))
     return bool(offsets) and max(offsets) - min(offsets) < SAME_CLOCK_NS
 
 

@@ -193,3 +193,12 @@ def test_auto_time_axis_uses_receive_times_when_stamps_are_on_different_clocks(t
                 'platform_tracking_rmse_m'):
         assert a[key] == pytest.approx(b[key], rel=1e-6, abs=1e-9), key
     assert a['duration_s'] < 2.0
+
+
+def test_a_simulation_time_bag_starting_at_t0_is_analysed_on_its_header_stamps(tmp_path):
+    """On simulation time the first step's messages are stamped 0 and the log times are sim time
+    too: one clock, so the header stamps are the axis (a zero stamp later on is a missing one)."""
+    write_synthetic_run(tmp_path / 'sim', duration_s=2.0, rate_hz=200.0, start_ns=0)
+    data = load_run(Bag.open(tmp_path / 'sim'))
+    assert data.time_source == 'header', data.notes
+    assert not any('receive times' in n for n in data.notes)
