@@ -79,6 +79,7 @@ def test_sim_time_graph_misses_no_cycle_and_records_on_one_clock(tmp_path: Path,
     files = sorted(bag.glob('*.mcap'))
     assert files
     counts: dict[str, int] = {}
+    first: dict[str, float] = {}
     for f in files:
         with f.open('rb') as fh:
             for _schema, channel, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]) \
@@ -89,9 +90,15 @@ def test_sim_time_graph_misses_no_cycle_and_records_on_one_clock(tmp_path: Path,
                 if header is not None:
                     stamp = header.stamp.sec + header.stamp.nanosec * 1e-9
                     assert 0.0 <= stamp <= t_end + 5.0, (channel.topic, stamp)
+                    first[channel.topic] = min(first.get(channel.topic, stamp), stamp)
     for topic in ('/sam/arm/joint_states', '/sam/sim/ground_truth', '/sam/winch/joint_states',
                   '/sam/ee/target_pose', '/sam/platform/reference'):
         assert counts.get(topic, 0) > 0, (topic, counts)
+    # the simulator started paused until the recorder had subscribed: the bag holds the first step
+    # of every topic of the loop (t = 0; the first CAN cycle and wbc/state at their first slot)
+    for topic in ('/sam/arm/joint_states', '/sam/sim/ground_truth', '/sam/platform/imu', '/sam/winch/joint_states',
+                  '/sam/winch/status', '/sam/platform/reference', '/sam/wbc/state'):
+        assert first.get(topic, 1.0) <= 0.02, (topic, first.get(topic))
 
 
 def _ground_truth(bag: Path) -> dict[int, bytes]:

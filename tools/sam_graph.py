@@ -182,6 +182,45 @@ class Monitor:
         o.x, o.y, o.z, o.w = (float(v) for v in quaternion_xyzw)
         self._pub_target.publish(m)
 
+    def wait_until_recorded(self, topics: list[str], timeout: float, *, recorder: str = 'sam_record',
+                            dead: Callable[[], list[Any]] | None = None) -> None:
+        """Wait until ``topics`` (relative to the namespace) have publishers and every topic with a
+        publisher under the namespace, and ``/clock``, has a subscription of node ``recorder``."""
+        ns = self.node.get_namespace().rstrip('/')
+        need = {f'{ns}/{t}' for t in topics}
+        node = self.node
+
+        def recorded() -> bool:
+            if dead is not None and dead():
+                p = dead()[0]
+                raise RuntimeError(f'{p.name} exited with {p.proc.returncode}:\n{p.output()[-3000:]}')
+            published = {name for name, _ in node.get_topic_names_and_types()
+                         if (name.startswith(ns + '/') or name == '/clock') and node.count_publishers(name) > 0}
+            if not need <= published:
+                return False
+            return all(any(i.node_name == recorder for i in node.get_subscriptions_info_by_topic(name))
+                       for name in published)
+
+        wait_for(recorded, timeout, interval=0.1, message=f'{recorder} to subscribe to every topic of the graph')
+        # its subscriptions are in the graph; their matching with each publisher takes as long again
+        time.sleep(0.5)
+
+    def call_trigger(self, service: str, timeout: float) -> str:
+        """Call a std_srvs/Trigger service (relative to the namespace); its message, or RuntimeError."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, service)
+        try:
+            wait_for(lambda: client.service_is_ready(), timeout, interval=0.05, message=f'the service {service}')
+            fut = client.call_async(Trigger.Request())
+            wait_for(fut.done, timeout, interval=0.05, message=f'the answer of {service}')
+            res = fut.result()
+            if not res.success:
+                raise RuntimeError(f'{service}: {res.message}')
+            return res.message
+        finally:
+            self.node.destroy_client(client)
+
     def reset(self) -> None:
         """Forget every count and last message (a new run: nothing of the previous graph may count)."""
         with self.lock:
@@ -299,8 +338,13 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5',
                                   *(['--ros-args', *ros_params(sim_time)] if sim_time else []), name='sam-record',
                                   ready=r'(?i)record')
+    recording = bag_dir is not None and run.record
     sim: dict[str, Any] = {'mode': 'lockstep' if run.sim_time else 'real_time', 'rate_hz': run.control_rate_hz,
                            'realtime_priority': prio}
+    if run.sim_time and recording:
+        # t = 0 only once the recorder subscribed to every topic of the graph: the bag then holds
+        # the run from its first step, in every run (it discovers topics on a timer)
+        sim['start_paused'] = True
     if not ideal:
         sim.update(can_interface='remote', can_channel=url)
     sim.update(run.sim)
@@ -345,6 +389,13 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         return bool(drives_ok and ws is not None and ws.tasks_enabled and monitor.n('wbc/state') > 10
                     and monitor.n('sim/ground_truth') > 10 and adm is not None and adm.get('started') == 'True')
 
+    if sim.get('start_paused'):
+        loop_topics = ['arm/joint_states', 'arm/effort_command', 'wbc/platform_force', 'wbc/state',
+                       'platform/reference', 'winch/command', 'sim/ground_truth']
+        if not ideal:
+            loop_topics += ['winch/joint_states', 'winch/status']
+        monitor.wait_until_recorded(loop_topics, timeout, dead=graph.dead)
+        monitor.call_trigger('sam_sim/start', timeout)
     wait_for(closed, timeout, interval=0.1, message='the closed loop (drives enabled, WBC and sim publishing)')
     # what the run starts later (trajectory, teleop, replay) one below the loop, once started (see
     # Graph.start): not starved by the normally scheduled rest, and never delaying the loop

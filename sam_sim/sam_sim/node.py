@@ -32,6 +32,8 @@ Parameters (name, default, unit; read-only after start-up except the two damping
   lockstep_timeout_s          10.0           lockstep: wall time to wait for one input of a step; past it the
                                              run stops with an error naming the input (exit code 1) [s]
   lockstep_startup_timeout_s  60.0           lockstep: wall time to wait at t = 0 for the graph [s]
+  start_paused                false          lockstep: at t = 0 also wait for a call of ~/start (a recorder
+                                             subscribed first: the bag holds the run from its first step)
   progress_period_s           5.0            lockstep: a progress line every this many s of wall time; 0 = none
   command_timeout_s           0.05           effort command older than this (sim time) -> hold [s]
   hold_stiffness              100.0          hold law stiffness [N m/rad] (0: gravity compensation only)
@@ -67,7 +69,8 @@ Modes:
              the drives, while set-points the motor cannot follow (a jump, a jam) still fault.
   lockstep   simulation time for the whole graph: this node owns /clock, every other node runs
              with use_sim_time. At t = 0 it waits for a controller (and, with winches:=epos4, for
-             the CAN master's first SYNC: sam-winch-driver with use_sim_time cycles on /clock);
+             the CAN master's first SYNC: sam-winch-driver with use_sim_time cycles on /clock;
+             with start_paused, for a call of the service ~/start, std_srvs/Trigger);
              then, after publishing /clock and the state of step k, it steps only once (a) an
              effort command answering that state has arrived (stamped with it, or unstamped; a
              reply to an older state answers none) and (b) with the emulated drives, the
@@ -119,6 +122,7 @@ from sam_description.realtime import (
     validate_priority,
 )
 from sensor_msgs.msg import Imu, JointState
+from std_srvs.srv import Trigger
 
 from sam_description import Rigging, RiggingError, load_config
 from sam_msgs.msg import SimGroundTruth, WinchCommand
@@ -262,6 +266,11 @@ class SimNode(Node):
         self.wrong_clock: set[str] = set()
         if self._lockstep:
             self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
+        #: lockstep with start_paused: set by ~/start
+        self._start_requested = threading.Event()
+        if not s['start_paused']:
+            self._start_requested.set()
+        self.create_service(Trigger, '~/start', self._on_start)
         # the joint state, serialized once; each step writes its numbers into a copy
         self._js_layout = FixedLayout.of_message(JointState(name=self._joint_names, position=[0.0] * len(self._joint_names),
                                                             velocity=[0.0] * len(self._joint_names), effort=[0.0] * len(self._joint_names)))
@@ -321,6 +330,8 @@ class SimNode(Node):
                                            'naming it [s], > 0'))
         d('lockstep_startup_timeout_s', 60.0, desc('lockstep: wall time to wait for a controller (and the CAN '
                                                    "master's first SYNC) at t = 0 [s], > 0"))
+        d('start_paused', False, desc('lockstep: at t = 0 also wait for a call of ~/start (std_srvs/Trigger), '
+                                      'e.g. until a recorder has subscribed to every topic'))
         d('progress_period_s', 5.0, desc('lockstep: a progress line (sim time, steps, real-time factor) every '
                                          'this many seconds of wall time [s]; 0 = none'))
         d('command_timeout_s', 0.05, desc('effort command older than this (sim time) is stale -> hold [s], > 0'))
@@ -385,6 +396,10 @@ class SimNode(Node):
         if not (math.isfinite(lst) and lst > 0.0):
             raise SimConfigError('lockstep_startup_timeout_s', lst, 'a timeout > 0 s')
         s['lockstep_startup_timeout_s'] = lst
+        sp = self._p('start_paused')
+        if not isinstance(sp, bool):
+            raise SimConfigError('start_paused', sp, 'true or false')
+        s['start_paused'] = sp
         pp = float(self._p('progress_period_s'))
         if not (math.isfinite(pp) and pp >= 0.0):
             raise SimConfigError('progress_period_s', pp, 'a period >= 0 s (0 = no progress lines)')
@@ -899,6 +914,18 @@ class SimNode(Node):
             f'time lost{dropped})')
         win[0], win[1], win[2] = 0, 0.0, now
 
+    def _on_start(self, request: Any, response: Any) -> Any:
+        """``~/start``: end the pause at t = 0 of ``start_paused`` (lockstep)."""
+        if not self._lockstep:
+            response.success, response.message = False, 'only mode:=lockstep starts paused'
+        elif self._start_requested.is_set():
+            response.success, response.message = True, 'already started (or not paused)'
+        else:
+            self._start_requested.set()
+            response.success, response.message = True, 'starting at t = 0 once the graph is there'
+            self.get_logger().info('lockstep: ~/start called')
+        return response
+
     def _wait_for_graph(self, bank: Any, timeout: float) -> bool:
         """Lockstep start at t = 0: wait until the graph is there, so that no step runs without it.
 
@@ -919,13 +946,15 @@ class SimNode(Node):
             if controller and connected_at is None:
                 connected_at = now
             master = bank is None or bank.sync_count() >= 1
+            started = self._start_requested.is_set()
             # 0.3 s after the controller appeared: discovery in the other direction is done as well
-            if master and connected_at is not None and now - connected_at >= 0.3:
+            if master and started and connected_at is not None and now - connected_at >= 0.3:
                 if bank is not None:
                     return self._check_sync_period(bank)
                 return True
             missing = [what for what, ok in ((f'a controller on {topic} (sam-wbc)', controller),
-                                             ("the CAN master's first SYNC (sam-winch-driver)", master)) if not ok]
+                                             ("the CAN master's first SYNC (sam-winch-driver)", master),
+                                             ('a call of ~/start (start_paused)', started)) if not ok]
             self.waiting_for = ' and '.join(missing)
             if now > deadline:
                 self._fail(f'lockstep: no {self.waiting_for} within lockstep_startup_timeout_s = {timeout:g} s')

@@ -163,6 +163,37 @@ def test_lockstep_runs_are_bit_identical(ros_context) -> None:
     assert d3 != d1  # the digest does see the controller
 
 
+def test_lockstep_start_paused_waits_at_t0_for_its_start_service(ros_context) -> None:
+    """With start_paused the controller alone does not start the run: ~/start does, once."""
+    from std_srvs.srv import Trigger
+
+    sim = _sim(ros_context, mode='lockstep', duration_s=0.1, lockstep_timeout_s=2.0, start_paused=True)
+    ctrl = rclpy.create_node('pd', context=ros_context, namespace='/sam')
+    pub = ctrl.create_publisher(JointState, 'arm/effort_command', 10)
+    ctrl.create_subscription(JointState, 'arm/joint_states',
+                             lambda js: pub.publish(JointState(header=js.header, name=NAMES, effort=[0.0] * 7)), 10)
+    client = ctrl.create_client(Trigger, '/sam/sam_sim/start')
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(ctrl)
+    try:
+        sim.start()
+        spin_until(ex, lambda: '~/start' in sim.waiting_for, 10.0, message='the pause named in waiting_for')
+        assert 'a controller' not in sim.waiting_for  # the controller is there: only the call is missing
+        assert sim.sim.physics.steps == 0
+        fut = client.call_async(Trigger.Request())
+        spin_until(ex, fut.done, 10.0, message='the ~/start answer')
+        assert fut.result().success
+        spin_until(ex, sim.finished.is_set, 60.0, message='the run after ~/start')
+        assert sim.sim.physics.steps == round(0.1 / sim.sim.physics.dt)
+        fut = client.call_async(Trigger.Request())  # a second call: harmless
+        spin_until(ex, fut.done, 10.0, message='the second ~/start answer')
+        assert fut.result().success and 'already' in fut.result().message
+    finally:
+        sim.destroy_node()
+        ctrl.destroy_node()
+
+
 def _entry(name: str, package: str = 'sam_sim') -> str:
     """The console script: the venv's bin/, or lib/<pkg>/ where setup.cfg's script_dir puts it."""
     exe = venv_bin(name)
