@@ -49,13 +49,21 @@ class Player:
         on_progress: called with (bag time [ns], messages published) about once per second.
         clock: the playback clock [s] (default the monotonic wall clock); e.g. a node's ROS time
             on simulated time, so that a bag plays in step with a simulation, whatever its speed.
+        play_at: the :attr:`clock` time [s] at which the (offset) bag start plays; None = when
+            playback begins. With a simulation's clock this fixes where in the run the bag plays,
+            whenever this process got going.
+        lead_s: publish each message this long [s] before its play time (a consumer that applies
+            messages at their stamps gets them ahead, whatever its latency); /clock ticks are not led.
+        restamp: ``restamp(topic, cdr, play_time_ns) -> cdr``: the bytes to publish for a message
+            (e.g. its header stamp set to its play time, so the stream is on the playback clock).
     """
 
     def __init__(self, bag: Bag, topics: Iterable[str], publish: Callable[[str, bytes], None], *, rate: float = 1.0,
                  start_offset_s: float = 0.0, loop: bool = False, clock_hz: float = 0.0,
                  publish_clock: Callable[[int], None] | None = None,
                  on_progress: Callable[[int, int], None] | None = None, record_lateness: bool = False,
-                 clock: Callable[[], float] | None = None) -> None:
+                 clock: Callable[[], float] | None = None, play_at: float | None = None, lead_s: float = 0.0,
+                 restamp: Callable[[str, bytes, int], bytes] | None = None) -> None:
         if not rate > 0:
             msg = f'rate must be > 0, got {rate}'
             raise ValueError(msg)
@@ -64,6 +72,15 @@ class Player:
             raise ValueError(msg)
         if clock_hz < 0:
             msg = f'clock frequency must be >= 0 Hz, got {clock_hz}'
+            raise ValueError(msg)
+        if not lead_s >= 0:
+            msg = f'lead must be >= 0 s, got {lead_s}'
+            raise ValueError(msg)
+        if lead_s > 0 and clock_hz > 0:
+            msg = 'a lead needs the consumers on another clock than the bag\'s own /clock'
+            raise ValueError(msg)
+        if play_at is not None and loop:
+            msg = 'play_at plays one pass at a fixed time: not with loop'
             raise ValueError(msg)
         self.bag = bag
         self.topics = list(topics)
@@ -76,6 +93,7 @@ class Player:
         self.on_progress = on_progress
         self.record_lateness = record_lateness
         self.clock = clock if clock is not None else time.monotonic
+        self.play_at, self.lead_s, self.restamp = play_at, float(lead_s), restamp
         #: longest single wait [s]: on another clock than the wall clock, the wait is a poll
         self._max_wait = MAX_SLEEP_S if clock is None else 0.002
         self.stop_event = threading.Event()
@@ -156,21 +174,26 @@ class Player:
             first = next(events, None)  # the clock starts once the first chunk is decoded
             if first is None:
                 break
-            t0 = self.clock()
+            t0 = self.clock() if self.play_at is None else self.play_at
             last_report = t0
             for t_bag, msg in itertools.chain([first], events):
                 target = t0 + (t_bag - self.start_ns) / self.rate * 1e-9
-                if not self._sleep_until(target):
-                    return self.stats
                 if msg is None:
+                    if not self._sleep_until(target):
+                        return self.stats
                     if self.publish_clock is not None:
                         self.publish_clock(t_bag)
                         self.stats.clock_ticks += 1
                     continue
-                self.publish(msg.topic, msg.data)
+                if not self._sleep_until(target - self.lead_s):
+                    return self.stats
+                data = msg.data
+                if self.restamp is not None:
+                    data = self.restamp(msg.topic, data, round(target * 1e9))
+                self.publish(msg.topic, data)
                 self.stats.published[msg.topic] += 1
                 if self.record_lateness:
-                    self.stats.lateness_s.append(self.clock() - target)
+                    self.stats.lateness_s.append(self.clock() - (target - self.lead_s))
                 if self.on_progress is not None and target - last_report >= 1.0:
                     last_report = target
                     self.on_progress(t_bag, self.stats.total)

@@ -4,12 +4,16 @@
     sam-replay run1 --rate 2 --topics /joy            # one topic, twice as fast
     sam-replay run1 --start-offset 10 --loop --clock  # skip 10 s, loop, publish /clock (100 Hz)
     sam-replay bags/samples/pick_and_place_joy --remap /joy:=/sam/joy
+    sam-replay joy_bag --start-at 2 --lead 1 --restamp --ros-args -p use_sim_time:=true
+                                       # on a simulation's clock: the bag from t = 2 s, each message
+                                       # 1 s ahead, stamped with its play time (deterministic consumers)
 
 Messages are published as the recorded CDR bytes (no deserialisation). rclpy needs the
 generated Python class of each type to create a publisher: sam_msgs and common_interfaces
 are installed; a type whose package is not installed is reported by name and refused
 (``--skip-unknown`` plays the other topics). The QoS of each publisher is the one recorded
-(reliability, durability), with a deep keep-last queue.
+(reliability, durability), with a deep keep-last queue. ``--restamp`` is the exception: the
+messages with a std_msgs/Header are deserialised to set their stamp to the play time.
 """
 
 from __future__ import annotations
@@ -20,8 +24,9 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from .bag import Bag
 from .errors import BagError, TopicNotFoundError, UnknownTypeError
@@ -64,7 +69,8 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
                    topics: Sequence[str] | None = None, exclude: Sequence[str] = (), regex: str | None = None,
                    exclude_regex: str | None = None, remap: Sequence[str] = (), clock_hz: float = 0.0,
                    delay_s: float = 0.0, wait_for_subscribers_s: float = 0.0, qos_depth: int = 1000,
-                   skip_unknown: bool = False, quiet: bool = False, ros_args: Sequence[str] | None = None) -> int:
+                   skip_unknown: bool = False, quiet: bool = False, ros_args: Sequence[str] | None = None,
+                   start_at_s: float | None = None, lead_s: float = 0.0, restamp: bool = False) -> int:
     """Play ``bag_path``; return the exit code (1 with one ``ERROR:`` line on bad input)."""
     def err(msg: str) -> int:
         print(f'ERROR: {msg}', file=sys.stderr, flush=True)
@@ -74,6 +80,12 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
         return err(f'--rate must be > 0, got {rate}')
     if start_offset_s < 0 or delay_s < 0 or clock_hz < 0 or wait_for_subscribers_s < 0 or qos_depth < 1:
         return err('--start-offset, --delay, --clock and --wait-for-subscribers must be >= 0, --qos-depth >= 1')
+    if not (0.0 <= lead_s <= 10.0) or (start_at_s is not None and not start_at_s >= 0.0):
+        return err(f'--lead must be in [0, 10] s and --start-at >= 0 s, got {lead_s}, {start_at_s}')
+    if (lead_s > 0 or start_at_s is not None) and clock_hz > 0:
+        return err('--lead and --start-at play on the ROS clock of a simulation: not with --clock')
+    if start_at_s is not None and loop:
+        return err('--start-at plays one pass: not with --loop')
     try:
         bag = Bag.open(bag_path)
         names = select_topics(bag, topics=topics, exclude=exclude, regex=regex, exclude_regex=exclude_regex)
@@ -131,9 +143,11 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
             spinner = threading.Thread(target=spin, name='sam-replay-clock', daemon=True)
             spinner.start()
             deadline = time.monotonic() + 30.0
-            while node.get_clock().now().nanoseconds == 0 and time.monotonic() < deadline:
-                time.sleep(0.01)  # the first /clock
-            if node.get_clock().now().nanoseconds == 0:
+            # the first /clock; with --start-at the player waits for its time anyway (a simulation
+            # paused at t = 0 publishes /clock = 0, indistinguishable from none)
+            while start_at_s is None and node.get_clock().now().nanoseconds == 0 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if start_at_s is None and node.get_clock().now().nanoseconds == 0:
                 return err('use_sim_time is set but no /clock arrived within 30 s')
 
             def play_clock() -> float:
@@ -194,9 +208,13 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
             arr.header.stamp = node.get_clock().now().to_msg()
             diag_pub.publish(arr)
 
+        if start_at_s is not None and play_clock is None:
+            return err('--start-at is a time of the ROS clock: run with --ros-args -p use_sim_time:=true')
+        restamper = _restamper(classes) if restamp else None
         player = Player(bag, names, publish, rate=rate, start_offset_s=start_offset_s, loop=loop,
                         clock_hz=clock_hz, publish_clock=publish_clock if clock_pub is not None else None,
-                        on_progress=progress, clock=play_clock)
+                        on_progress=progress, clock=play_clock, play_at=start_at_s, lead_s=lead_s,
+                        restamp=restamper)
         if not quiet:
             print(f'[sam-replay] playing {bag_path} ({bag.duration_s - start_offset_s:.2f} s at x{rate:g}'
                   f'{", looping" if loop else ""})', flush=True)
@@ -222,6 +240,24 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
     return 0
 
 
+def _restamper(classes: dict[str, Any]) -> Callable[[str, bytes, int], bytes]:
+    """``restamp(topic, cdr, t_ns)``: the message with its ``header.stamp`` set to ``t_ns`` (topics
+    without a std_msgs/Header first field unchanged), through rclpy's own (de)serializer."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    stamped = {t for t, c in classes.items() if 'header' in c.get_fields_and_field_types()
+               and c.get_fields_and_field_types()['header'] == 'std_msgs/Header'}
+
+    def restamp(topic: str, data: bytes, t_ns: int) -> bytes:
+        if topic not in stamped:
+            return data
+        msg = deserialize_message(data, classes[topic])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+        return serialize_message(msg)
+
+    return restamp
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='sam-replay', description=__doc__.split('\n\n')[0].replace('``', ''),
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -240,6 +276,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('-d', '--delay', type=float, default=0.0, metavar='S', help='wait S seconds before playing')
     ap.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
                     help='before playing, wait up to S seconds for a subscriber on every topic')
+    ap.add_argument('--start-at', type=float, default=None, metavar='T',
+                    help='with use_sim_time: play the bag\'s start at time T [s] of the ROS clock (a fixed place '
+                         'in a simulation, whenever this process got going)')
+    ap.add_argument('--lead', type=float, default=0.0, metavar='S',
+                    help='publish each message S seconds before its play time, in [0, 10] (for consumers that '
+                         'apply messages at their stamps; with --restamp)')
+    ap.add_argument('--restamp', action='store_true',
+                    help='set each message\'s header stamp to its play time on the playback clock')
     ap.add_argument('--qos-depth', type=int, default=1000, help='publisher queue depth (default %(default)s)')
     ap.add_argument('--skip-unknown', action='store_true', help='skip topics whose type is not installed')
     ap.add_argument('-q', '--quiet', action='store_true', help='no progress output')
@@ -274,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     return replay_command(a.bag, rate=a.rate, start_offset_s=a.start_offset, loop=a.loop, topics=a.topics,
                           exclude=a.exclude, regex=a.regex, exclude_regex=a.exclude_regex, remap=a.remap,
                           clock_hz=a.clock, delay_s=a.delay, wait_for_subscribers_s=a.wait_for_subscribers,
-                          qos_depth=a.qos_depth, skip_unknown=a.skip_unknown, quiet=a.quiet, ros_args=full)
+                          qos_depth=a.qos_depth, skip_unknown=a.skip_unknown, quiet=a.quiet, ros_args=full,
+                          start_at_s=a.start_at, lead_s=a.lead, restamp=a.restamp)
 
 
 if __name__ == '__main__':

@@ -97,6 +97,59 @@ def test_player_offset_clock_and_loop(tmp_path):
         Player(bag, ['/a'], lambda t, d: None, rate=0.0)
 
 
+class _SimClock:
+    """A simulation's clock: advances 1 ms per read (whatever the wall time), records the reads."""
+
+    def __init__(self, t0: float = 0.0) -> None:
+        self.t = t0
+
+    def __call__(self) -> float:
+        self.t += 1e-3
+        return self.t
+
+
+def test_player_plays_at_a_fixed_clock_time_ahead_by_its_lead_and_restamps(tmp_path):
+    times = np.linspace(0.0, 0.4, 9)  # every 50 ms
+    bag = _bag(tmp_path / 'b', times, topics=('/a',))
+    clock = _SimClock()
+    sent: list[tuple[float, bytes]] = []
+    stamps: list[int] = []
+
+    def restamp(topic: str, data: bytes, t_ns: int) -> bytes:
+        stamps.append(t_ns)
+        return data
+
+    p = Player(bag, ['/a'], lambda t, d: sent.append((clock.t, d)), clock=clock, play_at=2.0, lead_s=0.5,
+               restamp=restamp)
+    p.run()
+    # message k plays at 2.0 + 0.05 k on the clock, is published 0.5 s before, stamped with its play time
+    assert stamps == [2_000_000_000 + k * 50_000_000 for k in range(9)]
+    for k, (t_pub, _d) in enumerate(sent):
+        assert 1.5 + 0.05 * k <= t_pub < 1.5 + 0.05 * k + 0.0025, (k, t_pub)
+    with pytest.raises(ValueError, match='lead'):
+        Player(bag, ['/a'], lambda t, d: None, lead_s=-1.0)
+    with pytest.raises(ValueError, match='lead'):
+        Player(bag, ['/a'], lambda t, d: None, lead_s=0.5, clock_hz=10.0)
+    with pytest.raises(ValueError, match='loop'):
+        Player(bag, ['/a'], lambda t, d: None, play_at=1.0, loop=True)
+
+
+def test_restamp_sets_the_header_stamp_and_keeps_the_rest():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sam_bags.replay import _restamper
+    from sensor_msgs.msg import Joy
+    from std_msgs.msg import String
+
+    joy = Joy(axes=[0.1, -0.5], buttons=[0, 1])
+    joy.header.frame_id = 'js'
+    restamp = _restamper({'/joy': Joy, '/s': String})
+    out = deserialize_message(restamp('/joy', serialize_message(joy), 3_250_000_001), Joy)
+    assert (out.header.stamp.sec, out.header.stamp.nanosec) == (3, 250_000_001)
+    assert list(out.axes) == pytest.approx([0.1, -0.5]) and list(out.buttons) == [0, 1] and out.header.frame_id == 'js'
+    s = serialize_message(String(data='x'))
+    assert restamp('/s', s, 5) == s  # no header: as recorded
+
+
 def test_recording_writes_in_time_order_and_loses_nothing(tmp_path):
     from sam_bags.recorder import Recording
 
