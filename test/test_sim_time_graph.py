@@ -150,6 +150,60 @@ def test_two_runs_of_an_experiment_are_bit_identical(tmp_path: Path, monitor: Mo
     assert not different, f'{len(different)} of {len(common)} ground-truth messages differ, the first at {different[0]} ns'
 
 
+def _targets(bag: Path) -> dict[int, bytes]:
+    """The bag's ``ee/target_pose`` messages by header stamp [ns] (raw CDR)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict[int, bytes] = {}
+    for f in sorted(bag.glob('*.mcap')):
+        with f.open('rb') as fh:
+            for _s, _c, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]) \
+                    .iter_decoded_messages(topics=['/sam/ee/target_pose']):
+                out[decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec] = bytes(message.data)
+    return out
+
+
+def test_two_teleoperated_runs_are_bit_identical(tmp_path: Path, monitor: Monitor) -> None:
+    """The pick and place's Joy bag through sam-replay and sam-teleop twice, every node a process:
+    the same EE targets and the same ground truth, bit for bit (the sticks act at their stamps)."""
+    import re
+
+    import numpy as np
+    from rclpy.serialization import deserialize_message
+
+    from geometry_msgs.msg import PoseStamped
+
+    joy = ROOT / 'bags' / 'samples' / 'pick_and_place_joy'
+    sim_end = 4.0
+    clock = ['--ros-args', '-p', 'use_sim_time:=true']
+    runs = []
+    for i in range(2):
+        bag = tmp_path / f'tele{i}'
+        with Graph(tmp_path / f'logs{i}', say=lambda m: None) as g:
+            # the grid from 0.5 + 2 x 0.5 s; the bag from its 2.5 s (the arm moves from ~3.2 s) at sim 1.0 s
+            g.start('sam-teleop', *clock, '-p', 'anchor_at_s:=0.5', '-p', 'lead_s:=0.5', name='sam-teleop',
+                    ready='teleop: hold')
+            g.start('sam-replay', str(joy), '--start-offset', '2.5', '--wait-for-subscribers', '10', '--start-at',
+                    '1.0', '--lead', '1.0', '--restamp', *clock, name='sam-replay', ready=' -> ')
+            procs = start_closed_loop(g, RunConfig(f'tele{i}', sim={'duration_s': sim_end}), bag, monitor, timeout=180)
+            assert wait_exit(procs['sim'], 400) == 0, procs['sim'].output()[-2000:]
+            digest = re.search(r'digest=([0-9a-f]{64})', procs['sim'].output())
+            teleop = next((d for n, d in monitor.diagnostics.items() if 'teleop' in n), {})
+            g.stop(procs['record'])
+            g.stop_all()
+        assert digest, procs['sim'].output()[-2000:]
+        assert teleop.get('late_inputs') == '0', teleop
+        runs.append((digest.group(1), _ground_truth(bag), _targets(bag)))
+    (d0, gt0, tg0), (d1, gt1, tg1) = runs
+    # the operator really moved the arm: the targets went several cm
+    first, last = (deserialize_message(tg0[k], PoseStamped).pose.position for k in (min(tg0), max(tg0)))
+    assert np.hypot(last.x - first.x, last.y - first.y) > 0.02, (first, last)
+    assert tg0 == tg1, f'{len(set(tg0) ^ set(tg1))} target stamps differ'
+    assert d0 == d1, 'the final states differ'
+    assert gt0 == gt1
+
+
 def test_experiment1_meets_the_papers_bars_on_simulation_time(tmp_path: Path, monitor: Monitor) -> None:
     """The headline of `make demo`, on a shorter path: the arm's weight shifted 15 cm sideways and
     back in 8 s (2.9 times the demo's peak speed), winches on, every node a process on simulation

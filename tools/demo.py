@@ -122,6 +122,14 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
             # the run is the same whenever its process got going (sam-trajectory, simulation time)
             traj = g.start('sam-trajectory', '--ros-args', *trajectory, *clock, '-p', f'anchor_at_s:={ANCHOR_AT_S}',
                            '-p', f'lead_s:={TARGET_LEAD_S}', name='sam-trajectory', ready=r"trajectory '")
+        rep = None
+        if joy_bag is not None and run.sim_time:
+            # the same way: sam-teleop anchors at a fixed sim time and integrates the sticks on their
+            # stamps; sam-replay plays the bag from a fixed sim time, each message ahead, stamped
+            g.start('sam-teleop', '--ros-args', *clock, '-p', f'anchor_at_s:={ANCHOR_AT_S}',
+                    '-p', f'lead_s:={TARGET_LEAD_S}', name='sam-teleop', ready='teleop: hold')
+            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10', '--start-at', f'{JOY_START_S}',
+                          '--lead', f'{JOY_LEAD_S}', '--restamp', '--ros-args', *clock, name='sam-replay', ready=' -> ')
         procs = start_closed_loop(g, run, bag, monitor)
         say(f'run "{run.name}": loop closed after {time.monotonic() - t0:.1f} s')
         progress = Progress(run.name, monitor)
@@ -135,9 +143,10 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
                 raise RuntimeError(f'sam-trajectory failed:\n{traj.output()[-2000:]}')
             g.stop(traj)  # finished by design: not a death of the graph below
         if joy_bag is not None:
-            g.start('sam-teleop', *(['--ros-args', *clock] if clock else []), name='sam-teleop', ready='teleop: hold')
-            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10',
-                          *(['--ros-args', *clock] if clock else []), name='sam-replay', ready=' -> ')
+            if rep is None:  # real time: the operator's stream as it comes
+                g.start('sam-teleop', name='sam-teleop', ready='teleop: hold')
+                rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10', name='sam-replay',
+                              ready=' -> ')
             _watch(g, progress, lambda: not rep.alive(), timeout_s, 'sam-replay')
             if rep.proc.returncode != 0:
                 raise RuntimeError(f'sam-replay failed:\n{rep.output()[-2000:]}')
@@ -174,6 +183,10 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
 #: sends each target this long ahead of its time [s] (sam-wbc applies it at its stamp)
 ANCHOR_AT_S = 1.0
 TARGET_LEAD_S = 0.5
+#: simulation time: the Joy bag plays from this sim time [s] (sam-teleop's grid starts at
+#: ANCHOR_AT_S + 2 TARGET_LEAD_S), each message this far ahead [s] (more than TARGET_LEAD_S)
+JOY_START_S = 1.0
+JOY_LEAD_S = 1.0
 
 #: the headline: the paper's hardware figures (experiment 1 winches on, and the pick and place):
 #: horizontal COM max per axis (x, y), tilt max, and the pick and place's COM RMSE

@@ -50,6 +50,19 @@ Parameters (name, default: description with the unit in brackets):
   platform_position; [0.0, -0.0, -1.3355] m at the nominal platform position; kinematic reach 0.968 m,
   sam-wbc projects targets beyond ee_max_reach onto its reach sphere); 0 disables
 
+- ``anchor_at_s`` -1.0: simulation time (below); -1 = live. Start-up only.
+- ``lead_s`` 0.5: with ``anchor_at_s``, targets are published this long before their time [s],
+  (0, 1]. Start-up only.
+
+Simulation time (``anchor_at_s`` >= 0 with ``use_sim_time``): every input acts at its stamp, so
+that the targets do not depend on when the messages arrive. Joy messages act at their header
+stamps (sam-replay ``--restamp`` stamps them with their play time), wbc/state messages
+``2 lead_s`` after theirs; the target is anchored on the first settled state stamped at or after
+``anchor_at_s`` and then computed on the grid of ``rate_hz`` from the inputs up to each grid
+time, ``lead_s`` ahead of the clock and stamped with its time (sam-wbc applies it at that stamp).
+So the Joy stream must arrive more than ``lead_s`` ahead (``sam-replay --lead 1.0`` for the
+default); an input that comes after its time acts at once and is counted (``late_inputs``).
+
 Services:
 
 - ``~/reanchor`` std_srvs/Trigger: re-anchor the target on the measured EE pose
@@ -57,6 +70,7 @@ Services:
 
 from __future__ import annotations
 
+import bisect
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -65,6 +79,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -361,6 +376,11 @@ def teleop_specs() -> list[ParamSpec]:
         ParamSpec('max_lead_m', d.max_lead_m, 'float',
                   'the target stays within this distance of the measured EE [m]; 0 disables'),
         anchor_spec(),
+        ParamSpec('anchor_at_s', -1.0, 'float', 'simulation time: integrate on the stamps (module doc) and anchor on '
+                  f'the first settled {STATE_TOPIC} stamped at or after this time [s]; -1 = live (the arrival '
+                  'times), start-up only'),
+        ParamSpec('lead_s', 0.5, 'float', 'with anchor_at_s: publish each target this long before its time [s], '
+                  'in (0, 1]; the Joy stream must come further ahead (sam-replay --lead), start-up only'),
         *workspace_specs(),
     ]
     return specs
@@ -395,6 +415,23 @@ class TeleopNode(Node):
         self.params = ParamTable(self, teleop_specs())
         config, self.rate_hz, self.anchor_max_error_m = teleop_config(self.params.values())
         self.core = Teleop(config)
+        values = self.params.values()
+        self.anchor_at_s, self.lead_s = float(values['anchor_at_s']), float(values['lead_s'])
+        if not (self.anchor_at_s == -1.0 or 0.0 <= self.anchor_at_s <= 1e6):
+            raise ParameterError('anchor_at_s', self.anchor_at_s, 'a time in [0, 1e6] s, or -1 (live)')
+        if not 0.0 < self.lead_s <= 1.0:
+            raise ParameterError('lead_s', self.lead_s, '(0, 1] s')
+        #: simulation time, inputs applied at their stamps (module doc, "Simulation time")
+        self.stamped = self.anchor_at_s >= 0.0
+        if self.stamped and not self.get_parameter('use_sim_time').value:
+            raise ParameterError('anchor_at_s', self.anchor_at_s, '-1 without use_sim_time (a time of the simulation)')
+        self._lead_ns = round(self.lead_s * 1e9)
+        self._state_delay_ns = 2 * self._lead_ns  # a state is used this long after its stamp
+        self._period_ns = round(1e9 / self.rate_hz)
+        self._grid_ns: int | None = None  # the next target's time (stamped mode, once anchored)
+        self._events: list[tuple[int, int, int, Any]] = []  # (time [ns], kind, seq, message), time order
+        self._seq = 0
+        self.late_inputs = 0
         self.shoulder_offset = shoulder_offset(load_config())
         self._last_hold = ''
         self._publish_next = False
@@ -403,13 +440,19 @@ class TeleopNode(Node):
         self.rejected_joy = 0
         self.rejected_state = 0
 
-        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, TARGET_QOS)
+        # stamped mode: up to lead_s of targets in flight, none may be dropped
+        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, TARGET_QOS if not self.stamped else QoSProfile(
+            depth=int(self.lead_s * self.rate_hz) + 10, reliability=ReliabilityPolicy.RELIABLE))
         self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(Joy, JOY_TOPIC, self._on_joy, JOY_QOS)
-        self.state_topic = self.create_subscription(WbcState, STATE_TOPIC, self._on_state, STATE_QOS).topic_name
+        deep = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)  # stamped mode: none may be lost
+        self.create_subscription(Joy, JOY_TOPIC, self._on_joy_stamped if self.stamped else self._on_joy,
+                                 deep if self.stamped else JOY_QOS)
+        self.state_topic = self.create_subscription(
+            WbcState, STATE_TOPIC, self._on_state_stamped if self.stamped else self._on_state,
+            deep if self.stamped else STATE_QOS).topic_name
         self.create_service(Trigger, '~/reanchor', self._on_reanchor)
-        self.timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
+        self.timer = self.create_timer(1.0 / self.rate_hz, self._on_timer_stamped if self.stamped else self._on_timer)
         self.create_timer(1.0, self._on_diagnostics)
         install_param_validation(self, self.params, teleop_config, self._apply)
         self.get_logger().info(
@@ -418,7 +461,9 @@ class TeleopNode(Node):
             f'linear axes {dict(zip(LINEAR_AXES, config.axis_linear))} at {config.scale_linear} m/s, '
             f'angular axes {dict(zip(ANGULAR_AXES, config.axis_angular))} at {config.scale_angular} rad/s '
             f'({config.velocity_frame} frame); {self.target_topic} at up to {self.rate_hz:g} Hz while moving, '
-            f'anchored on {self.state_topic}')
+            f'anchored on {self.state_topic}'
+            + (f'; simulation time: inputs at their stamps, anchored at >= {self.anchor_at_s:g} s, targets '
+               f'{self.lead_s:g} s ahead' if self.stamped else ''))
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -480,8 +525,80 @@ class TeleopNode(Node):
                             else f'no measured EE pose yet (waiting for {self.state_topic})')
         return response
 
+    # -- simulation time: every input at its stamp ------------------------------------------
+
+    def _queue(self, t_ns: int, kind: int, msg: Any) -> None:
+        """An input for time ``t_ns``: in time order (states before Joy at equal times), or at once if late."""
+        if self._grid_ns is not None and t_ns < self._grid_ns - self._period_ns:
+            self.late_inputs += 1  # its time is integrated already: it acts now (counted)
+            self.get_logger().warn(f'input stamped {t_ns * 1e-9:.3f} s arrived after its time: applied late '
+                                   f'({self.late_inputs} so far; send the Joy stream further ahead)',
+                                   throttle_duration_sec=THROTTLE_S)
+            t_ns = self._grid_ns - self._period_ns
+        self._seq += 1
+        bisect.insort(self._events, (t_ns, kind, self._seq, msg))
+
+    def _on_joy_stamped(self, msg: Joy) -> None:
+        self._queue(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, 1, msg)
+
+    def _on_state_stamped(self, msg: WbcState) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if self._grid_ns is None and stamp < self.anchor_at_s * 1e9:
+            return  # before the anchor time
+        self._queue(stamp + self._state_delay_ns, 0, msg)
+
+    def _apply_event(self, t_ns: int, kind: int, msg: Any) -> None:
+        if kind == 1:
+            try:
+                cmd = self.core.on_joy(msg.axes, msg.buttons, t_ns * 1e-9)
+            except InputRejected as exc:
+                self.rejected_joy += 1
+                self.get_logger().warn(f'rejected Joy, holding the target: {exc.reason}', throttle_duration_sec=THROTTLE_S)
+                return
+            if cmd.clipped:
+                self.get_logger().warn(f'Joy axes {list(cmd.clipped)} outside [-1, 1]: clipped',
+                                       throttle_duration_sec=THROTTLE_S)
+            return
+        try:
+            pose, shoulder = state_ee_pose(msg), state_shoulder(msg, self.shoulder_offset)
+        except InputRejected as exc:
+            self.rejected_state += 1
+            self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
+            return
+        if not self.core.anchored and state_settled(msg, self.anchor_max_error_m):
+            return
+        if self.core.on_measured(pose, t_ns * 1e-9, shoulder):
+            self._publish_next = True
+            self._grid_ns = -(-t_ns // self._period_ns) * self._period_ns  # the first grid time at or after it
+            self.get_logger().info(f'anchored the target on the measured EE pose {np.round(pose.position, 4).tolist()} '
+                                   f'm (hook), stamped {(t_ns - self._state_delay_ns) * 1e-9:.3f} s')
+        elif msg.holding and self._wbc_holding is False:
+            self.core.reanchor()
+            self.get_logger().info('sam-wbc is holding: target re-anchored on the measured EE pose')
+        self._wbc_holding = bool(msg.holding)
+
+    def _on_timer_stamped(self) -> None:
+        """Targets on the grid of ``rate_hz`` up to ``lead_s`` ahead of the clock, each from the inputs
+        stamped up to its time (states ``2 lead_s`` after theirs), stamped with its time."""
+        horizon = self.get_clock().now().nanoseconds + self._lead_ns
+        ev = self._events
+        while self._grid_ns is None and ev and ev[0][0] <= horizon:
+            t, kind, _, msg = ev.pop(0)
+            self._apply_event(t, kind, msg)
+        while self._grid_ns is not None and self._grid_ns <= horizon:
+            g = self._grid_ns
+            while ev and ev[0][0] <= g:
+                t, kind, _, msg = ev.pop(0)
+                self._apply_event(t, kind, msg)
+            sec, nanosec = divmod(g, 1_000_000_000)
+            self._emit(self.core.step(g * 1e-9), Time(sec=sec, nanosec=nanosec))
+            self._grid_ns = g + self._period_ns
+
     def _on_timer(self) -> None:
-        step = self.core.step(self._now())
+        self._emit(self.core.step(self._now()), self.get_clock().now().to_msg())
+
+    def _emit(self, step: Any, stamp: Any) -> None:
+        """Log a change of the hold reason and clamps; publish the target while it moves, stamped ``stamp``."""
         if step.hold_reason != self._last_hold:
             # One call site per severity: rclpy refuses a call site whose severity changes.
             if step.hold_reason and (step.target is None or 'Joy message yet' in step.hold_reason):
@@ -497,7 +614,7 @@ class TeleopNode(Node):
         # re-sent: sam-wbc keeps its last target anyway, and re-sending would override its ~/hold.
         if step.target is not None and (step.moving or self._publish_next):
             self._publish_next = False
-            self.pub.publish(pose_stamped(step.target, self.get_clock().now().to_msg()))
+            self.pub.publish(pose_stamped(step.target, stamp))
             self.published += 1
 
     def _on_diagnostics(self) -> None:
@@ -509,7 +626,8 @@ class TeleopNode(Node):
         self.diag_pub.publish(diagnostic(self, level, hold or 'following the joystick', {
             'anchored': self.core.anchored,
             'target_position_m': None if t is None else np.round(t.position, 4).tolist(),
-            'rejected_joy': self.rejected_joy, 'rejected_state': self.rejected_state}))
+            'rejected_joy': self.rejected_joy, 'rejected_state': self.rejected_state,
+            **({'late_inputs': self.late_inputs, 'inputs_ahead': len(self._events)} if self.stamped else {})}))
 
 
 def main(args: list[str] | None = None) -> int:

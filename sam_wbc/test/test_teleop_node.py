@@ -266,6 +266,9 @@ def test_parameters_are_validated_on_set_and_applied(ros_context: Any) -> None:
     ('velocity_frame', 'world', "['hook', 'ee']"),
     ('rate_hz', 0.0, '(0, 1000] Hz'),
     ('anchor_max_error_m', -0.01, '[0, 1] m'),
+    ('anchor_at_s', -0.5, '[0, 1e6] s'),
+    ('anchor_at_s', 1.0, 'without use_sim_time'),  # a time of a simulation: needs its clock
+    ('lead_s', 0.0, '(0, 1] s'),
 ])
 def test_invalid_parameters_stop_the_node_at_start_up(ros_context: Any, name: str, value: Any, valid: str) -> None:
     with pytest.raises(ParameterError) as e:
