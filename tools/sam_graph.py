@@ -185,7 +185,8 @@ class Monitor:
     def wait_until_recorded(self, topics: list[str], timeout: float, *, recorder: str = 'sam_record',
                             dead: Callable[[], list[Any]] | None = None) -> None:
         """Wait until ``topics`` (relative to the namespace) have publishers and every topic with a
-        publisher under the namespace, and ``/clock``, has a subscription of node ``recorder``."""
+        publisher under the namespace (what sam-record records by default) has a subscription of
+        node ``recorder``."""
         ns = self.node.get_namespace().rstrip('/')
         need = {f'{ns}/{t}' for t in topics}
         node = self.node
@@ -195,7 +196,7 @@ class Monitor:
                 p = dead()[0]
                 raise RuntimeError(f'{p.name} exited with {p.proc.returncode}:\n{p.output()[-3000:]}')
             published = {name for name, _ in node.get_topic_names_and_types()
-                         if (name.startswith(ns + '/') or name == '/clock') and node.count_publishers(name) > 0}
+                         if name.startswith(ns + '/') and node.count_publishers(name) > 0}
             if not need <= published:
                 return False
             return all(any(i.node_name == recorder for i in node.get_subscriptions_info_by_topic(name))
