@@ -475,7 +475,8 @@ class TeleopNode(Node):
             self.rate_hz = rate
             self.timer.cancel()
             self.destroy_timer(self.timer)
-            self.timer = self.create_timer(1.0 / rate, self._on_timer)
+            self._period_ns = round(1e9 / rate)  # stamped mode: the grid goes on at the new period
+            self.timer = self.create_timer(1.0 / rate, self._on_timer_stamped if self.stamped else self._on_timer)
 
     def _on_joy(self, msg: Joy) -> None:
         try:
