@@ -40,7 +40,7 @@ Figures:
   per drive per cycle, TPDO2 8 B every 10th cycle, heartbeats at 10 Hz) at 1 Mbit/s, worst-case
   bit stuffing.
 
-What the two knobs do on this machine (a 2-core VM, session 4, quiet machine, 6-20 s runs at 1 kHz):
+What the two knobs do on this machine (a 2-core VM, quiet, 6-20 s runs at 1 kHz):
 
 - A bare sleep-to-schedule loop is late (> 0.5 ms) 0.3-4.5 % of the slots untuned, in 1-8 ms
   gaps, and costs 32-44 us of CPU per sleep. A normally scheduled busy-wait loop is late 0.00 %:
@@ -59,10 +59,9 @@ What the two knobs do on this machine (a 2-core VM, session 4, quiet machine, 6-
   This VM's wake-up timer is sometimes that late; only a whole core of busy-waiting avoids it.
   So the < 0.1 % criterion at 1 kHz is at this machine's floor: ``driver_late_pct_1khz`` is
   reported beside ``sleep_loop_late_pct_1khz`` of the same run.
-- Earlier (session 3, untuned only): ``CyclicFrame`` pre-built frames and one CPU read per cycle
-  took the median from ~137 to ~104-139 us; a 200 us spin before each SYNC
-  (``sync_spin_s``) cut the late cycles to 0.12 % for 250 us of CPU per cycle; the other
-  threads of the process at SCHED_FIFO 5 gave 0.33 %. Neither is needed with the two knobs.
+- Untuned, a 200 us spin before each SYNC (``sync_spin_s``) cuts the late cycles to about 0.1 %
+  for 250 us of CPU per cycle, and the process's other threads at SCHED_FIFO 5 to about 0.3 %.
+  Neither is needed with the two knobs.
 """
 
 from __future__ import annotations
