@@ -101,8 +101,8 @@ def test_sim_time_graph_misses_no_cycle_and_records_on_one_clock(tmp_path: Path,
         assert first.get(topic, 1.0) <= 0.02, (topic, first.get(topic))
 
 
-def _ground_truth(bag: Path) -> dict[int, bytes]:
-    """The bag's ``sim/ground_truth`` messages by header stamp [ns] (read with ``mcap``, raw CDR)."""
+def _by_stamp(bag: Path, topic: str) -> dict[int, bytes]:
+    """The bag's messages on ``topic`` by header stamp [ns] (read with ``mcap``, raw CDR)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -110,9 +110,13 @@ def _ground_truth(bag: Path) -> dict[int, bytes]:
     for f in sorted(bag.glob('*.mcap')):
         with f.open('rb') as fh:
             for _s, _c, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]) \
-                    .iter_decoded_messages(topics=['/sam/sim/ground_truth']):
+                    .iter_decoded_messages(topics=[topic]):
                 out[decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec] = bytes(message.data)
     return out
+
+
+def _ground_truth(bag: Path) -> dict[int, bytes]:
+    return _by_stamp(bag, '/sam/sim/ground_truth')
 
 
 def test_two_runs_of_an_experiment_are_bit_identical(tmp_path: Path, monitor: Monitor) -> None:
@@ -150,20 +154,6 @@ def test_two_runs_of_an_experiment_are_bit_identical(tmp_path: Path, monitor: Mo
     assert not different, f'{len(different)} of {len(common)} ground-truth messages differ, the first at {different[0]} ns'
 
 
-def _targets(bag: Path) -> dict[int, bytes]:
-    """The bag's ``ee/target_pose`` messages by header stamp [ns] (raw CDR)."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    out: dict[int, bytes] = {}
-    for f in sorted(bag.glob('*.mcap')):
-        with f.open('rb') as fh:
-            for _s, _c, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]) \
-                    .iter_decoded_messages(topics=['/sam/ee/target_pose']):
-                out[decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec] = bytes(message.data)
-    return out
-
-
 def test_two_teleoperated_runs_are_bit_identical(tmp_path: Path, monitor: Monitor) -> None:
     """The pick and place's Joy bag through sam-replay and sam-teleop twice, every node a process:
     the same EE targets and the same ground truth, bit for bit (the sticks act at their stamps)."""
@@ -194,7 +184,7 @@ def test_two_teleoperated_runs_are_bit_identical(tmp_path: Path, monitor: Monito
             g.stop_all()
         assert digest, procs['sim'].output()[-2000:]
         assert teleop.get('late_inputs') == '0', teleop
-        runs.append((digest.group(1), _ground_truth(bag), _targets(bag)))
+        runs.append((digest.group(1), _ground_truth(bag), _by_stamp(bag, '/sam/ee/target_pose')))
     (d0, gt0, tg0), (d1, gt1, tg1) = runs
     # the operator really moved the arm: the targets went several cm
     first, last = (deserialize_message(tg0[k], PoseStamped).pose.position for k in (min(tg0), max(tg0)))

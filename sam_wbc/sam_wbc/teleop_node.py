@@ -479,8 +479,12 @@ class TeleopNode(Node):
             self.timer = self.create_timer(1.0 / rate, self._on_timer_stamped if self.stamped else self._on_timer)
 
     def _on_joy(self, msg: Joy) -> None:
+        self._take_joy(msg, self._now())
+
+    def _take_joy(self, msg: Joy, now: float) -> None:
+        """A Joy message acting at ``now`` [s] (its arrival, or on simulation time its stamp)."""
         try:
-            cmd = self.core.on_joy(msg.axes, msg.buttons, self._now())
+            cmd = self.core.on_joy(msg.axes, msg.buttons, now)
         except InputRejected as exc:
             self.rejected_joy += 1
             self.get_logger().warn(f'rejected Joy, holding the target: {exc.reason}',
@@ -491,20 +495,25 @@ class TeleopNode(Node):
                                    throttle_duration_sec=THROTTLE_S)
 
     def _on_state(self, msg: WbcState) -> None:
+        self._take_state(msg, self._now())
+
+    def _take_state(self, msg: WbcState, now: float) -> bool:
+        """A measured state acting at ``now`` [s]; True if it anchored the target."""
         try:
             pose = state_ee_pose(msg)
             shoulder = state_shoulder(msg, self.shoulder_offset)
         except InputRejected as exc:
             self.rejected_state += 1
             self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
-            return
+            return False
         if not self.core.anchored:
             unsettled = state_settled(msg, self.anchor_max_error_m)
             if unsettled:
                 self.get_logger().info(f'waiting for sam-wbc to settle before anchoring: {unsettled}',
                                        throttle_duration_sec=2.0)
-                return
-        if self.core.on_measured(pose, self._now(), shoulder):
+                return False
+        anchored = self.core.on_measured(pose, now, shoulder)
+        if anchored:
             self._publish_next = True
             self.get_logger().info(f'anchored the target on the measured EE pose '
                                    f'{np.round(pose.position, 4).tolist()} m (hook)')
@@ -518,6 +527,7 @@ class TeleopNode(Node):
             self.core.reanchor()
             self.get_logger().info('sam-wbc is holding: target re-anchored on the measured EE pose')
         self._wbc_holding = bool(msg.holding)
+        return anchored
 
     def _on_reanchor(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = self.core.reanchor()
@@ -550,33 +560,9 @@ class TeleopNode(Node):
 
     def _apply_event(self, t_ns: int, kind: int, msg: Any) -> None:
         if kind == 1:
-            try:
-                cmd = self.core.on_joy(msg.axes, msg.buttons, t_ns * 1e-9)
-            except InputRejected as exc:
-                self.rejected_joy += 1
-                self.get_logger().warn(f'rejected Joy, holding the target: {exc.reason}', throttle_duration_sec=THROTTLE_S)
-                return
-            if cmd.clipped:
-                self.get_logger().warn(f'Joy axes {list(cmd.clipped)} outside [-1, 1]: clipped',
-                                       throttle_duration_sec=THROTTLE_S)
-            return
-        try:
-            pose, shoulder = state_ee_pose(msg), state_shoulder(msg, self.shoulder_offset)
-        except InputRejected as exc:
-            self.rejected_state += 1
-            self.get_logger().warn(f'ignoring {self.state_topic}: {exc.reason}', throttle_duration_sec=THROTTLE_S)
-            return
-        if not self.core.anchored and state_settled(msg, self.anchor_max_error_m):
-            return
-        if self.core.on_measured(pose, t_ns * 1e-9, shoulder):
-            self._publish_next = True
+            self._take_joy(msg, t_ns * 1e-9)
+        elif self._take_state(msg, t_ns * 1e-9):
             self._grid_ns = -(-t_ns // self._period_ns) * self._period_ns  # the first grid time at or after it
-            self.get_logger().info(f'anchored the target on the measured EE pose {np.round(pose.position, 4).tolist()} '
-                                   f'm (hook), stamped {(t_ns - self._state_delay_ns) * 1e-9:.3f} s')
-        elif msg.holding and self._wbc_holding is False:
-            self.core.reanchor()
-            self.get_logger().info('sam-wbc is holding: target re-anchored on the measured EE pose')
-        self._wbc_holding = bool(msg.holding)
 
     def _on_timer_stamped(self) -> None:
         """Targets on the grid of ``rate_hz`` up to ``lead_s`` ahead of the clock, each from the inputs
