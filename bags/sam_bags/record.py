@@ -13,9 +13,13 @@ Topics appearing while recording are picked up (the graph is polled every
 from __future__ import annotations
 
 import argparse
+import bisect
 import re
 import shutil
+import signal
+import struct
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -34,9 +38,9 @@ from .qos import adapted_profile
 from .recorder import Recording
 
 DEFAULT_NAMESPACE = '/sam'
-#: After a wake-up, wait this long so that messages arriving meanwhile are taken in the same
-#: executor cycle [s]. Receive times come from the middleware, so they are not delayed.
-DEFAULT_BATCH_WINDOW_S = 0.002
+#: The writer thread takes every subscription's waiting messages this often [s] (the middleware's
+#: queues hold them meanwhile). Receive times come from the middleware, so they are not delayed.
+DEFAULT_BATCH_WINDOW_S = 0.01
 DEFAULT_EXTRA_TOPICS = ('/joy',)
 #: Topics ``-a`` leaves out (rosbag2 does the same for these infrastructure topics).
 ALWAYS_EXCLUDED = ('/rosout', '/parameter_events')
@@ -76,46 +80,114 @@ class TopicSelector:
         return f'every topic under {self.namespace}/ plus {", ".join(sorted(self.extra))}'
 
 
-def _make_node(recording: Recording, selector: TopicSelector, *, discovery_s: float, depth: int,
-               status_s: float, quiet: bool, duration_s: float, out: Callable[[str], None],
-               batch_window_s: float = DEFAULT_BATCH_WINDOW_S):
+class _Taker:
+    """Takes the recorded subscriptions' messages; the writer thread calls it (``Recording.pull``).
+
+    The subscriptions are in a :class:`_PolledGroup`, which rclpy's executor never runs: no
+    executor wake-up per message (a cycle of rclpy's executor costs several times more than a
+    take, and a wake-up per message of a 500 Hz graph is most of a recorder's CPU). The
+    middleware's queues (depth ``--qos-depth``) hold the messages between two takes.
+
+    Log times are the receive times the middleware stamps. On simulation time they are the
+    ``/clock`` value current at that receipt: ``/clock`` is taken here too (raw, reliable) and
+    each message is matched by its receive time against the recent clock messages, so a
+    batch's messages keep the simulated time they arrived at, whenever the batch is taken.
+    """
+
+    #: clock messages kept to match receive times against (a few batches of a 1 kHz clock)
+    CLOCK_HISTORY = 256
+
+    def __init__(self, put: Callable[[int, int, int, bytes], None]) -> None:
+        self.put = put
+        self.peers: list[tuple[int, object]] = []  #: (topic id, subscription), appended by discovery
+        self.clock_sub: object | None = None
+        self._clock_recv: list[int] = []  #: receive times [ns] of the recent /clock messages, ascending
+        self._clock_sim: list[int] = []  #: their simulated times [ns]
+        self._trimmed = False  #: older clock messages were dropped from the history
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _take_all(sub) -> list[tuple[bytes, dict]]:
+        out = []
+        handle, msg_type = sub.handle, sub.msg_type
+        while True:
+            with handle:
+                taken = handle.take_message(msg_type, True)
+            if taken is None:
+                return out
+            out.append(taken)
+
+    def _take_clock(self) -> None:
+        for data, info in self._take_all(self.clock_sub):
+            sim = clock_ns(data)
+            recv = info.get('received_timestamp') or time.time_ns()
+            if sim is None:
+                continue
+            i = bisect.bisect_right(self._clock_recv, recv)
+            self._clock_recv.insert(i, recv)
+            self._clock_sim.insert(i, sim)
+        excess = len(self._clock_recv) - self.CLOCK_HISTORY
+        if excess > 0:
+            del self._clock_recv[:excess], self._clock_sim[:excess]
+            self._trimmed = True
+
+    def _sim_at(self, recv: int) -> int:
+        """The /clock value current at wall time ``recv`` [ns] (0 before the first clock)."""
+        i = bisect.bisect_right(self._clock_recv, recv)
+        if i:
+            return self._clock_sim[i - 1]
+        return self._clock_sim[0] if self._trimmed else 0  # before the first /clock, as a node clock reads
+
+    def now_ns(self) -> int:
+        """The last /clock taken [ns] (0 before the first)."""
+        return self._clock_sim[-1] if self._clock_sim else 0
+
+    def __call__(self) -> None:
+        with self._lock:  # the writer thread, and the final take at stop
+            if self.clock_sub is not None:
+                self._take_clock()
+            put = self.put
+            for tid, sub in tuple(self.peers):
+                for data, info in self._take_all(sub):
+                    recv = info.get('received_timestamp') or time.time_ns()
+                    log = self._sim_at(recv) if self.clock_sub is not None else recv
+                    put(tid, log, info.get('source_timestamp') or recv, data)
+            if self.clock_sub is not None:
+                self._take_clock()  # what came while the topics were taken, for the next batch
+
+
+def clock_ns(data: bytes) -> int | None:
+    """The time of a serialized ``rosgraph_msgs/Clock`` [ns] (CDR: 4-byte header, int32 sec,
+    uint32 nanosec), None if it is not one."""
+    if len(data) < 12:
+        return None
+    little = data[1] == 1
+    sec, nanosec = struct.unpack_from('<iI' if little else '>iI', data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, discovery_s: float, depth: int,
+               status_s: float, quiet: bool, duration_s: float, out: Callable[[str], None]):
+    from rclpy.callback_groups import CallbackGroup
     from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from .ros import message_class, qos_from_dict, qos_to_dict
 
-    peers: list[tuple[int, object]] = []  # (topic id, subscription) of every recorded topic
+    class _PolledGroup(CallbackGroup):
+        """Entities the executor never runs (their messages are taken by :class:`_Taker`)."""
 
-    class _Sink:
-        """Raw subscription callback (two parameters, so rclpy passes the message info).
+        def can_execute(self, entity) -> bool:  # noqa: ARG002 - the group's one rule
+            return False
 
-        After its own message it waits ``batch_window_s`` and drains every recorded
-        subscription: the messages that arrived meanwhile are taken in this one executor
-        wake-up instead of one executor cycle each (a cycle of rclpy's executor costs several
-        times more than a take; at 5 x 1 kHz this halves the recorder's CPU). The DDS queues
-        (depth ``--qos-depth``) hold the messages during the window.
-        """
+        def beginning_execution(self, entity) -> bool:  # noqa: ARG002
+            return False
 
-        __slots__ = ('clock', 'put', 'tid')
+        def ending_execution(self, entity) -> None:
+            pass
 
-        def __init__(self, tid: int, put: Callable[[int, int, int, bytes], None], clock: Callable[[], int] | None):
-            self.tid, self.put, self.clock = tid, put, clock
-
-        def _put(self, tid: int, data: bytes, info: dict) -> None:
-            recv = self.clock() if self.clock is not None else (info.get('received_timestamp') or time.time_ns())
-            self.put(tid, recv, info.get('source_timestamp') or recv, data)
-
-        def __call__(self, data: bytes, info: dict) -> None:
-            self._put(self.tid, data, info)
-            if batch_window_s > 0:
-                time.sleep(batch_window_s)
-            for tid, sub in peers:
-                handle = sub.handle
-                while True:
-                    with handle:
-                        taken = handle.take_message(sub.msg_type, True)
-                    if taken is None:
-                        break
-                    self._put(tid, taken[0], taken[1])
+    def _ignore(_data: bytes, _info: dict) -> None:  # never called: the executor does not run the group
+        pass
 
     class RecorderNode(Node):
         """Discovers matching topics and subscribes to them raw; prints the status line."""
@@ -129,8 +201,22 @@ def _make_node(recording: Recording, selector: TopicSelector, *, discovery_s: fl
             self.skipped: dict[str, str] = {}
             self._stop_at = time.monotonic() + duration_s if duration_s > 0 else None
             self.done = False
-            sim = self.get_parameter('use_sim_time').value
-            self._sim_now = (lambda: self.get_clock().now().nanoseconds) if sim else None
+            self.polled = _PolledGroup()
+            self.sim_time = bool(self.get_parameter('use_sim_time').value)
+            if self.sim_time:
+                from rosgraph_msgs.msg import Clock
+
+                # /clock is taken with the data (below); rclpy's time source would wake the
+                # executor for every /clock message (a step of the simulation), which costs
+                # more than recording the step's messages. The node's clock is only read for
+                # the /diagnostics stamp, which takes the last /clock instead.
+                source = getattr(self, '_time_source', None)
+                if source is not None:
+                    source.detach_node()
+
+                taker.clock_sub = self.create_subscription(
+                    Clock, '/clock', _ignore, QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE),
+                    raw=True, callback_group=self.polled)
             from diagnostic_msgs.msg import DiagnosticArray
 
             self._diag_type = DiagnosticArray
@@ -172,9 +258,9 @@ def _make_node(recording: Recording, selector: TopicSelector, *, discovery_s: fl
                 offered = tuple(qos_to_dict(p.qos_profile) for p in pubs)
                 tid = self.recording.add_topic(TopicSpec(name, msgtype, definition, offered))
                 qos = qos_from_dict(adapted_profile(list(offered), depth=self.depth))
-                self.subscribed[name] = self.create_subscription(
-                    cls, name, _Sink(tid, self.recording.put, self._sim_now), qos, raw=True)
-                peers.append((tid, self.subscribed[name]))
+                self.subscribed[name] = self.create_subscription(cls, name, _ignore, qos, raw=True,
+                                                                 callback_group=self.polled)
+                taker.peers.append((tid, self.subscribed[name]))
                 if not quiet:
                     out(f'[sam-record] recording {name} [{msgtype}] ({qos.reliability.name.lower()}, '
                         f'{qos.durability.name.lower()}, depth {qos.depth})')
@@ -205,7 +291,10 @@ def _make_node(recording: Recording, selector: TopicSelector, *, discovery_s: fl
                       'topics': len(self.subscribed), 'skipped_topics': len(self.skipped)}
             d.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             arr = self._diag_type(status=[d])
-            arr.header.stamp = self.get_clock().now().to_msg()
+            if self.sim_time:
+                arr.header.stamp.sec, arr.header.stamp.nanosec = divmod(taker.now_ns(), 1_000_000_000)
+            else:
+                arr.header.stamp = self.get_clock().now().to_msg()
             self.pub_diag.publish(arr)
 
     return RecorderNode()
@@ -240,9 +329,9 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
     emit = out or _print
     if output is None:
         output = Path(time.strftime('sam_bag_%Y_%m_%d-%H_%M_%S'))
-    if qos_depth < 1 or discovery_interval_s <= 0 or status_interval_s <= 0 or not 0 <= batch_window_s <= 0.1:
+    if qos_depth < 1 or discovery_interval_s <= 0 or status_interval_s <= 0 or not 0.001 <= batch_window_s <= 0.1:
         print('ERROR: --qos-depth must be >= 1, --discovery-interval and --status-interval > 0 s, '
-              '--batch-window in [0, 0.1] s', file=sys.stderr)
+              '--batch-window in [0.001, 0.1] s', file=sys.stderr)
         return 1
     try:
         selector = TopicSelector(topics, all_topics=all_topics, include_regex=include_regex,
@@ -253,32 +342,49 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
     except (BagError, re.error) as exc:
         print(f'ERROR: {exc}', file=sys.stderr)
         return 1
-    recording = Recording(writer).start()
-    rclpy.init(args=list(ros_args) if ros_args is not None else None)
+    recording = Recording(writer, poll_interval_s=batch_window_s)
+    taker = _Taker(recording.put)
+    recording.pull = taker
+    # Ctrl-C / SIGTERM end the loop below, and the subscriptions are emptied into the bag before
+    # the node goes (rclpy's own handler would shut the context down first, and their last
+    # messages with it)
+    stop = threading.Event()
+    own_signals = threading.current_thread() is threading.main_thread()
+    if own_signals:
+        from rclpy.signals import SignalHandlerOptions
+
+        rclpy.init(args=list(ros_args) if ros_args is not None else None,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    else:
+        rclpy.init(args=list(ros_args) if ros_args is not None else None)
+        previous = {}
     node = None
     rc = 0
     try:
-        node = _make_node(recording, selector, discovery_s=discovery_interval_s, depth=qos_depth,
-                          status_s=status_interval_s, quiet=quiet, duration_s=duration_s, out=emit,
-                          batch_window_s=batch_window_s)
+        node = _make_node(recording, taker, selector, discovery_s=discovery_interval_s, depth=qos_depth,
+                          status_s=status_interval_s, quiet=quiet, duration_s=duration_s, out=emit)
+        recording.start()
         if not quiet:
             emit(f'[sam-record] writing {output}/ ({selector.describe()}; compression {compression}, '
                  f'chunks <= {chunk_size} B or {chunk_interval_s} s)')
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not node.done:
+        while rclpy.ok() and not node.done and not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
         try:
-            recording.stop()
+            recording.stop()  # takes what is still in the subscriptions, then closes the bag
         except Exception as exc:  # noqa: BLE001 - one clear line, non-zero exit
             print(f'ERROR: writing {output} failed: {exc}', file=sys.stderr)
             rc = 1
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if rc == 0 and not quiet:
         st = recording.status()
         emit(f'[sam-record] closed {output}/: {st.written} messages on {len(st.topics)} topics, '

@@ -1,10 +1,13 @@
 """The recording session behind ``sam-record``: a queue and a writer thread (no rclpy).
 
-rclpy callbacks only append ``(topic id, receive time, send time, bytes)`` to a queue
-(:meth:`Recording.put`, one ``deque.append``), so they keep up at 1 kHz on several topics;
-the writer thread drains the queue in batches into a :class:`~sam_bags.bag.BagWriter`, closes
-chunks on size and age, and is the only thread touching the file. Nothing is dropped: the
-queue is unbounded and :meth:`Recording.stop` writes every queued message before closing.
+Messages reach the queue as ``(topic id, receive time, send time, bytes)`` through
+:meth:`Recording.put` (one ``deque.append``, any thread). The writer thread wakes every
+``poll_interval_s``, first calls ``pull`` (``sam-record`` passes a function that takes
+everything waiting in its subscriptions, so the middleware's queues hold the messages between
+two wake-ups instead of waking a thread per message), then drains the queue in batches into a
+:class:`~sam_bags.bag.BagWriter`, closes chunks on size and age, and is the only thread
+touching the file. Nothing is dropped: the queue is unbounded and :meth:`Recording.stop` pulls
+and writes every remaining message before closing.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import collections
 import heapq
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from .bag import BagWriter, TopicSpec
@@ -62,12 +66,18 @@ class Status:
 class Recording:
     """Owns a BagWriter and the writer thread. ``put`` may be called from any thread.
 
-    The writer thread wakes every ``poll_interval_s`` and writes everything queued since: a
-    wake-up per message would cost more CPU (thread switch, GIL hand-over) than the writing.
+    The writer thread wakes every ``poll_interval_s``, calls ``pull()`` (if given) and writes
+    everything queued since: a wake-up per message would cost more CPU (thread switch, GIL
+    hand-over) than the writing.
     """
 
-    def __init__(self, writer: BagWriter, *, poll_interval_s: float = 0.01) -> None:
+    def __init__(self, writer: BagWriter, *, poll_interval_s: float = 0.01,
+                 pull: Callable[[], object] | None = None) -> None:
+        if not poll_interval_s > 0:
+            msg = f'poll_interval_s must be > 0, got {poll_interval_s}'
+            raise ValueError(msg)
         self.writer = writer
+        self.pull = pull
         self._queue: collections.deque[tuple[int, int, int, bytes]] = collections.deque()
         self._heap: list[tuple[int, int, tuple[int, int, int, bytes]]] = []
         self._seq = 0
@@ -111,6 +121,11 @@ class Recording:
         if self._started:
             self._stop.set()
             self._thread.join(timeout)
+        if self.pull is not None and self._error is None:
+            try:
+                self.pull()  # what arrived since the thread's last wake-up
+            except Exception as exc:  # noqa: BLE001 - the bag is closed all the same, then this is raised
+                self._error = exc
         with self._lock:
             while self._queue:
                 self._drain()
@@ -127,8 +142,8 @@ class Recording:
     def _drain(self, *, flush: bool = False) -> None:
         """Move queued messages through the reorder buffer into the bag, oldest first.
 
-        Callbacks hand over messages of different topics slightly out of receive-time order
-        (each executor wake-up drains the topics one after the other); holding them for
+        Messages of different topics come slightly out of receive-time order (each wake-up
+        takes the topics one after the other); holding them for
         ``REORDER_NS`` and writing in time order makes the file (and a split boundary)
         strictly time-ordered, as readers that go file by file expect.
         """
@@ -153,6 +168,8 @@ class Recording:
     def _run(self) -> None:
         try:
             while not self._stop.wait(self._poll):
+                if self.pull is not None:
+                    self.pull()
                 while True:
                     with self._lock:  # released between batches so add_topic never waits long
                         self._drain()

@@ -159,6 +159,55 @@ def test_recorder_reports_on_diagnostics(tmp_path, ros_context, spawn, entry):
         node.destroy_node()
 
 
+def test_recorder_on_sim_time_logs_each_message_at_the_clock_of_its_receipt(tmp_path, ros_context, spawn, entry):
+    """use_sim_time: the log time of a message is the /clock value current when it arrived (the
+    recorder takes /clock itself, with the data), and its /diagnostics is stamped on that clock."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rosbags.highlevel import AnyReader
+    from rosgraph_msgs.msg import Clock
+    from sam_description.testing import spin_until
+    from sensor_msgs.msg import JointState
+
+    out = tmp_path / 'sim'
+    rec = spawn(str(entry('sam-record')), '/sam/test/joint_states', '-o', str(out), '--status-interval', '0.2',
+                '--discovery-interval', '0.2', '--ros-args', '-p', 'use_sim_time:=true', name='sam-record')
+    node = rclpy.create_node('bag_test_clock', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    stamps: list[int] = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: stamps.extend(
+        m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for s in m.status if s.name.startswith('sam_record')), 10)
+    try:
+        clock = node.create_publisher(Clock, '/clock', _reliable())
+        pub = node.create_publisher(JointState, '/sam/test/joint_states', _reliable())
+        rec.wait_for_output(re.escape('recording /sam/test/joint_states '), 60)
+        spin_until(ex, lambda: pub.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 30)
+        n, t0 = 200, 5_000_000_000  # the clock from 5 s in steps of 1 ms: message k at 5 s + k ms
+        c, m = Clock(), JointState(name=['a'], position=[0.0])
+        for k in range(n):
+            c.clock.sec, c.clock.nanosec = divmod(t0 + k * 1_000_000, 1_000_000_000)
+            clock.publish(c)
+            time.sleep(0.004)  # pacing: each message well after its clock
+            m.position[0] = float(k)
+            pub.publish(m)
+            time.sleep(0.004)
+        rec.wait_for_output(rf'\| {n} msgs \(', 60)
+        last = t0 + (n - 1) * 1_000_000
+        spin_until(ex, lambda: last in stamps, 30)  # /diagnostics on the last /clock
+        assert rec.stop() == 0, rec.log_path.read_text()
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    assert max(stamps) == last
+    with AnyReader([out]) as reader:
+        got = [(t, reader.deserialize(raw, conn.msgtype).position[0]) for conn, t, raw in reader.messages()]
+    assert len(got) == n
+    assert [t for t, _k in got] == [t0 + int(k) * 1_000_000 for _t, k in got]
+    assert [k for _t, k in got] == [float(k) for k in range(n)]
+
+
 def test_kill_9_then_recover_keeps_every_closed_chunk(tmp_path, ros_context, spawn, entry):
     import rclpy
     from rosbags.highlevel import AnyReader
