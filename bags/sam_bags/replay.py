@@ -122,14 +122,17 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
     node = rclpy.create_node('sam_replay')
     player: Player | None = None
     spinner: threading.Thread | None = None
+    executor = None
     spinning = threading.Event()
     try:
         play_clock = None
         if node.get_parameter('use_sim_time').value:
             # simulated time: play on the node's ROS time (/clock), received by an executor thread
-            from rclpy.executors import SingleThreadedExecutor
+            # (the stack's: rclpy's C++ EventsExecutor, a /clock wake-up per simulation step costs
+            # rclpy's Python executor several times more)
+            from sam_description.cli import make_executor
 
-            executor = SingleThreadedExecutor()
+            executor = make_executor()
             executor.add_node(node)
 
             def spin() -> None:
@@ -235,6 +238,9 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
         spinning.set()
         if spinner is not None:
             spinner.join(timeout=2.0)
+            if not spinner.is_alive():  # the EventsExecutor lets go of the node's entities first
+                executor.remove_node(node)
+                executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -86,7 +86,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.cli import exit_if_help
+from sam_description.cli import exit_if_help, spin_node
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
@@ -313,17 +313,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
              until: Callable[[Node], bool] | None = None) -> int:
     """Jazzy ``main()`` pattern; invalid parameters end the process with exit code 2.
 
-    ``until(node)`` lets a node finish by itself (``sam-trajectory`` when done).
+    The node spins in the stack's executor (:func:`sam_description.cli.spin_node`, rclpy's C++
+    ``EventsExecutor``: on simulation time every ``/clock`` message wakes the node, which costs
+    rclpy's Python executor several times more). ``until(node)`` lets a node finish by itself
+    (``sam-trajectory`` when done).
     """
     rclpy.init(args=args)
     node = None
     try:
         node = factory()
-        if until is None:
-            rclpy.spin(node)
-        else:
-            while rclpy.ok() and not until(node):
-                rclpy.spin_once(node, timeout_sec=0.1)
+        spin_node(node, until=None if until is None else (lambda: until(node)))
         return 0
     except WbcConfigError as exc:
         # Printed (not only logged) so it is the last thing the operator sees in the terminal.
