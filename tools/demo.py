@@ -117,20 +117,26 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
     clock = ['-p', 'use_sim_time:=true'] if run.sim_time else []
     with Graph(out / 'logs' / run.name, say=lambda m: say(m)) as g:
         traj = None
+        #: started before the loop, up before its simulation starts (start_closed_loop waits)
+        first: list[tuple[Any, str]] = []
         if trajectory is not None and run.sim_time:
             # before the loop: it anchors at a fixed sim time and sends its targets ahead, so that
             # the run is the same whenever its process got going (sam-trajectory, simulation time)
             traj = g.start('sam-trajectory', '--ros-args', *trajectory, *clock, '-p', f'anchor_at_s:={ANCHOR_AT_S}',
-                           '-p', f'lead_s:={TARGET_LEAD_S}', name='sam-trajectory', ready=r"trajectory '")
+                           '-p', f'lead_s:={TARGET_LEAD_S}', name='sam-trajectory')
+            first.append((traj, r"trajectory '"))
         rep = None
         if joy_bag is not None and run.sim_time:
             # the same way: sam-teleop anchors at a fixed sim time and integrates the sticks on their
             # stamps; sam-replay plays the bag from a fixed sim time, each message ahead, stamped
-            g.start('sam-teleop', '--ros-args', *clock, '-p', f'anchor_at_s:={ANCHOR_AT_S}',
-                    '-p', f'lead_s:={TARGET_LEAD_S}', name='sam-teleop', ready='teleop: hold')
-            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '10', '--start-at', f'{JOY_START_S}',
-                          '--lead', f'{JOY_LEAD_S}', '--restamp', '--ros-args', *clock, name='sam-replay', ready=' -> ')
-        procs = start_closed_loop(g, run, bag, monitor)
+            first.append((g.start('sam-teleop', '--ros-args', *clock, '-p', f'anchor_at_s:={ANCHOR_AT_S}',
+                                  '-p', f'lead_s:={TARGET_LEAD_S}', name='sam-teleop'), 'teleop: hold'))
+            # its first messages are due at once (/clock = 0): sam-teleop, starting beside it, must
+            # have subscribed (60 s: the graph's processes all start up at the same time)
+            rep = g.start('sam-replay', str(joy_bag), '--wait-for-subscribers', '60', '--start-at', f'{JOY_START_S}',
+                          '--lead', f'{JOY_LEAD_S}', '--restamp', '--ros-args', *clock, name='sam-replay')
+            first.append((rep, ' -> '))
+        procs = start_closed_loop(g, run, bag, monitor, ready=first)
         say(f'run "{run.name}": loop closed after {time.monotonic() - t0:.1f} s')
         progress = Progress(run.name, monitor)
         c0 = _wait_counters(monitor)

@@ -14,7 +14,7 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Self
@@ -304,8 +304,13 @@ class Graph:
 
 
 def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monitor: Monitor,
-                      timeout: float = 90.0) -> dict[str, EntryPointProcess]:
+                      timeout: float = 90.0,
+                      ready: Sequence[tuple[EntryPointProcess, str]] = ()) -> dict[str, EntryPointProcess]:
     """Start hub, sim, driver, admittance, wbc (and the recorder); return when the loop is closed.
+
+    ``ready``: processes started before (e.g. sam-trajectory on simulation time) with the regex of
+    their output that says they are up; the simulation starts only once each printed it, and they
+    start up meanwhile beside the loop's processes instead of one after the other.
 
     With ``run.sim['winches'] == 'ideal'`` the simulator tracks ``winch/command`` itself: no hub, no
     driver. sam-admittance then has no ``winch/joint_states`` to start from, so it is given the
@@ -349,6 +354,13 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     if not ideal:
         sim.update(can_interface='remote', can_channel=url)
     sim.update(run.sim)
+
+    def wait_ready() -> None:
+        for proc, pattern in ready:
+            proc.wait_for_output(pattern, timeout)
+
+    if not sim.get('start_paused'):
+        wait_ready()  # the simulation starts as soon as the loop answers
     p['sim'] = graph.start('sam-sim', '--ros-args', *ros_params(sim), name='sam-sim')
     if not ideal:
         drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
@@ -395,6 +407,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
                        'platform/reference', 'winch/command', 'sim/ground_truth']
         if not ideal:
             loop_topics += ['winch/joint_states', 'winch/status']
+        wait_ready()  # first: their topics are recorded as well
         monitor.wait_until_recorded(loop_topics, timeout, dead=graph.dead)
         monitor.call_trigger('sam_sim/start', timeout)
     wait_for(closed, timeout, interval=0.1, message='the closed loop (drives enabled, WBC and sim publishing)')
