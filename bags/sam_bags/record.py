@@ -206,13 +206,13 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
             if self.sim_time:
                 from rosgraph_msgs.msg import Clock
 
+                from sam_description.cli import detach_time_source
+
                 # /clock is taken with the data (below); rclpy's time source would wake the
                 # executor for every /clock message (a step of the simulation), which costs
-                # more than recording the step's messages. The node's clock is only read for
-                # the /diagnostics stamp, which takes the last /clock instead.
-                source = getattr(self, '_time_source', None)
-                if source is not None:
-                    source.detach_node()
+                # more than recording the step's messages. The node's clock is not read: the
+                # /diagnostics stamp is the last /clock taken.
+                detach_time_source(self)
 
                 taker.clock_sub = self.create_subscription(
                     Clock, '/clock', _ignore, QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE),

@@ -61,6 +61,21 @@ def quiet_after_shutdown(method: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+def detach_time_source(node: Any) -> bool:
+    """Stop rclpy's time source of ``node`` from taking ``/clock``; True if it had one to stop.
+
+    For a node on ``use_sim_time`` that takes ``/clock`` itself (raw, when it needs it) and never
+    reads its node clock for time: rclpy's time source would wake the node's executor for every
+    ``/clock`` message as well, one per step of a lockstep simulation. The ``use_sim_time``
+    parameter keeps its value; the node clock stays where it was.
+    """
+    source = getattr(node, '_time_source', None)  # rclpy has no public accessor for it
+    if source is None:
+        return False
+    source.detach_node()
+    return True
+
+
 def make_executor(context: Any = None) -> Any:
     """The executor the nodes spin in: rclpy's C++ ``EventsExecutor`` unless ``SAM_EXECUTOR=single``."""
     import os

@@ -45,7 +45,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
-from sam_description.cli import exit_if_help, quiet_after_shutdown, spin_node
+from sam_description.cli import detach_time_source, exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_description.wire import RawInput
 from sensor_msgs.msg import JointState
@@ -154,9 +154,12 @@ class WinchDriverNode(Node):
         self.sim_clock: SimClock | None = None
         if self.get_parameter('use_sim_time').value:
             self.sim_clock = SimClock(self.get_clock().now().nanoseconds * 1e-9)
-            # raw: one struct unpack per tick (builtin_interfaces/Time after the 4-byte CDR header)
+            # raw: one struct unpack per tick (builtin_interfaces/Time after the 4-byte CDR header).
+            # It is the node's only clock on simulated time (every stamp is a cycle's slot), so
+            # rclpy's time source, which would take every /clock as well, is detached.
             self.create_subscription(Clock, '/clock', self._on_clock_raw,
                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+            detach_time_source(self)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', reliable)
         self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable)
