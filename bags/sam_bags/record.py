@@ -81,7 +81,7 @@ class TopicSelector:
 
 
 class _Taker:
-    """Takes the recorded subscriptions' messages; the writer thread calls it (``Recording.pull``).
+    """Takes the recorded subscriptions' messages; the recording's taker thread calls it (``Recording.pull``).
 
     The subscriptions are in a :class:`_PolledGroup`, which rclpy's executor never runs: no
     executor wake-up per message (a cycle of rclpy's executor costs several times more than a
@@ -143,7 +143,7 @@ class _Taker:
         return self._clock_sim[-1] if self._clock_sim else 0
 
     def __call__(self) -> None:
-        with self._lock:  # the writer thread, and the final take at stop
+        with self._lock:  # the taker thread, and the final take at stop
             if self.clock_sub is not None:
                 self._take_clock()
             put = self.put
@@ -177,10 +177,10 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
     class _PolledGroup(CallbackGroup):
         """Entities the executor never runs (their messages are taken by :class:`_Taker`)."""
 
-        def can_execute(self, entity) -> bool:  # noqa: ARG002 - the group's one rule
+        def can_execute(self, entity) -> bool:
             return False
 
-        def beginning_execution(self, entity) -> bool:  # noqa: ARG002
+        def beginning_execution(self, entity) -> bool:
             return False
 
         def ending_execution(self, entity) -> None:
@@ -434,8 +434,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help='poll the ROS graph for new topics this often [s] (default %(default)s)')
     ap.add_argument('--qos-depth', type=int, default=1000, help='subscription queue depth (default %(default)s)')
     ap.add_argument('--batch-window', type=float, default=DEFAULT_BATCH_WINDOW_S, metavar='S',
-                    help='take messages in batches gathered over this window [s] (CPU vs latency; receive '
-                         'times are unaffected; default %(default)s)')
+                    help='take every subscription\'s waiting messages this often [s], 0.001-0.1 (CPU vs the '
+                         'middleware queues\' depth; receive times are unaffected; default %(default)s)')
     ap.add_argument('--duration', type=float, default=0.0, metavar='S', help='stop after this many seconds')
     ap.add_argument('--status-interval', type=float, default=1.0, metavar='S', help='status line period [s]')
     ap.add_argument('-q', '--quiet', action='store_true', help='no status line')

@@ -1,13 +1,14 @@
-"""The recording session behind ``sam-record``: a queue and a writer thread (no rclpy).
+"""The recording session behind ``sam-record``: a queue, a taker and a writer thread (no rclpy).
 
 Messages reach the queue as ``(topic id, receive time, send time, bytes)`` through
-:meth:`Recording.put` (one ``deque.append``, any thread). The writer thread wakes every
-``poll_interval_s``, first calls ``pull`` (``sam-record`` passes a function that takes
-everything waiting in its subscriptions, so the middleware's queues hold the messages between
-two wake-ups instead of waking a thread per message), then drains the queue in batches into a
-:class:`~sam_bags.bag.BagWriter`, closes chunks on size and age, and is the only thread
-touching the file. Nothing is dropped: the queue is unbounded and :meth:`Recording.stop` pulls
-and writes every remaining message before closing.
+:meth:`Recording.put` (one ``deque.append``, any thread). With a ``pull`` function
+(``sam-record`` passes one that takes everything waiting in its subscriptions, so that the
+middleware's queues hold the messages between two wake-ups instead of waking a thread per
+message) a taker thread calls it every ``poll_interval_s``. The writer thread wakes as often,
+drains the queue in batches into a :class:`~sam_bags.bag.BagWriter`, closes chunks on size and
+age, and is the only thread touching the file; taking and writing run side by side, so a
+chunk written to disk never holds up the taking. Nothing is dropped: the queue is unbounded
+and :meth:`Recording.stop` pulls and writes every remaining message before closing.
 """
 
 from __future__ import annotations
@@ -66,9 +67,9 @@ class Status:
 class Recording:
     """Owns a BagWriter and the writer thread. ``put`` may be called from any thread.
 
-    The writer thread wakes every ``poll_interval_s``, calls ``pull()`` (if given) and writes
-    everything queued since: a wake-up per message would cost more CPU (thread switch, GIL
-    hand-over) than the writing.
+    The writer thread wakes every ``poll_interval_s`` and writes everything queued since (a
+    wake-up per message would cost more CPU, thread switch and GIL hand-over, than the
+    writing); the taker thread, with ``pull``, calls it as often.
     """
 
     def __init__(self, writer: BagWriter, *, poll_interval_s: float = 0.01,
@@ -88,6 +89,7 @@ class Recording:
         self._poll = poll_interval_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='sam-record-writer', daemon=True)
+        self._taker = threading.Thread(target=self._take, name='sam-record-taker', daemon=True)
         self._t0 = time.monotonic()
         self._last: tuple[float, list[int]] = (self._t0, [])
         self._error: BaseException | None = None
@@ -111,6 +113,8 @@ class Recording:
     def start(self) -> Recording:
         self._started = True
         self._thread.start()
+        if self.pull is not None:
+            self._taker.start()
         return self
 
     def stop(self, timeout: float = 60.0) -> None:
@@ -120,6 +124,8 @@ class Recording:
         self._stopped = True
         if self._started:
             self._stop.set()
+            if self._taker.is_alive():
+                self._taker.join(timeout)
             self._thread.join(timeout)
         if self.pull is not None and self._error is None:
             try:
@@ -168,8 +174,6 @@ class Recording:
     def _run(self) -> None:
         try:
             while not self._stop.wait(self._poll):
-                if self.pull is not None:
-                    self.pull()
                 while True:
                     with self._lock:  # released between batches so add_topic never waits long
                         self._drain()
@@ -177,6 +181,13 @@ class Recording:
                         break
                 with self._lock:
                     self.writer.poll()
+        except BaseException as exc:  # noqa: BLE001 - reported by stop() and the status line
+            self._error = exc
+
+    def _take(self) -> None:
+        try:
+            while not self._stop.wait(self._poll):
+                self.pull()  # type: ignore[misc]
         except BaseException as exc:  # noqa: BLE001 - reported by stop() and the status line
             self._error = exc
 
