@@ -175,7 +175,11 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
     from .ros import message_class, qos_from_dict, qos_to_dict
 
     class _PolledGroup(CallbackGroup):
-        """Entities the executor never runs (their messages are taken by :class:`_Taker`)."""
+        """Entities the executor never runs: the recorded subscriptions (their messages are
+        taken by :class:`_Taker`) and their event handlers (rmw_fastrtps waits for a reader's
+        events on its status condition, which a message not yet taken keeps raised: the
+        executor would spin). A publisher the recording cannot receive is named by
+        ``RecorderNode.check_publishers`` instead."""
 
         def can_execute(self, entity) -> bool:
             return False
@@ -199,6 +203,10 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
             self.depth = depth
             self.subscribed: dict[str, object] = {}
             self.skipped: dict[str, str] = {}
+            #: the QoS each recorded topic was subscribed with (reliability, durability)
+            self.sub_qos: dict[str, tuple[str, str]] = {}
+            #: publishers seen offering a QoS the recording cannot receive: (topic, endpoint gid)
+            self.incompatible: set[tuple[str, bytes]] = set()
             self._stop_at = time.monotonic() + duration_s if duration_s > 0 else None
             self.done = False
             self.polled = _PolledGroup()
@@ -236,7 +244,28 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
             if self._stop_at is not None and time.monotonic() >= self._stop_at:
                 self.done = True
 
+        def check_publishers(self) -> None:
+            """Name, once, each publisher a recorded topic's subscription cannot receive: one that
+            joined later offering best effort to a reliable recording, or volatile to a
+            transient-local one (DDS does not match them)."""
+            for name, (rel, dur) in self.sub_qos.items():
+                for pub in self.get_publishers_info_by_topic(name):
+                    q = qos_to_dict(pub.qos_profile)
+                    if (rel != 'reliable' or q['reliability'] == 'reliable') and \
+                            (dur != 'transient_local' or q['durability'] == 'transient_local'):
+                        continue
+                    key = (name, bytes(pub.endpoint_gid))
+                    if key in self.incompatible:
+                        continue
+                    self.incompatible.add(key)
+                    node = f'{pub.node_namespace.rstrip("/")}/{pub.node_name}'
+                    self.get_logger().warning(
+                        f'{name}: the publisher of {node} offers {q["reliability"]}, {q["durability"]}; this '
+                        f'recording subscribed {rel}, {dur}, so its messages are NOT recorded (restart sam-record '
+                        'with every publisher up to adapt to all of them)')
+
         def discover(self) -> None:
+            self.check_publishers()
             for name, types in self.get_topic_names_and_types():
                 if name in self.subscribed or name in self.skipped or not self.selector(name):
                     continue
@@ -257,7 +286,9 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                     continue
                 offered = tuple(qos_to_dict(p.qos_profile) for p in pubs)
                 tid = self.recording.add_topic(TopicSpec(name, msgtype, definition, offered))
-                qos = qos_from_dict(adapted_profile(list(offered), depth=self.depth))
+                adapted = adapted_profile(list(offered), depth=self.depth)
+                qos = qos_from_dict(adapted)
+                self.sub_qos[name] = (adapted['reliability'], adapted['durability'])
                 self.subscribed[name] = self.create_subscription(cls, name, _ignore, qos, raw=True,
                                                                  callback_group=self.polled)
                 taker.peers.append((tid, self.subscribed[name]))
@@ -282,13 +313,17 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                 d.level, d.message = DiagnosticStatus.ERROR, f'writing failed: {self.recording.error}'
             elif self.skipped:
                 d.level, d.message = DiagnosticStatus.WARN, f'not recording {", ".join(sorted(self.skipped))}'
+            elif self.incompatible:
+                topics = sorted({t for t, _gid in self.incompatible})
+                d.level, d.message = DiagnosticStatus.WARN, f'a publisher not received on {", ".join(topics)}'
             else:
                 n = len(self.subscribed)
                 d.level, d.message = DiagnosticStatus.OK, f'recording {n} topic{"" if n == 1 else "s"}'
             values = {'messages_written': st.written, 'messages_per_s': round(st.rate_hz, 1),
                       'megabytes_written': round(st.bytes_written / 1e6, 3), 'queued': st.queued,
                       'messages_on_disk': st.flushed, 'chunks': st.chunks, 'files': st.files,
-                      'topics': len(self.subscribed), 'skipped_topics': len(self.skipped)}
+                      'topics': len(self.subscribed), 'skipped_topics': len(self.skipped),
+                      'incompatible_publishers': len(self.incompatible)}
             d.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             arr = self._diag_type(status=[d])
             if self.sim_time:

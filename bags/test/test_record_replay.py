@@ -208,6 +208,49 @@ def test_recorder_on_sim_time_logs_each_message_at_the_clock_of_its_receipt(tmp_
     assert [k for _t, k in got] == [float(k) for k in range(n)]
 
 
+def test_recorder_names_a_publisher_it_cannot_receive(tmp_path, ros_context, spawn, entry):
+    """A best-effort publisher joining a topic recorded reliably is not received (DDS QoS rules):
+    the recorder names it in its log and on /diagnostics, and goes on recording the compatible
+    publisher."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sam_description.testing import spin_until
+    from sensor_msgs.msg import JointState
+
+    rec = spawn(str(entry('sam-record')), '/sam/test/joint_states', '-o', str(tmp_path / 'qos'),
+                '--status-interval', '0.2', '--discovery-interval', '0.2', name='sam-record')
+    node = rclpy.create_node('bag_test_qos', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    reports: list[DiagnosticStatus] = []
+    node.create_subscription(DiagnosticArray, '/diagnostics',
+                             lambda m: reports.extend(s for s in m.status if s.name.startswith('sam_record')), 10)
+    try:
+        good = node.create_publisher(JointState, '/sam/test/joint_states', _reliable())
+        rec.wait_for_output(re.escape('recording /sam/test/joint_states [sensor_msgs/msg/JointState] (reliable'), 60)
+        spin_until(ex, lambda: good.get_subscription_count() > 0, 30)
+        node.create_publisher(JointState, '/sam/test/joint_states',
+                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        rec.wait_for_output(r'/sam/test/joint_states: the publisher of /bag_test_qos offers best_effort, volatile; '
+                            r'this recording subscribed reliable, volatile, so its messages are NOT recorded', 30)
+
+        def flagged() -> bool:
+            return bool(reports) and {kv.key: kv.value for kv in reports[-1].values}.get('incompatible_publishers') == '1'
+        spin_until(ex, flagged, 30)
+        assert reports[-1].level == DiagnosticStatus.WARN
+        assert '/sam/test/joint_states' in reports[-1].message
+        for _ in range(10):
+            good.publish(JointState(name=['a'], position=[1.0]))
+        rec.wait_for_output(r'\| 10 msgs \(', 30)
+        assert rec.stop() == 0, rec.log_path.read_text()
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    assert rec.output().count('NOT recorded') == 1  # named once, not at every discovery
+
+
 def test_kill_9_then_recover_keeps_every_closed_chunk(tmp_path, ros_context, spawn, entry):
     import rclpy
     from rosbags.highlevel import AnyReader
