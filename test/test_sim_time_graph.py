@@ -246,9 +246,33 @@ def test_a_node_on_the_wall_clock_is_named(tmp_path: Path, monitor: Monitor) -> 
     assert 'sam_trajectory: /diagnostics stamped' in out and 'use_sim_time' in out, out[-2000:]
 
 
+def _first_clock(timeout: float) -> int:
+    """The first /clock [ns] a subscription created now receives (its own context and node)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from sam_description.testing import spin_until
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('late_clock_reader', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    got: list[int] = []
+    node.create_subscription(Clock, '/clock', lambda m: got.append(m.clock.sec * 10**9 + m.clock.nanosec), 10)
+    try:
+        spin_until(ex, lambda: got, timeout, message='a /clock while the simulation waits')
+        return got[0]
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
 def test_a_controller_that_stops_answering_stops_the_run_naming_it(tmp_path: Path, monitor: Monitor) -> None:
     with Graph(tmp_path / 'logs', say=lambda m: None) as g:
-        procs = start_closed_loop(g, RunConfig('stall', record=False, sim={'lockstep_timeout_s': 3.0}), None,
+        procs = start_closed_loop(g, RunConfig('stall', record=False, sim={'lockstep_timeout_s': 8.0}), None,
                                   monitor, timeout=180)
         procs['wbc'].send_signal(signal.SIGSTOP)  # alive, silent
         try:
@@ -257,6 +281,11 @@ def test_a_controller_that_stops_answering_stops_the_run_naming_it(tmp_path: Pat
                 return 'arm/effort_command' in d.get('waiting_for', '')
 
             wait_for(named, 20, interval=0.1, message="sam-sim's diagnostics naming the missing effort command")
+            # a /clock reader that comes while the step waits gets the step's time all the same
+            # (the simulator publishes it again while it waits): no node misses the time it needs
+            late = _first_clock(timeout=5.0)
+            gt = monitor.get('sim/ground_truth')
+            assert late >= gt.header.stamp.sec * 10**9 + gt.header.stamp.nanosec
             rc = wait_exit(procs['sim'], 30)
         finally:
             procs['wbc'].send_signal(signal.SIGCONT)
@@ -264,4 +293,4 @@ def test_a_controller_that_stops_answering_stops_the_run_naming_it(tmp_path: Pat
         g.stop(procs['sim'])
     assert rc == 1, out[-2000:]
     assert 'no /sam/arm/effort_command answering the state of t =' in out, out[-2000:]
-    assert 'lockstep_timeout_s = 3' in out
+    assert 'lockstep_timeout_s = 8' in out

@@ -77,6 +77,8 @@ Modes:
              master's SYNC of that period has reached every drive (one per 0x60C2 period, the
              slots at whole multiples of it). The drives' bus timers count sim time. No cycle can
              be missed; the graph runs as fast as it answers (progress lines say how fast).
+             While a step waits, its /clock is published again every 0.2 s (a node whose
+             subscription matched after the first one was sent still gets it).
              Waiting longer than a second names the input in the log and in /diagnostics
              (waiting_for); past lockstep_timeout_s the run stops with an error naming it. A node
              stamping /diagnostics on another clock (started without use_sim_time) is named once
@@ -161,6 +163,8 @@ SYNC_WAIT_MAX_S = 0.04
 STALE_BACKLOG = 10
 #: the window of the effort-command interval statistics in /diagnostics [s]
 COMMAND_WINDOW_S = 60.0
+#: lockstep: while a step waits for an input, its /clock is published again this often [s, wall]
+CLOCK_REPEAT_S = 0.2
 #: /clock is published while it has subscribers, looked up every this many steps (0.1 s at 500 Hz):
 #: a node started with use_sim_time gets its first clock within that.
 CLOCK_CHECK_STEPS = 50
@@ -999,14 +1003,18 @@ class SimNode(Node):
                 self.lockstep_timeouts += 1
                 self._fail(f'lockstep: no {what} within lockstep_timeout_s = {timeout:g} s; stopping the run')
                 return False
-            if wait(min(left, 1.0)):
+            if wait(min(left, CLOCK_REPEAT_S)):
                 waited = time.monotonic() - t0
                 self.lockstep_wait_s += waited
                 self.lockstep_waits[key] = self.lockstep_waits.get(key, 0.0) + waited
                 self.waiting_for = ''
                 return True
-            self.waiting_for = what
-            self._throttled('warn', f'lockstep: waiting for {what} ({time.monotonic() - t0:.0f} s)')
+            # the same /clock again: a node whose subscription matched after it was sent (a
+            # discovery race) would otherwise never answer; one that had it sees no change
+            self._publish_clock(*divmod(self._state_ns, 1_000_000_000))
+            if time.monotonic() - t0 >= 1.0:
+                self.waiting_for = what
+                self._throttled('warn', f'lockstep: waiting for {what} ({time.monotonic() - t0:.0f} s)')
         return False
 
     def _run_lockstep(self) -> None:
