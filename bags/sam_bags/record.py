@@ -17,12 +17,13 @@ import bisect
 import re
 import shutil
 import signal
-import struct
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+from sam_description.wire import clock_ns
 
 from .bag import (
     COMPRESSIONS,
@@ -154,16 +155,6 @@ class _Taker:
                     put(tid, log, info.get('source_timestamp') or recv, data)
             if self.clock_sub is not None:
                 self._take_clock()  # what came while the topics were taken, for the next batch
-
-
-def clock_ns(data: bytes) -> int | None:
-    """The time of a serialized ``rosgraph_msgs/Clock`` [ns] (CDR: 4-byte header, int32 sec,
-    uint32 nanosec), None if it is not one."""
-    if len(data) < 12:
-        return None
-    little = data[1] == 1
-    sec, nanosec = struct.unpack_from('<iI' if little else '>iI', data, 4)
-    return sec * 1_000_000_000 + nanosec
 
 
 def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, discovery_s: float, depth: int,

@@ -1,4 +1,4 @@
-"""The recording session behind ``sam-record``: a queue, a taker and a writer thread (no rclpy).
+"""What ``sam-record`` runs beside rclpy: a queue, a taker and a writer thread (no rclpy here).
 
 Messages reach the queue as ``(topic id, receive time, send time, bytes)`` through
 :meth:`Recording.put` (one ``deque.append``, any thread). With a ``pull`` function

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from sam_bags.record import _Taker, clock_ns
+from sam_bags.record import _Taker
+from sam_description.wire import clock_ns
 
 
 def test_clock_ns_reads_what_rclpy_serializes():

@@ -124,9 +124,19 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
         assert stamps[name] == list(range(N_1KHZ)), name
 
 
+def _recorder_reports(node) -> list:
+    """The sam_record statuses of /diagnostics, as ``node`` receives them (appended in order)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    reports: list = []
+    node.create_subscription(DiagnosticArray, '/diagnostics',
+                             lambda m: reports.extend(s for s in m.status if s.name.startswith('sam_record')), 10)
+    return reports
+
+
 def test_recorder_reports_on_diagnostics(tmp_path, ros_context, spawn, entry):
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.executors import SingleThreadedExecutor
     from sam_description.testing import spin_until
     from sensor_msgs.msg import Joy
@@ -136,9 +146,7 @@ def test_recorder_reports_on_diagnostics(tmp_path, ros_context, spawn, entry):
     node = rclpy.create_node('bag_test_diag', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
-    reports: list[DiagnosticStatus] = []
-    node.create_subscription(DiagnosticArray, '/diagnostics',
-                             lambda m: reports.extend(s for s in m.status if s.name.startswith('sam_record')), 10)
+    reports = _recorder_reports(node)
     try:
         pub = node.create_publisher(Joy, '/joy', _reliable())
         spin_until(ex, lambda: pub.get_subscription_count() > 0, 30)
@@ -213,7 +221,7 @@ def test_recorder_names_a_publisher_it_cannot_receive(tmp_path, ros_context, spa
     the recorder names it in its log and on /diagnostics, and goes on recording the compatible
     publisher."""
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sam_description.testing import spin_until
@@ -224,9 +232,7 @@ def test_recorder_names_a_publisher_it_cannot_receive(tmp_path, ros_context, spa
     node = rclpy.create_node('bag_test_qos', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
-    reports: list[DiagnosticStatus] = []
-    node.create_subscription(DiagnosticArray, '/diagnostics',
-                             lambda m: reports.extend(s for s in m.status if s.name.startswith('sam_record')), 10)
+    reports = _recorder_reports(node)
     try:
         good = node.create_publisher(JointState, '/sam/test/joint_states', _reliable())
         rec.wait_for_output(re.escape('recording /sam/test/joint_states [sensor_msgs/msg/JointState] (reliable'), 60)

@@ -329,3 +329,15 @@ def _get(msg: Any, path: str) -> Any:
 
 
 __all__ = ['FixedLayout', 'LayoutUnsupported', 'Leaf', 'RawInput']
+
+
+_CLOCK_LE, _CLOCK_BE = struct.Struct('<iI'), struct.Struct('>iI')
+
+
+def clock_ns(raw: bytes) -> int | None:
+    """The time of a serialized ``rosgraph_msgs/Clock`` [ns] (CDR: 4-byte header, then
+    builtin_interfaces/Time: int32 sec, uint32 nanosec), None if it is too short to be one."""
+    if len(raw) < 12:
+        return None
+    sec, nanosec = (_CLOCK_LE if raw[1] == 1 else _CLOCK_BE).unpack_from(raw, 4)
+    return sec * 1_000_000_000 + nanosec

@@ -23,7 +23,6 @@ With ``auto_enable`` the drives are enabled in the first cycles (not awaited at 
 from __future__ import annotations
 
 import math
-import struct
 import sys
 import time
 from collections.abc import Callable
@@ -47,7 +46,7 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import detach_time_source, exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
-from sam_description.wire import RawInput
+from sam_description.wire import RawInput, clock_ns
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -60,8 +59,6 @@ from .driver import GIL_SWITCH_INTERVAL_S, DriverConfig, DriverStatus, Mode, Sim
 from .errors import BusOpenError, CommandError, ConfigurationError, WinchError
 
 INTERFACES = ('socketcan', 'virtual', 'remote')
-#: builtin_interfaces/Time in a serialized rosgraph_msgs/Clock (after the CDR header)
-_CLOCK = struct.Struct('<iI')
 
 
 def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
@@ -154,7 +151,7 @@ class WinchDriverNode(Node):
         self.sim_clock: SimClock | None = None
         if self.get_parameter('use_sim_time').value:
             self.sim_clock = SimClock(self.get_clock().now().nanoseconds * 1e-9)
-            # raw: one struct unpack per tick (builtin_interfaces/Time after the 4-byte CDR header).
+            # raw: wire.clock_ns per tick (builtin_interfaces/Time after the 4-byte CDR header).
             # It is the node's only clock on simulated time (every stamp is a cycle's slot), so
             # rclpy's time source, which would take every /clock as well, is detached.
             self.create_subscription(Clock, '/clock', self._on_clock_raw,
@@ -232,8 +229,9 @@ class WinchDriverNode(Node):
 
     # ---------------------------------------------------------------- inputs
     def _on_clock_raw(self, raw: bytes) -> None:
-        sec, nanosec = _CLOCK.unpack_from(raw, 4)
-        self.sim_clock.set(sec + nanosec * 1e-9)  # type: ignore[union-attr]
+        t = clock_ns(raw)
+        if t is not None:
+            self.sim_clock.set(t * 1e-9)  # type: ignore[union-attr]
 
     @quiet_after_shutdown
     def _on_command_raw(self, raw: bytes) -> None:
