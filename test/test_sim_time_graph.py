@@ -231,7 +231,10 @@ def test_a_node_on_the_wall_clock_is_named(tmp_path: Path, monitor: Monitor) -> 
     """A node started without use_sim_time in the lockstep graph: sam-sim names it on /diagnostics."""
     with Graph(tmp_path / 'logs', say=lambda m: None) as g:
         procs = start_closed_loop(g, RunConfig('clock', record=False), None, monitor, timeout=180)
-        wall = [a for a in TRAJECTORY if a != 'use_sim_time:=true'][:-1]  # the same, on the wall clock
+        # the same on the wall clock, held at its end: it keeps publishing /diagnostics (1 Hz) until
+        # sam-sim has matched its publisher, however slow discovery is on a loaded machine
+        wall = [a if a != 'hold_final:=false' else 'hold_final:=true'
+                for a in TRAJECTORY if a != 'use_sim_time:=true'][:-1]
         g.start('sam-trajectory', '--ros-args', *wall, name='sam-trajectory', ready=r"trajectory '")
 
         def named() -> bool:
