@@ -226,8 +226,9 @@ class BagWriter:
              'topic_type_hash': spec.definition.type_hash})
 
     def _finish_file(self) -> None:
-        f = self.files[-1]
-        info = build_metadata([(f.path.name, f.count, f.start, f.end)], self._topic_entries(per_file=True))
+        # as rosbag2's writer: the bag's metadata so far (every file up to this one, the topics'
+        # counts, the custom data) in a 'rosbag2' metadata record; a reader takes the last one
+        info = self._metadata()
         self._mcap.add_metadata('rosbag2', {
             'serialized_metadata': yaml.safe_dump(info['rosbag2_bagfile_information'], sort_keys=False),
             'ROS_DISTRO': ROS_DISTRO})
@@ -237,10 +238,14 @@ class BagWriter:
         self._stream.close()
         self.messages_flushed = self.message_count
 
-    def _topic_entries(self, per_file: bool = False) -> list[tuple[dict[str, Any], int]]:
+    def _topic_entries(self) -> list[tuple[dict[str, Any], int]]:
         return [(_topic_metadata(t.name, t.msgtype, t.serialization_format, list(t.offered_qos),
-                                 t.definition.type_hash), 0 if per_file else n)
+                                 t.definition.type_hash), n)
                 for t, n in zip(self.topics, self.counts, strict=True)]
+
+    def _metadata(self) -> dict[str, Any]:
+        return build_metadata([(f.path.name, f.count, f.start, f.end) for f in self.files], self._topic_entries(),
+                              custom_data=self.custom_data)
 
     # ------------------------------------------------------------------ public API
     def add_topic(self, spec: TopicSpec) -> int:
@@ -254,15 +259,21 @@ class BagWriter:
         self._register(tid)
         return tid
 
-    def write(self, tid: int, log_time: int, data: bytes | memoryview, publish_time: int | None = None) -> None:
-        """Append one serialized message of topic ``tid`` (times in ns since the epoch)."""
+    def write(self, tid: int, log_time: int, data: bytes | memoryview, publish_time: int | None = None,
+              sequence: int = 0) -> None:
+        """Append one serialized message of topic ``tid`` (times in ns since the epoch).
+
+        ``sequence`` goes into the MCAP message's ``sequence`` field: sam-record stores the
+        publisher's sequence number there (modulo 2**32), so that a reader can see a gap;
+        0 means unknown (rosbag2 writes 0).
+        """
         f = self.files[-1]
         if f.count and ((self.max_file_size and self._stream.tell() + self._chunk_bytes >= self.max_file_size)
                         or (self.max_file_duration_ns and log_time - f.start >= self.max_file_duration_ns)):
             self.split()
             f = self.files[-1]
         self._mcap.add_message(self._channel_ids[tid], log_time, data,
-                               log_time if publish_time is None else publish_time)
+                               log_time if publish_time is None else publish_time, sequence & 0xFFFFFFFF)
         n = len(data)
         self.counts[tid] += 1
         self.bytes_written += n
@@ -296,9 +307,7 @@ class BagWriter:
         self.write_metadata()
 
     def write_metadata(self) -> Path:
-        return write_metadata(self.path, build_metadata(
-            [(f.path.name, f.count, f.start, f.end) for f in self.files], self._topic_entries(),
-            custom_data=self.custom_data))
+        return write_metadata(self.path, self._metadata())
 
     def close(self) -> Path:
         """Finish the open file and write ``metadata.yaml``; return its path."""
@@ -331,6 +340,51 @@ class TopicInfo(NamedTuple):
     type_hash: str
     message_count: int
     serialization_format: str
+
+
+#: ``metadata.yaml`` custom data key of the recorder's loss counts (a JSON object per topic).
+LOSSES_KEY = 'losses'
+
+
+class TopicLoss(NamedTuple):
+    """Messages of one topic the recorder knows it did not receive.
+
+    ``lost`` counts the gaps in the publishers' sequence numbers (a middleware queue that
+    overflowed, a sample DDS dropped); it is exact while the topic has one publisher, and
+    ``counted`` is False for a topic on which several publishers were seen (their numbers
+    interleave), where ``lost`` is 0 and only ``dds_lost`` (DDS's own message-lost count)
+    is known.
+    """
+
+    lost: int
+    dds_lost: int = 0
+    counted: bool = True
+
+    @property
+    def any(self) -> bool:
+        return self.lost > 0 or self.dds_lost > 0
+
+
+def format_losses(losses: dict[str, TopicLoss]) -> str:
+    """The custom-data string of :data:`LOSSES_KEY` (JSON, topics sorted)."""
+    import json
+
+    return json.dumps({t: {'lost': v.lost, 'dds_lost': v.dds_lost, 'counted': v.counted}
+                       for t, v in sorted(losses.items())}, separators=(',', ':'))
+
+
+def parse_losses(text: str | None) -> dict[str, TopicLoss]:
+    """:func:`format_losses` back; an absent or unreadable record is no record (empty)."""
+    import json
+
+    if not text:
+        return {}
+    try:
+        raw = json.loads(text)
+        return {str(t): TopicLoss(int(v['lost']), int(v.get('dds_lost', 0)), bool(v.get('counted', True)))
+                for t, v in raw.items()}
+    except (ValueError, TypeError, KeyError, AttributeError):
+        return {}
 
 
 class RawMessage(NamedTuple):
@@ -547,6 +601,13 @@ class Bag:
     @property
     def duration_s(self) -> float:
         return (self.end_ns - self.start_ns) * 1e-9
+
+    @property
+    def losses(self) -> dict[str, TopicLoss]:
+        """What the recorder counted as lost per topic (``metadata.yaml`` custom data
+        ``losses``, written by sam-record); empty for a bag that does not say."""
+        info = (self.metadata or {}).get('rosbag2_bagfile_information') or {}
+        return parse_losses((info.get('custom_data') or {}).get(LOSSES_KEY))
 
     def require(self, topics: Iterable[str]) -> list[str]:
         """Return ``topics``, or raise TopicNotFoundError naming those the bag lacks."""

@@ -33,6 +33,17 @@ def format_info(bag: Bag) -> str:
         head = 'Topic information: ' if i == 0 else '                   '
         lines.append(f'{head}Topic: {name:<{w}} | Type: {t.msgtype} | Count: {t.message_count} | '
                      f'Serialization Format: {t.serialization_format} | QoS: {q}')
+    losses = bag.losses
+    if losses:  # what sam-record counted (a bag of another recorder does not say)
+        lost = {t: v for t, v in sorted(losses.items()) if v.any}
+        uncounted = sorted(t for t, v in losses.items() if not v.counted)
+        if not lost:
+            lines.append('Lost messages:     none')
+        for i, (name, v) in enumerate(lost.items()):
+            head = 'Lost messages:     ' if i == 0 else '                   '
+            lines.append(f'{head}Topic: {name:<{w}} | Lost: {v.lost} (sequence gaps) | DDS lost: {v.dds_lost}')
+        if uncounted:
+            lines.append(f'Not counted:       {", ".join(uncounted)} (several publishers)')
     return '\n'.join(lines)
 
 

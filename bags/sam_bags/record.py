@@ -152,9 +152,23 @@ class _Taker:
                 for data, info in self._take_all(sub):
                     recv = info.get('received_timestamp') or time.time_ns()
                     log = self._sim_at(recv) if self.clock_sub is not None else recv
-                    put(tid, log, info.get('source_timestamp') or recv, data)
+                    put(tid, log, info.get('source_timestamp') or recv, data,
+                        info.get('publication_sequence_number') or 0)
             if self.clock_sub is not None:
                 self._take_clock()  # what came while the topics were taken, for the next batch
+
+
+def _message_lost_event(sub) -> object | None:
+    """A handle on the subscription's DDS message-lost event, to poll with ``take_event``
+    (rclpy's event callbacks need the executor to run them), or None if the middleware has none."""
+    from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeError
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    try:
+        with sub.handle:
+            return _rclpy.EventHandle(sub.handle, QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
+    except UnsupportedEventTypeError:
+        return None
 
 
 def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, discovery_s: float, depth: int,
@@ -198,6 +212,8 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
             self.sub_qos: dict[str, tuple[str, str]] = {}
             #: publishers seen offering a QoS the recording cannot receive: (topic, endpoint gid)
             self.incompatible: set[tuple[str, bytes]] = set()
+            #: (topic id, DDS message-lost event handle or None where the middleware has none)
+            self.lost_events: list[tuple[int, object]] = []
             self._stop_at = time.monotonic() + duration_s if duration_s > 0 else None
             self.done = False
             self.polled = _PolledGroup()
@@ -276,18 +292,32 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                     self.get_logger().error(f'not recording {name}: {exc}')
                     continue
                 offered = tuple(qos_to_dict(p.qos_profile) for p in pubs)
-                tid = self.recording.add_topic(TopicSpec(name, msgtype, definition, offered))
                 adapted = adapted_profile(list(offered), depth=self.depth)
                 qos = qos_from_dict(adapted)
                 self.sub_qos[name] = (adapted['reliability'], adapted['durability'])
-                self.subscribed[name] = self.create_subscription(cls, name, _ignore, qos, raw=True,
-                                                                 callback_group=self.polled)
-                taker.peers.append((tid, self.subscribed[name]))
+                sub = self.create_subscription(cls, name, _ignore, qos, raw=True, callback_group=self.polled)
+                self.subscribed[name] = sub
+                tid = self.recording.add_topic(TopicSpec(name, msgtype, definition, offered),
+                                               publishers=sub.get_publisher_count)
+                self.lost_events.append((tid, _message_lost_event(sub)))
+                taker.peers.append((tid, sub))
                 if not quiet:
                     out(f'[sam-record] recording {name} [{msgtype}] ({qos.reliability.name.lower()}, '
                         f'{qos.durability.name.lower()}, depth {qos.depth})')
 
+        def take_lost_events(self) -> None:
+            """Add DDS's message-lost counts (polled: the event handlers of polled subscriptions
+            cannot run in the executor) to the recording's per-topic counts."""
+            gaps = self.recording.gaps
+            for tid, event in self.lost_events:
+                if event is not None:
+                    with event:
+                        status = event.take_event()
+                    if status is not None:
+                        gaps.dds_lost[tid] = int(status.total_count)
+
         def print_status(self) -> None:
+            self.take_lost_events()
             st = self.recording.status()
             if not quiet:
                 out(st.line())
@@ -307,6 +337,9 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
             elif self.incompatible:
                 topics = sorted({t for t, _gid in self.incompatible})
                 d.level, d.message = DiagnosticStatus.WARN, f'a publisher not received on {", ".join(topics)}'
+            elif st.lost:
+                topics = sorted(t.name for t in st.topics if t.lost or t.dds_lost)
+                d.level, d.message = DiagnosticStatus.WARN, f'{st.lost} messages lost on {", ".join(topics)}'
             else:
                 n = len(self.subscribed)
                 d.level, d.message = DiagnosticStatus.OK, f'recording {n} topic{"" if n == 1 else "s"}'
@@ -314,7 +347,11 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                       'megabytes_written': round(st.bytes_written / 1e6, 3), 'queued': st.queued,
                       'messages_on_disk': st.flushed, 'chunks': st.chunks, 'files': st.files,
                       'topics': len(self.subscribed), 'skipped_topics': len(self.skipped),
-                      'incompatible_publishers': len(self.incompatible)}
+                      'incompatible_publishers': len(self.incompatible), 'messages_lost': st.lost}
+            # per topic: what was written, what waits for the writer, what was sent and not received
+            for t in st.topics:
+                lost = f'{t.lost}' if t.counted else 'not counted (several publishers)'
+                values[t.name] = f'written {t.written}, queued {t.queued}, lost {lost}, dds_lost {t.dds_lost}'
             d.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             arr = self._diag_type(status=[d])
             if self.sim_time:
@@ -402,6 +439,8 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
         pass
     finally:
         try:
+            if node is not None:
+                node.take_lost_events()
             recording.stop()  # takes what is still in the subscriptions, then closes the bag
         except Exception as exc:  # noqa: BLE001 - one clear line, non-zero exit
             print(f'ERROR: writing {output} failed: {exc}', file=sys.stderr)
@@ -415,9 +454,16 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
         st = recording.status()
         emit(f'[sam-record] closed {output}/: {st.written} messages on {len(st.topics)} topics, '
              f'{st.bytes_written / 1e6:.2f} MB in {len(writer.files)} file(s)')
+        for t in st.topics:
+            if not t.counted:
+                emit(f'[sam-record] note: {t.name} had several publishers: its gaps could not be counted')
         never = sorted(selector.topics - {t.name for t in st.topics})
         if never:
             emit(f'[sam-record] WARNING: never saw a publisher on {", ".join(never)}')
+    for t in recording.status().topics if rc == 0 else ():
+        if t.lost or t.dds_lost:  # on stderr, --quiet or not
+            print(f'[sam-record] WARNING: {t.name}: {t.lost + t.dds_lost} messages sent and not recorded '
+                  '(raise --qos-depth, or lower --batch-window)', file=sys.stderr)
     return rc
 
 

@@ -1,6 +1,6 @@
 """What ``sam-record`` runs beside rclpy: a queue, a taker and a writer thread (no rclpy here).
 
-Messages reach the queue as ``(topic id, receive time, send time, bytes)`` through
+Messages reach the queue as ``(topic id, log time, send time, bytes, sequence)`` through
 :meth:`Recording.put` (one ``deque.append``, any thread). With a ``pull`` function
 (``sam-record`` passes one that takes everything waiting in its subscriptions, so that the
 middleware's queues hold the messages between two wake-ups instead of waking a thread per
@@ -9,6 +9,12 @@ drains the queue in batches into a :class:`~sam_bags.bag.BagWriter`, closes chun
 age, and is the only thread touching the file; taking and writing run side by side, so a
 chunk written to disk never holds up the taking. Nothing is dropped: the queue is unbounded
 and :meth:`Recording.stop` pulls and writes every remaining message before closing.
+
+What the middleware did not deliver is counted, not guessed: each message carries its
+publisher's sequence number (DDS numbers a writer's samples 1, 2, 3, ...), so a gap is a message
+that was sent and not received (a subscription queue that overflowed, a sample DDS dropped).
+:class:`SequenceGaps` counts them per topic; the number is written with each message (the MCAP
+``sequence`` field, so any reader can find the gaps) and in ``metadata.yaml``'s custom data.
 """
 
 from __future__ import annotations
@@ -20,12 +26,55 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from .bag import BagWriter, TopicSpec
+from .bag import LOSSES_KEY, BagWriter, TopicLoss, TopicSpec, format_losses
 
 #: Most messages written per lock acquisition (bounds how long add_topic can wait).
 BATCH = 2000
 #: Messages are held this long (in receive time) to be written in time order [ns].
 REORDER_NS = 100_000_000
+
+
+class SequenceGaps:
+    """Messages lost per topic, from the gaps in their publishers' sequence numbers.
+
+    A topic's numbers come from its publisher's DDS writer, 1 for its first message. A step
+    over ``n`` numbers is ``n - 1`` messages sent and never received. A step back is a new
+    writer (a publisher that was restarted), not a loss. With several publishers on a topic
+    the numbers interleave and a step says nothing: the topic is then marked not counted
+    (``publishers`` tells, asked on a step only, as a second writer is matched before its
+    first message arrives) and stays so. Numbers before a topic's first message received are
+    not counted: they were sent before the subscription matched, or lost, and nothing tells which.
+    """
+
+    def __init__(self) -> None:
+        self._last: list[int] = []
+        self.lost: list[int] = []
+        self.counted: list[bool] = []
+        self.dds_lost: list[int] = []
+        self._publishers: list[Callable[[], int] | None] = []
+
+    def add_topic(self, publishers: Callable[[], int] | None = None) -> None:
+        self._last.append(0)
+        self.lost.append(0)
+        self.counted.append(True)
+        self.dds_lost.append(0)
+        self._publishers.append(publishers)
+
+    def see(self, tid: int, seq: int) -> None:
+        """One message of topic ``tid`` with its publisher's sequence number (0: unknown)."""
+        last = self._last[tid]
+        self._last[tid] = seq
+        if not seq or not last or seq == last + 1 or not self.counted[tid]:
+            return
+        count = self._publishers[tid]
+        if count is not None and count() > 1:
+            self.counted[tid] = False
+            self.lost[tid] = 0  # what was counted so far may be the other writer's numbers
+        elif seq > last:
+            self.lost[tid] += seq - last - 1
+
+    def report(self, names: list[str]) -> dict[str, TopicLoss]:
+        return {n: TopicLoss(self.lost[i], self.dds_lost[i], self.counted[i]) for i, n in enumerate(names)}
 
 
 @dataclass(frozen=True)
@@ -34,6 +83,13 @@ class TopicStatus:
     received: int
     written: int
     rate_hz: float  #: received messages per second over the last status interval
+    lost: int = 0  #: sent and not received (gaps in the publisher's sequence numbers)
+    counted: bool = True  #: False: several publishers, ``lost`` not countable
+    dds_lost: int = 0  #: DDS's own message-lost count
+
+    @property
+    def queued(self) -> int:
+        return self.received - self.written
 
 
 @dataclass(frozen=True)
@@ -54,12 +110,29 @@ class Status:
     def queued(self) -> int:
         return self.received - self.written
 
+    @property
+    def lost(self) -> int:
+        return sum(t.lost + t.dds_lost for t in self.topics)
+
     def line(self, *, max_topics: int = 8) -> str:
-        """One status line: totals, then per topic ``name count (rate)``."""
+        """One status line: totals, then per topic ``name count (rate)``; losses first, always shown."""
         mb = self.bytes_written / 1e6
         head = (f'[sam-record] {self.elapsed_s:7.1f} s | {self.written} msgs ({self.rate_hz:.0f}/s) | '
                 f'{mb:.2f} MB | queue {self.queued} | on disk {self.flushed} in {self.chunks} chunks')
-        tops = ' | '.join(f'{t.name} {t.written} ({t.rate_hz:.0f}/s)' for t in self.topics[:max_topics])
+        if self.lost:
+            head += f' | LOST {self.lost}'
+
+        def one(t: TopicStatus) -> str:
+            s = f'{t.name} {t.written} ({t.rate_hz:.0f}/s)'
+            if t.queued > BATCH:
+                s += f' queue {t.queued}'
+            if t.lost or t.dds_lost:
+                s += f' LOST {t.lost + t.dds_lost}'
+            return s
+
+        shown = sorted(self.topics, key=lambda t: -(t.lost + t.dds_lost))[:max_topics] if self.lost \
+            else self.topics[:max_topics]
+        tops = ' | '.join(one(t) for t in shown)
         more = f' | +{len(self.topics) - max_topics} topics' if len(self.topics) > max_topics else ''
         return f'{head} || {tops}{more}' if tops else head
 
@@ -79,8 +152,9 @@ class Recording:
             raise ValueError(msg)
         self.writer = writer
         self.pull = pull
-        self._queue: collections.deque[tuple[int, int, int, bytes]] = collections.deque()
-        self._heap: list[tuple[int, int, tuple[int, int, int, bytes]]] = []
+        self._queue: collections.deque[tuple[int, int, int, bytes, int]] = collections.deque()
+        self._heap: list[tuple[int, int, tuple[int, int, int, bytes, int]]] = []
+        self.gaps = SequenceGaps()
         self._seq = 0
         self._newest = 0
         self._arrival = 0.0  # monotonic time of the last message taken from the queue
@@ -97,17 +171,27 @@ class Recording:
         self._stopped = False
 
     # ------------------------------------------------------------------ producer side
-    def add_topic(self, spec: TopicSpec) -> int:
-        """Register a topic in the bag (before its first ``put``); return its id."""
+    def add_topic(self, spec: TopicSpec, *, publishers: Callable[[], int] | None = None) -> int:
+        """Register a topic in the bag (before its first ``put``); return its id.
+
+        ``publishers`` returns how many publishers the topic has now (see :class:`SequenceGaps`).
+        """
         with self._lock:
             tid = self.writer.add_topic(spec)
-        self._received.append(0)
+            self.gaps.add_topic(publishers)
+            self._received.append(0)
         return tid
 
-    def put(self, tid: int, log_time: int, publish_time: int, data: bytes) -> None:
-        """Queue one serialized message (times in ns); deque.append is atomic, no lock needed."""
+    def put(self, tid: int, log_time: int, publish_time: int, data: bytes, sequence: int = 0) -> None:
+        """Queue one serialized message (times in ns; ``sequence``: its publisher's sequence
+        number, 0 if unknown). Call it from one thread (the taker): the gap count is not locked."""
         self._received[tid] += 1
-        self._queue.append((tid, log_time, publish_time, data))
+        self.gaps.see(tid, sequence)
+        self._queue.append((tid, log_time, publish_time, data, sequence))
+
+    def losses(self) -> dict[str, TopicLoss]:
+        """Messages lost so far, per topic."""
+        return self.gaps.report([t.name for t in self.writer.topics])
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Recording:
@@ -136,6 +220,7 @@ class Recording:
             while self._queue:
                 self._drain()
             self._drain(flush=True)
+            self.writer.custom_data[LOSSES_KEY] = format_losses(self.losses())
             self.writer.close()
         if self._error is not None:
             raise self._error
@@ -168,8 +253,8 @@ class Recording:
         flush = flush or now - self._arrival > REORDER_NS * 1e-9
         horizon = self._newest - REORDER_NS
         while heap and (flush or heap[0][0] <= horizon):
-            tid, log_time, pub_time, data = heapq.heappop(heap)[2]
-            write(tid, log_time, data, pub_time)
+            tid, log_time, pub_time, data, seq = heapq.heappop(heap)[2]
+            write(tid, log_time, data, pub_time, seq)
 
     def _run(self) -> None:
         try:
@@ -194,16 +279,18 @@ class Recording:
     # ------------------------------------------------------------------ status
     def status(self) -> Status:
         now = time.monotonic()
-        received = list(self._received)
-        t_last, last = self._last
-        dt = max(now - t_last, 1e-9)
-        rates = [(r - (last[i] if i < len(last) else 0)) / dt for i, r in enumerate(received)]
-        self._last = (now, received)
         with self._lock:
+            received = list(self._received)
             written = list(self.writer.counts)
             names = [t.name for t in self.writer.topics]
             nbytes, chunks, files = self.writer.bytes_written, self.writer.chunks_closed, len(self.writer.files)
             flushed = self.writer.messages_flushed
-        topics = tuple(TopicStatus(n, received[i] if i < len(received) else 0, written[i],
-                                   rates[i] if i < len(rates) else 0.0) for i, n in enumerate(names))
+            g = self.gaps
+            lost, counted, dds_lost = list(g.lost), list(g.counted), list(g.dds_lost)
+        t_last, last = self._last
+        dt = max(now - t_last, 1e-9)
+        rates = [(r - (last[i] if i < len(last) else 0)) / dt for i, r in enumerate(received)]
+        self._last = (now, received)
+        topics = tuple(TopicStatus(n, received[i], written[i], rates[i], lost[i], counted[i], dds_lost[i])
+                       for i, n in enumerate(names))
         return Status(now - self._t0, sum(received), sum(written), nbytes, sum(rates), topics, chunks, files, flushed)

@@ -49,7 +49,7 @@ def test_each_message_gets_the_clock_current_at_its_receipt():
     """Log time = the latest /clock received before the message; before the first /clock it is
     0, as a node clock on sim time reads; the source timestamp stays the send time."""
     got: list[tuple[int, int, int, bytes]] = []
-    taker = _Taker(lambda tid, log, pub, data: got.append((tid, log, pub, data)))
+    taker = _Taker(lambda tid, log, pub, data, seq: got.append((tid, log, pub, data)))
     clock, data = _FakeSub(), _FakeSub()
     taker.clock_sub = clock
     taker.peers.append((3, data))
@@ -68,7 +68,7 @@ def test_each_message_gets_the_clock_current_at_its_receipt():
 def test_a_late_message_is_matched_against_an_earlier_clock_of_the_history():
     """A message received before a clock that an earlier batch took keeps the older clock."""
     got: list[int] = []
-    taker = _Taker(lambda tid, log, pub, data: got.append(log))
+    taker = _Taker(lambda tid, log, pub, data, seq: got.append(log))
     clock, data = _FakeSub(), _FakeSub()
     taker.clock_sub, taker.peers = clock, [(0, data)]
     clock.queue = [(_clock_bytes(k * 10), {'received_timestamp': k * 100}) for k in range(1, 6)]

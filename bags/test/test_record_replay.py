@@ -16,6 +16,7 @@ from sam_bags.msgdefs import MessageDefinition, message_definition
 from sam_bags.qos import profile
 from sam_bags.synthetic import serialize
 from sam_description.testing import wait_for
+import itertools
 
 pytestmark = [pytest.mark.ros, pytest.mark.system]
 
@@ -116,12 +117,81 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
         assert n == len(topics) * N_1KHZ
     assert len(meta['relative_file_paths']) >= 3  # split every 2 s while recording
     stamps: dict[str, list[int]] = {}
+    sequence: dict[str, list[int]] = {}
     for rel in meta['relative_file_paths']:
         with (out / rel).open('rb') as f:
-            for _s, ch, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            for _s, ch, m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
                 stamps.setdefault(ch.topic, []).append(msg.header.stamp.sec)
+                sequence.setdefault(ch.topic, []).append(m.sequence)
     for name, _m in topics:  # each publisher's sequence, complete and in order
         assert stamps[name] == list(range(N_1KHZ)), name
+        assert sequence[name] == list(range(1, N_1KHZ + 1)), name  # the publisher's own numbers
+    assert {t: v.lost for t, v in bag.losses.items()} == {name: 0 for name, _m in topics}
+
+    # the last file's 'rosbag2' metadata record holds the bag's final counts, as ros2 bag writes it
+    with (out / meta['relative_file_paths'][-1]).open('rb') as f:
+        records = [r for r in make_reader(f).iter_metadata() if r.name == 'rosbag2']
+    inner = yaml.safe_load(records[-1].metadata['serialized_metadata'])
+    assert inner['message_count'] == len(topics) * N_1KHZ
+    assert {t['topic_metadata']['name']: t['message_count'] for t in inner['topics_with_message_count']} == counts
+    assert inner['custom_data']['recorder'] == 'sam-record' and 'losses' in inner['custom_data']
+
+
+def test_an_overflowing_queue_is_counted_as_lost(tmp_path, ros_context, spawn, entry):
+    """A subscription queue too shallow for a burst: what it overwrote is counted (sequence gaps)
+    per topic, on /diagnostics, on stderr, in the bag's custom data and by sam_bags.info, and
+    recorded + lost = sent."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from mcap.reader import make_reader
+    from rclpy.executors import SingleThreadedExecutor
+    from sam_description.testing import spin_until
+    from sensor_msgs.msg import Joy
+
+    from sam_bags.info import format_info
+
+    n_sent = 3000
+    out = tmp_path / 'rec'
+    rec = spawn(str(entry('sam-record')), '/joy', '-o', str(out), '--qos-depth', '5', '--batch-window', '0.1',
+                '--status-interval', '0.2', '--discovery-interval', '0.2', name='sam-record')
+    node = rclpy.create_node('bag_test_overflow', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    reports = _recorder_reports(node)
+    try:
+        pub = node.create_publisher(Joy, '/joy', _reliable(n_sent))
+        spin_until(ex, lambda: pub.get_subscription_count() > 0, 30)
+
+        def values() -> dict:
+            return {kv.key: kv.value for kv in reports[-1].values} if reports else {}
+        # the first message is taken alone: a topic's numbers count from its first message received
+        pub.publish(Joy())
+        spin_until(ex, lambda: values().get('messages_written') == '1', 30)
+        for _ in range(n_sent - 1):
+            pub.publish(Joy())
+        spin_until(ex, lambda: int(values().get('messages_written', 0)) + int(values().get('messages_lost', 0))
+                   == n_sent, 30)
+        last = reports[-1]
+        assert last.level == DiagnosticStatus.WARN and 'lost on /joy' in last.message, last.message
+        lost = int(values()['messages_lost'])
+        assert lost > 0
+        assert f'lost {lost}' in values()['/joy']
+        assert rec.stop() == 0
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    log = rec.log_path.read_text()
+    assert f'/joy: {lost} messages sent and not recorded' in log
+
+    bag = Bag.open(out)
+    assert bag.losses['/joy'].lost == lost and bag.losses['/joy'].counted
+    assert bag.topics['/joy'].message_count + lost == n_sent
+    with next(out.glob('*.mcap')).open('rb') as f:
+        seqs = [m.sequence for _s, _c, m in make_reader(f).iter_messages()]
+    assert seqs[-1] == n_sent and seqs == sorted(seqs)  # the gaps are in the bag for any reader to see
+    assert seqs[0] == 1 and sum(b - a - 1 for a, b in itertools.pairwise(seqs)) == lost
+    info = format_info(bag)
+    assert 'Lost messages:' in info and f'Lost: {lost}' in info
 
 
 def _recorder_reports(node) -> list:
