@@ -16,7 +16,9 @@ against rclpy's own deserializer; after that:
   different or reordered joint names, other array lengths, a truncated message), and the caller
   deserializes with rclpy and validates as before;
 - :meth:`FixedLayout.pack` writes the numbers into a copy of the learnt message and returns the
-  bytes ``Publisher.publish`` sends as they are.
+  bytes ``Publisher.publish`` sends as they are: exactly what rmw_fastrtps puts on the wire for
+  the same message object (the end of the last field; ``serialize_message``'s buffer can be up
+  to 7 bytes per empty sequence longer), with the padding zeroed.
 
 The wire format is what rmw_fastrtps writes: plain CDR (XCDR1), little or big endian by the
 encapsulation header, primitives aligned to their size (at most 8) relative to the end of the
@@ -66,6 +68,7 @@ class _Walker:
         self.pos = 0  #: relative to the end of the encapsulation header
         self.leaves: list[Leaf] = []
         self.fixed: list[tuple[int, int]] = []  #: absolute [start, end) of length prefixes and strings
+        self.empty = 0  #: empty sequences of numbers
 
     def align(self, n: int) -> None:
         self.pos += -self.pos % n
@@ -117,6 +120,8 @@ class _Walker:
             self.align(size)
             self.leaves.append(Leaf(path, _HEADER + self.pos, fmt, n, size))
             self.pos += n * size
+        else:
+            self.empty += 1
         if _HEADER + self.pos > len(self.raw):
             raise ValueError('message shorter than its layout')
 
@@ -149,16 +154,27 @@ class FixedLayout:
         w = _Walker(raw, endian)
         w.message(msg_class, '')
         self.msg_class = msg_class
-        # rmw_fastrtps sizes the buffer as if empty sequences were aligned: up to 7 bytes of padding
-        # per empty sequence may trail the data (never compared)
-        if not 0 <= len(raw) - (_HEADER + w.pos) < 8 * (1 + len(w.fixed)):
+        # rclpy's serialize_message sizes its buffer by an estimate that aligns each empty sequence's
+        # data and the end: up to 7 bytes for each may follow the data there, never on the wire
+        slack = 7 * (1 + w.empty)
+        if not 0 <= len(raw) - (_HEADER + w.pos) <= slack:
             raise ValueError(f'{msg_class.__name__}: the walk ends at {_HEADER + w.pos} bytes, the message has {len(raw)}')
-        self.size = len(raw)
+        #: the message's length: the end of its last field, what rmw_fastrtps sends
+        self.size = _HEADER + w.pos
+        self._max_size = self.size + slack
         self.leaves = tuple(w.leaves)
-        self.template = bytes(raw)
         #: the bytes every message of this layout carries unchanged, as (offset, bytes)
         self.fixed = tuple((s, raw[s:e]) for s, e in _merge(w.fixed))
         self.fixed = ((0, raw[:_HEADER]), *self.fixed)
+        # what pack() fills in: the fixed bytes and the learnt numbers, padding zeroed (as the CDR
+        # serializers that clear it write it; serialize_message leaves it uninitialised)
+        template = bytearray(self.size)
+        for off, b in self.fixed:
+            template[off:off + len(b)] = b
+        for leaf in self.leaves:
+            end = leaf.offset + leaf.count * leaf.size
+            template[leaf.offset:end] = raw[leaf.offset:end]
+        self.template = bytes(template)
         fmt, pos = endian, 0
         self._spans: dict[str, slice] = {}
         k = 0
@@ -241,8 +257,12 @@ class FixedLayout:
         return slice(inside[0].start, inside[-1].stop)
 
     def unpack(self, raw: bytes) -> tuple | None:
-        """Every number of ``raw`` in field order, or None when ``raw`` does not have this layout."""
-        if len(raw) != self.size:
+        """Every number of ``raw`` in field order, or None when ``raw`` does not have this layout.
+
+        ``raw`` is as long as the layout (as every publisher sends it), or has up to the slack
+        that ``serialize_message`` leaves after the data; its fixed bytes (every string with its
+        length, every sequence count) decide the rest."""
+        if not self.size <= len(raw) <= self._max_size:
             return None
         for off, b in self.fixed:
             if not raw.startswith(b, off):

@@ -331,6 +331,31 @@ def _numbers(msg) -> list:
     return out
 
 
+def _msgtype(cls: type) -> str:
+    pkg = cls.__module__.split('.')[0]
+    return f'{pkg}/msg/{cls.__name__}'
+
+
+_TYPESTORE: list = []
+
+
+def _rosbags():
+    """rosbags' Jazzy typestore plus sam_msgs, parsed from the repository's .msg files."""
+    if not _TYPESTORE:
+        from pathlib import Path
+
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        ts = get_typestore(Stores.ROS2_JAZZY)
+        msg_dir = Path(__file__).resolve().parents[2] / 'sam_msgs' / 'msg'
+        types = {}
+        for f in sorted(msg_dir.glob('*.msg')):
+            types.update(get_types_from_msg(f.read_text(), f'sam_msgs/msg/{f.stem}'))
+        ts.register(types)
+        _TYPESTORE.append(ts)
+    return _TYPESTORE[0]
+
+
 @pytest.mark.parametrize('cls', list(PRODUCT_SHAPES), ids=lambda c: c.__name__)
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
@@ -342,15 +367,21 @@ def test_random_messages_pack_byte_exact_like_rclpy(cls, data):
     values = layout.unpack(raw)
     assert values is not None and len(values) == layout.n_values
     packed = layout.pack(values)
-    assert isinstance(packed, bytes) and len(packed) == len(raw)
+    # as long as the data (what rmw_fastrtps sends); serialize_message's buffer may be longer
+    assert isinstance(packed, bytes) and len(packed) == layout.size <= len(raw)
     assert packed[:4] == raw[:4]  # the encapsulation header
     # byte for byte, but for the bytes serialize_message leaves uninitialised (padding, slack at the
     # end): each of those rclpy's deserializer must ignore
     reference = _canon(deserialize_message(raw, cls))
-    for i in (i for i in range(len(raw)) if packed[i] != raw[i]):
+    for i in (i for i in range(len(raw)) if i >= len(packed) or packed[i] != raw[i]):
         flipped = bytearray(raw)
         flipped[i] ^= 0xFF
         assert _canon(deserialize_message(bytes(flipped), cls)) == reference, f'byte {i} of {len(raw)} differs'
+    # an independent CDR implementation (rosbags) reads the packed bytes as the same message (it
+    # refuses a message with bytes after its data) and writes exactly them back (padding zeroed)
+    ts = _rosbags()
+    msgtype = _msgtype(cls)
+    assert bytes(ts.serialize_cdr(ts.deserialize_cdr(packed, msgtype), msgtype)) == packed
     # and the packed message is the second message again, every number in its place
     assert _canon(deserialize_message(packed, cls)) == _canon(second)
     assert reference == _canon(second)
