@@ -12,7 +12,15 @@ arm sample: the COM is nonlinear in q). The platform tilt comes from the IMU ori
 Time axis: seconds since the first sample of the run, from the header stamps when every
 analysed topic has them on one clock, else from the bag's receive times (a simulator running in
 real time stamps with sim time, the other nodes with the wall clock: those stamps cannot be
-compared, the receive times can).
+compared, the receive times can); ``metrics['time_axis']`` says which.
+
+Real samples only: a metric that combines inputs is computed where all of them have samples, from
+the latest of their first samples to the earliest of their last ones (no input is held at its
+first or last value), and outside their gaps (none is interpolated across one). ``duration_s``
+(``start_s`` .. ``end_s``) is the span where every analysed input has samples, ``spans`` each
+metric group's own. Each input's coverage (received / expected samples at its nominal rate) and
+gaps are in the metrics; low coverage, gaps and the recorder's loss counts (``Bag.losses``)
+become warnings (:func:`quality_warnings`).
 """
 
 from __future__ import annotations
@@ -23,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from .bag import Bag
+from .bag import Bag, TopicLoss
 from .errors import BagError, LayoutError, TopicNotFoundError
 
 #: Default topic names (DESIGN §4).
@@ -73,6 +81,11 @@ class RunData:
     t0_ns: int
     time_source: str  #: 'header' or 'log'
     notes: list[str] = field(default_factory=list)
+    topics: dict[str, str] = field(default_factory=dict)  #: key ('winch', ...) -> topic name
+    losses: dict[str, TopicLoss] = field(default_factory=dict)  #: the recorder's record (empty: none)
+
+    def topic(self, key: str) -> str:
+        return self.topics.get(key, TOPICS.get(key, key))
 
 
 def _stamps(f: dict[str, Any]) -> np.ndarray:
@@ -160,7 +173,90 @@ def load_run(bag: Bag, *, topics: dict[str, str] | None = None, time_source: str
             f = {n: (v[order] if isinstance(v, np.ndarray) else [v[i] for i in order]) for n, v in f.items()}
             t = t[order]
         streams[k] = Stream(t, f)
-    return RunData(str(bag.path), streams, t0, time_source, notes)
+    return RunData(str(bag.path), streams, t0, time_source, notes, {k: usable[k] for k in streams}, bag.losses)
+
+
+# ====================================================================================== coverage
+#: A stream's nominal interval is the median interval, taken over k consecutive intervals (then
+#: divided by k) for the first k of RATE_WINDOWS at which those spans are regular (interquartile
+#: range within RATE_REGULAR of the median). k = 1 (the plain median interval) for a regular
+#: stream, also with missing samples; a larger k where single intervals follow a pattern (a 200 Hz
+#: stream on a 2 ms simulator step alternates 4 and 6 ms) or jitter (receive times).
+RATE_WINDOWS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48)
+RATE_REGULAR = 0.01
+#: A gap: an interval longer than GAP_INTERVALS nominal intervals and than GAP_MIN_S [s].
+GAP_INTERVALS = 5
+GAP_MIN_S = 0.05
+#: A stream with less than this share of its expected samples [%] is warned about.
+COVERAGE_WARN_PCT = 99.0
+#: Inputs whose first (or last) samples are further apart than this [s] are named in a note.
+SPAN_NOTE_S = 0.1
+#: At most this many gaps per stream are listed in the metrics.
+GAPS_LISTED = 20
+
+
+def nominal_interval(t: np.ndarray) -> float | None:
+    """The stream's nominal sampling interval [s] (see :data:`RATE_WINDOWS`); None below 3 samples."""
+    t = np.asarray(t, dtype=float)
+    n = len(t)
+    if n < 3:
+        return None
+    dt = 0.0
+    for k in RATE_WINDOWS:
+        if k > 1 and (n - 1) // k < 4:
+            break
+        q1, dt, q3 = np.percentile((t[k:] - t[:-k]) / k, [25, 50, 75])
+        if dt > 0 and q3 - q1 <= RATE_REGULAR * dt:
+            break
+    return float(dt) if dt > 0 else None
+
+
+def gap_threshold(dt: float) -> float:
+    """The shortest interval [s] that is a gap, for a stream of nominal interval ``dt`` [s]."""
+    return max(GAP_INTERVALS * dt, GAP_MIN_S)
+
+
+def covered(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Whether each time of ``t`` lies within the samples ``t_src`` [s] (sorted): inside their span
+    and not strictly inside one of their gaps (where interpolating them would invent data)."""
+    t_src, t = np.asarray(t_src, dtype=float), np.asarray(t, dtype=float)
+    ok = (t >= t_src[0]) & (t <= t_src[-1])
+    dt = nominal_interval(t_src)
+    if dt is not None:
+        big = np.flatnonzero(np.diff(t_src) > gap_threshold(dt))
+        if len(big):
+            i = np.clip(np.searchsorted(t_src, t, side='right') - 1, 0, len(t_src) - 1)
+            ok &= ~np.isin(i, big) | (t == t_src[i])
+    return ok
+
+
+def stream_coverage(t: np.ndarray) -> dict[str, Any]:
+    """Samples, span, nominal rate, expected samples, coverage [%] and gaps of one stream's times [s].
+
+    Expected samples = span / nominal interval + 1 (both ends are samples); coverage = received /
+    expected (above 100 % when a stream has more samples than its rate explains, e.g. repeats).
+    ``rate_hz``, ``expected_samples`` and ``coverage_pct`` are None when the rate cannot be told.
+    """
+    t = np.asarray(t, dtype=float)
+    n = len(t)
+    out: dict[str, Any] = {'samples': n, 'first_s': float(t[0]) if n else None, 'last_s': float(t[-1]) if n else None,
+                           'rate_hz': None, 'expected_samples': None, 'coverage_pct': None,
+                           'gaps': {'count': 0, 'total_s': 0.0, 'longest_s': 0.0, 'longest_from_s': None,
+                                    'threshold_s': None, 'intervals': []}}
+    dt = nominal_interval(t)
+    if dt is None:
+        return out
+    expected = round((t[-1] - t[0]) / dt) + 1
+    threshold = gap_threshold(dt)
+    d = np.diff(t)
+    big = np.flatnonzero(d > threshold)
+    out.update(rate_hz=1.0 / dt, expected_samples=int(expected), coverage_pct=100.0 * n / expected)
+    longest = int(big[np.argmax(d[big])]) if len(big) else None
+    out['gaps'] = {'count': len(big), 'total_s': float(d[big].sum()),
+                   'longest_s': 0.0 if longest is None else float(d[longest]),
+                   'longest_from_s': None if longest is None else float(t[longest]), 'threshold_s': threshold,
+                   'intervals': [[float(t[i]), float(t[i + 1])] for i in big[:GAPS_LISTED]]}
+    return out
 
 
 # ================================================================================== computations
@@ -245,8 +341,9 @@ class RunAnalysis:
     t_platform: np.ndarray  #: (n,) [s]
     x_p: np.ndarray  #: (n, 3) platform position from FK of the measured lengths, in hook [m]
     displacement: np.ndarray  #: (n, 3) x_p - x_p[0] [m]
-    x_ref: np.ndarray | None = None  #: (n, 3) admittance reference at t_platform [m]
-    t_com: np.ndarray | None = None
+    #: (n, 3) admittance reference at t_platform [m]; NaN outside its span and inside its gaps
+    x_ref: np.ndarray | None = None
+    t_com: np.ndarray | None = None  #: the arm sample times the cable lengths cover (span, no gap) [s]
     com: np.ndarray | None = None  #: (k, 3) system COM in hook [m] (x, y: offset from the vertical through A)
     t_imu: np.ndarray | None = None
     tilt_imu: np.ndarray | None = None  #: [rad]
@@ -257,7 +354,8 @@ class RunAnalysis:
     ee_pos: np.ndarray | None = None
     ee_target: np.ndarray | None = None
     ee_error: np.ndarray | None = None  #: (m, 6) [m, rad]
-    metrics: dict[str, float] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)  #: see :func:`quality_warnings`
 
 
 def analyse(data: RunData, *, rigging: Any = None, model: Any = None, label: str = '',
@@ -284,14 +382,26 @@ def analyse(data: RunData, *, rigging: Any = None, model: Any = None, label: str
         raise AnalysisError(msg)
     x_p = rig.fk(lengths)
     res = RunAnalysis(label or data.name, data, t_p, x_p, x_p - x_p[0])
+    # metrics that combine inputs use the times where all have samples: no input held constant
+    # before its first or after its last sample, none interpolated across one of its gaps
     if 'reference' in s:
         r = s['reference']
-        res.x_ref = interp_rows(r.t, r.vec('position.x', 'position.y', 'position.z'), t_p)
+        inside = covered(r.t, t_p)
+        if inside.any():
+            res.x_ref = interp_rows(r.t, r.vec('position.x', 'position.y', 'position.z'), t_p)
+            res.x_ref[~inside] = np.nan
+        else:
+            data.notes.append(f'{data.topic("reference")} and {data.topic("winch")} do not overlap in time: '
+                              'platform tracking skipped')
     if 'arm' in s:
         mdl = model if model is not None else load_reduced_model()
         q = arm_positions(s['arm'], tuple(mdl.config.arm.joint_names))
-        res.t_com = s['arm'].t
-        res.com = system_com(mdl, interp_rows(t_p, x_p, res.t_com), q, progress=progress)
+        inside = covered(t_p, s['arm'].t)
+        if inside.any():
+            res.t_com = s['arm'].t[inside]
+            res.com = system_com(mdl, interp_rows(t_p, x_p, res.t_com), q[inside], progress=progress)
+        else:
+            data.notes.append(f'{data.topic("arm")} and {data.topic("winch")} do not overlap in time: COM skipped')
     if 'imu' in s:
         res.t_imu = s['imu'].t
         res.tilt_imu = tilt_from_quaternion(s['imu'].vec('orientation.x', 'orientation.y', 'orientation.z',
@@ -307,12 +417,17 @@ def analyse(data: RunData, *, rigging: Any = None, model: Any = None, label: str
         res.ee_target = w.vec('ee_target.position.x', 'ee_target.position.y', 'ee_target.position.z')
         res.ee_error = np.asarray(w.fields['ee_error'], dtype=float).reshape(len(w.t), 6)
     res.metrics = compute_metrics(res, steady_s=steady_s)
+    data.notes.extend(span_notes(res))
+    res.warnings = quality_warnings(res.metrics)
+    data.notes.extend(loss_notes(res.metrics))
     return res
 
 
 #: metrics.json keys in table order: key -> (label, unit shown, scale from SI to the unit shown).
 METRICS: dict[str, tuple[str, str, float]] = {
-    'duration_s': ('duration', 's', 1.0),
+    'duration_s': ('duration (every input has samples)', 's', 1.0),
+    'start_s': ('  from (latest first sample)', 's', 1.0),
+    'end_s': ('  to (earliest last sample)', 's', 1.0),
     'platform_samples': ('cable-length samples', '', 1.0),
     'platform_displacement_max_x_m': ('platform |Δx| max (FK)', 'mm', 1e3),
     'platform_displacement_max_y_m': ('platform |Δy| max (FK)', 'mm', 1e3),
@@ -341,22 +456,42 @@ METRICS: dict[str, tuple[str, str, float]] = {
 }
 
 
-def compute_metrics(r: RunAnalysis, *, steady_s: float | None = None) -> dict[str, float]:
-    """The numbers of ``metrics.json`` (SI units; keys of :data:`METRICS`, absent when the topic is).
+def compute_metrics(r: RunAnalysis, *, steady_s: float | None = None) -> dict[str, Any]:
+    """The numbers of ``metrics.json`` (SI units; keys of :data:`METRICS`, absent when the topic is),
+    with the time axis, each metric group's span, and each input's coverage, gaps and losses.
+
+    Times are seconds on the run's time axis (``time_axis``: ``'header_stamp'`` or ``'log_time'``)
+    from its origin ``time_origin_ns`` (the earliest first sample of the analysed inputs).
+    ``start_s`` .. ``end_s`` (``duration_s``) is where every analysed input has samples; a metric
+    group's own span, from the latest first sample of its inputs to the earliest last one, is in
+    ``spans``. Per input topic: ``coverage_pct`` (received / expected samples over the stream's
+    span, at its nominal rate), ``gaps`` (intervals longer than ``GAP_INTERVALS`` nominal
+    intervals and ``GAP_MIN_S``) and ``streams`` (samples, span, rate); ``losses`` repeats the
+    recorder's loss record when the bag has one.
 
     Δx_com, Δy_com are the horizontal COM coordinates in ``hook``: the offset from the vertical
     through the suspension point A, which the COM task drives to zero. With ``steady_s``, the
-    ``steady_*`` keys repeat the COM and tilt maxima over the run's last ``steady_s`` seconds
-    (the steady state after a motion; the whole-run maxima include the COM task's lag behind it).
+    ``steady_*`` keys repeat the COM and tilt maxima over the last ``steady_s`` seconds of
+    ``start_s`` .. ``end_s`` (the steady state after a motion; the whole-run maxima include the
+    COM task's lag behind it).
     """
-    m: dict[str, float] = {}
-    ts = [t for t in (r.t_platform, r.t_com, r.t_imu, r.t_gt, r.t_ee) if t is not None and len(t)]
-    m['duration_s'] = float(max(t[-1] for t in ts) - min(t[0] for t in ts))
+    d = r.data
+    m: dict[str, Any] = {}
+    inputs = {'winch': r.t_platform, **{k: st.t for k, st in d.streams.items() if k != 'winch' and len(st.t)}}
+    start = max(float(t[0]) for t in inputs.values())
+    end = min(float(t[-1]) for t in inputs.values())
+    m['duration_s'] = _s(max(0.0, end - start))
+    m['start_s'], m['end_s'] = _s(start), _s(end)
+    m['time_axis'] = 'header_stamp' if d.time_source == 'header' else 'log_time'
+    m['time_origin_ns'] = int(d.t0_ns)
     m['platform_samples'] = float(len(r.t_platform))
     for j, ax in enumerate('xyz'):
         m[f'platform_displacement_max_{ax}_m'] = float(np.max(np.abs(r.displacement[:, j])))
+    t_track = None
     if r.x_ref is not None:
-        e = np.linalg.norm(r.x_p - r.x_ref, axis=1)
+        ok = np.isfinite(r.x_ref).all(axis=1)
+        t_track = r.t_platform[ok]
+        e = np.linalg.norm(r.x_p[ok] - r.x_ref[ok], axis=1)
         m['platform_tracking_rmse_m'] = float(rms(e))
         m['platform_tracking_max_m'] = float(np.max(e))
     if r.com is not None:
@@ -384,14 +519,128 @@ def compute_metrics(r: RunAnalysis, *, steady_s: float | None = None) -> dict[st
         if not steady_s > 0:
             msg = f'steady-state window must be > 0 s, got {steady_s}'
             raise AnalysisError(msg)
-        t_from = max(t[-1] for t in ts) - steady_s
+        t_from = end - steady_s
         m['steady_window_s'] = float(steady_s)
+        m['steady_from_s'] = _s(t_from)
         for key, t, v in (('com_dx_max_abs_m', r.t_com, None if r.com is None else r.com[:, 0]),
                           ('com_dy_max_abs_m', r.t_com, None if r.com is None else r.com[:, 1]),
                           ('tilt_imu_max_rad', r.t_imu, r.tilt_imu), ('tilt_gt_max_rad', r.t_gt, r.tilt_gt)):
-            if v is not None and np.any(t >= t_from):
-                m[f'steady_{key}'] = float(np.max(np.abs(v[t >= t_from])))
+            if v is not None:
+                sel = (t >= t_from) & (t <= end)
+                if sel.any():
+                    m[f'steady_{key}'] = float(np.max(np.abs(v[sel])))
+    spans = {}
+    for group, t, keys in (('platform', r.t_platform, ('winch',)), ('tracking', t_track, ('winch', 'reference')),
+                           ('com', r.t_com, ('winch', 'arm')), ('tilt_imu', r.t_imu, ('imu',)),
+                           ('ground_truth', r.t_gt, ('ground_truth',)), ('ee', r.t_ee, ('wbc',))):
+        if t is not None and len(t):
+            spans[group] = {'start_s': _s(t[0]), 'end_s': _s(t[-1]), 'duration_s': _s(t[-1] - t[0]),
+                            'samples': len(t), 'inputs': [d.topic(k) for k in keys]}
+    m['spans'] = spans
+    cov = {d.topic(k): dict(stream_coverage(st.t), input=k) for k, st in d.streams.items()}
+    m['coverage_pct'] = {t: c['coverage_pct'] for t, c in cov.items()}
+    m['gaps'] = {t: c.pop('gaps') for t, c in cov.items()}
+    m['streams'] = {t: {k: c[k] for k in ('input', 'samples', 'first_s', 'last_s', 'rate_hz', 'expected_samples')}
+                    for t, c in cov.items()}
+    if d.losses:
+        m['losses'] = {t: {'lost': v.lost, 'dds_lost': v.dds_lost, 'counted': v.counted, 'analysed': t in cov}
+                       for t, v in sorted(d.losses.items())}
     return m
+
+
+def _s(x: float) -> float:
+    """A time [s] rounded to the nanosecond (the resolution of the stamps)."""
+    return round(float(x), 9)
+
+
+def span_notes(r: RunAnalysis) -> list[str]:
+    """Notes naming the inputs whose late start (or early end) sets where the metrics begin (end)."""
+    m = r.metrics
+    streams = m.get('streams', {})
+    if not streams:
+        return []
+    firsts = {t: s['first_s'] for t, s in streams.items() if s['first_s'] is not None}
+    lasts = {t: s['last_s'] for t, s in streams.items() if s['last_s'] is not None}
+    notes = []
+    if firsts and max(firsts.values()) - min(firsts.values()) > SPAN_NOTE_S:
+        late = max(firsts, key=firsts.__getitem__)
+        notes.append(f'{late} starts {firsts[late] - min(firsts.values()):.3f} s after the first input: the metrics '
+                     f'combining it start at t = {firsts[late]:.3f} s (its first sample)')
+    if lasts and max(lasts.values()) - min(lasts.values()) > SPAN_NOTE_S:
+        early = min(lasts, key=lasts.__getitem__)
+        notes.append(f'{early} ends {max(lasts.values()) - lasts[early]:.3f} s before the last input: the metrics '
+                     f'combining it end at t = {lasts[early]:.3f} s (its last sample)')
+    if m.get('end_s', 0.0) < m.get('start_s', 0.0):
+        notes.append('the inputs have no common span (one ends before another starts): duration_s is 0')
+    return notes
+
+
+def _loss_text(loss: dict[str, Any]) -> str:
+    parts = []
+    if loss['lost'] > 0:
+        parts.append(f'{loss["lost"]} message(s) missing from the publisher\'s sequence numbers')
+    if not loss['counted']:
+        parts.append('sequence-number gaps not countable (several publishers)')
+    if loss['dds_lost'] > 0:
+        parts.append(f'{loss["dds_lost"]} reported lost by DDS')
+    return ', '.join(parts)
+
+
+def quality_warnings(m: dict[str, Any]) -> list[str]:
+    """One line per analysed input with coverage below :data:`COVERAGE_WARN_PCT` or gaps, and per
+    topic the recorder's loss record (``metrics['losses']``) says lost messages on."""
+    out = []
+    for topic, s in m.get('streams', {}).items():
+        cov, g = m['coverage_pct'].get(topic), m['gaps'].get(topic, {})
+        if cov is None or (cov >= COVERAGE_WARN_PCT and not g.get('count')):
+            continue
+        text = (f'{topic}: coverage {cov:.1f} % ({s["samples"]} of {s["expected_samples"]} expected samples at '
+                f'{s["rate_hz"]:.4g} Hz over {s["first_s"]:.3f}..{s["last_s"]:.3f} s)')
+        if g.get('count'):
+            text += (f', {g["count"]} gap(s) longer than {1e3 * g["threshold_s"]:.0f} ms, {g["total_s"]:.3f} s in '
+                     f'all (longest {g["longest_s"]:.3f} s, from t = {g["longest_from_s"]:.3f} s)')
+        else:
+            text += f', no gap longer than {1e3 * g["threshold_s"]:.0f} ms (scattered missing samples)'
+        out.append(text)
+    for topic, loss in m.get('losses', {}).items():
+        if loss['lost'] > 0 or loss['dds_lost'] > 0:
+            where = 'an analysed input' if loss['analysed'] else 'not analysed'
+            out.append(f'{topic} ({where}): the recorder lost messages: {_loss_text(loss)}')
+    return out
+
+
+def loss_notes(m: dict[str, Any]) -> list[str]:
+    """Topics whose losses the recorder could not count and that DDS reports none lost on."""
+    return [f'{topic}: lost messages not countable (several publishers); DDS reported none lost'
+            for topic, loss in m.get('losses', {}).items()
+            if not loss['counted'] and not (loss['lost'] > 0 or loss['dds_lost'] > 0)]
+
+
+def format_coverage(runs: list[RunAnalysis]) -> str:
+    """The time axis and one coverage line per analysed input of each run."""
+    axis = {'header_stamp': 'header stamps (every input stamped, one clock)',
+            'log_time': 'receive (log) times'}
+    lines = []
+    for r in runs:
+        m = r.metrics
+        lines.append(f'{r.label}: time axis {m["time_axis"]}: {axis[m["time_axis"]]}; metrics from '
+                     f'{m["start_s"]:.3f} to {m["end_s"]:.3f} s')
+    w = max((len(t) for r in runs for t in r.metrics['streams']), default=0)
+    wl = max(len(r.label) for r in runs) + 1
+    lines.append('coverage (received / expected samples over each input\'s span, at its nominal rate):')
+    for r in runs:
+        m = r.metrics
+        for topic, s in m['streams'].items():
+            cov, g = m['coverage_pct'][topic], m['gaps'][topic]
+            head = f'  {r.label + ":":<{wl}} {topic:<{w}}' if len(runs) > 1 else f'  {topic:<{w}}'
+            if cov is None:
+                lines.append(f'{head}  {s["samples"]} sample(s): too few to tell a rate')
+                continue
+            gaps = ('no gaps' if not g['count'] else
+                    f'{g["count"]} gap(s) > {1e3 * g["threshold_s"]:.0f} ms, {g["total_s"]:.3f} s')
+            lines.append(f'{head}  {cov:7.2f} %  {s["samples"]:>7} / {s["expected_samples"]:<7} at '
+                         f'{s["rate_hz"]:7.4g} Hz, {s["first_s"]:.3f}..{s["last_s"]:.3f} s, {gaps}')
+    return '\n'.join(lines)
 
 
 def format_table(runs: list[RunAnalysis]) -> str:

@@ -5,7 +5,10 @@
     sam-analyze run1 -o /tmp/out --no-plots --time log
 
 Reads ``/sam/winch/joint_states`` (required), ``/sam/platform/reference``, ``/sam/arm/joint_states``,
-``/sam/platform/imu``, ``/sam/wbc/state`` and ``/sam/sim/ground_truth`` (each optional).
+``/sam/platform/imu``, ``/sam/wbc/state`` and ``/sam/sim/ground_truth`` (each optional). Prints the
+time axis and each input's coverage (received / expected samples) under the table, and one
+WARNING line on stderr per input with low coverage or gaps and per topic the recorder lost
+messages on.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from .analysis import RunAnalysis, analyse, format_table, load_run
+from .analysis import RunAnalysis, analyse, format_coverage, format_table, load_run
 from .bag import Bag
 from .errors import BagError
 
@@ -83,12 +86,15 @@ def analyze_command(bag: Path, *, compare: Path | None = None, labels: Sequence[
         return 1
     out.mkdir(parents=True, exist_ok=True)
     report = {'runs': [{'label': r.label, 'bag': str(p), 'time_source': r.data.time_source, 'notes': r.data.notes,
-                        'metrics': r.metrics} for r, p in zip(runs, paths, strict=True)]}
+                        'warnings': r.warnings, 'metrics': r.metrics} for r, p in zip(runs, paths, strict=True)]}
     (out / 'metrics.json').write_text(json.dumps(report if len(runs) > 1 else report['runs'][0], indent=2) + '\n')
     for r in runs:
         for note in r.data.notes:
             print(f'note ({r.label}): {note}')
+        for warning in r.warnings:
+            print(f'WARNING ({r.label}): {warning}', file=sys.stderr)
     print(format_table(runs))
+    print(format_coverage(runs))
     files = [out / 'metrics.json']
     if plots:
         from .plots import write_figures

@@ -1,4 +1,5 @@
-"""sam-analyze on synthetic bags with known content: FK, metrics, plots, compare, errors."""
+"""sam-analyze on synthetic bags with known content: FK, metrics, plots, compare, errors, spans,
+coverage, gaps, the recorder's losses and the time axis."""
 
 from __future__ import annotations
 
@@ -8,11 +9,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sam_bags.analysis import analyse, load_run, system_com, tilt_from_quaternion
+from sam_bags.analysis import analyse, load_run, nominal_interval, stream_coverage, system_com, tilt_from_quaternion
 from sam_bags.analyze import analyze_command
-from sam_bags.bag import Bag
+from sam_bags.bag import Bag, BagWriter, TopicLoss, TopicSpec, format_losses
+from sam_bags.msgdefs import message_definition
 from sam_bags.plots import decimate
 from sam_bags.synthetic import write_synthetic_run
+
+WINCH, REF, ARM, IMU = '/sam/winch/joint_states', '/sam/platform/reference', '/sam/arm/joint_states', '/sam/platform/imu'
 
 
 @pytest.fixture(scope='module')
@@ -202,3 +206,147 @@ def test_a_simulation_time_bag_starting_at_t0_is_analysed_on_its_header_stamps(t
     data = load_run(Bag.open(tmp_path / 'sim'))
     assert data.time_source == 'header', data.notes
     assert not any('receive times' in n for n in data.notes)
+
+
+# ================================================================ real samples, coverage, losses, time axis
+def _copy_bag(src, dst, *, keep=lambda topic, t: True, custom_data=None):
+    """Write bag ``src`` again as ``dst`` with BagWriter, keeping the messages ``keep(topic, t)``
+    accepts (t: receive time [s] from the bag's first message)."""
+    bag = Bag.open(src)
+    with BagWriter(dst, custom_data=custom_data) as w:
+        tids = {name: w.add_topic(TopicSpec(name, info.msgtype, message_definition(info.msgtype),
+                                            tuple(info.offered_qos)))
+                for name, info in bag.topics.items()}
+        for m in bag.iter_messages():
+            if keep(m.topic, (m.log_time - bag.start_ns) * 1e-9):
+                w.write(tids[m.topic], m.log_time, m.data, m.publish_time)
+
+
+def test_metrics_start_at_the_latest_first_sample_and_end_at_the_earliest_last_one(tmp_path, capsys):
+    """Cable lengths from 0.5 s, the reference until 1.5 s, the rest 0..1.995 s (200 Hz): nothing
+    is held at a first or last value. The COM starts at the first cable length, the tracking
+    error spans 0.5..1.5 s (with a constant reference offset it stays exactly 5 mm), and
+    duration_s is the span where every input has samples."""
+    from sam_description.model import load_reduced_model
+
+    truth = write_synthetic_run(tmp_path / 'full', duration_s=2.0, rate_hz=200.0, ref_offset=(0.003, -0.004, 0.0))
+    _copy_bag(tmp_path / 'full', tmp_path / 'late',
+              keep=lambda topic, t: not ((topic == WINCH and t < 0.4975) or (topic == REF and t > 1.5025)))
+    res = analyse(load_run(Bag.open(tmp_path / 'late')))
+    m = res.metrics
+    assert (m['start_s'], m['end_s'], m['duration_s']) == (pytest.approx(0.5), pytest.approx(1.5), pytest.approx(1.0))
+    assert m['platform_samples'] == 300
+    assert m['spans']['com']['start_s'] == pytest.approx(0.5) and m['spans']['com']['end_s'] == pytest.approx(1.995)
+    assert m['spans']['com']['inputs'] == [WINCH, ARM]
+    assert (m['spans']['tracking']['start_s'], m['spans']['tracking']['end_s']) == (pytest.approx(0.5),
+                                                                                    pytest.approx(1.5))
+    assert m['spans']['tilt_imu']['start_s'] == 0.0  # one input: its own span
+    assert m['platform_tracking_max_m'] == pytest.approx(0.005, abs=1e-9)
+    assert m['platform_tracking_rmse_m'] == pytest.approx(0.005, abs=1e-9)
+    np.testing.assert_allclose(res.t_com, truth.t[100:], atol=1e-9)
+    com = system_com(load_reduced_model(), truth.x_p[100:], truth.q_arm[100:])
+    assert m['com_dx_max_abs_m'] == pytest.approx(np.max(np.abs(com[:, 0])), abs=1e-9)
+    assert m['com_dy_rmse_m'] == pytest.approx(np.sqrt(np.mean(com[:, 1] ** 2)), abs=1e-9)
+    assert any(n.startswith(f'{WINCH} starts 0.500 s after') for n in res.data.notes), res.data.notes
+    assert any(n.startswith(f'{REF} ends 0.495 s before') for n in res.data.notes), res.data.notes
+    assert not res.warnings  # late and early, but every stream complete over its own span
+    assert all(v == pytest.approx(100.0) for v in m['coverage_pct'].values())
+    # the CLI says the span
+    assert analyze_command(tmp_path / 'late', output=tmp_path / 'o', plots=False, progress=False) == 0
+    out = capsys.readouterr().out
+    assert 'metrics from 0.500 to 1.500 s' in out and 'duration (every input has samples) [s]' in out
+
+
+def test_a_gap_lowers_the_coverage_is_counted_and_warned_about(run, tmp_path, capsys):
+    """200 Hz for 2 s with the cable lengths of 0.8..0.995 s dropped: 360 of 400 samples (90 %),
+    one gap 0.795..1.000 s, no COM inside it; every other input 100 %, no gap. The complete bag:
+    no warning."""
+    write_synthetic_run(tmp_path / 'full', duration_s=2.0, rate_hz=200.0)
+    _copy_bag(tmp_path / 'full', tmp_path / 'gap', keep=lambda topic, t: not (topic == WINCH and 0.7975 < t < 0.9975))
+    assert analyze_command(tmp_path / 'gap', output=tmp_path / 'o', plots=False, progress=False) == 0
+    cap = capsys.readouterr()
+    report = json.loads((tmp_path / 'o' / 'metrics.json').read_text())
+    m = report['metrics']
+    assert m['coverage_pct'][WINCH] == pytest.approx(90.0)
+    assert m['streams'][WINCH]['samples'] == 360 and m['streams'][WINCH]['expected_samples'] == 400
+    assert m['streams'][WINCH]['rate_hz'] == pytest.approx(200.0)
+    g = m['gaps'][WINCH]
+    assert g['count'] == 1 and g['total_s'] == pytest.approx(0.205) and g['longest_s'] == pytest.approx(0.205)
+    assert g['intervals'] == [[pytest.approx(0.795), pytest.approx(1.0)]] and g['threshold_s'] == pytest.approx(0.05)
+    assert m['spans']['com']['samples'] == 360  # no COM from a platform position interpolated across the gap
+    for topic, cov in m['coverage_pct'].items():
+        if topic != WINCH:
+            assert cov == pytest.approx(100.0) and m['gaps'][topic]['count'] == 0, topic
+    warnings = [line for line in cap.err.splitlines() if line.startswith('WARNING')]
+    assert len(warnings) == 1 and len(report['warnings']) == 1, cap.err
+    assert warnings[0].startswith(f'WARNING (gap): {WINCH}: coverage 90.0 % (360 of 400 expected samples')
+    assert '1 gap(s) longer than 50 ms, 0.205 s in all' in warnings[0]
+    assert '90.00 %' in cap.out and '1 gap(s) > 50 ms, 0.205 s' in cap.out
+    # the complete run: every input 100 %, nothing to warn about, no loss record, none invented
+    path, _truth = run
+    assert analyze_command(path, output=tmp_path / 'o2', plots=False, progress=False) == 0
+    cap = capsys.readouterr()
+    m = json.loads((tmp_path / 'o2' / 'metrics.json').read_text())['metrics']
+    assert 'WARNING' not in cap.err and 'lost' not in cap.out + cap.err and 'losses' not in m
+    assert len(m['coverage_pct']) == 6 and all(v == pytest.approx(100.0) for v in m['coverage_pct'].values())
+
+
+def test_the_recorders_loss_record_is_warned_about_per_topic(tmp_path, capsys):
+    """metadata.yaml custom_data 'losses' (sam-record's record): a warning naming each topic with
+    lost messages, a note for a topic whose losses could not be counted, nothing for the others."""
+    write_synthetic_run(tmp_path / 'full', duration_s=0.5, rate_hz=200.0)
+    losses = {IMU: TopicLoss(7, 2), ARM: TopicLoss(0, 0, counted=False), WINCH: TopicLoss(0),
+              '/sam/winch/status': TopicLoss(3)}
+    _copy_bag(tmp_path / 'full', tmp_path / 'lossy', custom_data={'losses': format_losses(losses)})
+    assert Bag.open(tmp_path / 'lossy').losses == losses
+    assert analyze_command(tmp_path / 'lossy', output=tmp_path / 'o', plots=False, progress=False) == 0
+    cap = capsys.readouterr()
+    warnings = [line for line in cap.err.splitlines() if line.startswith('WARNING')]
+    assert warnings == [
+        (f"WARNING (lossy): {IMU} (an analysed input): the recorder lost messages: 7 message(s) missing from the "
+         "publisher's sequence numbers, 2 reported lost by DDS"),
+        ('WARNING (lossy): /sam/winch/status (not analysed): the recorder lost messages: 3 message(s) missing from '
+         "the publisher's sequence numbers")], cap.err
+    assert (f'note (lossy): {ARM}: lost messages not countable (several publishers); DDS reported none lost'
+            in cap.out)
+    report = json.loads((tmp_path / 'o' / 'metrics.json').read_text())
+    assert report['metrics']['losses'][IMU] == {'lost': 7, 'dds_lost': 2, 'counted': True, 'analysed': True}
+    assert report['metrics']['losses'][ARM]['counted'] is False
+    assert len(report['warnings']) == 2
+
+
+def test_mixed_clocks_fall_back_to_log_time_and_say_so(tmp_path, capsys):
+    """Sim-time stamps on the arm, IMU and ground truth, wall-clock stamps on the rest: the time
+    axis is the receive time, in the metrics and the report; the all-wall-clock run keeps the
+    header stamps."""
+    write_synthetic_run(tmp_path / 'mixed', duration_s=1.0, rate_hz=200.0, sim_time_topics=('arm', 'imu', 'ground_truth'))
+    write_synthetic_run(tmp_path / 'wall', duration_s=1.0, rate_hz=200.0, latency_ns=3_000_000)
+    assert analyze_command(tmp_path / 'mixed', compare=tmp_path / 'wall', output=tmp_path / 'o', plots=False,
+                           progress=False) == 0
+    out = capsys.readouterr().out
+    mixed, wall = json.loads((tmp_path / 'o' / 'metrics.json').read_text())['runs']
+    assert mixed['metrics']['time_axis'] == 'log_time' and mixed['time_source'] == 'log'
+    assert wall['metrics']['time_axis'] == 'header_stamp' and wall['time_source'] == 'header'
+    assert mixed['metrics']['time_origin_ns'] == 1_700_000_000_000_000_000 + 200_000  # the first receive time
+    assert wall['metrics']['time_origin_ns'] == 1_700_000_000_000_000_000  # the first stamp
+    assert 'mixed: time axis log_time: receive (log) times' in out
+    assert 'wall: time axis header_stamp: header stamps' in out
+    for r in (mixed, wall):
+        assert r['metrics']['duration_s'] == pytest.approx(0.995) and not r['warnings']
+        assert all(v == pytest.approx(100.0) for v in r['metrics']['coverage_pct'].values())
+
+
+def test_coverage_of_patterned_jittered_and_thinned_streams():
+    """The nominal rate survives interval patterns (4/6 ms: 200 Hz on a 2 ms step), receive-time
+    jitter and missing samples; missing samples lower the coverage, a long interval is a gap."""
+    rng = np.random.default_rng(3)
+    alternating = np.cumsum(np.tile([0.004, 0.006], 2000))
+    assert nominal_interval(alternating) == pytest.approx(0.005)
+    assert stream_coverage(alternating)['coverage_pct'] == pytest.approx(100.0)
+    jittered = np.sort(np.arange(20000) * 1e-3 + rng.normal(0.0, 50e-6, 20000))
+    assert stream_coverage(jittered)['coverage_pct'] == pytest.approx(100.0, abs=0.05)
+    thinned = np.arange(4000) * 0.005
+    thinned = thinned[np.arange(4000) % 20 != 7]  # 5 % missing, one at a time: no gap
+    c = stream_coverage(thinned)
+    assert c['coverage_pct'] == pytest.approx(95.0, abs=0.05) and c['gaps']['count'] == 0
+    assert stream_coverage(np.r_[0.0, 1.0])['coverage_pct'] is None  # too few samples to tell a rate
