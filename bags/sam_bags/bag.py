@@ -361,8 +361,13 @@ class TopicLoss(NamedTuple):
     counted: bool = True
 
     @property
+    def total(self) -> int:
+        """The messages lost: the sequence gaps (DDS's count is part of them) where counted."""
+        return max(self.lost, self.dds_lost) if self.counted else self.dds_lost
+
+    @property
     def any(self) -> bool:
-        return self.lost > 0 or self.dds_lost > 0
+        return self.total > 0
 
 
 def format_losses(losses: dict[str, TopicLoss]) -> str:

@@ -338,7 +338,7 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                 topics = sorted({t for t, _gid in self.incompatible})
                 d.level, d.message = DiagnosticStatus.WARN, f'a publisher not received on {", ".join(topics)}'
             elif st.lost:
-                topics = sorted(t.name for t in st.topics if t.lost or t.dds_lost)
+                topics = sorted(t.name for t in st.topics if t.total_lost)
                 d.level, d.message = DiagnosticStatus.WARN, f'{st.lost} messages lost on {", ".join(topics)}'
             else:
                 n = len(self.subscribed)
@@ -351,7 +351,8 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
             # per topic: what was written, what waits for the writer, what was sent and not received
             for t in st.topics:
                 lost = f'{t.lost}' if t.counted else 'not counted (several publishers)'
-                values[t.name] = f'written {t.written}, queued {t.queued}, lost {lost}, dds_lost {t.dds_lost}'
+                values[t.name] = (f'written {t.written}, queued {t.queued}, lost {lost}, dds_lost {t.dds_lost}, '
+                                  f'sequence {t.sequence}')
             d.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             arr = self._diag_type(status=[d])
             if self.sim_time:
@@ -461,8 +462,8 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
         if never:
             emit(f'[sam-record] WARNING: never saw a publisher on {", ".join(never)}')
     for t in recording.status().topics if rc == 0 else ():
-        if t.lost or t.dds_lost:  # on stderr, --quiet or not
-            print(f'[sam-record] WARNING: {t.name}: {t.lost + t.dds_lost} messages sent and not recorded '
+        if t.total_lost:  # on stderr, --quiet or not
+            print(f'[sam-record] WARNING: {t.name}: {t.total_lost} messages sent and not recorded '
                   '(raise --qos-depth, or lower --batch-window)', file=sys.stderr)
     return rc
 

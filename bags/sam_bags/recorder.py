@@ -47,14 +47,14 @@ class SequenceGaps:
     """
 
     def __init__(self) -> None:
-        self._last: list[int] = []
+        self.last: list[int] = []  #: per topic, the last sequence number seen
         self.lost: list[int] = []
         self.counted: list[bool] = []
         self.dds_lost: list[int] = []
         self._publishers: list[Callable[[], int] | None] = []
 
     def add_topic(self, publishers: Callable[[], int] | None = None) -> None:
-        self._last.append(0)
+        self.last.append(0)
         self.lost.append(0)
         self.counted.append(True)
         self.dds_lost.append(0)
@@ -62,8 +62,8 @@ class SequenceGaps:
 
     def see(self, tid: int, seq: int) -> None:
         """One message of topic ``tid`` with its publisher's sequence number (0: unknown)."""
-        last = self._last[tid]
-        self._last[tid] = seq
+        last = self.last[tid]
+        self.last[tid] = seq
         if not seq or not last or seq == last + 1 or not self.counted[tid]:
             return
         count = self._publishers[tid]
@@ -86,10 +86,16 @@ class TopicStatus:
     lost: int = 0  #: sent and not received (gaps in the publisher's sequence numbers)
     counted: bool = True  #: False: several publishers, ``lost`` not countable
     dds_lost: int = 0  #: DDS's own message-lost count
+    sequence: int = 0  #: the publisher's number of the last message received (0: none or unknown)
 
     @property
     def queued(self) -> int:
         return self.received - self.written
+
+    @property
+    def total_lost(self) -> int:
+        """Sent and not received (see :attr:`sam_bags.bag.TopicLoss.total`)."""
+        return TopicLoss(self.lost, self.dds_lost, self.counted).total
 
 
 @dataclass(frozen=True)
@@ -112,7 +118,7 @@ class Status:
 
     @property
     def lost(self) -> int:
-        return sum(t.lost + t.dds_lost for t in self.topics)
+        return sum(t.total_lost for t in self.topics)
 
     def line(self, *, max_topics: int = 8) -> str:
         """One status line: totals, then per topic ``name count (rate)``; losses first, always shown."""
@@ -126,11 +132,11 @@ class Status:
             s = f'{t.name} {t.written} ({t.rate_hz:.0f}/s)'
             if t.queued > BATCH:
                 s += f' queue {t.queued}'
-            if t.lost or t.dds_lost:
-                s += f' LOST {t.lost + t.dds_lost}'
+            if t.total_lost:
+                s += f' LOST {t.total_lost}'
             return s
 
-        shown = sorted(self.topics, key=lambda t: -(t.lost + t.dds_lost))[:max_topics] if self.lost \
+        shown = sorted(self.topics, key=lambda t: -t.total_lost)[:max_topics] if self.lost \
             else self.topics[:max_topics]
         tops = ' | '.join(one(t) for t in shown)
         more = f' | +{len(self.topics) - max_topics} topics' if len(self.topics) > max_topics else ''
@@ -286,11 +292,11 @@ class Recording:
             nbytes, chunks, files = self.writer.bytes_written, self.writer.chunks_closed, len(self.writer.files)
             flushed = self.writer.messages_flushed
             g = self.gaps
-            lost, counted, dds_lost = list(g.lost), list(g.counted), list(g.dds_lost)
+            lost, counted, dds_lost, seqs = list(g.lost), list(g.counted), list(g.dds_lost), list(g.last)
         t_last, last = self._last
         dt = max(now - t_last, 1e-9)
         rates = [(r - (last[i] if i < len(last) else 0)) / dt for i, r in enumerate(received)]
         self._last = (now, received)
-        topics = tuple(TopicStatus(n, received[i], written[i], rates[i], lost[i], counted[i], dds_lost[i])
+        topics = tuple(TopicStatus(n, received[i], written[i], rates[i], lost[i], counted[i], dds_lost[i], seqs[i])
                        for i, n in enumerate(names))
         return Status(now - self._t0, sum(received), sum(written), nbytes, sum(rates), topics, chunks, files, flushed)
