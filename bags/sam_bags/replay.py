@@ -157,12 +157,14 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
                 return node.get_clock().now().nanoseconds * 1e-9
 
         pubs = {}
+        from sam_description.sent import CountedPublisher, sent_values
+
         for t in names:
             info = bag.topics[t]
             prof = adapted_profile(info.offered_qos, depth=qos_depth) if info.offered_qos else None
             qos = qos_from_dict(prof, depth=qos_depth) if prof else qos_from_dict({}, depth=qos_depth)
             try:
-                pubs[t] = node.create_publisher(classes[t], remaps.get(t, t), qos)
+                pubs[t] = node.create_publisher(classes[t], remaps.get(t, t), qos, publisher_class=CountedPublisher)
             except Exception as exc:  # noqa: BLE001 - e.g. an invalid remapped name: one clear line
                 return err(f'cannot publish {t} as {remaps.get(t, t)}: {exc}'.replace('\n', ' '))
             if not quiet:
@@ -206,7 +208,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
                                   message=f'playing {bag_path.name} x{rate:g}')
             values = {'bag_time_s': f'{played:.3f}', 'bag_duration_s': f'{bag.duration_s:.3f}',
                       'messages_published': n, 'topics': len(pubs), 'rate': rate, 'loop': loop}
-            st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()] + sent_values(node)
             arr = DiagnosticArray(status=[st])
             arr.header.stamp = node.get_clock().now().to_msg()
             diag_pub.publish(arr)

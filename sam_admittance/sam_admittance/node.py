@@ -57,6 +57,8 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_description.cli import quiet_after_shutdown, run_node
+from sam_description.qos import PUBLISH_QOS
+from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
     MAX_PRIORITY,
@@ -89,7 +91,6 @@ RATE_CHECK_FACTOR = 1.5
 #: the rate of the timer that detects a stale force and then publishes held references [Hz]
 #: (at most rate_hz); while forces arrive, each one is a step and publishes its reference
 HOLD_WATCHDOG_HZ = 50.0
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class AdmittanceNode(Node):
@@ -155,8 +156,10 @@ class AdmittanceNode(Node):
         self._sim = bool(self.get_parameter('use_sim_time').value)
         self._inputs: deque[tuple[int, Any, Any]] = deque()  # sim time: (stamp [ns], apply, msg) in arrival order
         self._force_ns = -1  # stamp of the last force received [ns]
-        self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', COMMAND_QOS)
-        self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS)
+        self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', PUBLISH_QOS,
+                                             publisher_class=CountedPublisher)
+        self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', PUBLISH_QOS,
+                                             publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
         # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py); both outputs are packed the same way
@@ -470,7 +473,7 @@ class AdmittanceNode(Node):
                   'rate_mismatch': self._rate_mismatch or 'no',
                   'winches_enabled': self.winches_enabled, 'position': self.core.x.round(5).tolist(),
                   'lengths': self.core.state.lengths.round(5).tolist()}
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()] + sent_values(self)
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(arr)

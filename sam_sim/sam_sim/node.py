@@ -114,9 +114,10 @@ from rcl_interfaces.msg import (
 )
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import exit_if_help, spin_node
+from sam_description.qos import PUBLISH_QOS
+from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
     MAX_PRIORITY,
@@ -251,11 +252,11 @@ class SimNode(Node):
         self._sync_every = 0
         self._progress = (0.0, 0.0)  # wall [s], sim [s] at the last progress line
 
-        best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', 10)
-        self.pub_imu = self.create_publisher(Imu, 'platform/imu', best_effort)
-        self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', 10)
-        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
+        counted = {'publisher_class': CountedPublisher}  # their counts go on /diagnostics (sent = recorded)
+        self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', PUBLISH_QOS, **counted)
+        self.pub_imu = self.create_publisher(Imu, 'platform/imu', PUBLISH_QOS, **counted)
+        self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', PUBLISH_QOS, **counted)
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10, **counted)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
         # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
@@ -771,6 +772,7 @@ class SimNode(Node):
             KeyValue(key='command_steps', value=str(self.command_steps)),
             KeyValue(key='commands_missed', value=str(self.commands_missed)),
             *self._command_interval_values(),
+            *sent_values(self),
             KeyValue(key='hold_events', value=str(self.sim.hold_events)),
             KeyValue(key='commands_rejected', value=str(self.sim.commands_rejected)),
             KeyValue(key='fk_failures', value=str(ph.fk_failures)),

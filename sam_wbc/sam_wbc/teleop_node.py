@@ -87,6 +87,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help, spin_node
+from sam_description.qos import PUBLISH_DEPTH
+from sam_description.sent import CountedPublisher, sent_values
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
@@ -120,9 +122,7 @@ THROTTLE_S = 1.0
 
 #: High-rate state: keep-last 1, best effort (DESIGN §4); it also matches reliable publishers.
 STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-#: Commands: reliable. The target is a state, not a queue: only the newest one matters.
-TARGET_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-#: Same as ``joy``'s publisher (reliable, depth 10): a deadman release must not be dropped.
+#: The joystick subscription: reliable (a deadman release must not be dropped), depth 10 like ROS ``joy``'s publisher.
 JOY_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -341,7 +341,7 @@ def diagnostic(node: Node, level: bytes, message: str, values: dict[str, Any]) -
     arr.header.stamp = node.get_clock().now().to_msg()
     st = DiagnosticStatus(level=level, name=f'{node.get_name()}', message=message,
                           hardware_id=node.get_fully_qualified_name())
-    st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+    st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()] + sent_values(node)
     arr.status = [st]
     return arr
 
@@ -439,9 +439,11 @@ class TeleopNode(Node):
         self.rejected_joy = 0
         self.rejected_state = 0
 
-        # stamped mode: up to lead_s of targets in flight, none may be dropped
-        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, TARGET_QOS if not self.stamped else QoSProfile(
-            depth=int(self.lead_s * self.rate_hz) + 10, reliability=ReliabilityPolicy.RELIABLE))
+        # the publishers' history (sam_description.qos); stamped mode: up to lead_s of targets in
+        # flight, none may be dropped
+        depth = max(PUBLISH_DEPTH, int(self.lead_s * self.rate_hz) + 10 if self.stamped else 0)
+        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, QoSProfile(
+            depth=depth, reliability=ReliabilityPolicy.RELIABLE), publisher_class=CountedPublisher)
         self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         deep = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)  # stamped mode: none may be lost

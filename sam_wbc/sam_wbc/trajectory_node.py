@@ -65,6 +65,8 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help
+from sam_description.qos import PUBLISH_DEPTH
+from sam_description.sent import CountedPublisher
 
 from sam_description import load_config
 from sam_msgs.msg import WbcState
@@ -74,7 +76,6 @@ from .teleop_node import (
     NAMESPACE,
     STATE_QOS,
     STATE_TOPIC,
-    TARGET_QOS,
     TARGET_TOPIC,
     THROTTLE_S,
     ParamSpec,
@@ -171,10 +172,11 @@ class TrajectoryNode(Node):
         self._where: tuple[int, str] | None = None
         self._last_position: np.ndarray | None = None
         self._last_sample: Any = None
-        # targets sent ahead are several in flight: all of them kept until delivered
-        qos = TARGET_QOS if self.lead_s == 0.0 else QoSProfile(
-            depth=int(self.lead_s * self.rate_hz) + 10, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, qos)
+        # the publishers' history (sam_description.qos), and deeper if more targets sent ahead are
+        # in flight: all of them kept until delivered
+        qos = QoSProfile(depth=max(PUBLISH_DEPTH, int(self.lead_s * self.rate_hz) + 10),
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, qos, publisher_class=CountedPublisher)
         self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # anchoring at a given time: every state in order (best effort keep-last-1 may skip the one

@@ -46,6 +46,8 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import detach_time_source, exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
+from sam_description.qos import PUBLISH_QOS
+from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import RawInput, clock_ns
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -158,8 +160,9 @@ class WinchDriverNode(Node):
                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
             detach_time_source(self)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', reliable)
-        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable)
+        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', PUBLISH_QOS,
+                                                publisher_class=CountedPublisher)
+        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', PUBLISH_QOS, publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
         # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
@@ -386,6 +389,7 @@ class WinchDriverNode(Node):
         bus.values = [KeyValue(key=k, value=v) for k, v in (
             ('mode', st.mode.value), ('bus_load_pct', f'{100 * st.bus_load:.1f}'), ('cycles', str(st.cycles)),
             ('late_cycles', str(st.late_cycles)), ('sync_period_s', f'{self.config.sync_period_s:g}'))]
+        bus.values += sent_values(self)
         arr.status.append(bus)
         return arr
 
