@@ -64,7 +64,7 @@ class RunConfig:
     record: bool = True
     #: SCHED_FIFO priority of every process of the graph (every thread of sam-can-hub, sam-sim,
     #: sam-winch-driver, sam-admittance, sam-wbc through their own parameters; what the run starts
-    #: later one below, through :attr:`Graph.realtime_priority`; not sam-record), None = 20 where this process
+    #: later one below, through :attr:`Graph.realtime_priority`; sam-record one below too), None = 20 where this process
     #: may use SCHED_FIFO, else 0 (normal scheduling). One priority for all: SCHED_FIFO does not preempt
     #: within a priority, so each process runs until it blocks on its next message, and none
     #: starves another (with the driver's ROS side below the rest, its winch states and status
@@ -167,6 +167,41 @@ class Monitor:
         with self.lock:
             d = self.diagnostics.get(name)
             return dict(d) if d is not None else None
+
+    def sent(self) -> dict[str, int]:
+        """``{topic: messages sent}`` from the last /diagnostics of every node (``sent <topic>``
+        keys, sam_description.sent); a topic reported by two statuses is an error."""
+        from sam_description.sent import parse_sent
+
+        out: dict[str, int] = {}
+        with self.lock:
+            for name, d in self.diagnostics.items():
+                for topic, n in parse_sent({k: v for k, v in d.items() if isinstance(v, str)}).items():
+                    if topic in out:
+                        msg = f'{topic} is reported sent by two nodes (the second: {name})'
+                        raise RuntimeError(msg)
+                    out[topic] = n
+        return out
+
+    def recorded_sequence(self, topic: str, recorder: str = 'sam_record: bag recorder') -> int:
+        """The publisher's number of the last message of ``topic`` sam-record reported receiving."""
+        import re
+
+        d = self.diagnostic(recorder) or {}
+        m = re.search(r'sequence (\d+)', str(d.get(topic, '')))
+        return int(m.group(1)) if m else 0
+
+    def counted_window(self, topics: Sequence[str], timeout: float = 120.0) -> dict[str, int]:
+        """The publishers' counts of ``topics`` (``{topic: messages sent}``), from a report newer
+        than this call for each, returned once sam-record has received every message counted:
+        a bag closed after that must hold all of them (:mod:`sam_bags.completeness`)."""
+        before = self.sent()
+        wait_for(lambda: all(self.sent().get(t, 0) > before.get(t, 0) for t in topics), timeout, interval=0.1,
+                 message=f'a newer /diagnostics count of each of {", ".join(topics)}')
+        sent = {t: n for t, n in self.sent().items() if t in topics}
+        wait_for(lambda: all(self.recorded_sequence(t) >= n for t, n in sent.items()), timeout, interval=0.1,
+                 message='sam-record to receive every message counted')
+        return sent
 
     def _spin(self) -> None:
         while not self._stop.is_set() and self.context.ok():
@@ -338,12 +373,14 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         p['hub'] = graph.start('sam-can-hub', '--port', str(port), '--realtime-priority', str(prio), name='sam-can-hub',
                                ready=r'ws://127\.0\.0\.1')
     if bag_dir is not None and run.record:
-        # normally scheduled: it takes ~3000 messages/s in bursts (each drain of its queues), which
-        # would push the loop's CPUs into the kernel's real-time throttle; its queues (1000 deep)
-        # absorb the delays
+        # one below the loop where it runs SCHED_FIFO: normally scheduled beside a busy machine it
+        # got too little of what the loop leaves (a third of the 500 Hz topics lost with a busy
+        # loop per core); it takes its subscriptions every 10 ms, ~15-20 % of a core, and waits
+        # in between, so it never delays the loop, and the publishers' histories (2 s at 500 Hz,
+        # sam_description.qos) cover its waits
         p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5',
                                   *(['--ros-args', *ros_params(sim_time)] if sim_time else []), name='sam-record',
-                                  ready=r'(?i)record')
+                                  ready=r'(?i)record', realtime_priority=max(prio - 1, 1) if prio else 0)
     recording = bag_dir is not None and run.record
     sim: dict[str, Any] = {'mode': 'lockstep' if run.sim_time else 'real_time', 'rate_hz': run.control_rate_hz,
                            'realtime_priority': prio}

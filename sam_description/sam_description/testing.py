@@ -6,6 +6,8 @@
 - :class:`EntryPointProcess`: start a console script (``sam-sim``, ...) from the venv as a
   subprocess, capture its output, and always end it by its own PID.
 - :func:`spin_until`: spin rclpy executors until a condition holds, with a timeout.
+- :func:`busy_loops`: a normally scheduled busy loop per core beside a test (the loaded machine
+  the stack's figures must hold on), each ended by its PID.
 
 The root ``conftest.py`` turns these into fixtures (``ros_context``, ``spawn``).
 """
@@ -21,7 +23,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -89,6 +92,20 @@ def spin_until(executor: Any, condition: Callable[[], Any], timeout: float, *,
             executor.spin_once(timeout_sec=0.01)
         else:
             rclpy.spin_once(executor, timeout_sec=0.01)
+
+
+@contextmanager
+def busy_loops(n: int | None = None) -> Iterator[list[int]]:
+    """Run ``n`` (default: one per CPU) normally scheduled ``while True: pass`` processes; yield their PIDs."""
+    procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'], stdin=subprocess.DEVNULL)
+             for _ in range((os.cpu_count() or 1) if n is None else n)]
+    try:
+        yield [p.pid for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+        for p in procs:
+            p.wait()
 
 
 def venv_bin(name: str) -> Path:

@@ -1,0 +1,124 @@
+"""The demo's graph recorded by sam-record beside a busy loop on every core: sent = recorded, per topic.
+
+Every node reports on ``/diagnostics`` how many messages it has sent on each topic
+(``sam_description.sent``); sam-record writes each message's publication sequence number into the
+bag. After the run, for each topic under ``/sam``, the bag (read with ``mcap``, not our reader)
+must hold every number from the first it recorded up to the count the publisher last reported:
+nothing sent in that window is missing. The window starts at the topic's first message on
+simulation time (the simulator starts paused until the recorder has subscribed); on the wall
+clock the recorder subscribes once it discovers a publisher, so a topic's first messages may
+precede it and the window starts at the first one recorded. Every message then decodes with
+``rosbags`` and with ``mcap_ros2``.
+
+Both graphs run with a normally scheduled busy loop per core beside them
+(``sam_description.testing.busy_loops``): the machine a user runs the demo on is rarely idle.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / 'tools'))
+
+from sam_bags.bag import Bag
+from sam_bags.completeness import completeness
+from sam_description.testing import busy_loops, wait_for
+from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
+
+pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(900)]
+
+#: every topic the loop publishes under /sam (and sam-record records by default)
+LOOP_TOPICS = ('/sam/arm/joint_states', '/sam/platform/imu', '/sam/sim/ground_truth', '/sam/arm/effort_command',
+               '/sam/wbc/platform_force', '/sam/wbc/state', '/sam/platform/reference', '/sam/winch/command',
+               '/sam/winch/joint_states', '/sam/winch/status', '/sam/ee/target_pose')
+TARGETS = '/sam/ee/target_pose'
+
+
+@pytest.fixture
+def monitor():
+    m = Monitor()
+    try:
+        yield m
+    finally:
+        m.close()
+
+
+def _trajectory(sim_time: bool, duration_s: float) -> list[str]:
+    return ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.05', '-p', f'duration_s:={duration_s}', '-p',
+            'repetitions:=1', '-p', 'start_delay_s:=0.2', '-p', 'hold_final:=false',
+            *(['-p', 'use_sim_time:=true'] if sim_time else [])]
+
+
+def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration_s: float) -> tuple[Path, dict]:
+    """Run the loop + a trajectory with the recorder, beside a busy loop per core; return the bag
+    and the publishers' last reported counts (taken while the recorder still runs)."""
+    bag = tmp_path / 'bag'
+    with busy_loops(), Graph(tmp_path / 'logs', say=lambda m: None) as g:
+        procs = start_closed_loop(g, run, bag, monitor, timeout=300)
+        traj = g.start('sam-trajectory', '--ros-args', *_trajectory(run.sim_time, duration_s), name='sam-trajectory',
+                       ready=r"trajectory '")
+        assert wait_exit(traj, 600) == 0, traj.output()[-2000:]
+        # the counts reported after the trajectory ended (its own last report came before its
+        # exit, and counts its last target): the window covers the whole path
+        sent = monitor.counted_window([t for t in LOOP_TOPICS if t != TARGETS])
+        sent[TARGETS] = monitor.sent()[TARGETS]
+        wait_for(lambda: monitor.recorded_sequence(TARGETS) >= sent[TARGETS], 60, interval=0.1,
+                 message=f'sam-record to receive {TARGETS} number {sent[TARGETS]}')
+        g.stop(traj)
+        assert not g.dead(), [p.name for p in g.dead()]
+        assert g.stop(procs['record']) == 0, procs['record'].output()[-3000:]
+        g.stop_all()
+    return bag, sent
+
+
+def _assert_complete(bag: Path, sent: dict) -> dict:
+    assert set(sent) == set(LOOP_TOPICS), sorted(set(LOOP_TOPICS) - set(sent))
+    report = completeness(bag, sent)
+    lines = '\n'.join(c.line() for c in report.values())
+    assert all(c.missing == 0 and not c.ambiguous for c in report.values()), lines
+    assert all(c.recorded > 0 for c in report.values()), lines
+    losses = Bag.open(bag).losses  # the recorder's own count agrees: nothing lost
+    assert losses and not any(v.any for v in losses.values()), losses
+    return report
+
+
+def _assert_every_message_decodes(bag: Path) -> int:
+    """rosbags' deserializer and mcap_ros2's decoder on every message of the bag; return the count."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    n_rosbags = 0
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            n_rosbags += 1
+    n_mcap = 0
+    for f in sorted(bag.glob('*.mcap')):
+        with f.open('rb') as fh:
+            for _s, _c, _m, _decoded in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                n_mcap += 1
+    assert n_rosbags == n_mcap == Bag.open(bag).message_count > 0
+    return n_mcap
+
+
+def test_sim_time_graph_records_every_message_sent(tmp_path: Path, monitor: Monitor) -> None:
+    bag, sent = _record_the_graph(tmp_path, monitor, RunConfig('complete', record=True), 2.0)
+    report = _assert_complete(bag, sent)
+    # the simulation started once the recorder had subscribed: its topics from their first message
+    for topic in ('/sam/arm/joint_states', '/sam/platform/imu', '/sam/sim/ground_truth'):
+        assert report[topic].first == 1, report[topic].line()
+    assert report['/sam/arm/joint_states'].sent > 1000  # more than 2 s of simulation at 500 Hz
+    _assert_every_message_decodes(bag)
+
+
+def test_real_time_graph_records_every_message_sent(tmp_path: Path, monitor: Monitor) -> None:
+    run = RunConfig('complete_rt', record=True, sim_time=False)  # 500 Hz, SCHED_FIFO where permitted
+    bag, sent = _record_the_graph(tmp_path, monitor, run, 10.0)
+    report = _assert_complete(bag, sent)
+    assert report['/sam/arm/joint_states'].sent > 5000  # more than 10 s at 500 Hz
+    _assert_every_message_decodes(bag)
