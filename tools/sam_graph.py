@@ -196,8 +196,20 @@ class Monitor:
         than this call for each, returned once sam-record has received every message counted:
         a bag closed after that must hold all of them (:mod:`sam_bags.completeness`)."""
         before = self.sent()
-        wait_for(lambda: all(self.sent().get(t, 0) > before.get(t, 0) for t in topics), timeout, interval=0.1,
-                 message=f'a newer /diagnostics count of each of {", ".join(topics)}')
+
+        def newer() -> bool:
+            now = self.sent()
+            return all(now.get(t, 0) > before.get(t, 0) for t in topics)
+        try:
+            wait_for(newer, timeout, interval=0.1)
+        except TimeoutError:
+            now = self.sent()
+            stale = [f'{t} ({before.get(t, "never")} -> {now.get(t, "never")})' for t in topics
+                     if now.get(t, 0) <= before.get(t, 0)]
+            sim = self.diagnostic('sam_sim') or {}
+            msg = (f'no newer /diagnostics count within {timeout} s of: {", ".join(stale)}; sam-sim last said '
+                   f'{sim.get("message")!r} at sim time {sim.get("sim_time_s")} s (waiting for: {sim.get("waiting_for")})')
+            raise TimeoutError(msg) from None
         sent = {t: n for t, n in self.sent().items() if t in topics}
         wait_for(lambda: all(self.recorded_sequence(t) >= n for t, n in sent.items()), timeout, interval=0.1,
                  message='sam-record to receive every message counted')
