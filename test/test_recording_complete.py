@@ -8,7 +8,8 @@ nothing sent in that window is missing. The window starts at the topic's first m
 simulation time (the simulator starts paused until the recorder has subscribed); on the wall
 clock the recorder subscribes once it discovers a publisher, so a topic's first messages may
 precede it and the window starts at the first one recorded. Every message then decodes with
-``rosbags`` and with ``mcap_ros2``.
+``rosbags`` and with ``mcap_ros2``, and each file is as ``ros2 bag`` writes it (log-time order,
+summary counts, the 'rosbag2' metadata record with the final counts).
 
 Both graphs run with a normally scheduled busy loop per core beside them
 (``sam_description.testing.busy_loops``): the machine a user runs the demo on is rarely idle.
@@ -106,6 +107,36 @@ def _assert_every_message_decodes(bag: Path) -> int:
     return n_mcap
 
 
+def _assert_mcap_as_ros2_bag_writes_it(bag: Path) -> None:
+    """Per file, read with ``mcap``: messages in log-time order, the summary's counts those of the
+    messages, the last 'rosbag2' metadata record with the bag's final counts (as ``ros2 bag``)."""
+    import yaml
+    from mcap.reader import make_reader
+
+    files = sorted(bag.glob('*.mcap'))
+    totals: dict[str, int] = {}
+    for f in files:
+        with f.open('rb') as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            counts: dict[int, int] = {}
+            last = -1
+            for _s, channel, message in reader.iter_messages(log_time_order=False):  # as written
+                assert message.log_time >= last, (f.name, channel.topic, message.log_time, last)
+                last = message.log_time
+                counts[channel.id] = counts.get(channel.id, 0) + 1
+            assert dict(summary.statistics.channel_message_counts) == counts
+            assert summary.statistics.message_count == sum(counts.values())
+            for cid, n in counts.items():
+                totals[summary.channels[cid].topic] = totals.get(summary.channels[cid].topic, 0) + n
+            records = [r for r in reader.iter_metadata() if r.name == 'rosbag2']
+        assert records, f.name
+    inner = yaml.safe_load(records[-1].metadata['serialized_metadata'])
+    assert {t['topic_metadata']['name']: t['message_count'] for t in inner['topics_with_message_count']} == totals
+    assert inner['message_count'] == sum(totals.values())
+    assert 'losses' in inner['custom_data']
+
+
 def test_sim_time_graph_records_every_message_sent(tmp_path: Path, monitor: Monitor) -> None:
     bag, sent = _record_the_graph(tmp_path, monitor, RunConfig('complete', record=True), 2.0)
     report = _assert_complete(bag, sent)
@@ -114,11 +145,13 @@ def test_sim_time_graph_records_every_message_sent(tmp_path: Path, monitor: Moni
         assert report[topic].first == 1, report[topic].line()
     assert report['/sam/arm/joint_states'].sent > 1000  # more than 2 s of simulation at 500 Hz
     _assert_every_message_decodes(bag)
+    _assert_mcap_as_ros2_bag_writes_it(bag)
 
 
 def test_real_time_graph_records_every_message_sent(tmp_path: Path, monitor: Monitor) -> None:
-    run = RunConfig('complete_rt', record=True, sim_time=False)  # 500 Hz, SCHED_FIFO where permitted
+    run = RunConfig('complete_rt', record=True, sim_time=False)  # 500 Hz, SCHED_FIFO where permitted (the recorder too)
     bag, sent = _record_the_graph(tmp_path, monitor, run, 10.0)
     report = _assert_complete(bag, sent)
     assert report['/sam/arm/joint_states'].sent > 5000  # more than 10 s at 500 Hz
     _assert_every_message_decodes(bag)
+    _assert_mcap_as_ros2_bag_writes_it(bag)

@@ -97,9 +97,13 @@ class _Taker:
 
     #: clock messages kept to match receive times against (a few batches of a 1 kHz clock)
     CLOCK_HISTORY = 256
+    #: see __call__ [ns]
+    MARK_MARGIN_NS = 5_000_000
 
-    def __init__(self, put: Callable[[int, int, int, bytes], None]) -> None:
+    def __init__(self, put: Callable[[int, int, int, bytes, int], None],
+                 mark: Callable[[int], None] | None = None) -> None:
         self.put = put
+        self.mark = mark
         self.peers: list[tuple[int, object]] = []  #: (topic id, subscription), appended by discovery
         self.clock_sub: object | None = None
         self._clock_recv: list[int] = []  #: receive times [ns] of the recent /clock messages, ascending
@@ -145,6 +149,10 @@ class _Taker:
 
     def __call__(self) -> None:
         with self._lock:  # the taker thread, and the final take at stop
+            # every message received before this instant is in its subscription's queue by the
+            # time the take reaches it (the margin: between the middleware's receive stamp and
+            # its queue), so once all are taken, nothing received before it can come any more
+            complete = time.time_ns() - self.MARK_MARGIN_NS
             if self.clock_sub is not None:
                 self._take_clock()
             put = self.put
@@ -156,6 +164,8 @@ class _Taker:
                         info.get('publication_sequence_number') or 0)
             if self.clock_sub is not None:
                 self._take_clock()  # what came while the topics were taken, for the next batch
+            if self.mark is not None:
+                self.mark(self._sim_at(complete) if self.clock_sub is not None else complete)
 
 
 def _message_lost_event(sub) -> object | None:
@@ -407,7 +417,7 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
         print(f'ERROR: {exc}', file=sys.stderr)
         return 1
     recording = Recording(writer, poll_interval_s=batch_window_s)
-    taker = _Taker(recording.put)
+    taker = _Taker(recording.put, recording.mark)
     recording.pull = taker
     # Ctrl-C / SIGTERM end the loop below, and the subscriptions are emptied into the bag before
     # the node goes (rclpy's own handler would shut the context down first, and their last

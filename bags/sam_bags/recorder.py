@@ -30,8 +30,11 @@ from .bag import LOSSES_KEY, BagWriter, TopicLoss, TopicSpec, format_losses
 
 #: Most messages written per lock acquisition (bounds how long add_topic can wait).
 BATCH = 2000
-#: Messages are held this long (in receive time) to be written in time order [ns].
+#: Without :meth:`Recording.mark` (messages put by hand), they are held this long (in log time)
+#: to be written in time order [ns].
 REORDER_NS = 100_000_000
+#: The topic id of a :meth:`Recording.mark` in the queue.
+MARK = -1
 
 
 class SequenceGaps:
@@ -163,6 +166,7 @@ class Recording:
         self.gaps = SequenceGaps()
         self._seq = 0
         self._newest = 0
+        self._mark = -1  #: the highest Recording.mark (-1: none; then REORDER_NS applies)
         self._arrival = 0.0  # monotonic time of the last message taken from the queue
         self._lock = threading.Lock()
         self._received: list[int] = []
@@ -194,6 +198,11 @@ class Recording:
         self._received[tid] += 1
         self.gaps.see(tid, sequence)
         self._queue.append((tid, log_time, publish_time, data, sequence))
+
+    def mark(self, log_time: int) -> None:
+        """Every message with a log time below ``log_time`` has been put (the taker, after a take
+        of every subscription): those up to it can be written, any still to come is not older."""
+        self._queue.append((MARK, log_time, 0, b'', 0))
 
     def losses(self) -> dict[str, TopicLoss]:
         """Messages lost so far, per topic."""
@@ -239,19 +248,28 @@ class Recording:
     def _drain(self, *, flush: bool = False) -> None:
         """Move queued messages through the reorder buffer into the bag, oldest first.
 
-        Messages of different topics come slightly out of receive-time order (each wake-up
-        takes the topics one after the other); holding them for
-        ``REORDER_NS`` and writing in time order makes the file (and a split boundary)
-        strictly time-ordered, as readers that go file by file expect.
+        Messages of different topics come out of log-time order (each take goes through the
+        topics one after the other, and a late take finds older messages). They are held in a
+        heap and written in log-time order once a :meth:`mark` says nothing older can come (or,
+        without marks, once they are ``REORDER_NS`` older than the newest): the file (and a
+        split boundary) is in log-time order, as readers that go file by file expect.
         """
         q, heap, write = self._queue, self._heap, self.writer.write
         n = 0
         while q and n < BATCH:
             item = q.popleft()
+            if item[0] == MARK:
+                self._mark = max(self._mark, item[1])
+                continue
             self._seq += 1
             heapq.heappush(heap, (item[1], self._seq, item))
             self._newest = max(self._newest, item[1])
             n += 1
+        if self._mark >= 0:  # a taker marks what is complete: nothing older than it can come
+            while heap and (flush or heap[0][0] <= self._mark):
+                tid, log_time, pub_time, data, seq = heapq.heappop(heap)[2]
+                write(tid, log_time, data, pub_time, seq)
+            return
         now = time.monotonic()
         if n:
             self._arrival = now
