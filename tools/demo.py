@@ -165,6 +165,15 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
             deadline = time.monotonic() + settle_s
             _watch(g, progress, lambda: time.monotonic() >= deadline, settle_s + 10.0, 'the settling time')
         c1 = _wait_counters(monitor, c0)
+        # the loop's counts of what it sent, once the recorder has received all of it: the bag
+        # must hold every message (the processes a run added may have stopped reporting)
+        counted: dict[str, int] = {}
+        if 'record' in procs:
+            loop_topics = [t for t in monitor.sent() if t.startswith('/sam/') and t != '/sam/ee/target_pose']
+            try:
+                counted = monitor.counted_window(loop_topics, timeout=60.0)
+            except TimeoutError as exc:
+                say(f'run "{run.name}": the recording could not be checked against the counts sent: {exc}')
         # the recorder first: the bag ends with the settled loop, not with its shutdown
         rec_code = g.stop(procs['record']) if 'record' in procs else 0
         codes = {'sam-record': rec_code, **g.stop_all()}
@@ -181,6 +190,19 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
             f'simulator steps without a fresh effort command), {loop["overruns"]} simulator overruns')
     else:
         say(f'run "{run.name}": no simulator diagnostics received: missed cycles unknown')
+    if counted:
+        from sam_bags.completeness import completeness
+
+        report = completeness(bag, counted)
+        sent, missing = sum(c.sent for c in report.values()), sum(c.missing for c in report.values())
+        loop['recording'] = {'topics': len(report), 'sent': sent, 'missing': missing,
+                             'missing_by_topic': {t: c.missing for t, c in report.items() if c.missing}}
+        if missing:
+            say(f'run "{run.name}": WARNING: the bag lacks {missing} of the {sent} messages the loop sent: '
+                + '; '.join(c.line() for c in report.values() if c.missing))
+        else:
+            say(f'run "{run.name}": the bag holds every one of the {sent} messages the loop sent on '
+                f'{len(report)} topics (counted: the nodes\' sent counts against the sequence numbers in the bag)')
     say(f'run "{run.name}" done in {time.monotonic() - t0:.1f} s -> {bag}')
     return bag, loop
 
@@ -238,6 +260,10 @@ def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]],
         if loop:
             lines.append(f'{name}: {loop["missed_pct"]:.2f} % missed cycles over the run ({loop["missed_cycles"]} of '
                          f'{loop["sim_steps"]} simulator steps without a fresh effort command)')
+        rec = loop.get('recording') if loop else None
+        if rec:
+            lines.append(f'{name}: the bag lacks {rec["missing"]} of the {rec["sent"]} messages the loop sent on '
+                         f'{rec["topics"]} topics' + ('' if rec['missing'] else ' (complete)'))
     return lines
 
 
