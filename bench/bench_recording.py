@@ -9,7 +9,7 @@ with ``mcap``).
 - ``recorder_in_graph_loss_pct``: messages sent in the window and missing from the bag, over those
   sent, every topic under ``/sam`` together, on simulation time (the demo's graph). Goal 0.
 - ``recorder_in_graph_loss_pct_real_time``: the same on the real-time graph (SCHED_FIFO where
-  permitted, sam-record at the loop's priority).
+  permitted, sam-record normally scheduled).
 """
 
 from __future__ import annotations

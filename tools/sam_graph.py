@@ -64,7 +64,7 @@ class RunConfig:
     record: bool = True
     #: SCHED_FIFO priority of every process of the graph (every thread of sam-can-hub, sam-sim,
     #: sam-winch-driver, sam-admittance, sam-wbc through their own parameters; what the run starts
-    #: later one below, through :attr:`Graph.realtime_priority`; sam-record at it too), None = 20 where this process
+    #: later one below, through :attr:`Graph.realtime_priority`; not sam-record), None = 20 where this process
     #: may use SCHED_FIFO, else 0 (normal scheduling). One priority for all: SCHED_FIFO does not preempt
     #: within a priority, so each process runs until it blocks on its next message, and none
     #: starves another (with the driver's ROS side below the rest, its winch states and status
@@ -385,15 +385,13 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         p['hub'] = graph.start('sam-can-hub', '--port', str(port), '--realtime-priority', str(prio), name='sam-can-hub',
                                ready=r'ws://127\.0\.0\.1')
     if bag_dir is not None and run.record:
-        # at the loop's priority where it runs SCHED_FIFO. Normally scheduled beside a busy machine
-        # it got too little of what the loop leaves (a third of the 500 Hz topics lost with a busy
-        # loop per core); one below, it could still starve, and then the loop's DDS writers spent
-        # their CPUs resending to it (a reliable writer's repairs to a reader that does not
-        # acknowledge), which starved it further: the graph locked up, twice in eight runs. It
-        # takes its subscriptions every 10 ms (~15-20 % of a core) and waits in between.
+        # normally scheduled: at the loop's priority it cost the loop missed cycles, and the loop's
+        # reliable writers (SCHED_FIFO) resend to a reader that falls behind, which can starve it
+        # for good; beside a busy loop per core it then gets too little CPU to take everything the
+        # real-time graph sends (it counts what it misses: sam_bags.completeness, README)
         p['record'] = graph.start('sam-record', '-o', str(bag_dir), '--status-interval', '5',
                                   *(['--ros-args', *ros_params(sim_time)] if sim_time else []), name='sam-record',
-                                  ready=r'(?i)record', realtime_priority=prio)
+                                  ready=r'(?i)record', realtime_priority=0)
     recording = bag_dir is not None and run.record
     sim: dict[str, Any] = {'mode': 'lockstep' if run.sim_time else 'real_time', 'rate_hz': run.control_rate_hz,
                            'realtime_priority': prio}

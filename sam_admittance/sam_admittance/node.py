@@ -57,7 +57,6 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_description.cli import quiet_after_shutdown, run_node
-from sam_description.qos import PUBLISH_QOS
 from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
@@ -91,6 +90,7 @@ RATE_CHECK_FACTOR = 1.5
 #: the rate of the timer that detects a stale force and then publishes held references [Hz]
 #: (at most rate_hz); while forces arrive, each one is a step and publishes its reference
 HOLD_WATCHDOG_HZ = 50.0
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class AdmittanceNode(Node):
@@ -156,9 +156,9 @@ class AdmittanceNode(Node):
         self._sim = bool(self.get_parameter('use_sim_time').value)
         self._inputs: deque[tuple[int, Any, Any]] = deque()  # sim time: (stamp [ns], apply, msg) in arrival order
         self._force_ns = -1  # stamp of the last force received [ns]
-        self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', PUBLISH_QOS,
+        self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', COMMAND_QOS,
                                              publisher_class=CountedPublisher)
-        self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', PUBLISH_QOS,
+        self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS,
                                              publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost

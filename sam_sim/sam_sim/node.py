@@ -114,9 +114,9 @@ from rcl_interfaces.msg import (
 )
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import exit_if_help, spin_node
-from sam_description.qos import PUBLISH_QOS
 from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
@@ -252,10 +252,11 @@ class SimNode(Node):
         self._sync_every = 0
         self._progress = (0.0, 0.0)  # wall [s], sim [s] at the last progress line
 
+        best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         counted = {'publisher_class': CountedPublisher}  # their counts go on /diagnostics (sent = recorded)
-        self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', PUBLISH_QOS, **counted)
-        self.pub_imu = self.create_publisher(Imu, 'platform/imu', PUBLISH_QOS, **counted)
-        self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', PUBLISH_QOS, **counted)
+        self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', 10, **counted)
+        self.pub_imu = self.create_publisher(Imu, 'platform/imu', best_effort, **counted)
+        self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', 10, **counted)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10, **counted)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost

@@ -36,13 +36,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sam_description.cli import exit_if_help
-from sam_description.qos import PUBLISH_QOS
 from sam_description.sent import CountedPublisher
 from sensor_msgs.msg import Joy
 
 from .joy import JoyConfig, JoySample, JoystickReader, ReaderStatus
 from .teleop import ParameterError, TeleopError
-from .teleop_node import JOY_TOPIC, ParamSpec, ParamTable, diagnostic, run_node
+from .teleop_node import JOY_QOS, JOY_TOPIC, ParamSpec, ParamTable, diagnostic, run_node
 
 #: Repeats of the same device failure are logged at most this often [s].
 REPEAT_LOG_S = 10.0
@@ -81,7 +80,7 @@ class JoyNode(Node):
         values = self.params.values()
         config = joy_config(values)
         self.dev, self.frame_id = values['dev'], values['frame_id']
-        self.pub = self.create_publisher(Joy, JOY_TOPIC, PUBLISH_QOS, publisher_class=CountedPublisher)
+        self.pub = self.create_publisher(Joy, JOY_TOPIC, JOY_QOS, publisher_class=CountedPublisher)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._status = ReaderStatus('unavailable', f'not opened {self.dev} yet')
         self._repeat_logged = -1e9

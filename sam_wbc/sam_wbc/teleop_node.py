@@ -87,7 +87,6 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help, spin_node
-from sam_description.qos import PUBLISH_DEPTH
 from sam_description.sent import CountedPublisher, sent_values
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
@@ -439,9 +438,9 @@ class TeleopNode(Node):
         self.rejected_joy = 0
         self.rejected_state = 0
 
-        # the publishers' history (sam_description.qos); stamped mode: up to lead_s of targets in
-        # flight, none may be dropped
-        depth = max(PUBLISH_DEPTH, int(self.lead_s * self.rate_hz) + 10 if self.stamped else 0)
+        # reliable, keep-last 10 (the newest target is what counts); stamped mode: up to lead_s of
+        # targets in flight, none may be dropped
+        depth = int(self.lead_s * self.rate_hz) + 10 if self.stamped else 10
         self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, QoSProfile(
             depth=depth, reliability=ReliabilityPolicy.RELIABLE), publisher_class=CountedPublisher)
         self.target_topic = self.pub.topic_name

@@ -65,7 +65,6 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help
-from sam_description.qos import PUBLISH_DEPTH
 from sam_description.sent import CountedPublisher
 
 from sam_description import load_config
@@ -172,10 +171,8 @@ class TrajectoryNode(Node):
         self._where: tuple[int, str] | None = None
         self._last_position: np.ndarray | None = None
         self._last_sample: Any = None
-        # the publishers' history (sam_description.qos), and deeper if more targets sent ahead are
-        # in flight: all of them kept until delivered
-        qos = QoSProfile(depth=max(PUBLISH_DEPTH, int(self.lead_s * self.rate_hz) + 10),
-                         reliability=ReliabilityPolicy.RELIABLE)
+        # targets sent ahead are several in flight: all of them kept until delivered
+        qos = QoSProfile(depth=int(self.lead_s * self.rate_hz) + 10, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, qos, publisher_class=CountedPublisher)
         self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)

@@ -13,11 +13,10 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
   one-shot targets must not be lost; publishers must be reliable, rclpy's default). A stream of
   targets moves at the velocity its stamps say (:mod:`sam_wbc.target_velocity`), which the
   controller tracks (``target_velocity_feedforward``); stamp the poses with their sample times
-- pub ``arm/effort_command`` sensor_msgs/JointState names + effort
-- pub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p (each force is one
-  admittance step: sam-admittance's subscription keeps ``FORCE_QOS_DEPTH`` of them)
-- pub ``wbc/state`` sam_msgs/WbcState every ``state_decimation`` steps
-  (the three: ``sam_description.qos.PUBLISH_QOS``, reliable with a deep history for recorders)
+- pub ``arm/effort_command`` sensor_msgs/JointState names + effort (reliable, keep last 1)
+- pub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p (reliable, keep last
+  ``FORCE_QOS_DEPTH`` = 500: never dropped in a stall; every force is one admittance step)
+- pub ``wbc/state`` sam_msgs/WbcState every ``state_decimation`` steps (reliable, depth 10)
 - pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz), ``/robot_description``
   std_msgs/String (transient local)
 - service ``~/hold`` std_srvs/Trigger: freeze the EE target at the current pose.
@@ -70,7 +69,6 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sam_admittance.errors import AdmittanceError
 from sam_description.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
-from sam_description.qos import PUBLISH_QOS
 from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
@@ -101,6 +99,11 @@ from .target_velocity import TargetVelocity
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
+#: Depth of the platform-force queue (as sam-admittance's subscription): every force is one
+#: admittance step that the replay assumes, so none may be dropped in a stall (1 s at 500 Hz).
+FORCE_QOS_DEPTH = 500
+FORCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=FORCE_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TARGET_FRAME = 'hook'
@@ -219,11 +222,11 @@ class WbcNode(Node):
         self._replayed: list[int] = []
         self._unmatched = 0
         self._replay_failed = 0
-        self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', PUBLISH_QOS,
+        self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', COMMAND_QOS,
                                                 publisher_class=CountedPublisher)
-        self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', PUBLISH_QOS,
+        self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', FORCE_QOS,
                                                publisher_class=CountedPublisher)
-        self.pub_state = self.create_publisher(WbcState, 'wbc/state', PUBLISH_QOS, publisher_class=CountedPublisher)
+        self.pub_state = self.create_publisher(WbcState, 'wbc/state', STATE_QOS, publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS,
                                                      publisher_class=CountedPublisher)

@@ -46,7 +46,6 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sam_description.cli import detach_time_source, exit_if_help, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
-from sam_description.qos import PUBLISH_QOS
 from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import RawInput, clock_ns
 from sensor_msgs.msg import JointState
@@ -160,9 +159,9 @@ class WinchDriverNode(Node):
                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
             detach_time_source(self)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', PUBLISH_QOS,
+        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', reliable,
                                                 publisher_class=CountedPublisher)
-        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', PUBLISH_QOS, publisher_class=CountedPublisher)
+        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable, publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
         # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
         # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
