@@ -74,8 +74,10 @@ def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration
                  message=f'sam-record to receive {TARGETS} number {sent[TARGETS]}')
         g.stop(traj)
         assert not g.dead(), [p.name for p in g.dead()]
-        assert g.stop(procs['record']) == 0, procs['record'].output()[-3000:]
-        g.stop_all()
+        # the loop first (in reverse start order: the recorder after it), so that a recorder the
+        # loaded machine has left behind gets the CPU to write what it took before it closes
+        codes = g.stop_all()
+        assert codes['sam-record'] == 0, procs['record'].output()[-3000:]
     return bag, sent
 
 
