@@ -118,7 +118,9 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
 
     from .ros import qos_from_dict
 
-    rclpy.init(args=list(ros_args) if ros_args is not None else None)
+    from sam_description.cli import init_ros
+
+    init_ros(ros_args)
     node = rclpy.create_node('sam_replay')
     player: Player | None = None
     spinner: threading.Thread | None = None
@@ -223,7 +225,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
         if not quiet:
             print(f'[sam-replay] playing {bag_path} ({bag.duration_s - start_offset_s:.2f} s at x{rate:g}'
                   f'{", looping" if loop else ""})', flush=True)
-        # SIGTERM stops playback cleanly too (rclpy turns SIGINT into KeyboardInterrupt)
+        # SIGTERM stops playback cleanly too (SIGINT raises KeyboardInterrupt here, cli.init_ros)
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, lambda *_: player.stop() if player else None)
         stats = player.run()

@@ -1,14 +1,18 @@
-"""``--help`` for the ROS nodes' entry points (rclpy has none of its own).
+"""The ROS nodes' entry points: ``--help``, start-up, spinning, signals and a clean stop.
 
 Each node's ``main()`` calls :func:`exit_if_help` first: when ``-h``/``--help`` comes before any
 ``--ros-args``, it prints the node module's docstring (topics, parameters, services) and the
 standard ROS argument forms, and exits 0 without initialising ROS or opening any hardware.
+Then :func:`init_ros` (SIGINT and SIGTERM end the spin loop instead of interrupting it) and
+:func:`spin_node`; :func:`run_node` is the whole pattern.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 import textwrap
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -89,15 +93,57 @@ def make_executor(context: Any = None) -> Any:
     return EventsExecutor(context=context)
 
 
+#: set by SIGINT/SIGTERM once :func:`init_ros` handles them: the spin loops end
+STOP = threading.Event()
+#: whether a signal raises KeyboardInterrupt (until :func:`spin_node` starts its executor)
+_signals_raise = [True]
+
+
+def init_ros(args: Sequence[str] | None = None) -> None:
+    """``rclpy.init(args)``, with the stack's handling of SIGINT and SIGTERM (in the main thread).
+
+    rclpy's own handler shuts the context down from within the signal, whatever the executor is
+    doing, and Python raises KeyboardInterrupt at the next bytecode, which may be in one of the
+    executor's Python callbacks. rclpy's C++ ``EventsExecutor`` (7.1.6) interrupted like that
+    while it registers its node's entities (an exception out of ``spin_once``: the interrupt, or
+    "failed to initialize wait set" on the context shut down under it) keeps callbacks it no longer
+    tracks and aborts the process when it is destroyed ("Destroying callback manager with callbacks
+    remaining"), which a node stopped in its first milliseconds of spinning met.
+
+    Here the context stays up until the entry point shuts it down. A signal during start-up
+    raises KeyboardInterrupt as usual (start-up ends at once, no executor exists yet); once
+    :func:`spin_node` runs, a signal sets :data:`STOP` and nothing else: the spin loop ends within
+    its 0.1 s timeout, and the executor and the node are torn down outside any callback.
+    """
+    import rclpy
+
+    argv = list(args) if args is not None else None
+    if threading.current_thread() is not threading.main_thread():
+        rclpy.init(args=argv)  # signals are the main thread's: rclpy's default handling
+        return
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_signal)
+
+
+def _on_signal(signum: int, _frame: Any) -> None:
+    STOP.set()
+    if _signals_raise[0]:
+        raise KeyboardInterrupt
+
+
 def spin(executor: Any, until: Callable[[], bool] | None = None) -> None:
-    """Spin ``executor`` until its context shuts down (or ``until()`` is true).
+    """Spin ``executor`` until its context shuts down, a signal comes (:data:`STOP`) or ``until()``
+    is true.
 
     A loop of ``spin_once`` rather than ``spin()``: the Jazzy ``EventsExecutor``'s own ``spin()``
     delivers no callbacks (rclpy 7.1.6, seen here), its ``spin_once`` does.
     """
     import rclpy
 
-    while rclpy.ok() and not (until is not None and until()):
+    while rclpy.ok() and not STOP.is_set() and not (until is not None and until()):
         executor.spin_once(timeout_sec=0.1)
 
 
@@ -106,19 +152,16 @@ def spin_node(node: Any, until: Callable[[], bool] | None = None) -> None:
     entities when it ends, however it ends.
 
     The ``EventsExecutor`` registers a callback with rcl for every entity of its nodes; destroyed
-    with one still registered it aborts the process ("Destroying callback manager with callbacks
-    remaining"), e.g. when Ctrl-C lands between a node's destruction and the executor's.
+    with one still registered it aborts the process: from here on (see :func:`init_ros`) a
+    signal no longer raises, and the teardown steps are finished whatever interrupts them (a
+    node started without :func:`init_ros` still gets rclpy's KeyboardInterrupt).
     """
+    _signals_raise[0] = False
     executor = make_executor(node.context)
     try:
         executor.add_node(node)
         spin(executor, until)
     finally:
-        # Ctrl-C: rclpy's C handler shuts the context down at once (the loop ends), the Python
-        # KeyboardInterrupt comes at the next bytecode, which may be in here: a teardown it cut
-        # short left callbacks registered and the executor aborted the process when this frame
-        # released it (a clean-clone CI run, twice). Each step is finished whatever interrupts it;
-        # the interrupt is raised again after.
         interrupted = _finish(lambda: executor.remove_node(node))
         interrupted = _finish(executor.shutdown) or interrupted
         if interrupted:
@@ -152,7 +195,7 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
     from rclpy.executors import ExternalShutdownException
 
     exit_if_help(argv, prog, doc)
-    rclpy.init(args=list(argv) if argv is not None else None)
+    init_ros(argv)
     node = None
     rc = 0
     try:
@@ -162,8 +205,8 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
         pass
     except RuntimeError:
         # Ctrl-C/SIGINT landing inside rclpy's C++ message conversion surfaces as a RuntimeError
-        # ("Unable to convert call argument") after the context was shut down: a clean stop.
-        if rclpy.ok():
+        # ("Unable to convert call argument"): a clean stop.
+        if rclpy.ok() and not STOP.is_set():
             raise
     except errors as exc:
         print(f'ERROR: {prog}: {exc}', flush=True)

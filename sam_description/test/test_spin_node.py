@@ -1,12 +1,15 @@
-"""cli.spin_node: the executor lets go of the node however spinning ends, Ctrl-C in the teardown included.
+"""cli.init_ros and cli.spin_node: a node ends cleanly whenever SIGINT or SIGTERM comes.
 
-The EventsExecutor aborts the process when it is destroyed with callbacks still registered; a
-KeyboardInterrupt landing between the end of spinning and the executor's shutdown (rclpy's signal
-handler ends the loop at once, Python raises the interrupt at the next bytecode) once cut the
-teardown short in CI and the driver exited -6.
+rclpy's C++ EventsExecutor aborts the process when it is destroyed with callbacks still
+registered, which is what an exception out of its ``spin_once`` leaves (a KeyboardInterrupt, or
+the context shut down under it by rclpy's signal handler): the driver exited -6 in CI when the
+test stopped it in its first milliseconds of spinning.
 """
 
 from __future__ import annotations
+
+import sys
+import textwrap
 
 import pytest
 
@@ -68,3 +71,66 @@ def test_a_clean_end_tears_down_once(monkeypatch):
     monkeypatch.setattr(cli, 'make_executor', lambda context=None: ex)
     cli.spin_node(FakeNode(), until=lambda: True)
     assert ex.calls == ['add_node', 'remove_node', 'shutdown']
+
+
+#: a node on init_ros + spin_node that signals itself after argv[2] seconds (argv[1]: INT or TERM)
+_SELF_STOPPING_NODE = textwrap.dedent("""
+    import os, signal, sys, threading
+    import rclpy
+    from std_msgs.msg import String
+    from sam_description.cli import init_ros, spin_node
+
+    sys.setswitchinterval(2.5e-4)  # as the driver: the GIL changes hands often
+    init_ros()
+    node = rclpy.create_node('self_stopping')
+    try:  # as the entry points: a signal during start-up raises KeyboardInterrupt
+        pubs = [node.create_publisher(String, f'x{i}', 10) for i in range(4)]
+        subs = [node.create_subscription(String, f'x{i}', lambda m: None, 10) for i in range(4)]
+        sig = getattr(signal, 'SIG' + sys.argv[1])
+        threading.Timer(float(sys.argv[2]), os.kill, (os.getpid(), sig)).start()
+        node.create_timer(0.002, lambda: [p.publish(String(data='a')) for p in pubs])
+        spin_node(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print('clean end', flush=True)
+""")
+
+
+def test_a_signal_in_the_first_milliseconds_of_spinning_ends_the_node_cleanly(spawn):
+    """SIGINT or SIGTERM while the executor registers the node's entities (where rclpy's own
+    handling could abort the process): spin_node returns, the node is torn down,
+    exit 0, every time."""
+    procs = []
+    for i in range(24):
+        sig = ('INT', 'TERM')[i % 2]
+        delay = f'{(i // 2) * 0.001:.3f}'  # 0 to 11 ms after the timer, around the first spin_once
+        procs.append((sig, delay, spawn(sys.executable, '-c', _SELF_STOPPING_NODE, sig, delay, name=f'node-{i}')))
+        if len(procs) % 4 == 0:  # four at a time: the machine has two cores
+            for _sig, _delay, p in procs[-4:]:
+                p.proc.wait(timeout=60)
+    for sig, delay, p in procs:
+        rc = p.proc.wait(timeout=60)
+        assert rc == 0 and 'clean end' in p.output(), (sig, delay, rc, p.output())
+        assert 'callbacks remaining' not in p.output()
+
+
+def test_a_signal_during_start_up_still_interrupts_it(spawn):
+    """Before the node spins, SIGINT raises KeyboardInterrupt as usual: a start-up that waits
+    (for drives to boot ...) ends at once."""
+    script = textwrap.dedent("""
+        import time
+        from sam_description.cli import init_ros
+        init_ros()
+        print('starting', flush=True)
+        try:
+            time.sleep(60)
+        except KeyboardInterrupt:
+            print('interrupted', flush=True)
+    """)
+    p = spawn(sys.executable, '-c', script, name='starting-node')
+    p.wait_for_output('starting', 30)
+    assert p.stop() == 0
+    assert 'interrupted' in p.output()

@@ -116,7 +116,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sam_description.cli import exit_if_help, spin_node
+from sam_description.cli import exit_if_help, init_ros, spin_node
 from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import FixedLayout, RawInput
 from sam_description.realtime import (
@@ -1118,7 +1118,7 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     exit_if_help(args, 'sam-sim', __doc__)
-    rclpy.init(args=args)
+    init_ros(args)
     node: SimNode | None = None
     try:
         try:

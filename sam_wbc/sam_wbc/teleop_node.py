@@ -86,7 +86,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.cli import exit_if_help, spin_node
+from sam_description.cli import exit_if_help, init_ros, spin_node
 from sam_description.sent import CountedPublisher, sent_values
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
@@ -317,7 +317,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
     rclpy's Python executor several times more). ``until(node)`` lets a node finish by itself
     (``sam-trajectory`` when done).
     """
-    rclpy.init(args=args)
+    init_ros(args)
     node = None
     try:
         node = factory()

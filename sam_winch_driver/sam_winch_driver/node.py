@@ -44,7 +44,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
-from sam_description.cli import detach_time_source, exit_if_help, quiet_after_shutdown, spin_node
+from sam_description.cli import detach_time_source, exit_if_help, init_ros, quiet_after_shutdown, spin_node
 from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_description.sent import CountedPublisher, sent_values
 from sam_description.wire import RawInput, clock_ns
@@ -405,7 +405,7 @@ class WinchDriverNode(Node):
 def main(args: list[str] | None = None) -> int:
     exit_if_help(args, 'sam-winch-driver', __doc__)
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    rclpy.init(args=args)
+    init_ros(args)
     node: WinchDriverNode | None = None
     rc = 0
     try:
