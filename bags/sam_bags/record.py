@@ -358,7 +358,8 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                       'megabytes_written': round(st.bytes_written / 1e6, 3), 'queued': st.queued,
                       'messages_on_disk': st.flushed, 'chunks': st.chunks, 'files': st.files,
                       'topics': len(self.subscribed), 'skipped_topics': len(self.skipped),
-                      'incompatible_publishers': len(self.incompatible), 'messages_lost': st.lost}
+                      'incompatible_publishers': len(self.incompatible), 'messages_lost': st.lost,
+                      'messages_logged_late': st.late}
             # per topic: what was written, what waits for the writer, what was sent and not received
             for t in st.topics:
                 lost = f'{t.lost}' if t.counted else 'not counted (several publishers)'

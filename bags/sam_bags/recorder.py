@@ -114,6 +114,7 @@ class Status:
     chunks: int
     files: int
     flushed: int  #: messages in closed chunks (safe from a kill -9)
+    late: int = 0  #: messages that came after newer ones were written: logged at the newest log time
 
     @property
     def queued(self) -> int:
@@ -130,6 +131,8 @@ class Status:
                 f'{mb:.2f} MB | queue {self.queued} | on disk {self.flushed} in {self.chunks} chunks')
         if self.lost:
             head += f' | LOST {self.lost}'
+        if self.late:
+            head += f' | {self.late} logged late'
 
         def one(t: TopicStatus) -> str:
             s = f'{t.name} {t.written} ({t.rate_hz:.0f}/s)'
@@ -167,6 +170,8 @@ class Recording:
         self._seq = 0
         self._newest = 0
         self._mark = -1  #: the highest Recording.mark (-1: none; then REORDER_NS applies)
+        self._written = 0  #: the newest log time written [ns]
+        self.late = 0  #: messages whose log time was raised to it (see _drain)
         self._arrival = 0.0  # monotonic time of the last message taken from the queue
         self._lock = threading.Lock()
         self._received: list[int] = []
@@ -252,9 +257,10 @@ class Recording:
         topics one after the other, and a late take finds older messages). They are held in a
         heap and written in log-time order once a :meth:`mark` says nothing older can come (or,
         without marks, once they are ``REORDER_NS`` older than the newest): the file (and a
-        split boundary) is in log-time order, as readers that go file by file expect.
+        split boundary) is in log-time order, as readers that go file by file expect. One that
+        comes after newer ones were written anyway is logged at the newest log time (:attr:`late`).
         """
-        q, heap, write = self._queue, self._heap, self.writer.write
+        q, heap = self._queue, self._heap
         n = 0
         while q and n < BATCH:
             item = q.popleft()
@@ -267,8 +273,7 @@ class Recording:
             n += 1
         if self._mark >= 0:  # a taker marks what is complete: nothing older than it can come
             while heap and (flush or heap[0][0] <= self._mark):
-                tid, log_time, pub_time, data, seq = heapq.heappop(heap)[2]
-                write(tid, log_time, data, pub_time, seq)
+                self._write(heapq.heappop(heap)[2])
             return
         now = time.monotonic()
         if n:
@@ -277,8 +282,18 @@ class Recording:
         flush = flush or now - self._arrival > REORDER_NS * 1e-9
         horizon = self._newest - REORDER_NS
         while heap and (flush or heap[0][0] <= horizon):
-            tid, log_time, pub_time, data, seq = heapq.heappop(heap)[2]
-            write(tid, log_time, data, pub_time, seq)
+            self._write(heapq.heappop(heap)[2])
+
+    def _write(self, item: tuple[int, int, int, bytes, int]) -> None:
+        tid, log_time, pub_time, data, seq = item
+        if log_time < self._written:
+            # it came after the mark (or the horizon) let newer messages out: a middleware thread
+            # the machine starved stamped it long before it queued it. Logged at the newest log
+            # time written (the time the recording logged it), so that the file stays in order.
+            self.late += 1
+            log_time = self._written
+        self._written = log_time
+        self.writer.write(tid, log_time, data, pub_time, seq)
 
     def _run(self) -> None:
         try:
@@ -317,4 +332,5 @@ class Recording:
         self._last = (now, received)
         topics = tuple(TopicStatus(n, received[i], written[i], rates[i], lost[i], counted[i], dds_lost[i], seqs[i])
                        for i, n in enumerate(names))
-        return Status(now - self._t0, sum(received), sum(written), nbytes, sum(rates), topics, chunks, files, flushed)
+        return Status(now - self._t0, sum(received), sum(written), nbytes, sum(rates), topics, chunks, files, flushed,
+                      self.late)

@@ -175,6 +175,37 @@ def test_recording_writes_in_time_order_and_loses_nothing(tmp_path):
     assert file_order == sorted(file_order) == list(times)
 
 
+def test_a_message_older_than_what_is_written_is_logged_late_and_the_file_stays_in_order(tmp_path):
+    """A message that comes after the taker's mark let newer ones out (a starved middleware
+    thread stamped it long before it queued it) keeps its place in the file: logged at the newest
+    log time written, counted as late, nothing lost."""
+    import time
+
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+    from sam_bags.recorder import Recording
+
+    w = BagWriter(tmp_path / 'r')
+    rec = Recording(w, poll_interval_s=0.001).start()
+    tid = rec.add_topic(TopicSpec('/a', 'sensor_msgs/msg/Joy', message_definition('sensor_msgs/msg/Joy')))
+    for i in range(10):
+        rec.put(tid, T0 + i * 1_000_000, T0, bytes([i]), i + 1)
+    rec.mark(T0 + 20_000_000)
+    deadline = time.monotonic() + 10
+    while rec.status().written < 10:  # the writer thread wrote them (up to the mark)
+        assert time.monotonic() < deadline, rec.status()
+        time.sleep(0.001)
+    rec.put(tid, T0 + 2_500_000, T0, bytes([99]), 11)  # stamped before messages already written
+    rec.stop()
+    assert rec.status().late == 1 and '1 logged late' in rec.status().line()
+    with (tmp_path / 'r' / 'r_0.mcap').open('rb') as f:
+        msgs = [r for r in StreamReader(f).records if isinstance(r, Message)]
+    assert [m.data for m in msgs] == [bytes([i]) for i in range(10)] + [bytes([99])]
+    assert [m.log_time for m in msgs][-2:] == [T0 + 9_000_000] * 2
+    assert [m.sequence for m in msgs] == list(range(1, 12))
+    assert not Bag.open(tmp_path / 'r').losses['/a'].total
+
+
 def test_info_prints_what_ros2_bag_info_does(tmp_path, capsys):
     from sam_bags.info import main
 
