@@ -4,7 +4,8 @@
 Each module exposes ``run(args) -> dict[str, dict]`` returning figures
 ``{"value": number, "unit": str, "goal": number | None, "better": "lower" | "higher"}``
 (extra keys such as ``"reference"`` or ``"note"`` are kept). Every figure is measured in this
-run on this machine. The table printed at the end shows value, goal and whether it is met.
+run on this machine. The table printed at the end shows value, goal and whether it is met, and
+``docs/performance.md`` is rendered from the results.json just written (``bench/report.py``).
 """
 
 from __future__ import annotations
@@ -29,12 +30,7 @@ def _load(path: Path):
     return mod
 
 
-def _met(fig: dict) -> str:
-    goal = fig.get('goal')
-    if goal is None:
-        return ''
-    ok = fig['value'] <= goal if fig.get('better') == 'lower' else fig['value'] >= goal
-    return 'yes' if ok else 'NO'
+report = _load(HERE / 'report.py')
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--only', nargs='*', default=None, help='run only these bench modules (e.g. rigging)')
     ap.add_argument('--quick', action='store_true', help='fewer samples (smoke run)')
     ap.add_argument('--output', type=Path, default=HERE / 'results.json')
+    ap.add_argument('--report', type=Path, default=report.DEFAULT_OUTPUT,
+                    help='page rendered from --output after the run (default: %(default)s)')
     args = ap.parse_args(argv)
     modules = sorted(HERE.glob('bench_*.py'))
     if args.only:
@@ -67,20 +65,30 @@ def main(argv: list[str] | None = None) -> int:
         print(f'[bench] {name} done in {time.monotonic() - t0:.1f} s', flush=True)
     out = dict(results)
     out['_meta'] = {'machine': platform.node(), 'python': platform.python_version(),
-                    'time': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'failed': failed}
-    # keep figures of modules not run this time (e.g. --only), marked as such
+                    'time': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'failed': failed, 'quick': args.quick,
+                    'modules': [m.stem.removeprefix('bench_') for m in modules]}
+    # keep figures of modules not run this time (e.g. --only), named in _meta.kept so that the page
+    # can tell them from this run's
     if args.only and args.output.exists():
         old = json.loads(args.output.read_text())
-        for k, v in old.items():
-            out.setdefault(k, v)
+        kept = sorted(k for k in old if k not in out)
+        for k in kept:
+            out[k] = old[k]
+        out['_meta']['kept'] = kept
     args.output.write_text(json.dumps(out, indent=2, sort_keys=True) + '\n')
     w = max((len(k) for k in results), default=10)
     print(f'\n{"figure":<{w}}  {"value":>14}  {"unit":<10} {"goal":>10}  met')
     for k in sorted(results):
         f = results[k]
         goal = '' if f.get('goal') is None else f'{f["goal"]:g}'
-        print(f'{k:<{w}}  {f["value"]:>14.6g}  {f["unit"]:<10} {goal:>10}  {_met(f)}')
+        print(f'{k:<{w}}  {f["value"]:>14.6g}  {f["unit"]:<10} {goal:>10}  {report.met(f)}')
     print(f'\nwrote {args.output}')
+    try:
+        report.write(args.output, args.report)
+    except report.ReportError as e:
+        print(f'[bench] {args.report} not written: {e}', file=sys.stderr)
+        return 1
+    print(f'wrote {args.report}')
     return 1 if failed else 0
 
 
