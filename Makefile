@@ -8,7 +8,7 @@ help:
 	@echo "make setup   create .venv, install pinned deps, build sam_msgs, install packages (idempotent)"
 	@echo "make demo    setup + the closed loop on the simulator, every node a process, with its report"
 	@echo "make test    setup + every test (unit, in-process ROS, multi-process)"
-	@echo "make bench   setup + benchmarks -> bench/results.json and a table"
+	@echo "make bench   setup + benchmarks -> bench/results.json and docs/performance.md"
 	@echo "make lint    ruff over the packages"
 	@echo "make colcon-check  build every package with colcon and start each node from the install tree"
 	@echo "make clean   remove build/ (keeps .venv)"
