@@ -1,4 +1,4 @@
-"""sam-record inside the running graph, beside a busy loop per core (DESIGN §13 ``recorder_in_graph_*``).
+"""sam-record inside the running graph, beside a busy loop per core (docs/design.md §13 ``recorder_in_graph_*``).
 
 Starts the graph as ``make demo`` does (``tools/sam_graph.py``, 500 Hz, with ``sam-record``) next to
 a normally scheduled ``while True: pass`` on every core, holds the arm still for a 60 s window of

@@ -1,4 +1,4 @@
-"""The multi-process control loop's cycle times (DESIGN §13 ``ros_loop_*``).
+"""The multi-process control loop's cycle times (docs/design.md §13 ``ros_loop_*``).
 
 Starts the graph as ``make demo`` does (``sam-can-hub``, ``sam-sim`` real time with the emulated drives on
 the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-record``; ``tools/sam_graph.py``,

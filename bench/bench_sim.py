@@ -1,4 +1,4 @@
-"""Simulator speed: one physics step without CAN, and the full in-process closed loop (DESIGN §13).
+"""Simulator speed: one physics step without CAN, and the full in-process closed loop (docs/design.md §13).
 
 ``sim_step_median_us``: median wall time of one ``SamPhysics.step`` (crba + rnea + an 11x11 solve
 + rigging FK of lengths that change every step), arm torques from the gravity-compensating hold,

@@ -1,4 +1,4 @@
-"""The simulation-time graph's speed and CPU (DESIGN §13 ``sim_time_loop_*``).
+"""The simulation-time graph's speed and CPU (docs/design.md §13 ``sim_time_loop_*``).
 
 Starts the graph as ``make demo`` does on simulation time (``sam-can-hub``, ``sam-sim`` in lockstep with
 the emulated drives on the hub, ``sam-winch-driver``, ``sam-admittance`` and ``sam-wbc`` on

@@ -1,4 +1,4 @@
-"""Whole-body controller step and admittance + IK step (DESIGN §13), with computeAllTerms as reference.
+"""Whole-body controller step and admittance + IK step (docs/design.md §13), with computeAllTerms as reference.
 
 The WBC step is timed inside a running closed loop (reduced dynamics + admittance, the states
 change every step, as on the robot), exactly as ``sam-wbc`` calls it: sigma_min of J_bar on every

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""``make bench``: run every ``bench/bench_*.py`` and write ``bench/results.json`` (DESIGN §13).
+"""``make bench``: run every ``bench/bench_*.py`` and write ``bench/results.json`` (docs/design.md §13).
 
 Each module exposes ``run(args) -> dict[str, dict]`` returning figures
 ``{"value": number, "unit": str, "goal": number | None, "better": "lower" | "higher"}``

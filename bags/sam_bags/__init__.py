@@ -1,4 +1,4 @@
-"""SAM bag tools: rosbag2-layout MCAP record / replay / post-hoc analysis (DESIGN §11).
+"""SAM bag tools: rosbag2-layout MCAP record / replay / post-hoc analysis (docs/design.md §11).
 
 The ROS-free core (``bag``, ``msgdefs``, ``qos``, ``cdr``, ``analysis``, ``plots``) has no rclpy
 import; ``record``, ``replay`` and ``analyze`` are the command-line tools around it.

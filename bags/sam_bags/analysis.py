@@ -34,7 +34,7 @@ import numpy as np
 from .bag import Bag, TopicLoss
 from .errors import BagError, LayoutError, TopicNotFoundError
 
-#: Default topic names (DESIGN §4).
+#: Default topic names (docs/design.md §4).
 TOPICS = {
     'winch': '/sam/winch/joint_states',
     'reference': '/sam/platform/reference',

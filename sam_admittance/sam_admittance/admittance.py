@@ -1,4 +1,4 @@
-"""Admittance interface of the platform: tau_p -> x_p^des -> cable lengths (DESIGN §8).
+"""Admittance interface of the platform: tau_p -> x_p^des -> cable lengths (docs/design.md §8).
 
 Per axis (diagonal M_adm = m, D_adm = d) the admittance ``m xdd + d xd = tau`` is integrated
 *exactly* for a force held constant over the step (zero-order hold), with ``a = d/m``,

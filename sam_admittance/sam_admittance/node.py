@@ -1,4 +1,4 @@
-"""``sam-admittance``: platform force -> platform reference + cable lengths (thin node, DESIGN §8).
+"""``sam-admittance``: platform force -> platform reference + cable lengths (thin node, docs/design.md §8).
 
 Topics (relative, default namespace ``/sam``; QoS in parentheses):
 

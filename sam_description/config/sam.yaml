@@ -1,4 +1,4 @@
-# SAM physical constants: the one place every node reads them from (DESIGN §5).
+# SAM physical constants: the one place every node reads them from (docs/design.md §5).
 #
 # Every leaf is {value, unit, source}. `source` is the seed paper, a datasheet, a public model,
 # or "assumption: <why this value>". Frames: `hook` (A, gravity aligned, z up), `platform`
@@ -69,7 +69,7 @@ arm:
   # Jubien et al. 2014 identify only grouped base parameters (not per-link), so per-link values are
   # the public model's; Gaz, Flacco & De Luca 2014 give the same kinematics.
   joint_names: {value: [lwr_joint_1, lwr_joint_2, lwr_joint_3, lwr_joint_4, lwr_joint_5, lwr_joint_6, lwr_joint_7],
-                unit: "-", source: "DESIGN §4"}
+                unit: "-", source: "docs/design.md §4"}
   # Offset of joint i+1 from joint i along the link's z axis (joint 1 from the arm base).
   joint_offsets: {value: [0.11, 0.2005, 0.20, 0.20, 0.20, 0.19, 0.078], unit: m,
                   source: "CentroEPiaggio lwr_description: shoulder 0.3105, upper arm 0.40, forearm 0.39, flange 0.078"}
@@ -82,7 +82,7 @@ arm:
   torque_limit: {value: [176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0], unit: N m,
                  source: "KUKA LWR 4 specification via lwr_description"}
   base_mass: {value: 2.0, unit: kg, source: "CentroEPiaggio lwr_description base_link"}
-  link_masses: {value: [2.35, 2.35, 2.35, 2.35, 2.35, 1.1, 0.25], unit: kg, source: "lwr_description (later revision), DESIGN §5"}
+  link_masses: {value: [2.35, 2.35, 2.35, 2.35, 2.35, 1.1, 0.25], unit: kg, source: "lwr_description (later revision), docs/design.md §5"}
   link_coms: {value: [[0, -0.06, 0.13], [0, 0.06, 0.07], [0, 0.06, 0.13], [0, -0.06, 0.07],
                       [0, 0, 0.124], [0, 0, 0.0625], [0, 0, 0.0]], unit: m,
               source: "CentroEPiaggio lwr_description link inertial origins"}
@@ -90,7 +90,7 @@ arm:
                        [0.12, 0.06, 0.248], [0.125, 0.125, 0.125], [0.08, 0.08, 0.05]], unit: m,
                source: "lwr_description cuboid_inertia_def (link 7: assumption, its 1 m cube is a placeholder)"}
   armature: {value: [0.2, 0.2, 0.1, 0.1, 0.05, 0.02, 0.02], unit: kg m^2,
-             source: "assumption: reflected rotor inertia; keeps the light wrist well conditioned (DESIGN §7)"}
+             source: "assumption: reflected rotor inertia; keeps the light wrist well conditioned (docs/design.md §7)"}
   tool_mass: {value: 0.5, unit: kg, source: "assumption: gripper"}
   tool_com: {value: [0.0, 0.0, 0.05], unit: m, source: "assumption: gripper COM on the flange axis"}
   tool_length: {value: 0.10, unit: m, source: "assumption: TCP (frame ee) 10 cm beyond the flange"}

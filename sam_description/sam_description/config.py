@@ -74,7 +74,7 @@ class WinchConfig:
 
     @property
     def increments_per_meter(self) -> float:
-        """Motor increments per metre of cable [inc/m] (DESIGN §6)."""
+        """Motor increments per metre of cable [inc/m] (docs/design.md §6)."""
         return self.gear_ratio * self.increments_per_turn / (2.0 * math.pi * self.spool_radius)
 
     @property

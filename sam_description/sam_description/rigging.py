@@ -1,4 +1,4 @@
-"""Kinematics of SAM's three-cable rigging: the one implementation every package uses (DESIGN §6).
+"""Kinematics of SAM's three-cable rigging: the one implementation every package uses (docs/design.md §6).
 
 Notation. ``x_p = [x_c, y_c, z_c]`` is the platform centre C relative to the hook A, in frame
 ``hook`` (gravity aligned, z up; ``z_c < 0``). ``a_i`` are the cable attachment points on the

@@ -5,10 +5,10 @@ output (a test keeps them in sync); regenerate after changing the constants with
 
     python -m sam_description.urdf --write
 
-Reduced model (DESIGN §7), root ``hook`` (A, gravity aligned):
+Reduced model (docs/design.md §7), root ``hook`` (A, gravity aligned):
     hook -platform_x/y/z (prismatic)-> platform -arm_mount (fixed)-> arm_base
     -lwr_joint_1..7-> lwr_link_1..7 -ee_joint (fixed)-> ee
-Full model (DESIGN §10), root ``world`` (crane jib tip O):
+Full model (docs/design.md §10), root ``world`` (crane jib tip O):
     world -crane_roll, crane_pitch-> chain -(fixed, l1 below O)-> hook_body (m1 at A)
     -hook_roll, hook_pitch-> rigging -platform_x/y/z-> platform -> ... as above
 In the full model the platform translation is prescribed by rigging FK of the actual cable

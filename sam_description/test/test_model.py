@@ -73,7 +73,7 @@ def test_straight_arm_hangs_below_the_mount_by_the_link_lengths() -> None:
     q[:3] = CFG.platform.nominal_position
     pin.framesForwardKinematics(m.model, d, q)
     ee = d.oMf[m.ee_frame].translation
-    # arm straight down from D: 0.3105 + 0.40 + 0.39 + 0.078 (DESIGN §5) + the TCP offset
+    # arm straight down from D: 0.3105 + 0.40 + 0.39 + 0.078 (docs/design.md §5) + the TCP offset
     reach = 0.3105 + 0.40 + 0.39 + 0.078 + CFG.arm.tool_length
     expected = CFG.platform.nominal_position + CFG.platform.arm_mount_xyz + np.array([0, 0, -reach])
     np.testing.assert_allclose(ee, expected, atol=1e-12)

@@ -1,6 +1,6 @@
 """Physics core of the SAM simulator (no rclpy): suspended double pendulum + platform + LWR arm.
 
-Model (DESIGN §10, ``sam_description.model.load_full_model``), q = v order of the full model:
+Model (docs/design.md §10, ``sam_description.model.load_full_model``), q = v order of the full model:
 
     crane_roll, crane_pitch   passive joint at the jib tip O (viscous damping)
     hook_roll, hook_pitch     passive joint at the hook A (viscous damping)
@@ -59,7 +59,7 @@ from sam_description import NoIntersectionError, Rigging, SamConfig
 from .errors import SimConfigError, SimDivergedError, SimInputError
 from .winches import FrozenWinches, WinchBackend
 
-#: Default integration step [s] (DESIGN §10: 1 kHz).
+#: Default integration step [s] (docs/design.md §10: 1 kHz).
 DEFAULT_DT = 1e-3
 #: Armature [kg] given to the prescribed platform joints in the ABA model: their rows then impose
 #: q̈_p with a relative error ~|M|/K (measured 1e-12 against the partitioned solve at 1e15).

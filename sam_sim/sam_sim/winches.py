@@ -2,7 +2,7 @@
 
 The physics only needs :class:`WinchBackend`: ``advance(dt)`` moves the winches to the end of
 the step, ``cable_lengths()`` returns the actual lengths there. The platform translation is
-prescribed by rigging FK of these lengths (DESIGN §10), so a back-end fully defines the
+prescribed by rigging FK of these lengths (docs/design.md §10), so a back-end fully defines the
 platform's motion relative to the cable tripod.
 
 - :class:`FrozenWinches`: brakes engaged, lengths constant (the paper's "winches off").

@@ -267,7 +267,7 @@ def test_canopen_p402_master_drives_the_emulated_drive() -> None:
     """canopen's own CiA 402 master (BaseNode402) enables, disables and fault-resets a drive.
 
     Its TPDO handling waits for periodic TPDOs, so the statusword TPDO is synchronous here (an
-    event-driven one would be taken for periodic by canopen, DESIGN §9 / canopen issue #396).
+    event-driven one would be taken for periodic by canopen, docs/design.md §9 / canopen issue #396).
     """
     import canopen
 

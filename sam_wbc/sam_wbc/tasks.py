@@ -6,7 +6,7 @@ its error, ``v`` the task velocity the hierarchy assigns to it (``J_bar_i qd``, 
 :mod:`sam_wbc.hierarchy`) and ``v_d`` that of the target's motion (zero for a target at rest; the
 controller forms it, :meth:`sam_wbc.controller.WholeBodyController.set_ee_target_velocity`).
 
-Priorities (DESIGN §7): 1. :class:`EePoseTask` (6D), 2. :class:`ComTask` (3D),
+Priorities (docs/design.md §7): 1. :class:`EePoseTask` (6D), 2. :class:`ComTask` (3D),
 3. :class:`JointDampingTask` on arm joint 3 (1D), which makes the stack square.
 """
 

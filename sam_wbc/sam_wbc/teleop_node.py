@@ -119,7 +119,7 @@ JOY_TOPIC = '/joy'
 #: Warnings about a repeating bad input are throttled to one per this period [s].
 THROTTLE_S = 1.0
 
-#: High-rate state: keep-last 1, best effort (DESIGN §4); it also matches reliable publishers.
+#: High-rate state: keep-last 1, best effort (docs/design.md §4); it also matches reliable publishers.
 STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: The joystick subscription: reliable (a deadman release must not be dropped), depth 10 like ROS ``joy``'s publisher.
 JOY_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

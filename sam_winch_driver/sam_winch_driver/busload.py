@@ -1,4 +1,4 @@
-"""CAN bus load of the driver's cyclic traffic, with worst-case bit stuffing (DESIGN §9).
+"""CAN bus load of the driver's cyclic traffic, with worst-case bit stuffing (docs/design.md §9).
 
 A classic CAN 2.0A data frame with ``n`` data bytes has ``8n + 47`` bits (SOF, 11-bit id, RTR,
 IDE, r0, DLC, data, CRC 15, CRC delimiter, ACK slot and delimiter, EOF 7, intermission 3). Bit

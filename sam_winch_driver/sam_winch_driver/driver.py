@@ -233,7 +233,7 @@ def freeze_gc() -> None:
 
 
 def bus_load_of(config: DriverConfig) -> BusLoad:
-    """Computed bus load of the cyclic traffic ``config`` produces (DESIGN §9 frame bits)."""
+    """Computed bus load of the cyclic traffic ``config`` produces (docs/design.md §9 frame bits)."""
     return cyclic_bus_load(bitrate=config.bitrate, n_drives=len(config.node_ids),
                            sync_period_s=config.sync_period_s, rpdo_bytes=pdo.rpdo1().n_bytes,
                            tpdo_bytes=(pdo.tpdo1().n_bytes, pdo.tpdo2(config.tpdo2_divider).n_bytes),

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-#: EPOS4 error codes (EPOS4 firmware specification, "Error code" table; DESIGN §9).
+#: EPOS4 error codes (EPOS4 firmware specification, "Error code" table; docs/design.md §9).
 EPOS4_ERRORS: dict[int, str] = {
     0x0000: 'no error',
     0x1000: 'generic error',
