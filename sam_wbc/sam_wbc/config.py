@@ -44,13 +44,14 @@ class WbcConfig:
     tasks track the EE target's velocity (``target_velocity_feedforward``), so at a steady speed
     the COM task's damping force vanishes and the COM does not lag; what remains is the response
     to the target's accelerations, of order ``Lambda_2 a / K``, and that is what the stiffness
-    keeps small (in the in-process closed loop experiment 1 stays within 0.01 mm). Without the
+    keeps small (``test_experiment1_closed_loop.py`` bounds experiment 1 at 0.1 mm). Without the
     feed-forward (a target at rest, or the option off) the COM lags a moving EE by about
-    ``0.9 v D/K``: D/K = 0.0375 s gives 0.61 mm on the default experiment 1 (peak 0.019 m/s).
+    ``0.9 v D/K``: D/K = 0.0375 s, ~0.6 mm at the default experiment 1's peak 0.019 m/s.
     Not stiffer, and not less damped: the platform reference reaches sam-wbc through two rclpy
-    hops, late by tens of ms on a loaded real-time machine. These gains stay stable with it 20 ms
-    late; a lightly damped task (K = 5000, D = 50) rings at 20 ms, and nothing stiff survives
-    50 ms (K = 1000, D = 40 does, but needs > 5 s to re-centre the COM after a large EE step).
+    hops and can be tens of ms late on a loaded real-time machine. These gains stay stable with it
+    20 ms late, where a lightly damped task (K = 5000, D = 50) rings (the same test checks both);
+    no task this stiff is stable at 50 ms (K = 1000, D = 40 is, but takes > 5 s to re-centre the
+    COM after a large EE step).
 
     ``com_target_rate_mps``: the COM target starts at the COM measured at the first step and
     moves towards (``com_target_xy``, height) at this speed, so a start-up offset (or a new
@@ -65,10 +66,9 @@ class WbcConfig:
     #: 5 N m/rad, not the paper's pure damping: task 3 is the only task acting in the arm's
     #: self-motion when the COM task is off (winches off). There the platform tilts while the model
     #: assumes it level, the gravity-compensation error projects into the self-motion, and with
-    #: damping only the arm drifts along it (measured in the in-process loop, experiment 1 with
-    #: winches off: joints 1/7 turned by 3 rad, EE 20 mm off, COM 73 mm off, tilt 3.8 deg; with
-    #: 5 N m/rad: no drift, EE within 6.4 mm, tilt 0.6 deg). With the COM task on it changes nothing
-    #: measurable (the hierarchy keeps it out of tasks 1 and 2).
+    #: damping only the arm drifts along it (in experiment 1 with the winches off, joints 1 and 7
+    #: turn by radians); the stiffness holds the self-motion. With the COM task on the hierarchy
+    #: keeps task 3 out of tasks 1 and 2.
     elbow_stiffness: float = 5.0
     elbow_damping: float = 2.0
     #: False = "winches off": no COM task, the platform is treated as locked (tau_p = 0).

@@ -207,7 +207,7 @@ class WholeBodyController:
         self._com_rows, self._com_dot_rows = dec.J[6:9], dec.J_dot[6:9]
         # the coupling compensation m J_com,a^T c as J_a^T e with e = m c in the COM rows: J_a^T
         # (the arm columns of the stack, rows 3: of J^T) is contiguous where J_com,a is a strided
-        # view, which makes the product 0.5 us cheaper
+        # view, which makes the product cheaper
         self._J_T_arm, self._e_com = dec.J_T[3:], np.zeros(10)
         dec = self._dec_locked
         self._ee_rows_locked, self._ee_dot_rows_locked = dec.J[:6], dec.J_dot[:6]
@@ -411,7 +411,7 @@ class WholeBodyController:
             q, dq: measured arm joint positions [rad] and velocities [rad/s] (7,).
             x_p, dx_p: platform reference x_p^des [m], xd_p^des [m/s] from the admittance (3,).
             ddx_p: reference acceleration [m/s^2]; used only with the COM task off (locked platform).
-            with_sigma: also compute sigma_min of J_bar (a 10x10 symmetric eigenvalue problem, ~5 us).
+            with_sigma: also compute sigma_min of J_bar (a 10x10 symmetric eigenvalue problem).
             dt: time since the previous step [s] (advances the COM target ramp); default
                 ``config.control_period_s``.
 
@@ -422,7 +422,7 @@ class WholeBodyController:
         """
         cfg = self.config
         # one fresh array for [x_p; q; dx_p; dq]: the returned state keeps views of it. Without
-        # ``dtype=float`` the call costs a third less; integer input is converted after it (rare).
+        # ``dtype=float`` the call is cheaper; integer input is converted after it (rare).
         state = np.concatenate((x_p, q, dx_p, dq))
         if state.dtype != _FLOAT:
             state = state.astype(float)
@@ -508,8 +508,8 @@ class WholeBodyController:
 def _minverse_fills_both_triangles(arm: pin.Model, arm_data: pin.Data) -> bool:
     """Whether ``computeMinverse`` returns the whole symmetric M^-1 or only its upper triangle.
 
-    Older Pinocchio fills the upper triangle only (the step used to symmetrise it every time); the
-    4.1 this project pins returns the full matrix. Probed once, at a generic configuration, so that
+    Older Pinocchio fills the upper triangle only, which the step must then symmetrise; the 4.1
+    this project pins returns the full matrix. Probed once, at a generic configuration, so that
     the step skips the copy only where it is not needed.
     """
     q = np.linspace(0.3, 0.9, arm.nq)

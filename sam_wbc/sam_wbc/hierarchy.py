@@ -40,9 +40,9 @@ formed from ``S^ = (K^ - Y^ C) Y^^T`` (``K^ = R^-1 dJ``, ``Y^ = R^-1 J M^-1``; o
 product ``[J^T; dJ^T; M^-1 J^T] R^-T`` whitens all three). ``J_bar``, ``Lambda``, ``mu`` and
 ``lower(X)`` are formed only when asked for (:class:`Decoupling` computes them on first access).
 
-Storage (why transposed). At n = 10 every NumPy call costs 0.3-1 us and the arithmetic nothing,
-but an element-wise operation on a strided view or on operands of mixed memory order takes the
-slow iterator (~0.7 us against ~0.26 us). :class:`Decoupler` therefore keeps the whitened blocks
+Storage (why transposed). At n = 10 a NumPy call costs its dispatch, not its arithmetic, and an
+element-wise operation on a strided view or on operands of mixed memory order takes the slow
+iterator (several times the contiguous path). :class:`Decoupler` therefore keeps the whitened blocks
 transposed, ``J^^T``, ``K^^T``, ``Y^^T`` as contiguous row blocks of one product, and evaluates
 ``S^^T = Y^ (K^^T - C^T Y^^T)``, ``U^T = S^^T * lower`` and ``z^ = U^T v^ - U v^`` on them.
 
@@ -65,7 +65,7 @@ import numpy as np
 from .errors import WbcError
 
 # Eigen's LLT and LU (eigenpy, which Pinocchio is built on): at 10x10 a factorisation through
-# eigenpy costs ~0.5 us against ~2.5 us for the LAPACK gufunc, whose per-call set-up dominates.
+# eigenpy costs a fraction of the LAPACK gufunc's, whose per-call set-up dominates.
 _LLT_SUCCESS = eigenpy.ComputationInfo.Success
 _EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
 
@@ -73,8 +73,8 @@ _EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
 def smallest_singular_value(A: np.ndarray) -> float:
     """sigma_min of a square matrix, as sqrt(lambda_min(A A^T)).
 
-    Eigen's self-adjoint eigensolver on the Gram matrix costs ~5 us at 10x10 (the product
-    included) against ~8 us for LAPACK's SVD gufunc (singular values only). Squaring costs
+    Eigen's self-adjoint eigensolver on the Gram matrix, the product included, is cheaper at 10x10
+    than LAPACK's SVD gufunc (singular values only). Squaring costs
     digits only relative to ``sigma_max``: the absolute error is
     ~1e-16 sigma_max^2 / sigma_min, below 1e-9 for any sigma_min above 1e-6 with ||A|| ~ 1
     (the figure is reported, not acted on).
@@ -286,8 +286,8 @@ class Decoupler:
 
         ``M_inv`` must be symmetric (it is used as ``M^-T`` too).
         """
-        # ndarray.dot throughout: at 10x10 np.dot's dispatch layer costs a third of the call and
-        # the @ operator (a gufunc) twice as much as the BLAS product itself
+        # ndarray.dot throughout: at 10x10 np.dot's dispatch layer, and the @ operator's (a gufunc)
+        # more so, cost more than the BLAS product itself
         n, J_T = self.n, self.J_T
         M_inv.dot(J_T, out=self._MJ_T)  # (J M^-1)^T, written in place into the block to whiten
         W = self._MJ_T.T.dot(J_T)  # (J M^-1) J^T: the order of the reference formulas (same round-off)

@@ -60,8 +60,8 @@ class Kinematics:
         self.shoulder_joint = self.model.getJointId(sam.config.arm.joint_names[1])
         self.mass = float(sum(inertia.mass for inertia in self.model.inertias))
         self.inv_mass = 1.0 / self.mass
-        # 1/m as a 0-d array: NumPy 2 takes ~0.4 us longer to scale an array by a Python float
-        # (the weak-scalar promotion rules) than by an array of its dtype
+        # 1/m as a 0-d array: NumPy 2 scales an array by a Python float more slowly (the weak-scalar
+        # promotion rules) than by an array of its dtype
         self._inv_mass = np.array(self.inv_mass)
         # Views of the Data members read every step (Pinocchio's Data is allocated once and its
         # storage never moves): the per-step accessor calls are then saved. Copied before returning.

@@ -14,7 +14,7 @@ The replay itself is only run when needed: the prediction advances by one step p
 each kept force remembers the state predicted after it. A reference that equals (bit for bit) the
 state predicted for its stamp confirms the prediction, which is then already the replay's result;
 only a reference that differs (the first one, a reset or hold of sam-admittance) is replayed. So
-the cost is one admittance step (~8 us) per control cycle, not one per force in flight.
+the cost is one admittance step per control cycle, not one per force in flight.
 
 If the stamp is not among the forces kept (a held reference of sam-admittance, stamped with its
 own clock; a restart; lost messages; older than the replay bound) the reference is used as is.

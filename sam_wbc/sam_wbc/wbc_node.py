@@ -108,11 +108,10 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TARGET_FRAME = 'hook'
 #: Default stale-joint-state timeout [s]. It detects a dead arm driver, not jitter: the simulator
-#: (and the LWR's FRI) publish at 1 kHz, but on a loaded 2-core machine an rclpy process is
-#: regularly descheduled for 50-100 ms (measured: 'stale' logs at 0.052-0.098 s with 0.05 s), and
-#: after such a stall the timer can run before the joint-state callback already waiting in the
-#: queue. 0.2 s is twice the worst stall seen and still a 200-sample loss at 1 kHz; on the robot
-#: (real-time kernel, dedicated cores) 0.02 s is appropriate.
+#: (and the LWR's FRI) publish at 1 kHz, but on a loaded machine without dedicated cores an rclpy
+#: process can be descheduled for up to ~0.1 s, and after such a stall the timer can run before the
+#: joint-state callback already waiting in the queue. 0.2 s is twice such a stall and still a
+#: 200-sample loss at 1 kHz; on the robot (real-time kernel, dedicated cores) 0.02 s is appropriate.
 JOINT_STATE_TIMEOUT_S = 0.2
 
 #: Default ``max_replay_s`` [s] (see its declaration).
@@ -156,10 +155,11 @@ class WbcNode(Node):
                                d(description='platform reference older than this [s] -> treated as at rest'))
         self.declare_parameter('latency_compensation', True,
                                d(description='replay the admittance over the forces sent after the reference stamp'))
-        # 0.5 s: sam-admittance stalls of 250 ms were measured on the loaded machine, and with 0.1 s
-        # their references fell back to "as is" (uncompensated, the stiff COM loop rang). A long
+        # 0.5 s: twice the stalls of sam-admittance on a loaded machine (~0.25 s); a reference older
+        # than the bound is used as is, uncompensated, and the stiff COM loop rings on it. A long
         # history costs nothing per cycle: a replay runs only when a reference disagrees with the
-        # prediction (worst case 250 steps x ~40 us once, after a reset of sam-admittance).
+        # prediction (at worst max_replay_s * rate_hz admittance steps once, after a reset of
+        # sam-admittance).
         self.declare_parameter('max_replay_s', MAX_REPLAY_S, d(description='longest reference latency replayed [s]'))
         self.declare_parameter('start_reference_timeout_s', 10.0, d(
             description="sim time: wall time the first step waits for sam-admittance's start reference [s], "
@@ -231,8 +231,7 @@ class WbcNode(Node):
         self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS,
                                                      publisher_class=CountedPublisher)
         self.pub_description.publish(String(data=robot_description('reduced')))
-        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
+        # serialized: the fast path of sam_description.wire
         self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state_raw, SENSOR_QOS, raw=True)
         # sim time: targets sent ahead (a trajectory's lead) are several in flight, each for its step
         sim = bool(self.get_parameter('use_sim_time').value) and self.get_parameter('trigger').value == 'joint_state'

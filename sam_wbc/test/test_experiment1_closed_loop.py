@@ -1,12 +1,12 @@
-"""The paper's experiment 1 with the *default* gains in the full in-process closed loop (issue 5).
+"""The paper's experiment 1 with the *default* gains in the full in-process closed loop.
 
 ``sam_sim.closed_loop.ClosedLoop``: simulator (double pendulum + arm) + this package's
 ``WholeBodyController`` + ``sam_admittance`` + winch driver + three emulated EPOS4 drives on a
 CAN link; ``sam_wbc.trajectory``'s default ``lateral`` path (15 cm sideways and back in 30 s) from
 sam.yaml's home pose. The paper reports < 0.85 mm (RMSE 0.13 mm) on hardware. The bound is on
 the rigging-frame COM (what FK of the measured lengths + joints gives), during the motion. The
-path's velocity is tracked (``target_velocity_feedforward``): the COM stays within ~0.01 mm,
-where the regulation law lags the moving EE by ~0.9 v D/K (0.61 mm here).
+path's velocity is tracked (``target_velocity_feedforward``): the COM stays within 0.1 mm,
+where the regulation law lags the moving EE by ~0.9 v D/K (~0.6 mm on this path).
 
 The second test shows why the defaults are what they are: the same loop with the platform
 reference delayed by 20 ms (two rclpy hops on a loaded machine) stays stable and near 1 mm,
@@ -69,7 +69,7 @@ def test_experiment1_default_gains_keep_the_horizontal_com_within_1mm():
     during, end, saturated, traj = _experiment1()
     assert traj.config.amplitude_m >= 0.15  # the arm's weight really shifts (the test can fail) ...
     assert during.ee_error_max_mm < 5.0, during  # ... and the EE follows the path
-    assert during.com_max_mm < 0.1, during  # the paper's 0.85 mm and our 0.5 mm goal (measured 0.007 mm)
+    assert during.com_max_mm < 0.1, during  # within the paper's 0.85 mm and the 0.5 mm goal
     assert during.com_rmse_mm < 0.05, during
     assert during.tilt_max_deg < 0.02, during
     assert end.com_max_mm < 0.1 and end.tilt_max_deg < 0.01 and end.ee_error_max_mm < 0.1, end
@@ -78,7 +78,7 @@ def test_experiment1_default_gains_keep_the_horizontal_com_within_1mm():
 
 def test_default_gains_tolerate_a_20ms_late_platform_reference():
     delayed, end, saturated, _ = _experiment1('ideal', delay_steps=20)
-    assert delayed.com_max_mm < 0.5, delayed  # measured 0.04 mm (0.85 mm without the target's velocity)
+    assert delayed.com_max_mm < 0.5, delayed
     assert end.com_max_mm < 0.1 and saturated == 0, end
     # a lightly damped COM task with the same (or a smaller) lag D/K rings with the same delay
     light = WbcConfig.from_description(com_stiffness=[5000.0] * 3, com_damping=[50.0] * 3)

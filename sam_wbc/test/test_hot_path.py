@@ -1,4 +1,4 @@
-"""The shortcuts the control step takes for speed (issue #3), each against the long way round."""
+"""The shortcuts the control step takes for speed, each against the long way round."""
 
 from __future__ import annotations
 

@@ -131,7 +131,7 @@ def test_without_compensation_the_same_delay_makes_the_com_ring_or_diverge(ros_c
     last = com[-int(RATE):, :2]
     if not np.all(np.isfinite(last)):
         return  # diverged
-    # not settled: the COM still swings by millimetres (measured: 16 mm peak to peak in x) after 6 s,
-    # where the compensated loop is still to < 0.1 mm
+    # not settled: the COM still swings by millimetres after 6 s, where the compensated loop is
+    # still to < 0.1 mm
     swing = np.ptp(last, axis=0)
     assert swing.max() > 5e-3, f'COM settled without compensation: swing {swing * 1e3} mm (x, y)'

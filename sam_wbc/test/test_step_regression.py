@@ -1,10 +1,10 @@
-"""The optimised control step against the straightforward implementation it replaced (issue #3).
+"""The control step against a straightforward implementation of the same law.
 
-``reference_step`` below is the control law as it was written before the hot path was optimised:
+``reference_step`` below is the control law written plainly, without the hot path's shortcuts:
 separate Pinocchio passes for the EE and the COM quantities, the explicit stacking of the tasks,
 ``reference_decouple`` (one Cholesky, one triangular inverse, every matrix of DESIGN §7 formed
-explicitly: J_bar, Lambda, mu, tau_mu) and the coupling compensation. It is kept here, frozen, as
-the guard that the optimisation changed the arithmetic, not the law: on seeded random states the
+explicitly: J_bar, Lambda, mu, tau_mu) and the coupling compensation. It is the guard that the
+hot path changes the arithmetic, not the law: on seeded random states the
 controller's torques, platform force and task forces must agree with it to 1e-9.
 """
 
@@ -24,13 +24,13 @@ from sam_wbc.hierarchy import decouple, task_layout
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 TOL = 1e-9
 #: States whose J_bar has a singular value below this are not compared at 1e-9: there the round-off
-#: of either implementation is amplified by the condition number (1e-9 of the torque was seen at
-#: sigma_min = 5.6e-4 with the platform locked). The singular neighbourhood has its own test below.
+#: of either implementation is amplified by the condition number (at sigma_min = 5.6e-4 with the
+#: platform locked they differ by 1e-9 of the torque). The singular neighbourhood has its own test below.
 MIN_SIGMA = 2e-3
 
 
 def reference_decouple(J, J_dot, M_inv, C, qd, layout, *, pivot_threshold=1e-5, regularization=1e-4):
-    """J_bar, Lambda, mu, v, tau_mu, min_pivot, damping, formed explicitly (the former ``decouple``)."""
+    """J_bar, Lambda, mu, v, tau_mu, min_pivot, damping, formed explicitly."""
     W = J @ M_inv @ J.T
     damping = 0.0
     try:

@@ -1,4 +1,4 @@
-"""sam-wbc wiring with real rclpy on a private Context (in-process), and every bad input of issue 3."""
+"""sam-wbc wiring with real rclpy on a private Context (in-process), and every bad input."""
 
 from __future__ import annotations
 
