@@ -51,27 +51,37 @@ def monitor():
         m.close()
 
 
-def _trajectory(sim_time: bool, duration_s: float) -> list[str]:
+def _trajectory(sim_time: bool, duration_s: float, *, hold_final: bool) -> list[str]:
     return ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.05', '-p', f'duration_s:={duration_s}', '-p',
-            'repetitions:=1', '-p', 'start_delay_s:=0.2', '-p', 'hold_final:=false',
+            'repetitions:=1', '-p', 'start_delay_s:=0.2', '-p', f'hold_final:={str(hold_final).lower()}',
             *(['-p', 'use_sim_time:=true'] if sim_time else [])]
 
 
-def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration_s: float) -> tuple[Path, dict]:
+def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration_s: float, *,
+                      hold_final: bool = False) -> tuple[Path, dict]:
     """Run the loop + a trajectory with the recorder, beside a busy loop per core; return the bag
-    and the publishers' last reported counts (taken while the recorder still runs)."""
+    and the publishers' last reported counts (taken while the recorder still runs).
+
+    ``hold_final``: the trajectory keeps publishing its final pose instead of exiting, so that its
+    topic is counted like the loop's. A recorder that loses messages can lose a topic's last ones
+    to a publisher that exits, and no later number would show the gap.
+    """
     bag = tmp_path / 'bag'
     with busy_loops(), Graph(tmp_path / 'logs', say=lambda m: None) as g:
         procs = start_closed_loop(g, run, bag, monitor, timeout=300)
-        traj = g.start('sam-trajectory', '--ros-args', *_trajectory(run.sim_time, duration_s), name='sam-trajectory',
-                       ready=r"trajectory '")
-        assert wait_exit(traj, 600) == 0, traj.output()[-2000:]
-        # the counts reported after the trajectory ended (its own last report came before its
-        # exit, and counts its last target): the window covers the whole path
-        sent = monitor.counted_window([t for t in LOOP_TOPICS if t != TARGETS])
-        sent[TARGETS] = monitor.sent()[TARGETS]
-        wait_for(lambda: monitor.recorded_sequence(TARGETS) >= sent[TARGETS], 60, interval=0.1,
-                 message=f'sam-record to receive {TARGETS} number {sent[TARGETS]}')
+        traj = g.start('sam-trajectory', '--ros-args', *_trajectory(run.sim_time, duration_s, hold_final=hold_final),
+                       name='sam-trajectory', ready=r"trajectory '")
+        if hold_final:
+            traj.wait_for_output('holding the final pose', 600)
+            sent = monitor.counted_window(LOOP_TOPICS)
+        else:
+            assert wait_exit(traj, 600) == 0, traj.output()[-2000:]
+            # the counts reported after the trajectory ended (its own last report came before its
+            # exit, and counts its last target): the window covers the whole path
+            sent = monitor.counted_window([t for t in LOOP_TOPICS if t != TARGETS])
+            sent[TARGETS] = monitor.sent()[TARGETS]
+            wait_for(lambda: monitor.recorded_sequence(TARGETS) >= sent[TARGETS], 60, interval=0.1,
+                     message=f'sam-record to receive {TARGETS} number {sent[TARGETS]}')
         g.stop(traj)
         assert not g.dead(), [p.name for p in g.dead()]
         # the loop first (in reverse start order: the recorder after it), so that a recorder the
@@ -161,7 +171,7 @@ def test_real_time_graph_counts_every_message_it_did_not_record(tmp_path: Path, 
     from sam_bags.completeness import sequences
 
     run = RunConfig('complete_rt', record=True, sim_time=False)
-    bag, sent = _record_the_graph(tmp_path, monitor, run, 10.0)
+    bag, sent = _record_the_graph(tmp_path, monitor, run, 10.0, hold_final=True)
     assert set(sent) == set(LOOP_TOPICS), sorted(set(LOOP_TOPICS) - set(sent))
     report = completeness(bag, sent)
     losses = Bag.open(bag).losses
