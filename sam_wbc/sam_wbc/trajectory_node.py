@@ -62,6 +62,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sam_description.cli import exit_if_help
@@ -273,6 +274,16 @@ class TrajectoryNode(Node):
             else:
                 self.get_logger().info(f'repetition {s.repetition}/{tr.config.repetitions}: {s.segment} '
                                        f'({100.0 * s.progress:.0f} %)')
+
+    #: at the end, how long the last targets may take to reach the reliable subscribers [s]
+    ACK_TIMEOUT_S = 2.0
+
+    def destroy_node(self) -> None:
+        # a finished path exits: its last targets reach every reliable subscriber (sam-wbc, a
+        # recorder) before the publisher goes, which drops what DDS has not delivered yet
+        if self.finished and self.context.ok():
+            self.pub.wait_for_all_acked(Duration(seconds=self.ACK_TIMEOUT_S))
+        super().destroy_node()
 
     def _on_diagnostics(self) -> None:
         s = self._last_sample
