@@ -108,7 +108,7 @@ def init_ros(args: Sequence[str] | None = None) -> None:
     while it registers its node's entities (an exception out of ``spin_once``: the interrupt, or
     "failed to initialize wait set" on the context shut down under it) keeps callbacks it no longer
     tracks and aborts the process when it is destroyed ("Destroying callback manager with callbacks
-    remaining"), which a node stopped in its first milliseconds of spinning met.
+    remaining"), as a node stopped in its first milliseconds of spinning can be.
 
     Here the context stays up until the entry point shuts it down. A signal during start-up
     raises KeyboardInterrupt as usual (start-up ends at once, no executor exists yet); once
@@ -139,7 +139,7 @@ def spin(executor: Any, until: Callable[[], bool] | None = None) -> None:
     is true.
 
     A loop of ``spin_once`` rather than ``spin()``: the Jazzy ``EventsExecutor``'s own ``spin()``
-    delivers no callbacks (rclpy 7.1.6, seen here), its ``spin_once`` does.
+    delivers no callbacks (rclpy 7.1.6), its ``spin_once`` does.
     """
     import rclpy
 

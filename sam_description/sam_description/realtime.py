@@ -1,8 +1,8 @@
 """Real-time tuning of a whole node process: scheduling, CPU affinity, CPU wake-up latency.
 
 On a loaded machine the control loop's latency is the scheduler's: a normally scheduled
-process that wakes for its cycle waits behind whatever else runs (two cores, five busy
-processes in the simulated graph). ``SCHED_FIFO`` for the processes on the loop's critical
+process that wakes for its cycle waits behind whatever else runs (in the simulated graph, five
+busy processes share the cores). ``SCHED_FIFO`` for the processes on the loop's critical
 path — the plant (simulator or robot interface) and the controller — makes them run as soon as
 their message or timer is due, as ros2_control's controller manager does with its own thread.
 

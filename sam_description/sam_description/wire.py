@@ -1,20 +1,24 @@
 """Fixed-layout fast path for the control loop's serialized messages (CDR bytes in, numbers out, and back).
 
-rclpy turns every message it takes into Python objects (one class instance per nested message, one
-property setter per field) and every message it publishes back into C: on the 2-core machine,
-at 500 Hz between two processes (``bench/bench_wire.py``), that is 30-75 us more CPU per message
-received (of ~200 us in all, the DDS delivery and the thread wake-ups being the rest) and 15-50 us
-more per message published than the bytes path below, whatever the message's size. The
-loop's topics carry messages whose layout never changes from one message to the next (the same
-frame_id, the same joint names, the same array lengths), so their numbers sit at the same offsets
-in every message. A :class:`FixedLayout` is learnt from one serialized message and proven on it
-against rclpy's own deserializer; after that:
+Why it exists: rclpy turns every message it takes into Python objects (one class instance per
+nested message, one property setter per field) and every message it publishes back into C. That
+conversion is a sizeable share of the CPU a message costs a node, it does not shrink with the
+message, and the loop's hot topics carry one message per control cycle in every process
+(``bench/bench_wire.py`` measures both paths, per message received and published:
+docs/performance.md, keys ``wire_*``). So the loop's nodes take and publish those topics
+serialized, through this module (their comments say "serialized: the fast path of
+sam_description.wire"), with the types and QoS unchanged.
+
+The loop's topics carry messages whose layout never changes from one message to the next (the
+same frame_id, the same joint names, the same array lengths), so their numbers sit at the same
+offsets in every message. A :class:`FixedLayout` is learnt from one serialized message and
+proven on it against rclpy's own deserializer; after that:
 
 - :meth:`FixedLayout.unpack` checks that a message has the layout's length and exactly its fixed
   bytes (every string with its length prefix, every sequence count: together they determine every
   offset) and unpacks all its numbers in one ``struct`` call, or returns None (a different frame,
   different or reordered joint names, other array lengths, a truncated message), and the caller
-  deserializes with rclpy and validates as before;
+  deserializes with rclpy and runs its full checks;
 - :meth:`FixedLayout.pack` writes the numbers into a copy of the learnt message and returns the
   bytes ``Publisher.publish`` sends as they are: exactly what rmw_fastrtps puts on the wire for
   the same message object (the end of the last field; ``serialize_message``'s buffer can be up

@@ -2,8 +2,8 @@
 
 rclpy's C++ EventsExecutor aborts the process when it is destroyed with callbacks still
 registered, which is what an exception out of its ``spin_once`` leaves (a KeyboardInterrupt, or
-the context shut down under it by rclpy's signal handler): the driver exited -6 in CI when the
-test stopped it in its first milliseconds of spinning.
+the context shut down under it by rclpy's signal handler), as a node signalled in its first
+milliseconds of spinning can be: it then exits -6 (SIGABRT).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ The property tests (hypothesis, at the end) cover every type the fast path packs
 - sam_msgs/WinchCommand: sam_admittance publishes it, sam_winch_driver unpacks it;
 - sam_msgs/WinchStatus (with DriveStatus: uint8/uint16/int32/bool/float64 between strings) and
   sam_msgs/WbcState (fixed arrays, a string sequence): loop messages with a layout (not on the
-  fast path today);
+  fast path);
 - rosgraph_msgs/Clock through ``clock_ns``.
 
 rclpy's ``serialize_message`` leaves the alignment padding (and the worst-case slack after the
