@@ -82,8 +82,8 @@ FORCE_QOS_DEPTH = 500
 FORCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=FORCE_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 #: Force stamps whose intervals are checked against dt (the lower quartile of the last ones).
 RATE_CHECK_SAMPLES = 101
-#: The check runs once per this many forces (0.1 s at 500 Hz): a quartile on every force cost this
-#: node ~20 % of its CPU.
+#: The check runs once per this many forces (0.1 s at 500 Hz): a quartile on every force would be a
+#: large share of this node's CPU.
 RATE_CHECK_EVERY = 50
 #: Accepted ratio between the median force interval and dt (beyond: sam-wbc runs at another rate).
 RATE_CHECK_FACTOR = 1.5
@@ -161,8 +161,7 @@ class AdmittanceNode(Node):
         self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS,
                                              publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py); both outputs are packed the same way
+        # serialized: the fast path of sam_description.wire; both outputs are packed the same way
         self._force_in = RawInput(WrenchStamped, 'wrench.force')
         self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force_raw, FORCE_QOS, raw=True)
         self._ref_layout = FixedLayout.of_message(PlatformReference(header=Header(frame_id='hook')))
@@ -325,7 +324,7 @@ class AdmittanceNode(Node):
         """Report a sender whose force interval (sender's stamps) does not match this node's dt.
 
         A diagnostic, not a refusal: on a loaded machine sam-wbc's timer runs late and its median
-        interval grows (measured: > 1.5 dt for seconds at 500 Hz on 2 shared cores) although both
+        interval grows (beyond 1.5 dt, for seconds) although both
         nodes are configured alike; refusing then would stop the loop exactly when it is stressed.
         The rate is made consistent by construction instead: one ``rate_hz`` for both (tools/sam_graph.py,
         sam_description/config/*.params.yaml). What this catches is a sender configured *faster*

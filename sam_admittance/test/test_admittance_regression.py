@@ -1,6 +1,6 @@
-"""The scalar admittance step against the array implementation it replaced (issue #3).
+"""The scalar admittance step against a straightforward array implementation of the same step.
 
-``reference_step`` is the former ``Admittance.step`` (numpy arrays throughout), kept frozen here: on
+``reference_step`` is ``Admittance.step`` written with numpy arrays throughout: on
 seeded random force sequences that drive the platform into every limit (speed, box, cable range)
 the scalar step must publish the same reference to 1e-9 and report the same limits.
 """
