@@ -222,9 +222,9 @@ def freeze_gc() -> None:
 
     For a process that hosts the driver (sam-winch-driver calls it). Start-up leaves tens of
     thousands of objects (object dictionaries, canopen, rclpy) that every full collection of the
-    cyclic collector would traverse again while the SYNC thread waits for the interpreter lock:
-    13-17 ms for the benchmark's process, ~75 ms with rclpy imported, on the shared 2-core test
-    machine; after the freeze a full collection sees only what was made since. Called before
+    cyclic collector would traverse again while the SYNC thread waits for the interpreter lock
+    (tens of milliseconds with rclpy imported); after the freeze a full collection sees only what
+    was made since. Called before
     ``driver.start()`` (the node's own objects) and right after it (the driver's, while the
     drives are still disabled: that one collection is the only long pause).
     """
@@ -514,7 +514,7 @@ class WinchDriver:
         # copies or serialises a message in send(), so reusing the object is safe. The payloads
         # are immutable ``bytes`` (a fresh one per cycle from struct.pack) rather than the
         # bytearray Message makes: a backend's copy of bytes is free (the virtual backend's
-        # deepcopy of a bytearray payload was a third of its send; SocketCAN's bytes(data) and
+        # deepcopy of a bytearray payload is a large share of its send; SocketCAN's bytes(data) and
         # python-can-remote's list(data) read either alike). They are CyclicFrame, whose copy in
         # the virtual backend is a slot copy instead of Message.__init__.
         self._rpdo_msgs: list[CyclicFrame] = []

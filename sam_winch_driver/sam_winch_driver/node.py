@@ -163,8 +163,7 @@ class WinchDriverNode(Node):
                                                 publisher_class=CountedPublisher)
         self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable, publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
-        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
+        # serialized: the fast path of sam_description.wire
         self._cmd_in = RawInput(WinchCommand, 'length', 'velocity')
         # on simulated time every command counts (the cycle takes the one of its period): a queue,
         # not the newest only
@@ -410,8 +409,8 @@ def main(args: list[str] | None = None) -> int:
     rc = 0
     try:
         node = WinchDriverNode()
-        # the C++ executor: winch/command at the control rate costs a third of what the Python
-        # executors cost. One thread: a service that blocks (recover reboots the drives) holds
+        # the C++ executor: winch/command at the control rate costs a fraction of what it costs in
+        # the Python executors. One thread: a service that blocks (recover reboots the drives) holds
         # the topics until it answers; the SYNC thread and the drives' supervision go on.
         spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):

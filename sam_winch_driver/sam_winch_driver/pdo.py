@@ -10,7 +10,7 @@ The mapping is written with :class:`~sam_winch_driver.sdo.SdoConfigurator` (retr
 naming the object) rather than ``PdoMap.save()``; the same layout is then installed in the local
 ``canopen`` PdoMap (no SDO), which gives the COB-IDs and the codec. The codec packs/unpacks the
 map's bytes with one precompiled ``struct`` built from the map's variables: canopen's
-per-variable ``.raw`` path costs ~10x more, which matters at 1 kHz x 3 drives. The driver
+per-variable ``.raw`` path costs several times more, which matters at 1 kHz x 3 drives. The driver
 receives its TPDOs itself (``subscribe=False``, see ``driver.FrameDispatch``); a subscribed map
 is fed by canopen as usual.
 """

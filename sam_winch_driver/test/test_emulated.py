@@ -2,8 +2,9 @@
 
 The emulated drives run in a wall-clock thread (``Epos4Bank.start_realtime``) as they would on
 the real bus. The target profile runs at 0.05 m/s here instead of 0.25 m/s: the emulator is
-Python on a shared CI machine, and at full speed a 12 ms scheduling stall of its thread is
-already a following error (2000 inc) on its side; the driver logic under test is the same.
+Python sharing the machine with the test, and at full speed a 12 ms scheduling stall of its
+thread is already a following error (2000 inc) on its side; the driver logic under test is the
+same.
 """
 
 from __future__ import annotations

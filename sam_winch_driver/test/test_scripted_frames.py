@@ -100,7 +100,7 @@ def test_cycle_sends_rpdo_before_sync_and_master_heartbeat(driver: WinchDriver, 
     assert all(len(m.data) == 6 for m in frames if m.arbitration_id in (0x201, 0x202, 0x203))
     hb = [m for m in frames if m.arbitration_id == 0x700 + 0x7F]
     assert hb and all(bytes(m.data) == b'\x05' for m in hb)
-    # sync period close to 1 ms on average (loose: a shared CI machine)
+    # sync period close to 1 ms on average (loose: the machine may be loaded)
     syncs = [m.timestamp for m in frames if m.arbitration_id == 0x80]
     assert np.mean(np.diff(syncs[-200:])) == pytest.approx(1e-3, rel=0.2)
 

@@ -61,8 +61,9 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
     drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
                    '--initial-lengths', '0.83', '0.83', '0.83', name='emulated-drives')
     drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
-    # 200 Hz over the websocket hub (a development bus, ~0.15 ms per frame per hop), profile at
-    # 0.05 m/s (the emulator's thread shares two cores with everything else here).
+    # 200 Hz over the websocket hub (a development bus: every frame passes through the hub's
+    # process), profile at 0.05 m/s (the emulator's thread shares the cores with every process
+    # of the test).
     driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
                    '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
                    '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
