@@ -259,8 +259,7 @@ class SimNode(Node):
         self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', 10, **counted)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10, **counted)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # serialized: the fixed-layout fast path of sam_description.wire (rclpy's message objects cost
-        # 30-75 us of CPU per message on the loop's machine, bench/bench_wire.py)
+        # serialized: the fast path of sam_description.wire
         self.create_subscription(JointState, 'arm/effort_command', self._on_command_raw, 10, raw=True)
         #: the layout of the last accepted effort command and where its efforts go (None: in order)
         self._cmd_in = RawInput(JointState, 'effort')
@@ -296,8 +295,8 @@ class SimNode(Node):
     def _throttled(self, level: str, text: str) -> None:
         """Log at most once per _THROTTLE_S per call site and level.
 
-        rclpy's own ``throttle_duration_sec`` inspects the caller's frame on every call (~100 µs),
-        too slow for a 1 kHz loop; this checks the clock first.
+        rclpy's own ``throttle_duration_sec`` inspects the caller's frame on every call, too slow
+        for a 1 kHz loop; this checks the clock first.
         """
         import sys as _sys
 
@@ -650,7 +649,7 @@ class SimNode(Node):
         self.pub_joints.publish(self._js_layout.pack((sec, nanosec, *ph.q_arm.tolist(), *ph.v_arm.tolist(),
                                                       *ph.tau_arm.tolist())))
         if not self._lockstep:
-            if k % CLOCK_CHECK_STEPS == 0:  # a publication costs ~50 us: none while nobody listens
+            if k % CLOCK_CHECK_STEPS == 0:  # a publication costs CPU: none while nobody listens
                 self._clock_subscribed = self.pub_clock.get_subscription_count() > 0
             if self._clock_subscribed:
                 self._publish_clock(sec, nanosec)

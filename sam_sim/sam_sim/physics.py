@@ -18,7 +18,8 @@ which one ``pin.rnea(q, v, [0_u, q̈_p])`` (= h + M_·p q̈_p) and one ``pin.crb
 11×11 solve (:meth:`SamPhysics.partitioned_accelerations`, the reference). The step computes the
 same with a single articulated-body pass (``pin.aba``, O(n), no matrix): the platform joints get
 an armature K = 1e15 kg and the force K q̈_p, which makes their rows impose q̈_p (the ABA limit
-of a locked joint moving as prescribed; relative error ~|M|/K, 1e-12 measured); the other rows
+of a locked joint moving as prescribed; relative error ~|M|/K, which a test bounds at 1e-9
+against the partitioned solve); the other rows
 are exactly the equation above. The reaction forces the winches feel are not needed.
 
 Integrator: semi-implicit (symplectic) Euler at a fixed step,
@@ -30,8 +31,8 @@ first, then
 ``q̈_p,k = (v_p,k+1 − v_p,k)/dt`` ("consistent differentiation"). The platform is then exactly
 at FK of the actual lengths at every step (no constraint drift), and its acceleration is the
 one the free coordinates see. With frozen cables and no damping the energy error stays bounded,
-O(dt), without drift: 0.75 J over 10 s at dt = 1 ms for an arm falling freely (peak kinetic
-energy ~30 J); the stated bound, asserted by ``test_physics.py``, is 1 J.
+O(dt), without drift: within 1 J over 10 s at dt = 1 ms for an arm falling freely (peak kinetic
+energy ~30 J), the bound ``test_physics.py`` asserts.
 
 Energy ``E = ½ vᵀ M(q) v + V(q)`` uses the same mass matrix as the dynamics, so the joint
 armature (reflected rotor inertia of the arm) counts as kinetic energy (the end stops' spring is
@@ -62,7 +63,7 @@ from .winches import FrozenWinches, WinchBackend
 #: Default integration step [s] (docs/design.md §10: 1 kHz).
 DEFAULT_DT = 1e-3
 #: Armature [kg] given to the prescribed platform joints in the ABA model: their rows then impose
-#: q̈_p with a relative error ~|M|/K (measured 1e-12 against the partitioned solve at 1e15).
+#: q̈_p with a relative error ~|M|/K (a test bounds it at 1e-9 against the partitioned solve).
 PRESCRIBED_ARMATURE = 1e15
 
 

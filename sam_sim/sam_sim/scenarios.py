@@ -26,8 +26,8 @@ from .closed_loop import ClosedLoop, Trace
 #: Under the regulation law (``target_velocity_feedforward`` off) the COM lags a moving EE by
 #: p_2 = (D/K)·c·v_1: the COM task's damping acts on its null-space velocity v_2 = J̄_2 γ̇, while its
 #: error moves with ṗ_2 = v_2 + c·v_1 (the EE task's motion shifts the COM), so holding ṗ_2 = 0
-#: needs v_2 = −c·v_1, which the damping resists. These gains shrink that lag (0.63 mm on
-#: experiment 1 in the CAN closed loop) but ring once the platform reference is 20 ms late;
+#: needs v_2 = −c·v_1, which the damping resists. These gains shrink that lag (experiment 1 stays
+#: within 1 mm in the CAN closed loop, tested) but ring once the platform reference is 20 ms late;
 #: sam_wbc tracks the target's velocity instead and keeps its stiff, well-damped defaults.
 TRACKING_COM_GAINS = {'com_stiffness': np.full(3, 5000.0), 'com_damping': np.full(3, 50.0)}
 

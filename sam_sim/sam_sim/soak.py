@@ -45,7 +45,7 @@ def gap_tolerant_peak_speed(cfg: SamConfig, margin: float = 0.8) -> tuple[float,
     A motor on its reference whose set-points stop brakes within v^2 / (2 a); below the
     following-error window W that is harmless however long the gap. So the cables move at
     ``margin`` x sqrt(2 a W). At the full speed limit (~0.23 m/s of cable) a starved master
-    process (tens of ms on a loaded 2-core machine) is a genuine following error instead.
+    process (tens of ms on a loaded machine) is a genuine following error instead.
     """
     w = cfg.winch
     inc_per_m = w.increments_per_turn * w.gear_ratio / (2.0 * math.pi * w.spool_radius)

@@ -58,7 +58,7 @@ class Probe:
 
 def test_node_publishes_every_topic_and_applies_commands(ros_context) -> None:
     # command timeout 0.5 s: the rejections below must be handled before the last good command
-    # goes stale (with the 0.05 s default a slow CI machine sometimes held first: not what is tested)
+    # goes stale (with the 0.05 s default a slow machine can hold first: not what is tested)
     sim = _sim(ros_context, ground_truth_rate_hz=100.0, imu_rate_hz=200.0, command_timeout_s=0.5)
     probe = Probe(ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
@@ -384,11 +384,11 @@ def test_help_text_lists_every_parameter_and_topic(ros_context) -> None:
 def test_hub_path_at_500_hz_commanded_motion_without_faults(spawn, ros_context) -> None:
     """sam-can-hub + sam-sim + the real sam-winch-driver at 500 Hz (the product's graph), 15 s of
     commanded motion at the gap-tolerant speed (``soak.gap_tolerant_peak_speed``: at the full
-    0.23 m/s of cable a driver process starved for ~15 ms is a genuine following error, seen in CI;
+    0.23 m/s of cable a driver process starved for ~15 ms is a genuine following error;
     ``python -m sam_sim.soak`` runs full speed): no drive fault, winch joint states at the driver's
     publish rate, the cables really moved.
 
-    The drives' master-heartbeat timeout is 1 s instead of 0.35 s: on this shared machine the
+    The drives' master-heartbeat timeout is 1 s instead of 0.35 s: on a loaded machine the
     driver process itself can be starved that long, which a real drive would rightly report.
     """
     from sam_sim.soak import gap_tolerant_peak_speed, run
@@ -419,8 +419,8 @@ def test_hub_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> Non
 
     The cables move at 80 % of the one speed at which a drive survives *any* gap in the master's
     SYNCs (sqrt(2 a W): a motor on the reference stops within the window W when the set-points
-    stop): on a loaded 2-core machine the driver and hub processes are starved too, for tens of
-    ms, and at the full 0.23 m/s that alone is a genuine following error (seen in CI) — a fault
+    stop): on a loaded machine the driver and hub processes are starved too, for tens of ms,
+    and at the full 0.23 m/s that alone is a genuine following error — a fault
     of the driver's process, not the sim stall this test is about. Full speed is
     test_hub_path_at_500_hz_commanded_motion_without_faults.
     """
