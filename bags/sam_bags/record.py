@@ -98,7 +98,8 @@ class _Taker:
     #: clock messages kept to match receive times against (a few batches of a 1 kHz clock)
     CLOCK_HISTORY = 256
     #: see __call__ [ns]: a starved recorder's middleware thread can stamp a message and queue it
-    #: milliseconds later (4 ms seen on a loaded machine)
+    #: milliseconds later; one queued later than this margin, after newer ones were written, is
+    #: logged late and counted (sam_bags.recorder)
     MARK_MARGIN_NS = 100_000_000
 
     def __init__(self, put: Callable[[int, int, int, bytes, int], None],

@@ -71,7 +71,7 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
 
     out = tmp_path / 'rec'
     # default selection: every topic under /sam plus /joy, discovered while running
-    # deep queues on both sides: a starved process on this shared machine must not lose data
+    # deep queues on both sides: a starved process on a loaded machine must not lose data
     rec = spawn(str(entry('sam-record')), '-o', str(out), '--status-interval', '0.5', '--discovery-interval', '0.2',
                 '--qos-depth', '10000', '--max-bag-duration', '2', name='sam-record')
     rec.wait_for_output(r'\[sam-record\] writing', 60)
