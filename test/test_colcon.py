@@ -1,9 +1,8 @@
 """`make colcon-check` in the test suite: every package builds with colcon (as a ROS 2 fleet builds
 it) and every console script is installed where `ros2 run` looks and imports from the install tree.
 
-It was broken for a while without anyone noticing (a test-dependency cycle between sam_sim, sam_wbc
-and sam_winch_driver, which colcon refuses, and colcon taking tools/setup.py for a package): now
-every CI run builds with colcon.
+The editable installs of `make setup` do not see what only colcon refuses (a test-dependency cycle
+between packages, a setup.py colcon would take for a package), so the suite builds with colcon.
 """
 
 from __future__ import annotations

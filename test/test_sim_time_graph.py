@@ -219,11 +219,12 @@ def test_experiment1_meets_the_papers_bars_on_simulation_time(tmp_path: Path, mo
     data = load_run(Bag.open(bag))
     assert data.time_source == 'header', data.notes  # one clock: the stamps are the time axis
     m = analyse(data).metrics
-    # the platform really moved under the arm's weight (measured 10.9 / 8.4 mm in x / y)
+    # the platform really moved under the arm's weight
     assert max(m['platform_displacement_max_x_m'], m['platform_displacement_max_y_m']) > 5e-3, m
     assert m['com_dx_max_abs_m'] < 0.77e-3 and m['com_dy_max_abs_m'] < 0.85e-3, m
     assert math.degrees(m['tilt_imu_max_rad']) < 0.1, m
-    # and our own goal, 0.5 mm (measured: 0.18 mm, the home pose's start offset; 0.03 mm after it)
+    # and our own goal, 0.5 mm (the largest offset is the home pose's at the start, before the
+    # COM target's ramp removes it)
     assert max(m['com_dx_max_abs_m'], m['com_dy_max_abs_m']) < 0.5e-3, m
 
 

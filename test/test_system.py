@@ -147,7 +147,7 @@ def test_winches_on_keep_the_com_under_the_hook_and_winches_off_tilt(tmp_path: P
     assert not on['dead'], on
     assert not on['faults'], on['faults']
     # publish_rate_hz 100 on a timer: a tick the loaded process cannot serve in time is skipped, not
-    # queued (89-98 Hz measured in runs that passed every other check)
+    # queued, so a loaded run publishes somewhat below 100 Hz
     assert on['rate_joint_states'] > 0.8 * 100.0, f'driver joint states at {on["rate_joint_states"]:.1f} Hz'
     assert math.degrees(on['tilt_steady']) < 0.1, f'tilt {math.degrees(on["tilt_steady"]):.3f} deg'
     assert all(c in (0, -2) for c in on['codes'].values()), on['codes']

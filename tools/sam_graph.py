@@ -68,8 +68,8 @@ class RunConfig:
     #: may use SCHED_FIFO, else 0 (normal scheduling). One priority for all: SCHED_FIFO does not preempt
     #: within a priority, so each process runs until it blocks on its next message, and none
     #: starves another (with the driver's ROS side below the rest, its winch states and status
-    #: starved). Normally scheduled, the graph misses ~40 % of its cycles on two cores here
-    #: (README, Known limits).
+    #: starved). Normally scheduled, a loaded machine makes the graph miss cycles
+    #: (docs/performance.md: ros_loop_missed_pct against ros_loop_missed_pct_normal_sched).
     realtime_priority: int | None = None
     #: sam-wbc's trigger: 'joint_state' (one step per simulator state: phase-locked to the plant,
     #: as the LWR's FRI pairs them) or 'timer' (its own rate_hz; the phase to the plant's steps
@@ -77,9 +77,9 @@ class RunConfig:
     wbc_trigger: str = 'joint_state'
     #: sam-winch-driver's ``cpu_affinity``: None = the machine's last CPU where it has more than
     #: one, [] = all CPUs. Pinned, its SYNC thread, CAN receive thread and DDS threads never wake
-    #: one another across CPUs (bench/bench_driver.py: half the CPU per cycle). Measured here, 60 s
-    #: windows alternating: 0.71-1.28 % missed cycles pinned (with cpu_latency_us 0), 0.80-4.10 %
-    #: not (README, Known limits). sam-can-hub pinned beside it was no better (0.78, 2.78 %).
+    #: one another across CPUs (docs/performance.md: driver_cycle_cpu_median_us against its
+    #: _untuned). Only the driver is pinned: sam-can-hub pinned beside it does not lower the
+    #: graph's missed cycles.
     driver_cpus: list[int] | None = None
     #: sam-winch-driver's ``cpu_dma_latency_us`` (held machine-wide while it runs: idle CPUs
     #: poll instead of halting); -1 = no request
@@ -385,7 +385,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         p['hub'] = graph.start('sam-can-hub', '--port', str(port), '--realtime-priority', str(prio), name='sam-can-hub',
                                ready=r'ws://127\.0\.0\.1')
     if bag_dir is not None and run.record:
-        # normally scheduled: at the loop's priority it cost the loop missed cycles, and the loop's
+        # normally scheduled: at the loop's priority it costs the loop missed cycles, and the loop's
         # reliable writers (SCHED_FIFO) resend to a reader that falls behind, which can starve it
         # for good; beside a busy loop per core it then gets too little CPU to take everything the
         # real-time graph sends (it counts what it misses: sam_bags.completeness, README)
