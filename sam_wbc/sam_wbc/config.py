@@ -28,7 +28,7 @@ def _vec(x: Any, n: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class WbcConfig:
-    """Gains and switches of the three-task hierarchy (DESIGN §7).
+    """Gains and switches of the three-task hierarchy (docs/design.md §7).
 
     Task 1 (EE pose, frame ``hook``): stiffness/damping per axis, linear [N/m], [N s/m] then
     angular [N m/rad], [N m s/rad]. Task 2 (system COM): [N/m], [N s/m]. Task 3 (damping of arm

@@ -1,6 +1,6 @@
 r"""The whole-body controller step: reduced model + tasks + hierarchy + admittance coupling.
 
-Plant (DESIGN §7, the seed paper's Fig. 4). The platform is not torque driven: the winches make
+Plant (docs/design.md §7, the seed paper's Fig. 4). The platform is not torque driven: the winches make
 it follow the admittance reference, so with ``x_p := x_p^des``
 
     (P)  M_v xdd_p + D_v xd_p = tau_p                            (sam_admittance, M_v = M_adm)

@@ -1,6 +1,6 @@
 """Hierarchical (strict-priority) impedance decoupling: one pure function, :func:`decouple`.
 
-Notation (DESIGN §7, Dietrich & Ott 2019, Ott et al. 2015). ``n`` generalized velocities,
+Notation (docs/design.md §7, Dietrich & Ott 2019, Ott et al. 2015). ``n`` generalized velocities,
 tasks ``i = 1..k`` with Jacobians ``J_i`` (``m_i x n``), ``sum m_i = n`` (the stack is square).
 Dynamically consistent augmented null-space projectors ``N_1 = I``,
 ``N_i = I - J_a^T (J_a M^-1 J_a^T)^-1 J_a M^-1`` (``J_a = [J_1; ...; J_{i-1}]``) give the

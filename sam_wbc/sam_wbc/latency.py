@@ -1,6 +1,6 @@
 """Latency compensation of the platform reference: replay the admittance over the forces in flight.
 
-The WBC's model uses the admittance reference x_p^des (DESIGN §7). In one process the WBC at step k
+The WBC's model uses the admittance reference x_p^des (docs/design.md §7). In one process the WBC at step k
 sees the reference produced by its own tau_p of step k-1. Across processes, tau_p travels to
 sam-admittance and x_p^des comes back, so the reference that arrives was produced by an older
 force: sam-admittance integrates exactly one step per received force and stamps the reference with

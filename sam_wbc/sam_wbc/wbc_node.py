@@ -544,7 +544,7 @@ class WbcNode(Node):
             self._publish_hold(self.controller.gravity_torque(self._q))
             return
         if not math.isfinite(self._pf_time):
-            # The platform state of the model is x_p^des (DESIGN §7): before the first reference the
+            # The platform state of the model is x_p^des (docs/design.md §7): before the first reference the
             # controller would latch its EE hold pose and COM height on a guessed platform position
             # and see a jump when the real one arrives. Gravity compensation until then.
             self._reason = 'waiting for platform/reference (sam-admittance): gravity-compensation hold'

@@ -2,7 +2,7 @@
 
 ``reference_step`` below is the control law written plainly, without the hot path's shortcuts:
 separate Pinocchio passes for the EE and the COM quantities, the explicit stacking of the tasks,
-``reference_decouple`` (one Cholesky, one triangular inverse, every matrix of DESIGN §7 formed
+``reference_decouple`` (one Cholesky, one triangular inverse, every matrix of docs/design.md §7 formed
 explicitly: J_bar, Lambda, mu, tau_mu) and the coupling compensation. It is the guard that the
 hot path changes the arithmetic, not the law: on seeded random states the
 controller's torques, platform force and task forces must agree with it to 1e-9.
