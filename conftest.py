@@ -6,7 +6,7 @@ Every test run gets its own ``ROS_DOMAIN_ID`` (claimed before any test imports r
 - ``ros_domain_id``: the claimed id.
 - ``ros_context``: a private, initialised ``rclpy.context.Context`` shut down at teardown.
 - ``spawn``: ``spawn('sam-sim', '--ros-args', ...)`` starts a venv entry point and ends it by
-  PID at teardown (see :class:`sam_description.testing.EntryPointProcess`).
+  PID at teardown (see :class:`sam_node.testing.EntryPointProcess`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from sam_description.testing import EntryPointProcess, claim_ros_domain
+from sam_node.testing import EntryPointProcess, claim_ros_domain
 
 # pytest's importlib mode names a test module after its path (``sam_msgs.test.test_x``) and inserts
 # missing parents into sys.modules as namespace packages built from the source folders, which would

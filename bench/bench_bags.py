@@ -51,7 +51,7 @@ def _recorder(tmp: Path, quick: bool) -> dict[str, dict]:
     from sam_bags.bag import Bag
     from sam_bags.cdr import decode_fields
     from sam_bags.msgdefs import typestore_from_definition
-    from sam_description.testing import claim_ros_domain, wait_for
+    from sam_node.testing import claim_ros_domain, wait_for
     from sensor_msgs.msg import JointState
 
     claim_ros_domain()  # private domain, inherited by the recorder process

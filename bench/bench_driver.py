@@ -101,7 +101,7 @@ FREEZE_GC = os.environ.get('SAM_BENCH_DRIVER_FREEZE_GC', '1') != '0'
 def _host(tuned: bool) -> Iterator[str]:
     """The tuned configuration for the duration of the block (every thread of this process on
     the last CPU, the wake-up latency request held), or nothing; yields what was applied or refused."""
-    from sam_description.realtime import CpuLatencyRequest, available_cpus, process_affinity, set_process_affinity
+    from sam_node.realtime import CpuLatencyRequest, available_cpus, process_affinity, set_process_affinity
 
     if not tuned:
         yield 'untuned (all CPUs, no wake-up latency request)'

@@ -31,7 +31,7 @@ TOPICS = ('/sam/arm/joint_states', '/sam/platform/imu', '/sam/sim/ground_truth',
 
 def _one(sim_time: bool, window_s: float) -> tuple[float, dict, str]:
     from sam_bags.completeness import completeness, loss_pct
-    from sam_description.testing import busy_loops
+    from sam_node.testing import busy_loops
     from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
 
     work = Path(tempfile.mkdtemp(prefix='sam-bench-recording-'))
@@ -60,7 +60,7 @@ def _one(sim_time: bool, window_s: float) -> tuple[float, dict, str]:
 
 
 def run(args) -> dict[str, dict]:
-    from sam_description.testing import claim_ros_domain
+    from sam_node.testing import claim_ros_domain
 
     claim_ros_domain()
     window_s = 15.0 if getattr(args, 'quick', False) else 60.0

@@ -39,7 +39,7 @@ RATE_HZ = 500.0
 
 
 def run(args) -> dict[str, dict]:
-    from sam_description.realtime import can_use_realtime
+    from sam_node.realtime import can_use_realtime
 
     out = _run(args, 20 if can_use_realtime() else 0)
     if can_use_realtime():
@@ -52,7 +52,7 @@ def _run(args, prio: int) -> dict[str, dict]:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from sam_description.testing import claim_ros_domain
+    from sam_node.testing import claim_ros_domain
     from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
 
     claim_ros_domain()

@@ -34,7 +34,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def run(args) -> dict[str, dict]:
-    from sam_description.testing import claim_ros_domain
+    from sam_node.testing import claim_ros_domain
     from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
 
     claim_ros_domain()

@@ -5,7 +5,7 @@ and a subscriber spinning rclpy's ``EventsExecutor`` (as every node does), both 
 each reports the CPU of its whole process per message over the window. ``objects``: the publisher
 fills a message and ``publish(msg)``, the subscriber takes message objects and reads their
 numbers; ``raw``: the publisher packs the numbers into the serialized layout
-(``sam_description.wire.FixedLayout.pack``) and publishes the bytes, the subscriber takes the
+(``sam_node.wire.FixedLayout.pack``) and publishes the bytes, the subscriber takes the
 bytes (``raw=True``) and unpacks them. The same in both: DDS (Fast DDS, shared memory), the
 executor, the thread wake-ups. Best effort, as ``arm/joint_states``; the sleep and the wake-up are
 included (they are the larger part on this machine).
@@ -41,7 +41,7 @@ def _role(role: str, kind: str, mode: str, window_s: float) -> None:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sam_description.wire import FixedLayout
+    from sam_node.wire import FixedLayout
 
     rclpy.init()
     node = rclpy.create_node(f'bench_wire_{role}')
@@ -127,7 +127,7 @@ def _pair(kind: str, mode: str, window_s: float) -> tuple[float, float, int, int
 
 
 def run(args) -> dict[str, dict]:
-    from sam_description.testing import claim_ros_domain
+    from sam_node.testing import claim_ros_domain
 
     claim_ros_domain()
     window_s = 3.0 if getattr(args, 'quick', False) else 8.0

@@ -81,7 +81,7 @@ GROUPS: tuple[Group, ...] = (
           ('sim_time_loop_',), 'pinocchio_all_terms_us'),
     Group('Wire',
           'CPU per message between two processes at 500 Hz (the control rate), rclpy message objects '
-          '(`_objects`) against `sam_description.wire`\'s fixed-layout bytes (`_raw`), the sleep and the '
+          '(`_objects`) against `sam_node.wire`\'s fixed-layout bytes (`_raw`), the sleep and the '
           'wake-up included (`bench/bench_wire.py`).',
           ('wire_',)),
 )

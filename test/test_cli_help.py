@@ -6,8 +6,8 @@ import subprocess
 
 import pytest
 
-from sam_description.cli import help_requested
-from sam_description.testing import venv_bin
+from sam_node.cli import help_requested
+from sam_node.testing import venv_bin
 
 NODES = ['sam-winch-driver', 'sam-sim', 'sam-wbc', 'sam-admittance', 'sam-teleop', 'sam-joy', 'sam-trajectory']
 

@@ -3,7 +3,7 @@
 On simulation time: sent = recorded, per topic. On the real-time graph, which leaves the normally
 scheduled recorder too little CPU beside the busy loops (README, Known limits): every message
 not recorded is counted. Every node reports on ``/diagnostics`` how many messages it has sent on each topic
-(``sam_description.sent``); sam-record writes each message's publication sequence number into the
+(``sam_node.sent``); sam-record writes each message's publication sequence number into the
 bag. After the run, for each topic under ``/sam``, the bag (read with ``mcap``, not our reader)
 must hold every number from the first it recorded up to the count the publisher last reported
 (on simulation time: nothing sent in that window is missing). The window starts at the topic's first message on
@@ -14,7 +14,7 @@ precede it and the window starts at the first one recorded. Every message then d
 summary counts, the 'rosbag2' metadata record with the final counts).
 
 Both graphs run with a normally scheduled busy loop per core beside them
-(``sam_description.testing.busy_loops``): the machine a user runs the demo on is rarely idle.
+(``sam_node.testing.busy_loops``): the machine a user runs the demo on is rarely idle.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / 'tools'))
 
 from sam_bags.bag import Bag
 from sam_bags.completeness import completeness
-from sam_description.testing import busy_loops, wait_for
+from sam_node.testing import busy_loops, wait_for
 from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
 import itertools
 

@@ -20,7 +20,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / 'tools'))
 
-from sam_description.testing import wait_for
+from sam_node.testing import wait_for
 from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
 
 pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(600)]
@@ -256,7 +256,7 @@ def _first_clock(timeout: float) -> int:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
 
     ctx = Context()
     rclpy.init(context=ctx)

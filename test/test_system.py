@@ -38,7 +38,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / 'tools'))
 
-from sam_description.testing import venv_bin, wait_for
+from sam_node.testing import venv_bin, wait_for
 from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
 
 from sam_description import Rigging, load_config
@@ -178,7 +178,7 @@ def test_killing_the_driver_holds_and_a_restart_recovers(tmp_path: Path, monitor
         run = RunConfig('kill', control_rate_hz=500.0, can_rate_hz=500.0, sim_time=False)
         procs = start_closed_loop(g, run, None, monitor)
         # the graph's driver runs pinned (RunConfig.driver_cpus): every thread of it
-        from sam_description.realtime import process_affinity
+        from sam_node.realtime import process_affinity
 
         pinned = set(run.resolved_driver_cpus())
         if pinned:

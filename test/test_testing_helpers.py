@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from sam_description.testing import EntryPointProcess, claim_ros_domain, wait_for
+from sam_node.testing import EntryPointProcess, claim_ros_domain, wait_for
 
 STUBBORN = r'''
 import signal, sys, time

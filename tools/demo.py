@@ -36,7 +36,7 @@ sys.path.insert(0, str(HERE))
 
 from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
 
-from sam_description.testing import claim_ros_domain, venv_bin
+from sam_node.testing import claim_ros_domain, venv_bin
 
 JOY_BAG = ROOT / 'bags' / 'samples' / 'pick_and_place_joy'
 
@@ -302,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.normal_scheduling:
         rt['realtime_priority'] = 0
     cfg = RunConfig('probe', **rt)
-    from sam_description.realtime import can_use_realtime
+    from sam_node.realtime import can_use_realtime
 
     if not args.real_time:
         say(f'simulation time: sam-sim in lockstep at {cfg.control_rate_hz:.0f} Hz owns /clock, every node on '

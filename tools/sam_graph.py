@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Self
 
-from sam_description.testing import EntryPointProcess, wait_for
+from sam_node.testing import EntryPointProcess, wait_for
 
 
 def free_port() -> int:
@@ -89,7 +89,7 @@ class RunConfig:
         """:attr:`driver_cpus` with None resolved ([] = all CPUs)."""
         if self.driver_cpus is not None:
             return list(self.driver_cpus)
-        from sam_description.realtime import available_cpus
+        from sam_node.realtime import available_cpus
 
         cpus = sorted(available_cpus())
         return cpus[-1:] if len(cpus) > 1 else []
@@ -142,7 +142,7 @@ class Monitor:
         # reliable like sam-wbc's subscription: a held target is published once per change
         self._pub_target = self.node.create_publisher(PoseStamped, 'ee/target_pose',
                                                       QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-        from sam_description.cli import make_executor
+        from sam_node.cli import make_executor
 
         self.executor = make_executor(self.context)  # the C++ one: this process counts ~1500 messages/s
         self.executor.add_node(self.node)
@@ -170,8 +170,8 @@ class Monitor:
 
     def sent(self) -> dict[str, int]:
         """``{topic: messages sent}`` from the last /diagnostics of every node (``sent <topic>``
-        keys, sam_description.sent); a topic reported by two statuses is an error."""
-        from sam_description.sent import parse_sent
+        keys, sam_node.sent); a topic reported by two statuses is an error."""
+        from sam_node.sent import parse_sent
 
         out: dict[str, int] = {}
         with self.lock:
@@ -321,7 +321,7 @@ class Graph:
             # after `ready`: a process importing its modules under SCHED_FIFO holds a CPU for a
             # second or more, and that CPU's real-time share then trips the kernel's throttle
             # (every SCHED_FIFO task on it stalls, the loop's included, whatever their priority)
-            from sam_description.realtime import make_process_realtime
+            from sam_node.realtime import make_process_realtime
 
             why = make_process_realtime(prio, pid=p.pid)
             if why:
@@ -372,7 +372,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     if prio is None and run.sim_time:
         prio = 0  # lockstep: nothing to be late for; normally scheduled, beside whatever else runs
     if prio is None:
-        from sam_description.realtime import can_use_realtime
+        from sam_node.realtime import can_use_realtime
 
         prio = 20 if can_use_realtime() else 0
     sim_time = {'use_sim_time': True} if run.sim_time else {}

@@ -2,7 +2,7 @@
 
 sam-record writes each message's publication sequence number (its DDS writer's count, 1 for the
 first message) into the MCAP ``sequence`` field, and each node of the stack reports on
-``/diagnostics`` how many messages it has sent per topic (``sam_description.sent``). Given those
+``/diagnostics`` how many messages it has sent per topic (``sam_node.sent``). Given those
 counts at some moment, the bag must hold every number from the first it recorded on that topic
 up to the count: that is the window's ``sent``, and what the bag holds of it is ``recorded``.
 

@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from sam_description.wire import clock_ns
+from sam_node.wire import clock_ns
 
 from .bag import (
     COMPRESSIONS,
@@ -233,7 +233,7 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
             if self.sim_time:
                 from rosgraph_msgs.msg import Clock
 
-                from sam_description.cli import detach_time_source
+                from sam_node.cli import detach_time_source
 
                 # /clock is taken with the data (below); rclpy's time source would wake the
                 # executor for every /clock message (a step of the simulation), which costs

@@ -118,7 +118,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
 
     from .ros import qos_from_dict
 
-    from sam_description.cli import init_ros
+    from sam_node.cli import init_ros
 
     init_ros(ros_args)
     node = rclpy.create_node('sam_replay')
@@ -132,7 +132,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
             # simulated time: play on the node's ROS time (/clock), received by an executor thread
             # (the stack's: rclpy's C++ EventsExecutor, a /clock wake-up per simulation step costs
             # rclpy's Python executor several times more)
-            from sam_description.cli import make_executor
+            from sam_node.cli import make_executor
 
             executor = make_executor()
             executor.add_node(node)
@@ -159,7 +159,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
                 return node.get_clock().now().nanoseconds * 1e-9
 
         pubs = {}
-        from sam_description.sent import CountedPublisher, sent_values
+        from sam_node.sent import CountedPublisher, sent_values
 
         for t in names:
             info = bag.topics[t]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from sam_bags.record import _Taker
-from sam_description.wire import clock_ns
+from sam_node.wire import clock_ns
 
 
 def test_clock_ns_reads_what_rclpy_serializes():

@@ -15,7 +15,7 @@ from sam_bags.bag import Bag, BagWriter, TopicSpec
 from sam_bags.msgdefs import MessageDefinition, message_definition
 from sam_bags.qos import profile
 from sam_bags.synthetic import serialize
-from sam_description.testing import wait_for
+from sam_node.testing import wait_for
 import itertools
 
 pytestmark = [pytest.mark.ros, pytest.mark.system]
@@ -145,7 +145,7 @@ def test_an_overflowing_queue_is_counted_as_lost(tmp_path, ros_context, spawn, e
     from diagnostic_msgs.msg import DiagnosticStatus
     from mcap.reader import make_reader
     from rclpy.executors import SingleThreadedExecutor
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
     from sensor_msgs.msg import Joy
 
     from sam_bags.info import format_info
@@ -208,7 +208,7 @@ def test_recorder_reports_on_diagnostics(tmp_path, ros_context, spawn, entry):
     import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.executors import SingleThreadedExecutor
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
     from sensor_msgs.msg import Joy
 
     rec = spawn(str(entry('sam-record')), '/joy', '/sam/unpublished', '-o', str(tmp_path / 'rec'), '-q',
@@ -245,7 +245,7 @@ def test_recorder_on_sim_time_logs_each_message_at_the_clock_of_its_receipt(tmp_
     from rclpy.executors import SingleThreadedExecutor
     from rosbags.highlevel import AnyReader
     from rosgraph_msgs.msg import Clock
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
     from sensor_msgs.msg import JointState
 
     out = tmp_path / 'sim'
@@ -294,7 +294,7 @@ def test_recorder_names_a_publisher_it_cannot_receive(tmp_path, ros_context, spa
     from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
     from sensor_msgs.msg import JointState
 
     rec = spawn(str(entry('sam-record')), '/sam/test/joint_states', '-o', str(tmp_path / 'qos'),
@@ -435,7 +435,7 @@ def _types():
 @pytest.mark.parametrize('rate', [1.0, 2.0])
 def test_replay_timing_and_bytes(tmp_path, ros_context, spawn, entry, rate):
     import rclpy
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
 
     bag_path = _recorded_bag(tmp_path / 'bag')
     bag = Bag.open(bag_path)
@@ -472,7 +472,7 @@ def test_replay_timing_and_bytes(tmp_path, ros_context, spawn, entry, rate):
 def test_replay_topic_filter_remap_and_clock(tmp_path, ros_context, spawn, entry):
     import rclpy
     from rosgraph_msgs.msg import Clock
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
     from sensor_msgs.msg import Joy
 
     bag_path = _recorded_bag(tmp_path / 'bag', seconds=1.5)
@@ -549,7 +549,7 @@ def test_replayed_joy_sample_drives_sam_teleop(ros_context, spawn, entry):
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sam_bags.samples import SAMPLES_DIR
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
 
     from sam_msgs.msg import WbcState
 

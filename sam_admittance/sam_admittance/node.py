@@ -37,7 +37,7 @@ Parameters (name, default, unit):
 - ``initial_position`` [0.0] m: start x_p in ``hook``; [0.0] = FK of the measured lengths. Start-up only.
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
 - ``realtime_priority`` 0: SCHED_FIFO priority (1..98) of every thread of the process, 0 = normal
-  scheduling; needs root or CAP_SYS_NICE, else a warning (:mod:`sam_description.realtime`). Start-up only.
+  scheduling; needs root or CAP_SYS_NICE, else a warning (:mod:`sam_node.realtime`). Start-up only.
 - ``winch_timeout_s`` 0.5 s: ``winch/joint_states`` older than this -> winches not following; 0 = never
 
 Services: none (besides rclpy's parameter services).
@@ -56,10 +56,10 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sam_description.cli import quiet_after_shutdown, run_node
-from sam_description.sent import CountedPublisher, sent_values
-from sam_description.wire import FixedLayout, RawInput
-from sam_description.realtime import (
+from sam_node.cli import quiet_after_shutdown, run_node
+from sam_node.sent import CountedPublisher, sent_values
+from sam_node.wire import FixedLayout, RawInput
+from sam_node.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
     validate_priority,
@@ -161,7 +161,7 @@ class AdmittanceNode(Node):
         self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS,
                                              publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # serialized: the fast path of sam_description.wire; both outputs are packed the same way
+        # serialized: the fast path of sam_node.wire; both outputs are packed the same way
         self._force_in = RawInput(WrenchStamped, 'wrench.force')
         self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force_raw, FORCE_QOS, raw=True)
         self._ref_layout = FixedLayout.of_message(PlatformReference(header=Header(frame_id='hook')))

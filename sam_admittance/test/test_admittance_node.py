@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 from sam_admittance.errors import AdmittanceConfigError
 from sam_admittance.node import AdmittanceNode
 from sam_description import Rigging, load_config
-from sam_description.testing import spin_until
+from sam_node.testing import spin_until
 from sam_msgs.msg import PlatformReference, WinchCommand, WinchStatus
 
 pytestmark = pytest.mark.ros

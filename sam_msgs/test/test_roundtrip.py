@@ -40,7 +40,7 @@ def test_every_sam_msgs_type_crosses_processes(ros_context) -> None:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     import sam_msgs.msg as M
-    from sam_description.testing import spin_until
+    from sam_node.testing import spin_until
 
     pub = subprocess.Popen([sys.executable, str(HERE / 'roundtrip_publisher.py'), *TYPES],
                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)

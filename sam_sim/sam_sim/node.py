@@ -116,10 +116,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sam_description.cli import exit_if_help, init_ros, spin_node
-from sam_description.sent import CountedPublisher, sent_values
-from sam_description.wire import FixedLayout, RawInput
-from sam_description.realtime import (
+from sam_node.cli import exit_if_help, init_ros, spin_node
+from sam_node.sent import CountedPublisher, sent_values
+from sam_node.wire import FixedLayout, RawInput
+from sam_node.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
     validate_priority,
@@ -259,7 +259,7 @@ class SimNode(Node):
         self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', 10, **counted)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10, **counted)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # serialized: the fast path of sam_description.wire
+        # serialized: the fast path of sam_node.wire
         self.create_subscription(JointState, 'arm/effort_command', self._on_command_raw, 10, raw=True)
         #: the layout of the last accepted effort command and where its efforts go (None: in order)
         self._cmd_in = RawInput(JointState, 'effort')
@@ -633,7 +633,7 @@ class SimNode(Node):
         """Publish the state of the current step (called under the lock by the physics thread).
 
         Hot path (every step): the joint state is packed into its serialized layout
-        (sam_description.wire, no message object); the others are built once and updated in place
+        (sam_node.wire, no message object); the others are built once and updated in place
         (a message's constructor costs more than its publication), the stamp field by field.
         """
         ph = self.sim.physics

@@ -9,7 +9,7 @@ set-points (its ``/diagnostics``), the rate of ``winch/joint_states``, the cable
 and the CPU of each process (from ``/proc``) with the sim's CPU per physics step.
 
 The same observer (:class:`SoakProbe`) is used by ``sam_sim/test/test_node.py``'s hub test.
-It runs in a private ROS domain (``sam_description.testing.claim_ros_domain``).
+It runs in a private ROS domain (``sam_node.testing.claim_ros_domain``).
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ class SoakProbe:
 
     # -------------------------------------------------------------- control
     def spin_until(self, condition: Any, timeout: float, message: str) -> Any:
-        from sam_description.testing import spin_until
+        from sam_node.testing import spin_until
 
         return spin_until(self.executor, condition, timeout, message=message)
 
@@ -211,7 +211,7 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
     ``peak_speed``: peak platform speed of the commanded oscillation [m/s].
 
     ``start(cmd, *args, name=...)`` starts an entry point and returns a
-    :class:`sam_description.testing.EntryPointProcess` (the caller stops it: the test's
+    :class:`sam_node.testing.EntryPointProcess` (the caller stops it: the test's
     ``spawn`` fixture, or :func:`main`); ``context`` is an initialised rclpy context.
     """
     ctx = context
@@ -279,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         sim_args += ['-p', kv]
     import rclpy
     from rclpy.context import Context
-    from sam_description.testing import EntryPointProcess, claim_ros_domain
+    from sam_node.testing import EntryPointProcess, claim_ros_domain
 
     claim_ros_domain()
     procs: list[EntryPointProcess] = []

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import canopen
 import numpy as np
 import pytest
-from sam_description.testing import wait_for
+from sam_node.testing import wait_for
 from sam_sim.epos4 import Cia402State, Epos4Bank, Epos4ConfigError, od
 from sam_sim.epos4.__main__ import command
 from sam_sim.epos4.testing import TestMaster

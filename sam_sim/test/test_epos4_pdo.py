@@ -14,7 +14,7 @@ from collections.abc import Iterator
 
 import pytest
 from canopen.sdo import SdoAbortedError
-from sam_description.testing import wait_for
+from sam_node.testing import wait_for
 from sam_sim.epos4 import Cia402State, Epos4Bank, od
 from sam_sim.epos4.testing import TestMaster
 

@@ -14,7 +14,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sam_description.testing import spin_until, venv_bin
+from sam_node.testing import spin_until, venv_bin
 from sensor_msgs.msg import Imu, JointState
 
 from sam_description import load_config

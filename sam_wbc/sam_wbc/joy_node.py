@@ -35,8 +35,8 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from sam_description.cli import exit_if_help
-from sam_description.sent import CountedPublisher
+from sam_node.cli import exit_if_help
+from sam_node.sent import CountedPublisher
 from sensor_msgs.msg import Joy
 
 from .joy import JoyConfig, JoySample, JoystickReader, ReaderStatus

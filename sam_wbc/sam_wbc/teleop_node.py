@@ -86,8 +86,8 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.cli import exit_if_help, init_ros, spin_node
-from sam_description.sent import CountedPublisher, sent_values
+from sam_node.cli import exit_if_help, init_ros, spin_node
+from sam_node.sent import CountedPublisher, sent_values
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
@@ -312,7 +312,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
              until: Callable[[Node], bool] | None = None) -> int:
     """Jazzy ``main()`` pattern; invalid parameters end the process with exit code 2.
 
-    The node spins in the stack's executor (:func:`sam_description.cli.spin_node`, rclpy's C++
+    The node spins in the stack's executor (:func:`sam_node.cli.spin_node`, rclpy's C++
     ``EventsExecutor``: on simulation time every ``/clock`` message wakes the node, which costs
     rclpy's Python executor several times more). ``until(node)`` lets a node finish by itself
     (``sam-trajectory`` when done).

@@ -65,8 +65,8 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.cli import exit_if_help
-from sam_description.sent import CountedPublisher
+from sam_node.cli import exit_if_help
+from sam_node.sent import CountedPublisher
 
 from sam_description import load_config
 from sam_msgs.msg import WbcState

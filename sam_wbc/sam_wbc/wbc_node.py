@@ -36,7 +36,7 @@ Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.c
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
 - ``realtime_priority`` 0: SCHED_FIFO priority (1..98) of every thread of the process (the executor
   and the DDS threads), 0 = normal scheduling; needs root or CAP_SYS_NICE, else a warning and normal
-  scheduling (:mod:`sam_description.realtime`). Start-up only.
+  scheduling (:mod:`sam_node.realtime`). Start-up only.
 - the gains and targets of ``GAIN_PARAMETERS`` (units in their descriptions)
 
 Diagnostics report the reference age (now - stamp) and the replay length (last and max over 1 s).
@@ -67,11 +67,11 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_admittance.errors import AdmittanceError
-from sam_description.cli import quiet_after_shutdown, run_node
+from sam_node.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
-from sam_description.sent import CountedPublisher, sent_values
-from sam_description.wire import FixedLayout, RawInput
-from sam_description.realtime import (
+from sam_node.sent import CountedPublisher, sent_values
+from sam_node.wire import FixedLayout, RawInput
+from sam_node.realtime import (
     MAX_PRIORITY,
     make_node_realtime,
     validate_priority,
@@ -182,7 +182,7 @@ class WbcNode(Node):
         self._js_order: list[int] = []  # ... and where each of joint_names is in it
         # the two commands of every step, built once and updated in place (a message's
         # constructor costs more than filling it)
-        # (serialized once; each step writes its numbers into a copy: sam_description.wire)
+        # (serialized once; each step writes its numbers into a copy: sam_node.wire)
         self._effort_layout = FixedLayout.of_message(JointState(name=self.joint_names, effort=[0.0] * len(self.joint_names)))
         force = WrenchStamped()
         force.header.frame_id = TARGET_FRAME
@@ -231,7 +231,7 @@ class WbcNode(Node):
         self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS,
                                                      publisher_class=CountedPublisher)
         self.pub_description.publish(String(data=robot_description('reduced')))
-        # serialized: the fast path of sam_description.wire
+        # serialized: the fast path of sam_node.wire
         self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state_raw, SENSOR_QOS, raw=True)
         # sim time: targets sent ahead (a trajectory's lead) are several in flight, each for its step
         sim = bool(self.get_parameter('use_sim_time').value) and self.get_parameter('trigger').value == 'joint_state'

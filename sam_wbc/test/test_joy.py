@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from sam_description.testing import wait_for
+from sam_node.testing import wait_for
 from sam_wbc.joy import (
     JS_EVENT_AXIS,
     JS_EVENT_BUTTON,

@@ -15,7 +15,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.testing import spin_until, wait_for
+from sam_node.testing import spin_until, wait_for
 from sam_wbc.joy import (
     JS_EVENT_AXIS,
     JS_EVENT_BUTTON,

@@ -23,7 +23,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sam_admittance.node import AdmittanceNode
 from sam_description.model import load_reduced_model
-from sam_description.testing import spin_until
+from sam_node.testing import spin_until
 from sam_wbc.reduced_dynamics import ArmOnAdmittancePlatform
 from sam_wbc.wbc_node import WbcNode
 from sensor_msgs.msg import JointState

@@ -13,7 +13,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.testing import spin_until
+from sam_node.testing import spin_until
 from sam_wbc.teleop import ParameterError
 from sam_wbc.teleop_node import JOY_QOS, STATE_QOS, TeleopNode
 from sensor_msgs.msg import Joy

@@ -12,7 +12,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_description.testing import spin_until, wait_for
+from sam_node.testing import spin_until, wait_for
 from sam_wbc.teleop import ParameterError
 from sam_wbc.teleop_node import STATE_QOS
 from sam_wbc.trajectory_node import TrajectoryNode

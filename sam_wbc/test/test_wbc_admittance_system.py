@@ -19,7 +19,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
 from sam_description import Rigging, load_config
-from sam_description.testing import spin_until
+from sam_node.testing import spin_until
 from sam_msgs.msg import PlatformReference, WbcState
 from sam_wbc.reduced_dynamics import ArmOnAdmittancePlatform
 

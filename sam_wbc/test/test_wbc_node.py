@@ -13,7 +13,7 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sam_description.testing import spin_until
+from sam_node.testing import spin_until
 from sam_wbc.errors import WbcConfigError
 from sam_wbc.wbc_node import WbcNode
 from sensor_msgs.msg import JointState
@@ -112,7 +112,7 @@ def _quat_of(pose) -> np.ndarray:
 def test_inputs_in_right_outputs_out(system):
     wbc, peer, ex = system
     spin_until(ex, lambda: len(peer.states) > 3 and peer.efforts and peer.forces and peer.descriptions, 10.0)
-    # the peer's fixed-layout inputs take the fast path (sam_description.wire) after the first message
+    # the peer's fixed-layout inputs take the fast path (sam_node.wire) after the first message
     assert wbc._js_in.layout is not None and wbc._ref_in.layout is not None
     cmd = peer.efforts[-1]
     assert list(cmd.name) == NAMES and len(cmd.effort) == 7 and all(math.isfinite(e) for e in cmd.effort)

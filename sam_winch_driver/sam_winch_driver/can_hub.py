@@ -78,9 +78,9 @@ def command(port: int = DEFAULT_PORT, *, verbose: bool = False, realtime_priorit
 
     ``realtime_priority`` > 0: every thread (the server's and each client's, created later, inherit
     it) under SCHED_FIFO at that priority: the hub stands for a CAN bus, which a loaded machine
-    must not delay (:mod:`sam_description.realtime`).
+    must not delay (:mod:`sam_node.realtime`).
     """
-    from sam_description.realtime import make_process_realtime
+    from sam_node.realtime import make_process_realtime
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format='[sam-can-hub] %(message)s')
     why = make_process_realtime(realtime_priority)
@@ -117,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help='SCHED_FIFO priority 1..98 of every thread (needs root or CAP_SYS_NICE); 0 = normal '
                          'scheduling (default)')
     args = ap.parse_args(argv)
-    from sam_description.realtime import validate_priority
+    from sam_node.realtime import validate_priority
 
     try:
         validate_priority(args.realtime_priority)

@@ -44,10 +44,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
-from sam_description.cli import detach_time_source, exit_if_help, init_ros, quiet_after_shutdown, spin_node
-from sam_description.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
-from sam_description.sent import CountedPublisher, sent_values
-from sam_description.wire import RawInput, clock_ns
+from sam_node.cli import detach_time_source, exit_if_help, init_ros, quiet_after_shutdown, spin_node
+from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
+from sam_node.sent import CountedPublisher, sent_values
+from sam_node.wire import RawInput, clock_ns
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -163,7 +163,7 @@ class WinchDriverNode(Node):
                                                 publisher_class=CountedPublisher)
         self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable, publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
-        # serialized: the fast path of sam_description.wire
+        # serialized: the fast path of sam_node.wire
         self._cmd_in = RawInput(WinchCommand, 'length', 'velocity')
         # on simulated time every command counts (the cycle takes the one of its period): a queue,
         # not the newest only

@@ -18,7 +18,7 @@ from collections.abc import Iterator
 import can
 import canopen
 import pytest
-from sam_description.testing import wait_for
+from sam_node.testing import wait_for
 from sam_winch_driver.cia402 import decode_state
 from sam_winch_driver.driver import DriverConfig, FrameDispatch, Mode, WinchDriver
 

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from sam_description.testing import spin_until
+from sam_node.testing import spin_until
 
 from .scripted import ScriptedDrives
 

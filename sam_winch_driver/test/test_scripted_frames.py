@@ -10,7 +10,7 @@ from collections.abc import Iterator
 import can
 import numpy as np
 import pytest
-from sam_description.testing import wait_for
+from sam_node.testing import wait_for
 from sam_winch_driver.cia402 import DriveState
 from sam_winch_driver.driver import DriverConfig, Mode, WinchDriver
 from sam_winch_driver.errors import (

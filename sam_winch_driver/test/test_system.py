@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sam_description.testing import spin_until, venv_bin
+from sam_node.testing import spin_until, venv_bin
 
 pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(180)]
 
@@ -145,7 +145,7 @@ def test_cpu_affinity_and_wake_up_latency_are_applied_and_released(spawn: Any) -
     (or a warning naming the parameter where this user may not write the device)."""
     import os
 
-    from sam_description.realtime import CpuLatencyRequest, available_cpus, process_affinity
+    from sam_node.realtime import CpuLatencyRequest, available_cpus, process_affinity
 
     cpu = max(available_cpus())
     try:

@@ -13,7 +13,7 @@ import textwrap
 
 import pytest
 
-from sam_description import cli
+from sam_node import cli
 
 
 class FakeExecutor:
@@ -78,7 +78,7 @@ _SELF_STOPPING_NODE = textwrap.dedent("""
     import os, signal, sys, threading
     import rclpy
     from std_msgs.msg import String
-    from sam_description.cli import init_ros, spin_node
+    from sam_node.cli import init_ros, spin_node
 
     sys.setswitchinterval(2.5e-4)  # as the driver: the GIL changes hands often
     init_ros()
@@ -122,7 +122,7 @@ def test_a_signal_during_start_up_still_interrupts_it(spawn):
     (for drives to boot ...) ends at once."""
     script = textwrap.dedent("""
         import time
-        from sam_description.cli import init_ros
+        from sam_node.cli import init_ros
         init_ros()
         print('starting', flush=True)
         try:

@@ -7,7 +7,7 @@ message, and the loop's hot topics carry one message per control cycle in every 
 (``bench/bench_wire.py`` measures both paths, per message received and published:
 docs/performance.md, keys ``wire_*``). So the loop's nodes take and publish those topics
 serialized, through this module (their comments say "serialized: the fast path of
-sam_description.wire"), with the types and QoS unchanged.
+sam_node.wire"), with the types and QoS unchanged.
 
 The loop's topics carry messages whose layout never changes from one message to the next (the
 same frame_id, the same joint names, the same array lengths), so their numbers sit at the same

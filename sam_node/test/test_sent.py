@@ -1,4 +1,4 @@
-"""sam_description.sent: a counted publisher's count is the DDS sequence number of its last message."""
+"""sam_node.sent: a counted publisher's count is the DDS sequence number of its last message."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ def test_the_count_is_the_sequence_number_a_subscriber_receives(ros_context):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from sam_description.sent import SENT_PREFIX, CountedPublisher, parse_sent, sent_counts, sent_values
-    from sam_description.testing import spin_until
+    from sam_node.sent import SENT_PREFIX, CountedPublisher, parse_sent, sent_counts, sent_values
+    from sam_node.testing import spin_until
 
     node = rclpy.create_node('sent_test', namespace='/sam', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)

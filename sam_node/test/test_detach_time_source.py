@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from sam_description.cli import detach_time_source
+from sam_node.cli import detach_time_source
 
 pytestmark = pytest.mark.ros
 

@@ -1,4 +1,4 @@
-"""sam_description.wire: the fixed-layout fast path agrees with rclpy's (de)serializer, and refuses
+"""sam_node.wire: the fixed-layout fast path agrees with rclpy's (de)serializer, and refuses
 every message whose layout differs from the learnt one.
 
 The property tests (hypothesis, at the end) cover every type the fast path packs or unpacks:
@@ -37,7 +37,7 @@ from rosidl_parser import definition as d
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
-from sam_description.wire import FixedLayout, clock_ns
+from sam_node.wire import FixedLayout, clock_ns
 from sam_msgs.msg import DriveStatus, PlatformReference, WbcState, WinchCommand, WinchStatus
 
 NAMES = [f'lwr_joint_{i}' for i in range(1, 8)]
@@ -162,7 +162,7 @@ def test_a_nested_message_spans_all_its_numbers():
 
 
 def test_raw_input_follows_the_learnt_layout_and_leaves_the_rest_to_rclpy():
-    from sam_description.wire import RawInput
+    from sam_node.wire import RawInput
 
     inp = RawInput(WinchCommand, 'length', 'velocity')
     cmd = WinchCommand(length=[0.9, 1.0, 1.1])

@@ -1,10 +1,10 @@
-"""sam_description.cli.quiet_after_shutdown: silent only once the node's context is down."""
+"""sam_node.cli.quiet_after_shutdown: silent only once the node's context is down."""
 
 from __future__ import annotations
 
 import pytest
 
-from sam_description.cli import quiet_after_shutdown
+from sam_node.cli import quiet_after_shutdown
 
 
 class _Ctx:

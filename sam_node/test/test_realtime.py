@@ -1,4 +1,4 @@
-"""sam_description.realtime: SCHED_FIFO for a whole node process, or a clear refusal."""
+"""sam_node.realtime: SCHED_FIFO for a whole node process, or a clear refusal."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-from sam_description.realtime import (
+from sam_node.realtime import (
     MAX_PRIORITY,
     can_use_realtime,
     make_process_realtime,
@@ -35,7 +35,7 @@ def test_every_thread_of_the_process_is_switched_or_none_is() -> None:
     call are all SCHED_FIFO when permitted; when refused, none is and the reason is returned."""
     code = textwrap.dedent('''
         import os, threading, time
-        from sam_description.realtime import make_process_realtime, process_policy
+        from sam_node.realtime import make_process_realtime, process_policy
         stop = threading.Event()
         before = threading.Thread(target=stop.wait); before.start()
         why = make_process_realtime(5)
@@ -57,7 +57,7 @@ def test_every_thread_of_the_process_is_switched_or_none_is() -> None:
 
 def test_another_process_is_switched_by_pid() -> None:
     """``pid``: every thread of a child (started before the call) under SCHED_FIFO, or a refusal."""
-    from sam_description.realtime import thread_ids
+    from sam_node.realtime import thread_ids
 
     code = 'import threading, sys; t = threading.Thread(target=sys.stdin.read); t.start(); print("up", flush=True); t.join()'
     child = subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -99,7 +99,7 @@ class _Node:
 
 
 def test_node_helper_logs_a_refusal_naming_the_parameter(monkeypatch) -> None:
-    import sam_description.realtime as rt
+    import sam_node.realtime as rt
 
     node = _Node()
     assert rt.make_node_realtime(node, 0) is False and node.log.lines == []
@@ -114,14 +114,14 @@ def test_node_helper_logs_a_refusal_naming_the_parameter(monkeypatch) -> None:
 # ---------------------------------------------------------------------------- CPU affinity
 @pytest.mark.parametrize('bad', ['1', 1, [1.0], [True], [-1], [10_000]])
 def test_invalid_cpu_lists_are_refused_naming_the_machines_cpus(bad) -> None:
-    from sam_description.realtime import validate_cpus
+    from sam_node.realtime import validate_cpus
 
     with pytest.raises(ValueError, match='cpu_affinity'):
         validate_cpus(bad)
 
 
 def test_empty_cpu_list_changes_nothing() -> None:
-    from sam_description.realtime import process_affinity, set_process_affinity, validate_cpus
+    from sam_node.realtime import process_affinity, set_process_affinity, validate_cpus
 
     assert validate_cpus([]) is None and validate_cpus(None) is None
     before = process_affinity()
@@ -132,7 +132,7 @@ def test_empty_cpu_list_changes_nothing() -> None:
 def test_every_thread_of_another_process_is_pinned_and_new_threads_inherit() -> None:
     """In a child (this test process keeps its CPUs): the threads started before the call are
     moved by pid; a thread the child starts afterwards has the same mask."""
-    from sam_description.realtime import available_cpus, process_affinity, set_process_affinity
+    from sam_node.realtime import available_cpus, process_affinity, set_process_affinity
 
     cpu = max(available_cpus())
     code = textwrap.dedent('''
@@ -160,14 +160,14 @@ def test_every_thread_of_another_process_is_pinned_and_new_threads_inherit() -> 
 # ---------------------------------------------------------------------------- wake-up latency
 @pytest.mark.parametrize('bad', [-2, 1.5, '0', True, None, 2_000_000_001])
 def test_invalid_latencies_are_refused_with_the_range(bad) -> None:
-    from sam_description.realtime import validate_latency
+    from sam_node.realtime import validate_latency
 
     with pytest.raises(ValueError, match=r'cpu_dma_latency_us must be -1 \(no request\) or 0\.\.2000000000'):
         validate_latency(bad, allow_none=True)
 
 
 def test_minus_one_is_no_request_and_an_unwritable_device_is_a_reason(tmp_path) -> None:
-    from sam_description.realtime import CpuLatencyRequest
+    from sam_node.realtime import CpuLatencyRequest
 
     assert CpuLatencyRequest.open(-1) == (None, '')
     request, why = CpuLatencyRequest.open(0, path=str(tmp_path / 'missing' / 'cpu_dma_latency'))
@@ -178,7 +178,7 @@ def test_minus_one_is_no_request_and_an_unwritable_device_is_a_reason(tmp_path) 
 def test_the_request_is_written_as_the_kernel_reads_it_and_released_on_close(tmp_path) -> None:
     """On a regular file standing in for the device: a 32-bit little-endian int, as the kernel's
     PM QoS interface takes it; closing ends the request (the descriptor is gone)."""
-    from sam_description.realtime import CpuLatencyRequest
+    from sam_node.realtime import CpuLatencyRequest
 
     fake = tmp_path / 'cpu_dma_latency'
     fake.write_bytes(b'')
@@ -191,7 +191,7 @@ def test_the_request_is_written_as_the_kernel_reads_it_and_released_on_close(tmp
 
 def test_the_machines_limit_is_held_while_open(tmp_path) -> None:
     """On the real device where this user may write it: 0 while held (the lowest request wins)."""
-    from sam_description.realtime import CpuLatencyRequest
+    from sam_node.realtime import CpuLatencyRequest
 
     if not os.access(CpuLatencyRequest.PATH, os.W_OK):
         request, why = CpuLatencyRequest.open(0)
@@ -204,7 +204,7 @@ def test_the_machines_limit_is_held_while_open(tmp_path) -> None:
 
 
 def test_node_cpu_helper_logs_what_it_applied_and_what_was_refused(monkeypatch, tmp_path) -> None:
-    import sam_description.realtime as rt
+    import sam_node.realtime as rt
 
     node = _Node()
     assert rt.tune_node_cpus(node, None, -1) is None and node.log.lines == []
