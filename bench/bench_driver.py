@@ -77,13 +77,9 @@ from collections.abc import Iterator
 
 import can
 import numpy as np
-from sam_winch_driver.driver import (
-    GIL_SWITCH_INTERVAL_S,
-    DriverConfig,
-    WinchDriver,
-    bus_load_of,
-    freeze_gc,
-)
+from sam_winch_driver.config import DriverConfig, bus_load_of
+from sam_winch_driver.driver import WinchDriver
+from sam_winch_driver.timing import GIL_SWITCH_INTERVAL_S, freeze_gc
 from sam_winch_driver.errors import WinchError
 
 RATES_HZ = (1000, 500, 250, 100)

@@ -1,21 +1,15 @@
 """CANopen master (CiA 301/402) for SAM's three EPOS4 winch drives, and a loopback CAN hub.
 
 The core (no rclpy): :class:`~sam_winch_driver.driver.WinchDriver` with
-:class:`~sam_winch_driver.driver.DriverConfig`; errors derive from
+:class:`~sam_winch_driver.config.DriverConfig`; errors derive from
 :class:`~sam_winch_driver.errors.WinchError`. The ROS node is :mod:`sam_winch_driver.node`
 (``sam-winch-driver``), the hub :mod:`sam_winch_driver.can_hub` (``sam-can-hub``).
 """
 
 from .busload import BusLoad, frame_bits
 from .cia402 import DriveState
-from .driver import (
-                     DriverConfig,
-                     DriverStatus,
-                     DriveStatus,
-                     Mode,
-                     WinchDriver,
-                     bus_load_of,
-)
+from .config import DriverConfig, bus_load_of
+from .driver import WinchDriver
 from .errors import (
                      BusLoadError,
                      BusOpenError,
@@ -28,6 +22,7 @@ from .errors import (
                      VerificationError,
                      WinchError,
 )
+from .status import DriverStatus, DriveStatus, Mode
 
 __all__ = [
     'BusLoad', 'BusLoadError', 'BusOpenError', 'CommandError', 'ConfigurationError', 'DriveNotRespondingError',

@@ -56,7 +56,10 @@ from sam_msgs.msg import DriveStatus as DriveStatusMsg
 from sam_msgs.msg import WinchCommand, WinchStatus
 
 from .cia402 import DriveState
-from .driver import GIL_SWITCH_INTERVAL_S, DriverConfig, DriverStatus, Mode, SimClock, WinchDriver, freeze_gc
+from .config import DriverConfig
+from .driver import WinchDriver
+from .status import DriverStatus, Mode
+from .timing import GIL_SWITCH_INTERVAL_S, SimClock, freeze_gc
 from .errors import BusOpenError, CommandError, ConfigurationError, WinchError
 
 INTERFACES = ('socketcan', 'virtual', 'remote')

@@ -3,7 +3,7 @@
 The master needs the index, sub-index and data type of every object it reads, writes or maps
 into a PDO; it does not need the drive's full EDS. :func:`master_object_dictionary` builds that
 subset in code so the driver runs against any EPOS4 without shipping maxon's EDS; pass an EDS
-file to :class:`~sam_winch_driver.driver.DriverConfig` instead to use the vendor's file.
+file to :class:`~sam_winch_driver.config.DriverConfig` instead to use the vendor's file.
 """
 
 from __future__ import annotations

@@ -20,7 +20,10 @@ import canopen
 import pytest
 from sam_node.testing import wait_for
 from sam_winch_driver.cia402 import decode_state
-from sam_winch_driver.driver import DriverConfig, FrameDispatch, Mode, WinchDriver
+from sam_winch_driver.config import DriverConfig
+from sam_winch_driver.dispatch import FrameDispatch
+from sam_winch_driver.driver import WinchDriver
+from sam_winch_driver.status import Mode
 
 from sam_winch_driver import objects as obj
 from sam_winch_driver import pdo

@@ -17,7 +17,9 @@ import can
 import numpy as np
 import pytest
 from sam_winch_driver.cia402 import DriveState
-from sam_winch_driver.driver import DriverConfig, Mode, WinchDriver
+from sam_winch_driver.config import DriverConfig
+from sam_winch_driver.driver import WinchDriver
+from sam_winch_driver.status import Mode
 from sam_winch_driver.sdo import SdoConfigurator
 
 from sam_winch_driver import objects as obj

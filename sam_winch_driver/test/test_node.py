@@ -20,7 +20,7 @@ def setup(ros_context: Any) -> Iterator[tuple[Any, Any, Any, ScriptedDrives]]:
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from sam_winch_driver.driver import GIL_SWITCH_INTERVAL_S
+    from sam_winch_driver.timing import GIL_SWITCH_INTERVAL_S
     from sam_winch_driver.node import WinchDriverNode
 
     # as main() does: the SYNC thread shares this process with the executor and the scripted drives

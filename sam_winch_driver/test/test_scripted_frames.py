@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 from sam_node.testing import wait_for
 from sam_winch_driver.cia402 import DriveState
-from sam_winch_driver.driver import DriverConfig, Mode, WinchDriver
+from sam_winch_driver.config import DriverConfig
+from sam_winch_driver.driver import WinchDriver
+from sam_winch_driver.status import Mode
 from sam_winch_driver.errors import (
     BusLoadError,
     CommandError,

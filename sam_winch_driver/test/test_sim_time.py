@@ -18,7 +18,10 @@ import uuid
 import can
 import numpy as np
 import pytest
-from sam_winch_driver.driver import DriverConfig, Mode, SimClock, WinchDriver
+from sam_winch_driver.config import DriverConfig
+from sam_winch_driver.driver import WinchDriver
+from sam_winch_driver.status import Mode
+from sam_winch_driver.timing import SimClock
 
 epos4 = pytest.importorskip('sam_sim.epos4')
 pytestmark = pytest.mark.timeout(180)

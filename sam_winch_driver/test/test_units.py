@@ -23,7 +23,8 @@ from sam_winch_driver.cia402 import (
     controlword_towards_enabled,
     decode_state,
 )
-from sam_winch_driver.driver import CyclicFrame, DriverConfig, bus_load_of
+from sam_winch_driver.config import DriverConfig, bus_load_of
+from sam_winch_driver.cycle import CyclicFrame
 from sam_winch_driver.emcy import error_name
 from sam_winch_driver.errors import (
     BusLoadError,
