@@ -20,7 +20,7 @@ test: setup
 	@$(PY) tools/run_tests.py $(PYTEST_ARGS)
 
 demo: setup
-	@$(PY) tools/demo.py $(DEMO_ARGS)
+	@.venv/bin/sam-demo $(DEMO_ARGS)
 
 bench: setup
 	@$(PY) bench/run.py $(BENCH_ARGS)

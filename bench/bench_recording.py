@@ -1,6 +1,6 @@
 """sam-record inside the running graph, beside a busy loop per core (docs/design.md §13 ``recorder_in_graph_*``).
 
-Starts the graph as ``make demo`` does (``tools/sam_graph.py``, 500 Hz, with ``sam-record``) next to
+Starts the graph as ``make demo`` does (``sam_bringup.graph``, 500 Hz, with ``sam-record``) next to
 a normally scheduled ``while True: pass`` on every core, holds the arm still for a 60 s window of
 wall time, then counts: each node's ``/diagnostics`` say how many messages it sent per topic, the
 bag's sequence numbers say which of them the recording holds (``sam_bags.completeness``, read
@@ -16,13 +16,11 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / 'tools'))
 
 TOPICS = ('/sam/arm/joint_states', '/sam/platform/imu', '/sam/sim/ground_truth', '/sam/arm/effort_command',
           '/sam/wbc/platform_force', '/sam/wbc/state', '/sam/platform/reference', '/sam/winch/command',
@@ -32,7 +30,7 @@ TOPICS = ('/sam/arm/joint_states', '/sam/platform/imu', '/sam/sim/ground_truth',
 def _one(sim_time: bool, window_s: float) -> tuple[float, dict, str]:
     from sam_bags.completeness import completeness, loss_pct
     from sam_node.testing import busy_loops
-    from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
+    from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop
 
     work = Path(tempfile.mkdtemp(prefix='sam-bench-recording-'))
     monitor = Monitor()

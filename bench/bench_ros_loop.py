@@ -1,7 +1,7 @@
 """The multi-process control loop's cycle times (docs/design.md §13 ``ros_loop_*``).
 
 Starts the graph as ``make demo`` does (``sam-can-hub``, ``sam-sim`` real time with the emulated drives on
-the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-record``; ``tools/sam_graph.py``,
+the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-record``; ``sam_bringup.graph``,
 control and SYNC at 500 Hz, sam-wbc stepping once per joint state) and holds the arm still for a
 measurement window. This process subscribes to ``/diagnostics`` only: an earlier version also took
 every ``/sam/arm/effort_command`` here, a third reader of the loop's reliable command stream in a
@@ -25,7 +25,6 @@ kernel's real-time throttle, 95 % of each CPU).
 from __future__ import annotations
 
 import os
-import sys
 import tempfile
 import threading
 import time
@@ -33,7 +32,6 @@ from pathlib import Path
 
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / 'tools'))
 
 RATE_HZ = 500.0
 
@@ -53,7 +51,7 @@ def _run(args, prio: int) -> dict[str, dict]:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sam_node.testing import claim_ros_domain
-    from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
+    from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop
 
     claim_ros_domain()
     window_s = 15.0 if getattr(args, 'quick', False) else 60.0

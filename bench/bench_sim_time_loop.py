@@ -2,7 +2,7 @@
 
 Starts the graph as ``make demo`` does on simulation time (``sam-can-hub``, ``sam-sim`` in lockstep with
 the emulated drives on the hub, ``sam-winch-driver``, ``sam-admittance`` and ``sam-wbc`` on
-``use_sim_time``; ``tools/sam_graph.py``, 500 Hz, normally scheduled), without the recorder, and holds
+``use_sim_time``; ``sam_bringup.graph``, 500 Hz, normally scheduled), without the recorder, and holds
 the arm still for a measurement window of wall time.
 
 - ``sim_time_loop_rtf``: simulated time over wall time in the window (sam-sim's ground truth).
@@ -15,13 +15,11 @@ the arm still for a measurement window of wall time.
 from __future__ import annotations
 
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / 'tools'))
 
 
 def _cpu_s(pid: int) -> float:
@@ -35,7 +33,7 @@ def _cpu_s(pid: int) -> float:
 
 def run(args) -> dict[str, dict]:
     from sam_node.testing import claim_ros_domain
-    from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
+    from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop
 
     claim_ros_domain()
     window_s = 10.0 if getattr(args, 'quick', False) else 30.0

@@ -24,11 +24,6 @@
   <exec_depend>python3-canopen</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <!-- the in-process closed loop (sam_sim.closed_loop, tests, benchmarks) steps the other cores.
-       sam_wbc and sam_winch_driver are used by those tests too, but they test-depend on sam_sim
-       (its plant, its emulated drives), and colcon refuses a dependency cycle even among test
-       dependencies: declared on their side only -->
-  <test_depend>sam_admittance</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

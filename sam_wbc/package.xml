@@ -22,7 +22,6 @@
   <exec_depend>pinocchio</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>sam_sim</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

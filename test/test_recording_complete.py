@@ -19,18 +19,16 @@ Both graphs run with a normally scheduled busy loop per core beside them
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / 'tools'))
 
 from sam_bags.bag import Bag
 from sam_bags.completeness import completeness
 from sam_node.testing import busy_loops, wait_for
-from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
+from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
 import itertools
 
 pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(900)]

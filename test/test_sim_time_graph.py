@@ -12,16 +12,14 @@ sam-record run with ``use_sim_time``. What must hold, whatever the machine's spe
 from __future__ import annotations
 
 import signal
-import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / 'tools'))
 
 from sam_node.testing import wait_for
-from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
+from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
 
 pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(600)]
 

@@ -4,7 +4,7 @@ The simulation-time graph (`make demo`'s default) has its own tests in ``test_si
 
 Each test starts the real entry points (``sam-can-hub``, ``sam-sim`` with the emulated EPOS4 drives
 on the hub's bus, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-trajectory``,
-``sam-record``) through ``tools/sam_graph.py`` at the default control rate (500 Hz), observes the
+``sam-record``) through ``sam_bringup.graph`` at the default control rate (500 Hz), observes the
 graph over ROS from this process, and ends every process it started by its PID.
 
 Bounds and why:
@@ -28,7 +28,6 @@ import json
 import math
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -36,10 +35,9 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / 'tools'))
 
 from sam_node.testing import venv_bin, wait_for
-from sam_graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
+from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
 
 from sam_description import Rigging, load_config
 

@@ -9,7 +9,7 @@ platform's motion relative to the cable tripod.
 - :class:`IdealWinches`: each cable tracks a commanded length with the cable rate and
   acceleration limits of sam.yaml, no CAN (unit tests, the physics benchmark).
 - The emulated EPOS4 bank (``sam_sim.epos4``) is the back-end of the real simulator; it
-  satisfies the same protocol (see :mod:`sam_sim.closed_loop` and :mod:`sam_sim.node`).
+  satisfies the same protocol (see :mod:`sam_bringup.closed_loop` and :mod:`sam_sim.node`).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""Sample bags of the simulated paper experiment 1, winches on and off (``python -m sam_bags.sim_samples``).
+"""Sample bags of the simulated paper experiment 1, winches on and off (``sam-sim-samples``).
 
-Runs ``sam_sim.closed_loop.ClosedLoop`` (simulator + WBC + admittance + winch driver + three
+Runs :class:`sam_bringup.closed_loop.ClosedLoop` (simulator + WBC + admittance + winch driver + three
 emulated EPOS4 drives on a virtual CAN bus, all in one process, deterministic) through the
 ``lateral`` trajectory of experiment 1 twice — winches on, then off (brakes on, COM task off) —
 and writes what the real system would publish, at ``--rate-hz`` (default 50 Hz, to keep the
@@ -11,7 +11,7 @@ and ``/sam/sim/ground_truth``. Then ``sam-analyze`` reproduces the paper's compa
     sam-analyze bags/samples/sim_experiment1_winches_on --compare bags/samples/sim_experiment1_winches_off \\
         --labels "winches on" "winches off"
 
-Needs sam_sim, sam_wbc, sam_admittance and sam_winch_driver (the recorded bags do not).
+The recorded bags need none of this package to be read (``bags/test/test_sim_samples.py``).
 """
 
 from __future__ import annotations
@@ -24,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from .bag import BagWriter, TopicSpec
-from .msgdefs import message_definition
-from .qos import profile
-from .samples import SAMPLES_DIR, START_NS
-from .synthetic import serialize
+from sam_bags.bag import BagWriter, TopicSpec
+from sam_bags.msgdefs import message_definition
+from sam_bags.qos import profile
+from sam_bags.samples import SAMPLES_DIR, START_NS
+from sam_bags.synthetic import serialize
 
 TOPICS = {
     '/sam/winch/joint_states': 'sensor_msgs/msg/JointState',
@@ -115,14 +115,14 @@ def _commit() -> str:
 def write_experiment1(path: Path, *, winches_enabled: bool, rate_hz: float = 100.0, settle_s: float = 2.0,
                       link: str = 'can') -> int:
     """Simulate experiment 1 and write it as a bag at ``rate_hz``; return the message count."""
-    from sam_sim.closed_loop import ClosedLoop
-    from sam_sim.scenarios import experiment1
+    from .closed_loop import ClosedLoop
+    from .scenarios import experiment1
 
     with ClosedLoop(winches_enabled=winches_enabled, link=link, x_p='balanced') as loop:
         every = max(1, round(1.0 / (rate_hz * loop.dt)))
         traj = experiment1(loop)
         t_follow = loop.physics.t
-        custom = {'generator': 'python -m sam_bags.sim_samples', 'scenario': 'experiment 1 (lateral trajectory)',
+        custom = {'generator': 'sam-sim-samples', 'scenario': 'experiment 1 (lateral trajectory)',
                   'winches': 'on' if winches_enabled else 'off (brakes on, COM task off)', 'link': link,
                   'source_commit': _commit()}
         with BagWriter(path, compression='zstd', custom_data=custom) as w:
@@ -140,7 +140,7 @@ def write_experiment1(path: Path, *, winches_enabled: bool, rate_hz: float = 100
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m sam_bags.sim_samples', description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(prog='sam-sim-samples', description=__doc__.split('\n\n')[0])
     ap.add_argument('--output', type=Path, default=SAMPLES_DIR, help='samples directory (default %(default)s)')
     ap.add_argument('--rate-hz', type=float, default=50.0, help='sampling rate of the bags [Hz]')
     ap.add_argument('--link', choices=('can', 'ideal'), default='can', help='winches over CAN or ideal')

@@ -1,5 +1,4 @@
-#!/usr/bin/env python3
-"""``make demo``: the paper's experiments on the simulator, every node a separate process.
+"""``sam-demo`` (``make demo``): the paper's experiments on the simulator, every node a separate process.
 
 Three runs, each a fresh graph of ``sam-can-hub``, ``sam-sim`` (with the three emulated EPOS4 drives
 on the hub's CAN bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc`` and ``sam-record``:
@@ -30,15 +29,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
-sys.path.insert(0, str(HERE))
-
-from sam_graph import Graph, Monitor, RunConfig, start_closed_loop
-
+from sam_bags.samples import SAMPLES_DIR
 from sam_node.testing import claim_ros_domain, venv_bin
 
-JOY_BAG = ROOT / 'bags' / 'samples' / 'pick_and_place_joy'
+from .graph import Graph, Monitor, RunConfig, start_closed_loop
+
+JOY_BAG = SAMPLES_DIR / 'pick_and_place_joy'
 
 
 def say(msg: str) -> None:
@@ -268,7 +264,7 @@ def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]],
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(prog='sam-demo', description=__doc__.split('\n\n')[0])
     # The defaults are sam-trajectory's experiment 1 (15 cm out and back in 30 s), the paper's slow,
     # smooth motion; a shorter --duration is quicker, with larger accelerations of the EE.
     ap.add_argument('--duration', type=float, default=30.0,
@@ -277,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--amplitude', type=float, default=0.15, help='sideways EE displacement [m] (default 0.15)')
     ap.add_argument('--settle', type=float, default=5.0, help='time after the motion, per run [s]')
     ap.add_argument('--skip-teleop', action='store_true', help='only the two experiment-1 runs')
-    ap.add_argument('--output', type=Path, default=ROOT / 'out' / 'demo')
+    ap.add_argument('--output', type=Path, default=Path('out') / 'demo',
+                    help='where the bags, the analysis and the logs go (default out/demo, under the current directory)')
     ap.add_argument('--real-time', action='store_true',
                     help='the wall-clock graph instead of simulation time: hardware-like timing, SCHED_FIFO where '
                          'this user may; its figures depend on the machine and its load')

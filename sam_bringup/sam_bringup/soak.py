@@ -1,6 +1,6 @@
 """Soak run of the CAN path in separate processes: ``sam-can-hub`` + ``sam-sim`` + ``sam-winch-driver``.
 
-``python -m sam_sim.soak --seconds 60 --rate 500`` starts the three processes as the product's
+``sam-soak --seconds 60 --rate 500`` starts the three processes as the product's
 graph does (the sim hosting the emulated EPOS4 drives on the hub's bus, the real driver with
 ``auto_enable``), streams ``/sam/winch/command`` for a platform oscillating at the admittance's
 speed limit (0.25 m/s peak, lengths + rate feed-forward through ``Rigging.ik``), and reports:
@@ -8,7 +8,7 @@ drive faults (``winch/status``), the sim's real-time overruns, re-anchors and dr
 set-points (its ``/diagnostics``), the rate of ``winch/joint_states``, the cable tracking error,
 and the CPU of each process (from ``/proc``) with the sim's CPU per physics step.
 
-The same observer (:class:`SoakProbe`) is used by ``sam_sim/test/test_node.py``'s hub test.
+The same observer (:class:`SoakProbe`) is used by the hub tests in ``sam_bringup/test/test_soak.py``.
 It runs in a private ROS domain (``sam_node.testing.claim_ros_domain``).
 """
 
@@ -267,7 +267,7 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m sam_sim.soak', description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(prog='sam-soak', description=__doc__.split('\n\n')[0])
     ap.add_argument('--seconds', type=float, default=60.0, help='measured window [s] (default 60)')
     ap.add_argument('--rate', type=float, default=500.0, help='sim step rate = SYNC rate [Hz] (default 500)')
     ap.add_argument('--sim-arg', action='append', default=[], help='extra -p NAME:=VALUE for sam-sim')

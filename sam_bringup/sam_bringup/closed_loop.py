@@ -45,13 +45,17 @@ from typing import Self
 import can
 import numpy as np
 import pinocchio as pin
+from sam_admittance.admittance import Admittance, AdmittanceConfig
 from sam_description.model import load_full_model
+from sam_sim.epos4 import Epos4Bank
+from sam_sim.errors import SimConfigError, SimError
+from sam_sim.physics import GroundTruth, PhysicsParams, SamPhysics
+from sam_sim.winches import IdealWinches, WinchBackend
+from sam_wbc.config import WbcConfig
+from sam_wbc.controller import WholeBodyController
+from sam_winch_driver.driver import DriverConfig, Mode, WinchDriver
 
 from sam_description import Rigging, SamConfig, load_config
-
-from .errors import SimConfigError, SimError
-from .physics import GroundTruth, PhysicsParams, SamPhysics
-from .winches import IdealWinches, WinchBackend
 
 LINKS = ('can', 'ideal')
 _channel_ids = itertools.count()
@@ -187,13 +191,6 @@ class ClosedLoop:
                  wbc_config: object | None = None, config: SamConfig | None = None) -> None:
         if link not in LINKS:
             raise SimConfigError('link', link, f'one of {list(LINKS)}')
-        try:  # the other packages' cores (imported here: sam_sim's physics does not need them)
-            from sam_admittance.admittance import Admittance, AdmittanceConfig
-            from sam_wbc.config import WbcConfig
-            from sam_wbc.controller import WholeBodyController
-        except ImportError as exc:
-            msg = f'the closed loop needs sam_wbc and sam_admittance: {exc}'
-            raise ClosedLoopError(msg) from exc
         cfg = config if config is not None else load_config()
         self.cfg = cfg
         self.dt = float(dt)
@@ -254,9 +251,6 @@ class ClosedLoop:
     # ------------------------------------------------------------------ CAN set-up
     def _start_can(self, lengths0: np.ndarray) -> WinchBackend:
         import canopen
-        from sam_winch_driver.driver import DriverConfig, WinchDriver
-
-        from .epos4 import Epos4Bank
 
         bus_master, bus_drives = _PairBus.pair(f'sam-closed-loop-{next(_channel_ids)}')
         self._buses = [bus_master, bus_drives]
@@ -289,8 +283,6 @@ class ClosedLoop:
             pass
 
     def _enable_drives(self, timeout_s: float = 1.0) -> None:
-        from sam_winch_driver.driver import Mode
-
         self.driver.enable(wait=False)
         self._enabling = True
         try:

@@ -1,7 +1,7 @@
 """Scenarios for the in-process closed loop (no ROS): EE moves, the paper's experiment 1, metrics.
 
-A scenario drives a :class:`~sam_sim.closed_loop.ClosedLoop` through EE targets (the WBC's
-task 1, frame ``hook``) and summarises its :class:`~sam_sim.closed_loop.Trace`:
+A scenario drives a :class:`~sam_bringup.closed_loop.ClosedLoop` through EE targets (the WBC's
+task 1, frame ``hook``) and summarises its :class:`~sam_bringup.closed_loop.Trace`:
 
 - :class:`EeMove`: a one-way minimum-jerk move of the EE by a fixed offset, then hold — "the arm
   motion that shifts the COM sideways";

@@ -8,9 +8,9 @@ bit-identical, and a limit-sensor hit stops its cable while the platform follows
 from __future__ import annotations
 
 import numpy as np
-from sam_sim.closed_loop import ClosedLoop
+from sam_bringup.closed_loop import ClosedLoop
 from sam_sim.physics import SamPhysics
-from sam_sim.scenarios import experiment1, move_ee, summarize, tracking_wbc_config
+from sam_bringup.scenarios import experiment1, move_ee, summarize, tracking_wbc_config
 
 from sam_description import Rigging, load_config
 

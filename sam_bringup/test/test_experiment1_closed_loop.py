@@ -1,6 +1,6 @@
 """The paper's experiment 1 with the *default* gains in the full in-process closed loop.
 
-``sam_sim.closed_loop.ClosedLoop``: simulator (double pendulum + arm) + this package's
+``sam_bringup.closed_loop.ClosedLoop``: simulator (double pendulum + arm) + this package's
 ``WholeBodyController`` + ``sam_admittance`` + winch driver + three emulated EPOS4 drives on a
 CAN link; ``sam_wbc.trajectory``'s default ``lateral`` path (15 cm sideways and back in 30 s) from
 sam.yaml's home pose. The paper reports < 0.85 mm (RMSE 0.13 mm) on hardware. The bound is on
@@ -18,8 +18,8 @@ from __future__ import annotations
 import collections
 
 import numpy as np
-from sam_sim.closed_loop import ClosedLoop  # a test dependency of sam_wbc (package.xml test_depend)
-from sam_sim.scenarios import experiment1, summarize
+from sam_bringup.closed_loop import ClosedLoop
+from sam_bringup.scenarios import experiment1, summarize
 from sam_wbc.config import WbcConfig
 
 

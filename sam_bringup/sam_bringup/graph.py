@@ -1,7 +1,8 @@
 """Run SAM's closed loop as separate processes, exactly as a user would in separate terminals.
 
-Used by ``make demo`` (``tools/demo.py``) and the system tests (``test/test_system.py``). A
-:class:`Graph` starts ``sam-can-hub``, ``sam-sim`` (hosting the three emulated EPOS4 drives on the
+Used by ``sam-demo`` (:mod:`sam_bringup.demo`), the system tests (``test/test_system.py``,
+``test/test_sim_time_graph.py``), the benchmarks, and ``sam-graph`` (:func:`main`), which starts
+the loop and keeps it running until Ctrl-C. A :class:`Graph` starts ``sam-can-hub``, ``sam-sim`` (hosting the three emulated EPOS4 drives on the
 hub's bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc`` and ``sam-record`` as entry-point
 subprocesses, waits on conditions observed over ROS (a :class:`Monitor` node in this process), and
 ends every process it started by its PID, in reverse order, with SIGINT first.
@@ -9,9 +10,11 @@ ends every process it started by its PID, in reverse order, with SIGINT first.
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -475,5 +478,72 @@ def wait_exit(p: EntryPointProcess, timeout: float) -> int:
     return p.proc.returncode
 
 
-__all__ = ['Graph', 'Monitor', 'RunConfig', 'free_port', 'interrupt', 'ros_params', 'start_closed_loop',
+def _sim_time_s(monitor: Monitor) -> float:
+    gt = monitor.get('sim/ground_truth')
+    return 0.0 if gt is None else gt.header.stamp.sec + gt.header.stamp.nanosec * 1e-9
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``sam-graph``: the closed loop as separate processes, on this terminal, until Ctrl-C."""
+    ap = argparse.ArgumentParser(
+        prog='sam-graph',
+        description='Start the closed loop as separate processes (sam-can-hub, sam-sim with the emulated EPOS4 '
+                    'drives, sam-winch-driver, sam-admittance, sam-wbc, and sam-record with --record) and keep it '
+                    'running until Ctrl-C or --duration. EE targets come from another terminal: sam-trajectory '
+                    'or sam-teleop (with -p use_sim_time:=true on simulation time). The processes use this '
+                    "shell's ROS_DOMAIN_ID.")
+    ap.add_argument('--real-time', action='store_true',
+                    help='the wall-clock graph (SCHED_FIFO where this user may) instead of simulation time')
+    ap.add_argument('--normal-scheduling', action='store_true', help='with --real-time: no SCHED_FIFO')
+    ap.add_argument('--winches-off', action='store_true',
+                    help='cable lengths frozen (admittance holds, COM task off), as in the comparison experiment')
+    ap.add_argument('--rate', type=float, default=500.0, help='control and CAN rate [Hz] (default 500)')
+    ap.add_argument('--record', type=Path, metavar='BAG', help='record every topic under /sam to this bag directory')
+    ap.add_argument('--logs', type=Path, default=Path('out') / 'graph' / 'logs',
+                    help='one log per process (default out/graph/logs)')
+    ap.add_argument('--duration', type=float, default=0.0,
+                    help='stop after this many seconds: of simulation time, or wall time with --real-time '
+                         '(default 0: run until Ctrl-C)')
+    args = ap.parse_args(argv)
+    if args.rate <= 0 or args.duration < 0:
+        ap.error('--rate must be > 0 and --duration >= 0')
+    if args.record is not None and args.record.exists():
+        ap.error(f'--record: {args.record} exists')
+    run = RunConfig('graph', winches_enabled=not args.winches_off, sim_time=not args.real_time,
+                    control_rate_hz=args.rate, can_rate_hz=args.rate, record=args.record is not None,
+                    realtime_priority=0 if args.normal_scheduling else None)
+    # SIGTERM ends the graph as Ctrl-C does: every process by its PID, in reverse order
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    monitor = Monitor()
+    try:
+        with Graph(args.logs) as g:
+            start_closed_loop(g, run, args.record, monitor, timeout=180.0)
+            clock = 'simulation time' if run.sim_time else 'real time'
+            print(f'sam-graph: loop closed ({clock}, {args.rate:g} Hz, winches {"off" if args.winches_off else "on"}); '
+                  f'logs in {args.logs}; Ctrl-C ends it', flush=True)
+            t0, w0 = _sim_time_s(monitor), time.monotonic()
+            while True:
+                dead = g.dead()
+                if dead:
+                    p = dead[0]
+                    print(f'sam-graph: {p.name} exited with {p.proc.returncode}:\n{p.output()[-3000:]}',
+                          file=sys.stderr, flush=True)
+                    return 1
+                elapsed = _sim_time_s(monitor) - t0 if run.sim_time else time.monotonic() - w0
+                if args.duration and elapsed >= args.duration:
+                    break
+                time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        monitor.close()
+    print('sam-graph: stopped', flush=True)
+    return 0
+
+
+__all__ = ['Graph', 'Monitor', 'RunConfig', 'free_port', 'interrupt', 'main', 'ros_params', 'start_closed_loop',
            'time', 'wait_exit']
+
+
+if __name__ == '__main__':
+    sys.exit(main())
