@@ -10,7 +10,7 @@ cables following a scripted sinusoid (no winch model cost). Goal <= 50 us (>= 20
 ``/clock`` every step, the IMU at 200 Hz and the ground truth at 100 Hz) at 500 Hz, in-process with
 no subscriber; goal <= 200 us (10 % of a 500 Hz period).
 
-``closed_loop_rtf``: simulated seconds per wall second of :class:`sam_sim.closed_loop.ClosedLoop`
+``closed_loop_rtf``: simulated seconds per wall second of :class:`sam_bringup.closed_loop.ClosedLoop`
 (physics + WBC + admittance + driver + 3 emulated EPOS4 drives on a virtual bus) at 1 kHz.
 """
 
@@ -72,11 +72,8 @@ def run(args) -> dict[str, dict]:
         out['sim_node_step_cpu_us'] = _node_step(3000 if getattr(args, 'quick', False) else 10000)
     except ImportError as exc:  # rclpy missing
         print(f'[bench] sim: node step unavailable: {exc}')
-    try:
-        from sam_sim.closed_loop import ClosedLoop
-    except ImportError as exc:  # the closed loop needs the other packages' cores
-        print(f'[bench] sim: closed loop unavailable: {exc}')
-        return out
+    from sam_bringup.closed_loop import ClosedLoop
+
     seconds = 2.0 if getattr(args, 'quick', False) else 10.0
     with ClosedLoop() as loop:
         loop.run(0.2)  # warm-up (drives booted, controller settled)

@@ -128,7 +128,6 @@ def test_sam_msgs_decoded_without_sam_msgs_installed(tmp_path):
                 if name == 'sam_msgs' or name.startswith('sam_msgs.'):
                     raise ImportError('sam_msgs is not installed here')
         sys.meta_path.insert(0, Block())
-        sys.path = [p for p in sys.path if 'sam_msgs' not in p]
         try:
             import sam_msgs  # noqa
             print('SAM_MSGS_IMPORTABLE'); sys.exit(1)
