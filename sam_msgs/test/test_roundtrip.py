@@ -6,6 +6,7 @@ import importlib.util
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -40,7 +41,6 @@ def test_every_sam_msgs_type_crosses_processes(ros_context) -> None:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     import sam_msgs.msg as M
-    from sam_node.testing import spin_until
 
     pub = subprocess.Popen([sys.executable, str(HERE / 'roundtrip_publisher.py'), *TYPES],
                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -58,7 +58,10 @@ def test_every_sam_msgs_type_crosses_processes(ros_context) -> None:
         for t in TYPES:
             node.create_subscription(getattr(M, t), 'roundtrip/' + t,
                                      lambda m, t=t: got.setdefault(t, rp.to_dict(m)), qos)
-        spin_until(ex, lambda: len(got) == len(TYPES), 30.0, message='every sam_msgs type')
+        deadline = time.monotonic() + 30.0
+        while len(got) < len(TYPES):  # the interfaces' own test: no helper of a package above them
+            assert time.monotonic() < deadline, f'timed out waiting for every sam_msgs type, got {sorted(got)}'
+            ex.spin_once(timeout_sec=0.01)
         for t in TYPES:
             assert json.loads(json.dumps(got[t])) == sent[t], t
         assert got['WinchStatus']['drives'][1]['node_id'] == 3
