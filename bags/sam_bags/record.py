@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from sam_node import NAMESPACE
 from sam_node.wire import clock_ns
 
 from .bag import (
@@ -38,7 +39,7 @@ from .msgdefs import message_definition
 from .qos import adapted_profile
 from .recorder import Recording
 
-DEFAULT_NAMESPACE = '/sam'
+DEFAULT_NAMESPACE = f'/{NAMESPACE}'
 #: The writer thread takes every subscription's waiting messages this often [s] (the middleware's
 #: queues hold them meanwhile). Receive times come from the middleware, so they are not delayed.
 DEFAULT_BATCH_WINDOW_S = 0.01

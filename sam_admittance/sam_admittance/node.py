@@ -56,6 +56,7 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sam_node import NAMESPACE
 from sam_node.cli import quiet_after_shutdown, run_node
 from sam_node.sent import CountedPublisher, sent_values
 from sam_node.wire import FixedLayout, RawInput
@@ -97,7 +98,7 @@ class AdmittanceNode(Node):
     """One admittance step of ``1 / rate_hz`` per received force; a timer holds when it is stale."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('sam_admittance', namespace='sam', **kwargs)
+        super().__init__('sam_admittance', namespace=NAMESPACE, **kwargs)
         cfg = load_config()
         d = ParameterDescriptor
         self.declare_parameter('rate_hz', 1000.0, d(description='admittance step dt = 1/rate_hz and hold-timer rate '

@@ -1,17 +1,19 @@
 """The ROS nodes' entry points: ``--help``, start-up, spinning, signals and a clean stop.
 
 Each node's ``main()`` calls :func:`exit_if_help` first: when ``-h``/``--help`` comes before any
-``--ros-args``, it prints the node module's docstring (topics, parameters, services) and the
-standard ROS argument forms, and exits 0 without initialising ROS or opening any hardware.
+``--ros-args``, it prints the node module's docstring (topics, parameters, services) as plain
+text for a terminal (:func:`plain_text`: no reST markup) and the standard ROS argument forms,
+and exits 0 without initialising ROS or opening any hardware.
 Then :func:`init_ros` (SIGINT and SIGTERM end the spin loop instead of interrupting it) and
 :func:`spin_node`; :func:`run_node` is the whole pattern.
 """
 
 from __future__ import annotations
 
+import inspect
+import re
 import signal
 import sys
-import textwrap
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -35,11 +37,35 @@ def help_requested(argv: Sequence[str] | None) -> bool:
     return '-h' in args or '--help' in args
 
 
+#: ``:role:`target``` (Sphinx cross-references), ``~`` keeping the last component only
+_ROLE = re.compile(r':[a-z]+(?::[a-z]+)?:`(~?)([^`<]*?)(?:\s*<[^`>]*>)?`')
+_LITERAL = re.compile(r'``(.+?)``')
+_INTERPRETED = re.compile(r'(?<![\w`])`([^`]+)`(?![\w`])')
+_STRONG = re.compile(r'\*\*([^*]+)\*\*')
+
+
+def plain_text(doc: str | None) -> str:
+    """A reST docstring as plain text for a terminal: literals, roles, interpreted text and bold
+    lose their markup (``:class:`~a.B``` -> B, ````x```` -> x), paragraphs stay as written."""
+
+    def role(m: re.Match[str]) -> str:
+        target = m.group(2).strip()
+        return target.rsplit('.', 1)[-1] if m.group(1) else target
+
+    text = inspect.cleandoc(doc or '')
+    text = _ROLE.sub(role, text)
+    text = _LITERAL.sub(r'\1', text)
+    text = _INTERPRETED.sub(r'\1', text)
+    text = _STRONG.sub(r'\1', text)
+    return re.sub(r'::$', ':', text, flags=re.MULTILINE)
+
+
 def exit_if_help(argv: Sequence[str] | None, prog: str, doc: str | None) -> None:
-    """Print ``prog``'s help and exit 0 if ``-h``/``--help`` was given before ``--ros-args``."""
+    """Print ``prog``'s help (``doc`` as :func:`plain_text`) and exit 0 if ``-h``/``--help`` was
+    given before ``--ros-args``."""
     if not help_requested(argv):
         return
-    body = textwrap.dedent(doc or '').strip()
+    body = plain_text(doc)
     print(f'usage: {prog} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r FROM:=TO ...]]\n')
     if body:
         print(body + '\n')
@@ -179,13 +205,21 @@ def _finish(step: Callable[[], Any]) -> bool:
             interrupted = True
 
 
-def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseException], ...],
-             argv: Sequence[str] | None = None, doc: str | None = None) -> int:
-    """The Jazzy node ``main()``: --help, init, spin, clean shutdown; exit 1 naming a start-up error.
+def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseException], ...] = (),
+             argv: Sequence[str] | None = None, doc: str | None = None, *,
+             until: Callable[[Any], bool] | None = None, before_spin: Callable[[Any], None] | None = None,
+             error_code: int = 1, exit_code: Callable[[Any], int] | None = None,
+             failure: Callable[[Any], str | None] | None = None) -> int:
+    """Every node's ``main()``: --help, init, make the node, spin, one teardown; the exit code.
 
-    ``errors`` are the node's own start-up errors (invalid parameters ...): printed as one
-    ``ERROR: prog: ...`` line. rclpy's parameter type/value exceptions get the same treatment, with
-    the usual cause (a float parameter written without a decimal point) spelled out.
+    - ``errors``: the node's own start-up errors (invalid parameters, a bus that cannot open ...),
+      besides :class:`sam_node.params.ParameterError`: printed as one ``ERROR: prog: ...`` line
+      on stderr, exit ``error_code``. rclpy's parameter type/value exceptions get the same
+      treatment, with the usual cause (a float parameter written without a decimal point) spelled out.
+    - ``before_spin(node)``: runs once the node exists, before it spins (start its threads ...).
+    - ``until(node)``: the node finishes by itself once it is true.
+    - after the teardown, ``failure(node)``: a reason the run failed (printed, exit 1) or None;
+      ``exit_code(node)``: the exit code of a run that ended without an error.
     """
     import rclpy
     from rclpy.exceptions import (
@@ -194,13 +228,17 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
     )
     from rclpy.executors import ExternalShutdownException
 
+    from .params import ParameterError
+
     exit_if_help(argv, prog, doc)
     init_ros(argv)
     node = None
     rc = 0
     try:
         node = make_node()
-        spin_node(node)
+        if before_spin is not None:
+            before_spin(node)
+        spin_node(node, until=None if until is None else (lambda: until(node)))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
@@ -208,14 +246,23 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
         # ("Unable to convert call argument"): a clean stop.
         if rclpy.ok() and not STOP.is_set():
             raise
-    except errors as exc:
-        print(f'ERROR: {prog}: {exc}', flush=True)
-        rc = 1
+    except (ParameterError, *errors) as exc:
+        # printed (not only logged): the last thing the operator sees in the terminal
+        print(f'ERROR: {prog}: {exc}', file=sys.stderr, flush=True)
+        rc = error_code
     except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        print(f'ERROR: {prog}: {exc} (floating-point parameters need a decimal point, e.g. 500.0)', flush=True)
-        rc = 1
+        print(f'ERROR: {prog}: {exc} (floating-point parameters need a decimal point, e.g. 500.0)',
+              file=sys.stderr, flush=True)
+        rc = error_code
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if rc == 0 and node is not None and failure is not None:
+        reason = failure(node)
+        if reason:
+            print(f'ERROR: {prog}: {reason}', file=sys.stderr, flush=True)
+            return 1
+    if rc == 0 and node is not None and exit_code is not None:
+        return exit_code(node)
     return rc

@@ -104,7 +104,6 @@ from fractions import Fraction
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -112,11 +111,11 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sam_node.cli import exit_if_help, init_ros, spin_node
+from sam_node import NAMESPACE
+from sam_node.cli import run_node
 from sam_node.sent import CountedPublisher, sent_values
 from sam_node.wire import FixedLayout, RawInput
 from sam_node.realtime import (
@@ -183,7 +182,7 @@ class SimNode(Node):
     """The ``sam_sim`` node. Build with ``SimNode(context=...)``; :meth:`start` launches the loop."""
 
     def __init__(self, *, context: Any = None, cli_args: list[str] | None = None, **kwargs: Any) -> None:
-        kwargs.setdefault('namespace', 'sam')
+        kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('sam_sim', context=context, cli_args=cli_args, **kwargs)
         self.cfg = load_config()
         self._last_log: dict[tuple[str, str, int], float] = {}
@@ -1115,32 +1114,17 @@ class SimNode(Node):
         super().destroy_node()
 
 
+def _start(node: SimNode) -> None:
+    if node._queued or node._lockstep:
+        # the CAN receive thread (and in lockstep the executor) must get the interpreter
+        # promptly while the physics steps (as the standalone drive runner and the driver do)
+        sys.setswitchinterval(5e-4)
+    node.start()
+
+
 def main(args: list[str] | None = None) -> int:
-    exit_if_help(args, 'sam-sim', __doc__)
-    init_ros(args)
-    node: SimNode | None = None
-    try:
-        try:
-            node = SimNode()
-        except (SimError, RiggingError) as exc:
-            print(f'ERROR: sam-sim: {exc}', file=sys.stderr)
-            return 1
-        if node._queued or node._lockstep:
-            # the CAN receive thread (and in lockstep the executor) must get the interpreter
-            # promptly while the physics steps (as the standalone drive runner and the driver do)
-            sys.setswitchinterval(5e-4)
-        node.start()
-        spin_node(node, until=node.finished.is_set)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if node is not None and node.failed:
-        print(f'ERROR: sam-sim: {node.failed}', file=sys.stderr, flush=True)
-        return 1
-    return 0
+    return run_node('sam-sim', SimNode, (SimError, RiggingError), args, __doc__, before_spin=_start,
+                    until=lambda n: n.finished.is_set(), failure=lambda n: n.failed or None)
 
 
 if __name__ == '__main__':

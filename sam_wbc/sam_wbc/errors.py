@@ -9,18 +9,15 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from sam_node.params import ParameterError
 
 
 class WbcError(Exception):
     """Root of every error raised by sam_wbc."""
 
 
-class WbcConfigError(WbcError, ValueError):
-    """A configuration value (ROS parameter) is out of its valid range."""
-
-    def __init__(self, name: str, value: object, valid: str) -> None:
-        self.name, self.value, self.valid = name, value, valid
-        super().__init__(f'parameter {name!r} = {value!r} is invalid: expected {valid}')
+class WbcConfigError(WbcError, ParameterError):
+    """A configuration value (ROS parameter) is out of its valid range (names it, its value and the range)."""
 
 
 class WbcInputError(WbcError, ValueError):

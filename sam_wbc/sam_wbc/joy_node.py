@@ -35,13 +35,15 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from sam_node.cli import exit_if_help
+from sam_node.cli import run_node
+from sam_node.diagnostics import diagnostic
+from sam_node.params import ParamSpec, ParamTable
 from sam_node.sent import CountedPublisher
 from sensor_msgs.msg import Joy
 
 from .joy import JoyConfig, JoySample, JoystickReader, ReaderStatus
 from .teleop import ParameterError, TeleopError
-from .teleop_node import JOY_QOS, JOY_TOPIC, ParamSpec, ParamTable, diagnostic, run_node
+from .teleop_node import JOY_QOS, JOY_TOPIC
 
 #: Repeats of the same device failure are logged at most this often [s].
 REPEAT_LOG_S = 10.0
@@ -76,7 +78,7 @@ class JoyNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sam_joy', **kwargs)
-        self.params = ParamTable(self, joy_specs())
+        self.params = ParamTable(self, joy_specs(), ParameterError)
         values = self.params.values()
         config = joy_config(values)
         self.dev, self.frame_id = values['dev'], values['frame_id']
@@ -149,8 +151,7 @@ class JoyNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    exit_if_help(args, 'sam-joy', __doc__)
-    return run_node(JoyNode, args)
+    return run_node('sam-joy', JoyNode, (), args, __doc__, error_code=2)
 
 
 if __name__ == '__main__':

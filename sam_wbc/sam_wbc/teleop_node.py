@@ -2,8 +2,7 @@
 
 Thin rclpy wrapper around :class:`sam_wbc.teleop.Teleop`: parameters -> :class:`TeleopConfig`,
 ``/sam/wbc/state`` (``ee_pose``) -> anchor and leash, ``/joy`` -> twist, a timer at ``rate_hz``
--> integrate and publish. Also home of the small rclpy helpers the joystick and trajectory
-nodes share (:class:`ParamTable`, pose conversions, the ``main`` runner).
+-> integrate and publish. Also home of the pose and state helpers the trajectory node shares.
 
 Topics (QoS in parentheses):
 
@@ -71,30 +70,26 @@ Services:
 from __future__ import annotations
 
 import bisect
-import math
 import sys
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_node.cli import exit_if_help, init_ros, spin_node
-from sam_node.sent import CountedPublisher, sent_values
+from sam_node import NAMESPACE
+from sam_node.cli import run_node
+from sam_node.diagnostics import diagnostic
+from sam_node.params import ParamSpec, ParamTable, install_param_validation
+from sam_node.sent import CountedPublisher
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
 from sam_description import load_config
 from sam_msgs.msg import WbcState
 
-from .errors import WbcConfigError
 from .teleop import (
     ANGULAR_AXES,
     LINEAR_AXES,
@@ -110,9 +105,8 @@ from .teleop import (
 )
 
 FRAME = 'hook'
-#: Relative names in the default namespace ``/sam`` (``-r __ns:=/sam2`` moves them, like sam-wbc's);
+#: Relative names resolve in the namespace (``sam_node.NAMESPACE``, ``-r __ns:=/sam2`` moves them);
 #: ``/joy`` is absolute, as the ROS ``joy`` node publishes it.
-NAMESPACE = 'sam'
 TARGET_TOPIC = 'ee/target_pose'
 STATE_TOPIC = 'wbc/state'
 JOY_TOPIC = '/joy'
@@ -126,71 +120,7 @@ JOY_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 # --------------------------------------------------------------------------------------------
-# Shared rclpy helpers (used by joy_node and trajectory_node too)
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    name: str
-    default: Any
-    kind: str  # 'float' | 'int' | 'bool' | 'str' | 'vec3'
-    description: str
-
-
-class ParamTable:
-    """Declares a node's parameters and reads them back with our own type checks.
-
-    Parameters are declared with ``dynamic_typing`` so ``-p amplitude_m:=1`` (an integer
-    literal) is accepted as 1.0 instead of failing inside rclpy with a type error that does not
-    say what the valid range is; :meth:`values` coerces each value to its kind or raises
-    :class:`ParameterError` naming it.
-    """
-
-    def __init__(self, node: Node, specs: Sequence[ParamSpec]) -> None:
-        self.node = node
-        self.specs = {s.name: s for s in specs}
-        for s in specs:
-            node.declare_parameter(s.name, s.default,
-                                   ParameterDescriptor(description=s.description, dynamic_typing=True))
-
-    def values(self, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-        """Current values (with ``overrides`` applied: the proposal of a set-parameters call)."""
-        out = {}
-        for name, spec in self.specs.items():
-            raw = (overrides or {}).get(name, self.node.get_parameter(name).value)
-            out[name] = coerce(spec, raw)
-        return out
-
-
-def coerce(spec: ParamSpec, raw: Any) -> Any:
-    """``raw`` as ``spec.kind``, or :class:`ParameterError` naming the parameter."""
-    k, name = spec.kind, spec.name
-    if k == 'float':
-        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-            raise ParameterError(name, raw, f'a finite number ({spec.description})')
-        return float(raw)
-    if k == 'int':
-        if isinstance(raw, bool) or not isinstance(raw, int):
-            raise ParameterError(name, raw, f'an integer ({spec.description})')
-        return int(raw)
-    if k == 'bool':
-        if not isinstance(raw, bool):
-            raise ParameterError(name, raw, 'true or false')
-        return raw
-    if k == 'str':
-        if not isinstance(raw, str):
-            raise ParameterError(name, raw, 'a string')
-        return raw
-    if k == 'vec3':
-        try:
-            v = [float(x) for x in raw]
-        except (TypeError, ValueError):
-            raise ParameterError(name, raw, f'three numbers ({spec.description})') from None
-        if len(v) != 3 or not all(math.isfinite(x) for x in v):
-            raise ParameterError(name, list(v), f'three finite numbers ({spec.description})')
-        return tuple(v)
-    msg = f'unknown parameter kind {k!r}'
-    raise AssertionError(msg)
+# Shared by the joystick and trajectory nodes: pose messages, the state's anchor, the workspace parameters
 
 
 def pose_from_msg(msg: Any, *, source: str) -> Pose:
@@ -283,68 +213,6 @@ def build_workspace(v: dict[str, Any]) -> Workspace:
                      reach_radius=v['reach_radius_m'])
 
 
-def install_param_validation(node: Node, table: ParamTable, build: Callable[[dict[str, Any]], Any],
-                             apply: Callable[[Any], None] | None, *, fixed_reason: str = '') -> None:
-    """Validate every set-parameters call with ``build``; apply the result or refuse with the reason.
-
-    ``apply=None`` makes the node's own parameters read-only after start-up (``fixed_reason``
-    says why); ``use_sim_time`` and foreign parameters are left to rclpy.
-    """
-
-    def on_set(params: list[Any]) -> SetParametersResult:
-        ours = {p.name: p.value for p in params if p.name in table.specs}
-        if not ours:
-            return SetParametersResult(successful=True)
-        if apply is None:
-            return SetParametersResult(successful=False, reason=fixed_reason)
-        try:
-            result = build(table.values(ours))
-        except TeleopError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        apply(result)
-        node.get_logger().info(f'parameters updated: {ours}')
-        return SetParametersResult(successful=True)
-
-    node.add_on_set_parameters_callback(on_set)
-
-
-def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
-             until: Callable[[Node], bool] | None = None) -> int:
-    """Jazzy ``main()`` pattern; invalid parameters end the process with exit code 2.
-
-    The node spins in the stack's executor (:func:`sam_node.cli.spin_node`, rclpy's C++
-    ``EventsExecutor``: on simulation time every ``/clock`` message wakes the node, which costs
-    rclpy's Python executor several times more). ``until(node)`` lets a node finish by itself
-    (``sam-trajectory`` when done).
-    """
-    init_ros(args)
-    node = None
-    try:
-        node = factory()
-        spin_node(node, until=None if until is None else (lambda: until(node)))
-        return 0
-    except WbcConfigError as exc:
-        # Printed (not only logged) so it is the last thing the operator sees in the terminal.
-        print(f'ERROR: {exc}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
-
-def diagnostic(node: Node, level: bytes, message: str, values: dict[str, Any]) -> DiagnosticArray:
-    arr = DiagnosticArray()
-    arr.header.stamp = node.get_clock().now().to_msg()
-    st = DiagnosticStatus(level=level, name=f'{node.get_name()}', message=message,
-                          hardware_id=node.get_fully_qualified_name())
-    st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()] + sent_values(node)
-    arr.status = [st]
-    return arr
-
-
 # --------------------------------------------------------------------------------------------
 # The teleop node
 
@@ -410,7 +278,7 @@ class TeleopNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sam_teleop', namespace=kwargs.pop('namespace', NAMESPACE), **kwargs)
-        self.params = ParamTable(self, teleop_specs())
+        self.params = ParamTable(self, teleop_specs(), ParameterError)
         config, self.rate_hz, self.anchor_max_error_m = teleop_config(self.params.values())
         self.core = Teleop(config)
         values = self.params.values()
@@ -454,7 +322,7 @@ class TeleopNode(Node):
         self.create_service(Trigger, '~/reanchor', self._on_reanchor)
         self.timer = self.create_timer(1.0 / self.rate_hz, self._on_timer_stamped if self.stamped else self._on_timer)
         self.create_timer(1.0, self._on_diagnostics)
-        install_param_validation(self, self.params, teleop_config, self._apply)
+        install_param_validation(self, self.params, teleop_config, self._apply, errors=(TeleopError,))
         self.get_logger().info(
             f'teleop: hold button {config.enable_button} to move'
             f'{f", button {config.enable_turbo_button} for turbo" if config.enable_turbo_button >= 0 else ""}; '
@@ -618,8 +486,7 @@ class TeleopNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    exit_if_help(args, 'sam-teleop', __doc__)
-    return run_node(TeleopNode, args)
+    return run_node('sam-teleop', TeleopNode, (), args, __doc__, error_code=2)
 
 
 if __name__ == '__main__':

@@ -65,7 +65,10 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sam_node.cli import exit_if_help
+from sam_node import NAMESPACE
+from sam_node.cli import run_node
+from sam_node.diagnostics import diagnostic
+from sam_node.params import ParamSpec, ParamTable, install_param_validation
 from sam_node.sent import CountedPublisher
 
 from sam_description import load_config
@@ -73,20 +76,14 @@ from sam_msgs.msg import WbcState
 
 from .teleop import InputRejected, ParameterError, Pose, shoulder_offset
 from .teleop_node import (
-    NAMESPACE,
     STATE_QOS,
     STATE_TOPIC,
     TARGET_TOPIC,
     THROTTLE_S,
-    ParamSpec,
-    ParamTable,
     anchor_spec,
     build_workspace,
     check_anchor_error,
-    diagnostic,
-    install_param_validation,
     pose_stamped,
-    run_node,
     state_ee_pose,
     state_settled,
     state_shoulder,
@@ -152,7 +149,7 @@ class TrajectoryNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sam_trajectory', namespace=kwargs.pop('namespace', NAMESPACE), **kwargs)
-        self.params = ParamTable(self, trajectory_specs())
+        self.params = ParamTable(self, trajectory_specs(), ParameterError)
         self.config, self.workspace, opts = trajectory_config(self.params.values())
         self.rate_hz, self.hold_final = opts['rate_hz'], opts['hold_final']
         self.anchor_timeout_s, self.anchor_max_error_m = opts['anchor_timeout_s'], opts['anchor_max_error_m']
@@ -294,16 +291,8 @@ class TrajectoryNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    exit_if_help(args, 'sam-trajectory', __doc__)
-    holder: dict[str, TrajectoryNode] = {}
-
-    def make() -> TrajectoryNode:
-        holder['node'] = TrajectoryNode()
-        return holder['node']
-
-    rc = run_node(make, args, until=lambda n: n.finished)
-    node = holder.get('node')
-    return rc if rc != 0 or node is None else node.exit_code
+    return run_node('sam-trajectory', TrajectoryNode, (), args, __doc__, error_code=2,
+                    until=lambda n: n.finished, exit_code=lambda n: n.exit_code)
 
 
 if __name__ == '__main__':

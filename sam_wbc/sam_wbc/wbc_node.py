@@ -67,6 +67,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_admittance.errors import AdmittanceError
+from sam_node import NAMESPACE
 from sam_node.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
 from sam_node.sent import CountedPublisher, sent_values
@@ -143,7 +144,7 @@ class WbcNode(Node):
     """Runs :class:`WholeBodyController` at ``rate_hz`` or on each joint state."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('sam_wbc', namespace='sam', **kwargs)
+        super().__init__('sam_wbc', namespace=NAMESPACE, **kwargs)
         self.sam = load_reduced_model()
         defaults = WbcConfig.from_description(self.sam.config)
         d = ParameterDescriptor

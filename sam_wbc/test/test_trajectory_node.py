@@ -183,7 +183,7 @@ def test_sam_trajectory_exit_code_on_invalid_parameter(spawn: Any) -> None:
     proc = spawn(entry_point('sam-trajectory'), '--ros-args', '-p', 'repetitions:=0', name='sam-trajectory-bad')
     wait_for(lambda: not proc.alive(), 30.0, message='sam-trajectory to exit')
     assert proc.proc.returncode == 2
-    assert "ERROR: parameter 'repetitions' = 0 is invalid: expected an integer in [1, 10000]" in proc.output()
+    assert "ERROR: sam-trajectory: parameter 'repetitions' = 0 is invalid: expected an integer in [1, 10000]" in proc.output()
 
 
 def test_the_real_wbc_node_accepts_and_follows_the_trajectory_targets(ros_context: Any) -> None:

@@ -28,23 +28,18 @@ import time
 from collections.abc import Callable
 
 import can
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
-from sam_node.cli import detach_time_source, exit_if_help, init_ros, quiet_after_shutdown, spin_node
+from sam_node import NAMESPACE
+from sam_node.cli import detach_time_source, quiet_after_shutdown, run_node
+from sam_node.params import ParamSpec, ParamTable
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_node.sent import CountedPublisher, sent_values
 from sam_node.wire import RawInput, clock_ns
@@ -78,77 +73,83 @@ def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
         raise BusOpenError(msg) from exc
 
 
+def _spec(name: str, default: object, description: str, *, range: tuple[float, float] | None = None) -> ParamSpec:
+    """A driver parameter: fixed at start-up (every one shapes the bus configuration), its kind
+    that of its default (None: a list of integers, unset)."""
+    kind = {bool: 'bool', int: 'int', float: 'float', str: 'str'}.get(type(default), 'int_array')
+    return ParamSpec(name, default, kind, description, range=range, read_only=True)
+
+
 class WinchDriverNode(Node):
     """Thin ROS wrapper: parameters -> DriverConfig, topics/services <-> the driver core."""
 
     def __init__(self, *, bus: can.BusABC | None = None, **kwargs: object) -> None:
-        kwargs.setdefault('namespace', '/sam')
+        kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('winch_driver', **kwargs)  # type: ignore[arg-type]
         cfg = load_config()
         d = DriverConfig.from_sam_config(cfg)
-        self._declare('interface', 'socketcan', f'CAN backend: {" | ".join(INTERFACES)}')
-        self._declare('channel', 'can0', 'CAN channel: can0 / vcan0 (socketcan), a name (virtual), '
-                      'ws://127.0.0.1:PORT/ (remote, see sam-can-hub)')
-        self._declare('bitrate', d.bitrate, 'CAN bit rate [bit/s] for the bus-load budget (SocketCAN: set it '
-                      'with ip link)', ints=(10_000, 1_000_000))
-        self._declare('node_ids', list(d.node_ids), 'CANopen node ids of winch 1..3 (1..127)')
-        self._declare('sync_period_s', d.sync_period_s, 'SYNC / control period [s]', floats=(1e-4, 0.255))
-        self._declare('heartbeat_period_s', d.heartbeat_period_s,
-                      'producer heartbeat period of the drives and the master [s]', floats=(0.01, 10.0))
-        self._declare('heartbeat_timeout_s', d.heartbeat_timeout_s,
-                      'heartbeat consumer timeout, master and drives [s] (>= 2 periods)', floats=(0.02, 60.0))
-        self._declare('command_timeout_s', d.command_timeout_s, 'no command for this long -> hold position [s]',
-                      floats=(1e-4, 10.0))
-        self._declare('max_bus_load', d.max_bus_load, 'refuse to start above this computed bus load [0..1]',
-                      floats=(0.01, 1.0))
-        self._declare('tpdo2_divider', d.tpdo2_divider, 'TPDO2 (current, limit sensors) every n-th SYNC',
-                      ints=(1, 240))
-        self._declare('max_rate', d.max_rate, 'cable rate limit of the target profile [m/s] '
-                      '(default: min(cable.max_rate, 90 % of the motor speed))', floats=(1e-3, 1.0))
-        self._declare('max_accel', d.max_accel, 'cable acceleration limit of the target profile [m/s^2] '
-                      '(default: 80 % of the motor acceleration)', floats=(1e-3, 10.0))
-        self._declare('auto_enable', False, 'enable the drives right after start-up')
-        self._declare('publish_rate_hz', 100.0, 'rate of joint_states and status [Hz]', floats=(1.0, 1000.0))
-        self._declare('diagnostics_period_s', 1.0, 'period of /diagnostics [s] (also sent at once when the '
-                      'status message changes)', floats=(0.01, 60.0))
-        self._declare('realtime_priority', 0, 'SCHED_FIFO priority of the SYNC thread, 0 = normal scheduling '
-                      '(needs CAP_SYS_NICE)', ints=(0, 99))
-        self._declare('sync_spin_s', d.sync_spin_s, 'busy-wait this long before each SYNC instead of sleeping '
+        self.params = ParamTable(self, [
+            _spec('interface', 'socketcan', f'CAN backend: {" | ".join(INTERFACES)}'),
+            _spec('channel', 'can0', 'CAN channel: can0 / vcan0 (socketcan), a name (virtual), '
+                      'ws://127.0.0.1:PORT/ (remote, see sam-can-hub)'),
+            _spec('bitrate', d.bitrate, 'CAN bit rate [bit/s] for the bus-load budget (SocketCAN: set it '
+                      'with ip link)', range=(10_000, 1_000_000)),
+            _spec('node_ids', list(d.node_ids), 'CANopen node ids of winch 1..3 (1..127)'),
+            _spec('sync_period_s', d.sync_period_s, 'SYNC / control period [s]', range=(1e-4, 0.255)),
+            _spec('heartbeat_period_s', d.heartbeat_period_s,
+                      'producer heartbeat period of the drives and the master [s]', range=(0.01, 10.0)),
+            _spec('heartbeat_timeout_s', d.heartbeat_timeout_s,
+                      'heartbeat consumer timeout, master and drives [s] (>= 2 periods)', range=(0.02, 60.0)),
+            _spec('command_timeout_s', d.command_timeout_s, 'no command for this long -> hold position [s]',
+                      range=(1e-4, 10.0)),
+            _spec('max_bus_load', d.max_bus_load, 'refuse to start above this computed bus load [0..1]',
+                      range=(0.01, 1.0)),
+            _spec('tpdo2_divider', d.tpdo2_divider, 'TPDO2 (current, limit sensors) every n-th SYNC',
+                      range=(1, 240)),
+            _spec('max_rate', d.max_rate, 'cable rate limit of the target profile [m/s] '
+                      '(default: min(cable.max_rate, 90 % of the motor speed))', range=(1e-3, 1.0)),
+            _spec('max_accel', d.max_accel, 'cable acceleration limit of the target profile [m/s^2] '
+                      '(default: 80 % of the motor acceleration)', range=(1e-3, 10.0)),
+            _spec('auto_enable', False, 'enable the drives right after start-up'),
+            _spec('publish_rate_hz', 100.0, 'rate of joint_states and status [Hz]', range=(1.0, 1000.0)),
+            _spec('diagnostics_period_s', 1.0, 'period of /diagnostics [s] (also sent at once when the '
+                      'status message changes)', range=(0.01, 60.0)),
+            _spec('realtime_priority', 0, 'SCHED_FIFO priority of the SYNC thread, 0 = normal scheduling '
+                      '(needs CAP_SYS_NICE)', range=(0, 99)),
+            _spec('sync_spin_s', d.sync_spin_s, 'busy-wait this long before each SYNC instead of sleeping '
                       '(after taking in the received frames) [s]; 0 = sleep to the slot; at most 1/4 of '
-                      'sync_period_s; costs that much CPU per cycle', floats=(0.0, 0.06375))
-        self._declare('process_realtime_priority', 0, 'SCHED_FIFO priority of every other thread of the process '
-                      '(executor, DDS, CAN receive), 0 = normal scheduling (needs CAP_SYS_NICE)', ints=(0, 98))
-        self._declare('cpu_affinity', Parameter.Type.INTEGER_ARRAY, 'CPUs for every thread of the process, '
-                      'e.g. [1] (as taskset -a -c); unset = all CPUs')
-        self._declare('cpu_dma_latency_us', -1, 'hold this CPU wake-up latency limit [us] machine-wide while the '
+                      'sync_period_s; costs that much CPU per cycle', range=(0.0, 0.06375)),
+            _spec('process_realtime_priority', 0, 'SCHED_FIFO priority of every other thread of the process '
+                      '(executor, DDS, CAN receive), 0 = normal scheduling (needs CAP_SYS_NICE)', range=(0, 98)),
+            _spec('cpu_affinity', None, 'CPUs for every thread of the process, '
+                      'e.g. [1] (as taskset -a -c); unset = all CPUs'),
+            _spec('cpu_dma_latency_us', -1, 'hold this CPU wake-up latency limit [us] machine-wide while the '
                       'driver runs (/dev/cpu_dma_latency, needs write access); 0 = no deep idle; -1 = no request',
-                      ints=(-1, 2_000_000_000))
-        self._declare('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset')
+                      range=(-1, 2_000_000_000)),
+            _spec('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset'),
+        ])
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        p = self.get_parameter
-        iface = p('interface').value
+        v = self.params.values()
+        iface = v['interface']
         if iface not in INTERFACES:
             raise ConfigurationError('interface', iface, f'one of {", ".join(INTERFACES)}')
-        ids = tuple(int(i) for i in p('node_ids').value)
-        try:
-            cpus: list[int] | None = list(p('cpu_affinity').value)
-        except ParameterUninitializedException:
-            cpus = None  # not set: all CPUs
+        ids = tuple(int(i) for i in v['node_ids'])
+        cpus: list[int] | None = None if v['cpu_affinity'] is None else list(v['cpu_affinity'])  # None: all CPUs
         for name, check in (('cpu_affinity', lambda: validate_cpus(cpus)),
                             ('cpu_dma_latency_us',
-                             lambda: validate_latency(p('cpu_dma_latency_us').value, allow_none=True))):
+                             lambda: validate_latency(v['cpu_dma_latency_us'], allow_none=True))):
             try:
                 check()
             except ValueError as exc:
-                raise ConfigurationError(name, p(name).value, str(exc)) from None
+                raise ConfigurationError(name, v[name], str(exc)) from None
         self.config = DriverConfig.from_sam_config(
-            cfg, node_ids=ids, bitrate=p('bitrate').value, sync_period_s=p('sync_period_s').value,
-            heartbeat_period_s=p('heartbeat_period_s').value, heartbeat_timeout_s=p('heartbeat_timeout_s').value,
-            command_timeout_s=p('command_timeout_s').value, max_bus_load=p('max_bus_load').value,
-            tpdo2_divider=p('tpdo2_divider').value, max_rate=p('max_rate').value, max_accel=p('max_accel').value,
-            realtime_priority=p('realtime_priority').value, sync_spin_s=p('sync_spin_s').value,
-            eds_path=p('eds_path').value).validate()
+            cfg, node_ids=ids, bitrate=v['bitrate'], sync_period_s=v['sync_period_s'],
+            heartbeat_period_s=v['heartbeat_period_s'], heartbeat_timeout_s=v['heartbeat_timeout_s'],
+            command_timeout_s=v['command_timeout_s'], max_bus_load=v['max_bus_load'],
+            tpdo2_divider=v['tpdo2_divider'], max_rate=v['max_rate'], max_accel=v['max_accel'],
+            realtime_priority=v['realtime_priority'], sync_spin_s=v['sync_spin_s'],
+            eds_path=v['eds_path']).validate()
         self.names = self.config.names
 
         #: on simulated time (use_sim_time): the cycle's clock, set from /clock
@@ -179,28 +180,28 @@ class WinchDriverNode(Node):
                          ('~/recover', self._recover), ('~/halt', self._halt)):
             self.create_service(Trigger, name, self._trigger(fn), callback_group=services)
 
-        channel = p('channel').value
+        channel = v['channel']
         self.driver = WinchDriver(self.config, bus if bus is not None else open_bus(iface, channel, self.config.bitrate),
                                   own_bus=bus is None, sim_clock=self.sim_clock)
         self.get_logger().info(f'CAN {iface}:{channel}, drives {list(ids)}, SYNC {1e3 * self.config.sync_period_s:g} ms, '
                                f'computed bus load {100 * self.driver.bus_load.load:.1f} % '
                                f'(max {100 * self.config.max_bus_load:.0f} %)')
-        prio = int(p('process_realtime_priority').value)
+        prio = int(v['process_realtime_priority'])
         # before start(): the SYNC thread sets its own realtime_priority
         make_node_realtime(self, prio, 'process_realtime_priority')
         # also before start(): the SYNC thread inherits the CPU mask
-        self._latency_request = tune_node_cpus(self, cpus, int(p('cpu_dma_latency_us').value))
+        self._latency_request = tune_node_cpus(self, cpus, int(v['cpu_dma_latency_us']))
         self._last_message = ''
         self._diag_due = 0.0
-        self._diag_period = float(p('diagnostics_period_s').value)
+        self._diag_period = float(v['diagnostics_period_s'])
         if self.sim_clock is not None:
             # simulated time: published from the cycle (before its SYNC), stamped with its slot, so
             # that every run publishes the same snapshots at the same times
-            every = max(1, round(1.0 / (p('publish_rate_hz').value * self.config.sync_period_s)))
+            every = max(1, round(1.0 / (v['publish_rate_hz'] * self.config.sync_period_s)))
             self.driver.sim_cycle_hook = (every, self._publish_at)
             self.driver.sim_start_hook = self._wait_for_consumers
         freeze_gc()  # the node's start-up objects: not traversed by the collector while the SYNC runs
-        auto = bool(p('auto_enable').value)
+        auto = bool(v['auto_enable'])
         # simulated time: enabling takes cycles, and cycles take simulated time, which the
         # simulator advances once this node runs: the enable sequence is set before the first
         # cycle and not waited for here (its timeout counts simulated time)
@@ -214,18 +215,9 @@ class WinchDriverNode(Node):
             self.get_logger().info('on simulated time: SYNC per period of /clock; enabling the drives in the first '
                                    'cycles')
         if self.sim_clock is None:
-            self.create_timer(1.0 / p('publish_rate_hz').value, self._publish)
+            self.create_timer(1.0 / v['publish_rate_hz'], self._publish)
 
     # ---------------------------------------------------------------- parameters
-    def _declare(self, name: str, default: object, description: str, *, floats: tuple[float, float] | None = None,
-                 ints: tuple[int, int] | None = None) -> None:
-        desc = ParameterDescriptor(description=description, read_only=True)
-        if floats is not None:
-            desc.floating_point_range = [FloatingPointRange(from_value=floats[0], to_value=floats[1])]
-        if ints is not None:
-            desc.integer_range = [IntegerRange(from_value=ints[0], to_value=ints[1], step=1)]
-        self.declare_parameter(name, default, desc)
-
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         # Every parameter shapes the bus configuration written to the drives at start-up.
         names = ', '.join(q.name for q in params)
@@ -405,28 +397,13 @@ class WinchDriverNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    exit_if_help(args, 'sam-winch-driver', __doc__)
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    init_ros(args)
-    node: WinchDriverNode | None = None
-    rc = 0
-    try:
-        node = WinchDriverNode()
-        # the C++ executor: winch/command at the control rate costs a fraction of what it costs in
-        # the Python executors. One thread: a service that blocks (recover reboots the drives) holds
-        # the topics until it answers; the SYNC thread and the drives' supervision go on.
-        spin_node(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (WinchError, ParameterException, can.CanError, OSError) as exc:
-        # Invalid parameters, a silent drive, a bus that cannot open: say which, exit 1.
-        print(f'ERROR: sam-winch-driver: {exc}', file=sys.stderr, flush=True)
-        rc = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    # the C++ executor: winch/command at the control rate costs a fraction of what it costs in
+    # the Python executors. One thread: a service that blocks (recover reboots the drives) holds
+    # the topics until it answers; the SYNC thread and the drives' supervision go on.
+    # Invalid parameters, a silent drive, a bus that cannot open: say which, exit 1.
+    return run_node('sam-winch-driver', WinchDriverNode, (WinchError, ParameterException, can.CanError, OSError),
+                    args, __doc__)
 
 
 if __name__ == '__main__':
