@@ -1,6 +1,6 @@
 """CiA 402 power state machine of the EPOS4, as pure functions (no CAN, no time).
 
-The drive (:mod:`.drive`) owns the state and calls :func:`decode_command` /
+The drive (:mod:`.device_control`) owns the state and calls :func:`decode_command` /
 :func:`transition` on every controlword write, and :func:`statusword` to publish the state.
 Transition numbers in the comments are those of CiA 402 (IEC 61800-7-201) Figure "State
 machine": 2 shutdown, 3 switch on, 4 enable operation, 5 disable operation, 6 shutdown,

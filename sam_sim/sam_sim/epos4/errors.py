@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 
 class Epos4Error(Exception):
     """Root of every error raised by :mod:`sam_sim.epos4` (not the CAN-side faults it emulates)."""
@@ -21,3 +23,11 @@ class Epos4InputError(Epos4Error, ValueError):
     def __init__(self, name: str, value: object, expected: str) -> None:
         self.name, self.value, self.expected = name, value, expected
         super().__init__(f'{name} must be {expected}, got {value!r}')
+
+
+def _as_float(x: object) -> float:
+    """``x`` as a float for the input checks; NaN where it is not a number (the check rejects it)."""
+    try:
+        return float(x)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.nan
