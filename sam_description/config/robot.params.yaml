@@ -2,14 +2,14 @@
 # its own interface (publishing /sam/arm/joint_states, taking /sam/arm/effort_command).
 #   sudo ip link set can0 up type can bitrate 1000000
 #   <entry point> --ros-args --params-file sam_description/config/robot.params.yaml
-/sam/winch_driver:
+/sam/sam_winch_driver:
   ros__parameters:
     interface: socketcan
     channel: can0
     bitrate: 1000000
     node_ids: [1, 2, 3]
     sync_period_s: 0.002        # 500 Hz: 39.5 % bus load (1 kHz: 78.8 %, just under the 80 % budget)
-    auto_enable: false          # enable explicitly: call /sam/winch_driver/enable once the arm is up
+    auto_enable: false          # enable explicitly: call /sam/sam_winch_driver/enable once the arm is up
     realtime_priority: 80       # SCHED_FIFO for the SYNC thread (needs CAP_SYS_NICE or an rtprio limit)
     cpu_affinity: [1]           # every thread of the driver on one CPU (ideally one kept free: isolcpus=1)
     cpu_dma_latency_us: 0       # CPUs poll instead of halting while the driver runs (write access to

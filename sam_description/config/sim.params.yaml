@@ -12,7 +12,7 @@
     winches: epos4
     can_interface: remote
     can_channel: "ws://127.0.0.1:54701/"
-/sam/winch_driver:
+/sam/sam_winch_driver:
   ros__parameters:
     interface: remote
     channel: "ws://127.0.0.1:54701/"

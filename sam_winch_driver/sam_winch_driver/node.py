@@ -85,7 +85,7 @@ class WinchDriverNode(Node):
 
     def __init__(self, *, bus: can.BusABC | None = None, **kwargs: object) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
-        super().__init__('winch_driver', **kwargs)  # type: ignore[arg-type]
+        super().__init__('sam_winch_driver', **kwargs)  # type: ignore[arg-type]
         cfg = load_config()
         d = DriverConfig.from_sam_config(cfg)
         self.params = ParamTable(self, [

@@ -72,7 +72,7 @@ def test_topics_services_and_parameters(setup: tuple[Any, Any, Any, ScriptedDriv
     peer.create_subscription(WinchStatus, 'winch/status', status.append, 10)
     peer.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 10)
     pub = peer.create_publisher(WinchCommand, 'winch/command', 10)
-    srv = {name: peer.create_client(Trigger, f'/sam/winch_driver/{name}')  # every entity before the drives move
+    srv = {name: peer.create_client(Trigger, f'/sam/sam_winch_driver/{name}')  # every entity before the drives move
            for name in ('enable', 'disable', 'recover', 'halt')}
     spin_until(ex, lambda: joints and status and diag, 10, message='first messages')
     assert joints[-1].name == ['winch_1', 'winch_2', 'winch_3']

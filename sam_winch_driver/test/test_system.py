@@ -78,7 +78,7 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
         node.create_subscription(WinchStatus, 'winch/status', status.append, 10)
         node.create_subscription(JointState, 'winch/joint_states', joints.append, 10)
         pub = node.create_publisher(WinchCommand, 'winch/command', 10)
-        halt = node.create_client(Trigger, '/sam/winch_driver/halt')
+        halt = node.create_client(Trigger, '/sam/sam_winch_driver/halt')
         spin_until(ex, lambda: status and status[-1].enabled, 20, message='enabled status over ROS')
         assert [d.nmt_state for d in status[-1].drives] == ['OPERATIONAL'] * 3
 
