@@ -68,7 +68,7 @@ def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration
     with busy_loops(), Graph(tmp_path / 'logs', say=lambda m: None) as g:
         procs = start_closed_loop(g, run, bag, monitor, timeout=300)
         traj = g.start('sam-trajectory', '--ros-args', *_trajectory(run.sim_time, duration_s, hold_final=hold_final),
-                       name='sam-trajectory', ready=r"trajectory '")
+                       name='sam-trajectory', ready=r"trajectory '", timeout=300)  # imports beside busy loops
         if hold_final:
             traj.wait_for_output('holding the final pose', 600)
             sent = monitor.counted_window(LOOP_TOPICS)
