@@ -1,6 +1,6 @@
 """sam-analyze on the simulated experiment-1 sample bags: cross-checks against independent sources.
 
-The bags were written by ``python -m sam_bags.sim_samples`` from the in-process closed loop; the
+The bags were written by ``sam-sim-samples`` (sam_bringup) from the in-process closed loop; the
 analysis must agree with what the simulator and the controller computed themselves: the FK of the
 measured cable lengths with the simulator's ``platform_translation``, the tilt from the IMU with
 the simulator's true tilt, the post-hoc COM with the COM the WBC published. None of this needs

@@ -44,8 +44,8 @@ class WbcConfig:
     tasks track the EE target's velocity (``target_velocity_feedforward``), so at a steady speed
     the COM task's damping force vanishes and the COM does not lag; what remains is the response
     to the target's accelerations, of order ``Lambda_2 a / K``, and that is what the stiffness
-    keeps small (``test_experiment1_closed_loop.py`` bounds experiment 1 at 0.1 mm). Without the
-    feed-forward (a target at rest, or the option off) the COM lags a moving EE by about
+    keeps small (``sam_bringup/test/test_experiment1_closed_loop.py`` bounds experiment 1 at
+    0.1 mm). Without the feed-forward (a target at rest, or the option off) the COM lags a moving EE by about
     ``0.9 v D/K``: D/K = 0.0375 s, ~0.6 mm at the default experiment 1's peak 0.019 m/s.
     Not stiffer, and not less damped: the platform reference reaches sam-wbc through two rclpy
     hops and can be tens of ms late on a loaded real-time machine. These gains stay stable with it
