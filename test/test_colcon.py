@@ -25,4 +25,5 @@ def test_colcon_builds_every_package_and_each_entry_point_imports_from_the_insta
     # every entry point of docs/design.md §3 (sam-can-hub included) was found and imported from the install tree
     names = {c.split('/')[1] for c in checked}
     assert {'sam-sim', 'sam-winch-driver', 'sam-admittance', 'sam-wbc', 'sam-teleop', 'sam-joy', 'sam-trajectory',
-            'sam-record', 'sam-replay', 'sam-analyze', 'sam-can-hub'} <= names, checked
+            'sam-record', 'sam-replay', 'sam-analyze', 'sam-can-hub', 'sam-graph', 'sam-demo', 'sam-soak',
+            'sam-sim-samples'} <= names, checked
