@@ -48,7 +48,7 @@ def _recorder(tmp: Path, quick: bool) -> dict[str, dict]:
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sam_bags.bag import Bag
+    from sam_bags.reader import Bag
     from sam_bags.cdr import decode_fields
     from sam_bags.msgdefs import typestore_from_definition
     from sam_node.testing import claim_ros_domain, wait_for

@@ -25,7 +25,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-from sam_bags.bag import Bag
+from sam_bags.reader import Bag
 from sam_bags.completeness import completeness
 from sam_node.testing import busy_loops, wait_for
 from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit

@@ -199,7 +199,7 @@ def test_experiment1_meets_the_papers_bars_on_simulation_time(tmp_path: Path, mo
     whole run, the motion included: horizontal COM < 0.77 / 0.85 mm (x / y), tilt < 0.1 deg."""
     import math
 
-    from sam_bags.bag import Bag
+    from sam_bags.reader import Bag
     from sam_bags.analysis import analyse, load_run
 
     bag = tmp_path / 'run'

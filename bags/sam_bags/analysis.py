@@ -31,7 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from .bag import Bag, TopicLoss
+from .layout import TopicLoss
+from .reader import Bag
 from .errors import BagError, LayoutError, TopicNotFoundError
 
 #: Default topic names (docs/design.md §4).

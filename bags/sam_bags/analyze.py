@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from .analysis import RunAnalysis, analyse, format_coverage, format_table, load_run
-from .bag import Bag
+from .reader import Bag
 from .errors import BagError
 
 #: Show progress bars on bags with more chunks than this.

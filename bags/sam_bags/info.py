@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from .bag import Bag
+from .reader import Bag
 from .errors import BagError
 
 

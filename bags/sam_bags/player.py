@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
-from .bag import Bag, RawMessage
+from .reader import Bag, RawMessage
 
 #: Longest single sleep, so a stop request is noticed quickly [s].
 MAX_SLEEP_S = 0.1

@@ -26,14 +26,9 @@ from pathlib import Path
 from sam_node import NAMESPACE
 from sam_node.wire import clock_ns
 
-from .bag import (
-    COMPRESSIONS,
-    DEFAULT_CHUNK_INTERVAL_S,
-    DEFAULT_CHUNK_SIZE,
-    BagWriter,
-    TopicSpec,
-    recover,
-)
+from .layout import COMPRESSIONS, DEFAULT_CHUNK_INTERVAL_S, DEFAULT_CHUNK_SIZE
+from .recovery import recover
+from .writer import BagWriter, TopicSpec
 from .errors import BagError, UnknownTypeError
 from .msgdefs import message_definition
 from .qos import adapted_profile

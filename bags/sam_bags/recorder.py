@@ -5,7 +5,7 @@ Messages reach the queue as ``(topic id, log time, send time, bytes, sequence)``
 (``sam-record`` passes one that takes everything waiting in its subscriptions, so that the
 middleware's queues hold the messages between two wake-ups instead of waking a thread per
 message) a taker thread calls it every ``poll_interval_s``. The writer thread wakes as often,
-drains the queue in batches into a :class:`~sam_bags.bag.BagWriter`, closes chunks on size and
+drains the queue in batches into a :class:`~sam_bags.writer.BagWriter`, closes chunks on size and
 age, and is the only thread touching the file; taking and writing run side by side, so a
 chunk written to disk never holds up the taking. Nothing is dropped: the queue is unbounded
 and :meth:`Recording.stop` pulls and writes every remaining message before closing.
@@ -26,7 +26,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from .bag import LOSSES_KEY, BagWriter, TopicLoss, TopicSpec, format_losses
+from .layout import LOSSES_KEY, TopicLoss, format_losses
+from .writer import BagWriter, TopicSpec
 
 #: Most messages written per lock acquisition (bounds how long add_topic can wait).
 BATCH = 2000
@@ -97,7 +98,7 @@ class TopicStatus:
 
     @property
     def total_lost(self) -> int:
-        """Sent and not received (see :attr:`sam_bags.bag.TopicLoss.total`)."""
+        """Sent and not received (see :attr:`sam_bags.layout.TopicLoss.total`)."""
         return TopicLoss(self.lost, self.dds_lost, self.counted).total
 
 

@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .bag import Bag
+from .reader import Bag
 from .errors import BagError, TopicNotFoundError, UnknownTypeError
 from .player import Player
 from .qos import adapted_profile

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag import BagWriter, TopicSpec
+from .writer import BagWriter, TopicSpec
 from .msgdefs import message_definition
 from .qos import profile
 from .synthetic import serialize

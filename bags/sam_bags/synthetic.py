@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .bag import BagWriter, TopicSpec
+from .writer import BagWriter, TopicSpec
 from .cdr import Layout, _Walker, compile_layout, encode_rows
 from .msgdefs import message_definition, typestore_from_definition
 from .qos import profile

@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from sam_bags.bag import Bag, BagWriter, TopicSpec, recover
+from sam_bags.reader import Bag
+from sam_bags.recovery import recover
+from sam_bags.writer import BagWriter, TopicSpec
 from sam_bags.errors import BagFormatError, BagNotClosedError, TopicNotFoundError
 from sam_bags.msgdefs import message_definition
 from sam_bags.qos import dump_profiles, load_profiles, profile
@@ -259,7 +261,7 @@ def test_truncated_mid_chunk_keeps_the_complete_chunks(tmp_path):
 
 WRITER_SCRIPT = '''
 import sys, time
-from sam_bags.bag import BagWriter, TopicSpec
+from sam_bags.writer import BagWriter, TopicSpec
 from sam_bags.msgdefs import message_definition
 from sam_bags.qos import profile
 w = BagWriter(sys.argv[1], chunk_size=4096, chunk_interval_s=10.0)

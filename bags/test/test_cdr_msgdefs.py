@@ -152,11 +152,11 @@ def test_big_endian_sample_is_refused():
 
 
 def test_modules_without_rclpy():
-    """The core (bag, cdr, msgdefs, analysis, plots) must not import rclpy."""
+    """The core (writer, reader, recovery, cdr, msgdefs, analysis, plots) must not import rclpy."""
     import subprocess
 
-    code = ('import sys; import sam_bags.bag, sam_bags.cdr, sam_bags.msgdefs, sam_bags.analysis, sam_bags.plots, '
-            'sam_bags.recorder, sam_bags.player; print("rclpy" in sys.modules)')
+    code = ('import sys; import sam_bags.writer, sam_bags.reader, sam_bags.recovery, sam_bags.cdr, sam_bags.msgdefs, '
+            'sam_bags.analysis, sam_bags.plots, sam_bags.recorder, sam_bags.player; print("rclpy" in sys.modules)')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True,
                          cwd=Path(__file__).parent)
     assert out.stdout.strip() == 'False'

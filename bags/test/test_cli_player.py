@@ -8,7 +8,8 @@ import time
 
 import numpy as np
 import pytest
-from sam_bags.bag import Bag, BagWriter, TopicSpec
+from sam_bags.reader import Bag
+from sam_bags.writer import BagWriter, TopicSpec
 from sam_bags.errors import BagError, TopicNotFoundError
 from sam_bags.msgdefs import message_definition
 from sam_bags.player import Player

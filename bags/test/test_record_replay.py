@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from sam_bags.bag import Bag, BagWriter, TopicSpec
+from sam_bags.reader import Bag
+from sam_bags.writer import BagWriter, TopicSpec
 from sam_bags.msgdefs import MessageDefinition, message_definition
 from sam_bags.qos import profile
 from sam_bags.synthetic import serialize

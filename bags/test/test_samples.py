@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from sam_bags.bag import Bag
+from sam_bags.reader import Bag
 from sam_bags.cdr import decode_fields
 from sam_bags.msgdefs import typestore_from_definition
 from sam_bags.samples import DEADMAN_BUTTON, SAMPLES_DIR, write_pick_and_place_joy

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from sam_bags.analysis import analyse, load_run
 from sam_bags.analyze import analyze_command
-from sam_bags.bag import Bag
+from sam_bags.reader import Bag
 from sam_bags.samples import SAMPLES_DIR
 
 RUNS = ('sim_experiment1_winches_on', 'sim_experiment1_winches_off')

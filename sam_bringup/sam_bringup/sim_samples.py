@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from sam_bags.bag import BagWriter, TopicSpec
+from sam_bags.writer import BagWriter, TopicSpec
 from sam_bags.msgdefs import message_definition
 from sam_bags.qos import profile
 from sam_bags.samples import SAMPLES_DIR, START_NS
