@@ -51,7 +51,7 @@ def test_params_file_is_applied(name: str) -> None:
 @pytest.mark.parametrize('name', FILES)
 def test_every_key_is_declared_by_its_node(name: str) -> None:
     sources = {
-        '/sam/sam_sim': 'sam_sim/sam_sim/node.py',
+        '/sam/sam_sim': 'sam_sim/sam_sim/settings.py',
         '/sam/sam_winch_driver': 'sam_winch_driver/sam_winch_driver/node.py',
         '/sam/sam_admittance': 'sam_admittance/sam_admittance/node.py',
         '/sam/sam_wbc': 'sam_wbc/sam_wbc/wbc_node.py',
