@@ -53,7 +53,9 @@ from sam_sim.physics import GroundTruth, PhysicsParams, SamPhysics
 from sam_sim.winches import IdealWinches, WinchBackend
 from sam_wbc.config import WbcConfig
 from sam_wbc.controller import WholeBodyController
-from sam_winch_driver.driver import DriverConfig, Mode, WinchDriver
+from sam_winch_driver.config import DriverConfig
+from sam_winch_driver.driver import WinchDriver
+from sam_winch_driver.status import Mode
 
 from sam_description import Rigging, SamConfig, load_config
 
