@@ -54,7 +54,7 @@ def test_every_key_is_declared_by_its_node(name: str) -> None:
         '/sam/sam_sim': 'sam_sim/sam_sim/settings.py',
         '/sam/sam_winch_driver': 'sam_winch_driver/sam_winch_driver/node.py',
         '/sam/sam_admittance': 'sam_admittance/sam_admittance/node.py',
-        '/sam/sam_wbc': 'sam_wbc/sam_wbc/wbc_node.py',
+        '/sam/sam_wbc': 'sam_wbc/sam_wbc/wbc_params.py',
     }
     root = CONFIG.parent.parent
     for fqn, body in yaml.safe_load((CONFIG / name).read_text()).items():

@@ -74,3 +74,28 @@ class FrameError(WbcInputError):
     def __init__(self, got: str, expected: str) -> None:
         self.got, self.expected = got, expected
         super().__init__(f'input in frame {got!r}, expected {expected!r}')
+
+
+# the teleop, joystick and trajectory modules
+
+
+class TeleopError(WbcError, ValueError):
+    """Root of the errors of the teleop, joystick and trajectory modules (under ``sam_wbc``'s ``WbcError``)."""
+
+
+class ParameterError(TeleopError, WbcConfigError):
+    """A configuration value is outside its valid range; names the parameter and the range.
+
+    A :class:`WbcConfigError`, so one ``except WbcConfigError`` covers every sam_wbc node.
+    """
+
+    def __init__(self, name: str, value: object, valid: str) -> None:
+        WbcConfigError.__init__(self, name, value, valid)
+
+
+class InputRejected(TeleopError, WbcInputError):
+    """An input message (Joy, measured pose) is unusable; ``reason`` says why, for the log."""
+
+    def __init__(self, source: str, reason: str) -> None:
+        self.source, self.reason = source, reason
+        WbcError.__init__(self, f'{source}: {reason}')

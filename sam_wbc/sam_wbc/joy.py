@@ -38,7 +38,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from .teleop import ParameterError, TeleopError
+from .errors import ParameterError, TeleopError
 
 JS_EVENT_BUTTON = 0x01
 JS_EVENT_AXIS = 0x02

@@ -42,7 +42,7 @@ from sam_node.sent import CountedPublisher
 from sensor_msgs.msg import Joy
 
 from .joy import JoyConfig, JoySample, JoystickReader, ReaderStatus
-from .teleop import ParameterError, TeleopError
+from .errors import ParameterError, TeleopError
 from .teleop_node import JOY_QOS, JOY_TOPIC
 
 #: Repeats of the same device failure are logged at most this often [s].

@@ -8,9 +8,9 @@ starts. The target is kept inside a workspace (a box in ``hook``, a reach sphere
 arm base, a leash around the measured EE). Without the deadman, with a stale joystick, or with a
 rejected message the target holds still.
 
-Also here, because the trajectory generator shares them: ROS-order quaternion helpers
-(``[x, y, z, w]``), :class:`Pose`, :class:`Workspace`, and the exception root of this part of
-``sam_wbc`` (:class:`TeleopError`).
+The pose maths (:mod:`sam_wbc.pose`), the workspace (:mod:`sam_wbc.workspace`) and the errors
+(:mod:`sam_wbc.errors`) are shared with the trajectory generator; their names are importable
+from here too.
 
 Times are seconds on any monotonic clock the caller chooses (the node uses its ROS clock, so
 ``use_sim_time`` works); positions in [m]; angles in [rad].
@@ -25,222 +25,23 @@ from typing import Any
 
 import numpy as np
 
-from .errors import WbcConfigError, WbcError, WbcInputError
+from .errors import InputRejected, ParameterError, TeleopError  # noqa: F401 - also importable from here
+from .pose import (  # noqa: F401 - also importable from here
+    QUAT_NORM_TOLERANCE,
+    Pose,
+    quat_angle,
+    quat_from_rotvec,
+    quat_multiply,
+    quat_normalize,
+    quat_to_matrix,
+)
+from .workspace import Workspace, arm_reach, shoulder_offset  # noqa: F401 - also importable from here
 
-#: Quaternions whose norm is within this of 1 are renormalised silently; others are rejected.
-QUAT_NORM_TOLERANCE = 0.01
 #: Twist component names in the order of :attr:`Twist.vector` (linear x y z, angular roll pitch yaw).
 LINEAR_AXES = ('x', 'y', 'z')
 ANGULAR_AXES = ('roll', 'pitch', 'yaw')
 #: ``velocity_frame`` values: operator velocities in ``hook`` (gravity aligned) or in ``ee``.
 VELOCITY_FRAMES = ('hook', 'ee')
-
-
-# --------------------------------------------------------------------------------------------
-# Errors
-
-
-class TeleopError(WbcError, ValueError):
-    """Root of the errors of the teleop, joystick and trajectory modules (under ``sam_wbc``'s ``WbcError``)."""
-
-
-class ParameterError(TeleopError, WbcConfigError):
-    """A configuration value is outside its valid range; names the parameter and the range.
-
-    A :class:`WbcConfigError`, so one ``except WbcConfigError`` covers every sam_wbc node.
-    """
-
-    def __init__(self, name: str, value: Any, valid: str) -> None:
-        WbcConfigError.__init__(self, name, value, valid)
-
-
-class InputRejected(TeleopError, WbcInputError):
-    """An input message (Joy, measured pose) is unusable; ``reason`` says why, for the log."""
-
-    def __init__(self, source: str, reason: str) -> None:
-        self.source, self.reason = source, reason
-        WbcError.__init__(self, f'{source}: {reason}')
-
-
-# --------------------------------------------------------------------------------------------
-# Quaternions (ROS order x, y, z, w) and poses
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a ⊗ b`` of ROS-order quaternions (rotation b first, then a)."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz])
-
-
-def quat_from_rotvec(v: np.ndarray) -> np.ndarray:
-    """Unit quaternion of the rotation vector ``v`` [rad] (axis times angle)."""
-    angle = float(np.linalg.norm(v))
-    if angle < 1e-12:
-        # Second-order series: keeps the result unit-norm to machine precision for tiny steps.
-        return quat_normalize(np.array([0.5 * v[0], 0.5 * v[1], 0.5 * v[2], 1.0]))
-    s = math.sin(0.5 * angle) / angle
-    return np.array([s * v[0], s * v[1], s * v[2], math.cos(0.5 * angle)])
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit ROS-order quaternion."""
-    x, y, z, w = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def quat_normalize(q: np.ndarray) -> np.ndarray:
-    """``q / |q|`` with the sign chosen so that ``w >= 0`` (one representative per rotation)."""
-    q = np.asarray(q, dtype=float) / float(np.linalg.norm(q))
-    return -q if q[3] < 0 else q
-
-
-def quat_angle(a: np.ndarray, b: np.ndarray) -> float:
-    """Rotation angle [rad] between two unit quaternions, in [0, pi]."""
-    d = min(1.0, abs(float(np.dot(a, b))))
-    return 2.0 * math.acos(d)
-
-
-@dataclass(frozen=True)
-class Pose:
-    """A pose in frame ``hook``: ``position`` [m] (3,), ``orientation`` unit quaternion (x, y, z, w)."""
-
-    position: np.ndarray
-    orientation: np.ndarray
-
-    @classmethod
-    def validated(cls, position: Sequence[float], orientation: Sequence[float], *,
-                  source: str = 'pose') -> Pose:
-        """Build a pose from untrusted numbers, or raise :class:`InputRejected` saying why.
-
-        Rejects NaN/Inf and quaternions whose norm is off 1 by more than
-        :data:`QUAT_NORM_TOLERANCE` (a producer bug worth surfacing, not a rounding error);
-        renormalises the rest so downstream rotation maths stays exact.
-        """
-        p = np.asarray(position, dtype=float)
-        q = np.asarray(orientation, dtype=float)
-        if p.shape != (3,) or q.shape != (4,):
-            raise InputRejected(source, f'position/orientation shapes {p.shape}/{q.shape}, expected (3,)/(4,)')
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-            raise InputRejected(source, f'non-finite values: position {p.tolist()}, orientation {q.tolist()}')
-        n = float(np.linalg.norm(q))
-        if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
-            raise InputRejected(source, f'quaternion norm {n:.6g} is not 1 ± {QUAT_NORM_TOLERANCE} '
-                                        f'(orientation {q.tolist()})')
-        return cls(p.copy(), quat_normalize(q))
-
-
-# --------------------------------------------------------------------------------------------
-# Workspace
-
-
-@dataclass(frozen=True)
-class Workspace:
-    """Where EE targets may go, in frame ``hook``.
-
-    A box ``[lower, upper]`` [m] intersected with a reach sphere of ``reach_radius`` [m] around
-    ``reach_center`` [m] (the arm base at the nominal platform position; ``reach_radius = 0``
-    disables the sphere). :meth:`clamp` keeps a target inside; a target that is already outside
-    (e.g. anchored on a measured pose outside the box) is never pulled in with a jump: it may
-    only move towards the inside.
-    """
-
-    lower: np.ndarray
-    upper: np.ndarray
-    reach_center: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    reach_radius: float = 0.0
-
-    #: Alternating-projection sweeps of :meth:`clamp` (each sweep is a few vector operations).
-    PROJECTION_SWEEPS = 200
-
-    def __post_init__(self) -> None:
-        for name, v in (('workspace_min', self.lower), ('workspace_max', self.upper),
-                        ('reach_center', self.reach_center)):
-            a = np.asarray(v, dtype=float)
-            if a.shape != (3,) or not np.all(np.isfinite(a)):
-                raise ParameterError(name, _listify(v), 'three finite numbers [m] (x, y, z in hook)')
-            object.__setattr__(self, {'workspace_min': 'lower', 'workspace_max': 'upper',
-                                      'reach_center': 'reach_center'}[name], a)
-        if not np.all(self.lower < self.upper):
-            raise ParameterError('workspace_max', self.upper.tolist(),
-                                 f'> workspace_min {self.lower.tolist()} on every axis')
-        if not (math.isfinite(self.reach_radius) and self.reach_radius >= 0.0):
-            raise ParameterError('reach_radius_m', self.reach_radius, '>= 0 m (0 disables the reach sphere)')
-
-    def recentred(self, reach_center: np.ndarray) -> Workspace:
-        """The same limits with the reach sphere around ``reach_center`` [m] (hook)."""
-        c = np.asarray(reach_center, dtype=float)
-        if c.shape != (3,) or not np.all(np.isfinite(c)):
-            raise InputRejected('reach_center', f'not three finite numbers: {c.tolist()}')
-        return Workspace(self.lower, self.upper, reach_center=c, reach_radius=self.reach_radius)
-
-    def contains(self, p: np.ndarray, *, tol: float = 1e-9) -> bool:
-        """True when ``p`` [m] is inside the box and the reach sphere."""
-        inside = bool(np.all(p >= self.lower - tol) and np.all(p <= self.upper + tol))
-        if self.reach_radius > 0.0:
-            inside = inside and float(np.linalg.norm(p - self.reach_center)) <= self.reach_radius + tol
-        return inside
-
-    def violations(self, p: np.ndarray) -> list[str]:
-        """Readable reasons why ``p`` is outside (empty when inside), for the clamp warning."""
-        out = []
-        for i, ax in enumerate(LINEAR_AXES):
-            if p[i] < self.lower[i] - 1e-9:
-                out.append(f'{ax} = {p[i]:.3f} < {self.lower[i]:.3f} m')
-            elif p[i] > self.upper[i] + 1e-9:
-                out.append(f'{ax} = {p[i]:.3f} > {self.upper[i]:.3f} m')
-        if self.reach_radius > 0.0:
-            r = float(np.linalg.norm(p - self.reach_center))
-            if r > self.reach_radius + 1e-9:
-                out.append(f'{r:.3f} m from the shoulder > reach {self.reach_radius:.3f} m')
-        return out
-
-    def clamp(self, p: np.ndarray, previous: np.ndarray | None = None, *,
-              leash_center: np.ndarray | None = None, leash_radius: float = 0.0) -> np.ndarray:
-        """Nearest-enough point of the allowed set to ``p`` [m].
-
-        ``previous`` is the last published target: each limit is relaxed to include it, so a
-        target outside the workspace can move inwards but never further out, and never jumps.
-        ``leash_center``/``leash_radius`` add a sphere around the measured EE (0 = no leash).
-        The sets are convex, so alternating projections converge to a point of their
-        intersection; a few sweeps are enough at the step sizes of teleoperation.
-        """
-        lo, hi = self.lower, self.upper
-        spheres: list[tuple[np.ndarray, float]] = []
-        # Order matters when the sets barely intersect: the leash (a soft limit) first, then the
-        # reach sphere, then the box last. Clipping to a box never moves a point away from a
-        # centre inside the box, so box and reach limits hold exactly; the leash to ~1e-9 m.
-        if leash_center is not None and leash_radius > 0.0:
-            spheres.append((np.asarray(leash_center, dtype=float), leash_radius))
-        if self.reach_radius > 0.0:
-            spheres.append((self.reach_center, self.reach_radius))
-        if previous is not None:
-            lo, hi = np.minimum(lo, previous), np.maximum(hi, previous)
-            spheres = [(c, max(r, float(np.linalg.norm(previous - c)))) for c, r in spheres]
-        q = np.asarray(p, dtype=float)
-        for _ in range(self.PROJECTION_SWEEPS):
-            start = q
-            for c, r in spheres:
-                d = q - c
-                n = float(np.linalg.norm(d))
-                if n > r:
-                    q = c + d * (r / n)
-            q = np.clip(q, lo, hi)
-            if np.allclose(q, start, atol=1e-12, rtol=0.0):
-                break
-        return q
-
-
-def _listify(v: Any) -> Any:
-    try:
-        return np.asarray(v, dtype=float).tolist()
-    except (TypeError, ValueError):
-        return v
 
 
 # --------------------------------------------------------------------------------------------
@@ -557,35 +358,3 @@ def _worst_mapping(cfg: TeleopConfig) -> str:
     pairs += [(f'axis_angular.{n}', i) for n, i in zip(ANGULAR_AXES, cfg.axis_angular)]
     name, idx = max(pairs, key=lambda t: t[1])
     return f'{name} = {idx}'
-
-
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def shoulder_offset(cfg: Any) -> np.ndarray:
-    """The LWR shoulder (joints 1 and 2 intersect there) relative to the platform centre C [m], in ``hook``.
-
-    Valid with the platform horizontal (the controller's assumption); from ``sam.yaml``
-    (``cfg`` is a ``sam_description.SamConfig``).
-    """
-    offsets = np.asarray(cfg.arm.joint_offsets, dtype=float)
-    mount = np.asarray(cfg.platform.arm_mount_xyz, dtype=float)
-    return mount + _rpy_matrix(np.asarray(cfg.platform.arm_mount_rpy)) @ np.array([0.0, 0.0, offsets[:2].sum()])
-
-
-def arm_reach(cfg: Any) -> tuple[np.ndarray, float]:
-    """Shoulder point [m] in ``hook`` with the platform at its nominal position, and the arm's reach [m].
-
-    The LWR's joints 1 and 2 intersect on the base axis, so every EE position lies within
-    (upper arm + forearm + wrist + flange + tool) of that point: a much tighter bound than a
-    sphere around the base. The platform moves under the COM task: the nodes re-centre the
-    sphere on ``platform_position + shoulder_offset`` from each ``WbcState``.
-    """
-    offsets = np.asarray(cfg.arm.joint_offsets, dtype=float)
-    shoulder = np.asarray(cfg.platform.nominal_position, dtype=float) + shoulder_offset(cfg)
-    return shoulder, float(offsets[2:].sum() + float(cfg.arm.tool_length))

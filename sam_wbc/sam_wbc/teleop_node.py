@@ -90,19 +90,10 @@ from std_srvs.srv import Trigger
 from sam_description import load_config
 from sam_msgs.msg import WbcState
 
-from .teleop import (
-    ANGULAR_AXES,
-    LINEAR_AXES,
-    InputRejected,
-    ParameterError,
-    Pose,
-    Teleop,
-    TeleopConfig,
-    TeleopError,
-    Workspace,
-    arm_reach,
-    shoulder_offset,
-)
+from .errors import InputRejected, ParameterError, TeleopError
+from .pose import Pose
+from .teleop import ANGULAR_AXES, LINEAR_AXES, Teleop, TeleopConfig
+from .workspace import Workspace, arm_reach, shoulder_offset
 
 FRAME = 'hook'
 #: Relative names resolve in the namespace (``sam_node.NAMESPACE``, ``-r __ns:=/sam2`` moves them);

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .teleop import ParameterError, Pose
+from .errors import ParameterError
+from .pose import Pose
 
 SHAPES = ('lateral', 'pick_and_place')
 TIMINGS = ('minimum_jerk', 'sinusoidal')

@@ -74,7 +74,9 @@ from sam_node.sent import CountedPublisher
 from sam_description import load_config
 from sam_msgs.msg import WbcState
 
-from .teleop import InputRejected, ParameterError, Pose, shoulder_offset
+from .errors import InputRejected, ParameterError
+from .pose import Pose
+from .workspace import shoulder_offset
 from .teleop_node import (
     STATE_QOS,
     STATE_TOPIC,

@@ -62,8 +62,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
-from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_admittance.errors import AdmittanceError
@@ -72,11 +71,7 @@ from sam_node.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
 from sam_node.sent import CountedPublisher, sent_values
 from sam_node.wire import FixedLayout, RawInput
-from sam_node.realtime import (
-    MAX_PRIORITY,
-    make_node_realtime,
-    validate_priority,
-)
+from sam_node.realtime import make_node_realtime
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -97,6 +92,15 @@ from .errors import (
 )
 from .latency import ReferencePredictor
 from .target_velocity import TargetVelocity
+from .wbc_messages import TARGET_FRAME, hold_state_msg, state_msg
+from .wbc_params import (  # noqa: F401 - JOINT_STATE_TIMEOUT_S, MAX_REPLAY_S, GAIN_PARAMETERS: imported from here too
+    GAIN_PARAMETERS,
+    JOINT_STATE_TIMEOUT_S,
+    MAX_REPLAY_S,
+    STARTUP_ONLY,
+    declare_parameters,
+    node_values,
+)
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -107,39 +111,6 @@ FORCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=FORCE_QOS_DEPTH, r
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TARGET_FRAME = 'hook'
-#: Default stale-joint-state timeout [s]. It detects a dead arm driver, not jitter: the simulator
-#: (and the LWR's FRI) publish at 1 kHz, but on a loaded machine without dedicated cores an rclpy
-#: process can be descheduled for up to ~0.1 s, and after such a stall the timer can run before the
-#: joint-state callback already waiting in the queue. 0.2 s is twice such a stall and still a
-#: 200-sample loss at 1 kHz; on the robot (real-time kernel, dedicated cores) 0.02 s is appropriate.
-JOINT_STATE_TIMEOUT_S = 0.2
-
-#: Default ``max_replay_s`` [s] (see its declaration).
-MAX_REPLAY_S = 0.5
-
-#: WbcConfig fields exposed as parameters, with their descriptions (units).
-GAIN_PARAMETERS: dict[str, str] = {
-    'ee_stiffness': 'task 1 stiffness x y z [N/m], rx ry rz [N m/rad]',
-    'ee_damping': 'task 1 damping x y z [N s/m], rx ry rz [N m s/rad]',
-    'com_stiffness': 'task 2 (COM) stiffness [N/m]',
-    'com_damping': 'task 2 (COM) damping [N s/m]',
-    'elbow_stiffness': 'task 3 (arm joint 3) stiffness [N m/rad], 0 = pure damping',
-    'elbow_damping': 'task 3 (arm joint 3) damping [N m s/rad]',
-    'com_task_enabled': 'COM task on; false = winches off (platform locked, tau_p = 0)',
-    'target_velocity_feedforward': 'track the EE target stream\'s velocity (from its stamps); false = regulation',
-    'com_target_xy': 'horizontal COM target relative to the hook [m]',
-    'com_height': 'COM height target in hook [m]; NaN = hold the start value',
-    'com_target_rate_mps': 'speed of the COM target from the measured start COM to its goal [m/s]; 0 = a step',
-    'pivot_threshold': 'regularise when the smallest pivot of J M^-1 J^T is below this [1/kg]',
-    'regularization': 'maximal damping added to J M^-1 J^T near singularities [1/kg]',
-    'ee_workspace_min': 'EE target box, lower corner in hook [m]',
-    'ee_workspace_max': 'EE target box, upper corner in hook [m]',
-    'ee_max_reach': 'max distance of an EE target from the shoulder (joint 2) [m]',
-    'quaternion_tolerance': 'accepted | |q| - 1 | of target quaternions [-]',
-}
-
-
 class WbcNode(Node):
     """Runs :class:`WholeBodyController` at ``rate_hz`` or on each joint state."""
 
@@ -147,36 +118,9 @@ class WbcNode(Node):
         super().__init__('sam_wbc', namespace=NAMESPACE, **kwargs)
         self.sam = load_reduced_model()
         defaults = WbcConfig.from_description(self.sam.config)
-        d = ParameterDescriptor
-        self.declare_parameter('rate_hz', 1000.0, d(description='control rate [Hz] (trigger = timer)'))
-        self.declare_parameter('trigger', 'timer', d(description="'timer' (rate_hz) or 'joint_state' (each message)"))
-        self.declare_parameter('joint_state_timeout_s', JOINT_STATE_TIMEOUT_S,
-                               d(description='joint states older than this [s] -> gravity-compensation hold'))
-        self.declare_parameter('platform_timeout_s', 0.2,
-                               d(description='platform reference older than this [s] -> treated as at rest'))
-        self.declare_parameter('latency_compensation', True,
-                               d(description='replay the admittance over the forces sent after the reference stamp'))
-        # 0.5 s: twice the stalls of sam-admittance on a loaded machine (~0.25 s); a reference older
-        # than the bound is used as is, uncompensated, and the stiff COM loop rings on it. A long
-        # history costs nothing per cycle: a replay runs only when a reference disagrees with the
-        # prediction (at worst max_replay_s * rate_hz admittance steps once, after a reset of
-        # sam-admittance).
-        self.declare_parameter('max_replay_s', MAX_REPLAY_S, d(description='longest reference latency replayed [s]'))
-        self.declare_parameter('start_reference_timeout_s', 10.0, d(
-            description="sim time: wall time the first step waits for sam-admittance's start reference [s], "
-                        '0..600; 0 = no wait (no admittance in the graph)'))
-        self.declare_parameter('state_decimation', 10, d(description='publish wbc/state every N steps [-]'))
-        self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
-        self.declare_parameter('realtime_priority', 0, d(
-            description=f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling'))
-        for name, text in GAIN_PARAMETERS.items():
-            value = getattr(defaults, name)
-            if isinstance(value, np.ndarray):
-                value = [float(v) for v in value]
-            self.declare_parameter(name, value, d(description=text))
-        self._check_node_parameters({p: self.get_parameter(p).value for p in
-                                     ('rate_hz', 'trigger', 'joint_state_timeout_s', 'platform_timeout_s',
-                                      'state_decimation', 'log_throttle_s', 'max_replay_s', 'realtime_priority')})
+        declare_parameters(self, defaults)
+        #: the node's own parameters, checked (raises WbcConfigError naming the first one out of range)
+        p = self._params = node_values(self)
         self.controller = WholeBodyController(self._config_from({}), self.sam)
         self.joint_names = list(self.sam.config.arm.joint_names)
         self._js_names: list[str] | None = None  # the last accepted joint_states name list ...
@@ -191,10 +135,10 @@ class WbcNode(Node):
         #: the layout of the last accepted joint state (its names, lengths and frame): its successors
         #: are unpacked at fixed offsets; any other layout goes through rclpy and every check again
         self._js_in = RawInput(JointState, 'position', 'velocity')
-        self._throttle = float(self.get_parameter('log_throttle_s').value)
-        self._js_timeout = float(self.get_parameter('joint_state_timeout_s').value)
-        self._pf_timeout = float(self.get_parameter('platform_timeout_s').value)
-        self._decimation = int(self.get_parameter('state_decimation').value)
+        self._throttle = float(p['log_throttle_s'])
+        self._js_timeout = float(p['joint_state_timeout_s'])
+        self._pf_timeout = float(p['platform_timeout_s'])
+        self._decimation = int(p['state_decimation'])
         self._q: np.ndarray | None = None
         self._js_stamp: tuple[int, int] | None = None  # (sec, nanosec) of the last joint state
         self._dq = np.zeros(7)
@@ -212,13 +156,13 @@ class WbcNode(Node):
         self._hold_cycles = 0
         self._sigma = math.nan
         self._last_step_time: float | None = None
-        rate = float(self.get_parameter('rate_hz').value)
+        rate = float(p['rate_hz'])
         # the same core and config as sam-admittance (sam.yaml, dt = 1 / rate_hz): the replay
         # reproduces its steps exactly, clamps included
-        self._compensate = bool(self.get_parameter('latency_compensation').value)
+        self._compensate = bool(p['latency_compensation'])
         self.predictor = ReferencePredictor(
             Admittance(AdmittanceConfig.from_description(self.sam.config, rate_hz=rate)),
-            max(1, round(float(self.get_parameter('max_replay_s').value) * rate)))
+            max(1, round(float(p['max_replay_s']) * rate)))
         self._ref_age: list[float] = []  # [s] of the references in the diagnostics window
         self._replayed: list[int] = []
         self._unmatched = 0
@@ -235,11 +179,11 @@ class WbcNode(Node):
         # serialized: the fast path of sam_node.wire
         self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state_raw, SENSOR_QOS, raw=True)
         # sim time: targets sent ahead (a trajectory's lead) are several in flight, each for its step
-        sim = bool(self.get_parameter('use_sim_time').value) and self.get_parameter('trigger').value == 'joint_state'
+        sim = bool(self.get_parameter('use_sim_time').value) and p['trigger'] == 'joint_state'
         self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target,
                                  QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE) if sim else COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)
-        self._on_js_trigger = self.get_parameter('trigger').value == 'joint_state'
+        self._on_js_trigger = p['trigger'] == 'joint_state'
         #: on simulation time (use_sim_time, one step per joint state): every input is taken at the
         #: step its stamp says, so that a run does not depend on the processes' scheduling (below)
         self._sim = bool(self.get_parameter('use_sim_time').value) and self._on_js_trigger
@@ -250,10 +194,7 @@ class WbcNode(Node):
         self._pending_since = 0.0
         self._ref_waits = 0  # ... how many states waited, and how many gave up
         self._ref_wait_timeouts = 0
-        self._start_wait = float(self.get_parameter('start_reference_timeout_s').value)
-        if not 0.0 <= self._start_wait <= 600.0:
-            raise WbcError(f"parameter 'start_reference_timeout_s' = {self._start_wait} is invalid: expected "
-                           '0..600 s')
+        self._start_wait = float(p['start_reference_timeout_s'])
         self._join = self._sim  # off after a wait timed out, until a reference comes again
         #: sim time: targets stamped ahead of the state, applied at the first state at or after
         #: their stamp (stamp order); a target that arrives after its stamp is applied at once, counted
@@ -268,52 +209,31 @@ class WbcNode(Node):
         self.create_subscription(PlatformReference, 'platform/reference', self._on_reference_raw,
                                  COMMAND_QOS if self._sim else SENSOR_QOS, raw=True)
         if not self._on_js_trigger:
-            self.create_timer(1.0 / float(self.get_parameter('rate_hz').value), self._control)
+            self.create_timer(1.0 / float(p['rate_hz']), self._control)
         if self._sim:  # a wall-clock check: a reference that never comes must not stop the graph
             from rclpy.clock import Clock, ClockType
 
             self.create_timer(0.1, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        prio = int(self.get_parameter('realtime_priority').value)
+        prio = int(p['realtime_priority'])
         make_node_realtime(self, prio)
         self.get_logger().info(
             f'sam-wbc ready: tasks {self.controller.tasks_enabled}, trigger '
-            f'{self.get_parameter("trigger").value}, holding the current pose until a target arrives')
+            f'{p["trigger"]}, holding the current pose until a target arrives')
 
     # ------------------------------------------------------------------ parameters
-    @staticmethod
-    def _check_node_parameters(p: dict[str, Any]) -> None:
-        if not (isinstance(p['rate_hz'], float) and 1.0 <= p['rate_hz'] <= 5000.0):
-            raise WbcError(f"parameter 'rate_hz' = {p['rate_hz']!r} is invalid: expected 1 .. 5000 Hz")
-        if p['trigger'] not in ('timer', 'joint_state'):
-            raise WbcError(f"parameter 'trigger' = {p['trigger']!r} is invalid: expected 'timer' or 'joint_state'")
-        for name in ('joint_state_timeout_s', 'platform_timeout_s', 'log_throttle_s', 'max_replay_s'):
-            if not (isinstance(p[name], float) and 0.0 < p[name] <= 60.0):
-                raise WbcError(f'parameter {name!r} = {p[name]!r} is invalid: expected 0 < value <= 60 s')
-        if not (isinstance(p['state_decimation'], int) and p['state_decimation'] >= 1):
-            raise WbcError(f"parameter 'state_decimation' = {p['state_decimation']!r} is invalid: expected an "
-                           'integer >= 1')
-        if 'realtime_priority' in p:
-            try:
-                validate_priority(p['realtime_priority'])
-            except ValueError as exc:
-                raise WbcError(f"parameter 'realtime_priority' = {p['realtime_priority']!r} is invalid: {exc}") from None
-
     def _config_from(self, changes: dict[str, Any]) -> WbcConfig:
         values = {n: changes.get(n, self.get_parameter(n).value) for n in GAIN_PARAMETERS}
         # the period advancing the COM target ramp (trigger = joint_state passes the measured dt)
-        values['control_period_s'] = 1.0 / float(self.get_parameter('rate_hz').value)
+        values['control_period_s'] = 1.0 / float(self._params['rate_hz'])
         return WbcConfig.from_description(self.sam.config, **values)
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
         try:
-            node_params = {n: changes.get(n, self.get_parameter(n).value) for n in
-                           ('rate_hz', 'trigger', 'joint_state_timeout_s', 'platform_timeout_s',
-                            'state_decimation', 'log_throttle_s', 'max_replay_s')}
-            self._check_node_parameters(node_params)
-            if any(n in changes for n in ('rate_hz', 'trigger', 'max_replay_s', 'realtime_priority')):
+            node_params = node_values(self, changes)
+            if any(n in changes for n in STARTUP_ONLY):
                 raise WbcError('rate_hz, trigger, max_replay_s and realtime_priority are read at start-up only')
             config = self._config_from(changes)
         except (WbcError, ValueError, TypeError) as exc:
@@ -591,7 +511,7 @@ class WbcNode(Node):
         stamp = self._js_stamp if self._on_js_trigger else self.get_clock().now().seconds_nanoseconds()
         self._publish_command(out.arm_torque, out.platform_force, stamp)
         if want_state:
-            self.pub_state.publish(self._state_msg(out, compute_time, stamp))
+            self.pub_state.publish(state_msg(out, self.controller, compute_time, stamp))
         if out.saturated:
             self.get_logger().warning('joint torque command clipped to the torque limits',
                                       throttle_duration_sec=self._throttle)
@@ -619,42 +539,7 @@ class WbcNode(Node):
         self._hold_cycles += 1
         if last is None or (self._hold_cycles - 1) % self._decimation:
             return  # no measured pose to report yet (never publish an invalid one), or decimated
-        msg = WbcState()
-        msg.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
-        msg.header.frame_id = TARGET_FRAME
-        # the last measured pose (teleop/trajectory anchor on ee_pose), no task forces: holding
-        _pose(msg.ee_pose, last.ee_position, last.ee_rotation)
-        _pose(msg.ee_target, last.ee_position, last.ee_rotation)
-        _vec3(msg.com, last.com)
-        _vec3(msg.com_target, last.com_target)
-        _vec3(msg.platform_position, last.state.gamma[:3])
-        msg.arm_torque = [float(t) for t in tau_g]
-        msg.holding = True
-        msg.sigma_min = math.nan
-        msg.tasks_enabled = []
-        self.pub_state.publish(msg)
-
-    def _state_msg(self, out: Any, compute_time: float, stamp: tuple[int, int]) -> WbcState:
-        m = WbcState()
-        m.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
-        m.header.frame_id = TARGET_FRAME
-        _pose(m.ee_pose, out.ee_position, out.ee_rotation)
-        _pose(m.ee_target, self.controller.ee_task.target_position, self.controller.ee_task.target_rotation)
-        m.ee_error = [float(v) for v in out.ee_error]
-        _vec3(m.com, out.com)
-        _vec3(m.com_target, out.com_target)
-        _vec3(m.com_error, out.com_error)
-        _vec3(m.platform_position, out.state.gamma[:3])
-        m.ee_force = [float(v) for v in out.ee_force]
-        m.com_force = [float(v) for v in out.com_force]
-        m.elbow_force = float(out.elbow_force)
-        m.platform_force = [float(v) for v in out.platform_force]
-        m.arm_torque = [float(v) for v in out.arm_torque]
-        m.sigma_min = float(out.sigma_min)
-        m.compute_time = float(compute_time)
-        m.holding = bool(out.holding)
-        m.tasks_enabled = self.controller.tasks_enabled
-        return m
+        self.pub_state.publish(hold_state_msg(last, tau_g, stamp))
 
     def _publish_diagnostics(self) -> None:
         st = DiagnosticStatus(name='sam_wbc: whole-body controller', hardware_id='sam')
@@ -691,18 +576,6 @@ class WbcNode(Node):
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(arr)
-
-
-def _vec3(msg: Any, v: np.ndarray) -> None:
-    msg.x, msg.y, msg.z = (float(a) for a in v)
-
-
-def _pose(msg: Any, p: np.ndarray, R: np.ndarray) -> None:
-    import pinocchio as pin
-
-    msg.position.x, msg.position.y, msg.position.z = (float(a) for a in p)
-    x, y, z, w = pin.Quaternion(np.asarray(R)).coeffs()
-    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = float(x), float(y), float(z), float(w)
 
 
 def main(args: list[str] | None = None) -> int:
