@@ -20,8 +20,8 @@ setup(
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={'console_scripts': [
-        'sam-record = sam_bags.record:main',
-        'sam-replay = sam_bags.replay:main',
-        'sam-analyze = sam_bags.analyze:main',
+        'sam-record = sam_bags.cli.record:main',
+        'sam-replay = sam_bags.cli.replay:main',
+        'sam-analyze = sam_bags.cli.analyze:main',
     ]},
 )

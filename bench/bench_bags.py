@@ -137,7 +137,7 @@ def _recorder(tmp: Path, quick: bool) -> dict[str, dict]:
 
 
 def _analyze(tmp: Path, quick: bool) -> dict[str, dict]:
-    from sam_bags.analyze import analyze_command
+    from sam_bags.cli.analyze import analyze_command
     from sam_bags.synthetic import write_synthetic_run
 
     from sam_description import Rigging

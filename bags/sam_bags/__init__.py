@@ -1,7 +1,7 @@
 """SAM bag tools: rosbag2-layout MCAP record / replay / post-hoc analysis (docs/design.md §11).
 
 The ROS-free core (``layout``, ``writer``, ``reader``, ``chunks``, ``recovery``, ``msgdefs``, ``qos``, ``cdr``,
-``analysis``, ``plots``) has no rclpy import; ``record``, ``replay`` and ``analyze`` are the command-line tools around it.
+``analysis``, ``plots``) has no rclpy import; the command-line tools around it are in :mod:`sam_bags.cli`.
 """
 
 from .errors import (

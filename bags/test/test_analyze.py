@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sam_bags.analysis import analyse, load_run, nominal_interval, stream_coverage, system_com, tilt_from_quaternion
-from sam_bags.analyze import analyze_command
+from sam_bags.cli.analyze import analyze_command
 from sam_bags.layout import TopicLoss, format_losses
 from sam_bags.reader import Bag
 from sam_bags.writer import BagWriter, TopicSpec

@@ -13,8 +13,8 @@ from sam_bags.writer import BagWriter, TopicSpec
 from sam_bags.errors import BagError, TopicNotFoundError
 from sam_bags.msgdefs import message_definition
 from sam_bags.player import Player
-from sam_bags.record import TopicSelector, _size
-from sam_bags.replay import _PROTECT, _protect_remaps, parse_remaps, select_topics
+from sam_bags.cli.record import TopicSelector, _size
+from sam_bags.cli.replay import _PROTECT, _protect_remaps, parse_remaps, select_topics
 
 T0 = 1_000_000_000_000
 
@@ -137,7 +137,7 @@ def test_player_plays_at_a_fixed_clock_time_ahead_by_its_lead_and_restamps(tmp_p
 
 def test_restamp_sets_the_header_stamp_and_keeps_the_rest():
     from rclpy.serialization import deserialize_message, serialize_message
-    from sam_bags.replay import _restamper
+    from sam_bags.cli.replay import _restamper
     from sensor_msgs.msg import Joy
     from std_msgs.msg import String
 
@@ -208,7 +208,7 @@ def test_a_message_older_than_what_is_written_is_logged_late_and_the_file_stays_
 
 
 def test_info_prints_what_ros2_bag_info_does(tmp_path, capsys):
-    from sam_bags.info import main
+    from sam_bags.cli.info import main
 
     _bag(tmp_path / 'b', [0.0, 0.5, 1.0])
     assert main([str(tmp_path / 'b')]) == 0

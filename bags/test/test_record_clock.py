@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sam_bags.record import _Taker
+from sam_bags.cli.record import _Taker
 from sam_node.wire import clock_ns
 
 

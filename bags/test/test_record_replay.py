@@ -149,7 +149,7 @@ def test_an_overflowing_queue_is_counted_as_lost(tmp_path, ros_context, spawn, e
     from sam_node.testing import spin_until
     from sensor_msgs.msg import Joy
 
-    from sam_bags.info import format_info
+    from sam_bags.cli.info import format_info
 
     n_sent = 3000
     out = tmp_path / 'rec'
@@ -508,7 +508,7 @@ def test_replay_topic_filter_remap_and_clock(tmp_path, ros_context, spawn, entry
 
 
 def test_replay_refuses_unknown_types_and_bad_input(tmp_path, entry, capsys):
-    from sam_bags.replay import replay_command
+    from sam_bags.cli.replay import replay_command
 
     ghost = MessageDefinition('ghost_msgs/msg/Ghost', 'float64 boo\n', 'RIHS01_' + '0' * 64)
     with BagWriter(tmp_path / 'ghost') as w:
@@ -539,7 +539,7 @@ def test_record_cli_errors_and_recover_of_a_non_bag(tmp_path, entry):
     res = subprocess.run([str(entry('sam-record')), '--recover', str(tmp_path / 'exists')], capture_output=True,
                          text=True, timeout=60, check=False)
     assert res.returncode == 1 and 'ERROR:' in res.stderr and 'no .mcap' in res.stderr
-    res = subprocess.run([sys.executable, '-m', 'sam_bags.record', '--chunk-size', 'huge'], capture_output=True,
+    res = subprocess.run([sys.executable, '-m', 'sam_bags.cli.record', '--chunk-size', 'huge'], capture_output=True,
                          text=True, timeout=60, check=False)
     assert res.returncode == 2 and 'not a size' in res.stderr
 

@@ -14,7 +14,7 @@ import json
 import numpy as np
 import pytest
 from sam_bags.analysis import analyse, load_run
-from sam_bags.analyze import analyze_command
+from sam_bags.cli.analyze import analyze_command
 from sam_bags.reader import Bag
 from sam_bags.samples import SAMPLES_DIR
 

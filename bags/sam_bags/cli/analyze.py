@@ -20,9 +20,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from .analysis import RunAnalysis, analyse, format_coverage, format_table, load_run
-from .reader import Bag
-from .errors import BagError
+from ..analysis import RunAnalysis, analyse, format_coverage, format_table, load_run
+from ..reader import Bag
+from ..errors import BagError
 
 #: Show progress bars on bags with more chunks than this.
 PROGRESS_MIN_CHUNKS = 20
@@ -97,7 +97,7 @@ def analyze_command(bag: Path, *, compare: Path | None = None, labels: Sequence[
     print(format_coverage(runs))
     files = [out / 'metrics.json']
     if plots:
-        from .plots import write_figures
+        from ..plots import write_figures
 
         files += write_figures(runs, out)
     print(f'wrote {", ".join(str(f) for f in files)} ({time.perf_counter() - t0:.1f} s)')

@@ -7,8 +7,8 @@ import sys
 import time
 from pathlib import Path
 
-from .reader import Bag
-from .errors import BagError
+from ..reader import Bag
+from ..errors import BagError
 
 
 def format_info(bag: Bag) -> str:

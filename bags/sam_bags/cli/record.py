@@ -26,13 +26,13 @@ from pathlib import Path
 from sam_node import NAMESPACE
 from sam_node.wire import clock_ns
 
-from .layout import COMPRESSIONS, DEFAULT_CHUNK_INTERVAL_S, DEFAULT_CHUNK_SIZE
-from .recovery import recover
-from .writer import BagWriter, TopicSpec
-from .errors import BagError, UnknownTypeError
-from .msgdefs import message_definition
-from .qos import adapted_profile
-from .recorder import Recording
+from ..layout import COMPRESSIONS, DEFAULT_CHUNK_INTERVAL_S, DEFAULT_CHUNK_SIZE
+from ..recovery import recover
+from ..writer import BagWriter, TopicSpec
+from ..errors import BagError, UnknownTypeError
+from ..msgdefs import message_definition
+from ..qos import adapted_profile
+from ..recorder import Recording
 
 DEFAULT_NAMESPACE = f'/{NAMESPACE}'
 #: The writer thread takes every subscription's waiting messages this often [s] (the middleware's
@@ -185,7 +185,7 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from .ros import message_class, qos_from_dict, qos_to_dict
+    from ..ros import message_class, qos_from_dict, qos_to_dict
 
     class _PolledGroup(CallbackGroup):
         """Entities the executor never runs: the recorded subscriptions (their messages are

@@ -28,10 +28,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .reader import Bag
-from .errors import BagError, TopicNotFoundError, UnknownTypeError
-from .player import Player
-from .qos import adapted_profile
+from ..reader import Bag
+from ..errors import BagError, TopicNotFoundError, UnknownTypeError
+from ..player import Player
+from ..qos import adapted_profile
 
 
 def select_topics(bag: Bag, *, topics: Sequence[str] | None = None, exclude: Sequence[str] = (),
@@ -94,7 +94,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
             return err(f'--start-offset {start_offset_s} s is past the end of the bag ({bag.duration_s:.3f} s)')
         if not names:
             return err(f'no topic of {bag_path} left to play after the filters')
-        from .ros import message_class
+        from ..ros import message_class
 
         classes = {}
         for t in names:
@@ -116,7 +116,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
     from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException
 
-    from .ros import qos_from_dict
+    from ..ros import qos_from_dict
 
     from sam_node.cli import init_ros
 
