@@ -53,10 +53,11 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_node import NAMESPACE
+from sam_node.params import ParamSpec, ParamTable, coerce
 from sam_node.cli import quiet_after_shutdown, run_node
 from sam_node.sent import CountedPublisher, sent_values
 from sam_node.wire import FixedLayout, RawInput
@@ -100,29 +101,27 @@ class AdmittanceNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sam_admittance', namespace=NAMESPACE, **kwargs)
         cfg = load_config()
-        d = ParameterDescriptor
-        self.declare_parameter('rate_hz', 1000.0, d(description='admittance step dt = 1/rate_hz and hold-timer rate '
-                                                               '[Hz]; must equal sam-wbc rate_hz'))
-        self.declare_parameter('winches_enabled', True,
-                               d(description='false = winches off: lengths frozen, reference held'))
-        self.declare_parameter('force_timeout_s', 0.1, d(description='older force input -> hold [s]'))
-        self.declare_parameter('max_speed_mps', float(cfg.cable.max_rate), d(description='platform speed limit [m/s]'))
-        self.declare_parameter('initial_position', [0.0],
-                               d(description='start position x_p of the platform centre in hook [m]; [0.0] = '
-                                             'from the measured cable lengths (FK of winch/joint_states)'))
-        self.declare_parameter('log_throttle_s', 1.0, d(description='minimum period of repeated warnings [s]'))
-        self.declare_parameter('winch_timeout_s', 0.5,
-                               d(description='winch/joint_states older than this [s] (once received) -> the winches '
-                                             'are not following: re-anchor on the measured lengths; 0 = never'))
-        self.declare_parameter('realtime_priority', 0, d(
-            description=f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling'))
-        prio = self.get_parameter('realtime_priority').value
+        self.params = ParamTable(self, [
+            ParamSpec('rate_hz', 1000.0, 'float', 'admittance step dt = 1/rate_hz and hold-timer rate [Hz]; must '
+                      'equal sam-wbc rate_hz'),
+            ParamSpec('winches_enabled', True, 'bool', 'false = winches off: lengths frozen, reference held'),
+            ParamSpec('force_timeout_s', 0.1, 'float', 'older force input -> hold [s]'),
+            ParamSpec('max_speed_mps', float(cfg.cable.max_rate), 'float', 'platform speed limit [m/s]'),
+            ParamSpec('initial_position', [0.0], 'float_array', 'start position x_p of the platform centre in hook '
+                      '[m]; [0.0] = from the measured cable lengths (FK of winch/joint_states)'),
+            ParamSpec('log_throttle_s', 1.0, 'float', 'minimum period of repeated warnings [s]'),
+            ParamSpec('winch_timeout_s', 0.5, 'float', 'winch/joint_states older than this [s] (once received) -> the '
+                      'winches are not following: re-anchor on the measured lengths; 0 = never'),
+            ParamSpec('realtime_priority', 0, 'int',
+                      f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling'),
+        ], AdmittanceConfigError)
+        prio = self._value('realtime_priority')
         try:
             validate_priority(prio)
         except ValueError:
             raise AdmittanceConfigError('realtime_priority', prio, f'0 (normal scheduling) or 1..{MAX_PRIORITY}') from None
         self.rigging = Rigging.from_config(cfg)
-        rate = self.get_parameter('rate_hz').value
+        rate = self._value('rate_hz')
         if not (isinstance(rate, float) and 1.0 <= rate <= 5000.0):
             raise AdmittanceConfigError('rate_hz', rate, '1 .. 5000 Hz')
         self._timeout = self._positive('force_timeout_s')
@@ -138,7 +137,7 @@ class AdmittanceNode(Node):
         #: False until the start position is known (measured lengths, or initial_position)
         self.started = x0 is not None
         self._rejected_lengths = 0
-        self.winches_enabled = bool(self.get_parameter('winches_enabled').value)
+        self.winches_enabled = bool(self._value('winches_enabled'))
         self._force_time = -math.inf
         self._dt = 1.0 / rate
         self._force_stamps: deque[int] = deque(maxlen=RATE_CHECK_SAMPLES)  # [ns], sender's clock
@@ -189,14 +188,21 @@ class AdmittanceNode(Node):
                                f'{"enabled" if self.winches_enabled else "OFF (lengths frozen)"}, {where}')
 
     # ------------------------------------------------------------------ parameters
+    def _value(self, name: str, value: Any = None) -> Any:
+        """Parameter ``name`` (or the proposed ``value``) coerced to its kind (sam_node.params)."""
+        return coerce(self.params.specs[name], self._get(name) if value is None else value, AdmittanceConfigError)
+
+    def _get(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
     def _timeout_or_zero(self, name: str, value: Any = None) -> float:
-        v = self.get_parameter(name).value if value is None else value
+        v = self._value(name, value)
         if not (isinstance(v, float) and 0.0 <= v <= 60.0):
             raise AdmittanceConfigError(name, v, '0 <= value <= 60 s (0 = never)')
         return v
 
     def _positive(self, name: str, value: Any = None) -> float:
-        v = self.get_parameter(name).value if value is None else value
+        v = self._value(name, value)
         if not (isinstance(v, float) and 0.0 < v <= 60.0):
             raise AdmittanceConfigError(name, v, '0 < value <= 60 s')
         return v
@@ -205,15 +211,15 @@ class AdmittanceNode(Node):
         c = changes or {}
         # M_adm and D_adm come from sam.yaml only (SAM_CONFIG selects another file): sam-wbc
         # predicts the platform acceleration from the same values for its coupling compensation.
-        speed = c.get('max_speed_mps', self.get_parameter('max_speed_mps').value)
+        speed = self._value('max_speed_mps', c.get('max_speed_mps'))
         if not (isinstance(speed, float) and math.isfinite(speed) and speed > 0.0):
             raise AdmittanceConfigError('max_speed_mps', speed, 'a finite speed > 0 m/s')
-        return AdmittanceConfig.from_description(rate_hz=float(self.get_parameter('rate_hz').value),
+        return AdmittanceConfig.from_description(rate_hz=float(self._value('rate_hz')),
                                                  max_speed=speed)
 
     def _initial_position(self) -> np.ndarray | None:
         """The ``initial_position`` override, or None (= start from the measured lengths)."""
-        x0 = np.array(self.get_parameter('initial_position').value, dtype=float)
+        x0 = np.array(self._value('initial_position'), dtype=float)
         if x0.shape == (1,) and x0[0] == 0.0:
             return None
         if x0.shape != (3,) or not np.all(np.isfinite(x0)):
@@ -235,6 +241,7 @@ class AdmittanceNode(Node):
             timeout = self._positive('force_timeout_s', changes.get('force_timeout_s'))
             throttle = self._positive('log_throttle_s', changes.get('log_throttle_s'))
             winch_timeout = self._timeout_or_zero('winch_timeout_s', changes.get('winch_timeout_s'))
+            enabled = self._value('winches_enabled', changes.get('winches_enabled'))
         except (AdmittanceError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         x, v = self.core.x, self.core.v
@@ -242,7 +249,7 @@ class AdmittanceNode(Node):
         self.core.v = v
         self._timeout, self._throttle, self._winch_timeout = timeout, throttle, winch_timeout
         if 'winches_enabled' in changes:
-            self.winches_enabled = bool(changes['winches_enabled'])
+            self.winches_enabled = enabled
             self.get_logger().info(f'winches {"enabled" if self.winches_enabled else "OFF: lengths frozen"}')
         return SetParametersResult(successful=True)
 
