@@ -200,7 +200,8 @@ def test_experiment1_meets_the_papers_bars_on_simulation_time(tmp_path: Path, mo
     import math
 
     from sam_bags.reader import Bag
-    from sam_bags.analysis import analyse, load_run
+    from sam_bags.analysis import analyse
+    from sam_bags.run_data import load_run
 
     bag = tmp_path / 'run'
     path = ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.15', '-p', 'duration_s:=8.0', '-p', 'repetitions:=1',

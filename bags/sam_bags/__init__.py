@@ -1,7 +1,8 @@
 """SAM bag tools: rosbag2-layout MCAP record / replay / post-hoc analysis (docs/design.md §11).
 
 The ROS-free core (``layout``, ``writer``, ``reader``, ``chunks``, ``recovery``, ``msgdefs``, ``qos``, ``cdr``,
-``analysis``, ``plots``) has no rclpy import; the command-line tools around it are in :mod:`sam_bags.cli`.
+``run_data``, ``coverage``, ``analysis``, ``report``, ``plots``) has no rclpy import; the command-line
+tools around it are in :mod:`sam_bags.cli`.
 """
 
 from .errors import (

@@ -9,18 +9,16 @@ arm sample: the COM is nonlinear in q). The platform tilt comes from the IMU ori
 (``/sam/platform/imu``) and, in simulation, from ``/sam/sim/ground_truth``; the EE error from
 ``/sam/wbc/state``. :func:`compute_metrics` reduces it all to the numbers of ``metrics.json``.
 
-Time axis: seconds since the first sample of the run, from the header stamps when every
-analysed topic has them on one clock, else from the bag's receive times (a simulator running in
-real time stamps with sim time, the other nodes with the wall clock: those stamps cannot be
-compared, the receive times can); ``metrics['time_axis']`` says which.
-
 Real samples only: a metric that combines inputs is computed where all of them have samples, from
 the latest of their first samples to the earliest of their last ones (no input is held at its
 first or last value), and outside their gaps (none is interpolated across one). ``duration_s``
 (``start_s`` .. ``end_s``) is the span where every analysed input has samples, ``spans`` each
 metric group's own. Each input's coverage (received / expected samples at its nominal rate) and
 gaps are in the metrics; low coverage, gaps and the recorder's loss counts (``Bag.losses``)
-become warnings (:func:`quality_warnings`).
+become warnings (:func:`.report.quality_warnings`).
+
+The inputs are loaded by :mod:`.run_data`, their coverage is :mod:`.coverage`'s, the text
+:mod:`.report`'s.
 """
 
 from __future__ import annotations
@@ -31,236 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from .layout import TopicLoss
-from .reader import Bag
-from .errors import BagError, LayoutError, TopicNotFoundError
-
-#: Default topic names (docs/design.md §4).
-TOPICS = {
-    'winch': '/sam/winch/joint_states',
-    'reference': '/sam/platform/reference',
-    'arm': '/sam/arm/joint_states',
-    'imu': '/sam/platform/imu',
-    'wbc': '/sam/wbc/state',
-    'ground_truth': '/sam/sim/ground_truth',
-}
-STAMP = ('header.stamp.sec', 'header.stamp.nanosec')
-FIELDS = {
-    'winch': ['position'],
-    'reference': ['position.x', 'position.y', 'position.z', 'clamped'],
-    'arm': ['name', 'position'],
-    'imu': ['orientation.x', 'orientation.y', 'orientation.z', 'orientation.w'],
-    'wbc': ['ee_pose.position.x', 'ee_pose.position.y', 'ee_pose.position.z',
-            'ee_target.position.x', 'ee_target.position.y', 'ee_target.position.z', 'ee_error',
-            'com.x', 'com.y', 'com.z'],
-    'ground_truth': ['platform_tilt', 'com_offset_hook.x', 'com_offset_hook.y', 'com_offset_hook.z'],
-}
+from .coverage import covered, stream_coverage
+from .report import loss_notes, quality_warnings, span_notes
+from .run_data import AnalysisError, RunData, Stream
 
 
-class AnalysisError(BagError):
-    """The bag's content cannot be analysed (wrong shapes, unusable samples)."""
-
-
-@dataclass
-class Stream:
-    """One topic's samples: times [s since the run start] and decoded fields."""
-
-    t: np.ndarray
-    fields: dict[str, Any]
-
-    def vec(self, *names: str) -> np.ndarray:
-        """Stack scalar fields into (n, len(names)) float."""
-        return np.stack([np.asarray(self.fields[n], dtype=float) for n in names], axis=-1)
-
-
-@dataclass
-class RunData:
-    """The raw material of one run, decoded from a bag."""
-
-    name: str
-    streams: dict[str, Stream]
-    t0_ns: int
-    time_source: str  #: 'header' or 'log'
-    notes: list[str] = field(default_factory=list)
-    topics: dict[str, str] = field(default_factory=dict)  #: key ('winch', ...) -> topic name
-    losses: dict[str, TopicLoss] = field(default_factory=dict)  #: the recorder's record (empty: none)
-
-    def topic(self, key: str) -> str:
-        return self.topics.get(key, TOPICS.get(key, key))
-
-
-def _stamps(f: dict[str, Any]) -> np.ndarray:
-    return np.asarray(f['header.stamp.sec'], dtype=np.int64) * 1_000_000_000 + np.asarray(
-        f['header.stamp.nanosec'], dtype=np.int64)
-
-
-#: Header stamps of two topics are on one clock when their median offsets from the receive times
-#: differ by less than this [ns] (latency and stalls are far below; sim time vs wall time is years).
-SAME_CLOCK_NS = 1_000_000_000
-#: Stamps below this [ns] (~3 years) are simulation time, not the wall clock.
-SIM_TIME_MAX_NS = 100_000_000_000_000_000
-
-
-def _one_header_clock(decoded: dict[str, tuple[np.ndarray, dict[str, Any]]]) -> bool:
-    """Whether every topic has header stamps and they are all on one clock (comparable).
-
-    A zero stamp is a missing one, except on simulation time in the first second of a topic: there
-    the messages of the first step are stamped t = 0 (and sam-admittance's start reference, sent
-    before them, a few ns).
-    """
-    offsets = []
-    for lt, f in decoded.values():
-        st = _stamps(f)
-        lt = np.asarray(lt, dtype=np.int64)
-        stamped = st > 0
-        if not stamped.any():
-            return False
-        if not stamped.all():
-            on_sim_time = bool(np.max(st) < SIM_TIME_MAX_NS)
-            if not (on_sim_time and np.all(lt[~stamped] - lt.min() < 1_000_000_000)):
-                return False
-        offsets.append(float(np.median(lt[stamped] - st[stamped])))
-    return bool(offsets) and max(offsets) - min(offsets) < SAME_CLOCK_NS
-
-
-def load_run(bag: Bag, *, topics: dict[str, str] | None = None, time_source: str = 'auto',
-             progress: Callable[[int], None] | None = None) -> RunData:
-    """Decode the analysed topics of ``bag`` (vectorised where the layout allows).
-
-    Raises:
-        TopicNotFoundError: the bag has no winch joint states (nothing to analyse).
-    """
-    names = dict(TOPICS, **(topics or {}))
-    if names['winch'] not in bag.topics:
-        raise TopicNotFoundError([names['winch']], sorted(bag.topics))
-    present = {k: t for k, t in names.items() if t in bag.topics}
-    notes = [f'{names[k]} not in the bag: {k} skipped' for k in names if k not in present]
-    usable = {}
-    for key, topic in present.items():
-        if bag.topics[topic].message_count == 0:
-            notes.append(f'{topic} has no messages: {key} skipped')
-        else:
-            usable[key] = topic
-    try:
-        cols = bag.read_fields({t: [*STAMP, *FIELDS[k]] for k, t in usable.items()}, progress=progress)
-    except LayoutError:
-        # one topic of an unexpected type: decode the topics one by one to name it
-        cols = {}
-        for key, topic in usable.items():
-            try:
-                cols.update(bag.read_fields({topic: [*STAMP, *FIELDS[key]]}))
-            except LayoutError as exc1:
-                notes.append(f'{topic} [{bag.topics[topic].msgtype}] cannot be analysed as {key}: {exc1}')
-    decoded: dict[str, tuple[np.ndarray, dict[str, Any]]] = {
-        key: (cols[topic].log_time, cols[topic].fields) for key, topic in usable.items() if topic in cols}
-    if 'winch' not in decoded:
-        msg = f'{names["winch"]}: no usable cable lengths ({"; ".join(notes)})'
-        raise AnalysisError(msg)
-    if time_source == 'auto':
-        time_source = 'header' if _one_header_clock(decoded) else 'log'
-        if time_source == 'log':
-            notes.append('time axis: receive times (the topics\' header stamps are missing or on different '
-                         'clocks, e.g. a real-time simulator\'s sim time beside wall-clock nodes)')
-    if time_source not in ('header', 'log'):
-        msg = f"time source must be 'auto', 'header' or 'log', got {time_source!r}"
-        raise AnalysisError(msg)
-    abs_t = {k: (_stamps(f) if time_source == 'header' else lt) for k, (lt, f) in decoded.items()}
-    t0 = int(min(t[0] if len(t) else 2**62 for t in abs_t.values()))
-    streams = {}
-    for k, (_lt, f) in decoded.items():
-        t = (abs_t[k] - t0) * 1e-9
-        order = np.argsort(t, kind='stable')
-        if np.any(order != np.arange(len(t))):
-            f = {n: (v[order] if isinstance(v, np.ndarray) else [v[i] for i in order]) for n, v in f.items()}
-            t = t[order]
-        streams[k] = Stream(t, f)
-    return RunData(str(bag.path), streams, t0, time_source, notes, {k: usable[k] for k in streams}, bag.losses)
-
-
-# ====================================================================================== coverage
-#: A stream's nominal interval is the median interval, taken over k consecutive intervals (then
-#: divided by k) for the first k of RATE_WINDOWS at which those spans are regular (interquartile
-#: range within RATE_REGULAR of the median). k = 1 (the plain median interval) for a regular
-#: stream, also with missing samples; a larger k where single intervals follow a pattern (a 200 Hz
-#: stream on a 2 ms simulator step alternates 4 and 6 ms) or jitter (receive times).
-RATE_WINDOWS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48)
-RATE_REGULAR = 0.01
-#: A gap: an interval longer than GAP_INTERVALS nominal intervals and than GAP_MIN_S [s].
-GAP_INTERVALS = 5
-GAP_MIN_S = 0.05
-#: A stream with less than this share of its expected samples [%] is warned about.
-COVERAGE_WARN_PCT = 99.0
-#: Inputs whose first (or last) samples are further apart than this [s] are named in a note.
-SPAN_NOTE_S = 0.1
-#: At most this many gaps per stream are listed in the metrics.
-GAPS_LISTED = 20
-
-
-def nominal_interval(t: np.ndarray) -> float | None:
-    """The stream's nominal sampling interval [s] (see :data:`RATE_WINDOWS`); None below 3 samples."""
-    t = np.asarray(t, dtype=float)
-    n = len(t)
-    if n < 3:
-        return None
-    dt = 0.0
-    for k in RATE_WINDOWS:
-        if k > 1 and (n - 1) // k < 4:
-            break
-        q1, dt, q3 = np.percentile((t[k:] - t[:-k]) / k, [25, 50, 75])
-        if dt > 0 and q3 - q1 <= RATE_REGULAR * dt:
-            break
-    return float(dt) if dt > 0 else None
-
-
-def gap_threshold(dt: float) -> float:
-    """The shortest interval [s] that is a gap, for a stream of nominal interval ``dt`` [s]."""
-    return max(GAP_INTERVALS * dt, GAP_MIN_S)
-
-
-def covered(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Whether each time of ``t`` lies within the samples ``t_src`` [s] (sorted): inside their span
-    and not strictly inside one of their gaps (where interpolating them would invent data)."""
-    t_src, t = np.asarray(t_src, dtype=float), np.asarray(t, dtype=float)
-    ok = (t >= t_src[0]) & (t <= t_src[-1])
-    dt = nominal_interval(t_src)
-    if dt is not None:
-        big = np.flatnonzero(np.diff(t_src) > gap_threshold(dt))
-        if len(big):
-            i = np.clip(np.searchsorted(t_src, t, side='right') - 1, 0, len(t_src) - 1)
-            ok &= ~np.isin(i, big) | (t == t_src[i])
-    return ok
-
-
-def stream_coverage(t: np.ndarray) -> dict[str, Any]:
-    """Samples, span, nominal rate, expected samples, coverage [%] and gaps of one stream's times [s].
-
-    Expected samples = span / nominal interval + 1 (both ends are samples); coverage = received /
-    expected (above 100 % when a stream has more samples than its rate explains, e.g. repeats).
-    ``rate_hz``, ``expected_samples`` and ``coverage_pct`` are None when the rate cannot be told.
-    """
-    t = np.asarray(t, dtype=float)
-    n = len(t)
-    out: dict[str, Any] = {'samples': n, 'first_s': float(t[0]) if n else None, 'last_s': float(t[-1]) if n else None,
-                           'rate_hz': None, 'expected_samples': None, 'coverage_pct': None,
-                           'gaps': {'count': 0, 'total_s': 0.0, 'longest_s': 0.0, 'longest_from_s': None,
-                                    'threshold_s': None, 'intervals': []}}
-    dt = nominal_interval(t)
-    if dt is None:
-        return out
-    expected = round((t[-1] - t[0]) / dt) + 1
-    threshold = gap_threshold(dt)
-    d = np.diff(t)
-    big = np.flatnonzero(d > threshold)
-    out.update(rate_hz=1.0 / dt, expected_samples=int(expected), coverage_pct=100.0 * n / expected)
-    longest = int(big[np.argmax(d[big])]) if len(big) else None
-    out['gaps'] = {'count': len(big), 'total_s': float(d[big].sum()),
-                   'longest_s': 0.0 if longest is None else float(d[longest]),
-                   'longest_from_s': None if longest is None else float(t[longest]), 'threshold_s': threshold,
-                   'intervals': [[float(t[i]), float(t[i + 1])] for i in big[:GAPS_LISTED]]}
-    return out
-
-
-# ================================================================================== computations
 def interp_rows(t_src: np.ndarray, values: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
     """Linear interpolation of (n, k) samples at times t_dst (held constant outside the range)."""
     v = np.asarray(values, dtype=float)
@@ -424,41 +197,8 @@ def analyse(data: RunData, *, rigging: Any = None, model: Any = None, label: str
     return res
 
 
-#: metrics.json keys in table order: key -> (label, unit shown, scale from SI to the unit shown).
-METRICS: dict[str, tuple[str, str, float]] = {
-    'duration_s': ('duration (every input has samples)', 's', 1.0),
-    'start_s': ('  from (latest first sample)', 's', 1.0),
-    'end_s': ('  to (earliest last sample)', 's', 1.0),
-    'platform_samples': ('cable-length samples', '', 1.0),
-    'platform_displacement_max_x_m': ('platform |Δx| max (FK)', 'mm', 1e3),
-    'platform_displacement_max_y_m': ('platform |Δy| max (FK)', 'mm', 1e3),
-    'platform_displacement_max_z_m': ('platform |Δz| max (FK)', 'mm', 1e3),
-    'platform_tracking_rmse_m': ('platform tracking RMSE |x_p - x_p^des|', 'mm', 1e3),
-    'platform_tracking_max_m': ('platform tracking max |x_p - x_p^des|', 'mm', 1e3),
-    'com_dx_max_abs_m': ('COM max |Δx_com|', 'mm', 1e3),
-    'com_dy_max_abs_m': ('COM max |Δy_com|', 'mm', 1e3),
-    'com_dx_rmse_m': ('COM RMSE Δx_com', 'mm', 1e3),
-    'com_dy_rmse_m': ('COM RMSE Δy_com', 'mm', 1e3),
-    'com_horizontal_rmse_m': ('COM RMSE horizontal offset', 'mm', 1e3),
-    'tilt_imu_max_rad': ('tilt max (IMU)', 'deg', 180 / np.pi),
-    'tilt_imu_rmse_rad': ('tilt RMSE (IMU)', 'deg', 180 / np.pi),
-    'tilt_gt_max_rad': ('tilt max (ground truth)', 'deg', 180 / np.pi),
-    'tilt_gt_rmse_rad': ('tilt RMSE (ground truth)', 'deg', 180 / np.pi),
-    'com_gt_horizontal_max_m': ('COM horizontal offset max (ground truth)', 'mm', 1e3),
-    'ee_position_error_max_m': ('EE position error max', 'mm', 1e3),
-    'ee_position_error_rmse_m': ('EE position error RMSE', 'mm', 1e3),
-    'ee_orientation_error_max_rad': ('EE orientation error max', 'deg', 180 / np.pi),
-    'ee_orientation_error_rmse_rad': ('EE orientation error RMSE', 'deg', 180 / np.pi),
-    'steady_window_s': ('steady state: the last', 's', 1.0),
-    'steady_com_dx_max_abs_m': ('steady state: COM max |Δx_com|', 'mm', 1e3),
-    'steady_com_dy_max_abs_m': ('steady state: COM max |Δy_com|', 'mm', 1e3),
-    'steady_tilt_imu_max_rad': ('steady state: tilt max (IMU)', 'deg', 180 / np.pi),
-    'steady_tilt_gt_max_rad': ('steady state: tilt max (ground truth)', 'deg', 180 / np.pi),
-}
-
-
 def compute_metrics(r: RunAnalysis, *, steady_s: float | None = None) -> dict[str, Any]:
-    """The numbers of ``metrics.json`` (SI units; keys of :data:`METRICS`, absent when the topic is),
+    """The numbers of ``metrics.json`` (SI units; keys of :data:`.report.METRICS`, absent when the topic is),
     with the time axis, each metric group's span, and each input's coverage, gaps and losses.
 
     Times are seconds on the run's time axis (``time_axis``: ``'header_stamp'`` or ``'log_time'``)
@@ -552,110 +292,3 @@ def compute_metrics(r: RunAnalysis, *, steady_s: float | None = None) -> dict[st
 def _s(x: float) -> float:
     """A time [s] rounded to the nanosecond (the resolution of the stamps)."""
     return round(float(x), 9)
-
-
-def span_notes(r: RunAnalysis) -> list[str]:
-    """Notes naming the inputs whose late start (or early end) sets where the metrics begin (end)."""
-    m = r.metrics
-    streams = m.get('streams', {})
-    if not streams:
-        return []
-    firsts = {t: s['first_s'] for t, s in streams.items() if s['first_s'] is not None}
-    lasts = {t: s['last_s'] for t, s in streams.items() if s['last_s'] is not None}
-    notes = []
-    if firsts and max(firsts.values()) - min(firsts.values()) > SPAN_NOTE_S:
-        late = max(firsts, key=firsts.__getitem__)
-        notes.append(f'{late} starts {firsts[late] - min(firsts.values()):.3f} s after the first input: the metrics '
-                     f'combining it start at t = {firsts[late]:.3f} s (its first sample)')
-    if lasts and max(lasts.values()) - min(lasts.values()) > SPAN_NOTE_S:
-        early = min(lasts, key=lasts.__getitem__)
-        notes.append(f'{early} ends {max(lasts.values()) - lasts[early]:.3f} s before the last input: the metrics '
-                     f'combining it end at t = {lasts[early]:.3f} s (its last sample)')
-    if m.get('end_s', 0.0) < m.get('start_s', 0.0):
-        notes.append('the inputs have no common span (one ends before another starts): duration_s is 0')
-    return notes
-
-
-def _loss_text(loss: dict[str, Any]) -> str:
-    parts = []
-    if loss['lost'] > 0:
-        parts.append(f'{loss["lost"]} message(s) missing from the publisher\'s sequence numbers')
-    if not loss['counted']:
-        parts.append('sequence-number gaps not countable (several publishers)')
-    if loss['dds_lost'] > 0:
-        parts.append(f'{loss["dds_lost"]} reported lost by DDS')
-    return ', '.join(parts)
-
-
-def quality_warnings(m: dict[str, Any]) -> list[str]:
-    """One line per analysed input with coverage below :data:`COVERAGE_WARN_PCT` or gaps, and per
-    topic the recorder's loss record (``metrics['losses']``) says lost messages on."""
-    out = []
-    for topic, s in m.get('streams', {}).items():
-        cov, g = m['coverage_pct'].get(topic), m['gaps'].get(topic, {})
-        if cov is None or (cov >= COVERAGE_WARN_PCT and not g.get('count')):
-            continue
-        text = (f'{topic}: coverage {cov:.1f} % ({s["samples"]} of {s["expected_samples"]} expected samples at '
-                f'{s["rate_hz"]:.4g} Hz over {s["first_s"]:.3f}..{s["last_s"]:.3f} s)')
-        if g.get('count'):
-            text += (f', {g["count"]} gap(s) longer than {1e3 * g["threshold_s"]:.0f} ms, {g["total_s"]:.3f} s in '
-                     f'all (longest {g["longest_s"]:.3f} s, from t = {g["longest_from_s"]:.3f} s)')
-        else:
-            text += f', no gap longer than {1e3 * g["threshold_s"]:.0f} ms (scattered missing samples)'
-        out.append(text)
-    for topic, loss in m.get('losses', {}).items():
-        if loss['lost'] > 0 or loss['dds_lost'] > 0:
-            where = 'an analysed input' if loss['analysed'] else 'not analysed'
-            out.append(f'{topic} ({where}): the recorder lost messages: {_loss_text(loss)}')
-    return out
-
-
-def loss_notes(m: dict[str, Any]) -> list[str]:
-    """Topics whose losses the recorder could not count and that DDS reports none lost on."""
-    return [f'{topic}: lost messages not countable (several publishers); DDS reported none lost'
-            for topic, loss in m.get('losses', {}).items()
-            if not loss['counted'] and not (loss['lost'] > 0 or loss['dds_lost'] > 0)]
-
-
-def format_coverage(runs: list[RunAnalysis]) -> str:
-    """The time axis and one coverage line per analysed input of each run."""
-    axis = {'header_stamp': 'header stamps (every input stamped, one clock)',
-            'log_time': 'receive (log) times'}
-    lines = []
-    for r in runs:
-        m = r.metrics
-        lines.append(f'{r.label}: time axis {m["time_axis"]}: {axis[m["time_axis"]]}; metrics from '
-                     f'{m["start_s"]:.3f} to {m["end_s"]:.3f} s')
-    w = max((len(t) for r in runs for t in r.metrics['streams']), default=0)
-    wl = max(len(r.label) for r in runs) + 1
-    lines.append('coverage (received / expected samples over each input\'s span, at its nominal rate):')
-    for r in runs:
-        m = r.metrics
-        for topic, s in m['streams'].items():
-            cov, g = m['coverage_pct'][topic], m['gaps'][topic]
-            head = f'  {r.label + ":":<{wl}} {topic:<{w}}' if len(runs) > 1 else f'  {topic:<{w}}'
-            if cov is None:
-                lines.append(f'{head}  {s["samples"]} sample(s): too few to tell a rate')
-                continue
-            gaps = ('no gaps' if not g['count'] else
-                    f'{g["count"]} gap(s) > {1e3 * g["threshold_s"]:.0f} ms, {g["total_s"]:.3f} s')
-            lines.append(f'{head}  {cov:7.2f} %  {s["samples"]:>7} / {s["expected_samples"]:<7} at '
-                         f'{s["rate_hz"]:7.4g} Hz, {s["first_s"]:.3f}..{s["last_s"]:.3f} s, {gaps}')
-    return '\n'.join(lines)
-
-
-def format_table(runs: list[RunAnalysis]) -> str:
-    """The metrics of one or more runs side by side, in display units."""
-    labels = [r.label for r in runs]
-    w0 = max(len(v[0]) + len(v[1]) + 3 for v in METRICS.values())
-    wc = max(12, *(len(lab) for lab in labels))
-    lines = [f'{"metric":<{w0}}' + ''.join(f'  {lab:>{wc}}' for lab in labels), '-' * (w0 + (wc + 2) * len(runs))]
-    for key, (name, unit, scale) in METRICS.items():
-        vals = [r.metrics.get(key) for r in runs]
-        if all(v is None for v in vals):
-            continue
-        head = f'{name} [{unit}]' if unit else name
-        digits = 0 if key == 'platform_samples' else 3
-        cells = ''.join(f'  {"—" if v is None else f"{v * scale:.{digits}f}":>{wc}}' for v in vals)
-        lines.append(f'{head:<{w0}}{cells}')
-    return '\n'.join(lines)

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sam_bags.analysis import analyse, load_run, nominal_interval, stream_coverage, system_com, tilt_from_quaternion
+from sam_bags.analysis import analyse, system_com, tilt_from_quaternion
+from sam_bags.coverage import nominal_interval, stream_coverage
+from sam_bags.run_data import load_run
 from sam_bags.cli.analyze import analyze_command
 from sam_bags.layout import TopicLoss, format_losses
 from sam_bags.reader import Bag

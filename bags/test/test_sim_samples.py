@@ -13,7 +13,8 @@ import json
 
 import numpy as np
 import pytest
-from sam_bags.analysis import analyse, load_run
+from sam_bags.analysis import analyse
+from sam_bags.run_data import load_run
 from sam_bags.cli.analyze import analyze_command
 from sam_bags.reader import Bag
 from sam_bags.samples import SAMPLES_DIR

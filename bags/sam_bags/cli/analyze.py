@@ -20,7 +20,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..analysis import RunAnalysis, analyse, format_coverage, format_table, load_run
+from ..analysis import RunAnalysis, analyse
+from ..report import format_coverage, format_table
+from ..run_data import load_run
 from ..reader import Bag
 from ..errors import BagError
 
