@@ -28,7 +28,7 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
 Parameters (name, default, unit):
 
 - ``rate_hz`` 1000.0 Hz: the admittance step ``dt = 1 / rate_hz``. Must equal sam-wbc's ``rate_hz`` (one step
-  per force, and sam-wbc replays with the same dt; give both the same value, as tools/sam_graph.py
+  per force, and sam-wbc replays with the same dt; give both the same value, as sam_bringup.graph
   and the params files do). A sender faster than dt (lower quartile of the force-stamp intervals
   below dt / 1.5) is reported as a rate mismatch (error log, diagnostics). Start-up only.
 - ``winches_enabled`` true: false = winches off (lengths frozen, reference held)
@@ -334,7 +334,7 @@ class AdmittanceNode(Node):
         A diagnostic, not a refusal: on a loaded machine sam-wbc's timer runs late and its median
         interval grows (beyond 1.5 dt, for seconds) although both
         nodes are configured alike; refusing then would stop the loop exactly when it is stressed.
-        The rate is made consistent by construction instead: one ``rate_hz`` for both (tools/sam_graph.py,
+        The rate is made consistent by construction instead: one ``rate_hz`` for both (sam_bringup.graph,
         sam_description/config/*.params.yaml). What this catches is a sender configured *faster*
         than dt, the one mismatch load cannot produce: the lower quartile of its intervals is below dt / 1.5.
         """

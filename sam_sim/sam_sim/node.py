@@ -1,3 +1,5 @@
+# The longest node module by its docstring, which is sam-sim's --help: every topic, parameter and
+# service of the simulator, as an operator reads them in a terminal.
 """``sam-sim``: the simulator of SAM as a ROS 2 node (a thin wrapper around :mod:`sam_sim.simulator`;
 its parameters are :mod:`sam_sim.settings`, its physics thread and schedulers :mod:`sam_sim.stepping`).
 
