@@ -241,12 +241,7 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
         spin_node(node, until=None if until is None else (lambda: until(node)))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RuntimeError:
-        # Ctrl-C/SIGINT landing inside rclpy's C++ message conversion surfaces as a RuntimeError
-        # ("Unable to convert call argument"): a clean stop.
-        if rclpy.ok() and not STOP.is_set():
-            raise
-    except (ParameterError, *errors) as exc:
+    except (ParameterError, *errors) as exc:  # before RuntimeError: a node's error may be one
         # printed (not only logged): the last thing the operator sees in the terminal
         print(f'ERROR: {prog}: {exc}', file=sys.stderr, flush=True)
         rc = error_code
@@ -254,6 +249,11 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
         print(f'ERROR: {prog}: {exc} (floating-point parameters need a decimal point, e.g. 500.0)',
               file=sys.stderr, flush=True)
         rc = error_code
+    except RuntimeError:
+        # Ctrl-C/SIGINT landing inside rclpy's C++ message conversion surfaces as a RuntimeError
+        # ("Unable to convert call argument"): a clean stop.
+        if rclpy.ok() and not STOP.is_set():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
