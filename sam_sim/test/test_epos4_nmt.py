@@ -172,3 +172,40 @@ def test_emcy_cob_id_and_sync_cob_id_are_honoured(rig: tuple[Epos4Bank, TestMast
     assert master.recorder.count(0x182) == 0
     master.network.send_message(0x090, b'')
     master.recorder.wait_count(0x182, 1, 2.0)
+
+
+def test_frames_leave_in_the_order_they_were_queued_whichever_thread_flushes(rig, monkeypatch) -> None:
+    """The heartbeat timer and the NMT handler flush from different threads: an outbox taken
+    first is sent first, so a master never sees a drive's old NMT state after its new one (a
+    PRE-OPERATIONAL heartbeat sent after the OPERATIONAL one an NMT start answers with made the
+    driver take an OPERATIONAL drive for one that left OPERATIONAL)."""
+    import threading
+
+    bank, master = rig
+    drive = bank[1]
+    bus = drive.network.bus
+    send, in_send, release = bus.send, threading.Event(), threading.Event()
+
+    def slow_old_state(msg, timeout=None):
+        if msg.arbitration_id == 0x701 and bytes(msg.data) == bytes((od.NMT_PRE_OPERATIONAL,)):
+            in_send.set()
+            release.wait(5.0)  # the timer thread loses the CPU halfway through its send
+        return send(msg, timeout)
+
+    monkeypatch.setattr(bus, 'send', slow_old_state)
+    with drive._lock:
+        drive._queue(0x701, bytes((od.NMT_PRE_OPERATIONAL,)))
+    timer = threading.Thread(target=drive._flush)
+    timer.start()
+    assert in_send.wait(5.0)
+    with drive._lock:
+        drive._queue(0x701, bytes((od.NMT_OPERATIONAL,)))
+    nmt = threading.Thread(target=drive._flush)
+    nmt.start()
+    nmt.join(0.2)
+    release.set()
+    timer.join(5.0)
+    nmt.join(5.0)
+    master.recorder.wait_count(0x701, 2, 2.0)
+    beats = [bytes(f.data) for f in master.recorder.frames if f.cob_id == 0x701]
+    assert beats[-2:] == [bytes((od.NMT_PRE_OPERATIONAL,)), bytes((od.NMT_OPERATIONAL,))], beats

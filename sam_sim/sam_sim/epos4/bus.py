@@ -109,12 +109,25 @@ class BusTraffic:
         self._outbox.append((cob_id, data))
 
     def _flush(self) -> None:
+        """Send the queued frames, in the order they were queued, whichever threads flush.
+
+        The send lock is taken before the state lock is let go: a thread that took an older
+        outbox sends it before a newer one goes out (e.g. the heartbeat timer's PRE-OPERATIONAL
+        heartbeat would otherwise follow the OPERATIONAL one an NMT start sends at once, and the
+        master would see the drive leave OPERATIONAL).
+        """
         with self._lock:
             if not self._outbox:
                 return
             frames, self._outbox = self._outbox, []
-        if not self._on_bus:
-            return
+            self._send_lock.acquire()
+        try:
+            if self._on_bus:
+                self._send(frames)
+        finally:
+            self._send_lock.release()
+
+    def _send(self, frames: list[tuple[int, bytes]]) -> None:
         net = self.network
         for cob_id, data in frames:
             # canopen's send_message, with the payload kept as immutable bytes: python-can's

@@ -107,6 +107,8 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
         self._clock = clock
         self._lock = threading.RLock()
         self._outbox: list[tuple[int, bytes]] = []
+        #: held from taking the outbox to the last frame sent (see _flush)
+        self._send_lock = threading.RLock()
 
         # Optical cable-range sensors at length_min - margin / length_max + margin (or inside the
         # range, see LIMIT_SENSORS_OUTSIDE_RANGE); thresholds in increments via Rigging.
