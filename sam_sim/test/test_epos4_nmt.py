@@ -206,6 +206,6 @@ def test_frames_leave_in_the_order_they_were_queued_whichever_thread_flushes(rig
     release.set()
     timer.join(5.0)
     nmt.join(5.0)
-    master.recorder.wait_count(0x701, 2, 2.0)
+    master.recorder.wait_for(lambda f: f.cob_id == 0x701 and bytes(f.data) == bytes((od.NMT_OPERATIONAL,)), 5.0)
     beats = [bytes(f.data) for f in master.recorder.frames if f.cob_id == 0x701]
     assert beats[-2:] == [bytes((od.NMT_PRE_OPERATIONAL,)), bytes((od.NMT_OPERATIONAL,))], beats
