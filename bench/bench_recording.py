@@ -45,8 +45,12 @@ def _one(sim_time: bool, window_s: float) -> tuple[float, dict, str]:
                     raise RuntimeError(f'{dead[0].name} died during the measurement:\n{dead[0].output()[-2000:]}')
                 time.sleep(0.5)  # the window is wall time; the graph runs meanwhile
             sent = monitor.counted_window(TOPICS)
-            g.stop(procs['record'])
-            g.stop_all()
+            # the loop first (reverse start order: the recorder after it), so that a recorder the
+            # loaded machine has left behind gets the CPU to write what it took before it closes
+            codes = g.stop_all()
+            if codes.get('sam-record') != 0:
+                msg = f'sam-record exited with {codes.get("sam-record")}:\n{procs["record"].output()[-2000:]}'
+                raise RuntimeError(msg)
         report = completeness(work / 'bag', sent)
     finally:
         monitor.close()
