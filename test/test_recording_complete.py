@@ -19,6 +19,7 @@ Both graphs run with a normally scheduled busy loop per core beside them
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -38,6 +39,7 @@ LOOP_TOPICS = ('/sam/arm/joint_states', '/sam/platform/imu', '/sam/sim/ground_tr
                '/sam/wbc/platform_force', '/sam/wbc/state', '/sam/platform/reference', '/sam/winch/command',
                '/sam/winch/joint_states', '/sam/winch/status', '/sam/ee/target_pose')
 TARGETS = '/sam/ee/target_pose'
+JOINTS = '/sam/arm/joint_states'
 
 
 @pytest.fixture
@@ -56,19 +58,30 @@ def _trajectory(sim_time: bool, duration_s: float, *, hold_final: bool) -> list[
 
 
 def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration_s: float, *,
-                      hold_final: bool = False) -> tuple[Path, dict]:
+                      hold_final: bool = False, stall_recorder_for: int = 0) -> tuple[Path, dict]:
     """Run the loop + a trajectory with the recorder, beside a busy loop per core; return the bag
     and the publishers' last reported counts (taken while the recorder still runs).
 
     ``hold_final``: the trajectory keeps publishing its final pose instead of exiting, so that its
     topic is counted like the loop's. A recorder that loses messages can lose a topic's last ones
     to a publisher that exits, and no later number would show the gap.
+
+    ``stall_recorder_for``: the recorder's process is stopped (SIGSTOP) once the trajectory runs,
+    until sam-sim has sent this many more joint states, then continued.
     """
     bag = tmp_path / 'bag'
     with busy_loops(), Graph(tmp_path / 'logs', say=lambda m: None) as g:
         procs = start_closed_loop(g, run, bag, monitor, timeout=300)
         traj = g.start('sam-trajectory', '--ros-args', *_trajectory(run.sim_time, duration_s, hold_final=hold_final),
                        name='sam-trajectory', ready=r"trajectory '", timeout=300)  # imports beside busy loops
+        if stall_recorder_for:
+            start = monitor.sent().get(JOINTS, 0)
+            procs['record'].send_signal(signal.SIGSTOP)
+            try:
+                wait_for(lambda: monitor.sent().get(JOINTS, 0) >= start + stall_recorder_for, 300, interval=0.1,
+                         message=f'sam-sim to send {stall_recorder_for} joint states past {start}')
+            finally:
+                procs['record'].send_signal(signal.SIGCONT)
         if hold_final:
             traj.wait_for_output('holding the final pose', 600)
             sent = monitor.counted_window(LOOP_TOPICS)
@@ -159,6 +172,15 @@ def test_sim_time_graph_records_every_message_sent(tmp_path: Path, monitor: Moni
     assert report['/sam/arm/joint_states'].sent > 1000  # more than 2 s of simulation at 500 Hz
     _assert_every_message_decodes(bag)
     _assert_mcap_as_ros2_bag_writes_it(bag)
+
+
+def test_sim_time_graph_records_every_message_across_a_stopped_recorder(tmp_path: Path, monitor: Monitor) -> None:
+    """The recorder's process stopped (SIGSTOP) while the loop sends 2000 joint states (4 s of
+    simulation, 200 times the joint states' keep-last depth on the wall clock): the loop's keep-all
+    writers keep what it has not acknowledged, and the bag still holds every message sent."""
+    bag, sent = _record_the_graph(tmp_path, monitor, RunConfig('stalled', record=True), 6.0, stall_recorder_for=2000)
+    report = _assert_complete(bag, sent)
+    assert report[JOINTS].sent > 2000, report[JOINTS].line()
 
 
 def test_real_time_graph_counts_every_message_it_did_not_record(tmp_path: Path, monitor: Monitor) -> None:

@@ -139,9 +139,11 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
 
 
 def test_an_overflowing_queue_is_counted_as_lost(tmp_path, ros_context, spawn, entry):
-    """A subscription queue too shallow for a burst: what it overwrote is counted (sequence gaps)
+    """A best-effort subscription queue too shallow for a burst (a reliable topic is subscribed
+    keep-all, and loses only what its writer drops): what it overwrote is counted (sequence gaps)
     per topic, on /diagnostics, on stderr, in the bag's custom data and by sam_bags.info, and
     recorded + lost = sent."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
     from mcap.reader import make_reader
@@ -160,7 +162,7 @@ def test_an_overflowing_queue_is_counted_as_lost(tmp_path, ros_context, spawn, e
     ex.add_node(node)
     reports = _recorder_reports(node)
     try:
-        pub = node.create_publisher(Joy, '/joy', _reliable(n_sent))
+        pub = node.create_publisher(Joy, '/joy', QoSProfile(depth=n_sent, reliability=ReliabilityPolicy.BEST_EFFORT))
         spin_until(ex, lambda: pub.get_subscription_count() > 0, 30)
 
         def values() -> dict:

@@ -59,7 +59,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_node import NAMESPACE
 from sam_node.params import ParamSpec, ParamTable, coerce
 from sam_node.cli import quiet_after_shutdown, run_node
-from sam_node.sent import CountedPublisher, sent_values
+from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
 from sam_node.realtime import (
     MAX_PRIORITY,
@@ -156,9 +156,10 @@ class AdmittanceNode(Node):
         self._sim = bool(self.get_parameter('use_sim_time').value)
         self._inputs: deque[tuple[int, Any, Any]] = deque()  # sim time: (stamp [ns], apply, msg) in arrival order
         self._force_ns = -1  # stamp of the last force received [ns]
-        self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', COMMAND_QOS,
+        out_qos = lossless(COMMAND_QOS) if self._sim else COMMAND_QOS  # sim time: none dropped (sam_node.sent)
+        self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', out_qos,
                                              publisher_class=CountedPublisher)
-        self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', COMMAND_QOS,
+        self.pub_cmd = self.create_publisher(WinchCommand, 'winch/command', out_qos,
                                              publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fast path of sam_node.wire; both outputs are packed the same way

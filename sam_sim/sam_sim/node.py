@@ -113,7 +113,7 @@ from rosgraph_msgs.msg import Clock
 from sam_node import NAMESPACE
 from sam_node.cli import run_node
 from sam_node.params import ParamTable
-from sam_node.sent import CountedPublisher, sent_values
+from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
 from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
@@ -221,12 +221,15 @@ class SimNode(Stepping, Node):
         self._sync_every = 0
         self._progress = (0.0, 0.0)  # wall [s], sim [s] at the last progress line
 
-        best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         counted = {'publisher_class': CountedPublisher}  # their counts go on /diagnostics (sent = recorded)
-        self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', 10, **counted)
-        self.pub_imu = self.create_publisher(Imu, 'platform/imu', best_effort, **counted)
-        self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', 10, **counted)
-        self.pub_clock = self.create_publisher(Clock, '/clock', 10, **counted)
+        # lockstep: none dropped, a slow subscriber slows the run down (sam_node.sent); the IMU,
+        # best effort on the wall clock, is then reliable (best-effort subscribers still match)
+        out = lossless if self._lockstep else (lambda q: q)
+        imu_qos = lossless(1) if self._lockstep else QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.pub_joints = self.create_publisher(JointState, 'arm/joint_states', out(10), **counted)
+        self.pub_imu = self.create_publisher(Imu, 'platform/imu', imu_qos, **counted)
+        self.pub_gt = self.create_publisher(SimGroundTruth, 'sim/ground_truth', out(10), **counted)
+        self.pub_clock = self.create_publisher(Clock, '/clock', out(10), **counted)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fast path of sam_node.wire
         self.create_subscription(JointState, 'arm/effort_command', self._on_command_raw, 10, raw=True)

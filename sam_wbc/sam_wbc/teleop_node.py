@@ -83,7 +83,7 @@ from sam_node import NAMESPACE
 from sam_node.cli import run_node
 from sam_node.diagnostics import diagnostic
 from sam_node.params import ParamSpec, ParamTable, install_param_validation
-from sam_node.sent import CountedPublisher
+from sam_node.sent import CountedPublisher, lossless
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
@@ -300,8 +300,9 @@ class TeleopNode(Node):
         # reliable, keep-last 10 (the newest target is what counts); stamped mode: up to lead_s of
         # targets in flight, none may be dropped
         depth = int(self.lead_s * self.rate_hz) + 10 if self.stamped else 10
-        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, QoSProfile(
-            depth=depth, reliability=ReliabilityPolicy.RELIABLE), publisher_class=CountedPublisher)
+        qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, lossless(qos) if self.stamped else qos,
+                                         publisher_class=CountedPublisher)  # sim time: none dropped (sam_node.sent)
         self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         deep = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)  # stamped mode: none may be lost

@@ -69,7 +69,7 @@ from sam_node import NAMESPACE
 from sam_node.cli import run_node
 from sam_node.diagnostics import diagnostic
 from sam_node.params import ParamSpec, ParamTable, install_param_validation
-from sam_node.sent import CountedPublisher
+from sam_node.sent import CountedPublisher, lossless
 
 from sam_description import load_config
 from sam_msgs.msg import WbcState
@@ -173,7 +173,8 @@ class TrajectoryNode(Node):
         self._last_sample: Any = None
         # targets sent ahead are several in flight: all of them kept until delivered
         qos = QoSProfile(depth=int(self.lead_s * self.rate_hz) + 10, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, qos, publisher_class=CountedPublisher)
+        self.pub = self.create_publisher(PoseStamped, TARGET_TOPIC, lossless(qos) if self._sim else qos,
+                                         publisher_class=CountedPublisher)  # sim time: none dropped (sam_node.sent)
         self.target_topic = self.pub.topic_name
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # anchoring at a given time: every state in order (best effort keep-last-1 may skip the one

@@ -69,7 +69,7 @@ from sam_admittance.errors import AdmittanceError
 from sam_node import NAMESPACE
 from sam_node.cli import quiet_after_shutdown, run_node
 from sam_description.model import load_reduced_model, robot_description
-from sam_node.sent import CountedPublisher, sent_values
+from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
 from sam_node.realtime import make_node_realtime
 from sensor_msgs.msg import JointState
@@ -167,19 +167,23 @@ class WbcNode(Node):
         self._replayed: list[int] = []
         self._unmatched = 0
         self._replay_failed = 0
-        self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', COMMAND_QOS,
+        # sim time: targets sent ahead (a trajectory's lead) are several in flight, each for its step
+        sim = bool(self.get_parameter('use_sim_time').value) and p['trigger'] == 'joint_state'
+
+        def out(qos: QoSProfile) -> QoSProfile:  # sim time: none dropped (sam_node.sent)
+            return lossless(qos) if sim else qos
+
+        self.pub_effort = self.create_publisher(JointState, 'arm/effort_command', out(COMMAND_QOS),
                                                 publisher_class=CountedPublisher)
-        self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', FORCE_QOS,
+        self.pub_force = self.create_publisher(WrenchStamped, 'wbc/platform_force', out(FORCE_QOS),
                                                publisher_class=CountedPublisher)
-        self.pub_state = self.create_publisher(WbcState, 'wbc/state', STATE_QOS, publisher_class=CountedPublisher)
+        self.pub_state = self.create_publisher(WbcState, 'wbc/state', out(STATE_QOS), publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS,
                                                      publisher_class=CountedPublisher)
         self.pub_description.publish(String(data=robot_description('reduced')))
         # serialized: the fast path of sam_node.wire
         self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state_raw, SENSOR_QOS, raw=True)
-        # sim time: targets sent ahead (a trajectory's lead) are several in flight, each for its step
-        sim = bool(self.get_parameter('use_sim_time').value) and p['trigger'] == 'joint_state'
         self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target,
                                  QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE) if sim else COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)

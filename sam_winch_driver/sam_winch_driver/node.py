@@ -41,7 +41,7 @@ from sam_node import NAMESPACE
 from sam_node.cli import detach_time_source, quiet_after_shutdown, run_node
 from sam_node.params import ParamSpec, ParamTable
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
-from sam_node.sent import CountedPublisher, sent_values
+from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import RawInput, clock_ns
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -163,9 +163,10 @@ class WinchDriverNode(Node):
                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
             detach_time_source(self)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', reliable,
+        out_qos = lossless(reliable) if self.sim_clock is not None else reliable  # sim time: none dropped (sam_node.sent)
+        self.pub_joints = self.create_publisher(JointState, 'winch/joint_states', out_qos,
                                                 publisher_class=CountedPublisher)
-        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', reliable, publisher_class=CountedPublisher)
+        self.pub_status = self.create_publisher(WinchStatus, 'winch/status', out_qos, publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
         # serialized: the fast path of sam_node.wire
         self._cmd_in = RawInput(WinchCommand, 'length', 'velocity')

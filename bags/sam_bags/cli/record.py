@@ -83,7 +83,9 @@ class _Taker:
     The subscriptions are in a :class:`_PolledGroup`, which rclpy's executor never runs: no
     executor wake-up per message (a cycle of rclpy's executor costs several times more than a
     take, and a wake-up per message of a 500 Hz graph is most of a recorder's CPU). The
-    middleware's queues (depth ``--qos-depth``) hold the messages between two takes.
+    middleware's queues hold the messages between two takes: keep-all for a reliable topic (a
+    keep-all writer, as the graph's are on simulation time, then waits for the recorder instead
+    of dropping), keep-last ``--qos-depth`` for a best-effort one.
 
     Log times are the receive times the middleware stamps. On simulation time they are the
     ``/clock`` value current at that receipt: ``/clock`` is taken here too (raw, reliable) and
@@ -183,7 +185,7 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                status_s: float, quiet: bool, duration_s: float, out: Callable[[str], None]):
     from rclpy.callback_groups import CallbackGroup
     from rclpy.node import Node
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from ..ros import message_class, qos_from_dict, qos_to_dict
 
@@ -238,7 +240,8 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                 detach_time_source(self)
 
                 taker.clock_sub = self.create_subscription(
-                    Clock, '/clock', _ignore, QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE),
+                    Clock, '/clock', _ignore, QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=depth,
+                                                         reliability=ReliabilityPolicy.RELIABLE),
                     raw=True, callback_group=self.polled)
             from diagnostic_msgs.msg import DiagnosticArray
 
@@ -302,6 +305,10 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                 offered = tuple(qos_to_dict(p.qos_profile) for p in pubs)
                 adapted = adapted_profile(list(offered), depth=self.depth)
                 qos = qos_from_dict(adapted)
+                if qos.reliability == ReliabilityPolicy.RELIABLE:
+                    # keep-all: a sample this reader has not taken is not acknowledged to a
+                    # keep-all writer (the graph on simulation time), which keeps it and waits
+                    qos.history = HistoryPolicy.KEEP_ALL
                 self.sub_qos[name] = (adapted['reliability'], adapted['durability'])
                 sub = self.create_subscription(cls, name, _ignore, qos, raw=True, callback_group=self.polled)
                 self.subscribed[name] = sub
@@ -310,8 +317,9 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                 self.lost_events.append((tid, _message_lost_event(sub)))
                 taker.peers.append((tid, sub))
                 if not quiet:
+                    queue = 'keep all' if qos.history == HistoryPolicy.KEEP_ALL else f'depth {qos.depth}'
                     out(f'[sam-record] recording {name} [{msgtype}] ({qos.reliability.name.lower()}, '
-                        f'{qos.durability.name.lower()}, depth {qos.depth})')
+                        f'{qos.durability.name.lower()}, {queue})')
 
         def take_lost_events(self) -> None:
             """Add DDS's message-lost counts (polled: the event handlers of polled subscriptions
@@ -473,7 +481,8 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
     for t in recording.status().topics if rc == 0 else ():
         if t.total_lost:  # on stderr, --quiet or not
             print(f'[sam-record] WARNING: {t.name}: {t.total_lost} messages sent and not recorded '
-                  '(raise --qos-depth, or lower --batch-window)', file=sys.stderr)
+                  '(the publisher dropped them: a keep-last writer does not wait for a slow recorder; '
+                  'on a best-effort topic raise --qos-depth, or lower --batch-window)', file=sys.stderr)
     return rc
 
 
@@ -514,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help='split: new .mcap file after this many seconds')
     ap.add_argument('--discovery-interval', type=float, default=0.5, metavar='S',
                     help='poll the ROS graph for new topics this often [s] (default %(default)s)')
-    ap.add_argument('--qos-depth', type=int, default=1000, help='subscription queue depth (default %(default)s)')
+    ap.add_argument('--qos-depth', type=int, default=1000, help='keep-last depth of best-effort subscriptions; reliable ones keep all (default %(default)s)')
     ap.add_argument('--batch-window', type=float, default=DEFAULT_BATCH_WINDOW_S, metavar='S',
                     help='take every subscription\'s waiting messages this often [s], 0.001-0.1 (CPU vs the '
                          'middleware queues\' depth; receive times are unaffected; default %(default)s)')
