@@ -234,9 +234,11 @@ class Monitor:
 
     def wait_until_recorded(self, topics: list[str], timeout: float, *, recorder: str = 'sam_record',
                             dead: Callable[[], list[Any]] | None = None) -> None:
-        """Wait until ``topics`` (relative to the namespace) have publishers and every topic with a
+        """Wait until ``topics`` (relative to the namespace) have publishers, and every topic with a
         publisher under the namespace (what sam-record records by default) has a subscription of
-        node ``recorder``."""
+        node ``recorder`` that has matched each of them (as its ``/diagnostics`` reports)."""
+        import re
+
         ns = self.node.get_namespace().rstrip('/')
         need = {f'{ns}/{t}' for t in topics}
         node = self.node
@@ -249,12 +251,18 @@ class Monitor:
                          if name.startswith(ns + '/') and node.count_publishers(name) > 0}
             if not need <= published:
                 return False
-            return all(any(i.node_name == recorder for i in node.get_subscriptions_info_by_topic(name))
-                       for name in published)
+            if not all(any(i.node_name == recorder for i in node.get_subscriptions_info_by_topic(name))
+                       for name in published):
+                return False
+            report = self.diagnostic(f'{recorder}: bag recorder') or {}
 
-        wait_for(recorded, timeout, interval=0.1, message=f'{recorder} to subscribe to every topic of the graph')
-        # its subscriptions are in the graph; their matching with each publisher takes as long again
-        time.sleep(0.5)
+            def matched(name: str) -> int:
+                m = re.search(r'publishers (\d+)', str(report.get(name, '')))
+                return int(m.group(1)) if m else 0
+            return all(matched(name) >= node.count_publishers(name) for name in published)
+
+        wait_for(recorded, timeout, interval=0.1,
+                 message=f'{recorder} to subscribe to, and match, every publisher of the graph')
 
     def call_trigger(self, service: str, timeout: float) -> str:
         """Call a std_srvs/Trigger service (relative to the namespace); its message, or RuntimeError."""

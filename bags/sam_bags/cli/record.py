@@ -365,11 +365,14 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
                       'topics': len(self.subscribed), 'skipped_topics': len(self.skipped),
                       'incompatible_publishers': len(self.incompatible), 'messages_lost': st.lost,
                       'messages_logged_late': st.late}
-            # per topic: what was written, what waits for the writer, what was sent and not received
+            # per topic: what was written, what waits for the writer, what was sent and not received,
+            # and the publishers this subscription has matched
             for t in st.topics:
                 lost = f'{t.lost}' if t.counted else 'not counted (several publishers)'
+                sub = self.subscribed.get(t.name)
+                pubs = sub.get_publisher_count() if sub is not None else 0
                 values[t.name] = (f'written {t.written}, queued {t.queued}, lost {lost}, dds_lost {t.dds_lost}, '
-                                  f'sequence {t.sequence}')
+                                  f'sequence {t.sequence}, publishers {pubs}')
             d.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             arr = self._diag_type(status=[d])
             if self.sim_time:
