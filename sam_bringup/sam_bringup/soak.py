@@ -34,7 +34,7 @@ from sam_description import Rigging, SamConfig, load_config
 PEAK_SPEED = 0.25
 #: Amplitude of the commanded oscillation [m] along :data:`DIRECTION` (frame rigging).
 AMPLITUDE = 0.08
-#: Sideways and vertical: the cable rates reach ~0.25 m/s, the driver's profile limit.
+#: Sideways and vertical: the cable rates reach ~0.23 m/s, near the driver's 0.25 m/s profile limit.
 DIRECTION = np.array([0.0, 1.0, 2.0]) / math.sqrt(5.0)
 
 
