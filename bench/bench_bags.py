@@ -39,11 +39,6 @@ def _entry(name: str) -> Path:
     raise FileNotFoundError(msg)
 
 
-def _cpu_s(pid: int) -> float:
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
 def _recorder(tmp: Path, quick: bool) -> dict[str, dict]:
     import rclpy
     from rclpy.context import Context
@@ -51,6 +46,7 @@ def _recorder(tmp: Path, quick: bool) -> dict[str, dict]:
     from sam_bags.reader import Bag
     from sam_bags.cdr import decode_fields
     from sam_bags.msgdefs import typestore_from_definition
+    from sam_node.realtime import process_cpu_s
     from sam_node.testing import claim_ros_domain, wait_for
     from sensor_msgs.msg import JointState
 
@@ -76,7 +72,7 @@ def _recorder(tmp: Path, quick: bool) -> dict[str, dict]:
         for step, rate in enumerate(rates):
             n = int(rate * STEP_S)
             msg.header.stamp.sec = step
-            cpu0, t0 = _cpu_s(proc.pid), time.monotonic()
+            cpu0, t0 = process_cpu_s(proc.pid), time.monotonic()
             period = 1.0 / rate
             for k in range(n):
                 dt = t0 + k * period - time.monotonic()
@@ -87,7 +83,7 @@ def _recorder(tmp: Path, quick: bool) -> dict[str, dict]:
                     p.publish(msg)
             wall = time.monotonic() - t0
             if step == 0:
-                cpu_1khz = 100.0 * (_cpu_s(proc.pid) - cpu0) / wall
+                cpu_1khz = 100.0 * (process_cpu_s(proc.pid) - cpu0) / wall
             published.append(n)
             achieved.append(N_TOPICS * n / wall)
             time.sleep(1.5)  # drain before the next step

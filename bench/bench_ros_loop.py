@@ -15,7 +15,11 @@ cycles as the arm sees them. ``ros_loop_cycle_*_ms`` are the plant's too: the wa
 between the effort commands ``sam-sim`` received over the last 60 s (its ``command_interval_ms_*``),
 read right after the window.
 
-Both are measured twice: in the graph's default configuration (every process of the loop under
+``ros_loop_cpu_pct`` is the CPU time of the five loop processes (sam-can-hub, sam-sim,
+sam-winch-driver, sam-admittance, sam-wbc; not the recorder) over the window, % of one core,
+with each process's share in ``per_process``.
+
+All are measured twice: in the graph's default configuration (every process of the loop under
 SCHED_FIFO 20 where this user may use it, else normally scheduled) and (``_normal_sched`` keys) with
 every process normally scheduled. This process stays normally scheduled either way (its receive times
 include its own delays; a 12th SCHED_FIFO consumer would also push the loop's CPUs towards the
@@ -50,6 +54,7 @@ def _run(args, prio: int) -> dict[str, dict]:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
+    from sam_node.realtime import process_cpu_s
     from sam_node.testing import claim_ros_domain
     from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop
 
@@ -81,17 +86,20 @@ def _run(args, prio: int) -> dict[str, dict]:
     logs = Path(tempfile.mkdtemp(prefix='sam-bench-ros-loop-'))
     try:
         with Graph(logs, say=lambda m: None) as g:
-            start_closed_loop(g, RunConfig('bench', control_rate_hz=RATE_HZ, can_rate_hz=RATE_HZ,
-                                           realtime_priority=prio, sim_time=False), logs / 'bag', monitor)
+            procs = start_closed_loop(g, RunConfig('bench', control_rate_hz=RATE_HZ, can_rate_hz=RATE_HZ,
+                                                   realtime_priority=prio, sim_time=False), logs / 'bag', monitor)
             time.sleep(3.0)  # settle after start-up (the measured window starts after it)
+            loop = {name: p.pid for name, p in procs.items() if name != 'record'}
             with lock:
                 d0 = dict(diag)
+            cpu0, w0 = {k: process_cpu_s(pid) for k, pid in loop.items()}, time.monotonic()
             t_end = time.monotonic() + window_s
             while time.monotonic() < t_end:
                 dead = g.dead()
                 if dead:
                     raise RuntimeError(f'{dead[0].name} died during the measurement:\n{dead[0].output()[-2000:]}')
                 time.sleep(0.2)
+            cpu1, w1 = {k: process_cpu_s(pid) for k, pid in loop.items()}, time.monotonic()
             time.sleep(1.5)  # the sim's next 1 Hz diagnostics
             with lock:
                 d1 = dict(diag)
@@ -119,7 +127,10 @@ def _run(args, prio: int) -> dict[str, dict]:
             f'sim {steps} steps, {plant_missed} without a fresh command, '
             f'{overruns} overruns; command interval as sam-sim receives them: median {c50:.3f} ms, p99 {c99:.2f} ms, '
             f'max {cmax:.1f} ms; load average {os.getloadavg()[0]:.1f}')
+    per = {k: round(100.0 * (cpu1[k] - cpu0[k]) / (w1 - w0), 1) for k in loop}
     return {
+        'ros_loop_cpu_pct': {'value': sum(per.values()), 'unit': '% of one core', 'goal': 100.0, 'better': 'lower',
+                             'per_process': per, 'note': note},
         'ros_loop_cycle_median_ms': {'value': c50, 'unit': 'ms', 'goal': period_ms * 1.1, 'better': 'lower',
                                      'note': note},
         'ros_loop_cycle_p99_ms': {'value': c99, 'unit': 'ms', 'goal': 2 * period_ms, 'better': 'lower', 'note': note},

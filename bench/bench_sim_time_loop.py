@@ -22,16 +22,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU time of a process [s] (/proc; 0 if it is gone)."""
-    try:
-        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
 def run(args) -> dict[str, dict]:
+    from sam_node.realtime import process_cpu_s
     from sam_node.testing import claim_ros_domain
     from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop
 
@@ -49,14 +41,14 @@ def run(args) -> dict[str, dict]:
             procs = start_closed_loop(g, RunConfig('bench', record=False), None, monitor)
             time.sleep(2.0)  # after start-up (the enable sequence, the first references)
             pids = {name: p.pid for name, p in procs.items()}
-            c0 = {k: _cpu_s(pid) for k, pid in pids.items()}
+            c0 = {k: process_cpu_s(pid) for k, pid in pids.items()}
             w0, t0 = time.monotonic(), sim_t()
             time.sleep(window_s)
             dead = g.dead()
             if dead:
                 raise RuntimeError(f'{dead[0].name} died during the measurement:\n{dead[0].output()[-2000:]}')
             w1, t1 = time.monotonic(), sim_t()
-            c1 = {k: _cpu_s(pid) for k, pid in pids.items()}
+            c1 = {k: process_cpu_s(pid) for k, pid in pids.items()}
     finally:
         monitor.close()
     wall = w1 - w0

@@ -131,6 +131,8 @@ WHAT: dict[str, str] = {
     'analyze_10min_bag_s': '`sam-analyze` end to end on a 10-minute 1 kHz bag (6 topics)',
     'analyze_fk_samples_per_s': 'rigging FK of that bag\'s cable-length samples',
     'ros_loop_missed_pct': 'simulator steps without a fresh effort command (SCHED_FIFO)',
+    'ros_loop_cpu_pct': 'CPU of the five loop processes together at 500 Hz (per process in the note)',
+    'ros_loop_cpu_pct_normal_sched': 'the same, normally scheduled',
     'ros_loop_cycle_median_ms': 'interval between effort commands as `sam-sim` receives them, median',
     'ros_loop_cycle_p99_ms': 'interval between effort commands as `sam-sim` receives them, p99',
     'ros_loop_cycle_max_ms': 'interval between effort commands as `sam-sim` receives them, max',

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from sam_description import Rigging, SamConfig, load_config
+from sam_node.realtime import process_cpu_s
 
 #: Peak platform speed of the commanded oscillation [m/s] (sam_admittance's max_speed).
 PEAK_SPEED = 0.25
@@ -56,13 +57,6 @@ def gap_tolerant_peak_speed(cfg: SamConfig, margin: float = 0.8) -> tuple[float,
     ratio = max(float(np.abs(rig.ik_jacobian(x0 + y * DIRECTION) @ DIRECTION).max())
                 for y in np.linspace(-AMPLITUDE, AMPLITUDE, 41))
     return margin * cable_safe / ratio, ratio
-
-
-def clock_ticks(pid: int) -> float:
-    """CPU time (user + system) of process ``pid`` so far [s] (from /proc/PID/stat)."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 @dataclass
@@ -231,7 +225,7 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
                          'joint states and diagnostics')
         probe.start_motion()
         probe.spin_until(lambda: time.monotonic() - probe.t0 > 2.0, 10.0, 'ramp-in')
-        cpu0 = {p.name: clock_ticks(p.pid) for p in (hub, sim, drv)}
+        cpu0 = {p.name: process_cpu_s(p.pid) for p in (hub, sim, drv)}
         m0 = dict(probe.master_diag)
         js0, t0 = probe.joint_states, time.monotonic()
         steps0 = float(probe.sim_diag.get('sim_time_s', 'nan')) * rate_hz
@@ -254,7 +248,7 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
                          length_span_m=probe.l_max - probe.l_min)
         res.sync_cycles = int(probe.master_diag['cycles']) - int(m0['cycles'])
         res.sync_late = int(probe.master_diag['late_cycles']) - int(m0['late_cycles'])
-        res.cpu_percent = {p.name: 100.0 * (clock_ticks(p.pid) - cpu0[p.name]) / wall for p in (hub, sim, drv)}
+        res.cpu_percent = {p.name: 100.0 * (process_cpu_s(p.pid) - cpu0[p.name]) / wall for p in (hub, sim, drv)}
         steps = float(res.sim.get('sim_time_s', 'nan')) * rate_hz - steps0
         res.sim_cpu_per_step_us = 1e6 * res.cpu_percent['sam-sim'] / 100.0 * wall / steps if steps > 0 else math.nan
         res.sim_log = [ln for ln in sim.output().splitlines() if 'emulated drive' in ln or 'overrun' in ln][-12:]

@@ -189,6 +189,16 @@ def set_process_affinity(cpus: object, pid: int | None = None) -> str:
     return ''
 
 
+def process_cpu_s(pid: int | None = None) -> float:
+    """User + system CPU time of process ``pid`` (None: this one) so far [s], from /proc; 0 if it is gone."""
+    try:
+        with open(f'/proc/{pid if pid is not None else os.getpid()}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def process_affinity(pid: int | None = None) -> list[set[int]]:
     """The CPU mask of every thread of process ``pid`` (None: this one)."""
     out = []
