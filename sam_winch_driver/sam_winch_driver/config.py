@@ -42,6 +42,19 @@ class DriverConfig:
     #: 0 = sleep to the slot. The spin is CPU the driver spends every cycle (counted in its CPU
     #: figures); below ``MAX_SPIN_FRACTION`` of a period.
     sync_spin_s: float = 0.0
+    #: Automatic re-enables after a communication fault (heartbeat, TPDO silence, the drives' own
+    #: CAN heartbeat error 0x8130, the bus down) allowed per ``auto_recover_window_s``; 0 = every
+    #: fault waits for ``recover()``. A fault of any other kind (following error, overcurrent,
+    #: limit sensor, a reboot) always waits for ``recover()``.
+    auto_recover_max: int = 3
+    auto_recover_window_s: float = 60.0  #: the window of ``auto_recover_max`` [s]
+    #: A communication outage longer than this (from the fault to every drive answering again)
+    #: is not recovered automatically [s]
+    auto_recover_max_outage_s: float = 5.0
+    #: A command farther than ``max_rate`` x (time since the last accepted command) + this from
+    #: that command, while it is fresh (within ``command_timeout_s``), is rejected as a jump no
+    #: producer within the cable speed limit makes [m]; 0 = no such check
+    max_command_jump_m: float = 0.05
 
     @classmethod
     def from_sam_config(cls, cfg: SamConfig | None = None, **overrides: object) -> DriverConfig:
@@ -98,6 +111,16 @@ class DriverConfig:
         if not (math.isfinite(self.sync_spin_s) and 0.0 <= self.sync_spin_s <= spin_max):
             raise ConfigurationError('sync_spin_s', self.sync_spin_s,
                                      f'0 (sleep to the slot) .. {spin_max:g} s ({MAX_SPIN_FRACTION:g} of sync_period_s)')
+        if not 0 <= self.auto_recover_max <= 100:
+            raise ConfigurationError('auto_recover_max', self.auto_recover_max, '0 (off) .. 100 per window')
+        if not (math.isfinite(self.auto_recover_window_s) and 1.0 <= self.auto_recover_window_s <= 3600.0):
+            raise ConfigurationError('auto_recover_window_s', self.auto_recover_window_s, '1..3600 s')
+        if not (math.isfinite(self.auto_recover_max_outage_s)
+                and self.heartbeat_period_s <= self.auto_recover_max_outage_s <= 600.0):
+            raise ConfigurationError('auto_recover_max_outage_s', self.auto_recover_max_outage_s,
+                                     f'{self.heartbeat_period_s:g}..600 s (at least one heartbeat period)')
+        if not (math.isfinite(self.max_command_jump_m) and 0.0 <= self.max_command_jump_m <= 1.0):
+            raise ConfigurationError('max_command_jump_m', self.max_command_jump_m, '0 (no check) .. 1 m')
         if self.eds_path and not Path(self.eds_path).is_file():
             raise ConfigurationError('eds_path', self.eds_path, 'an existing EDS file, or empty')
         return self

@@ -86,16 +86,98 @@ class SyncCycle:
 
     def _drain(self, recv: Callable[[float], can.Message | None], dispatch: Callable[[can.Message], None]) -> None:
         """Hand every frame waiting on the bus to the dispatch (never blocks; at most DRAIN_MAX)."""
-        try:
-            for _ in range(self.DRAIN_MAX):
+        for _ in range(self.DRAIN_MAX):
+            try:
                 msg = recv(0.0)
-                if msg is None:
-                    return
-                dispatch(msg)
-        except Exception as exc:  # noqa: BLE001  # a broken bus: keep the SYNC schedule, say so (rate-limited)
-            self.receive_errors += 1
-            if self.receive_errors < 10 or self.receive_errors % 1000 == 0:
-                logger.error('receive failed (%d so far): %s', self.receive_errors, exc)
+            except Exception as exc:  # noqa: BLE001  # a broken bus: keep the SYNC schedule, say so (throttled)
+                self.receive_errors += 1
+                self._bus_failed('receive', exc)
+                return
+            self._recv_streak = 0
+            if msg is None:
+                return
+            dispatch(msg)
+
+    # ------------------------------------------------------------------ the bus itself
+    #: a failure of the bus is logged at once, then at most once per this period [s]
+    LOG_THROTTLE_S: float = 5.0
+    #: consecutive cycles whose frames all went out, without a failed receive, before a bus that
+    #: was down counts as up again
+    BUS_UP_CYCLES: int = 10
+    #: while the bus is down, ``reopen_bus`` is tried this often [s]
+    BUS_REOPEN_S: float = 1.0
+    #: failed sends (or receives) in a row that make the bus down
+    BUS_DOWN_FAILURES: int = 3
+
+    def _bus_failed(self, what: str, exc: BaseException) -> None:
+        """A send or receive failed (``what``: 'send', 'receive', 'reopen'); any thread.
+
+        ``BUS_DOWN_FAILURES`` failures of one direction in a row, without a success between
+        them, are the bus down (the peer gone, the interface down): the supervision then names
+        the bus as the fault, not each drive's lost heartbeat. A failure among successes (a
+        receive error now and then) is counted and logged only. Every line is throttled: the first
+        failure and the bus going down at once, then at most one line per ``LOG_THROTTLE_S``
+        with the count since, never a traceback.
+        """
+        now = time.monotonic()
+        with self._lock:
+            self.bus_errors += 1
+            self._bus_ok_cycles = 0
+            if what == 'receive':
+                self._recv_streak += 1
+                streak = self._recv_streak
+            else:
+                self._send_streak += 1
+                streak = self._send_streak
+            down_now = not self._bus_error and streak >= self.BUS_DOWN_FAILURES
+            if down_now:
+                self._bus_error = f'{what} failed: {type(exc).__name__}: {exc}'.rstrip(': ')
+                self._bus_down_at = now
+            elif now - self._bus_log_at < self.LOG_THROTTLE_S:
+                return
+            since = self.bus_errors - self._bus_failures_logged
+            self._bus_log_at, self._bus_failures_logged = now, self.bus_errors
+            down = self._bus_error
+        if down_now:
+            logger.error('CAN bus down: %s', down)
+        elif down:
+            logger.error('CAN bus still down after %.1f s (%d failed sends and receives in the last %g s; '
+                         'last: %s failed: %s: %s)', now - self._bus_down_at, since, self.LOG_THROTTLE_S, what,
+                         type(exc).__name__, exc)
+        else:
+            logger.error('CAN %s failed (%d failures in the last %g s): %s: %s', what, since, self.LOG_THROTTLE_S,
+                         type(exc).__name__, exc)
+
+    def _bus_sent(self) -> None:
+        """A cycle's frames all went out while the bus was down: after ``BUS_UP_CYCLES`` of them in a
+        row (no failed receive between) it is up again."""
+        self._bus_ok_cycles += 1
+        if self._bus_ok_cycles >= self.BUS_UP_CYCLES:
+            with self._lock:
+                down = time.monotonic() - self._bus_down_at
+                self._bus_error = ''
+            logger.warning('CAN bus up again after %.1f s down (%d failed sends and receives)', down, self.bus_errors)
+
+    def _reopen(self) -> None:
+        """The bus is down and ``reopen_bus`` is set: open a new bus in place of the old one (throttled)."""
+        now = time.monotonic()
+        net = self.network
+        if self.reopen_bus is None or net is None or now < self._bus_reopen_at:
+            return
+        self._bus_reopen_at = now + self.BUS_REOPEN_S
+        try:
+            new = self.reopen_bus()
+        except Exception as exc:  # noqa: BLE001  # the peer is still gone: try again later
+            self._bus_failed('reopen', exc)
+            return
+        old = net.bus
+        with net.send_lock:
+            net.bus = self.bus = new
+        try:
+            old.shutdown()
+        except Exception:  # noqa: BLE001, S110  # the old transport is dead: nothing to release
+            pass
+        logger.warning('CAN bus reopened (%s)', getattr(new, 'channel_info', new))
 
     def _stop_notifier(self) -> None:
         net = self.network
@@ -141,6 +223,9 @@ class SyncCycle:
         slot = clock() + period
         cpu_mark = cpu()
         while not self._stop.is_set():
+            if self._bus_error and self.reopen_bus is not None:
+                self._reopen()
+                recv = net.bus.recv
             # Sleep to the slot (to sync_spin_s before it; in steps of at most RECEIVE_POLL_S, each
             # followed by a drain, so that SDO answers etc. wait no longer than that at slow SYNC
             # rates), then take in everything that came since the last cycle: the TPDOs of the
@@ -292,7 +377,7 @@ class SyncCycle:
                     cw = CW_ENABLE_OPERATION
                     target = self._follow(i, d, cmd, t)
                 elif mode is Mode.ENABLING or mode is Mode.RECOVERING:
-                    if is_faulted(st) and mode is Mode.RECOVERING:
+                    if is_faulted(st) and (mode is Mode.RECOVERING or d.inherited_fault):
                         # Fault reset acts on the 0 -> 1 edge of bit 7: a few cycles low, then high.
                         d._reset_edge += 1
                         cw = CW_FAULT_RESET if d._reset_edge > self.FAULT_RESET_CYCLES else 0
@@ -326,15 +411,26 @@ class SyncCycle:
                     self._set_mode(Mode.HALTED)
                     self._transition_error = StateTransitionError('OPERATION ENABLED', stuck, self.ENABLE_TIMEOUT)
                     self._fault_message = str(self._transition_error)
-        with lock:  # one acquisition for the cycle's frames, back to back on the bus
-            for msg in msgs:
-                bus.send(msg)
-            bus.send(self._sync_msg)  # after the RPDOs: the drives apply this cycle's targets at it
-            # From the very first cycle: a drive's consumer (0x1016) only starts at the first heartbeat.
-            if self._cycle_count % self._hb_every == 0:
-                bus.send(self._hb_msg)
+        try:
+            with lock:  # one acquisition for the cycle's frames, back to back on the bus
+                for msg in msgs:
+                    bus.send(msg)
+                bus.send(self._sync_msg)  # after the RPDOs: the drives apply this cycle's targets at it
+                # From the very first cycle: a drive's consumer (0x1016) only starts at the first heartbeat.
+                if self._cycle_count % self._hb_every == 0:
+                    bus.send(self._hb_msg)
+        except Exception as exc:  # noqa: BLE001  # the bus is down: named by the supervision, logged throttled
+            self._bus_failed('send', exc)
+        else:
+            self._send_streak = 0
+            if self._bus_error:
+                self._bus_sent()
         self._cycle_count += 1
-        net.check()  # lock-stepped (canopen's notifier receives): re-raise its failure rather than run blind
+        notifier = net.notifier
+        if notifier is not None and notifier.exception is not None:
+            # lock-stepped (canopen's notifier receives): its failure is the bus's, not a crash
+            exc, notifier.exception = notifier.exception, None
+            self._bus_failed('receive', exc)
 
     def _follow(self, i: int, d: Drive, cmd: _Command | None, t: float) -> int:
         """Next target [inc] of drive i: the command (+ feed-forward) through the v/a-limited profile.

@@ -4,6 +4,7 @@ each drive's TPDOs (and canopen's EMCY callback) into its :class:`~.status.Drive
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 
 import can
@@ -40,6 +41,8 @@ class FrameDispatch(can.Listener):
         self._canopen = canopen.network.MessageListener(network)
         self.handlers: dict[int, Callable[[bytearray], None]] = {}  #: COB-ID -> payload handler
         self.errors = 0  #: frames a handler rejected
+        #: called with the exception when the notifier's receive fails (the driver's bus health)
+        self.on_bus_error: Callable[[Exception], None] | None = None
 
     def on_message_received(self, msg: can.Message) -> None:
         handler = self.handlers.get(msg.arbitration_id)
@@ -55,6 +58,18 @@ class FrameDispatch(can.Listener):
 
     # python-can's Notifier calls listener(msg): skip Listener.__call__'s extra frame
     __call__ = on_message_received
+
+    #: after a receive failure in canopen's notifier thread, wait this long before it receives again [s]
+    ERROR_PAUSE_S: float = 0.05
+
+    def on_error(self, exc: Exception) -> None:
+        """python-can's Notifier: its receive failed (the bus is down). Reported to ``on_bus_error``
+        (the driver's bus health: named and logged throttled), and the notifier goes on receiving
+        after ``ERROR_PAUSE_S``: a dead transport raises at once on every receive, and without the
+        pause its thread would spin."""
+        if self.on_bus_error is not None:
+            self.on_bus_error(exc)
+        time.sleep(self.ERROR_PAUSE_S)
 
     def stop(self) -> None:
         """Nothing to release (Listener interface)."""

@@ -55,7 +55,7 @@ from .cia402 import DriveState, decode_state, is_faulted
 from .config import DriverConfig, bus_load_of
 from .cycle import CyclicFrame, SyncCycle
 from .dispatch import FrameDispatch, Reception
-from .emcy import error_name
+from .emcy import CAN_HEARTBEAT, error_name
 from .errors import (
     BusLoadError,
     CommandError,
@@ -155,6 +155,29 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         self._power_off = False  # disable() while FAULTED
         self._closing = False  # _teardown(): the cycle thread does not hand reception back
         self.cycle_errors = 0
+        # supervision and automatic recovery (:mod:`.supervision`)
+        self._fault_time = -math.inf  #: when the latched fault latched (driver clock) [s]
+        self._fault_from = Mode.OFF  #: the mode the fault interrupted
+        self._healthy_since: float | None = None  #: every drive answering again since [s]
+        self._healthy_tpdo2: list[int] = []
+        self._auto_note = ''  #: why the latched fault is not recovered automatically (logged once)
+        self._auto_recovered: collections.deque[float] = collections.deque()  #: times of automatic recoveries
+        self.auto_recoveries = 0  #: automatic recoveries so far
+        # the bus itself (:meth:`_bus_failed`)
+        self._bus_error = ''  #: why the bus is down ('' = up)
+        self._bus_down_at = -math.inf  #: monotonic time the bus went down [s]
+        self._bus_log_at = -math.inf  #: monotonic time of the last bus log line [s]
+        self._bus_failures_logged = 0
+        self._bus_reopen_at = -math.inf
+        self._bus_ok_cycles = 0
+        self._send_streak = 0  #: failed sends in a row
+        self._recv_streak = 0  #: failed receives in a row
+        self.bus_errors = 0  #: sends and receives that failed
+        #: opens the bus again after it went down (the node's, for a transport whose peer can
+        #: come back, e.g. sam-can-hub); None: keep sending on the same bus until it works again
+        self.reopen_bus: Callable[[], can.BusABC] | None = None
+        self._hold_reason = ''  #: why commands are held (set by hold_commands), '' = none
+        self._last_accepted: tuple[np.ndarray, float] | None = None  #: (lengths [m], arrival [s]) of the last command
         self.receive_errors = 0  #: bus.recv failures in the cycle thread
         self._cmd_stream = False  #: simulated time: commands arrive one per period (the cycle waits for each)
         #: simulated time: the latest commands in arrival (= stamp) order; a cycle takes the newest
@@ -192,6 +215,7 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         net = canopen.Network(self.bus)
         net.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE
         self.dispatch = FrameDispatch(net)
+        self.dispatch.on_bus_error = lambda exc: self._bus_failed('receive', exc)
         net.listeners = [self.dispatch]  # instead of canopen's MessageListener, which it wraps
         net.connect()  # canopen's notifier thread receives until the cycle thread takes over
         self.network = net
@@ -252,15 +276,19 @@ class WinchDriver(SyncCycle, Reception, Supervision):
                     for d in self.drives if not d.fault):
                 time.sleep(0.01)
         self._supervising = False
-        for d in self.drives:
+        if self._bus_error:
+            logger.warning('the CAN bus is down (%s): the drives are not released (each stops by itself on the '
+                           "missing master's heartbeat)", self._bus_error)
+        for d in self.drives if not self._bus_error else ():
             if d.heartbeat.age(self._clock()) > self.config.heartbeat_timeout_s:
                 continue  # lost: nothing to release
             # Without this a drive would fault on a lost master heartbeat once we are gone.
             try:
                 SdoConfigurator(d.node).write(obj.CONSUMER_HEARTBEAT, 1, 0)
                 d.node.nmt.send_command(0x80)  # PRE-OPERATIONAL: no PDOs any more
-            except (WinchError, can.CanError) as exc:
-                logger.warning('node %d: could not release the drive cleanly: %s', d.node_id, exc)
+            except Exception as exc:  # noqa: BLE001  # SDO, bus or transport error: one line, go on
+                logger.warning('node %d: could not release the drive cleanly: %s: %s', d.node_id,
+                               type(exc).__name__, exc)
         self._teardown()
 
     def _teardown(self) -> None:
@@ -278,7 +306,10 @@ class WinchDriver(SyncCycle, Reception, Supervision):
             for node_id in list(net.nodes):
                 del net[node_id]  # unsubscribes SDO, heartbeat and EMCY callbacks
             if self._own_bus:
-                self.bus.shutdown()
+                try:
+                    self.bus.shutdown()
+                except Exception as exc:  # noqa: BLE001  # a dead transport: nothing left to close
+                    logger.warning('closing the CAN bus: %s: %s', type(exc).__name__, exc)
         with self._lock:
             self._set_mode(Mode.OFF)
 
@@ -315,12 +346,24 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         d.target = d.position
         d.statusword = sdo.read(obj.STATUSWORD)
         d.state = decode_state(d.statusword)
+        d.inherited_fault = False
         if is_faulted(d.state):
-            # A fault from before this master (e.g. the last one died: 0x8130): name it now;
-            # the supervision latches it and recover() resets it.
             d.error_code = sdo.read(obj.ERROR_CODE)
-            logger.error('node %d (%s) is in %s: %s (0x603F = 0x%04X); call recover', d.node_id, d.name,
-                         d.state.label, error_name(d.error_code), d.error_code)
+            d._reset_edge = 0
+            if d.error_code == CAN_HEARTBEAT and self._mode is Mode.OFF:
+                # At start-up: the previous master stopped sending heartbeats (killed, crashed)
+                # and the drive stopped itself, as 0x1016 asks. Nothing is wrong with the drive
+                # or this master: the enable sequence resets it (the target then starts at the
+                # measured position, as in every enable).
+                d.inherited_fault = True
+                logger.warning('node %d (%s) is in %s: %s (0x603F = 0x%04X) from before this master started '
+                               '(the previous one stopped sending heartbeats); the enable sequence resets it',
+                               d.node_id, d.name, d.state.label, error_name(d.error_code), d.error_code)
+            else:
+                # Any other fault from before this master: the supervision latches it and
+                # recover() resets it.
+                logger.error('node %d (%s) is in %s: %s (0x603F = 0x%04X); call recover', d.node_id, d.name,
+                             d.state.label, error_name(d.error_code), d.error_code)
 
     def _install_pdos(self, d: Drive) -> None:
         # The TPDO maps give the COB-IDs and the codec; reception is FrameDispatch's, not canopen's.
@@ -347,8 +390,18 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         simulated time the node passes the message's stamp (the step whose force produced it),
         so that the cycle uses the same command at the same period in every run.
 
-        Out-of-range lengths are clamped into the cable range and reported; NaN/Inf or a wrong
-        count raise :class:`CommandError` and the previous command stays in force.
+        Plausibility (the profile never exceeds ``max_rate`` and ``max_accel`` whatever the
+        command, so these guard against a broken or foreign producer):
+
+        - clamped and reported: lengths outside the cable range (into it); feed-forward rates
+          beyond ``max_rate`` (to it: the profile cannot go faster);
+        - rejected with :class:`CommandError`, the previous command staying in force: NaN/Inf,
+          a wrong count, a feed-forward rate beyond twice ``max_rate`` (no producer within the
+          cable speed limit sends it), and a jump: lengths (after the clamp) farther from the
+          last accepted command, while that one is fresh (``command_timeout_s``), than
+          ``max_rate`` x the time between them + ``max_command_jump_m``.
+
+        The acceleration a command implies is not checked: the profile limits it to ``max_accel``.
         """
         n = self._n
         l = np.asarray(lengths, dtype=float).reshape(-1)
@@ -361,30 +414,81 @@ class WinchDriver(SyncCycle, Reception, Supervision):
             raise CommandError(f'expected {n} cable rates (or none), got {v.shape[0]}')
         if not np.isfinite(v).all():
             raise CommandError(f'non-finite cable rates {v.tolist()} rejected; holding the last good command')
+        c = self.config
+        names = c.names
+        fast = np.abs(v) > 2.0 * c.max_rate
+        if fast.any():
+            parts = [f'{names[i]}: {v[i]:+.3f} m/s' for i in np.flatnonzero(fast)]
+            raise CommandError(f'implausible cable rates ({"; ".join(parts)}: beyond twice max_rate '
+                               f'{c.max_rate:g} m/s) rejected; holding the last good command')
         clamped, was = self.rigging.clamp(l)
-        message = ''
+        arrival = self._clock() if stamp is None else float(stamp)
+        last = self._last_accepted
+        if c.max_command_jump_m > 0 and last is not None and 0.0 <= arrival - last[1] <= c.command_timeout_s:
+            reach = c.max_rate * (arrival - last[1]) + c.max_command_jump_m
+            jump = np.abs(clamped - last[0])
+            if (jump > reach).any():
+                parts = [f'{names[i]}: {last[0][i]:.4f} m -> {clamped[i]:.4f} m' for i in np.flatnonzero(jump > reach)]
+                raise CommandError(f'implausible jump of the cable lengths ({"; ".join(parts)}; more than '
+                                   f'{reach:.3f} m = max_rate x {arrival - last[1]:.3f} s + max_command_jump_m '
+                                   f'{c.max_command_jump_m:g} m) rejected; holding the last good command')
+        notes = []
         if was.any():
-            parts = [f'{self.config.names[i]}: {l[i]:.4f} m -> {clamped[i]:.4f} m'
-                     for i in np.flatnonzero(was)]
-            message = (f'command outside the cable range [{self.rigging.length_min}, {self.rigging.length_max}] m '
-                       f'clamped ({"; ".join(parts)})')
+            parts = [f'{names[i]}: {l[i]:.4f} m -> {clamped[i]:.4f} m' for i in np.flatnonzero(was)]
+            notes.append(f'command outside the cable range [{self.rigging.length_min}, {self.rigging.length_max}] m '
+                         f'clamped ({"; ".join(parts)})')
             v = np.where(was, 0.0, v)  # no feed-forward beyond the range
+        over = np.abs(v) > c.max_rate
+        if over.any():
+            parts = [f'{names[i]}: {v[i]:+.3f} m/s' for i in np.flatnonzero(over)]
+            notes.append(f'cable rates beyond max_rate {c.max_rate:g} m/s clamped ({"; ".join(parts)})')
+            v = np.clip(v, -c.max_rate, c.max_rate)
+        message = '; '.join(notes)
+        self._last_accepted = (clamped, arrival)
         inc = self.rigging.lengths_to_increments(clamped)
         rates = self.rigging.rates_to_increments(v)
-        cmd = _Command(tuple(int(x) for x in inc), tuple(float(x) for x in rates),
-                       self._clock() if stamp is None else float(stamp))
+        cmd = _Command(tuple(int(x) for x in inc), tuple(float(x) for x in rates), arrival)
         sc = self._sim_clock
         with self._lock:
             if sc is None:  # on simulated time the cycle picks the command of its period
                 self._command = cmd
-            self._clamped = was
+            self._clamped = was | over
             self._command_note = message
+            self._hold_reason = ''
         if sc is not None:
             with sc.cv:
                 self._sim_cmds.append(cmd)
                 self._cmd_stream = True
                 sc.cv.notify_all()
         return CommandResult(clamped, was, message)
+
+    def hold_commands(self, reason: str) -> None:
+        """Stop following the commands now, as on a command timeout: the profile brakes to a stop
+        and holds until the next :meth:`command` (any thread).
+
+        For commands the caller refuses (e.g. two writers on the command topic): ``reason`` is
+        shown in the status message meanwhile. On simulated time the cycle no longer waits for
+        the command of each period.
+        """
+        sc = self._sim_clock
+        with self._lock:
+            self._command = None
+            self._hold_reason = reason
+            self._last_accepted = None
+        if sc is not None:
+            with sc.cv:
+                self._sim_cmds.clear()
+                self._cmd_stream = False
+                sc.cv.notify_all()
+
+    def now(self) -> float:
+        """The driver's clock [s] (monotonic, or the simulated clock)."""
+        return self._clock()
+
+    @property
+    def bus_error(self) -> str:
+        """Why the CAN bus is down ('' = up)."""
+        return self._bus_error
 
     def enable(self, *, wait: bool = True, timeout: float | None = None) -> None:
         """Bring every drive to OPERATION ENABLED (targets = actual positions: no jump).
@@ -458,9 +562,11 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         with self._lock:
             for d in self.drives:
                 d.fault = ''
+                d.fault_comm = False
                 d.error_code = 0
                 d._reset_edge = 0
             self._fault_message = ''
+            self._auto_note = ''
             self._set_mode(Mode.RECOVERING, timeout or self.ENABLE_TIMEOUT)
         self._wait_mode(Mode.ENABLED, 'OPERATION ENABLED after recovery', (timeout or self.ENABLE_TIMEOUT) + 1.0)
 
@@ -504,6 +610,8 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         with self._lock:
             mode, cmd, cycles = self._mode, self._command, self._cycle_count
             fault_message, command_note, enabled_at = self._fault_message, self._command_note, self._enabled_at
+            hold_reason = self._hold_reason
+            inherited = [(d.name, d.error_code) for d in self.drives if d.inherited_fault]
             clamped = self._clamped.copy()
             k_new, k_old = (cycles - 1) % w, cycles % w
             raw = [(d, d.heartbeat.state, d.heartbeat.age(t), d.state, d.statusword, d.error_code, d.position,
@@ -529,6 +637,8 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         notes = []
         if mode is Mode.FAULTED:
             notes.append(fault_message)
+        elif mode is Mode.ENABLED and stale and hold_reason:
+            notes.append(f'holding position: {hold_reason}')
         elif mode is Mode.ENABLED and stale:
             notes.append('holding position: no command received' if cmd is None or cmd.stamp < enabled_at
                          else f'holding position: no command within command_timeout_s '
@@ -537,6 +647,9 @@ class WinchDriver(SyncCycle, Reception, Supervision):
             notes.append('halted' + (f': {fault_message}' if fault_message else ''))
         elif mode is not Mode.ENABLED:
             notes.append(f'drives {mode.value}')
+        for name, code in inherited:
+            notes.append(f'{name} in FAULT from before this master started ({error_name(code)}, 0x{code:04X}): '
+                         'reset by the enable sequence')
         if command_note and cmd is not None and not stale:
             notes.append(command_note)
         for s in drives:

@@ -36,6 +36,13 @@ EPOS4_ERRORS: dict[int, str] = {
     0xFF02: 'watchdog',
 }
 
+#: The drive's error when it misses the master's heartbeat (its 0x1016 consumer timed out).
+CAN_HEARTBEAT = 0x8130
+#: Errors of the communication, not of the drive or the winch: a stall or an outage of the bus
+#: raises them, and a drive that answers again may be reset and re-enabled without a human
+#: (heartbeat, CAN passive, bus off, RPDO timeout). Every other code waits for ``recover()``.
+COMMUNICATION_ERRORS = frozenset({CAN_HEARTBEAT, 0x8120, 0x81FD, 0x8250})
+
 #: CiA 301 Table 21: error code classes (high byte, then high nibble).
 _CLASSES: tuple[tuple[int, int, str], ...] = (
     (0xFF00, 0x0000, 'error reset / no error'),

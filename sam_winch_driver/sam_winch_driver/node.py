@@ -39,6 +39,7 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sam_node import NAMESPACE
 from sam_node.cli import detach_time_source, quiet_after_shutdown, run_node
+from sam_node.ownership import SingleWriter, sequence_number
 from sam_node.params import ParamSpec, ParamTable
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_node.sent import CountedPublisher, lossless, sent_values
@@ -127,6 +128,17 @@ class WinchDriverNode(Node):
                       'driver runs (/dev/cpu_dma_latency, needs write access); 0 = no deep idle; -1 = no request',
                       range=(-1, 2_000_000_000)),
             _spec('eds_path', '', 'vendor EDS of the drives; empty = built-in EPOS4 object subset'),
+            _spec('auto_recover_max', d.auto_recover_max, 'automatic re-enables after a communication fault '
+                      '(heartbeat, TPDO silence, 0x8130, the bus down) per auto_recover_window_s; 0 = every fault '
+                      'waits for ~/recover; never after any other fault', range=(0, 100)),
+            _spec('auto_recover_window_s', d.auto_recover_window_s, 'the window of auto_recover_max [s]',
+                      range=(1.0, 3600.0)),
+            _spec('auto_recover_max_outage_s', d.auto_recover_max_outage_s, 'a communication outage longer '
+                      'than this [s] (from the fault to every drive answering) waits for ~/recover',
+                      range=(0.01, 600.0)),
+            _spec('max_command_jump_m', d.max_command_jump_m, 'a command farther than max_rate x (time since '
+                      'the last one) + this [m] from the last accepted one (within command_timeout_s) is '
+                      'rejected; 0 = no check', range=(0.0, 1.0)),
         ])
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -149,7 +161,10 @@ class WinchDriverNode(Node):
             command_timeout_s=v['command_timeout_s'], max_bus_load=v['max_bus_load'],
             tpdo2_divider=v['tpdo2_divider'], max_rate=v['max_rate'], max_accel=v['max_accel'],
             realtime_priority=v['realtime_priority'], sync_spin_s=v['sync_spin_s'],
-            eds_path=v['eds_path']).validate()
+            eds_path=v['eds_path'], auto_recover_max=v['auto_recover_max'],
+            auto_recover_window_s=v['auto_recover_window_s'],
+            auto_recover_max_outage_s=v['auto_recover_max_outage_s'],
+            max_command_jump_m=v['max_command_jump_m']).validate()
         self.names = self.config.names
 
         #: on simulated time (use_sim_time): the cycle's clock, set from /clock
@@ -172,9 +187,12 @@ class WinchDriverNode(Node):
         self._cmd_in = RawInput(WinchCommand, 'length', 'velocity')
         # on simulated time every command counts (the cycle takes the one of its period): a queue,
         # not the newest only
-        self.create_subscription(WinchCommand, 'winch/command', self._on_command_raw,
-                                 QoSProfile(depth=16 if self.sim_clock is not None else 1,
-                                            reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        self._cmd_sub = self.create_subscription(WinchCommand, 'winch/command', self._on_command_raw,
+                                                 QoSProfile(depth=16 if self.sim_clock is not None else 1,
+                                                            reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        #: one writer on winch/command (sam_node.ownership); its clock is the driver's (set below)
+        self._writer = SingleWriter(self.resolve_topic_name('winch/command'), now=lambda: self.driver.now())
+        self.commands_rejected = 0  #: commands rejected as invalid or implausible
         # Services may block (recover reboots drives): their own group, so publishing goes on.
         services = MutuallyExclusiveCallbackGroup()
         for name, fn in (('~/enable', self._enable), ('~/disable', self._disable),
@@ -184,6 +202,9 @@ class WinchDriverNode(Node):
         channel = v['channel']
         self.driver = WinchDriver(self.config, bus if bus is not None else open_bus(iface, channel, self.config.bitrate),
                                   own_bus=bus is None, sim_clock=self.sim_clock)
+        if bus is None and iface == 'remote':
+            # the hub's websocket is dead once the hub is gone: a new connection, once it is back
+            self.driver.reopen_bus = lambda: open_bus(iface, channel, self.config.bitrate)
         self.get_logger().info(f'CAN {iface}:{channel}, drives {list(ids)}, SYNC {1e3 * self.config.sync_period_s:g} ms, '
                                f'computed bus load {100 * self.driver.bus_load.load:.1f} % '
                                f'(max {100 * self.config.max_bus_load:.0f} %)')
@@ -231,7 +252,9 @@ class WinchDriverNode(Node):
             self.sim_clock.set(t * 1e-9)  # type: ignore[union-attr]
 
     @quiet_after_shutdown
-    def _on_command_raw(self, raw: bytes) -> None:
+    def _on_command_raw(self, raw: bytes, info: object) -> None:
+        if not self._writer_ok(info):
+            return
         cmd = self._cmd_in
         v = cmd.unpack(raw)
         if v is None:  # the first command, or other lengths: rclpy (the driver checks every command)
@@ -246,12 +269,29 @@ class WinchDriverNode(Node):
     def _on_command(self, msg: WinchCommand) -> None:
         self._command(list(msg.length), list(msg.velocity), msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
 
+    def _writer_ok(self, info: object) -> bool:
+        """The writer check of winch/command (sam_node.ownership): False while two writers send;
+        the driver then holds, as on a command timeout."""
+        w = self._writer
+        seen = w.writers_seen
+        if w.accept(sequence_number(info)):
+            if w.writers_seen > seen > 0:
+                self.get_logger().warning(f'{w.topic}: a new writer (sam-admittance restarted?); a second one '
+                                          'sending would be refused')
+            return True
+        why = w.describe(self._cmd_sub.get_publisher_count())
+        self.driver.hold_commands(f'{why} (commands refused)')
+        self.get_logger().error(f'{why}: winch command refused, holding position', throttle_duration_sec=1.0)
+        return False
+
     def _command(self, lengths: list[float], rates: list[float], stamp: float) -> None:
         try:
             # on simulated time the message's stamp (the step it answers), else the time of arrival
             r = self.driver.command(lengths, rates, stamp if self.sim_clock is not None else None)
         except CommandError as exc:
-            self.get_logger().error(f'winch command rejected: {exc}', throttle_duration_sec=1.0)
+            self.commands_rejected += 1
+            self.get_logger().error(f'winch command rejected ({self.commands_rejected} so far): {exc}',
+                                    throttle_duration_sec=1.0)
             return
         if r.message:
             self.get_logger().warning(r.message, throttle_duration_sec=1.0)
@@ -264,6 +304,10 @@ class WinchDriverNode(Node):
             except WinchError as exc:
                 response.success, response.message = False, str(exc)
                 self.get_logger().error(str(exc))
+            except Exception as exc:  # noqa: BLE001  # e.g. the bus down under an SDO transfer: one line
+                response.success, response.message = False, f'{type(exc).__name__}: {exc}'
+                self.get_logger().error(f'{response.message}' + (f' (CAN bus down: {self.driver.bus_error})'
+                                                                 if self.driver.bus_error else ''))
             return response
 
         return cb
@@ -363,6 +407,8 @@ class WinchDriverNode(Node):
             s = DiagnosticStatus(name=f'{self.get_name()}: {d.name}', hardware_id=f'canopen node {d.node_id}')
             if d.fault:
                 s.level, s.message = error, d.fault
+            elif d.state is DriveState.FAULT:
+                s.level, s.message = warn, f'{d.state.label}: {d.error_name}' if d.error_name else d.state.label
             elif d.state is not DriveState.OPERATION_ENABLED:
                 s.level, s.message = (warn if st.mode is Mode.ENABLED else ok), d.state.label
             elif d.limit_negative or d.limit_positive:
@@ -377,12 +423,24 @@ class WinchDriverNode(Node):
                 ('heartbeat_age_s', f'{d.heartbeat_age:.3f}' if math.isfinite(d.heartbeat_age) else 'never'))]
             arr.status.append(s)
         bus = DiagnosticStatus(name=f'{self.get_name()}: CANopen master', hardware_id='can')
-        level = error if st.mode is Mode.FAULTED else warn if st.holding and st.mode is Mode.ENABLED else ok
+        w = self._writer
+        conflict = w.in_conflict
+        bus_error = self.driver.bus_error
+        level = error if st.mode is Mode.FAULTED or conflict or bus_error else \
+            warn if st.holding and st.mode is Mode.ENABLED else ok
         bus.level = level
         bus.message = st.message or st.mode.value
+        if bus_error and 'CAN bus down' not in bus.message:
+            bus.message = f'CAN bus down ({bus_error}); {bus.message}'
+        if conflict and w.topic not in bus.message:
+            bus.message = f'{w.describe(self._cmd_sub.get_publisher_count())}; {bus.message}'
         bus.values = [KeyValue(key=k, value=v) for k, v in (
             ('mode', st.mode.value), ('bus_load_pct', f'{100 * st.bus_load:.1f}'), ('cycles', str(st.cycles)),
-            ('late_cycles', str(st.late_cycles)), ('sync_period_s', f'{self.config.sync_period_s:g}'))]
+            ('late_cycles', str(st.late_cycles)), ('sync_period_s', f'{self.config.sync_period_s:g}'),
+            ('can_bus', f'down: {bus_error}' if bus_error else 'up'), ('can_bus_errors', str(self.driver.bus_errors)),
+            ('auto_recoveries', str(self.driver.auto_recoveries)), ('commands_rejected', str(self.commands_rejected)),
+            (f'{w.topic} publishers', str(self._cmd_sub.get_publisher_count())),
+            *w.values().items())]
         bus.values += sent_values(self)
         arr.status.append(bus)
         return arr

@@ -49,6 +49,13 @@ class Drive:
     ramp_v: float = 0.0  #: target profile velocity [inc/s]
     controlword: int = 0  #: last controlword sent
     fault: str = ''  #: latched reason this drive stopped the system, '' = none
+    #: the latched fault is a communication one (heartbeat, TPDO1 silence, 0x8130, the bus down):
+    #: the kind the driver may recover from by itself (``DriverConfig.auto_recover_max``)
+    fault_comm: bool = False
+    #: in FAULT with 0x8130 (CAN heartbeat) since before this master started: the previous master
+    #: stopped sending heartbeats (killed, crashed). Not a fault of this master; the enable
+    #: sequence resets it
+    inherited_fault: bool = False
     error_code: int = 0  #: last EMCY code (0 = none since the last recovery)
     emcy_log: list[Emergency] = field(default_factory=list)
     _reset_edge: int = 0  #: fault reset: cycles spent in the bit-7-low phase

@@ -278,21 +278,43 @@ def test_refuses_to_start_above_the_bus_budget(channel: str, drives: ScriptedDri
     assert not drives.frames  # nothing was sent
 
 
-def test_a_drive_faulted_before_start_is_named_and_recovered(channel: str, drives: ScriptedDrives) -> None:
-    # e.g. the previous master died: the drive's heartbeat consumer faulted it (0x8130)
+def test_a_drive_faulted_before_start_by_another_fault_is_named_and_needs_recover(channel: str,
+                                                                                   drives: ScriptedDrives) -> None:
     drives.nodes[1].state = 'FAULT'
-    drives.nodes[1].values[(0x603F, 0)] = 0x8130
+    drives.nodes[1].values[(0x603F, 0)] = 0x8611
     d = make_driver(channel)
     d.start()
     try:
         wait_for(lambda: d.mode is Mode.FAULTED, 2, message='pre-existing fault latched')
         st = d.status()
-        assert st.drives[0].error_code == 0x8130 and st.drives[0].error_name == 'CAN heartbeat / life guard error'
-        assert 'winch_1 (node 1): FAULT: CAN heartbeat / life guard error' in st.message
+        assert st.drives[0].error_code == 0x8611 and st.drives[0].error_name == 'following error'
+        assert 'winch_1 (node 1): FAULT: following error' in st.message
         with pytest.raises(DriverStateError, match='recover'):
             d.enable()
         d.recover()
         assert d.status().enabled and drives.nodes[1].state == 'OPERATION ENABLED'
+    finally:
+        d.stop()
+
+
+def test_a_heartbeat_fault_from_before_start_is_reset_by_enable(channel: str, drives: ScriptedDrives) -> None:
+    """The previous master died: the drive's heartbeat consumer faulted it (0x8130). Not a fault of
+    this master: named in the status, not latched, and reset by the enable sequence."""
+    drives.nodes[1].state = 'FAULT'
+    drives.nodes[1].values[(0x603F, 0)] = 0x8130
+    d = make_driver(channel)
+    d.start()
+    try:
+        wait_for(lambda: d.status().cycles > 20, 2, message='cycles')
+        st = d.status()
+        assert d.mode is Mode.DISABLED and not st.drives[0].fault
+        assert 'winch_1 in FAULT from before this master started (CAN heartbeat / life guard error, 0x8130)' \
+            in st.message
+        d.enable()
+        st = d.status()
+        assert st.enabled and drives.nodes[1].state == 'OPERATION ENABLED' and 'FAULT' not in st.message
+        assert 0x80 in drives.nodes[1].controlwords  # the fault reset edge
+        assert st.drives[0].position_target == drives.nodes[1].position  # no jump
     finally:
         d.stop()
 
