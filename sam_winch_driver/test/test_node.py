@@ -138,3 +138,72 @@ def test_invalid_parameters_stop_the_node_naming_them(ros_context: Any) -> None:
     with pytest.raises(ConfigurationError, match='node_ids'):
         WinchDriverNode(context=ros_context, parameter_overrides=[
             Parameter('interface', value='virtual'), Parameter('node_ids', value=[1, 2, 2])])
+
+
+def test_a_second_writer_on_winch_command_is_refused_and_implausible_commands_rejected(
+        setup: tuple[Any, Any, Any, ScriptedDrives]) -> None:
+    """Two writers sending on winch/command: every command refused (the driver holds, as on a command
+    timeout), ERROR on /diagnostics with the publisher count, until one has sent alone for the
+    window. A jump no producer within the cable speed limit makes, or a rate beyond twice it, is
+    rejected and counted; the last good command is held."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from std_srvs.srv import Trigger
+
+    from sam_msgs.msg import WinchCommand, WinchStatus
+
+    node, peer, ex, drives = setup
+    status: list[WinchStatus] = []
+    diag: list[DiagnosticArray] = []
+    peer.create_subscription(WinchStatus, 'winch/status', status.append, 10)
+    peer.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 10)
+    first = peer.create_publisher(WinchCommand, 'winch/command', 10)
+    second = peer.create_publisher(WinchCommand, 'winch/command', 10)
+    enable = peer.create_client(Trigger, '/sam/sam_winch_driver/enable')
+    spin_until(ex, lambda: status and node._cmd_sub.get_publisher_count() == 2, 10, message='both publishers matched')
+    assert call(ex, enable).success
+    rig = node.driver.rigging
+    here = rig.increments_to_lengths([float(n.position) for n in drives.nodes.values()])
+    goal = [float(x) + 0.01 for x in here]
+
+    def at(lengths: list[float]) -> bool:
+        return [n.position for n in drives.nodes.values()] == rig.lengths_to_increments(lengths).tolist()
+
+    spin_until(ex, lambda: (first.publish(WinchCommand(length=goal)), at(goal))[1], 10, message='first goal')
+
+    # implausible: a 0.2 m jump within the stream, a rate of 1 m/s; neither applied
+    far = [x + 0.2 for x in goal]
+    for bad in (WinchCommand(length=far), WinchCommand(length=goal, velocity=[1.0, 0.0, 0.0])):
+        rejected = node.commands_rejected
+        first.publish(bad)  # one at a time: the subscription keeps the newest command only
+        spin_until(ex, lambda n=rejected: node.commands_rejected > n, 5, message='implausible command rejected')
+        first.publish(WinchCommand(length=goal))
+        spin_until(ex, lambda: node.driver.status().message == '', 5, message='the good command again')
+        assert at(goal)
+
+    # a second writer sending: refused, the driver holds, diagnostics ERROR with the publisher count
+    other = [x - 0.005 for x in goal]
+
+    def conflict() -> bool:
+        first.publish(WinchCommand(length=other))
+        second.publish(WinchCommand(length=other))
+        return node._writer.in_conflict and 'two writers are sending' in status[-1].message
+
+    spin_until(ex, conflict, 10, message='conflict on winch/status')
+    assert '(2 publishers in the graph)' in status[-1].message and status[-1].holding
+
+    def conflict_on_diagnostics() -> bool:
+        first.publish(WinchCommand(length=other))
+        second.publish(WinchCommand(length=other))
+        master = [s for s in diag[-1].status if s.name.endswith('CANopen master')] if diag else []
+        return bool(master) and master[0].level == DiagnosticStatus.ERROR and 'two writers' in master[0].message
+
+    spin_until(ex, conflict_on_diagnostics, 10, message='conflict on /diagnostics')
+    master = next(s for s in diag[-1].status if s.name.endswith('CANopen master'))
+    values = {kv.key: kv.value for kv in master.values}
+    assert values['/sam/winch/command publishers'] == '2' and values['/sam/winch/command writer conflict'] == 'true'
+    assert not at(other) and node._writer.refused > 0
+
+    # one writer alone for the window: followed again
+    spin_until(ex, lambda: (first.publish(WinchCommand(length=other)), at(other))[1], 10,
+               message='the one writer followed again')
+    assert not node._writer.in_conflict
