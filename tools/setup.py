@@ -2,14 +2,15 @@
 """One-command, idempotent setup of the SAM workspace (``make setup``).
 
 Creates ``.venv`` with this machine's Python 3.11, installs the pinned dependencies
-(``requirements.txt`` constrained by ``requirements.lock``), builds the ``sam_msgs``
-interface package with plain CMake into the venv prefix (which is itself an ament prefix),
+(``requirements.txt`` constrained by ``requirements.lock``), builds the interface packages
+``sam_msgs`` and ``tf2_msgs`` (``TFMessage``, the type of ``/tf``, of which no wheel exists) with
+plain CMake into the venv prefix (which is itself an ament prefix),
 installs every ament_python package editable, and ends with a self-check: ``import rclpy``
 and one ``sam_msgs`` message sent from one process to another.
 
 Every step is skipped when the content hash of its inputs matches the stamp left by its
 last successful run, so a second run with nothing changed takes seconds, and a changed
-``.msg`` file triggers a rebuild of ``sam_msgs`` only.
+``.msg`` file triggers a rebuild of its own package only.
 
 Run with any Python 3.11: ``python3 tools/setup.py [--force] [--skip-check]``.
 """
@@ -32,7 +33,7 @@ STAMPS = VENV / '.sam-stamps'
 BUILD = ROOT / 'build'
 
 #: ament_cmake packages built with CMake, in dependency order.
-CMAKE_PACKAGES = ['sam_msgs']
+CMAKE_PACKAGES = ['sam_msgs', 'tf2_msgs']
 
 #: Absolute paths of the wheel build machine baked into the wheels' exported CMake targets.
 WHEEL_PY_INCLUDE = '/opt/python/cp311-cp311/include/python3.11'
@@ -273,7 +274,7 @@ def self_check() -> None:
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    chk = subprocess.run([str(VPY), '-c', 'import rclpy, sam_msgs.msg, pinocchio, canopen, rosbags, mcap'],
+    chk = subprocess.run([str(VPY), '-c', 'import rclpy, sam_msgs.msg, tf2_msgs.msg, pinocchio, canopen, rosbags, mcap'],
                          env=env, capture_output=True, text=True, check=False)
     if chk.returncode != 0:
         fail('import check failed:\n' + chk.stderr)
