@@ -22,10 +22,12 @@ With ``auto_enable`` the drives are enabled in the first cycles (not awaited at 
 
 from __future__ import annotations
 
+import inspect
 import math
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -72,6 +74,24 @@ def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
                 'remote': ' (is sam-can-hub running? it prints the URL to use)'}.get(interface, '')
         msg = f'cannot open CAN {interface} channel {channel!r}: {exc}{hint}'
         raise BusOpenError(msg) from exc
+
+
+def with_message_info(callback: Callable[[Any, Any], None]) -> Callable[..., None]:
+    """``callback(message, info)`` as a subscription callback that gets the ``MessageInfo`` under
+    every executor.
+
+    rclpy passes the ``MessageInfo`` (a raw subscription's too) to a callback whose signature
+    takes two arguments. Its Python executors then call it with two; rclpy 7.1's C++
+    ``EventsExecutor``, which the node spins in, with one tuple ``(message, info)``. This takes both.
+    """
+
+    def call(*args: Any) -> None:
+        return callback(*args[0]) if len(args) == 1 else callback(*args)
+
+    two = inspect.Parameter.POSITIONAL_ONLY
+    call.__signature__ = inspect.Signature([inspect.Parameter('message', two),  # type: ignore[attr-defined]
+                                            inspect.Parameter('info', two)])
+    return call
 
 
 def _spec(name: str, default: object, description: str, *, range: tuple[float, float] | None = None) -> ParamSpec:
@@ -187,7 +207,7 @@ class WinchDriverNode(Node):
         self._cmd_in = RawInput(WinchCommand, 'length', 'velocity')
         # on simulated time every command counts (the cycle takes the one of its period): a queue,
         # not the newest only
-        self._cmd_sub = self.create_subscription(WinchCommand, 'winch/command', self._on_command_raw,
+        self._cmd_sub = self.create_subscription(WinchCommand, 'winch/command', with_message_info(self._on_command_raw),
                                                  QoSProfile(depth=16 if self.sim_clock is not None else 1,
                                                             reliability=ReliabilityPolicy.RELIABLE), raw=True)
         #: one writer on winch/command (sam_node.ownership); its clock is the driver's (set below)

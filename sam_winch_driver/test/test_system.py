@@ -115,6 +115,85 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
     assert rc == 0, driver.output()
 
 
+@pytest.mark.timeout(120)
+def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_without_a_jump(
+        spawn: Any, ros_context: Any) -> None:
+    """kill -9 of sam-winch-driver: the drives fault on the missing master heartbeat (EMCY 0x8130,
+    seen on the hub); the same command again (``auto_enable:=true``) resets that fault and enables,
+    the cable lengths where they were."""
+    import can
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from sam_msgs.msg import WinchCommand, WinchStatus
+
+    _hub, url = start_hub(spawn)
+    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
+                   '--initial-lengths', '0.83', '0.84', '0.85', name='emulated-drives')
+    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
+    args = ('--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}', '-p', 'sync_period_s:=0.005',
+            '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05', '-p', 'heartbeat_timeout_s:=1.0')
+    first = spawn(script('sam-winch-driver'), *args, name='sam-winch-driver')
+    first.wait_for_output('drives enabled', 60)
+
+    node = Node('restart_test', namespace='/sam', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    monitor = None
+    try:
+        status: list[WinchStatus] = []
+        joints: list[JointState] = []
+        node.create_subscription(WinchStatus, 'winch/status', status.append, 10)
+        node.create_subscription(JointState, 'winch/joint_states', joints.append, 10)
+        pub = node.create_publisher(WinchCommand, 'winch/command', 10)
+        spin_until(ex, lambda: status and status[-1].enabled and joints, 20, message='enabled status over ROS')
+        before = list(joints[-1].position)
+
+        monitor = can.Bus(interface='remote', channel=url)
+        first.send_signal(signal.SIGKILL)
+        first.proc.wait(10)
+        faulted: set[int] = set()
+        deadline = time.monotonic() + 10
+        while faulted != {1, 2, 3}:
+            assert time.monotonic() < deadline, f'EMCY 0x8130 seen from nodes {sorted(faulted)} only'
+            msg = monitor.recv(0.2)
+            if msg is not None and 0x81 <= msg.arbitration_id <= 0x83 and bytes(msg.data[:2]) == b'\x30\x81':
+                faulted.add(msg.arbitration_id - 0x80)
+        monitor.shutdown()
+        monitor = None
+
+        status.clear()
+        joints.clear()
+        second = spawn(script('sam-winch-driver'), *args, name='sam-winch-driver-restarted')
+        second.wait_for_output('drives enabled', 60)
+        assert 'from before this master started' in second.output()
+        spin_until(ex, lambda: status and status[-1].enabled and joints, 20, message='enabled after the restart')
+        after = list(joints[-1].position)
+        assert max(abs(a - b) for a, b in zip(after, before, strict=True)) < 5e-6, (before, after)  # ~2 increments
+        assert all(d.error_code == 0 for d in status[-1].drives)
+
+        goal = [x + 0.002 for x in before]
+        last = [0.0]
+
+        def tracked() -> bool:
+            if time.monotonic() - last[0] > 0.02:
+                pub.publish(WinchCommand(length=goal))
+                last[0] = time.monotonic()
+            return all(abs(a - b) < 3e-6 for a, b in zip(joints[-1].position, goal, strict=True))
+
+        try:
+            spin_until(ex, tracked, 30, message=f'joint_states at {goal} after the restart')
+        except TimeoutError as exc:
+            raise AssertionError(f'{exc}: {joints[-1].position}, {status[-1].message!r}\n{second.output()[-3000:]}') from None
+    finally:
+        if monitor is not None:
+            monitor.shutdown()
+        ex.shutdown()
+        node.destroy_node()
+    assert second.stop() == 0, second.output()
+
+
 def refused_start(spawn: Any, channel: str, *params: str) -> str:
     """Start sam-winch-driver on an empty virtual bus with ``params`` (``name:=value``); it must
     exit 1; its output."""
