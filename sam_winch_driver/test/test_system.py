@@ -194,6 +194,54 @@ def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_
     assert second.stop() == 0, second.output()
 
 
+@pytest.mark.timeout(120)
+def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_context: Any) -> None:
+    """SIGSTOP of the drives' process for longer than the heartbeat timeout: the driver reports the
+    lost heartbeats and quick-stops; after SIGCONT it resets and re-enables every drive by itself
+    (a communication fault, auto_recover_max), the cables where they were."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from sam_msgs.msg import WinchStatus
+
+    _hub, url = start_hub(spawn)
+    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
+                   '--initial-lengths', '0.83', '0.84', '0.85', name='emulated-drives')
+    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
+                   '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
+                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
+    driver.wait_for_output('drives enabled', 60)
+    node = Node('stall_test', namespace='/sam', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    stopped = False
+    try:
+        status: list[WinchStatus] = []
+        joints: list[JointState] = []
+        node.create_subscription(WinchStatus, 'winch/status', status.append, 10)
+        node.create_subscription(JointState, 'winch/joint_states', joints.append, 10)
+        spin_until(ex, lambda: status and status[-1].enabled and joints, 20, message='enabled status over ROS')
+        before = list(joints[-1].position)
+        drives.send_signal(signal.SIGSTOP)
+        stopped = True
+        spin_until(ex, lambda: 'heartbeat lost' in status[-1].message and not status[-1].enabled, 10,
+                   message='the stall reported')
+        drives.send_signal(signal.SIGCONT)
+        stopped = False
+        spin_until(ex, lambda: status[-1].enabled, 15, message='enabled again by itself')
+        after = list(joints[-1].position)
+        assert max(abs(a - b) for a, b in zip(after, before, strict=True)) < 5e-6, (before, after)
+        assert 'automatic recovery' in driver.output() and driver.alive()
+    finally:
+        if stopped:
+            drives.send_signal(signal.SIGCONT)
+        ex.shutdown()
+        node.destroy_node()
+    assert driver.stop() == 0, driver.output()
+
+
 def refused_start(spawn: Any, channel: str, *params: str) -> str:
     """Start sam-winch-driver on an empty virtual bus with ``params`` (``name:=value``); it must
     exit 1; its output."""
