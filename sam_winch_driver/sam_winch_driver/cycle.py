@@ -156,6 +156,10 @@ class SyncCycle:
             with self._lock:
                 down = time.monotonic() - self._bus_down_at
                 self._bus_error = ''
+                if self._fault_message.startswith('CAN bus down ('):
+                    # still latched (the drives answer again, or not): say the bus is back
+                    self._fault_message = (f'CAN bus was down for {down:.1f} s ('
+                                           + self._fault_message[len('CAN bus down ('):])
             logger.warning('CAN bus up again after %.1f s down (%d failed sends and receives)', down, self.bus_errors)
 
     def _reopen(self) -> None:

@@ -242,6 +242,65 @@ def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_co
     assert driver.stop() == 0, driver.output()
 
 
+@pytest.mark.timeout(120)
+def test_a_dead_hub_is_named_as_the_bus_and_logged_throttled(spawn: Any, ros_context: Any) -> None:
+    """kill -9 of sam-can-hub: winch/status and /diagnostics name the CAN bus (not three lost
+    heartbeats); the driver keeps running and logs a few lines, no traceback; a hub started again
+    on the same port is reconnected to (the drives' process, cut off too, stays lost)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from sam_msgs.msg import WinchStatus
+
+    hub, url = start_hub(spawn)
+    port = url.rstrip('/').rsplit(':', 1)[1]
+    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
+                   '--initial-lengths', '0.83', '0.84', '0.85', name='emulated-drives')
+    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
+                   '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
+                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
+    driver.wait_for_output('drives enabled', 60)
+    node = Node('bus_test', namespace='/sam', context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    try:
+        status: list[WinchStatus] = []
+        diag: list[DiagnosticArray] = []
+        node.create_subscription(WinchStatus, 'winch/status', status.append, 10)
+        node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 10)
+        spin_until(ex, lambda: status and status[-1].enabled, 20, message='enabled status over ROS')
+        hub.send_signal(signal.SIGKILL)
+        hub.proc.wait(10)
+        spin_until(ex, lambda: status[-1].message.startswith('CAN bus down ('), 10, message='the bus named')
+        assert 'heartbeat lost' not in status[-1].message and not status[-1].enabled
+
+        def master() -> Any:
+            found = [s for a in diag[-3:] for s in a.status if s.name.endswith('CANopen master')]
+            return found[-1] if found else None
+
+        spin_until(ex, lambda: master() is not None and master().message.startswith('CAN bus down ('), 10,
+                   message='the bus named on /diagnostics')
+        values = {kv.key: kv.value for kv in master().values}
+        assert values['can_bus'].startswith('down: ') and master().level == b'\x02'
+        spin_until(ex, lambda: 'CAN bus still down' in driver.output(), 15, message='one throttled line')
+        out = driver.output()
+        assert 'Traceback' not in out and driver.alive()
+        bus_lines = [line for line in out.splitlines() if 'CAN ' in line]
+        assert len(bus_lines) <= 8, bus_lines  # down, stopped, a line per 5 s since
+
+        spawn(script('sam-can-hub'), '--port', port, name='sam-can-hub-again').wait_for_output('ws://', 20)
+        spin_until(ex, lambda: 'CAN bus reopened' in driver.output(), 15, message='reconnected to the new hub')
+        spin_until(ex, lambda: status[-1].message.startswith('CAN bus was down for '), 10,
+                   message='the bus up again on winch/status')
+        assert not status[-1].enabled and driver.alive()  # the drives were cut off with the old hub
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+    assert driver.stop() == 0, driver.output()
+
+
 def refused_start(spawn: Any, channel: str, *params: str) -> str:
     """Start sam-winch-driver on an empty virtual bus with ``params`` (``name:=value``); it must
     exit 1; its output."""
