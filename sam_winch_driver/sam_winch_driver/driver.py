@@ -23,7 +23,13 @@
    carries the drives through the CiA 402 transitions.
 
 Faults latch: one drive faulted or lost -> the others quick-stop, ``status().message`` says which
-and why, until ``recover()`` (fault reset, reboot of lost drives, re-enable) brings all back.
+and why, until ``recover()`` (fault reset, reboot of lost drives, re-enable) brings all back. A
+communication fault (heartbeats, TPDO silence, the drives' own 0x8130, the bus down) is
+recovered by the cycle itself once every drive answers again, within the limits of
+``auto_recover_*`` (:meth:`.supervision.Supervision._auto_recover`). A drive found in FAULT
+0x8130 at start-up (the previous master died) is not a fault of this master: the enable
+sequence resets it. A bus whose sends or receives keep failing is named as the bus, logged
+throttled, and reopened where the transport allows (``reopen_bus``).
 Thread safety: ``command()``, ``status()`` and the mode calls may come from any thread.
 
 This module is the lifecycle (start, configure, stop), the commands and mode changes, and the

@@ -2,7 +2,10 @@
 
 Topics (relative, namespace ``/sam`` by default):
 
-- sub ``winch/command`` (sam_msgs/WinchCommand, reliable): desired cable lengths [m] + rates [m/s]
+- sub ``winch/command`` (sam_msgs/WinchCommand, reliable): desired cable lengths [m] + rates [m/s];
+  one writer (``sam_node.ownership``): while two writers send, every command is refused and the
+  driver holds (as on a command timeout), ERROR on ``/diagnostics`` with the publisher count;
+  implausible commands (a jump, a rate beyond twice ``max_rate``) are rejected
 - pub ``winch/joint_states`` (sensor_msgs/JointState): ``winch_1..3``, position = cable length [m],
   velocity = cable rate [m/s], effort = motor current [A]
 - pub ``winch/status`` (sam_msgs/WinchStatus), ``/diagnostics`` (diagnostic_msgs/DiagnosticArray)

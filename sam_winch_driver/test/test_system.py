@@ -153,13 +153,7 @@ def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_
         monitor = can.Bus(interface='remote', channel=url)
         first.send_signal(signal.SIGKILL)
         first.proc.wait(10)
-        faulted: set[int] = set()
-        deadline = time.monotonic() + 10
-        while faulted != {1, 2, 3}:
-            assert time.monotonic() < deadline, f'EMCY 0x8130 seen from nodes {sorted(faulted)} only'
-            msg = monitor.recv(0.2)
-            if msg is not None and 0x81 <= msg.arbitration_id <= 0x83 and bytes(msg.data[:2]) == b'\x30\x81':
-                faulted.add(msg.arbitration_id - 0x80)
+        wait_for_emcy(monitor, 0x8130, {1, 2, 3}, 10)
         monitor.shutdown()
         monitor = None
 
@@ -198,7 +192,9 @@ def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_
 def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_context: Any) -> None:
     """SIGSTOP of the drives' process for longer than the heartbeat timeout: the driver reports the
     lost heartbeats and quick-stops; after SIGCONT it resets and re-enables every drive by itself
-    (a communication fault, auto_recover_max), the cables where they were."""
+    (a communication fault, auto_recover_max), the cables where they were. The same for a stall
+    of the driver itself."""
+    import can
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -216,7 +212,7 @@ def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_co
     node = Node('stall_test', namespace='/sam', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
-    stopped = False
+    stopped = stalled = False
     try:
         status: list[WinchStatus] = []
         joints: list[JointState] = []
@@ -234,12 +230,41 @@ def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_co
         after = list(joints[-1].position)
         assert max(abs(a - b) for a, b in zip(after, before, strict=True)) < 5e-6, (before, after)
         assert 'automatic recovery' in driver.output() and driver.alive()
+
+        # the driver's own stall: the drives fault on its missing heartbeat (0x8130, seen on the
+        # hub) and it resets them and re-enables by itself once it runs again
+        monitor = can.Bus(interface='remote', channel=url)
+        try:
+            driver.send_signal(signal.SIGSTOP)
+            stalled = True
+            wait_for_emcy(monitor, 0x8130, {1, 2, 3}, 10)
+        finally:
+            monitor.shutdown()
+            driver.send_signal(signal.SIGCONT)
+            stalled = False
+        spin_until(ex, lambda: status[-1].enabled and all(d.error_code == 0 for d in status[-1].drives)
+                   and driver.output().count('automatic recovery') >= 2, 15, message='enabled again after its own stall')
+        after = list(joints[-1].position)
+        assert max(abs(a - b) for a, b in zip(after, before, strict=True)) < 5e-6, (before, after)
     finally:
         if stopped:
             drives.send_signal(signal.SIGCONT)
+        if stalled:
+            driver.send_signal(signal.SIGCONT)
         ex.shutdown()
         node.destroy_node()
     assert driver.stop() == 0, driver.output()
+
+
+def wait_for_emcy(bus: Any, code: int, nodes: set[int], timeout: float) -> None:
+    """Read ``bus`` until every node of ``nodes`` has sent an EMCY with ``code``."""
+    seen: set[int] = set()
+    deadline = time.monotonic() + timeout
+    while seen != nodes:
+        assert time.monotonic() < deadline, f'EMCY 0x{code:04X} seen from nodes {sorted(seen)} only'
+        msg = bus.recv(0.2)
+        if msg is not None and msg.arbitration_id - 0x80 in nodes and int.from_bytes(msg.data[:2], 'little') == code:
+            seen.add(msg.arbitration_id - 0x80)
 
 
 @pytest.mark.timeout(120)
