@@ -102,8 +102,8 @@ def _is_test(pkg: Package, f: Path) -> bool:
 
 def test_the_repository_has_its_packages() -> None:
     # the checks below are only as good as the package list they run over
-    assert {'sam_msgs', 'sam_description', 'sam_node', 'sam_wbc', 'sam_admittance', 'sam_winch_driver', 'sam_sim',
-            'sam_bags', 'sam_bringup'} <= set(PACKAGES)
+    assert {'sam_msgs', 'tf2_msgs', 'sam_description', 'sam_node', 'sam_wbc', 'sam_admittance', 'sam_winch_driver',
+            'sam_sim', 'sam_bags', 'sam_viz', 'sam_bringup'} <= set(PACKAGES)
     assert PACKAGES['sam_bags'].path.name == 'bags'
 
 

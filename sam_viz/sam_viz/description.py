@@ -1,0 +1,99 @@
+"""The URDF on ``robot_description``: SAM's full model as a viewer draws it, frames as on ``/tf``.
+
+Built from sam_description's generated full model (:func:`sam_description.urdf.full_urdf`), whose
+links carry inertias but no geometry, and changed in two ways:
+
+- **The tree is the tree of /tf** (:mod:`sam_viz.frames`): ``world -hook_mount (fixed)-> hook
+  -platform_joint (floating)-> platform -> arm_base -> lwr_link_1..7 -> ee``. The full model's
+  pendulum chain (crane roll and pitch at O, the chain, hook roll and pitch at A, the rigging
+  frame) and its three prismatic platform joints are replaced by the fixed mount of the hook at
+  zero pendulum angles and one floating joint, whose transform ``sam-state-publisher`` publishes
+  (FK of the measured cable lengths), as robot_state_publisher leaves floating joints to another
+  publisher. The platform, arm and tool links, joints, limits and inertias are the full model's,
+  copied element by element.
+- **Visuals**, so that RViz and Foxglove draw the robot: the chain from O to A and the hook at A,
+  the platform (its box, sam.yaml ``platform.size``), the three cable attachment points (fixed
+  links ``cable_attachment_1..3`` at ``a_i``), the arm links (their inertia boxes, ``arm.link_boxes``
+  at ``arm.link_coms``), the arm base and the tool. The cables themselves change length and are
+  not part of a URDF.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from sam_description import SamConfig, load_config
+from sam_description.urdf import full_urdf
+
+from .frames import ARM_LINKS, ATTACHMENTS
+
+#: the robot's name in the description
+ROBOT_NAME = 'sam'
+#: links copied from the full model, with their joints to their parents
+KEPT_LINKS = ('platform', 'arm_base', *ARM_LINKS, 'ee')
+KEPT_JOINTS = ('arm_mount', *(f'lwr_joint_{k}' for k in range(1, 8)), 'ee_joint')
+#: name -> rgba of the materials
+MATERIALS = {'steel': '0.55 0.57 0.6 1', 'hook': '0.9 0.6 0.1 1', 'platform': '0.25 0.4 0.65 0.8',
+             'attachment': '0.9 0.15 0.15 1', 'arm': '0.95 0.55 0.1 1', 'tool': '0.2 0.2 0.2 1'}
+
+
+def _v(x: object) -> str:
+    return ' '.join(f'{float(c):.10g}' for c in np.ravel(np.asarray(x, dtype=float)))
+
+
+def _visual(link: ET.Element, shape: str, size: dict[str, str], material: str, xyz: object = (0, 0, 0)) -> None:
+    vis = ET.SubElement(link, 'visual')
+    ET.SubElement(vis, 'origin', xyz=_v(xyz), rpy='0 0 0')
+    ET.SubElement(ET.SubElement(vis, 'geometry'), shape, **size)
+    ET.SubElement(vis, 'material', name=material)
+
+
+def _fixed(robot: ET.Element, name: str, parent: str, child: str, xyz: object) -> None:
+    j = ET.SubElement(robot, 'joint', name=name, type='fixed')
+    ET.SubElement(j, 'parent', link=parent)
+    ET.SubElement(j, 'child', link=child)
+    ET.SubElement(j, 'origin', xyz=_v(xyz), rpy='0 0 0')
+
+
+def viewer_urdf(config: SamConfig | None = None) -> str:
+    """The URDF text of the viewer's model (module docstring)."""
+    cfg = config if config is not None else load_config()
+    full = ET.fromstring(full_urdf(cfg))
+    links = {e.get('name'): e for e in full.findall('link')}
+    joints = {e.get('name'): e for e in full.findall('joint')}
+    robot = ET.Element('robot', name=ROBOT_NAME)
+    for name, rgba in MATERIALS.items():
+        ET.SubElement(ET.SubElement(robot, 'material', name=name), 'color', rgba=rgba)
+    chain = float(cfg.crane.chain_length)
+
+    ET.SubElement(robot, 'link', name='world')
+    _fixed(robot, 'hook_mount', 'world', 'hook', (0.0, 0.0, -chain))
+    hook = ET.SubElement(robot, 'link', name='hook')
+    hook.extend(links['hook_body'].findall('inertial'))  # the hook mass m1 at A
+    _visual(hook, 'cylinder', {'radius': '0.01', 'length': f'{chain:.10g}'}, 'steel', (0.0, 0.0, chain / 2))
+    _visual(hook, 'sphere', {'radius': '0.04'}, 'hook')
+
+    j = ET.SubElement(robot, 'joint', name='platform_joint', type='floating')
+    ET.SubElement(j, 'parent', link='hook')
+    ET.SubElement(j, 'child', link='platform')
+    ET.SubElement(j, 'origin', xyz='0 0 0', rpy='0 0 0')
+
+    for name in KEPT_LINKS:
+        robot.append(links[name])
+    for name in KEPT_JOINTS:
+        robot.append(joints[name])
+    p, a = cfg.platform, cfg.arm
+    _visual(links['platform'], 'box', {'size': _v(p.size)}, 'platform')
+    _visual(links['arm_base'], 'cylinder', {'radius': '0.06', 'length': '0.11'}, 'arm', (0.0, 0.0, 0.055))
+    for k, name in enumerate(ARM_LINKS):
+        _visual(links[name], 'box', {'size': _v(a.link_boxes[k])}, 'arm', a.link_coms[k])
+    _visual(links['ee'], 'sphere', {'radius': '0.025'}, 'tool')
+    for name, point in zip(ATTACHMENTS, p.attachments, strict=True):
+        _fixed(robot, f'{name}_joint', 'platform', name, point)
+        _visual(ET.SubElement(robot, 'link', name=name), 'sphere', {'radius': '0.02'}, 'attachment')
+    ET.indent(robot)
+    return ('<?xml version="1.0"?>\n<!-- SAM as drawn by a viewer: generated by sam_viz.description from '
+            f'{cfg.path.name} (the full model of sam_description); frames as on /tf -->\n'
+            + ET.tostring(robot, encoding='unicode') + '\n')
