@@ -446,8 +446,10 @@ class WinchDriver(SyncCycle, Reception, Supervision):
             v = np.where(was, 0.0, v)  # no feed-forward beyond the range
         over = np.abs(v) > c.max_rate
         if over.any():
-            parts = [f'{names[i]}: {v[i]:+.3f} m/s' for i in np.flatnonzero(over)]
-            notes.append(f'cable rates beyond max_rate {c.max_rate:g} m/s clamped ({"; ".join(parts)})')
+            # the cables only, not the rates: the status message (and its log line) stays the same
+            # while a stream goes on being clamped
+            notes.append(f'cable rates beyond max_rate {c.max_rate:g} m/s clamped '
+                         f'({", ".join(names[i] for i in np.flatnonzero(over))})')
             v = np.clip(v, -c.max_rate, c.max_rate)
         message = '; '.join(notes)
         self._last_accepted = (clamped, arrival)

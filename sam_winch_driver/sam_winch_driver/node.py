@@ -397,10 +397,12 @@ class WinchDriverNode(Node):
             self.pub_diag.publish(self.diagnostics(st, stamp))
             self._diag_due = now + self._diag_period
         if st.message != self._last_message:
+            # a fault latches (one line each); other notes may change with every command (a
+            # clamped length): at most one line a second of those
             if st.mode is Mode.FAULTED:
                 self.get_logger().error(st.message)
             else:
-                self.get_logger().info(st.message or 'all drives OK')
+                self.get_logger().info(st.message or 'all drives OK', throttle_duration_sec=1.0)
             self._last_message = st.message
 
     @staticmethod
