@@ -180,20 +180,22 @@ def test_a_second_writer_on_winch_command_is_refused_and_implausible_commands_re
         spin_until(ex, lambda: node.driver.status().message == '', 5, message='the good command again')
         assert at(goal)
 
-    # a second writer sending: refused, the driver holds, diagnostics ERROR with the publisher count
-    other = [x - 0.005 for x in goal]
+    # a second writer sending: refused (the driver holds although commands keep coming), diagnostics
+    # ERROR with the publisher count. Both send where the cables are: the one command the first
+    # switch of writers lets through (a restart, sam_node.ownership) moves nothing.
+    turn = [0]
 
-    def conflict() -> bool:
-        first.publish(WinchCommand(length=other))
-        second.publish(WinchCommand(length=other))
-        return node._writer.in_conflict and 'two writers are sending' in status[-1].message
+    def both() -> None:  # one writer after the other (the subscription keeps the newest command only)
+        (first, second)[turn[0] % 2].publish(WinchCommand(length=goal))
+        turn[0] += 1
 
-    spin_until(ex, conflict, 10, message='conflict on winch/status')
-    assert '(2 publishers in the graph)' in status[-1].message and status[-1].holding
+    spin_until(ex, lambda: (both(), node._writer.in_conflict and 'two writers are sending' in status[-1].message
+                            and status[-1].holding)[1], 10, message='conflict on winch/status')
+    assert '(2 publishers in the graph)' in status[-1].message
+    refused = node._writer.refused
 
     def conflict_on_diagnostics() -> bool:
-        first.publish(WinchCommand(length=other))
-        second.publish(WinchCommand(length=other))
+        both()
         master = [s for s in diag[-1].status if s.name.endswith('CANopen master')] if diag else []
         return bool(master) and master[0].level == DiagnosticStatus.ERROR and 'two writers' in master[0].message
 
@@ -201,9 +203,11 @@ def test_a_second_writer_on_winch_command_is_refused_and_implausible_commands_re
     master = next(s for s in diag[-1].status if s.name.endswith('CANopen master'))
     values = {kv.key: kv.value for kv in master.values}
     assert values['/sam/winch/command publishers'] == '2' and values['/sam/winch/command writer conflict'] == 'true'
-    assert not at(other) and node._writer.refused > 0
+    spin_until(ex, lambda: (both(), node._writer.refused > refused + 5)[1], 5, message='commands refused')
+    assert status[-1].holding and node._writer.in_conflict  # refused while they came: held
 
     # one writer alone for the window: followed again
+    other = [x - 0.005 for x in goal]
     spin_until(ex, lambda: (first.publish(WinchCommand(length=other)), at(other))[1], 10,
                message='the one writer followed again')
     assert not node._writer.in_conflict
