@@ -138,6 +138,12 @@ def test_invalid_parameters_stop_the_node_naming_them(ros_context: Any) -> None:
     with pytest.raises(ConfigurationError, match='node_ids'):
         WinchDriverNode(context=ros_context, parameter_overrides=[
             Parameter('interface', value='virtual'), Parameter('node_ids', value=[1, 2, 2])])
+    for name, value in (('auto_recover_max', -1), ('auto_recover_window_s', 0.5), ('max_command_jump_m', 2.0)):
+        with pytest.raises(ParameterException, match=name):
+            WinchDriverNode(context=ros_context, parameter_overrides=[Parameter(name, value=value)])
+    with pytest.raises(ConfigurationError, match=r'auto_recover_max_outage_s = 0\.05 is invalid: 0\.1\.\.600 s'):
+        WinchDriverNode(context=ros_context, parameter_overrides=[
+            Parameter('interface', value='virtual'), Parameter('auto_recover_max_outage_s', value=0.05)])
 
 
 def test_a_second_writer_on_winch_command_is_refused_and_implausible_commands_rejected(
