@@ -183,3 +183,26 @@ def test_command_timeout_counts_simulated_time(loop) -> None:  # type: ignore[no
     r.run(int(0.1 / DT))  # no commands for 0.1 s of simulated time
     assert r.driver.status().holding
     assert r.driver.sim_command_timeouts == 1  # the stream's end is noticed once, not at every cycle
+
+
+def test_an_outage_is_recovered_automatically_at_the_same_cycle_every_run(loop) -> None:  # type: ignore[no-untyped-def]
+    """A drive's heartbeat stops for 0.4 s of simulated time: the fault latches and the automatic
+    recovery re-enables every drive at the same cycles in every run (its waits count simulated time)."""
+    marks = []
+    for _ in range(2):
+        r = loop(heartbeat_timeout_s=0.2)
+        r.driver.start(enable=True)
+        r.run(20)
+        r.bank.drives[1].stop_heartbeat()
+        while r.driver.mode is not Mode.FAULTED:
+            r.step()
+            assert r.k < 400, 'outage not detected'
+        faulted = r.k
+        r.run(int(0.2 / DT))
+        r.bank.drives[1].resume_heartbeat()
+        while r.driver.mode is not Mode.ENABLED:
+            r.step()
+            assert r.k < faulted + 1000, f'not recovered: {r.driver.status().message}'
+        marks.append((faulted, r.k))
+        assert r.driver.auto_recoveries == 1 and r.driver.sim_tpdo_timeouts == 0
+    assert marks[0] == marks[1], marks
