@@ -17,11 +17,13 @@ from collections.abc import Callable, Iterator, Sequence
 from types import TracebackType
 from typing import Any, Self
 
+import can
 import canopen
 import numpy as np
 
 from sam_description import Rigging, RiggingError, SamConfig, load_config
 
+from .bus_guard import GuardedBus
 from .drive import Epos4Drive
 from .errors import Epos4ConfigError, Epos4InputError
 
@@ -83,7 +85,9 @@ class Epos4Bank:
         bus_kwargs: dict[str, Any] = {'interface': interface, 'channel': channel}
         if bitrate is not None:
             bus_kwargs['bitrate'] = bitrate
-        network.connect(**bus_kwargs)
+        # guarded: a bus that dies is one state and one log line, not a traceback per thread and frame
+        network.bus = GuardedBus(can.Bus(**bus_kwargs))
+        network.connect()
         try:
             bank = cls(network, **kwargs)
         except BaseException:
@@ -97,6 +101,11 @@ class Epos4Bank:
     def drives(self) -> tuple[Epos4Drive, ...]:
         """The drives in winch order."""
         return self._drives
+
+    @property
+    def bus_lost(self) -> str:
+        """Why the bank's own bus died ('' = it works, or the network is not the bank's)."""
+        return getattr(self.network.bus, 'lost', '')
 
     @property
     def node_ids(self) -> tuple[int, ...]:

@@ -6,16 +6,20 @@ from __future__ import annotations
 
 import logging
 import struct
+import time
 from collections.abc import Callable
 
 import can
 
 from . import od
+from .bus_guard import CanBusLost
 from .cia402 import Cia402State
 
 logger = logging.getLogger(__name__)
 
 _EMCY = struct.Struct('<HB5s')
+#: a drive logs at most one send error per this period [s] (a dead bus fails every frame)
+SEND_ERROR_LOG_PERIOD_S = 2.0
 
 
 class BusTraffic:
@@ -140,7 +144,15 @@ class BusTraffic:
                 with net.send_lock:
                     net.bus.send(msg)
             except Exception as exc:  # noqa: BLE001 - a bus error must never kill the caller's thread
-                logger.warning('node %d: could not send 0x%03X: %s', self.node_id, cob_id, exc)
+                self.send_errors += 1
+                now = time.monotonic()
+                if isinstance(exc, CanBusLost):  # named once by the bus guard; counted here
+                    continue
+                if now - self._send_error_logged >= SEND_ERROR_LOG_PERIOD_S:
+                    self._send_error_logged = now
+                    logger.warning('node %d: could not send 0x%03X: %s (%d send errors so far; at most one '
+                                   'line per %g s)', self.node_id, cob_id, exc, self.send_errors,
+                                   SEND_ERROR_LOG_PERIOD_S)
 
     def _subscribe(self, cob_id: int, callback: Callable[..., None]) -> None:
         self.network.subscribe(cob_id, callback)

@@ -109,6 +109,8 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
         self._outbox: list[tuple[int, bytes]] = []
         #: held from taking the outbox to the last frame sent (see _flush)
         self._send_lock = threading.RLock()
+        self.send_errors = 0  #: frames the bus refused (a dead bus refuses every one)
+        self._send_error_logged = -math.inf  # monotonic time of the last send-error line [s]
 
         # Optical cable-range sensors at length_min - margin / length_max + margin (or inside the
         # range, see LIMIT_SENSORS_OUTSIDE_RANGE); thresholds in increments via Rigging.
