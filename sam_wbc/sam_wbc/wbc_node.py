@@ -8,7 +8,12 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
   the stamp of the tau_p whose admittance step produced it (sam-admittance). With
   ``latency_compensation`` the node replays the admittance (:mod:`sam_wbc.latency`, the same
   :class:`sam_admittance.Admittance` core and config, ``dt = 1 / rate_hz``) from that reference
-  over the forces it sent after the stamp, and uses the predicted current x_p^des, xd_p^des
+  over the forces it sent after the stamp, and uses the predicted current x_p^des, xd_p^des.
+  A reference sam-admittance cannot publish (outside the platform box or the cable range, beyond
+  its speed limit, an acceleration no step makes, a jump beyond the speed limit since the last
+  good one, a stamp far from the clocks) is rejected and counted per reason
+  (:mod:`sam_wbc.reference_check`); while two writers send, every reference is refused
+  (:mod:`sam_node.ownership`). Either way the last good reference is held.
 - sub ``ee/target_pose`` geometry_msgs/PoseStamped in frame ``hook`` (reliable, keep last 1:
   one-shot targets must not be lost; publishers must be reliable, rclpy's default). A stream of
   targets moves at the velocity its stamps say (:mod:`sam_wbc.target_velocity`), which the
@@ -32,6 +37,12 @@ Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.c
 - ``max_replay_s`` 0.5 s: longest latency replayed (the history kept); an older reference is used as is
 - ``start_reference_timeout_s`` 10.0 s: on simulation time, the wall time the first step waits for
   sam-admittance's start reference (0 = none: no admittance in the graph); see "Simulation time"
+- ``reference_jump_tolerance_m`` 0.005 m: travel allowed beyond the admittance's speed limit
+  between two references (0..0.5)
+- ``reference_stamp_tolerance_s`` 2.0 s: largest distance of a reference's stamp from the node's
+  clock or the joint states' stamps (0..3600; 0 = not checked)
+- ``target_ramp_speed_mps`` 0.05 m/s, ``target_ramp_angular_speed_rps`` 0.2 rad/s: after a start or
+  a hold, the closing speeds of the gap to a far first target (:mod:`sam_wbc.target_ramp`)
 - ``state_decimation`` 10: publish wbc/state every N steps
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
 - ``realtime_priority`` 0: SCHED_FIFO priority (1..98) of every thread of the process (the executor
@@ -39,7 +50,9 @@ Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.c
   scheduling (:mod:`sam_node.realtime`). Start-up only.
 - the gains and targets of ``GAIN_PARAMETERS`` (units in their descriptions)
 
-Diagnostics report the reference age (now - stamp) and the replay length (last and max over 1 s).
+Diagnostics report the reference age on the node's clock (since the force it answers was sent)
+and the replay length (last and max over 1 s), the rejected references per reason, the writers
+of platform/reference (ERROR while two send) and the target approaches.
 
 Simulation time (``use_sim_time:=true`` with ``trigger:=joint_state``): every input acts at the step
 its stamp says, so that a run does not depend on the scheduling of the processes. The step on
@@ -55,8 +68,10 @@ subscription is reliable. Timeouts count the node's clock.
 from __future__ import annotations
 
 import bisect
+import inspect
 import math
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -68,6 +83,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sam_admittance.errors import AdmittanceError
 from sam_node import NAMESPACE
 from sam_node.cli import quiet_after_shutdown, run_node
+from sam_node.ownership import SingleWriter, sequence_number
 from sam_description.model import load_reduced_model, robot_description
 from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
@@ -78,7 +94,7 @@ from std_srvs.srv import Trigger
 
 from sam_admittance import Admittance, AdmittanceConfig
 from sam_admittance import stamps as admittance_stamps
-from sam_description import RiggingError
+from sam_description import Rigging, RiggingError
 from sam_msgs.msg import PlatformReference, WbcState
 
 from .config import WbcConfig
@@ -91,6 +107,8 @@ from .errors import (
     WbcError,
 )
 from .latency import ReferencePredictor
+from .reference_check import ReferenceCheck, ReferenceLimits
+from .target_ramp import TargetRamp
 from .target_velocity import TargetVelocity
 from .wbc_messages import TARGET_FRAME, hold_state_msg, state_msg
 from .wbc_params import (  # noqa: F401 - JOINT_STATE_TIMEOUT_S, MAX_REPLAY_S, GAIN_PARAMETERS: imported from here too
@@ -111,6 +129,24 @@ FORCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=FORCE_QOS_DEPTH, r
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+def with_message_info(callback: Any) -> Any:
+    """``callback(message, info)`` as a subscription callback that gets the ``MessageInfo`` under
+    every executor.
+
+    rclpy passes the ``MessageInfo`` to a callback whose signature takes two arguments. Its Python
+    executors then call it with two; rclpy 7.1's C++ ``EventsExecutor``, which the nodes spin in,
+    with one tuple ``(message, info)`` (a plain two-argument callback fails there). This takes both.
+    """
+
+    def call(*args: Any) -> Any:
+        return callback(*args[0]) if len(args) == 1 else callback(*args)
+
+    two = inspect.Parameter.POSITIONAL_ONLY
+    call.__signature__ = inspect.Signature([inspect.Parameter('message', two),  # type: ignore[attr-defined]
+                                            inspect.Parameter('info', two)])
+    return call
+
+
 class WbcNode(Node):
     """Runs :class:`WholeBodyController` at ``rate_hz`` or on each joint state."""
 
@@ -160,9 +196,20 @@ class WbcNode(Node):
         # the same core and config as sam-admittance (sam.yaml, dt = 1 / rate_hz): the replay
         # reproduces its steps exactly, clamps included
         self._compensate = bool(p['latency_compensation'])
-        self.predictor = ReferencePredictor(
-            Admittance(AdmittanceConfig.from_description(self.sam.config, rate_hz=rate)),
-            max(1, round(float(p['max_replay_s']) * rate)))
+        self._admittance_config = AdmittanceConfig.from_description(self.sam.config, rate_hz=rate)
+        self.predictor = ReferencePredictor(Admittance(self._admittance_config),
+                                            max(1, round(float(p['max_replay_s']) * rate)))
+        #: what sam-admittance can publish (the same config): an implausible reference is not applied
+        self._rigging = Rigging.from_config(self.sam.config)
+        self._ref_check = ReferenceCheck(self._reference_limits(p), self._rigging)
+        #: one writer on platform/reference (sam_node.ownership); its clock is the inputs' timeouts'
+        self._ref_writer = SingleWriter('platform/reference', now=self._now)
+        #: (stamp [ns], the node's clock [ns] when sent) of the last forces: the reference age
+        self._sent_at: deque[tuple[int, int]] = deque(maxlen=max(1, round(float(p['max_replay_s']) * rate)) + 1)
+        #: after a start or a hold, a far first target is approached at a bounded speed
+        self._ramp = TargetRamp(float(p['target_ramp_speed_mps']), float(p['target_ramp_angular_speed_rps']))
+        self._ramp_goal: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        self._hold_latched = False  # a step has latched the hold pose (the ramp's start) since the last hold
         self._ref_age: list[float] = []  # [s] of the references in the diagnostics window
         self._replayed: list[int] = []
         self._unmatched = 0
@@ -210,8 +257,9 @@ class WbcNode(Node):
         self._ref_in = RawInput(PlatformReference, 'position', 'velocity', 'acceleration')
         # sim time: reliable, since each step waits for the answer to its force (a lost one would
         # cost a wait); on the wall clock a lost reference is replaced by the next one
-        self.create_subscription(PlatformReference, 'platform/reference', self._on_reference_raw,
-                                 COMMAND_QOS if self._sim else SENSOR_QOS, raw=True)
+        self._ref_sub = self.create_subscription(PlatformReference, 'platform/reference',
+                                                 with_message_info(self._on_reference_raw),
+                                                 COMMAND_QOS if self._sim else SENSOR_QOS, raw=True)
         if not self._on_js_trigger:
             self.create_timer(1.0 / float(p['rate_hz']), self._control)
         if self._sim:  # a wall-clock check: a reference that never comes must not stop the graph
@@ -249,10 +297,18 @@ class WbcNode(Node):
         self._throttle = float(node_params['log_throttle_s'])
         if 'latency_compensation' in changes:
             self._compensate = bool(changes['latency_compensation'])
+        self._ref_check.limits = self._reference_limits(node_params)
+        self._ramp.speed = float(node_params['target_ramp_speed_mps'])
+        self._ramp.angular_speed = float(node_params['target_ramp_angular_speed_rps'])
         return SetParametersResult(successful=True)
 
+    def _reference_limits(self, p: dict[str, Any]) -> ReferenceLimits:
+        return ReferenceLimits.from_admittance(self._admittance_config, self._rigging,
+                                               jump_tolerance_m=float(p['reference_jump_tolerance_m']),
+                                               stamp_tolerance_s=float(p['reference_stamp_tolerance_s']))
+
     # ------------------------------------------------------------------ inputs
-    def _reject(self, kind: str, exc: Exception) -> None:
+    def _reject(self, kind: str, exc: Exception | str) -> None:
         self._rejected[kind] = self._rejected.get(kind, 0) + 1
         self.get_logger().error(f'rejected {kind}: {exc} (holding the last good value)',
                                 throttle_duration_sec=self._throttle)
@@ -347,7 +403,9 @@ class WbcNode(Node):
             self._control()
 
     @quiet_after_shutdown
-    def _on_reference_raw(self, raw: bytes) -> None:
+    def _on_reference_raw(self, raw: bytes, info: Any) -> None:
+        if not self._reference_writer_ok(info):
+            return
         ref = self._ref_in
         v = ref.unpack(raw)
         if v is None:  # the first reference, or another layout (frame_id): rclpy
@@ -358,6 +416,35 @@ class WbcNode(Node):
         x, _, a = ref.spans  # position, velocity, acceleration: contiguous
         sec, nanosec = ref.stamp(v)
         self._use_reference(np.array(v[x.start:a.stop], dtype=float), sec * 1_000_000_000 + nanosec)
+
+    def _reference_writer_ok(self, info: Any) -> bool:
+        """The writer check of platform/reference (sam_node.ownership): False while two writers send."""
+        w = self._ref_writer
+        seen = w.writers_seen
+        ok = w.accept(sequence_number(info))
+        if not ok:
+            self.get_logger().error(f'{w.describe(self._ref_sub.get_publisher_count())}: reference refused, '
+                                    'holding the last good one', throttle_duration_sec=self._throttle)
+        elif w.writers_seen > seen > 0:
+            self.get_logger().warning('platform/reference: a new writer (sam-admittance restarted?); '
+                                      'a second one sending would be refused')
+        return ok
+
+    def _stamp_clocks(self, stamp_ns: int) -> tuple[int, ...]:
+        """The clocks [ns] a reference's stamp may be on: the joint states' stamps (the forces carry
+        them, and the references the forces'), the node's clock. Sim time: the state's stamp only
+        (the step's time, whatever the scheduling), the node's clock before the first state;
+        sam-admittance's start reference is exempt (sam_admittance.stamps)."""
+        js = self._js_stamp[0] * 1_000_000_000 + self._js_stamp[1] if self._js_stamp is not None else None
+        if self._sim:
+            if stamp_ns == admittance_stamps.START_NS:
+                return ()
+            if js is not None:
+                return (js,)
+            now = self.get_clock().now().nanoseconds
+            return (now,) if now > 0 else ()
+        now = self.get_clock().now().nanoseconds
+        return (now, js) if self._on_js_trigger and js is not None else (now,)
 
     def _on_reference(self, msg: PlatformReference) -> None:
         p, v, a = msg.position, msg.velocity, msg.acceleration
@@ -370,6 +457,11 @@ class WbcNode(Node):
             self._reject('platform reference', NonFiniteInputError('platform reference [x, v, a]', stacked))
             return
         x, v, a = stacked[:3].copy(), stacked[3:6].copy(), stacked[6:].copy()
+        verdict = self._ref_check.check(x, v, a, stamp_ns, self._stamp_clocks(stamp_ns),
+                                        None if self._sim else time.monotonic())
+        if not verdict.ok:
+            self._reject(f'platform reference ({verdict.reason})', verdict.detail)
+            return
         self._x_p, self._v_p, self._a_p, self._pf_time = x, v, a, self._now()
         if stamp_ns == admittance_stamps.START_NS:
             self._have_start = True
@@ -384,7 +476,9 @@ class WbcNode(Node):
 
     def _predict(self, stamp_ns: int, x: np.ndarray, v: np.ndarray) -> None:
         """Latency compensation: the reference replayed over the forces sent after its stamp."""
-        self._ref_age.append((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
+        age = self._reference_age(stamp_ns)
+        if age is not None:
+            self._ref_age.append(age)
         if not self._compensate or not self.controller.config.com_task_enabled:
             return  # platform locked (winches off): the reference is at rest, nothing to predict
         try:
@@ -405,6 +499,20 @@ class WbcNode(Node):
                        else 'not the stamp of a force sent (admittance holding or restarted, or messages lost)')
                 self.get_logger().warning(f'platform reference {why}: used as is, without latency compensation',
                                           throttle_duration_sec=max(self._throttle, 5.0))
+
+    def _reference_age(self, stamp_ns: int) -> float | None:
+        """The age [s] of a reference on the node's clock: since the force it answers was sent (its
+        stamp, or a held one's, sam_admittance.stamps), else since its stamp if that is on the node's
+        clock (a held reference on the wall clock); None when neither is known."""
+        now = self.get_clock().now().nanoseconds
+        for stamp, sent in reversed(self._sent_at):
+            if stamp == stamp_ns or (self._sim and stamp + 1 == stamp_ns):
+                return (now - sent) * 1e-9
+            if stamp < stamp_ns - 1:
+                break
+        if abs(now - stamp_ns) * 1e-9 <= max(self._ref_check.limits.stamp_tolerance_s, 1.0):
+            return (now - stamp_ns) * 1e-9
+        return None
 
     def _on_target(self, msg: PoseStamped) -> None:
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -434,10 +542,35 @@ class WbcNode(Node):
         stamp = msg.header.stamp
         stamp_s = stamp.sec + stamp.nanosec * 1e-9
         velocity = self._target_velocity.update(stamp_s, checked.position, checked.rotation)
-        self.controller.set_ee_target(checked.position, checked.rotation, velocity)
+        if self._ramp.engaged:
+            self.controller.set_ee_target(checked.position, checked.rotation, velocity)
+        else:  # after a start or a hold: approached from the hold pose at a bounded speed (_advance_ramp)
+            self._ramp_goal = (checked.position, checked.rotation, velocity)
+
+    def _advance_ramp(self, dt: float) -> None:
+        """Before a step: move the tracked EE target toward the latest target (sam_wbc.target_ramp)."""
+        if self._ramp_goal is None:
+            return
+        ramp = self._ramp
+        if not ramp.started:
+            if not self._hold_latched:
+                return  # this step latches the hold pose (the measured EE pose): the approach starts there
+            ramp.start(self.controller.ee_task.target_position, self.controller.ee_task.target_rotation)
+        position, rotation, velocity = self._ramp_goal
+        r = ramp.advance(position, rotation, velocity, dt)
+        self.controller.set_ee_target(r.position, r.rotation, r.velocity)
+        if r.engaged:
+            self._ramp_goal = None
+
+    def _hold_targets(self) -> None:
+        """Freeze the EE target at the pose measured at the next step; later targets are approached."""
+        self.controller.request_hold()
+        self._ramp.hold()
+        self._ramp_goal = None
+        self._hold_latched = False
 
     def _on_hold(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self.controller.request_hold()
+        self._hold_targets()
         self._target_velocity.reset()
         response.success = True
         response.message = 'holding the EE pose measured at the next step'
@@ -465,7 +598,7 @@ class WbcNode(Node):
         if age > self._js_timeout:
             self._reason = f'joint states stale ({age:.3f} s > {self._js_timeout} s): gravity-compensation hold'
             self.get_logger().error(self._reason, throttle_duration_sec=self._throttle)
-            self.controller.request_hold()  # on recovery hold where the arm is, never jump back
+            self._hold_targets()  # on recovery hold where the arm is, never jump back
             self._publish_hold(self.controller.gravity_torque(self._q))
             return
         if not math.isfinite(self._pf_time):
@@ -495,6 +628,7 @@ class WbcNode(Node):
             if self._last_step_time is not None:
                 dt = min(max(t_now - self._last_step_time, 0.0), 0.1)
             self._last_step_time = t_now
+        self._advance_ramp(self.controller.config.control_period_s if dt is None else dt)
         t0 = time.perf_counter()
         try:
             out = self.controller.step(self._q, self._dq, x_p, v_p, a_p, with_sigma=want_state, dt=dt)
@@ -505,6 +639,7 @@ class WbcNode(Node):
             return
         compute_time = time.perf_counter() - t0
         self._reason = ''
+        self._hold_latched = True
         self._shoulder = out.state.shoulder
         self._last = out
         if want_state:
@@ -525,6 +660,7 @@ class WbcNode(Node):
         self.pub_effort.publish(self._effort_layout.pack((*stamp, *np.asarray(tau_m, dtype=float).tolist())))
         self.pub_force.publish(self._force_layout.pack((*stamp, *np.asarray(tau_p, dtype=float).tolist(), 0.0, 0.0, 0.0)))
         self._last_force_ns = stamp[0] * 1_000_000_000 + stamp[1]
+        self._sent_at.append((self._last_force_ns, self.get_clock().now().nanoseconds))
         # every force sent is one step of sam-admittance: the replay needs all of them
         try:
             self.predictor.sent(stamp[0] * 1_000_000_000 + stamp[1], np.asarray(tau_p, dtype=float))
@@ -551,10 +687,17 @@ class WbcNode(Node):
             st.level, st.message = DiagnosticStatus.ERROR if 'stale' in self._reason or 'failed' in self._reason \
                 else DiagnosticStatus.WARN, self._reason
         else:
-            st.level, st.message = DiagnosticStatus.OK, 'holding' if self.controller.holding else 'tracking'
+            st.level, st.message = DiagnosticStatus.OK, 'holding' if self.controller.holding else \
+                'approaching the target' if self._ramp_goal is not None else 'tracking'
+        if self._ref_writer.in_conflict:
+            st.level = DiagnosticStatus.ERROR
+            st.message = self._ref_writer.describe(self._ref_sub.get_publisher_count())
         values = {'steps': self._steps, 'tasks_enabled': ','.join(self.controller.tasks_enabled)}
         values.update({f'rejected {k}': v for k, v in self._rejected.items()})
         values['projected targets'] = self._projected
+        values['references re-anchored'] = self._ref_check.reanchored
+        values.update(self._ref_writer.values())
+        values['target ramps'] = self._ramp.ramps
         tw = self.controller.ee_target_velocity
         values['target speed [m/s]'] = f'{float(np.linalg.norm(tw[:3])):.4f}'
         values['target angular speed [rad/s]'] = f'{float(np.linalg.norm(tw[3:])):.4f}'

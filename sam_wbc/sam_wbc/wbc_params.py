@@ -12,6 +12,8 @@ from sam_node.realtime import MAX_PRIORITY, validate_priority
 
 from .config import WbcConfig
 from .errors import WbcConfigError
+from .reference_check import JUMP_TOLERANCE_M, STAMP_TOLERANCE_S
+from .target_ramp import RAMP_ANGULAR_SPEED_RPS, RAMP_SPEED_MPS
 
 #: Default stale-joint-state timeout [s]. It detects a dead arm driver, not jitter: the simulator
 #: (and the LWR's FRI) publish at 1 kHz, but on a loaded machine without dedicated cores an rclpy
@@ -65,6 +67,17 @@ def node_specs() -> list[ParamSpec]:
         ParamSpec('start_reference_timeout_s', 10.0, 'float',
                   "sim time: wall time the first step waits for sam-admittance's start reference [s], "
                   '0..600; 0 = no wait (no admittance in the graph)'),
+        ParamSpec('reference_jump_tolerance_m', JUMP_TOLERANCE_M, 'float',
+                  'platform reference: allowed travel beyond the admittance speed limit between two '
+                  'references [m], 0..0.5 (sam_wbc.reference_check)'),
+        ParamSpec('reference_stamp_tolerance_s', STAMP_TOLERANCE_S, 'float',
+                  "platform reference: largest distance of its stamp from the node's clock or the joint "
+                  'states\' stamps [s], 0..3600; 0 = stamps not checked'),
+        ParamSpec('target_ramp_speed_mps', RAMP_SPEED_MPS, 'float',
+                  'after a start or a hold: speed of the tracked EE target toward a far first target [m/s], '
+                  '0 < value <= 1 (sam_wbc.target_ramp)'),
+        ParamSpec('target_ramp_angular_speed_rps', RAMP_ANGULAR_SPEED_RPS, 'float',
+                  'after a start or a hold: angular speed of the tracked EE target [rad/s], 0 < value <= 5'),
         ParamSpec('state_decimation', 10, 'int', 'publish wbc/state every N steps [-]'),
         ParamSpec('log_throttle_s', 1.0, 'float', 'minimum period of repeated warnings [s]'),
         ParamSpec('realtime_priority', 0, 'int',
@@ -97,6 +110,15 @@ def node_values(node: Any, changes: dict[str, Any] | None = None) -> dict[str, A
     for name in ('joint_state_timeout_s', 'platform_timeout_s', 'log_throttle_s', 'max_replay_s'):
         if not 0.0 < p[name] <= 60.0:
             raise WbcConfigError(name, p[name], '0 < value <= 60 s')
+    if not 0.0 <= p['reference_jump_tolerance_m'] <= 0.5:
+        raise WbcConfigError('reference_jump_tolerance_m', p['reference_jump_tolerance_m'], '0..0.5 m')
+    if not 0.0 <= p['reference_stamp_tolerance_s'] <= 3600.0:
+        raise WbcConfigError('reference_stamp_tolerance_s', p['reference_stamp_tolerance_s'], '0..3600 s')
+    if not 0.0 < p['target_ramp_speed_mps'] <= 1.0:
+        raise WbcConfigError('target_ramp_speed_mps', p['target_ramp_speed_mps'], '0 < value <= 1 m/s')
+    if not 0.0 < p['target_ramp_angular_speed_rps'] <= 5.0:
+        raise WbcConfigError('target_ramp_angular_speed_rps', p['target_ramp_angular_speed_rps'],
+                             '0 < value <= 5 rad/s')
     if p['state_decimation'] < 1:
         raise WbcConfigError('state_decimation', p['state_decimation'], 'an integer >= 1')
     if not 0.0 <= p['start_reference_timeout_s'] <= 600.0:

@@ -342,6 +342,7 @@ def test_the_real_wbc_node_accepts_the_teleop_targets(ros_context: Any) -> None:
         js.velocity = [0.0] * 7
         js_pub.publish(js)
         ref = PlatformReference()
+        ref.header.stamp = js.header.stamp  # on sam-wbc's clock (it checks the stamp)
         ref.position.x, ref.position.y, ref.position.z = (float(v) for v in cfg.platform.nominal_position)
         ref_pub.publish(ref)
         joy_pub.publish(stick)

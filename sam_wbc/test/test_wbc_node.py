@@ -70,6 +70,7 @@ class Peer:
         elif self.streaming:
             self.js_pub.publish(self.joint_state())
         ref = PlatformReference()
+        ref.header.stamp = self.node.get_clock().now().to_msg()  # a stamp on sam-wbc's clock (it checks it)
         ref.position.x, ref.position.y, ref.position.z = (float(v) for v in CFG.platform.nominal_position)
         self.ref_pub.publish(ref)
 
@@ -84,12 +85,19 @@ class Peer:
 
 
 @pytest.fixture
-def system(ros_context):
+def system(ros_context, request):
+    """sam-wbc and a peer in one executor: rclpy's Python one, or (``indirect`` param 'events') the
+    C++ EventsExecutor the nodes spin in."""
     overrides = [Parameter('rate_hz', value=100.0), Parameter('state_decimation', value=1),
                  Parameter('joint_state_timeout_s', value=0.3), Parameter('log_throttle_s', value=0.05)]
     wbc = WbcNode(context=ros_context, parameter_overrides=overrides)
     peer = Peer(ros_context)
-    ex = SingleThreadedExecutor(context=ros_context)
+    if getattr(request, 'param', None) == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        ex = EventsExecutor(context=ros_context)
+    else:
+        ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(wbc)
     ex.add_node(peer.node)
     try:
@@ -102,6 +110,10 @@ def system(ros_context):
 
 def _tracking(peer: Peer) -> bool:
     return bool(peer.states) and not peer.states[-1].holding
+
+
+def _position(pose) -> np.ndarray:
+    return np.array([pose.position.x, pose.position.y, pose.position.z])
 
 
 def _quat_of(pose) -> np.ndarray:
@@ -124,11 +136,12 @@ def test_inputs_in_right_outputs_out(system):
     assert st.compute_time > 0.0 and math.isfinite(st.sigma_min) and st.sigma_min > 0.0
     assert st.ee_pose.position.z < -1.0  # the EE hangs below the platform, in frame hook
     assert abs(st.platform_position.z - CFG.platform.nominal_position[2]) < 1e-9
-    # the measured EE pose is published: a target 2 cm to the side of it is accepted and tracked
+    # the measured EE pose is published: a target 2 cm to the side of it is accepted and, once the
+    # start's bounded-speed approach has reached it (0.4 s at 0.05 m/s), tracked
     p = np.array([st.ee_pose.position.x, st.ee_pose.position.y, st.ee_pose.position.z])
     target = p + [0.02, 0.0, 0.0]
     peer.target(target, _quat_of(st.ee_pose))
-    spin_until(ex, lambda: _tracking(peer), 5.0)
+    spin_until(ex, lambda: _tracking(peer) and np.allclose(_position(peer.states[-1].ee_target), target), 5.0)
     st = peer.states[-1]
     assert np.allclose([st.ee_target.position.x, st.ee_target.position.y, st.ee_target.position.z], target)
     assert st.ee_error[0] == pytest.approx(-0.02, abs=1e-6)
@@ -242,11 +255,14 @@ def test_target_beyond_reach_is_projected_onto_the_reach_sphere(system):
     shoulder = wbc._shoulder.copy()
     direction = np.array([0.3, 0.9, -0.3]) / np.linalg.norm([0.3, 0.9, -0.3])
     p = shoulder + 1.1 * direction  # inside the box, 1.1 m from the shoulder: beyond the arm
+    assert wbc.set_parameters([Parameter('target_ramp_speed_mps', value=1.0)])[0].successful  # a quick approach
     assert np.all(p > wbc.controller.config.ee_workspace_min) and np.all(p < wbc.controller.config.ee_workspace_max)
     peer.target(p, _quat_of(st.ee_pose))
     spin_until(ex, lambda: wbc._projected >= 1, 5.0)
     reach = wbc.controller.config.ee_max_reach
-    assert np.allclose(wbc.controller.ee_task.target_position, shoulder + reach * direction, atol=1e-9)
+    # tracked once the start's bounded-speed approach has reached it
+    spin_until(ex, lambda: np.allclose(wbc.controller.ee_task.target_position, shoulder + reach * direction,
+                                       atol=1e-9), 10.0)
     assert wbc._rejected.get('target pose', 0) == 0
     spin_until(ex, lambda: not peer.states[-1].holding, 5.0)  # accepted: tracking
 
@@ -285,6 +301,12 @@ def test_invalid_parameter_at_start_up_names_it_and_its_range(ros_context):
         WbcNode(context=ros_context, parameter_overrides=[Parameter('ee_stiffness', value=[1.0, 2.0])])
     with pytest.raises(WbcConfigError, match="'com_damping'.*>= 0"):
         WbcNode(context=ros_context, parameter_overrides=[Parameter('com_damping', value=[-1.0, 0.0, 0.0])])
+    for name, value, valid in (('target_ramp_speed_mps', 0.0, '0 < value <= 1 m/s'),
+                               ('target_ramp_angular_speed_rps', -1.0, '0 < value <= 5 rad/s'),
+                               ('reference_jump_tolerance_m', 1.0, '0..0.5 m'),
+                               ('reference_stamp_tolerance_s', -1.0, '0..3600 s')):
+        with pytest.raises(WbcConfigError, match=f"'{name}'.*{valid}"):
+            WbcNode(context=ros_context, parameter_overrides=[Parameter(name, value=value)])
 
 
 def test_invalid_parameter_set_at_run_time_is_refused(ros_context):
@@ -381,3 +403,160 @@ def test_a_stamped_target_stream_is_tracked_at_its_velocity_and_at_rest_once_it_
     peer.target(p0 + [0.1, 0.0, 0.0], quat, stamp_ns=t1 + 20_000_000)
     spin_until(ex, lambda: wbc._target_velocity.jumps == 1, 5.0)
     assert not wbc.controller.ee_target_moving
+
+
+def _reference(x, stamp=None) -> PlatformReference:
+    ref = PlatformReference()
+    if stamp is not None:
+        ref.header.stamp = stamp
+    ref.position.x, ref.position.y, ref.position.z = (float(v) for v in x)
+    return ref
+
+
+def _diag_value(peer: Peer, key: str) -> str | None:
+    for st in reversed(peer.diagnostics):
+        for kv in st.values:
+            if kv.key == key:
+                return kv.value
+    return None
+
+
+NOMINAL = np.array(CFG.platform.nominal_position, dtype=float)
+
+
+@pytest.mark.parametrize('case, reason', [
+    ('five', 'workspace'),  # the fault campaign's [5, 5, 5] and all zeros
+    ('zeros', 'workspace'),
+    ('jump', 'jump'),  # in the box and the cable range, 46 mm from the last good one
+    ('fast', 'speed'),
+    ('unstamped', 'stamp'),
+])
+@pytest.mark.parametrize('system', ['python', 'events'], indirect=True)
+def test_an_implausible_platform_reference_is_rejected_counted_and_the_last_good_held(system, case, reason):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: peer.states and np.array_equal(wbc._x_p, NOMINAL), 10.0)
+    now = peer.node.get_clock().now().to_msg()
+    if case == 'five':
+        bad = _reference([5.0, 5.0, 5.0], now)
+    elif case == 'zeros':
+        bad = PlatformReference()  # every field zero, the stamp too
+    elif case == 'jump':
+        bad = _reference(NOMINAL + [0.0, 0.046, 0.0], now)
+    elif case == 'fast':
+        bad = _reference(NOMINAL, now)
+        bad.velocity.x = 1.0
+    else:
+        bad = _reference(NOMINAL)
+    key = f'platform reference ({reason})'
+    positions = []
+
+    def sent() -> bool:
+        peer.ref_pub.publish(bad)  # between the peer's good ones (keep last 1): resend until one is taken
+        positions.append(wbc._x_p.copy())
+        return wbc._rejected.get(key, 0) >= 3
+
+    spin_until(ex, sent, 10.0)
+    assert all(np.array_equal(x, NOMINAL) for x in positions)  # the last good one held throughout
+    assert sum(n for k, n in wbc._rejected.items() if k.startswith('platform reference')) == wbc._rejected[key]
+    spin_until(ex, lambda: int(_diag_value(peer, f'rejected {key}') or 0) >= 3, 5.0)
+    assert all(np.isfinite(peer.efforts[-1].effort))
+
+
+@pytest.mark.parametrize('system', ['python', 'events'], indirect=True)
+def test_a_second_writer_on_platform_reference_is_a_conflict_and_the_node_holds(system):
+    wbc, peer, ex = system
+    spin_until(ex, lambda: peer.states and np.array_equal(wbc._x_p, NOMINAL), 10.0)
+    intruder = rclpy.create_node('intruder', context=peer.node.context)
+    pub = intruder.create_publisher(PlatformReference, '/sam/platform/reference', 10)
+    ex.add_node(intruder)
+    k, running = [0], [True]
+    try:
+        def send() -> None:  # plausible values, a millimetre off: only the writer check can tell
+            if not running[0]:
+                return  # (the EventsExecutor may still run a removed node's timer)
+            k[0] += 1
+            pub.publish(_reference(NOMINAL + [0.001 * (k[0] % 2), 0.0, 0.0], intruder.get_clock().now().to_msg()))
+
+        intruder.create_timer(0.005, send)
+        spin_until(ex, lambda: wbc._ref_writer.in_conflict, 10.0)
+        held = wbc._x_p.copy()
+        refused = wbc._ref_writer.refused
+        spin_until(ex, lambda: wbc._ref_writer.refused >= refused + 40, 10.0)
+        assert np.array_equal(wbc._x_p, held)  # nothing applied while two writers send
+        assert wbc._ref_writer.in_conflict
+        spin_until(ex, lambda: peer.diagnostics and peer.diagnostics[-1].level == DiagnosticStatus.ERROR
+                   and 'two writers' in peer.diagnostics[-1].message, 5.0)
+        assert '(2 publishers in the graph)' in peer.diagnostics[-1].message
+        assert _diag_value(peer, 'platform/reference writer conflict') == 'true'
+    finally:
+        running[0] = False
+        ex.remove_node(intruder)
+        intruder.destroy_node()
+    # one writer alone for the window: its references are applied again
+    spin_until(ex, lambda: not wbc._ref_writer.in_conflict and np.array_equal(wbc._x_p, NOMINAL), 10.0)
+
+
+def test_a_far_first_target_is_approached_at_the_ramp_speed(system):
+    """The restart case: the first target (a running trajectory's) 46 mm from the measured EE."""
+    wbc, peer, ex = system
+    speed = wbc.get_parameter('target_ramp_speed_mps').value
+    spin_until(ex, lambda: peer.states and peer.states[-1].holding, 10.0)
+    st = peer.states[-1]
+    start = _position(st.ee_pose)
+    target = start + [0.0, 0.046, 0.0]
+    peer.target(target, _quat_of(st.ee_pose))
+    n0 = len(peer.states)
+    spin_until(ex, lambda: np.allclose(_position(peer.states[-1].ee_target), target, atol=1e-12), 10.0)
+    tracked = [_position(s.ee_target) for s in peer.states[n0:]]
+    period = 1.0 / wbc.get_parameter('rate_hz').value
+    steps = np.linalg.norm(np.diff(tracked, axis=0), axis=1)
+    assert steps.max() <= speed * period + 1e-12  # no step: at most the ramp's speed per step
+    moving = int(np.count_nonzero(steps > 0.0))
+    assert moving == pytest.approx(0.046 / (speed * period), abs=1.0)
+    assert wbc._ramp.engaged and wbc._ramp.ramps == 1
+    # engaged: a later target is tracked directly
+    peer.target(target + [0.005, 0.0, 0.0], _quat_of(st.ee_pose))
+    spin_until(ex, lambda: np.allclose(wbc.controller.ee_task.target_position, target + [0.005, 0.0, 0.0]), 5.0)
+    # after a hold, the next far target is approached again
+    future = peer.hold.call_async(Trigger.Request())
+    spin_until(ex, future.done, 5.0)
+    spin_until(ex, lambda: peer.states[-1].holding, 5.0)
+    peer.target(target + [0.05, 0.0, 0.0], _quat_of(st.ee_pose))
+    spin_until(ex, lambda: wbc._ramp.ramps == 2, 5.0)
+
+
+def test_the_reference_age_is_measured_on_the_node_clock_with_simulator_stamps(ros_context):
+    """The wall-clock graph with the simulator: states (so forces and references) carry simulation
+    time, the node's clock is the wall clock; the age is the round trip, not wall minus sim time."""
+    wbc = WbcNode(context=ros_context, parameter_overrides=[Parameter('rate_hz', value=100.0),
+                                                            Parameter('trigger', value='joint_state')])
+    peer = rclpy.create_node('sim_and_admittance', context=ros_context)
+    js_pub = peer.create_publisher(JointState, '/sam/arm/joint_states', 10)
+    ref_pub = peer.create_publisher(PlatformReference, '/sam/platform/reference', 10)
+    tick = [0]
+
+    def on_force(f: WrenchStamped) -> None:  # the admittance answers each force, with its stamp
+        ref_pub.publish(_reference(NOMINAL, f.header.stamp))
+
+    def step() -> None:
+        tick[0] += 1
+        js = JointState(name=NAMES, position=[float(v) for v in CFG.arm.home_position], velocity=[0.0] * 7)
+        js.header.stamp.sec, js.header.stamp.nanosec = divmod(tick[0] * 10_000_000, 1_000_000_000)  # sim time
+        js_pub.publish(js)
+        if tick[0] == 1:
+            ref_pub.publish(_reference(NOMINAL, js.header.stamp))
+
+    peer.create_subscription(WrenchStamped, '/sam/wbc/platform_force', on_force, 10)
+    peer.create_timer(0.01, step)
+    ex = SingleThreadedExecutor(context=ros_context)
+    for n in (wbc, peer):
+        ex.add_node(n)
+    try:
+        spin_until(ex, lambda: wbc._steps > 20 and wbc._ref_age, 20.0)
+        ages = list(wbc._ref_age)
+        assert not wbc._rejected, wbc._rejected  # sim-time stamps are on the joint states' clock
+        assert 0.0 <= max(ages) < 1.0, ages  # [s]: a round trip, not 1.8e9 s
+    finally:
+        ex.shutdown()
+        peer.destroy_node()
+        wbc.destroy_node()
