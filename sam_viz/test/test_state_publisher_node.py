@@ -69,9 +69,9 @@ class Peer:
 
 
 def _make(ctx, *params: Parameter) -> tuple[StatePublisherNode, Peer, SingleThreadedExecutor]:
-    node = StatePublisherNode(context=ctx, parameter_overrides=[
-        Parameter('rate_hz', value=50.0), Parameter('log_throttle_s', value=0.05),
-        Parameter('stale_after_s', value=0.3), *params])
+    given = {p.name: p for p in (Parameter('rate_hz', value=50.0), Parameter('log_throttle_s', value=0.05),
+                                 Parameter('stale_after_s', value=2.0), *params)}
+    node = StatePublisherNode(context=ctx, parameter_overrides=list(given.values()))
     peer = Peer(ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
@@ -185,12 +185,15 @@ def test_a_nan_joint_state_never_makes_a_nan_frame(system) -> None:
     assert int(values['sent /sam/tf']) == node.pub_tf.sent >= 2
 
 
-def test_stale_input_is_reported(system) -> None:
+def test_fresh_input_is_ok_and_stale_input_is_reported(system) -> None:
     node, peer, ex = system()
     assert node.status()[1] == 'waiting for arm/joint_states; waiting for winch/joint_states'
     peer.send()
     spin_until(ex, lambda: peer.tf, 10.0, message='a tf message')
-    assert node.status()[0] == b'\x00'
+    assert node.status() == (b'\x00', 'publishing the measured state')
+    node, peer, ex = system(Parameter('stale_after_s', value=0.3))
+    peer.send()
+    spin_until(ex, lambda: peer.tf, 10.0, message='a tf message')
     level, message = spin_until(ex, lambda: 'stale' in node.status()[1] and node.status(), 5.0,
                                 message='the inputs to go stale')
     assert level == b'\x01' and 'arm/joint_states stale' in message and 'winch/joint_states stale' in message
