@@ -174,8 +174,10 @@ class Supervision:
             if is_faulted(d.state) and d.error_code and d.error_code not in COMMUNICATION_ERRORS:
                 return f'{d.name} in {d.state.label}: {error_name(d.error_code)} (0x{d.error_code:04X})'
             since = self._fault_time - self.config.heartbeat_timeout_s
-            for e in d.emcy_log:
-                if e.time >= since and not e.is_reset and e.code not in COMMUNICATION_ERRORS:
+            for e in reversed(d.emcy_log):  # newest first: only those since the fault (each cycle)
+                if e.time < since:
+                    break
+                if not e.is_reset and e.code not in COMMUNICATION_ERRORS:
                     return f'{d.name} sent EMCY 0x{e.code:04X} ({e.name})'
         outage = self.config.auto_recover_max_outage_s
         if self._healthy_since is None and t - self._fault_time > outage:

@@ -195,12 +195,15 @@ def test_automatic_recoveries_are_limited_per_window(bench: Bench, caplog: pytes
     assert d.status().enabled
 
 
-def test_automatic_recovery_off_waits_for_recover(bench: Bench) -> None:
-    d = bench.new_driver(auto_recover_max=0)
+@pytest.mark.parametrize('how', ['auto_recover_max=0', 'disable while faulted'])
+def test_automatic_recovery_off_waits_for_recover(bench: Bench, how: str) -> None:
+    d = bench.new_driver(auto_recover_max=0 if how == 'auto_recover_max=0' else 3)
     d.start(enable=True)
     for drive in bench.bank:
         drive.stop_heartbeat()
     bench.until(lambda: d.mode is Mode.FAULTED, 2, 'outage detected')
+    if how == 'disable while faulted':
+        d.disable()
     for drive in bench.bank:
         drive.resume_heartbeat()
     n = d.status().cycles
