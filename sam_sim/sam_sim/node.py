@@ -20,8 +20,12 @@ Topics:
                           the first effort command and how many of them had no fresh one
                           (command_steps, commands_missed: the controller's missed cycles), and the
                           wall-clock interval between effort commands over the last 60 s
-                          (command_interval_ms_p50 / _p99 / _max: its cycle time as the arm receives it)
-  sub  arm/effort_command sensor_msgs/JointState      name + effort [N m]; missing or stale -> the arm holds
+                          (command_interval_ms_p50 / _p99 / _max: its cycle time as the arm receives it),
+                          the CAN bus (can_bus: ok | lost: <cause>, then ERROR), and per control topic
+                          its writer check (conflict, conflicts, writers seen, refused, publishers)
+  sub  arm/effort_command sensor_msgs/JointState      name + effort [N m]; missing or stale -> the arm holds;
+                          one writer: while two send, every command is refused (the arm holds; lockstep:
+                          the run stops naming them) and /diagnostics is ERROR (sam_sim.writers)
   sub  winch/command      sam_msgs/WinchCommand       only with winches:=ideal (lengths [m], rates [m/s])
   sub  /diagnostics       diagnostic_msgs/DiagnosticArray  lockstep: names a node stamping on another clock
 
@@ -59,6 +63,9 @@ Parameters (name, default, unit; read-only after start-up except the two damping
   ground_truth_rate_hz        100.0          [Hz], <= rate_hz
   realtime_priority           0              SCHED_FIFO priority (1..98) of every thread; 0 = normal scheduling
                                              (needs root or CAP_SYS_NICE, else a warning)
+  inject_fault                ""             run time, winches:=epos4: "<kind> <drive>" injects a fault into an
+                                             emulated drive, e.g. "following_error 2" (kinds: python -m
+                                             sam_sim.fault_injection --help); a bad request is refused naming it
 An invalid value stops the node at start-up naming the parameter and its range (exit code 1).
 
 Modes:
@@ -122,6 +129,8 @@ from sam_description import Rigging, RiggingError, load_config
 from sam_msgs.msg import SimGroundTruth, WinchCommand
 
 from .errors import SimConfigError, SimError, SimInputError
+from .fault_injection import PARAMETER as INJECT_FAULT
+from .fault_injection import FaultInjector, FaultRequestError
 from .physics import PhysicsParams, SamPhysics
 from .settings import SimSettings, build_settings, sim_specs
 from .stepping import CLOCK_CHECK_STEPS, Stepping, _ratio, _ticks
@@ -132,6 +141,7 @@ from .winches import (
     WinchBackend,
     open_epos4_bank,
 )
+from .writers import CheckedTopic, WithMessageInfo
 
 
 
@@ -232,12 +242,20 @@ class SimNode(Stepping, Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', out(10), **counted)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fast path of sam_node.wire
-        self.create_subscription(JointState, 'arm/effort_command', self._on_command_raw, 10, raw=True)
+        # one writer per control topic (sam_sim.writers): a second one is refused, the arm holds
+        self.effort_writer = CheckedTopic(self, 'arm/effort_command')
+        self.effort_writer.subscription = self.create_subscription(
+            JointState, 'arm/effort_command', WithMessageInfo(self._on_command_raw), 10, raw=True)
+        self.winch_writer: CheckedTopic | None = None
         #: the layout of the last accepted effort command and where its efforts go (None: in order)
         self._cmd_in = RawInput(JointState, 'effort')
         self._cmd_order: list[int] | None = None
         if isinstance(self.winches, IdealWinches):  # no CAN: the sim is the winch driver too
-            self.create_subscription(WinchCommand, 'winch/command', self._on_winch_command, 10)
+            self.winch_writer = CheckedTopic(self, 'winch/command')
+            self.winch_writer.subscription = self.create_subscription(
+                WinchCommand, 'winch/command', WithMessageInfo(self._on_winch_command), 10)
+        #: the inject_fault parameter's requests (sam_sim.fault_injection)
+        self.faults = FaultInjector(list(self.winches) if hasattr(self.winches, 'error_codes') else None)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         #: lockstep: nodes seen stamping /diagnostics on another clock (started without use_sim_time)
         self.wrong_clock: set[str] = set()
@@ -292,7 +310,15 @@ class SimNode(Stepping, Node):
         damping = {'crane_damping': self.sim.physics.params.crane_damping,
                    'hook_damping': self.sim.physics.params.hook_damping}
         damping = {k: float(self._p(k)) for k in damping}
+        fault = None
         for p in params:
+            if p.name == INJECT_FAULT:
+                try:
+                    if p.value != '':
+                        self.faults.parse(p.value)  # checked before anything is done
+                except FaultRequestError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+                fault = p.value
             if p.name in damping:
                 v = p.value
                 if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0.0:
@@ -301,6 +327,10 @@ class SimNode(Stepping, Node):
                 damping[p.name] = float(v)
         with self._lock:
             self.sim.physics.set_damping(damping['crane_damping'], damping['hook_damping'])
+        if fault is None or fault == '':
+            return SetParametersResult(successful=True)
+        done = self.faults.apply(fault)
+        self.get_logger().warning(f'{INJECT_FAULT}: {done} at t = {self._sim_t:.3f} s (sim time)')
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ winches
@@ -336,7 +366,12 @@ class SimNode(Stepping, Node):
         return bank
 
     # ------------------------------------------------------------------ command input
-    def _on_command_raw(self, raw: bytes) -> None:
+    def _on_command_raw(self, raw: bytes, info: Any) -> None:
+        if not self.effort_writer.accept(info):  # a second writer: not latched, the arm holds
+            if self._lockstep:  # two controllers: the run is not reproducible (sam_sim.writers)
+                self._abort(f'lockstep: {self.effort_writer.status()}; a run with two controllers is not '
+                            'reproducible: stopping the run')
+            return
         cmd = self._cmd_in
         v = cmd.unpack(raw)
         if v is None:  # the first command, or another layout: rclpy and every check
@@ -388,7 +423,9 @@ class SimNode(Stepping, Node):
             self._cmd_intervals_n += 1
         self._cmd_last_ns = now
 
-    def _on_winch_command(self, msg: WinchCommand) -> None:
+    def _on_winch_command(self, msg: WinchCommand, info: Any) -> None:
+        if self.winch_writer is not None and not self.winch_writer.accept(info):
+            return
         lengths = np.asarray(msg.length, dtype=float)
         rates = np.asarray(msg.velocity, dtype=float) if len(msg.velocity) else None
         try:
@@ -548,6 +585,16 @@ class SimNode(Stepping, Node):
             level, message = DiagnosticStatus.WARN, f'lockstep: waiting for {self.waiting_for}'
         if self.wrong_clock:
             level, message = DiagnosticStatus.ERROR, f'on another clock than /clock: {" ".join(sorted(self.wrong_clock))}'
+        lost = getattr(self.winches, 'bus_lost', None)
+        if lost is not None:
+            extra.append(KeyValue(key='can_bus', value=f'lost: {lost}' if lost else 'ok'))
+            if lost:
+                level, message = DiagnosticStatus.ERROR, f'the CAN bus is lost ({lost})'
+        writers = [w for w in (self.effort_writer, self.winch_writer) if w is not None]
+        for w in writers:
+            if w.in_conflict:
+                level, message = DiagnosticStatus.ERROR, w.status()
+            extra += [KeyValue(key=k, value=v) for k, v in w.values().items()]
         if self.failed:
             level, message = DiagnosticStatus.ERROR, self.failed
         st = DiagnosticStatus(level=level, name='sam_sim', message=message, hardware_id='simulator', values=[

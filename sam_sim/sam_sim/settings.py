@@ -16,6 +16,7 @@ from sam_node.params import ParamSpec
 from sam_node.realtime import MAX_PRIORITY, validate_priority
 
 from .errors import SimConfigError
+from .fault_injection import PARAMETER as INJECT_FAULT
 from .simulator import Disturbances, HoldSettings
 from .winches import CAN_DEFAULT_CHANNELS, WINCH_KINDS
 
@@ -101,6 +102,8 @@ def sim_specs(cfg: Any) -> list[ParamSpec]:
         ParamSpec('ground_truth_rate_hz', 100.0, 'float', 'ground truth publication rate [Hz], in (0, rate_hz]', read_only=True),
         ParamSpec('realtime_priority', 0, 'int', f'SCHED_FIFO priority of every thread of the process (physics, CAN, '
                   f'executor, DDS), 1..{MAX_PRIORITY}; 0 = normal scheduling', read_only=True),
+        ParamSpec(INJECT_FAULT, '', 'str', 'run time, winches:=epos4: "<kind> <drive>" injects a fault into an '
+                  'emulated drive (sam_sim.fault_injection), e.g. "following_error 2"; "" at start-up', read_only=False),
     ]
 
 
@@ -215,4 +218,6 @@ def build_settings(v: dict[str, Any], cfg: Any) -> SimSettings:
         if not (math.isfinite(x) and 0.0 < x <= rate):
             raise SimConfigError(name, x, f'a rate in (0, rate_hz = {rate}] Hz')
         s[name] = x
+    if v.get(INJECT_FAULT, ''):
+        raise SimConfigError(INJECT_FAULT, v[INJECT_FAULT], '"" at start-up (a fault is injected at run time)')
     return SimSettings(**s)

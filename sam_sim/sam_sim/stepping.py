@@ -248,6 +248,15 @@ class Stepping:
         self.waiting_for = ''
         self.get_logger().fatal(why)
 
+    def _abort(self, why: str) -> None:
+        """Stop the run from another thread (an executor callback): failed with ``why``."""
+        if self.failed:
+            return
+        self._fail(why)
+        self._stop.set()
+        with self._cmd_cond:
+            self._cmd_cond.notify_all()
+
     def _await(self, key: str, describe: Any, wait: Any, timeout: float) -> bool:
         """Wait for one input of the step (``wait(seconds)`` -> arrived); False after ``timeout``.
 
