@@ -356,7 +356,8 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         if is_faulted(d.state):
             d.error_code = sdo.read(obj.ERROR_CODE)
             d._reset_edge = 0
-            if d.error_code == CAN_HEARTBEAT and self._mode is Mode.OFF:
+            if d.error_code == CAN_HEARTBEAT and self._mode is Mode.OFF and self._newest_error(sdo) in (
+                    None, CAN_HEARTBEAT):
                 # At start-up: the previous master stopped sending heartbeats (killed, crashed)
                 # and the drive stopped itself, as 0x1016 asks. Nothing is wrong with the drive
                 # or this master: the enable sequence resets it (the target then starts at the
@@ -370,6 +371,17 @@ class WinchDriver(SyncCycle, Reception, Supervision):
                 # recover() resets it.
                 logger.error('node %d (%s) is in %s: %s (0x603F = 0x%04X); call recover', d.node_id, d.name,
                              d.state.label, error_name(d.error_code), d.error_code)
+
+    @staticmethod
+    def _newest_error(sdo: SdoConfigurator) -> int | None:
+        """The newest entry of the drive's error history (0x1003:01, error code bits), None if it
+        keeps none: an error raised while already in FAULT leaves 0x603F as it was and shows there."""
+        try:
+            if sdo.read(obj.ERROR_HISTORY, 0) == 0:
+                return None
+            return sdo.read(obj.ERROR_HISTORY, 1) & 0xFFFF
+        except WinchError:  # not kept by this drive (an SDO abort): 0x603F alone decides
+            return None
 
     def _install_pdos(self, d: Drive) -> None:
         # The TPDO maps give the COB-IDs and the codec; reception is FrameDispatch's, not canopen's.

@@ -14,6 +14,7 @@ from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVari
 # CiA 301 communication objects
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
+ERROR_HISTORY = 0x1003  #: pre-defined error field: sub 0 = count, sub 1 = the newest error
 COB_ID_SYNC = 0x1005
 CONSUMER_HEARTBEAT = 0x1016
 PRODUCER_HEARTBEAT = 0x1017
@@ -95,6 +96,10 @@ def master_object_dictionary(node_id: int) -> ObjectDictionary:
     d.node_id = node_id
     _add(d, 'Device type', DEVICE_TYPE, od.UNSIGNED32, 'ro')
     _add(d, 'Error register', ERROR_REGISTER, od.UNSIGNED8, 'ro', mappable=True)
+    hist = ODArray('Pre-defined error field', ERROR_HISTORY)
+    hist.add_member(_var('Number of errors', ERROR_HISTORY, 0, od.UNSIGNED8, default=0))
+    hist.add_member(_var('Standard error field 1', ERROR_HISTORY, 1, od.UNSIGNED32, 'ro', default=0))
+    d.add_object(hist)
     _add(d, 'COB-ID SYNC', COB_ID_SYNC, od.UNSIGNED32)
     hb = ODArray('Consumer heartbeat time', CONSUMER_HEARTBEAT)
     hb.add_member(_var('Highest sub-index supported', CONSUMER_HEARTBEAT, 0, od.UNSIGNED8, 'ro', default=1))

@@ -133,6 +133,25 @@ def test_a_restarted_master_does_not_reset_a_following_error(bench: Bench) -> No
     assert d.status().enabled and bench.states() == [OE] * 3
 
 
+def test_a_restarted_master_does_not_reset_a_heartbeat_fault_with_a_later_error(bench: Bench) -> None:
+    """0x603F keeps the first fault (0x8130); an overcurrent raised while in FAULT shows only in
+    the error history (0x1003:01): not the heartbeat fault alone, so it waits for recover()."""
+    d = bench.new_driver()
+    d.start(enable=True)
+    bench.crash()
+    bench.until(lambda: bench.bank.error_codes() == [0x8130] * 3, 3, 'the drives fault on the missing heartbeat')
+    bench.bank[3].inject_overcurrent()
+    d = bench.new_driver()
+    d.start()
+    bench.until(lambda: d.mode is Mode.FAULTED, 2, 'winch_3 latched')
+    st = d.status()
+    assert [s.fault != '' for s in st.drives] == [False, False, True], st.message
+    with pytest.raises(DriverStateError, match='recover'):
+        d.enable()
+    d.recover()
+    assert d.status().enabled and bench.states() == [OE] * 3
+
+
 def test_a_communication_outage_is_recovered_automatically(bench: Bench, caplog: pytest.LogCaptureFixture) -> None:
     """Every drive off the bus for 1 s (a stalled process, a loose connector): both sides time out,
     the drives fault with 0x8130; once they answer again the driver resets and re-enables them."""
