@@ -12,11 +12,15 @@ kinematics. What the model's configuration takes:
 
 - the arm joints: the measured joint positions (``arm/joint_states``);
 - the platform joints: x_p = FK of the measured cable lengths (``winch/joint_states``);
-- the four pendulum joints (at the jib tip O and at the hook A): zero. Nothing on the robot
-  measures them; the controller assumes them near zero (docs/design.md §4), and so does this
-  view: ``hook`` hangs ``crane.chain_length`` below ``world``, gravity aligned, and the platform
-  is level under it (the rigging frame equals ``hook``). This is the frame the controller works
-  in, not a measured swing: a swinging crane shows as the whole view at rest.
+- the two pendulum joints at the jib tip O: zero. Nothing on the robot measures the crane's
+  swing; the controller assumes it near zero (docs/design.md §4), and so does this view:
+  ``hook`` hangs ``crane.chain_length`` below ``world``, gravity aligned. A swinging crane shows
+  as a hook at rest.
+- the two pendulum joints at the hook A (the platform's roll and pitch about A): the tilt of the
+  platform's z axis that its IMU measures (:func:`tilt_angles`; its yaw is held by the
+  propellers and is not a joint of the model), or zero without one: the platform level under
+  the hook, as the controller assumes. The rigging turns with the platform about A, so a tilted
+  platform is also displaced (its centre at R x_p below A).
 
 ``hook`` is the full model's ``hook_body`` (A) at zero pendulum angles. The transforms whose
 child moves with a measurement are :data:`DYNAMIC`; the fixed ones (the mount of the hook, the
@@ -78,6 +82,24 @@ class FrameError(ValueError):
     """A measured state the frames cannot be computed from (wrong shape, non-finite, no FK)."""
 
 
+def tilt_angles(orientation: np.ndarray) -> tuple[float, float]:
+    """(hook roll, hook pitch) [rad] of the full model from a platform orientation in ``world``, a
+    quaternion (x, y, z, w) as an IMU reports it.
+
+    The model turns the platform about A by R = R_x(roll) R_y(pitch), whose z axis is
+    (sin pitch, -sin roll cos pitch, cos roll cos pitch); the angles are those of the measured
+    platform z axis, and the rotation about it (yaw) is dropped.
+    """
+    o = np.asarray(orientation, dtype=float)
+    n = float(np.linalg.norm(o)) if o.shape == (4,) else 0.0
+    if o.shape != (4,) or not np.isfinite(o).all() or abs(n - 1.0) > 1e-3:
+        msg = f'orientation {np.asarray(orientation).tolist()}: a finite unit quaternion (x, y, z, w) expected'
+        raise FrameError(msg)
+    x, y, z, w = o / n
+    zx, zy, zz = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+    return float(np.arctan2(-zy, zz)), float(np.arcsin(np.clip(zx, -1.0, 1.0)))
+
+
 class Frames:
     """The transforms of the tree from measured cable lengths and arm joint positions."""
 
@@ -109,34 +131,38 @@ class Frames:
         except ValueError as exc:  # RiggingError: the three spheres do not meet
             raise FrameError(f'cable lengths {l.tolist()}: no platform position ({exc})') from None
 
-    def configuration(self, x_p: np.ndarray, q_arm: np.ndarray) -> np.ndarray:
-        """The full model's q: pendulum zero, platform ``x_p`` (3,) [m], arm ``q_arm`` (7,) [rad]."""
+    def configuration(self, x_p: np.ndarray, q_arm: np.ndarray, tilt: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        """The full model's q: crane pendulum zero, hook pendulum ``tilt`` (roll, pitch) [rad]
+        (:func:`tilt_angles`), platform ``x_p`` (3,) [m] in the rigging frame, arm ``q_arm`` (7,) [rad]."""
         x = np.asarray(x_p, dtype=float)
         q = np.asarray(q_arm, dtype=float)
-        if x.shape != (3,) or q.shape != (7,) or not (np.isfinite(x).all() and np.isfinite(q).all()):
-            msg = f'platform {x.tolist()}, arm {q.tolist()}: 3 and 7 finite values expected'
+        t = np.asarray(tilt, dtype=float)
+        if x.shape != (3,) or q.shape != (7,) or t.shape != (2,) or not (
+                np.isfinite(x).all() and np.isfinite(q).all() and np.isfinite(t).all()):
+            msg = f'platform {x.tolist()}, arm {q.tolist()}, tilt {t.tolist()}: 3, 7 and 2 finite values expected'
             raise FrameError(msg)
         full = pin.neutral(self.model.model)
-        full[self.model.pendulum_idx] = 0.0
+        full[self.model.pendulum_idx] = [0.0, 0.0, *t]  # crane roll, pitch at O; hook roll, pitch at A
         full[self.model.platform_idx] = x
         full[self.model.arm_idx] = q
         return full
 
     # ------------------------------------------------------------------ outputs
-    def placements(self, x_p: np.ndarray, q_arm: np.ndarray) -> dict[str, pin.SE3]:
+    def placements(self, x_p: np.ndarray, q_arm: np.ndarray, tilt: tuple[float, float] = (0.0, 0.0)) -> dict[str, pin.SE3]:
         """Every frame's placement in ``world`` (``world`` itself the identity)."""
         m, d = self.model.model, self._data
-        pin.framesForwardKinematics(m, d, self.configuration(x_p, q_arm))
+        pin.framesForwardKinematics(m, d, self.configuration(x_p, q_arm, tilt))
         out = {'world': pin.SE3.Identity()}
         out.update({name: pin.SE3(d.oMf[fid]) for name, fid in self._frame_ids.items()})
         for name, a in zip(ATTACHMENTS, self.config.platform.attachments, strict=True):
             out[name] = out['platform'] * pin.SE3(np.eye(3), np.asarray(a, dtype=float))
         return out
 
-    def dynamic(self, x_p: np.ndarray, q_arm: np.ndarray) -> Transforms:
+    def dynamic(self, x_p: np.ndarray, q_arm: np.ndarray, tilt: tuple[float, float] = (0.0, 0.0)) -> Transforms:
         """The :data:`DYNAMIC` transforms at platform position ``x_p`` (3,) [m] (:meth:`platform_position`
-        of the measured cable lengths) and measured arm positions ``q_arm`` (7,) [rad]."""
-        return self._relative(DYNAMIC, self.placements(x_p, q_arm))
+        of the measured cable lengths), measured arm positions ``q_arm`` (7,) [rad] and platform
+        ``tilt`` about A (:func:`tilt_angles` of the IMU; zero: level)."""
+        return self._relative(DYNAMIC, self.placements(x_p, q_arm, tilt))
 
     def _static(self) -> Transforms:
         x0 = np.asarray(self.config.platform.nominal_position, dtype=float)

@@ -3,17 +3,20 @@ measured state (the robot_state_publisher role; a thin node around :mod:`sam_viz
 
 Frames: ``world -> hook -> platform -> arm_base -> lwr_link_1..7 -> ee`` and
 ``platform -> cable_attachment_1..3``. The platform position is rigging FK of the measured cable lengths, the
-arm Pinocchio FK of the measured joint positions, both on sam_description's full model. The
-hook's swing is not measured on the robot: ``hook`` hangs at rest, ``crane.chain_length`` below
-the jib tip ``world``, gravity aligned, with the platform level under it, as the controller
-assumes (:mod:`sam_viz.frames`).
+arm Pinocchio FK of the measured joint positions, the platform's roll and pitch about the hook
+the tilt its IMU measures (level without one), all on sam_description's full model. The crane's
+swing is not measured on the robot: ``hook`` hangs at rest, ``crane.chain_length`` below the jib
+tip ``world``, gravity aligned, as the controller assumes (:mod:`sam_viz.frames`).
 
 Topics (names relative: under the default namespace ``/sam`` they are ``/sam/tf``,
 ``/sam/tf_static``, ``/sam/robot_description``):
 
 - sub ``arm/joint_states`` sensor_msgs/JointState: ``lwr_joint_1..7`` position [rad]
 - sub ``winch/joint_states`` sensor_msgs/JointState: ``winch_1..3`` position = cable length [m]
-  (both best effort, keep last 1: a viewer wants the newest state only and must never hold back
+- sub ``platform/imu`` sensor_msgs/Imu: the platform's orientation in ``world`` (its roll and
+  pitch; the yaw is dropped); optional: until it comes, and with ``tilt_from_imu`` false, the
+  platform is drawn level
+  (all best effort, keep last 1: a viewer wants the newest state only and must never hold back
   the loop's writers, which on simulation time wait for every reliable subscriber; best effort
   matches reliable writers too)
 - pub ``tf`` tf2_msgs/TFMessage: the moving transforms (``hook -> platform``, the arm joints), at
@@ -21,7 +24,7 @@ Topics (names relative: under the default namespace ``/sam`` they are ``/sam/tf`
   last 100, as tf2's broadcaster). Each message is stamped with the newest input's stamp: the
   time of the measurement, on the graph's clock (simulation time under ``use_sim_time``); an
   unstamped input is stamped with the node's clock at its arrival. Nothing is published until
-  both inputs have come.
+  both joint states have come.
 - pub ``tf_static`` tf2_msgs/TFMessage: the fixed transforms (``world -> hook``,
   ``platform -> arm_base``, ``lwr_link_7 -> ee``, the attachment points) in one message, once, stamped with
   the node's clock at start-up (reliable, transient local, keep last 1: a late subscriber gets
@@ -43,11 +46,13 @@ Parameters (name, default, unit; fixed at start-up):
 - ``rate_hz`` 30.0 Hz: the largest rate of ``tf`` (a viewer's rate, not the control rate), 0.1..1000;
   counted in wall time, on simulation time too
 - ``frame_prefix`` "": prefixed to every frame id (``sam2/`` -> ``sam2/world``, ``sam2/hook``, ...)
+- ``tilt_from_imu`` true: the platform's roll and pitch from ``platform/imu``; false: drawn level
 - ``stale_after_s`` 0.5 s: an input older than this on the node's clock is reported stale
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
 
 Bad input: a joint state with missing or repeated names, a wrong number of positions, a NaN or
-Inf, or cable lengths without a platform position is rejected with a throttled error line,
+Inf, cable lengths without a platform position, or an IMU message without a finite unit
+orientation is rejected with a throttled error line,
 counted on ``/diagnostics`` (``rejected <topic>``), and the last good state is held; no
 non-finite transform is ever published. A stale input is reported (log and ``/diagnostics``)
 and ``tf`` stops, since nothing newer is known.
@@ -71,16 +76,17 @@ from sam_node.cli import quiet_after_shutdown, run_node
 from sam_node.diagnostics import diagnostic
 from sam_node.params import ParameterError, ParamSpec, ParamTable, install_param_validation
 from sam_node.sent import CountedPublisher
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from .description import viewer_urdf
-from .frames import FrameError, Frames, Transforms
+from .frames import FrameError, Frames, Transforms, tilt_angles
 from .inputs import WINCH_NAMES, InputError, positions
 
 ARM_TOPIC = 'arm/joint_states'
 WINCH_TOPIC = 'winch/joint_states'
+IMU_TOPIC = 'platform/imu'
 #: inputs: the newest sample only (module docstring)
 INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: tf2's dynamic and static broadcasters' profiles
@@ -91,6 +97,8 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
 SPECS = (
     ParamSpec('rate_hz', 30.0, 'float', 'largest rate of tf (a viewer\'s rate)', 'Hz', (0.1, 1000.0), read_only=True),
     ParamSpec('frame_prefix', '', 'str', 'prefixed to every frame id (e.g. sam2/), for robots sharing one viewer',
+              read_only=True),
+    ParamSpec('tilt_from_imu', True, 'bool', 'the platform roll and pitch from platform/imu; false: drawn level',
               read_only=True),
     ParamSpec('stale_after_s', 0.5, 'float', 'an input older than this on the node clock is reported stale', 's',
               (1e-3, 3600.0), read_only=True),
@@ -136,8 +144,10 @@ class StatePublisherNode(Node):
         self._throttle = v['log_throttle_s']
         self.frames = Frames()
         self._arm_names = self.frames.config.arm.joint_names
-        self.arm, self.winch = _Input(ARM_TOPIC), _Input(WINCH_TOPIC)
+        self.arm, self.winch, self.imu = _Input(ARM_TOPIC), _Input(WINCH_TOPIC), _Input(IMU_TOPIC)
         self._x_p: np.ndarray | None = None  # FK of the last good cable lengths
+        self.tilt_from_imu = bool(v['tilt_from_imu'])
+        self.tilt = (0.0, 0.0)  # hook roll, pitch [rad] of the last good IMU orientation; level before
         self._published_ns = -1  # stamp of the last tf message
         self.not_published = 0  # frames that could not be computed or were not finite (never published)
         self.pub_tf = self.create_publisher(TFMessage, 'tf', TF_QOS, publisher_class=CountedPublisher)
@@ -147,6 +157,8 @@ class StatePublisherNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointState, ARM_TOPIC, self._on_arm, INPUT_QOS)
         self.create_subscription(JointState, WINCH_TOPIC, self._on_winch, INPUT_QOS)
+        if self.tilt_from_imu:
+            self.create_subscription(Imu, IMU_TOPIC, self._on_imu, INPUT_QOS)
         self.pub_description.publish(String(data=viewer_urdf(self.frames.config)))
         self.pub_static.publish(self._message(self.frames.static, self.get_clock().now().nanoseconds))
         # the viewer's rate is wall time, on simulation time too (a simulation may run slower or
@@ -171,7 +183,7 @@ class StatePublisherNode(Node):
         self.get_logger().error(f'rejected {inp.topic}: {why} (the last good state is held)',
                                 throttle_duration_sec=self._throttle)
 
-    def _accept(self, inp: _Input, msg: JointState, values: np.ndarray) -> None:
+    def _accept(self, inp: _Input, msg: Any, values: np.ndarray) -> None:
         now = self.get_clock().now().nanoseconds
         stamp = Time.from_msg(msg.header.stamp).nanoseconds
         inp.values, inp.arrival_ns, inp.stamp_ns = values, now, stamp if stamp > 0 else now
@@ -195,22 +207,38 @@ class StatePublisherNode(Node):
         self._x_p = x_p
         self._accept(self.winch, msg, lengths)
 
+    @quiet_after_shutdown
+    def _on_imu(self, msg: Imu) -> None:
+        self.imu.received += 1
+        o = msg.orientation
+        quat = np.array([o.x, o.y, o.z, o.w])
+        if msg.orientation_covariance[0] == -1.0:  # sensor_msgs/Imu: no orientation estimate
+            self._reject(self.imu, 'no orientation (orientation_covariance[0] = -1)')
+            return
+        try:
+            tilt = tilt_angles(quat)
+        except FrameError as exc:
+            self._reject(self.imu, str(exc))
+            return
+        self.tilt = tilt
+        self._accept(self.imu, msg, quat)
+
     # ------------------------------------------------------------------ outputs
     @quiet_after_shutdown
     def _tick(self) -> None:
         """Publish the frames if an input is newer than the last published stamp."""
         now = self.get_clock().now().nanoseconds
-        for inp in (self.arm, self.winch):
+        for inp in (self.arm, self.winch, self.imu):
             if inp.values is not None and now - inp.arrival_ns > self._stale_ns:
                 self.get_logger().warning(f'{inp.topic} stale ({(now - inp.arrival_ns) * 1e-9:.2f} s): tf holds '
                                           'the last state', throttle_duration_sec=max(self._throttle, 5.0))
         if self.arm.values is None or self._x_p is None:
             return
-        stamp = max(self.arm.stamp_ns, self.winch.stamp_ns)
+        stamp = max(self.arm.stamp_ns, self.winch.stamp_ns, self.imu.stamp_ns)
         if stamp <= self._published_ns:
             return
         try:
-            tf = self.frames.dynamic(self._x_p, self.arm.values)
+            tf = self.frames.dynamic(self._x_p, self.arm.values, self.tilt)
         except FrameError as exc:
             self.not_published += 1
             self.get_logger().error(f'frames not computed: {exc}', throttle_duration_sec=self._throttle)
@@ -237,12 +265,14 @@ class StatePublisherNode(Node):
         return TFMessage(transforms=out)
 
     def status(self) -> tuple[bytes, str]:
-        """(level, message) of ``/diagnostics``: WARN while an input is missing or stale."""
+        """(level, message) of ``/diagnostics``: WARN while a joint state is missing or an input is
+        stale (the IMU is optional: without it the platform is drawn level, said in the values)."""
         now = self.get_clock().now().nanoseconds
         problems = []
-        for inp in (self.arm, self.winch):
+        for inp in (self.arm, self.winch, self.imu):
             if inp.values is None:
-                problems.append(f'waiting for {inp.topic}')
+                if inp is not self.imu:
+                    problems.append(f'waiting for {inp.topic}')
             elif now - inp.arrival_ns > self._stale_ns:
                 problems.append(f'{inp.topic} stale ({(now - inp.arrival_ns) * 1e-9:.2f} s)')
         if problems:
@@ -254,11 +284,14 @@ class StatePublisherNode(Node):
         level, message = self.status()
         now = self.get_clock().now().nanoseconds
         values: dict[str, Any] = {}
-        for inp in (self.arm, self.winch):
+        for inp in (self.arm, self.winch, self.imu):
             values[f'received {inp.topic}'] = inp.received
             values[f'rejected {inp.topic}'] = inp.rejected
             values[f'age_s {inp.topic}'] = (f'{(now - inp.arrival_ns) * 1e-9:.3f}' if inp.values is not None
                                             else 'none yet')
+        values['tilt'] = ('level (tilt_from_imu false)' if not self.tilt_from_imu else
+                          f'from {IMU_TOPIC}' if self.imu.values is not None else f'level (no {IMU_TOPIC} yet)')
+        values['tilt_deg roll, pitch'] = [round(float(np.degrees(a)), 4) for a in self.tilt]
         values['frames not published'] = self.not_published
         values['frame_prefix'] = self.prefix
         self.pub_diag.publish(diagnostic(self, level, message, values))

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from sam_description import Rigging, load_config
 from sam_description.model import load_reduced_model
 from sam_viz.description import viewer_urdf
-from sam_viz.frames import ARM_LINKS, ATTACHMENTS, DYNAMIC, STATIC, FrameError, Frames, Transforms
+from sam_viz.frames import ARM_LINKS, ATTACHMENTS, DYNAMIC, STATIC, FrameError, Frames, Transforms, tilt_angles
 
 CFG = load_config()
 FRAMES = Frames(CFG)
@@ -89,18 +89,19 @@ def test_frames_equal_rigging_fk_and_pinocchio_fk_of_the_reduced_model(state) ->
 
 
 @settings(max_examples=30, deadline=None)
-@given(states())
-def test_the_viewer_urdf_has_the_frames_of_tf(state) -> None:
+@given(states(), st.floats(-0.5, 0.5), st.floats(-0.5, 0.5))
+def test_the_viewer_urdf_has_the_frames_of_tf(state, roll, pitch) -> None:
     lengths, q = state
     model = pin.buildModelFromXML(viewer_urdf(CFG))
     data = model.createData()
-    x_p = FRAMES.platform_position(lengths)
+    dyn = FRAMES.dynamic(FRAMES.platform_position(lengths), q, (roll, pitch))
     cfg = pin.neutral(model)
-    cfg[:3] = x_p  # the floating joint hook -> platform: level, at x_p
+    # the floating joint hook -> platform takes tf's transform (translation, quaternion x y z w)
+    cfg[:3], cfg[3:7] = dyn.translation[0], dyn.rotation[0]
     for k, name in enumerate(CFG.arm.joint_names):
         cfg[model.joints[model.getJointId(name)].idx_q] = q[k]
     pin.framesForwardKinematics(model, data, cfg)
-    world = _world([FRAMES.static, FRAMES.dynamic(x_p, q)])
+    world = _world([FRAMES.static, dyn])
     for name in (*CHAIN, *ATTACHMENTS):
         assert np.allclose(data.oMf[model.getFrameId(name)].homogeneous, world[name], atol=1e-9), name
 
@@ -135,3 +136,43 @@ def test_a_non_finite_arm_position_is_refused() -> None:
     q[3] = np.nan
     with pytest.raises(FrameError):
         FRAMES.dynamic(CFG.platform.nominal_position, q)
+
+
+def _rot(axis: int, angle: float) -> np.ndarray:
+    return pin.AngleAxis(angle, np.eye(3)[axis]).toRotationMatrix()
+
+
+angles = st.floats(-0.9, 0.9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(angles, angles, st.floats(-3.1, 3.1))
+def test_tilt_angles_of_an_imu_orientation_drop_the_yaw(roll, pitch, yaw) -> None:
+    r = _rot(0, roll) @ _rot(1, pitch) @ _rot(2, yaw)
+    quat = pin.Quaternion(r).coeffs()  # (x, y, z, w)
+    assert np.allclose(tilt_angles(quat), (roll, pitch), atol=1e-9)
+    assert np.allclose(tilt_angles(-quat), (roll, pitch), atol=1e-9)  # the same rotation
+
+
+@pytest.mark.parametrize('quat', [[0, 0, 0, 0], [np.nan, 0, 0, 1], [0, 0, 0, 2], [0, 0, 1]])
+def test_tilt_angles_refuse_what_is_no_unit_quaternion(quat) -> None:
+    with pytest.raises(FrameError):
+        tilt_angles(np.array(quat, dtype=float))
+
+
+@settings(max_examples=40, deadline=None)
+@given(states(), angles, angles)
+def test_a_tilted_platform_turns_with_its_rigging_about_the_hook(state, roll, pitch) -> None:
+    lengths, q = state
+    x_p = FRAMES.platform_position(lengths)
+    level = _world([FRAMES.static, FRAMES.dynamic(x_p, q)])
+    tilted = _world([FRAMES.static, FRAMES.dynamic(x_p, q, (roll, pitch))])
+    turn = np.eye(4)
+    turn[:3, :3] = _rot(0, roll) @ _rot(1, pitch)
+    about_a = level['hook'] @ turn @ np.linalg.inv(level['hook'])  # the rigid body turned about A
+    assert np.allclose(tilted['hook'], level['hook'])
+    for name in (*CHAIN[2:], *ATTACHMENTS):
+        assert np.allclose(tilted[name], about_a @ level[name], atol=1e-9), name
+    # the cables still meet at A with their measured lengths
+    assert np.allclose([np.linalg.norm(tilted[a][:3, 3] - tilted['hook'][:3, 3]) for a in ATTACHMENTS], lengths,
+                       atol=1e-9)

@@ -16,13 +16,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from sam_description import Rigging, load_config
 from sam_node.testing import spin_until
-from sam_viz.frames import ARM_LINKS, ATTACHMENTS, DYNAMIC, STATIC, Frames
+from sam_viz.frames import ARM_LINKS, ATTACHMENTS, DYNAMIC, STATIC, Frames, tilt_angles
 from sam_viz.state_publisher import LATCHED_QOS, TF_QOS, StatePublisherNode, VizParameterError
 
 pytestmark = pytest.mark.ros
@@ -50,6 +50,7 @@ class Peer:
         self.arm = self.node.create_publisher(JointState, f'{ns}/arm/joint_states', 10)
         self.winch = self.node.create_publisher(JointState, f'{ns}/winch/joint_states', 10)
         self.clock = self.node.create_publisher(Clock, '/clock', 10)
+        self.imu = self.node.create_publisher(Imu, f'{ns}/platform/imu', 10)
         self.tf: list[TFMessage] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.node.create_subscription(TFMessage, f'{ns}/tf', self.tf.append, TF_QOS)
@@ -262,3 +263,28 @@ def test_the_entry_point_serves_a_viewer_in_another_process(spawn, ros_context) 
         ex.shutdown()
         peer.node.destroy_node()
     assert proc.stop() == 0, proc.output()
+
+
+def test_the_imu_tilts_the_platform_about_the_hook(system) -> None:
+    node, peer, ex = system()
+    spin_until(ex, lambda: peer.imu.get_subscription_count(), 10.0, message='the IMU subscription')
+    roll, pitch = 0.02, -0.03
+    quat = pin.Quaternion(pin.rpy.rpyToMatrix(roll, pitch, 0.0)).coeffs()
+    expected_tilt = tilt_angles(quat)
+    t0 = node.get_clock().now().nanoseconds
+    imu = Imu()
+    imu.header.stamp = _stamp(t0 + 1_000_000)
+    imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = (float(c) for c in quat)
+    peer.imu.publish(imu)
+    spin_until(ex, lambda: node.imu.values is not None, 5.0, message='the IMU taken')
+    peer.send(arm_ns=t0, winch_ns=t0)
+    msg = spin_until(ex, lambda: peer.tf and peer.tf[-1], 10.0, message='a tf message')
+    assert _ns(msg.transforms[0].header.stamp) == t0 + 1_000_000  # the IMU was the newest input
+    expected = FRAMES.dynamic(RIG.fk(LENGTHS), Q, expected_tilt)
+    r = _by_child(msg)['platform'].transform.rotation
+    assert np.allclose([r.x, r.y, r.z, r.w], expected.rotation[0], atol=1e-12)
+    bad = Imu()
+    bad.orientation.x = math.nan
+    peer.imu.publish(bad)
+    spin_until(ex, lambda: node.imu.rejected == 1, 5.0, message='the NaN IMU rejected')
+    assert node.tilt == expected_tilt  # the last good tilt, held
