@@ -21,8 +21,9 @@ Topics (names relative: under the default namespace ``/sam`` they are ``/sam/tf`
   matches reliable writers too)
 - pub ``tf`` tf2_msgs/TFMessage: the moving transforms (``hook -> platform``, the arm joints), at
   most ``rate_hz``, and only when an input is newer than the last published stamp (reliable, keep
-  last 100, as tf2's broadcaster). Each message is stamped with the newest input's stamp: the
-  time of the measurement, on the graph's clock (simulation time under ``use_sim_time``); an
+  last 100, as tf2's broadcaster; keep-all on simulation time, as the graph's other writers, so a
+  recorder that falls behind loses none and only this node waits for it). Each message is
+  stamped with the newest input's stamp: the time of the measurement, on the graph's clock (simulation time under ``use_sim_time``); an
   unstamped input is stamped with the node's clock at its arrival. Nothing is published until
   both joint states have come.
 - pub ``tf_static`` tf2_msgs/TFMessage: the fixed transforms (``world -> hook``,
@@ -75,7 +76,7 @@ from sam_node import NAMESPACE
 from sam_node.cli import quiet_after_shutdown, run_node
 from sam_node.diagnostics import diagnostic
 from sam_node.params import ParameterError, ParamSpec, ParamTable, install_param_validation
-from sam_node.sent import CountedPublisher
+from sam_node.sent import CountedPublisher, lossless
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
@@ -150,7 +151,11 @@ class StatePublisherNode(Node):
         self.tilt = (0.0, 0.0)  # hook roll, pitch [rad] of the last good IMU orientation; level before
         self._published_ns = -1  # stamp of the last tf message
         self.not_published = 0  # frames that could not be computed or were not finite (never published)
-        self.pub_tf = self.create_publisher(TFMessage, 'tf', TF_QOS, publisher_class=CountedPublisher)
+        # simulation time: keep-all, as every data writer of the graph (sam_node.sent): a recorder
+        # that falls behind gets every tf message, and only this node waits for it
+        sim = bool(self.get_parameter('use_sim_time').value)
+        self.pub_tf = self.create_publisher(TFMessage, 'tf', lossless(TF_QOS) if sim else TF_QOS,
+                                            publisher_class=CountedPublisher)
         self.pub_static = self.create_publisher(TFMessage, 'tf_static', LATCHED_QOS, publisher_class=CountedPublisher)
         self.pub_description = self.create_publisher(String, 'robot_description', LATCHED_QOS,
                                                      publisher_class=CountedPublisher)
