@@ -11,7 +11,7 @@ stamp is later than the last step's and no earlier than the schedule minus the t
 fraction of the period, ``stamp_tolerance``), where the schedule is one period after the later
 of the last step's stamp and the schedule (the generic cell-rate algorithm). Over a span of
 stamps the steps are then at most ``1 + span / dt + stamp_tolerance``, however densely the
-forces come: with a tolerance below one period, forces stamped within one period are one step. The tolerance is the sender's stamp jitter: none with sam-wbc's ``trigger:=joint_state``
+forces come: forces stamped within ``1 - stamp_tolerance`` periods are one step. The tolerance is the sender's stamp jitter: none with sam-wbc's ``trigger:=joint_state``
 (the stamps are the simulator's or the arm's states, whole periods apart, on simulation time and
 on real time), the timer's lateness with ``trigger:=timer`` (a tick more than the tolerance
 later than the one after it loses that step). The period is ``floor(1e9 / rate_hz)`` ns, never
