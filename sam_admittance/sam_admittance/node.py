@@ -7,7 +7,14 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
   Each received force is integrated as exactly one admittance step of ``dt = 1 / rate_hz``, in
   arrival order, and the resulting reference is published at once, stamped with the force's
   stamp: sam-wbc replays the forces it sent after that stamp through the same core
-  (:mod:`sam_wbc.latency`) to know the reference that its next force will act on.
+  (:mod:`sam_wbc.latency`) to know the reference that its next force will act on. What is not a
+  step (published nothing for, counted on ``/diagnostics``): a force from a second writer
+  (:mod:`sam_node.ownership`: two writers sending are a conflict, ERROR on ``/diagnostics`` with
+  the publisher count, and the reference is held at rest until one writer alone has sent for
+  1 s; a restarted sam-wbc is accepted); a non-finite force, or one larger than ``max_force_n``;
+  a force faster than the admittance's clock (:mod:`sam_admittance.guards`: stamped before one
+  step per period allows, beyond ``stamp_tolerance_periods``, or beyond one step per period of the
+  node's clock plus ``catch_up_s``). One force per period, the normal graph, is never dropped.
 - sub ``winch/joint_states`` sensor_msgs/JointState (``winch_1..3``, position = cable length [m]):
   at start-up, to start the admittance where the platform really is (FK of the measured
   lengths) unless ``initial_position`` overrides it; nothing is published until then. Later, to
@@ -19,8 +26,9 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
   ``header.stamp`` = the stamp of the tau_p whose step produced it. A held reference is stamped
   with the current time (it matches no force sam-wbc sent, so sam-wbc uses it as is): one per
   received force while the winches are off or not following, and while no fresh force arrives
-  (stale, ``force_timeout_s``) one per tick of a watchdog timer at ``HOLD_WATCHDOG_HZ`` = 50 Hz
-  (``rate_hz`` if lower). Nothing is published before the start position is known.
+  (stale, ``force_timeout_s``), and during a writer conflict, one per tick of a watchdog timer at
+  ``HOLD_WATCHDOG_HZ`` = 50 Hz (``rate_hz`` if lower). Nothing is published before the start
+  position is known.
 - pub ``winch/command`` sam_msgs/WinchCommand: lengths from ``Rigging.ik``, rates from
   ``Rigging.ik_jacobian`` (reliable, keep last 1)
 - pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz)
@@ -30,7 +38,8 @@ Parameters (name, default, unit):
 - ``rate_hz`` 1000.0 Hz: the admittance step ``dt = 1 / rate_hz``. Must equal sam-wbc's ``rate_hz`` (one step
   per force, and sam-wbc replays with the same dt; give both the same value, as sam_bringup.graph
   and the params files do). A sender faster than dt (lower quartile of the force-stamp intervals
-  below dt / 1.5) is reported as a rate mismatch (error log, diagnostics). Start-up only.
+  below dt / 1.5) is reported as a rate mismatch (error log, diagnostics); what it sends beyond one
+  step per period is dropped (above). Start-up only.
 - ``winches_enabled`` true: false = winches off (lengths frozen, reference held)
 - ``force_timeout_s`` 0.1 s: an older force -> hold
 - ``max_speed_mps`` sam.yaml ``cable.max_rate`` m/s: platform speed limit
@@ -39,12 +48,19 @@ Parameters (name, default, unit):
 - ``realtime_priority`` 0: SCHED_FIFO priority (1..98) of every thread of the process, 0 = normal
   scheduling; needs root or CAP_SYS_NICE, else a warning (:mod:`sam_node.realtime`). Start-up only.
 - ``winch_timeout_s`` 0.5 s: ``winch/joint_states`` older than this -> winches not following; 0 = never
+- ``max_force_n`` sam.yaml ``system_mass * gravity`` (about 400 N) N: a larger |tau_p| is rejected
+- ``stamp_tolerance_periods`` 0.5: how much earlier than one step per period a force may be stamped
+  and still be a step, in periods (the sender's jitter: none with sam-wbc's ``trigger:=joint_state``;
+  forces stamped within 1 - stamp_tolerance_periods periods are one step). Start-up only.
+- ``catch_up_s`` 0.25 s: the steps beyond one per period of the node's clock that may come at once
+  (a stall of this node up to this long is caught up in full). Start-up only.
 
 Services: none (besides rclpy's parameter services).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections import deque
@@ -59,6 +75,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_node import NAMESPACE
 from sam_node.params import ParamSpec, ParamTable, coerce
 from sam_node.cli import quiet_after_shutdown, run_node
+from sam_node.ownership import SingleWriter, sequence_number
 from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
 from sam_node.realtime import (
@@ -75,6 +92,7 @@ from sam_msgs.msg import PlatformReference, WinchCommand, WinchStatus
 from . import stamps
 from .admittance import Admittance, AdmittanceConfig, AdmittanceState
 from .errors import AdmittanceConfigError, AdmittanceError, NonFiniteForceError
+from .guards import StepRate, default_max_force, force_plausible
 
 #: Winch names in ``winch/joint_states`` (sam-winch-driver's order: node ids of sam.yaml).
 WINCH_NAMES = ('winch_1', 'winch_2', 'winch_3')
@@ -93,6 +111,22 @@ RATE_CHECK_FACTOR = 1.5
 #: (at most rate_hz); while forces arrive, each one is a step and publishes its reference
 HOLD_WATCHDOG_HZ = 50.0
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _with_message_info(callback: Any) -> Any:
+    """``callback(message, info)`` as a subscription callback that gets the ``MessageInfo`` under every executor.
+
+    rclpy passes the ``MessageInfo`` to a callback whose signature takes two arguments. Its Python
+    executors then call it with two; rclpy 7.1's C++ ``EventsExecutor``, which the nodes spin in,
+    with one tuple ``(message, info)``. This takes both.
+    """
+
+    def call(*args: Any) -> Any:
+        return callback(*args[0]) if len(args) == 1 else callback(*args)
+
+    two = inspect.Parameter.POSITIONAL_ONLY
+    call.__signature__ = inspect.Signature([inspect.Parameter('message', two), inspect.Parameter('info', two)])  # type: ignore[attr-defined]
+    return call
 
 
 class AdmittanceNode(Node):
@@ -114,6 +148,14 @@ class AdmittanceNode(Node):
                       'winches are not following: re-anchor on the measured lengths; 0 = never'),
             ParamSpec('realtime_priority', 0, 'int',
                       f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling'),
+            ParamSpec('max_force_n', default_max_force(cfg), 'float', 'largest plausible platform force |tau_p|; '
+                      'a larger one is rejected (default: the weight on the cables, sam.yaml)', 'N', (1e-3, 1e6)),
+            ParamSpec('stamp_tolerance_periods', 0.5, 'float', 'how much earlier than one step per period a force '
+                      'may be stamped and still be a step (the sender\'s stamp jitter), in periods', '', (0.0, 10.0),
+                      read_only=True),
+            ParamSpec('catch_up_s', 0.25, 'float', 'steps beyond one per period of the node clock that may be '
+                      'integrated at once, as time (a stall this long is caught up in full)', 's', (0.0, 10.0),
+                      read_only=True),
         ], AdmittanceConfigError)
         prio = self._value('realtime_priority')
         try:
@@ -125,6 +167,7 @@ class AdmittanceNode(Node):
         if not (isinstance(rate, float) and 1.0 <= rate <= 5000.0):
             raise AdmittanceConfigError('rate_hz', rate, '1 .. 5000 Hz')
         self._timeout = self._positive('force_timeout_s')
+        self._max_force = self._value('max_force_n')
         self._throttle = self._positive('log_throttle_s')
         self._winch_timeout = self._timeout_or_zero('winch_timeout_s')
         self._measured: np.ndarray | None = None  # last valid measured lengths [m]
@@ -147,6 +190,7 @@ class AdmittanceNode(Node):
         self._steps = 0
         self._clamped_steps = 0
         self._rejected = 0
+        self._implausible = 0
         self._reason = 'waiting for wbc/platform_force'
         #: simulation time (use_sim_time): every input is taken at the step its stamp says. The
         #: driver's winch/joint_states and winch/status stamped s act on the forces stamped after
@@ -156,6 +200,14 @@ class AdmittanceNode(Node):
         self._sim = bool(self.get_parameter('use_sim_time').value)
         self._inputs: deque[tuple[int, Any, Any]] = deque()  # sim time: (stamp [ns], apply, msg) in arrival order
         self._force_ns = -1  # stamp of the last force received [ns]
+        #: which forces are steps (sam_admittance.guards): their stamps' schedule, the node's clock
+        self.rate = StepRate(rate, self._value('stamp_tolerance_periods'), self._value('catch_up_s'))
+        #: the node's clock at the event being handled (a force, a timer tick) [s]: read once per event
+        #: (on simulation time a read costs more than the writer check)
+        self._event_t = self._clock_s()
+        #: one writer on wbc/platform_force (sam_node.ownership); its window counts the node's clock
+        self.writer = SingleWriter(self.resolve_topic_name('wbc/platform_force'), now=lambda: self._event_t)
+        self._writers_logged = 1
         out_qos = lossless(COMMAND_QOS) if self._sim else COMMAND_QOS  # sim time: none dropped (sam_node.sent)
         self.pub_ref = self.create_publisher(PlatformReference, 'platform/reference', out_qos,
                                              publisher_class=CountedPublisher)
@@ -164,7 +216,8 @@ class AdmittanceNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fast path of sam_node.wire; both outputs are packed the same way
         self._force_in = RawInput(WrenchStamped, 'wrench.force')
-        self.create_subscription(WrenchStamped, 'wbc/platform_force', self._on_force_raw, FORCE_QOS, raw=True)
+        self.force_sub = self.create_subscription(WrenchStamped, 'wbc/platform_force',
+                                                  _with_message_info(self._on_force_raw), FORCE_QOS, raw=True)
         self._ref_layout = FixedLayout.of_message(PlatformReference(header=Header(frame_id='hook')))
         self._cmd_layout = FixedLayout.of_message(WinchCommand(length=[0.0] * 3, velocity=[0.0] * 3))
         if not self.started:
@@ -236,19 +289,22 @@ class AdmittanceNode(Node):
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
         try:
-            if any(n in changes for n in ('rate_hz', 'initial_position', 'realtime_priority')):
-                raise AdmittanceConfigError('rate_hz/initial_position/realtime_priority', None, 'set at start-up only')
+            fixed = ('rate_hz', 'initial_position', 'realtime_priority', 'stamp_tolerance_periods', 'catch_up_s')
+            if any(n in changes for n in fixed):
+                raise AdmittanceConfigError('/'.join(n for n in fixed if n in changes), None, 'set at start-up only')
             config = self._config(changes)
             timeout = self._positive('force_timeout_s', changes.get('force_timeout_s'))
             throttle = self._positive('log_throttle_s', changes.get('log_throttle_s'))
             winch_timeout = self._timeout_or_zero('winch_timeout_s', changes.get('winch_timeout_s'))
             enabled = self._value('winches_enabled', changes.get('winches_enabled'))
+            max_force = self._value('max_force_n', changes.get('max_force_n'))
         except (AdmittanceError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         x, v = self.core.x, self.core.v
         self.core = Admittance(config, self.rigging, x)
         self.core.v = v
         self._timeout, self._throttle, self._winch_timeout = timeout, throttle, winch_timeout
+        self._max_force = max_force
         if 'winches_enabled' in changes:
             self.winches_enabled = enabled
             self.get_logger().info(f'winches {"enabled" if self.winches_enabled else "OFF: lengths frozen"}')
@@ -370,34 +426,65 @@ class AdmittanceNode(Node):
         return ''
 
     @quiet_after_shutdown
-    def _on_force_raw(self, raw: bytes) -> None:
+    def _on_force_raw(self, raw: bytes, info: Any) -> None:
+        self._event_t = self._clock_s()
+        if not self._one_writer(info):
+            return
         force = self._force_in
         v = force.unpack(raw)
         if v is None:  # the first force, or another layout (frame_id): rclpy
             msg = force.deserialize(raw)
             force.learn(raw, msg)
-            self._on_force(msg)
+            self._on_force(msg, self._event_t)
             return
         (f,) = force.spans
-        self._integrate(np.array(v[f], dtype=float), force.stamp(v))
+        self._integrate(np.array(v[f], dtype=float), force.stamp(v), self._event_t)
 
-    def _on_force(self, msg: WrenchStamped) -> None:
-        """One admittance step with this force; the reference carries the force's stamp."""
+    def _one_writer(self, info: Any) -> bool:
+        """The writer check of ``wbc/platform_force`` (sam_node.ownership): False = refused, not a step."""
+        w = self.writer
+        ok = w.accept(sequence_number(info))
+        if ok and w.writers_seen > self._writers_logged:
+            self._writers_logged = w.writers_seen
+            self.get_logger().info(f'{w.topic}: a new writer (its producer restarted); accepted')
+        elif not ok:
+            self._writers_logged = w.writers_seen
+            self._reason = w.describe(self.force_sub.get_publisher_count())
+            self.get_logger().error(f'{self._reason}; {w.refused} force(s) refused (not integrated)',
+                                    throttle_duration_sec=self._throttle)
+        return ok
+
+    def _on_force(self, msg: WrenchStamped, t: float | None = None) -> None:
+        """One admittance step with this force, received at ``t`` (node clock [s]; None: now);
+        the reference carries the force's stamp."""
         self._integrate(np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z]),
-                        (msg.header.stamp.sec, msg.header.stamp.nanosec))
+                        (msg.header.stamp.sec, msg.header.stamp.nanosec), self._clock_s() if t is None else t)
 
-    def _integrate(self, f: np.ndarray, stamp: tuple[int, int]) -> None:
-        if not np.all(np.isfinite(f)):
+    def _integrate(self, f: np.ndarray, stamp: tuple[int, int], t: float) -> None:
+        fx, fy, fz = f.tolist()
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
             self._rejected += 1
             self.get_logger().error(f'rejected platform force: {NonFiniteForceError(f)} (not integrated)',
                                     throttle_duration_sec=self._throttle)
             return
+        if not force_plausible(fx, fy, fz, self._max_force):
+            self._implausible += 1
+            self.get_logger().error(
+                f'rejected platform force {f.tolist()} N: |tau_p| = {math.sqrt(fx * fx + fy * fy + fz * fz):.4g} N '
+                f'> max_force_n = {self._max_force:g} N (not integrated)', throttle_duration_sec=self._throttle)
+            return
         stamp_ns = stamp[0] * 1_000_000_000 + stamp[1]
+        self._check_rate(stamp_ns)
+        if not self.rate.admit(stamp_ns, t):
+            self.get_logger().warning(
+                f'wbc/platform_force faster than rate_hz = {1.0 / self._dt:g} Hz: {self.rate.early} force(s) stamped '
+                f'early and {self.rate.over_budget} beyond the node clock dropped (not steps)',
+                throttle_duration_sec=self._throttle)
+            return
         if self._sim:
             self._force_ns = max(self._force_ns, stamp_ns)
             self._take_inputs(stamp_ns)
-        self._force_time = self._clock_s()
-        self._check_rate(stamp_ns)
+        self._force_time = t
         if self._hold_reason():
             if self.started:  # winches off or not following: one held reference per force
                 self._publish_held()
@@ -427,7 +514,8 @@ class AdmittanceNode(Node):
             self.get_logger().warning(f'{self._reason} (set initial_position to override)',
                                       throttle_duration_sec=max(self._throttle, 5.0))
             return
-        if self._clock_s() - self._force_time <= self._timeout:
+        self._event_t = now = self._clock_s()
+        if now - self._force_time <= self._timeout and not self.writer.in_conflict:
             return  # fresh forces: each one is integrated, or held, and published by _integrate
         self._publish_held()
 
@@ -435,7 +523,11 @@ class AdmittanceNode(Node):
         """Publish a held reference: winches off, winches not following, or a stale force."""
         age = self._clock_s() - self._force_time
         why = self._winches_not_following() if self.winches_enabled else ''
-        if not self.winches_enabled:
+        if self.writer.in_conflict:
+            # two writers on wbc/platform_force: neither is integrated; at rest where the reference is
+            state = self.core.hold()
+            self._reason = self.writer.describe(self.force_sub.get_publisher_count())
+        elif not self.winches_enabled:
             state = self.core.hold()
             self._reason = 'winches off: lengths frozen'
         elif why:
@@ -473,10 +565,18 @@ class AdmittanceNode(Node):
 
     def _publish_diagnostics(self) -> None:
         st = DiagnosticStatus(name='sam_admittance: admittance + rigging IK', hardware_id='sam')
-        st.level = DiagnosticStatus.OK if not self._reason else DiagnosticStatus.WARN
-        st.message = self._reason or ('clamped' if self.core.state.clamped else 'following tau_p')
+        self._event_t = self._clock_s()
+        if self.writer.in_conflict:
+            st.level = DiagnosticStatus.ERROR
+            st.message = self.writer.describe(self.force_sub.get_publisher_count())
+        else:
+            st.level = DiagnosticStatus.OK if not self._reason else DiagnosticStatus.WARN
+            st.message = self._reason or ('clamped' if self.core.state.clamped else 'following tau_p')
         values = {'started': self.started, 'steps': self._steps, 'clamped_steps': self._clamped_steps,
-                  'rejected_forces': self._rejected, 'rejected_lengths': self._rejected_lengths,
+                  'rejected_forces': self._rejected, 'implausible_forces': self._implausible,
+                  'max_force_n': f'{self._max_force:g}', **self.rate.values(), **self.writer.values(),
+                  f'{self.writer.topic} publishers': self.force_sub.get_publisher_count(),
+                  'rejected_lengths': self._rejected_lengths,
                   'not_following_steps': self._not_following_steps, 'held': self._held,
                   'rate_mismatch': self._rate_mismatch or 'no',
                   'winches_enabled': self.winches_enabled, 'position': self.core.x.round(5).tolist(),

@@ -45,9 +45,11 @@ class Peer:
 
 @pytest.fixture
 def system(ros_context):
+    # the peer's Python timer sends at the node's rate: its lateness (a late tick, then one on time)
+    # is within the forces' schedule (sam_admittance.guards), so each force it sends is a step
     node = AdmittanceNode(context=ros_context, parameter_overrides=[
         Parameter('rate_hz', value=200.0), Parameter('force_timeout_s', value=0.2),
-        Parameter('log_throttle_s', value=0.05),
+        Parameter('log_throttle_s', value=0.05), Parameter('stamp_tolerance_periods', value=4.0),
         Parameter('initial_position', value=[float(v) for v in CFG.platform.nominal_position])])
     peer = Peer(ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
