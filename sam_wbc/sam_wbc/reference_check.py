@@ -91,6 +91,17 @@ class ReferenceLimits:
     dt: float  #: the admittance step [s]
     jump_tolerance_m: float = JUMP_TOLERANCE_M  #: allowed beyond the speed limit's travel [m]
     stamp_tolerance_s: float = STAMP_TOLERANCE_S  #: largest |stamp - clock| [s]; 0 = stamps not checked
+    #: the box with its tolerance, the speed and acceleration bounds, as Python floats (the per-reference path)
+    _box: tuple[tuple[float, float], ...] = field(init=False, repr=False, compare=False)
+    _bounds: tuple[float, float] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        box = tuple((lo - WORKSPACE_TOLERANCE_M, hi + WORKSPACE_TOLERANCE_M)
+                    for lo, hi in zip(np.asarray(self.workspace_min, dtype=float).tolist(),
+                                      np.asarray(self.workspace_max, dtype=float).tolist(), strict=True))
+        object.__setattr__(self, '_box', box)
+        object.__setattr__(self, '_bounds', (self.max_speed * (1.0 + RELATIVE_TOLERANCE),
+                                             2.0 * self.max_speed / self.dt * (1.0 + RELATIVE_TOLERANCE)))
 
     @classmethod
     def from_admittance(cls, config: AdmittanceConfig, rigging: Rigging, *,
@@ -107,22 +118,34 @@ class ReferenceLimits:
 
 
 def check_state(x: np.ndarray, v: np.ndarray, a: np.ndarray, limits: ReferenceLimits, rigging: Rigging) -> Verdict:
-    """Workspace, cable range, speed and acceleration of one reference (finite (3,) arrays)."""
-    lo, hi = limits.workspace_min - WORKSPACE_TOLERANCE_M, limits.workspace_max + WORKSPACE_TOLERANCE_M
-    if np.any(x < lo) or np.any(x > hi):
+    """Workspace, cable range, speed and acceleration of one reference (finite (3,) arrays).
+
+    On Python floats: a reference arrives every control cycle, and numpy's per-call overhead
+    would be most of the cost of nine numbers.
+    """
+    x0, x1, x2 = x.tolist() if isinstance(x, np.ndarray) else (float(c) for c in x)
+    (lo0, hi0), (lo1, hi1), (lo2, hi2) = limits._box
+    if not (lo0 <= x0 <= hi0 and lo1 <= x1 <= hi1 and lo2 <= x2 <= hi2):
         return Verdict('workspace', f'position {_fmt(x)} m outside the platform box '
                                     f'{_fmt(limits.workspace_min)} .. {_fmt(limits.workspace_max)} m')
-    lengths = rigging.ik(x).lengths
-    if np.any(lengths < limits.length_min - CABLE_TOLERANCE_M) or np.any(lengths > limits.length_max + CABLE_TOLERANCE_M):
+    try:
+        lengths, _ = rigging.ik_jacobian_single(x0, x1, x2)
+    except ZeroDivisionError:  # at an attachment point: a cable of length 0
+        lengths = [0.0, 0.0, 0.0]
+    lmin, lmax = limits.length_min - CABLE_TOLERANCE_M, limits.length_max + CABLE_TOLERANCE_M
+    if not all(lmin <= length <= lmax for length in lengths):
         return Verdict('cable range', f'position {_fmt(x)} m needs cables {_fmt(lengths)} m, outside '
                                       f'{limits.length_min:g} .. {limits.length_max:g} m')
-    speed = float(np.linalg.norm(v))
-    if speed > limits.max_speed * (1.0 + RELATIVE_TOLERANCE):
+    max_speed, max_acc = limits._bounds
+    v0, v1, v2 = v.tolist() if isinstance(v, np.ndarray) else (float(c) for c in v)
+    speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    if speed > max_speed:
         return Verdict('speed', f'speed {speed:.4g} m/s above the admittance limit {limits.max_speed:g} m/s')
-    acc = float(np.linalg.norm(a))
-    max_acc = 2.0 * limits.max_speed / limits.dt
-    if acc > max_acc * (1.0 + RELATIVE_TOLERANCE):
-        return Verdict('acceleration', f'acceleration {acc:.4g} m/s^2 above {max_acc:.4g} m/s^2 (2 max_speed / dt)')
+    a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else (float(c) for c in a)
+    acc = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    if acc > max_acc:
+        return Verdict('acceleration', f'acceleration {acc:.4g} m/s^2 above '
+                                       f'{2.0 * limits.max_speed / limits.dt:.4g} m/s^2 (2 max_speed / dt)')
     return Verdict('')
 
 
@@ -154,7 +177,7 @@ def elapsed(stamp_ns: int, last_stamp_ns: int, limits: ReferenceLimits, arrival_
 
 @dataclass
 class _Good:
-    position: np.ndarray
+    position: tuple[float, float, float]
     stamp_ns: int
     arrival_s: float | None
 
@@ -190,21 +213,22 @@ class ReferenceCheck:
             if not verdict.ok:
                 c = self._candidate
                 self._run = self._run + 1 if c is not None and self._jump(x, stamp_ns, arrival_s, c).ok else 1
-                self._candidate = _Good(np.array(x, dtype=float), stamp_ns, arrival_s)
+                self._candidate = _Good(_floats(x), stamp_ns, arrival_s)
                 if self._run >= REANCHOR_REFERENCES:
                     self.reanchored += 1
                     verdict = Verdict('')
         if not verdict.ok:
             self.rejected[verdict.reason] = self.rejected.get(verdict.reason, 0) + 1
             return verdict
-        self._good = _Good(np.array(x, dtype=float), stamp_ns, arrival_s)
+        self._good = _Good(_floats(x), stamp_ns, arrival_s)
         self._candidate, self._run = None, 0
         return verdict
 
     def _jump(self, x: np.ndarray, stamp_ns: int, arrival_s: float | None, last: _Good) -> Verdict:
         arrived = None if arrival_s is None or last.arrival_s is None else arrival_s - last.arrival_s
         t = elapsed(stamp_ns, last.stamp_ns, self.limits, arrived)
-        d = float(np.linalg.norm(x - last.position))
+        (p0, p1, p2), (x0, x1, x2) = last.position, _floats(x)
+        d = math.sqrt((x0 - p0) ** 2 + (x1 - p1) ** 2 + (x2 - p2) ** 2)
         bound = max_jump(t, self.limits)
         if d > bound:
             return Verdict('jump', f'position {_fmt(x)} m is {d * 1e3:.1f} mm from the last good one '
@@ -213,5 +237,10 @@ class ReferenceCheck:
         return Verdict('')
 
 
-def _fmt(v: np.ndarray) -> str:
+def _floats(x: np.ndarray) -> tuple[float, float, float]:
+    x0, x1, x2 = x.tolist() if isinstance(x, np.ndarray) else (float(c) for c in x)
+    return x0, x1, x2
+
+
+def _fmt(v: np.ndarray | list[float] | tuple[float, ...]) -> str:
     return '[' + ', '.join(f'{float(c):.3f}' for c in v) + ']'

@@ -7,10 +7,13 @@ stiffness turns the distance into a force step that tilts the platform. Instead 
 the target offset by the gap between the hold pose and the first target, and closes that gap at
 no more than ``speed`` [m/s] and ``angular_speed`` [rad/s]. The tracked target therefore moves
 with the target stream (a running trajectory or teleoperation) plus the bounded closing
-speed, and reaches a moving stream in ``gap / speed`` whatever the stream's own speed. Once the
-gap is within one step the node tracks the targets themselves (:attr:`TargetRamp.engaged`),
-until the next hold. A first target within one step of the hold pose is tracked at once,
-exactly as it is.
+speed, and reaches a moving stream in about ``gap / speed + RAMP_RISE_S`` whatever the stream's
+own speed. The closing speed rises from zero to ``speed`` in :data:`RAMP_RISE_S` and falls back
+to zero at the end the same way (a constant acceleration ``speed / RAMP_RISE_S``): a closing
+speed that started as a step would be a step of the velocity the controller's feed-forward
+tracks. Once the gap is within one step at ``speed`` the node tracks the targets themselves
+(:attr:`TargetRamp.engaged`), until the next hold. A first target within one such step of the
+hold pose is tracked at once, exactly as it is.
 
 The tracked target's velocity (the stream's plus the closing speed) is what the controller's
 velocity feed-forward tracks. Plain numpy; the rotations are 3x3 matrices ``hook <- ee``.
@@ -29,6 +32,8 @@ import numpy as np
 RAMP_SPEED_MPS = 0.05
 #: default ``angular_speed`` [rad/s]
 RAMP_ANGULAR_SPEED_RPS = 0.2
+#: time [s] in which the closing speeds rise to their bounds (and fall from them at the end)
+RAMP_RISE_S = 0.5
 
 
 class RampTarget(NamedTuple):
@@ -68,6 +73,13 @@ def _exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
 
 
+def _closing_speed(u: float, gap: float, bound: float, dt: float) -> float:
+    """The next closing speed: up by ``bound / RAMP_RISE_S * dt``, at most ``bound``, and no more
+    than stops within ``gap`` at that deceleration."""
+    a = bound / RAMP_RISE_S
+    return min(bound, u + a * dt, math.sqrt(2.0 * a * gap) + a * dt)
+
+
 @dataclass
 class TargetRamp:
     """The tracked target between a hold pose and the targets (module doc)."""
@@ -78,6 +90,7 @@ class TargetRamp:
     ramps: int = 0  #: approaches that needed more than one step
     _start: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     _gap: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # position [m], rotation vector [rad]
+    _closing: tuple[float, float] = field(default=(0.0, 0.0), repr=False)  # closing speeds [m/s], [rad/s]
 
     def __post_init__(self) -> None:
         for name in ('speed', 'angular_speed'):
@@ -89,6 +102,7 @@ class TargetRamp:
         """A start or a hold: the next targets are approached from :meth:`start`'s pose."""
         self.engaged = False
         self._start = self._gap = None
+        self._closing = (0.0, 0.0)
 
     @property
     def started(self) -> bool:
@@ -109,7 +123,7 @@ class TargetRamp:
     def advance(self, position: np.ndarray, rotation: np.ndarray, velocity: np.ndarray | None,
                 dt: float) -> RampTarget:
         """The target to track after ``dt`` [s], for the target (``position``, ``rotation``, its
-        stream ``velocity``). Engaged, or the gap within one step: the target itself."""
+        stream ``velocity``). Engaged, or the gap closed within this step: the target itself."""
         if self.engaged:
             return RampTarget(position, rotation, velocity, True)
         p = np.asarray(position, dtype=float)
@@ -124,13 +138,24 @@ class TargetRamp:
         gp, gw = self._gap
         dt = max(float(dt), 0.0)
         dist, angle = float(np.linalg.norm(gp)), float(np.linalg.norm(gw))
-        step, turn = self.speed * dt, self.angular_speed * dt
+        if new:  # a first target within one step at the bounds: taken at once
+            step, turn = self.speed * dt, self.angular_speed * dt
+        else:  # later: within this step's closing (the closing speed has come down at the end)
+            up = _closing_speed(self._closing[0], dist, self.speed, dt)
+            uw = _closing_speed(self._closing[1], angle, self.angular_speed, dt)
+            self._closing = (up, uw)
+            step, turn = up * dt, uw * dt
         if dist <= step and angle <= turn:
             self.engaged = True
             self._gap = None
+            self._closing = (0.0, 0.0)
             return RampTarget(position, rotation, velocity, True)
         if new:
             self.ramps += 1
+            up = _closing_speed(0.0, dist, self.speed, dt)
+            uw = _closing_speed(0.0, angle, self.angular_speed, dt)
+            self._closing = (up, uw)
+            step, turn = up * dt, uw * dt
         new_p = np.zeros(3) if dist <= step else gp * (1.0 - step / dist)
         new_w = np.zeros(3) if angle <= turn else gw * (1.0 - turn / angle)
         self._gap = (new_p, new_w)

@@ -42,7 +42,7 @@ Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.c
 - ``reference_stamp_tolerance_s`` 2.0 s: largest distance of a reference's stamp from the node's
   clock or the joint states' stamps (0..3600; 0 = not checked)
 - ``target_ramp_speed_mps`` 0.05 m/s, ``target_ramp_angular_speed_rps`` 0.2 rad/s: after a start or
-  a hold, the closing speeds of the gap to a far first target (:mod:`sam_wbc.target_ramp`)
+  a hold, the largest speeds closing the gap to a far first target (:mod:`sam_wbc.target_ramp`)
 - ``state_decimation`` 10: publish wbc/state every N steps
 - ``log_throttle_s`` 1.0 s: minimum period of repeated warnings
 - ``realtime_priority`` 0: SCHED_FIFO priority (1..98) of every thread of the process (the executor

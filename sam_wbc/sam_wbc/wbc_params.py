@@ -74,10 +74,11 @@ def node_specs() -> list[ParamSpec]:
                   "platform reference: largest distance of its stamp from the node's clock or the joint "
                   'states\' stamps [s], 0..3600; 0 = stamps not checked'),
         ParamSpec('target_ramp_speed_mps', RAMP_SPEED_MPS, 'float',
-                  'after a start or a hold: speed of the tracked EE target toward a far first target [m/s], '
-                  '0 < value <= 1 (sam_wbc.target_ramp)'),
+                  'after a start or a hold: largest speed closing the gap between the hold pose and a far '
+                  'first target [m/s], 0 < value <= 1 (sam_wbc.target_ramp)'),
         ParamSpec('target_ramp_angular_speed_rps', RAMP_ANGULAR_SPEED_RPS, 'float',
-                  'after a start or a hold: angular speed of the tracked EE target [rad/s], 0 < value <= 5'),
+                  'after a start or a hold: largest angular speed closing the orientation gap [rad/s], '
+                  '0 < value <= 5'),
         ParamSpec('state_decimation', 10, 'int', 'publish wbc/state every N steps [-]'),
         ParamSpec('log_throttle_s', 1.0, 'float', 'minimum period of repeated warnings [s]'),
         ParamSpec('realtime_priority', 0, 'int',

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sam_wbc.target_ramp import TargetRamp, _exp, _rotvec
+from sam_wbc.target_ramp import RAMP_RISE_S, TargetRamp, _exp, _rotvec
 
 DT = 0.002
 
@@ -31,49 +31,57 @@ def test_a_near_first_target_is_taken_at_once_exactly():
     assert r.advance(q, np.eye(3), None, DT).position is q
 
 
-def test_a_far_fixed_target_is_reached_at_the_bounded_speed():
+def test_a_far_fixed_target_is_reached_at_the_bounded_speed_and_acceleration():
     r = _ramp(speed=0.05)
     goal = np.array([0.046, 0.0, 0.0])  # the restart case: the trajectory's target 46 mm away
-    previous, steps = np.zeros(3), 0
+    positions = [np.zeros(3)]
     while True:
         out = r.advance(goal, np.eye(3), None, DT)
-        steps += 1
-        assert np.linalg.norm(out.position - previous) <= 0.05 * DT + 1e-15
-        previous = out.position
+        positions.append(out.position)
         if out.engaged:
             break
-        assert np.allclose(out.velocity[:3], [0.05, 0.0, 0.0])
-    assert steps == math.ceil(0.046 / (0.05 * DT))
+        assert np.allclose(out.velocity[:3], (positions[-1] - positions[-2]) / DT)
+    v = np.linalg.norm(np.diff(positions, axis=0), axis=1) / DT
+    assert v.max() <= 0.05 + 1e-12  # the speed bound
+    a = 0.05 / RAMP_RISE_S
+    assert np.abs(np.diff(v)).max() / DT <= 3.0 * a  # no velocity step: the rise and the fall
+    assert v[0] <= a * DT + 1e-12 and v[-1] < 0.002  # starts and ends at (nearly) rest
+    t = len(v) * DT
+    assert 0.046 / 0.05 <= t <= 0.046 / 0.05 + 2.0 * RAMP_RISE_S
     assert r.ramps == 1
 
 
-def test_a_moving_stream_is_caught_up_in_gap_over_speed():
-    """The tracked target moves with the stream plus the closing speed: caught whatever its speed."""
+def test_a_moving_stream_is_caught_up_whatever_its_speed():
+    """The tracked target moves with the stream plus the closing speed."""
     r = _ramp(speed=0.05)
     stream_v = np.array([0.0, 0.2, 0.0])  # faster than the ramp itself
     gap0 = np.array([0.03, 0.0, 0.0])
+    gaps = [0.03]
     for k in range(10_000):
         goal = gap0 + stream_v * k * DT
         out = r.advance(goal, np.eye(3), np.concatenate((stream_v, np.zeros(3))), DT)
         if out.engaged:
             break
-        # relative to the stream, the tracked target moves at the closing speed
-        assert np.linalg.norm(goal - out.position) == pytest.approx(max(0.03 - 0.05 * DT * (k + 1), 0.0), abs=1e-12)
-        assert np.allclose(out.velocity[:3], stream_v + [0.05, 0.0, 0.0])
-    assert k == math.ceil(0.03 / (0.05 * DT)) - 1 or k == math.ceil(0.03 / (0.05 * DT))
+        gaps.append(float(np.linalg.norm(goal - out.position)))
+        # relative to the stream, the tracked target moves at the closing speed, toward it
+        rel = out.velocity[:3] - stream_v
+        assert np.linalg.norm(rel) <= 0.05 + 1e-12 and rel[0] > 0.0
+    assert np.all(np.diff(gaps) < 0.0)
+    assert k * DT <= 0.03 / 0.05 + 2.0 * RAMP_RISE_S
 
 
 def test_the_orientation_gap_closes_at_the_angular_speed():
     r = _ramp(angular_speed=0.2)
     R_goal = _exp(np.array([0.0, 0.1, 0.0]))
-    angles = []
+    angles = [0.1]
     while True:
         out = r.advance(np.zeros(3), R_goal, None, DT)
         if out.engaged:
             break
         angles.append(np.linalg.norm(_rotvec(out.rotation @ R_goal.T)))
-    steps = np.diff([0.1, *angles])
-    assert np.allclose(steps, -0.2 * DT, atol=1e-9)
+        assert np.linalg.norm(out.velocity[3:]) <= 0.2 + 1e-9
+    steps = -np.diff(angles)
+    assert np.all(steps > 0.0) and steps.max() <= 0.2 * DT + 1e-9
 
 
 def test_a_hold_starts_a_new_approach():

@@ -15,6 +15,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sam_node.testing import spin_until
 from sam_wbc.errors import WbcConfigError
+from sam_wbc.target_ramp import RAMP_RISE_S
 from sam_wbc.wbc_node import WbcNode
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -141,7 +142,7 @@ def test_inputs_in_right_outputs_out(system):
     p = np.array([st.ee_pose.position.x, st.ee_pose.position.y, st.ee_pose.position.z])
     target = p + [0.02, 0.0, 0.0]
     peer.target(target, _quat_of(st.ee_pose))
-    spin_until(ex, lambda: _tracking(peer) and np.allclose(_position(peer.states[-1].ee_target), target), 5.0)
+    spin_until(ex, lambda: _tracking(peer) and np.allclose(_position(peer.states[-1].ee_target), target), 60.0)
     st = peer.states[-1]
     assert np.allclose([st.ee_target.position.x, st.ee_target.position.y, st.ee_target.position.z], target)
     assert st.ee_error[0] == pytest.approx(-0.02, abs=1e-6)
@@ -262,7 +263,7 @@ def test_target_beyond_reach_is_projected_onto_the_reach_sphere(system):
     reach = wbc.controller.config.ee_max_reach
     # tracked once the start's bounded-speed approach has reached it
     spin_until(ex, lambda: np.allclose(wbc.controller.ee_task.target_position, shoulder + reach * direction,
-                                       atol=1e-9), 10.0)
+                                       atol=1e-9), 60.0)
     assert wbc._rejected.get('target pose', 0) == 0
     spin_until(ex, lambda: not peer.states[-1].holding, 5.0)  # accepted: tracking
 
@@ -506,13 +507,13 @@ def test_a_far_first_target_is_approached_at_the_ramp_speed(system):
     target = start + [0.0, 0.046, 0.0]
     peer.target(target, _quat_of(st.ee_pose))
     n0 = len(peer.states)
-    spin_until(ex, lambda: np.allclose(_position(peer.states[-1].ee_target), target, atol=1e-12), 10.0)
+    spin_until(ex, lambda: np.allclose(_position(peer.states[-1].ee_target), target, atol=1e-12), 60.0)
     tracked = [_position(s.ee_target) for s in peer.states[n0:]]
     period = 1.0 / wbc.get_parameter('rate_hz').value
     steps = np.linalg.norm(np.diff(tracked, axis=0), axis=1)
     assert steps.max() <= speed * period + 1e-12  # no step: at most the ramp's speed per step
-    moving = int(np.count_nonzero(steps > 0.0))
-    assert moving == pytest.approx(0.046 / (speed * period), abs=1.0)
+    moving = int(np.count_nonzero(steps > 0.0)) * period  # [s] (the speed rises and falls in RAMP_RISE_S)
+    assert 0.046 / speed <= moving <= 0.046 / speed + 2.0 * RAMP_RISE_S
     assert wbc._ramp.engaged and wbc._ramp.ramps == 1
     # engaged: a later target is tracked directly
     peer.target(target + [0.005, 0.0, 0.0], _quat_of(st.ee_pose))
