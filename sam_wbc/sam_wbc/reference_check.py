@@ -26,7 +26,7 @@ uses) and the rigging (:class:`sam_description.Rigging`) say what it can publish
 - **stamp**: the stamp is within ``stamp_tolerance_s`` of one of the clocks it may be on (the
   node's clock; the joint states' stamps, which the forces and so the references carry).
 
-A reference the admittance really publishes can still fail the jump check once: when it
+A reference the admittance really publishes can still fail the jump check: when it
 re-anchors on the measured platform position (winches not following) or restarts from the
 measured lengths. The stream after it is continuous, so :data:`REANCHOR_REFERENCES` consecutive
 references each plausible after the previous one are accepted as the new stream
@@ -36,7 +36,8 @@ sam-admittance, :class:`sam_node.ownership.SingleWriter`) is held to the same ch
 from the measured platform position, where the last good reference had put the platform, and a
 single message of another publisher is a new writer too.
 
-Everything here is plain numpy: arrays in, a :class:`Verdict` out.
+No rclpy: numpy arrays in, a :class:`Verdict` out (the per-reference path computes on Python
+floats).
 """
 
 from __future__ import annotations
