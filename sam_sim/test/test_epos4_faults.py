@@ -188,6 +188,34 @@ def test_fault_reset_clears_and_reports(rig: tuple[TestMaster, Epos4Bank], clock
     enable(master, bank, step, (1,))  # and it can be enabled again
 
 
+def test_a_fault_reset_keeps_the_master_supervised(rig: tuple[TestMaster, Epos4Bank], clock: FakeClock) -> None:
+    """A fault reset is CiA 402, the heartbeat consumer CiA 301: the reset does not stop the
+    supervision of a master whose heartbeat it has been receiving. A master that dies right after
+    the reset still faults the drive (0x8130) one consumer timeout after its last heartbeat."""
+    master, bank = rig
+    master[1].sdo[od.CONSUMER_HEARTBEAT][1].raw = (MASTER_ID << 16) | 50  # 50 ms
+
+    def step(dt: float) -> None:
+        clock.now += dt
+        bank.advance(dt)
+
+    def beat() -> None:
+        master.network.send_message(0x700 + MASTER_ID, b'\x05')
+        master.round_trip(1)
+
+    beat()
+    start = enable(master, bank, step, (1,))
+    bank[1].inject_following_error()
+    beat()
+    master.cycle(start, step)
+    beat()  # the master's last heartbeat
+    master.cycle(start, step, controlword=0x80)  # fault reset; then the master dies, before its next heartbeat
+    assert bank[1].state == Cia402State.SWITCH_ON_DISABLED and bank[1].error_code == 0
+    for _ in range(60):  # the master is gone: 60 ms of silence
+        master.cycle(start, step, controlword=0x00)
+    assert bank[1].state == Cia402State.FAULT and bank[1].error_code == od.ERR_CAN_HEARTBEAT
+
+
 def test_limit_sensor_stuck_on_and_off(clock: FakeClock) -> None:
     channel = f'epos4-{uuid.uuid4().hex}'
     with TestMaster(channel) as master, Epos4Bank.open(interface='virtual', channel=channel, clock=clock,

@@ -84,7 +84,8 @@ class DeviceControl:
         self._fault_code = od.ERR_NONE
         self._error_register = 0
         self._following_error = False
-        self._consumer_last = None  # consumer monitoring restarts with the next heartbeat
+        # the heartbeat consumer (CiA 301) is not reset: a master whose heartbeat was being
+        # received stays supervised, and one that dies right after the reset still faults the drive
         self._state = Cia402State.SWITCH_ON_DISABLED
         self._emcy(od.ERR_NONE)
         logger.info('node %d: fault reset', self.node_id)
