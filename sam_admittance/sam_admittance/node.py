@@ -60,7 +60,6 @@ Services: none (besides rclpy's parameter services).
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from collections import deque
@@ -75,7 +74,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_node import NAMESPACE
 from sam_node.params import ParamSpec, ParamTable, coerce
 from sam_node.cli import quiet_after_shutdown, run_node
-from sam_node.ownership import SingleWriter, sequence_number
+from sam_node.ownership import SingleWriter, sequence_number, with_message_info
 from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
 from sam_node.realtime import (
@@ -112,21 +111,6 @@ RATE_CHECK_FACTOR = 1.5
 HOLD_WATCHDOG_HZ = 50.0
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
-
-def _with_message_info(callback: Any) -> Any:
-    """``callback(message, info)`` as a subscription callback that gets the ``MessageInfo`` under every executor.
-
-    rclpy passes the ``MessageInfo`` to a callback whose signature takes two arguments. Its Python
-    executors then call it with two; rclpy 7.1's C++ ``EventsExecutor``, which the nodes spin in,
-    with one tuple ``(message, info)``. This takes both.
-    """
-
-    def call(*args: Any) -> Any:
-        return callback(*args[0]) if len(args) == 1 else callback(*args)
-
-    two = inspect.Parameter.POSITIONAL_ONLY
-    call.__signature__ = inspect.Signature([inspect.Parameter('message', two), inspect.Parameter('info', two)])  # type: ignore[attr-defined]
-    return call
 
 
 class AdmittanceNode(Node):
@@ -217,7 +201,7 @@ class AdmittanceNode(Node):
         # serialized: the fast path of sam_node.wire; both outputs are packed the same way
         self._force_in = RawInput(WrenchStamped, 'wrench.force')
         self.force_sub = self.create_subscription(WrenchStamped, 'wbc/platform_force',
-                                                  _with_message_info(self._on_force_raw), FORCE_QOS, raw=True)
+                                                  with_message_info(self._on_force_raw), FORCE_QOS, raw=True)
         self._ref_layout = FixedLayout.of_message(PlatformReference(header=Header(frame_id='hook')))
         self._cmd_layout = FixedLayout.of_message(WinchCommand(length=[0.0] * 3, velocity=[0.0] * 3))
         if not self.started:

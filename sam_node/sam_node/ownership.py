@@ -19,11 +19,13 @@ number that does not is the message of another writer. The policy, per topic:
   stale) until no switch has happened for ``window_s``: one writer alone has sent for that long.
   The consumer reports the conflict on ``/diagnostics`` (ERROR) with the topic's publisher count.
 
-The check costs a comparison per message; nothing is asked of the middleware.
+The check costs a comparison per message; nothing is asked of the middleware. The callback
+gets the sequence number from its ``MessageInfo``: subscribe it through :func:`with_message_info`.
 """
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -104,3 +106,24 @@ def sequence_number(info: Any) -> int | None:
     except (KeyError, TypeError):
         return None
     return int(seq) if seq is not None else None
+
+
+def with_message_info(callback: Callable[[Any, Any], Any]) -> Callable[..., Any]:
+    """``callback(message, info)`` as a subscription callback that gets the ``MessageInfo`` under
+    every executor.
+
+    rclpy passes the ``MessageInfo`` (a raw subscription's too) to a callback whose signature
+    takes two arguments. Its Python executors then call it with two; rclpy 7.1's C++
+    ``EventsExecutor``, which the nodes spin in (``sam_node.cli.make_executor``), with one tuple
+    ``(message, info)``, which a plain two-argument function refuses (a ``SystemError`` out of
+    ``spin_once`` that ends the process). This declares the signature rclpy inspects and takes
+    both calls.
+    """
+
+    def call(*args: Any) -> Any:
+        return callback(*args[0]) if len(args) == 1 else callback(*args)
+
+    two = inspect.Parameter.POSITIONAL_ONLY
+    call.__signature__ = inspect.Signature([inspect.Parameter('message', two),  # type: ignore[attr-defined]
+                                            inspect.Parameter('info', two)])
+    return call

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from typing import Any
+
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -80,3 +83,39 @@ def test_sequence_number_of_a_message_info():
     assert sequence_number({'publication_sequence_number': 7, 'source_timestamp': 1}) == 7
     assert sequence_number({}) is None and sequence_number(None) is None
     assert sequence_number({'publication_sequence_number': None}) is None
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('executor', ['events', 'single'])
+def test_with_message_info_gets_the_sequence_number_under_either_executor(ros_context, executor):
+    """The C++ EventsExecutor (the nodes' executor) passes ``(message, info)`` as one tuple, the
+    Python ones as two arguments; the wrapped callback gets both, raw subscriptions included."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import UInt32
+
+    from sam_node.ownership import with_message_info
+    from sam_node.testing import spin_until
+
+    node = rclpy.create_node(f'with_info_{executor}', context=ros_context)
+    ex = EventsExecutor(context=ros_context) if executor == 'events' else SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    got: list[tuple[Any, int | None]] = []
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    try:
+        node.create_subscription(UInt32, 'with_info', with_message_info(lambda m, i: got.append((m, sequence_number(i)))),
+                                 qos)
+        node.create_subscription(UInt32, 'with_info', with_message_info(lambda m, i: got.append((m, sequence_number(i)))),
+                                 qos, raw=True)
+        pub = node.create_publisher(UInt32, 'with_info', qos)
+        spin_until(ex, lambda: pub.get_subscription_count() == 2, 10)
+        for k in range(3):
+            pub.publish(UInt32(data=k))
+        spin_until(ex, lambda: len(got) == 6, 10)
+        assert sorted(seq for _, seq in got) == [1, 1, 2, 2, 3, 3]
+        assert sum(isinstance(m, bytes) for m, _ in got) == 3  # the raw subscription's CDR bytes
+    finally:
+        ex.shutdown()
+        node.destroy_node()

@@ -141,7 +141,9 @@ from .winches import (
     WinchBackend,
     open_epos4_bank,
 )
-from .writers import CheckedTopic, WithMessageInfo
+from sam_node.ownership import with_message_info
+
+from .writers import CheckedTopic
 
 
 
@@ -245,7 +247,7 @@ class SimNode(Stepping, Node):
         # one writer per control topic (sam_sim.writers): a second one is refused, the arm holds
         self.effort_writer = CheckedTopic(self, 'arm/effort_command')
         self.effort_writer.subscription = self.create_subscription(
-            JointState, 'arm/effort_command', WithMessageInfo(self._on_command_raw), 10, raw=True)
+            JointState, 'arm/effort_command', with_message_info(self._on_command_raw), 10, raw=True)
         self.winch_writer: CheckedTopic | None = None
         #: the layout of the last accepted effort command and where its efforts go (None: in order)
         self._cmd_in = RawInput(JointState, 'effort')
@@ -253,7 +255,7 @@ class SimNode(Stepping, Node):
         if isinstance(self.winches, IdealWinches):  # no CAN: the sim is the winch driver too
             self.winch_writer = CheckedTopic(self, 'winch/command')
             self.winch_writer.subscription = self.create_subscription(
-                WinchCommand, 'winch/command', WithMessageInfo(self._on_winch_command), 10)
+                WinchCommand, 'winch/command', with_message_info(self._on_winch_command), 10)
         #: the inject_fault parameter's requests (sam_sim.fault_injection)
         self.faults = FaultInjector(list(self.winches) if hasattr(self.winches, 'error_codes') else None)
         self.add_on_set_parameters_callback(self._on_set_parameters)

@@ -22,9 +22,7 @@ A conflict is an ERROR on ``/diagnostics`` with the topic's publisher count, and
 
 from __future__ import annotations
 
-import inspect
 import time
-from collections.abc import Callable
 from typing import Any
 
 from sam_node.ownership import SingleWriter, sequence_number
@@ -32,29 +30,6 @@ from sam_node.ownership import SingleWriter, sequence_number
 #: at most one log line per this period per topic [s]
 LOG_PERIOD_S = 2.0
 
-
-class WithMessageInfo:
-    """A subscription callback ``callback(msg, info)`` that every rclpy executor calls with its
-    ``MessageInfo``.
-
-    rclpy passes the info to a callback whose signature takes two arguments. Its
-    ``SingleThreadedExecutor`` calls ``callback(msg, info)``; the C++ ``EventsExecutor`` of rclpy
-    7.1.5 (the nodes' executor, ``sam_node.cli.make_executor``) calls ``callback((msg, info))``,
-    one tuple, which a two-argument function refuses (a ``SystemError`` out of ``spin_once`` that
-    ends the process). This wrapper declares the two-argument signature rclpy inspects and
-    accepts both calls.
-    """
-
-    __signature__ = inspect.Signature([inspect.Parameter('msg', inspect.Parameter.POSITIONAL_ONLY),
-                                       inspect.Parameter('info', inspect.Parameter.POSITIONAL_ONLY)])
-
-    def __init__(self, callback: Callable[[Any, Any], Any]) -> None:
-        self._callback = callback
-
-    def __call__(self, *args: Any) -> Any:
-        if len(args) == 1:  # the EventsExecutor's (msg, info)
-            (args,) = args
-        return self._callback(*args)
 
 
 class CheckedTopic:

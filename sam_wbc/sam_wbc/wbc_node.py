@@ -68,7 +68,6 @@ subscription is reliable. Timeouts count the node's clock.
 from __future__ import annotations
 
 import bisect
-import inspect
 import math
 import time
 from collections import deque
@@ -83,7 +82,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sam_admittance.errors import AdmittanceError
 from sam_node import NAMESPACE
 from sam_node.cli import quiet_after_shutdown, run_node
-from sam_node.ownership import SingleWriter, sequence_number
+from sam_node.ownership import SingleWriter, sequence_number, with_message_info
 from sam_description.model import load_reduced_model, robot_description
 from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
@@ -129,23 +128,6 @@ FORCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=FORCE_QOS_DEPTH, r
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-def with_message_info(callback: Any) -> Any:
-    """``callback(message, info)`` as a subscription callback that gets the ``MessageInfo`` under
-    every executor.
-
-    rclpy passes the ``MessageInfo`` to a callback whose signature takes two arguments. Its Python
-    executors then call it with two; rclpy 7.1's C++ ``EventsExecutor``, which the nodes spin in,
-    with one tuple ``(message, info)`` (a plain two-argument callback fails there). This takes both.
-    """
-
-    def call(*args: Any) -> Any:
-        return callback(*args[0]) if len(args) == 1 else callback(*args)
-
-    two = inspect.Parameter.POSITIONAL_ONLY
-    call.__signature__ = inspect.Signature([inspect.Parameter('message', two),  # type: ignore[attr-defined]
-                                            inspect.Parameter('info', two)])
-    return call
-
 
 class WbcNode(Node):
     """Runs :class:`WholeBodyController` at ``rate_hz`` or on each joint state."""

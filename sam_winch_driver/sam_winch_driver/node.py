@@ -25,12 +25,10 @@ With ``auto_enable`` the drives are enabled in the first cycles (not awaited at 
 
 from __future__ import annotations
 
-import inspect
 import math
 import sys
 import time
 from collections.abc import Callable
-from typing import Any
 
 import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -44,7 +42,7 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sam_node import NAMESPACE
 from sam_node.cli import detach_time_source, quiet_after_shutdown, run_node
-from sam_node.ownership import SingleWriter, sequence_number
+from sam_node.ownership import SingleWriter, sequence_number, with_message_info
 from sam_node.params import ParamSpec, ParamTable
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_node.sent import CountedPublisher, lossless, sent_values
@@ -78,23 +76,6 @@ def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
         msg = f'cannot open CAN {interface} channel {channel!r}: {exc}{hint}'
         raise BusOpenError(msg) from exc
 
-
-def with_message_info(callback: Callable[[Any, Any], None]) -> Callable[..., None]:
-    """``callback(message, info)`` as a subscription callback that gets the ``MessageInfo`` under
-    every executor.
-
-    rclpy passes the ``MessageInfo`` (a raw subscription's too) to a callback whose signature
-    takes two arguments. Its Python executors then call it with two; rclpy 7.1's C++
-    ``EventsExecutor``, which the node spins in, with one tuple ``(message, info)``. This takes both.
-    """
-
-    def call(*args: Any) -> None:
-        return callback(*args[0]) if len(args) == 1 else callback(*args)
-
-    two = inspect.Parameter.POSITIONAL_ONLY
-    call.__signature__ = inspect.Signature([inspect.Parameter('message', two),  # type: ignore[attr-defined]
-                                            inspect.Parameter('info', two)])
-    return call
 
 
 def _spec(name: str, default: object, description: str, *, range: tuple[float, float] | None = None) -> ParamSpec:
