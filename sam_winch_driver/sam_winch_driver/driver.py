@@ -572,9 +572,11 @@ class WinchDriver(SyncCycle, Reception, Supervision):
         # cause was removed would latch the same fault again at once.
         counts = [d.tpdo2_count for d in self.drives]
         fresh_timeout = 3 * self.config.tpdo2_divider * self.config.sync_period_s + 0.2
-        deadline = time.monotonic() + fresh_timeout
+        # on the driver's clock (simulated time on /clock: a slow simulation is no silent drive),
+        # with a wall-clock backstop for a clock that stopped
+        deadline, backstop = self._clock() + fresh_timeout, time.monotonic() + max(10.0, 10 * fresh_timeout)
         while any(d.tpdo2_count < n + 2 for d, n in zip(self.drives, counts, strict=True)):
-            if time.monotonic() > deadline:
+            if self._clock() > deadline or time.monotonic() > backstop:
                 silent = [d.node_id for d, n in zip(self.drives, counts, strict=True) if d.tpdo2_count < n + 2]
                 what = f'no TPDO2 within {fresh_timeout:.2f} s during recovery (nodes {silent})'
                 raise DriveNotRespondingError(silent[0], what)
@@ -592,7 +594,10 @@ class WinchDriver(SyncCycle, Reception, Supervision):
 
     def _set_mode(self, mode: Mode, timeout: float = math.inf) -> None:
         # Caller holds self._lock.
-        self._power_off = False
+        if mode is not Mode.FAULTED:
+            # disable() while FAULTED holds until the fault is left: a drive that latches its own
+            # fault a cycle later must not undo it (the automatic recovery would then re-enable)
+            self._power_off = False
         if mode is not self._mode:
             logger.info('driver mode %s -> %s', self._mode.value, mode.value)
         self._mode = mode

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 from collections.abc import Callable
 
@@ -41,7 +42,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sam_node import NAMESPACE
-from sam_node.cli import detach_time_source, quiet_after_shutdown, run_node
+from sam_node.cli import detach_time_source, make_executor, quiet_after_shutdown, run_node
 from sam_node.ownership import SingleWriter, sequence_number, with_message_info
 from sam_node.params import ParamSpec, ParamTable
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
@@ -173,13 +174,23 @@ class WinchDriverNode(Node):
 
         #: on simulated time (use_sim_time): the cycle's clock, set from /clock
         self.sim_clock: SimClock | None = None
+        self._clock_stop = False
         if self.get_parameter('use_sim_time').value:
             self.sim_clock = SimClock(self.get_clock().now().nanoseconds * 1e-9)
             # raw: wire.clock_ns per tick (builtin_interfaces/Time after the 4-byte CDR header).
             # It is the node's only clock on simulated time (every stamp is a cycle's slot), so
-            # rclpy's time source, which would take every /clock as well, is detached.
-            self.create_subscription(Clock, '/clock', self._on_clock_raw,
-                                     QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+            # rclpy's time source, which would take every /clock as well, is detached. It is taken
+            # on a node and thread of its own: a service blocks the node's executor until it
+            # answers (recover waits for the drives' fresh TPDO2s), and the cycle it waits for runs
+            # on this clock.
+            self._clock_node = Node(f'{self.get_name()}_clock', namespace=self.get_namespace(), context=self.context,
+                                    start_parameter_services=False, enable_rosout=False)
+            self._clock_node.create_subscription(Clock, '/clock', self._on_clock_raw,
+                                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+            self._clock_executor = make_executor(self.context)
+            self._clock_executor.add_node(self._clock_node)
+            self._clock_thread = threading.Thread(target=self._spin_clock, name='sim-clock', daemon=True)
+            self._clock_thread.start()
             detach_time_source(self)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         out_qos = lossless(reliable) if self.sim_clock is not None else reliable  # sim time: none dropped (sam_node.sent)
@@ -250,6 +261,14 @@ class WinchDriverNode(Node):
         return SetParametersResult(successful=False, reason=f'{names}: read-only while running; restart the driver')
 
     # ---------------------------------------------------------------- inputs
+    def _spin_clock(self) -> None:
+        try:
+            while self.context.ok() and not self._clock_stop:
+                self._clock_executor.spin_once(timeout_sec=0.1)
+        except Exception as exc:  # noqa: BLE001  # the context shut down under it: the node is ending
+            if self.context.ok() and not self._clock_stop:
+                self.get_logger().error(f'the /clock thread ended: {type(exc).__name__}: {exc}')
+
     def _on_clock_raw(self, raw: bytes) -> None:
         t = clock_ns(raw)
         if t is not None:
@@ -452,6 +471,12 @@ class WinchDriverNode(Node):
         return arr
 
     def destroy_node(self) -> None:
+        self._clock_stop = True
+        thread = getattr(self, '_clock_thread', None)
+        if thread is not None:
+            thread.join(timeout=2.0)
+            self._clock_executor.shutdown()
+            self._clock_node.destroy_node()
         driver = getattr(self, 'driver', None)
         if driver is not None:
             driver.stop()
