@@ -23,6 +23,7 @@ setup(
         'sam-demo = sam_bringup.demo:main',
         'sam-graph = sam_bringup.graph:main',
         'sam-soak = sam_bringup.soak:main',
+        'sam-fault-soak = sam_bringup.fault_soak:main',
         'sam-sim-samples = sam_bringup.sim_samples:main',
     ]},
 )

@@ -1,0 +1,149 @@
+"""The fault campaign, continued: a crash, a restart, a stall or a dead bus, each on a graph of
+its own (the real-time graph at 250 Hz, normally scheduled, as ``test_fault_campaign.py`` starts
+it), with the outcome measured on the simulator's ground truth.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop
+from sam_node.testing import wait_for
+
+from sam_bringup.observe import Watch, settle
+
+pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(600)]
+
+RATE_HZ = 250.0
+#: as test_fault_campaign's graph: real time, 250 Hz, normal scheduling
+CAMPAIGN = {'sim_time': False, 'control_rate_hz': RATE_HZ, 'can_rate_hz': RATE_HZ, 'realtime_priority': 0, 'record': False}
+
+
+def pause(seconds: float) -> None:
+    """Let ``seconds`` of wall time pass: the length of an injected stall or outage (not a wait for a state)."""
+    threading.Event().wait(seconds)
+
+
+@pytest.fixture
+def graph(tmp_path) -> Iterator[tuple[Graph, dict, Monitor]]:
+    """A held graph of its own (for a crash, a restart, a stall or a dead bus)."""
+    monitor = Monitor(fast_topics=True)
+    try:
+        with Graph(tmp_path / 'logs', say=lambda m: None) as g:
+            procs = start_closed_loop(g, RunConfig('fault', **CAMPAIGN), None, monitor, timeout=300)
+            settle(monitor)
+            yield g, procs, monitor
+    finally:
+        monitor.close()
+
+
+def _enabled(monitor: Monitor) -> bool:
+    from sam_msgs.msg import DriveStatus
+
+    st = monitor.get('winch/status')
+    return bool(st is not None and st.enabled and all(d.state == DriveStatus.STATE_OPERATION_ENABLED
+                                                       for d in st.drives))
+
+
+def _lengths(monitor: Monitor) -> np.ndarray:
+    return np.asarray(monitor.get('sim/ground_truth').cable_lengths, dtype=float)
+
+
+def test_a_driver_killed_and_restarted_with_the_same_command_enables_again_without_a_length_jump(graph) -> None:
+    """kill -9 of sam-winch-driver: the drives stop by themselves (0x8130, their consumer
+    heartbeat) and the platform stays level; the same command again resets that fault, enables,
+    and the cables go on from where they stopped. Unhandled: the restart exited 1 on the latched
+    0x8130 and only a hand-made recover cleared it."""
+    g, procs, monitor = graph
+    drv = procs['driver']
+    with Watch(monitor) as ex:
+        drv.send_signal(signal.SIGKILL)
+        wait_for(lambda: not drv.alive(), 10, message='the driver killed')
+        g.procs.remove(drv)
+        pause(2.0)  # past the drives' consumer heartbeat timeout: they stopped by themselves
+        before = _lengths(monitor)
+        again = g.start(drv.argv[0], *drv.argv[1:], name='sam-winch-driver-again')
+        wait_for(lambda: _enabled(monitor), 120, interval=0.05,
+                 message=f'the restarted driver to enable the drives:\n{again.output()[-2000:]}')
+        jump = 1e3 * float(np.max(np.abs(_lengths(monitor) - before)))
+        pause(2.0)
+    assert again.alive(), again.output()[-2000:]
+    assert jump < 1.0, f'{jump:.3f} mm length jump at the re-enable'
+    assert ex.tilt_deg < 0.2 and ex.ee_mm < 5.0, ex
+
+
+def test_a_simulator_stalled_for_a_second_and_a_half_is_recovered_without_a_human(graph) -> None:
+    """SIGSTOP of sam-sim (the plant and the emulated drives) for 1.5 s, past the graph's 1 s
+    heartbeat timeout: the winches stop, and once the drives answer again the driver re-enables
+    them by itself (a communication fault, inside the documented bound). Unhandled: the winches
+    stayed off until someone called ~/recover."""
+    _g, procs, monitor = graph
+    sim = procs['sim']
+    with Watch(monitor) as ex:
+        sim.send_signal(signal.SIGSTOP)
+        try:
+            pause(1.5)
+        finally:
+            sim.send_signal(signal.SIGCONT)
+        wait_for(lambda: not _enabled(monitor), 10, interval=0.01, message='the driver to notice the stall')
+        t0 = time.monotonic()
+        wait_for(lambda: _enabled(monitor), 30, interval=0.02, message='the winches re-enabled by themselves')
+        recovered_s = time.monotonic() - t0
+        pause(2.0)
+    assert recovered_s < 10.0, recovered_s
+    assert ex.tilt_deg < 0.5 and ex.ee_mm < 10.0, ex
+
+
+def test_a_controller_restarted_during_a_trajectory_ramps_to_the_target_instead_of_stepping(graph) -> None:
+    """kill -9 of sam-wbc while sam-trajectory runs its lateral path: the arm holds (sam-sim's hold
+    law on the stale command); the same command again finds the trajectory's target centimetres
+    away and approaches it at its ramp speed. Unhandled, it stepped to it: tilt 0.58 deg."""
+    g, procs, monitor = graph
+    traj = g.start('sam-trajectory', '--ros-args', '-p', 'shape:=lateral', '-p', 'amplitude_m:=0.05', '-p',
+                   'duration_s:=8.0', '-p', 'repetitions:=1', '-p', 'start_delay_s:=0.2', '-p', 'hold_final:=true',
+                   name='sam-trajectory', ready=r"trajectory '", timeout=300)
+    wbc = procs['wbc']
+    with Watch(monitor) as ex:
+        pause(3.0)  # mid-path: the target moves at its fastest
+        wbc.send_signal(signal.SIGKILL)
+        wait_for(lambda: not wbc.alive(), 10, message='sam-wbc killed')
+        g.procs.remove(wbc)
+        pause(2.0)  # the trajectory's target moves on while the arm holds
+        again = g.start(wbc.argv[0], *wbc.argv[1:], name='sam-wbc-again')
+        n0 = monitor.n('wbc/state')
+        wait_for(lambda: monitor.n('wbc/state') > n0 + 50, 120, interval=0.05,
+                 message=f'the restarted sam-wbc to control:\n{again.output()[-2000:]}')
+        traj.wait_for_output('holding the final pose', 120)
+        pause(3.0)
+    assert again.alive() and traj.alive()
+    assert ex.tilt_deg < 0.3, ex
+
+
+def test_a_dead_can_bus_is_named_as_the_bus_and_logged_in_a_few_lines(graph) -> None:
+    """kill -9 of sam-can-hub: winch/status names the bus (not three lost heartbeats), the driver
+    and the simulator log it in a few lines without a traceback, and the platform stays level (the
+    drives stop by themselves). Unhandled: BrokenPipeError tracebacks, 471 lines in the simulator's
+    log."""
+    _g, procs, monitor = graph
+    hub = procs['hub']
+    lines0 = {k: len(procs[k].output().splitlines()) for k in ('driver', 'sim')}
+    with Watch(monitor) as ex:
+        hub.send_signal(signal.SIGKILL)
+        wait_for(lambda: not hub.alive(), 10, message='the hub killed')
+
+        def named() -> bool:
+            st = monitor.get('winch/status')
+            return bool(st is not None and not st.enabled and 'bus' in st.message.lower())
+        wait_for(named, 10, interval=0.01, message='winch/status to name the bus')
+        pause(5.0)
+    for k in ('driver', 'sim'):
+        new = procs[k].output().splitlines()[lines0[k]:]
+        assert not [ln for ln in new if 'Traceback' in ln], (k, new[-40:])
+        assert len(new) < 30, (k, len(new), new[-40:])
+    assert ex.tilt_deg < 0.2 and ex.ee_mm < 5.0, ex
