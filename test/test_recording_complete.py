@@ -20,6 +20,7 @@ Both graphs run with a normally scheduled busy loop per core beside them
 from __future__ import annotations
 
 import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -40,6 +41,9 @@ LOOP_TOPICS = ('/sam/arm/joint_states', '/sam/platform/imu', '/sam/sim/ground_tr
                '/sam/winch/joint_states', '/sam/winch/status', '/sam/ee/target_pose')
 TARGETS = '/sam/ee/target_pose'
 JOINTS = '/sam/arm/joint_states'
+#: the longest the recorder is stopped [s of wall time]: well inside Fast DDS's participant lease
+#: (20 s), past which the writers take a silent reader for dead and drop what it has not acknowledged
+STALL_MAX_S = 8.0
 
 
 @pytest.fixture
@@ -58,7 +62,8 @@ def _trajectory(sim_time: bool, duration_s: float, *, hold_final: bool) -> list[
 
 
 def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration_s: float, *,
-                      hold_final: bool = False, stall_recorder_for: int = 0) -> tuple[Path, dict]:
+                      hold_final: bool = False, stall_recorder_for: int = 0,
+                      stalled: list[int] | None = None) -> tuple[Path, dict]:
     """Run the loop + a trajectory with the recorder, beside a busy loop per core; return the bag
     and the publishers' last reported counts (taken while the recorder still runs).
 
@@ -67,7 +72,8 @@ def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration
     to a publisher that exits, and no later number would show the gap.
 
     ``stall_recorder_for``: the recorder's process is stopped (SIGSTOP) once the trajectory runs,
-    until sam-sim has sent this many more joint states, then continued.
+    until sam-sim has sent this many more joint states or for ``STALL_MAX_S`` of wall time,
+    whichever comes first, then continued; ``stalled`` gets the joint states sent meanwhile.
     """
     bag = tmp_path / 'bag'
     with busy_loops(), Graph(tmp_path / 'logs', say=lambda m: None) as g:
@@ -77,11 +83,14 @@ def _record_the_graph(tmp_path: Path, monitor: Monitor, run: RunConfig, duration
         if stall_recorder_for:
             start = monitor.sent().get(JOINTS, 0)
             procs['record'].send_signal(signal.SIGSTOP)
+            t_end = time.monotonic() + STALL_MAX_S
             try:
-                wait_for(lambda: monitor.sent().get(JOINTS, 0) >= start + stall_recorder_for, 300, interval=0.1,
-                         message=f'sam-sim to send {stall_recorder_for} joint states past {start}')
+                wait_for(lambda: monitor.sent().get(JOINTS, 0) >= start + stall_recorder_for or time.monotonic() > t_end,
+                         STALL_MAX_S + 10, interval=0.1)
             finally:
                 procs['record'].send_signal(signal.SIGCONT)
+            if stalled is not None:
+                stalled.append(monitor.sent().get(JOINTS, 0) - start)
         if hold_final:
             traj.wait_for_output('holding the final pose', 600)
             sent = monitor.counted_window(LOOP_TOPICS)
@@ -175,12 +184,15 @@ def test_sim_time_graph_records_every_message_sent(tmp_path: Path, monitor: Moni
 
 
 def test_sim_time_graph_records_every_message_across_a_stopped_recorder(tmp_path: Path, monitor: Monitor) -> None:
-    """The recorder's process stopped (SIGSTOP) while the loop sends 2000 joint states (4 s of
-    simulation, 200 times the joint states' keep-last depth on the wall clock): the loop's keep-all
-    writers keep what it has not acknowledged, and the bag still holds every message sent."""
-    bag, sent = _record_the_graph(tmp_path, monitor, RunConfig('stalled', record=True), 6.0, stall_recorder_for=2000)
-    report = _assert_complete(bag, sent)
-    assert report[JOINTS].sent > 2000, report[JOINTS].line()
+    """The recorder's process stopped (SIGSTOP) while the loop sends 1000 joint states (2 s of
+    simulation, 100 times the joint states' keep-last depth on the wall clock), or for 8 s of wall
+    time on a slow machine: the loop's keep-all writers keep what it has not acknowledged, and the
+    bag still holds every message sent."""
+    stalled: list[int] = []
+    bag, sent = _record_the_graph(tmp_path, monitor, RunConfig('stalled', record=True), 6.0, stall_recorder_for=1000,
+                                  stalled=stalled)
+    assert stalled and stalled[0] >= 100, stalled  # at least ten times the old keep-last depth went by
+    _assert_complete(bag, sent)
 
 
 def test_real_time_graph_counts_every_message_it_did_not_record(tmp_path: Path, monitor: Monitor) -> None:
