@@ -17,6 +17,7 @@ holds one graph at a time, so those are in another module, after this one's grap
 
 from __future__ import annotations
 
+import os
 import subprocess
 import threading
 import time
@@ -93,6 +94,7 @@ def test_nan_bursts_into_every_control_topic_are_rejected_and_the_last_good_inpu
             monitor.node.destroy_publisher(pub)
     ex = watch_for(monitor, 2.0, inject)
     assert ex.samples > 50
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.ee_mm < 1.0 and ex.tilt_deg < 0.1 and ex.cables_mm < 1.0, ex
 
 
@@ -133,11 +135,14 @@ def test_a_finite_but_impossible_platform_reference_is_rejected_and_moves_nothin
     settle(monitor)
 
     def counts() -> tuple[int, int]:
+        """(writers seen, references rejected or refused as a second writer's)"""
         d = monitor.diagnostic(WBC)
-        return _count(d, 'platform/reference writers seen'), _count(d, 'rejected platform reference')
+        return (_count(d, 'platform/reference writers seen'),
+                _count(d, 'rejected platform reference') + _count(d, 'platform/reference refused'))
 
     def inject() -> None:
         for pos in ((5.0, 5.0, 5.0), (0.0, 0.0, 0.0)):
+            pause(1.2)  # past sam_node.ownership's window since the last new writer
             for _attempt in range(10):
                 seen0, _ = counts()
                 pub = publisher(monitor, PlatformReference, 'platform/reference')
@@ -154,6 +159,7 @@ def test_a_finite_but_impossible_platform_reference_is_rejected_and_moves_nothin
     seen, rejected = counts()
     assert seen - seen_before >= 2, 'sam-wbc never took the injected references (nothing was tested)'
     assert rejected - rejected_before == seen - seen_before, monitor.diagnostic(WBC)  # each one taken, rejected
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.ee_mm < 1.0 and ex.tilt_deg < 0.1 and ex.cables_mm < 1.0, ex
 
 
@@ -180,6 +186,7 @@ def test_a_burst_of_platform_forces_moves_the_platform_no_faster_than_the_admitt
         monitor.node.destroy_publisher(pub)
     ex = watch_for(monitor, 5.0, inject)
     adm = monitor.diagnostic(ADMITTANCE) or {}
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.tilt_deg < 0.3 and ex.ee_mm < 10.0 and ex.cables_mm < 10.0, (ex, adm)
 
 
@@ -206,6 +213,7 @@ def test_a_second_writer_on_the_effort_command_holds_the_arm(campaign) -> None:
     ex = watch_for(monitor, 2.0, inject)
     wait_for(lambda: _count(monitor.diagnostic(SIM), '/sam/arm/effort_command writer conflicts') > before, 10,
              interval=0.1, message='sam-sim to report the two writers')
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.ee_mm < 5.0 and ex.tilt_deg < 0.2, ex
 
 
@@ -233,6 +241,7 @@ def test_an_injected_following_error_is_named_the_others_stop_and_recover_brings
     ex = watch_for(monitor, 1.0, inject)
     st = monitor.get('winch/status')
     assert all(d.state != DriveStatus.STATE_OPERATION_ENABLED for d in st.drives), st
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.tilt_deg < 0.1 and ex.ee_mm < 5.0, ex  # the platform stops where it is
     monitor.call_trigger('sam_winch_driver/recover', 30)
 

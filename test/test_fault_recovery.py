@@ -5,6 +5,7 @@ it), with the outcome measured on the simulator's ground truth.
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 import time
@@ -75,6 +76,7 @@ def test_a_driver_killed_and_restarted_with_the_same_command_enables_again_witho
         pause(2.0)
     assert again.alive(), again.output()[-2000:]
     assert jump < 1.0, f'{jump:.3f} mm length jump at the re-enable'
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.tilt_deg < 0.2 and ex.ee_mm < 5.0, ex
 
 
@@ -97,6 +99,7 @@ def test_a_simulator_stalled_for_a_second_and_a_half_is_recovered_without_a_huma
         recovered_s = time.monotonic() - t0
         pause(2.0)
     assert recovered_s < 10.0, recovered_s
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.tilt_deg < 0.5 and ex.ee_mm < 10.0, ex
 
 
@@ -122,6 +125,7 @@ def test_a_controller_restarted_during_a_trajectory_ramps_to_the_target_instead_
         traj.wait_for_output('holding the final pose', 120)
         pause(3.0)
     assert again.alive() and traj.alive()
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.tilt_deg < 0.3, ex
 
 
@@ -146,4 +150,5 @@ def test_a_dead_can_bus_is_named_as_the_bus_and_logged_in_a_few_lines(graph) -> 
         new = procs[k].output().splitlines()[lines0[k]:]
         assert not [ln for ln in new if 'Traceback' in ln], (k, new[-40:])
         assert len(new) < 30, (k, len(new), new[-40:])
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     assert ex.tilt_deg < 0.2 and ex.ee_mm < 5.0, ex
