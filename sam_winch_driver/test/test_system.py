@@ -31,6 +31,24 @@ def start_hub(spawn: Any) -> tuple[Any, str]:
     return hub, url
 
 
+def start_drives(spawn: Any, url: str, lengths: tuple[float, float, float]) -> Any:
+    """The three emulated EPOS4 drives as a process on the hub at ``url``, at these cable lengths [m]."""
+    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
+                   '--initial-lengths', *(str(v) for v in lengths), name='emulated-drives')
+    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
+    return drives
+
+
+def start_enabled_driver(spawn: Any, url: str) -> Any:
+    """sam-winch-driver on the hub at ``url`` at 200 Hz, auto-enabled, its profile at 0.05 m/s (the
+    emulator's thread shares the cores with every process of the test), once it has enabled."""
+    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
+                   '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
+                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
+    driver.wait_for_output('drives enabled', 60)
+    return driver
+
+
 def test_hub_prints_its_url_and_stops_cleanly_on_sigterm(spawn: Any) -> None:
     import can
 
@@ -58,16 +76,8 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
     from sam_msgs.msg import DriveStatus, WinchCommand, WinchStatus
 
     _hub, url = start_hub(spawn)
-    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
-                   '--initial-lengths', '0.83', '0.83', '0.83', name='emulated-drives')
-    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
-    # 200 Hz over the websocket hub (a development bus: every frame passes through the hub's
-    # process), profile at 0.05 m/s (the emulator's thread shares the cores with every process
-    # of the test).
-    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
-                   '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
-                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
-    driver.wait_for_output('drives enabled', 60)
+    drives = start_drives(spawn, url, (0.83, 0.83, 0.83))
+    driver = start_enabled_driver(spawn, url)  # over the websocket hub: every frame passes its process
 
     node = Node('system_test', namespace='/sam', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
@@ -129,9 +139,7 @@ def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_
     from sam_msgs.msg import WinchCommand, WinchStatus
 
     _hub, url = start_hub(spawn)
-    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
-                   '--initial-lengths', '0.83', '0.84', '0.85', name='emulated-drives')
-    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
+    start_drives(spawn, url, (0.83, 0.84, 0.85))
     args = ('--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}', '-p', 'sync_period_s:=0.005',
             '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05', '-p', 'heartbeat_timeout_s:=1.0')
     first = spawn(script('sam-winch-driver'), *args, name='sam-winch-driver')
@@ -202,13 +210,8 @@ def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_co
     from sam_msgs.msg import WinchStatus
 
     _hub, url = start_hub(spawn)
-    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
-                   '--initial-lengths', '0.83', '0.84', '0.85', name='emulated-drives')
-    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
-    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
-                   '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
-                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
-    driver.wait_for_output('drives enabled', 60)
+    drives = start_drives(spawn, url, (0.83, 0.84, 0.85))
+    driver = start_enabled_driver(spawn, url)
     node = Node('stall_test', namespace='/sam', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
@@ -280,13 +283,8 @@ def test_a_dead_hub_is_named_as_the_bus_and_logged_throttled(spawn: Any, ros_con
 
     hub, url = start_hub(spawn)
     port = url.rstrip('/').rsplit(':', 1)[1]
-    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
-                   '--initial-lengths', '0.83', '0.84', '0.85', name='emulated-drives')
-    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
-    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
-                   '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
-                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
-    driver.wait_for_output('drives enabled', 60)
+    start_drives(spawn, url, (0.83, 0.84, 0.85))
+    driver = start_enabled_driver(spawn, url)
     node = Node('bus_test', namespace='/sam', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
@@ -365,9 +363,7 @@ def test_cpu_affinity_and_wake_up_latency_are_applied_and_released(spawn: Any) -
     except OSError:
         before, writable = None, False
     _hub, url = start_hub(spawn)
-    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
-                   '--initial-lengths', '0.83', '0.83', '0.83', name='emulated-drives')
-    drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
+    start_drives(spawn, url, (0.83, 0.83, 0.83))
     driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
                    '-p', 'sync_period_s:=0.005', '-p', f'cpu_affinity:=[{cpu}]', '-p', 'cpu_dma_latency_us:=0',
                    '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
