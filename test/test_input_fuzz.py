@@ -184,6 +184,16 @@ def _harness(node: Any, ctx: Any, topics: list[str]) -> Harness:
     return Harness(node, ex, outputs, {}, dict.fromkeys(topics, 0))
 
 
+def _fed(h: Harness) -> Iterator[Harness]:
+    """A fixture's life of a harness: yielded, its outputs checked on every topic, the node ended."""
+    try:
+        yield h
+        h.assert_checked()
+    finally:
+        h.executor.shutdown()
+        h.node.destroy_node()
+
+
 def _assert_outputs(h: Harness, bounds: dict[str, Callable[[Any], None]]) -> None:
     for topic, msgs in h.outputs.items():
         for m in msgs:
@@ -223,12 +233,7 @@ def wbc(ros_context):
     node = WbcNode(context=ros_context, parameter_overrides=[Parameter('trigger', value='joint_state'),
                                                                Parameter('log_throttle_s', value=10.0)])
     h = _harness(node, ros_context, ['/sam/arm/effort_command', '/sam/wbc/platform_force'])
-    try:
-        yield h
-        h.assert_checked()
-    finally:
-        h.executor.shutdown()
-        node.destroy_node()
+    yield from _fed(h)
 
 
 @FUZZ
@@ -271,12 +276,7 @@ def admittance(ros_context):
         Parameter('log_throttle_s', value=10.0),
         Parameter('initial_position', value=[float(v) for v in CFG.platform.nominal_position])])
     h = _harness(node, ros_context, ['/sam/platform/reference', '/sam/winch/command'])
-    try:
-        yield h
-        h.assert_checked()
-    finally:
-        h.executor.shutdown()
-        node.destroy_node()
+    yield from _fed(h)
 
 
 @FUZZ
@@ -327,12 +327,7 @@ def sim(ros_context):
     node = SimNode(context=ros_context, parameter_overrides=[Parameter('winches', value='frozen')])
     h = _harness(node, ros_context, ['/sam/arm/joint_states', '/sam/sim/ground_truth'])
     node.start()  # its stepping thread: the physics runs on the wall clock beside the fuzz
-    try:
-        yield h
-        h.assert_checked()
-    finally:
-        h.executor.shutdown()
-        node.destroy_node()
+    yield from _fed(h)
 
 
 @FUZZ
