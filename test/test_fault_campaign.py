@@ -7,8 +7,8 @@ holding the arm at its start pose. Each case injects one fault from this process
 safe outcome with numbers from the simulator's ground truth (``sim/ground_truth``): the platform's
 tilt, the EE's displacement from where it was, the cables' motion. The bounds are the motion a
 held loop shows by itself under the same conditions (a few tenths of a millimetre and hundredths
-of a degree) plus a margin, far below what each fault did when it was not handled (the issue's
-table: tilt 0.6-7 deg, EE 40-220 mm).
+of a degree) plus a margin, far below the tenths of a degree and centimetres a platform thrown by
+one of these faults shows.
 
 The cases here leave the graph as they found it and share one graph (module fixture); a crash, a
 restart, a stall or a dead bus gets a graph of its own (``test_fault_recovery.py``: one ROS domain
@@ -121,7 +121,7 @@ def _reference(x: float, y: float, z: float, stamp: Any) -> Any:
 def test_a_finite_but_impossible_platform_reference_is_rejected_and_moves_nothing(campaign) -> None:
     """One [5, 5, 5], then one all-zero reference (outside the workspace), each a single message
     among sam-admittance's stream: every one sam-wbc takes is rejected, counted, and the last good
-    reference kept. Unhandled, one such reference threw the EE 218 mm and tilted the platform 4 deg.
+    reference kept.
 
     sam-wbc subscribes best effort, keep-last 1 on the wall clock, so a reference the next good one
     overwrites before it is taken is never seen: each is sent again (a new writer, 1.2 s apart, so
@@ -165,8 +165,7 @@ def test_a_finite_but_impossible_platform_reference_is_rejected_and_moves_nothin
 
 def test_a_burst_of_platform_forces_moves_the_platform_no_faster_than_the_admittance_allows(campaign) -> None:
     """10 000 valid 0.2 N forces in about a second on wbc/platform_force beside sam-wbc's: never
-    integrated faster than the admittance's clock (and a second writer is a conflict: held).
-    Unhandled: tilt 7 deg, EE 172 mm."""
+    integrated faster than the admittance's clock (and a second writer is a conflict: held)."""
     from geometry_msgs.msg import WrenchStamped
 
     _g, _procs, monitor = campaign
@@ -192,8 +191,7 @@ def test_a_burst_of_platform_forces_moves_the_platform_no_faster_than_the_admitt
 
 def test_a_second_writer_on_the_effort_command_holds_the_arm(campaign) -> None:
     """Zero efforts at 10 Hz on arm/effort_command beside sam-wbc's for 2 s: sam-sim sees two
-    writers, refuses both and holds the arm; ERROR on its /diagnostics. Unhandled, the arm fell
-    41.6 mm in 0.19 s."""
+    writers, refuses both and holds the arm; ERROR on its /diagnostics."""
     from sensor_msgs.msg import JointState
 
     from sam_description import load_config

@@ -59,8 +59,7 @@ def _lengths(monitor: Monitor) -> np.ndarray:
 def test_a_driver_killed_and_restarted_with_the_same_command_enables_again_without_a_length_jump(graph) -> None:
     """kill -9 of sam-winch-driver: the drives stop by themselves (0x8130, their consumer
     heartbeat) and the platform stays level; the same command again resets that fault, enables,
-    and the cables go on from where they stopped. Unhandled: the restart exited 1 on the latched
-    0x8130 and only a hand-made recover cleared it."""
+    and the cables go on from where they stopped."""
     g, procs, monitor = graph
     drv = procs['driver']
     with Watch(monitor) as ex:
@@ -83,8 +82,7 @@ def test_a_driver_killed_and_restarted_with_the_same_command_enables_again_witho
 def test_a_simulator_stalled_for_a_second_and_a_half_is_recovered_without_a_human(graph) -> None:
     """SIGSTOP of sam-sim (the plant and the emulated drives) for 1.5 s, past the graph's 1 s
     heartbeat timeout: the winches stop, and once the drives answer again the driver re-enables
-    them by itself (a communication fault, inside the documented bound). Unhandled: the winches
-    stayed off until someone called ~/recover."""
+    them by itself (a communication fault, inside the documented bound)."""
     _g, procs, monitor = graph
     sim = procs['sim']
     with Watch(monitor) as ex:
@@ -106,7 +104,7 @@ def test_a_simulator_stalled_for_a_second_and_a_half_is_recovered_without_a_huma
 def test_a_controller_restarted_during_a_trajectory_ramps_to_the_target_instead_of_stepping(graph) -> None:
     """kill -9 of sam-wbc while sam-trajectory runs its lateral path: the arm holds (sam-sim's hold
     law on the stale command); the same command again finds the trajectory's target centimetres
-    away and approaches it at its ramp speed. Unhandled, it stepped to it: tilt 0.58 deg."""
+    away and approaches it at its ramp speed."""
     g, procs, monitor = graph
     traj = g.start('sam-trajectory', '--ros-args', '-p', 'shape:=lateral', '-p', 'amplitude_m:=0.05', '-p',
                    'duration_s:=8.0', '-p', 'repetitions:=1', '-p', 'start_delay_s:=0.2', '-p', 'hold_final:=true',
@@ -132,8 +130,7 @@ def test_a_controller_restarted_during_a_trajectory_ramps_to_the_target_instead_
 def test_a_dead_can_bus_is_named_as_the_bus_and_logged_in_a_few_lines(graph) -> None:
     """kill -9 of sam-can-hub: winch/status names the bus (not three lost heartbeats), the driver
     and the simulator log it in a few lines without a traceback, and the platform stays level (the
-    drives stop by themselves). Unhandled: BrokenPipeError tracebacks, 471 lines in the simulator's
-    log."""
+    drives stop by themselves)."""
     _g, procs, monitor = graph
     hub = procs['hub']
     lines0 = {k: len(procs[k].output().splitlines()) for k in ('driver', 'sim')}
