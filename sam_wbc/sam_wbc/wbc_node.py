@@ -1,4 +1,6 @@
-"""``sam-wbc``: the whole-body controller node (thin wrapper around :mod:`sam_wbc.controller`).
+"""``sam-wbc``: the whole-body controller node (thin wrapper around :mod:`sam_wbc.controller`; its
+inputs of platform/reference and ee/target_pose are :mod:`sam_wbc.reference_input` and
+:mod:`sam_wbc.target_input`).
 
 Topics (relative, default namespace ``/sam``; QoS in parentheses):
 
@@ -67,10 +69,8 @@ subscription is reliable. Timeouts count the node's clock.
 
 from __future__ import annotations
 
-import bisect
 import math
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -79,10 +79,9 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sam_admittance.errors import AdmittanceError
 from sam_node import NAMESPACE
 from sam_node.cli import quiet_after_shutdown, run_node
-from sam_node.ownership import SingleWriter, sequence_number, with_message_info
+from sam_node.ownership import with_message_info
 from sam_description.model import load_reduced_model, robot_description
 from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
@@ -92,21 +91,16 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from sam_admittance import Admittance, AdmittanceConfig
-from sam_admittance import stamps as admittance_stamps
-from sam_description import Rigging, RiggingError
+from sam_description import Rigging
 from sam_msgs.msg import PlatformReference, WbcState
 
 from .config import WbcConfig
 from .controller import WholeBodyController
-from .errors import (
-    FrameError,
-    InputShapeError,
-    JointNamesError,
-    NonFiniteInputError,
-    WbcError,
-)
+from .errors import InputShapeError, JointNamesError, NonFiniteInputError, WbcError
 from .latency import ReferencePredictor
 from .reference_check import ReferenceCheck, ReferenceLimits
+from .reference_input import ReferenceInput
+from .target_input import TargetInput
 from .target_ramp import TargetRamp
 from .target_velocity import TargetVelocity
 from .wbc_messages import TARGET_FRAME, hold_state_msg, state_msg
@@ -155,49 +149,38 @@ class WbcNode(Node):
         self._js_in = RawInput(JointState, 'position', 'velocity')
         self._throttle = float(p['log_throttle_s'])
         self._js_timeout = float(p['joint_state_timeout_s'])
-        self._pf_timeout = float(p['platform_timeout_s'])
         self._decimation = int(p['state_decimation'])
         self._q: np.ndarray | None = None
         self._js_stamp: tuple[int, int] | None = None  # (sec, nanosec) of the last joint state
         self._dq = np.zeros(7)
         self._js_time = -math.inf
-        self._x_p = np.array(self.sam.config.platform.nominal_position, dtype=float)
-        self._v_p = np.zeros(3)
-        self._a_p = np.zeros(3)
-        self._pf_time = -math.inf
         self._shoulder: np.ndarray | None = None
         self._steps = 0
         self._last: Any = None
         self._reason = 'waiting for joint states'
         self._rejected: dict[str, int] = {}
-        self._projected = 0
         self._hold_cycles = 0
         self._sigma = math.nan
         self._last_step_time: float | None = None
         rate = float(p['rate_hz'])
         # the same core and config as sam-admittance (sam.yaml, dt = 1 / rate_hz): the replay
         # reproduces its steps exactly, clamps included
-        self._compensate = bool(p['latency_compensation'])
         self._admittance_config = AdmittanceConfig.from_description(self.sam.config, rate_hz=rate)
         self.predictor = ReferencePredictor(Admittance(self._admittance_config),
                                             max(1, round(float(p['max_replay_s']) * rate)))
         #: what sam-admittance can publish (the same config): an implausible reference is not applied
         self._rigging = Rigging.from_config(self.sam.config)
         self._ref_check = ReferenceCheck(self._reference_limits(p), self._rigging)
-        #: one writer on platform/reference (sam_node.ownership); its clock is the inputs' timeouts'
-        self._ref_writer = SingleWriter('platform/reference', now=self._now)
-        #: (stamp [ns], the node's clock [ns] when sent) of the last forces: the reference age
-        self._sent_at: deque[tuple[int, int]] = deque(maxlen=max(1, round(float(p['max_replay_s']) * rate)) + 1)
-        #: after a start or a hold, a far first target is approached at a bounded speed
-        self._ramp = TargetRamp(float(p['target_ramp_speed_mps']), float(p['target_ramp_angular_speed_rps']))
-        self._ramp_goal: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
-        self._hold_latched = False  # a step has latched the hold pose (the ramp's start) since the last hold
-        self._ref_age: list[float] = []  # [s] of the references in the diagnostics window
-        self._replayed: list[int] = []
-        self._unmatched = 0
-        self._replay_failed = 0
         # sim time: targets sent ahead (a trajectory's lead) are several in flight, each for its step
         sim = bool(self.get_parameter('use_sim_time').value) and p['trigger'] == 'joint_state'
+        #: after a start or a hold, a far first target is approached at a bounded speed
+        self._ramp = TargetRamp(float(p['target_ramp_speed_mps']), float(p['target_ramp_angular_speed_rps']))
+        #: the EE target stream's velocity, tracked by the controller (target_velocity_feedforward)
+        self._target_velocity = TargetVelocity()
+        #: ee/target_pose: the targets' checks, their velocity, the approach, the sim-time schedule
+        self.targets = TargetInput(self.controller, self._ramp, self._target_velocity, sim=sim,
+                                   throttle_s=self._throttle, shoulder=lambda: self._shoulder,
+                                   reject=self._reject, logger=self.get_logger())
 
         def out(qos: QoSProfile) -> QoSProfile:  # sim time: none dropped (sam_node.sent)
             return lossless(qos) if sim else qos
@@ -213,30 +196,23 @@ class WbcNode(Node):
         self.pub_description.publish(String(data=robot_description('reduced')))
         # serialized: the fast path of sam_node.wire
         self.create_subscription(JointState, 'arm/joint_states', self._on_joint_state_raw, SENSOR_QOS, raw=True)
-        self.create_subscription(PoseStamped, 'ee/target_pose', self._on_target,
+        self.create_subscription(PoseStamped, 'ee/target_pose', self.targets.on_message,
                                  QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE) if sim else COMMAND_QOS)
         self.create_service(Trigger, '~/hold', self._on_hold)
         self._on_js_trigger = p['trigger'] == 'joint_state'
         #: on simulation time (use_sim_time, one step per joint state): every input is taken at the
         #: step its stamp says, so that a run does not depend on the processes' scheduling (below)
         self._sim = bool(self.get_parameter('use_sim_time').value) and self._on_js_trigger
-        self._last_force_ns: int | None = None  # stamp of the last platform force sent
-        self._ref_stamp_ns = -1  # stamp of the last platform reference received (the start one aside)
-        self._have_start = False  # sim time: sam-admittance's start reference has come
-        self._pending = False  # sim time: a joint state waits for the answer to the last force
-        self._pending_since = 0.0
-        self._ref_waits = 0  # ... how many states waited, and how many gave up
-        self._ref_wait_timeouts = 0
-        self._start_wait = float(p['start_reference_timeout_s'])
-        self._join = self._sim  # off after a wait timed out, until a reference comes again
-        #: sim time: targets stamped ahead of the state, applied at the first state at or after
-        #: their stamp (stamp order); a target that arrives after its stamp is applied at once, counted
-        self._targets: list[tuple[int, Any]] = []
-        self._late_targets = 0
-        #: the EE target stream's velocity, tracked by the controller (target_velocity_feedforward)
-        self._target_velocity = TargetVelocity()
-        self._state_ns = -1  # stamp of the last joint state stepped on
-        self._ref_in = RawInput(PlatformReference, 'position', 'velocity', 'acceleration')
+        #: platform/reference: the last good reference, its checks, its prediction, the sim-time wait
+        self.reference = ReferenceInput(
+            self._ref_check, self.predictor, self.sam.config.platform.nominal_position,
+            history=max(1, round(float(p['max_replay_s']) * rate)), sim=self._sim,
+            on_js_trigger=self._on_js_trigger, start_wait_s=float(p['start_reference_timeout_s']),
+            timeout_s=float(p['platform_timeout_s']), compensate=bool(p['latency_compensation']),
+            throttle_s=self._throttle, now=self._now, clock_ns=lambda: self.get_clock().now().nanoseconds,
+            state_stamp=lambda: self._js_stamp, com_task_enabled=lambda: self.controller.config.com_task_enabled,
+            reject=self._reject, publisher_count=lambda: self._ref_sub.get_publisher_count(),
+            logger=self.get_logger())
         # sim time: reliable, since each step waits for the answer to its force (a lost one would
         # cost a wait); on the wall clock a lost reference is replaced by the next one
         self._ref_sub = self.create_subscription(PlatformReference, 'platform/reference',
@@ -256,6 +232,32 @@ class WbcNode(Node):
             f'sam-wbc ready: tasks {self.controller.tasks_enabled}, trigger '
             f'{p["trigger"]}, holding the current pose until a target arrives')
 
+    # the platform reference's state (sam_wbc.reference_input), under the node's names
+    @property
+    def _x_p(self) -> np.ndarray:
+        """The last good platform reference position [m]."""
+        return self.reference.x
+
+    @property
+    def _ref_writer(self) -> Any:
+        """The writer check of platform/reference."""
+        return self.reference.writer
+
+    @property
+    def _ref_in(self) -> Any:
+        """The serialized-input layout of platform/reference."""
+        return self.reference.raw
+
+    @property
+    def _ref_age(self) -> list[float]:
+        """The reference ages [s] in the diagnostics window."""
+        return self.reference.ages
+
+    @property
+    def _projected(self) -> int:
+        """The EE targets projected onto the reach sphere (sam_wbc.target_input)."""
+        return self.targets.projected
+
     # ------------------------------------------------------------------ parameters
     def _config_from(self, changes: dict[str, Any]) -> WbcConfig:
         values = {n: changes.get(n, self.get_parameter(n).value) for n in GAIN_PARAMETERS}
@@ -274,11 +276,11 @@ class WbcNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         self.controller.reconfigure(config)
         self._js_timeout = float(node_params['joint_state_timeout_s'])
-        self._pf_timeout = float(node_params['platform_timeout_s'])
+        self.reference.timeout = float(node_params['platform_timeout_s'])
         self._decimation = int(node_params['state_decimation'])
-        self._throttle = float(node_params['log_throttle_s'])
+        self._throttle = self.reference.throttle = self.targets.throttle = float(node_params['log_throttle_s'])
         if 'latency_compensation' in changes:
-            self._compensate = bool(changes['latency_compensation'])
+            self.reference.compensate = bool(changes['latency_compensation'])
         self._ref_check.limits = self._reference_limits(node_params)
         self._ramp.speed = float(node_params['target_ramp_speed_mps'])
         self._ramp.angular_speed = float(node_params['target_ramp_angular_speed_rps'])
@@ -346,213 +348,24 @@ class WbcNode(Node):
         """The time the input timeouts count [s]: the node's clock on sim time, else monotonic."""
         return self.get_clock().now().nanoseconds * 1e-9 if self._sim else time.monotonic()
 
-    #: sim time: longest wall-time wait of a joint state for the answer to the last force [s]
-    REFERENCE_WAIT_S = 1.0
-
     def _accept_joint_state(self, q: np.ndarray, dq: np.ndarray, stamp: tuple[int, int]) -> None:
         self._q, self._dq, self._js_time = q, dq, self._now()
         self._js_stamp = stamp
-        if not self._on_js_trigger:
-            return
-        if self._join and not self._reference_in() and (self._start_wait > 0 or self._last_force_ns is not None):
-            # Sim time: sam-admittance answers every force at once (integrated or held); the
-            # step waits for that answer, so that it acts on the same reference in every run
-            # (the graph is in lockstep: the plant waits for this step meanwhile).
-            if not self._pending:
-                self._pending, self._pending_since = True, time.monotonic()
-                self._ref_waits += 1
+        if not self._on_js_trigger or self.reference.must_wait():  # sim time: waits for the reference
             return
         self._control()
 
-    def _reference_in(self) -> bool:
-        """Sim time: has the reference answering the last force sent arrived (or is none coming)?"""
-        if self._last_force_ns is None:
-            # the first step: sam-admittance's start reference (its discovery may come after the
-            # first state's; without an admittance the wait gives up after REFERENCE_WAIT_S)
-            return self._have_start or self._ref_stamp_ns >= 0
-        return self._ref_stamp_ns >= self._last_force_ns
-
     def _check_pending(self) -> None:
-        limit = self.REFERENCE_WAIT_S if self._last_force_ns is not None else self._start_wait
-        if self._pending and time.monotonic() - self._pending_since > limit:
-            self._ref_wait_timeouts += 1
-            self._join = False  # until a reference comes again
-            what = ('no start reference on platform/reference' if self._last_force_ns is None else
-                    f'no platform/reference answering the force of {self._last_force_ns * 1e-9:.3f} s')
-            self.get_logger().error(f'{what} within {limit:g} s (wall time): stepping on without it (is '
-                                    'sam-admittance running?)', throttle_duration_sec=self._throttle)
-            self._pending = False
+        if self.reference.wait_timed_out():  # sim time: steps on without the reference
             self._control()
 
     @quiet_after_shutdown
     def _on_reference_raw(self, raw: bytes, info: Any) -> None:
-        if not self._reference_writer_ok(info):
-            return
-        ref = self._ref_in
-        v = ref.unpack(raw)
-        if v is None:  # the first reference, or another layout (frame_id): rclpy
-            msg = ref.deserialize(raw)
-            ref.learn(raw, msg)
-            self._on_reference(msg)
-            return
-        x, _, a = ref.spans  # position, velocity, acceleration: contiguous
-        sec, nanosec = ref.stamp(v)
-        self._use_reference(np.array(v[x.start:a.stop], dtype=float), sec * 1_000_000_000 + nanosec)
-
-    def _reference_writer_ok(self, info: Any) -> bool:
-        """The writer check of platform/reference (sam_node.ownership): False while two writers send."""
-        w = self._ref_writer
-        seen = w.writers_seen
-        ok = w.accept(sequence_number(info))
-        if not ok:
-            self.get_logger().error(f'{w.describe(self._ref_sub.get_publisher_count())}: reference refused, '
-                                    'holding the last good one', throttle_duration_sec=self._throttle)
-        elif w.writers_seen > seen > 0:
-            self.get_logger().warning('platform/reference: a new writer (sam-admittance restarted?); '
-                                      'a second one sending would be refused')
-        return ok
-
-    def _stamp_clocks(self, stamp_ns: int) -> tuple[int, ...]:
-        """The clocks [ns] a reference's stamp may be on: the joint states' stamps (the forces carry
-        them, and the references the forces'), the node's clock. Sim time: the state's stamp only
-        (the step's time, whatever the scheduling), the node's clock before the first state;
-        sam-admittance's start reference is exempt (sam_admittance.stamps)."""
-        js = self._js_stamp[0] * 1_000_000_000 + self._js_stamp[1] if self._js_stamp is not None else None
-        if self._sim:
-            if stamp_ns == admittance_stamps.START_NS:
-                return ()
-            if js is not None:
-                return (js,)
-            now = self.get_clock().now().nanoseconds
-            return (now,) if now > 0 else ()
-        now = self.get_clock().now().nanoseconds
-        return (now, js) if self._on_js_trigger and js is not None else (now,)
-
-    def _on_reference(self, msg: PlatformReference) -> None:
-        p, v, a = msg.position, msg.velocity, msg.acceleration
-        self._use_reference(np.array([p.x, p.y, p.z, v.x, v.y, v.z, a.x, a.y, a.z]),
-                            msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-
-    def _use_reference(self, stacked: np.ndarray, stamp_ns: int) -> None:
-        """A platform reference: ``stacked`` = [x, v, a] (9,), stamped ``stamp_ns``."""
-        if not np.all(np.isfinite(stacked)):
-            self._reject('platform reference', NonFiniteInputError('platform reference [x, v, a]', stacked))
-            return
-        x, v, a = stacked[:3].copy(), stacked[3:6].copy(), stacked[6:].copy()
-        verdict = self._ref_check.check(x, v, a, stamp_ns, self._stamp_clocks(stamp_ns),
-                                        None if self._sim else time.monotonic())
-        if not verdict.ok:
-            self._reject(f'platform reference ({verdict.reason})', verdict.detail)
-            return
-        self._x_p, self._v_p, self._a_p, self._pf_time = x, v, a, self._now()
-        if stamp_ns == admittance_stamps.START_NS:
-            self._have_start = True
-        else:
-            self._ref_stamp_ns = max(self._ref_stamp_ns, stamp_ns)
-        self._predict(stamp_ns, x, v)
-        if self._sim:
-            self._join = True
-            if self._pending and self._reference_in():  # the answer a waiting joint state needs
-                self._pending = False
-                self._control()
-
-    def _predict(self, stamp_ns: int, x: np.ndarray, v: np.ndarray) -> None:
-        """Latency compensation: the reference replayed over the forces sent after its stamp."""
-        age = self._reference_age(stamp_ns)
-        if age is not None:
-            self._ref_age.append(age)
-        if not self._compensate or not self.controller.config.com_task_enabled:
-            return  # platform locked (winches off): the reference is at rest, nothing to predict
-        try:
-            pred = self.predictor.reference(stamp_ns, x, v)
-        except (AdmittanceError, RiggingError) as exc:
-            self._replay_failed += 1
-            self.predictor.clear()
-            self.get_logger().error(f'admittance replay failed: {exc}: using the reference as is',
-                                    throttle_duration_sec=self._throttle)
-            return
-        self._replayed.append(pred.replayed)
-        if not pred.matched:
-            self._unmatched += 1
-            newest = self.predictor.newest_stamp()
-            if newest is not None and stamp_ns < newest:
-                oldest = self.predictor.oldest_stamp()
-                why = ('older than the replay history' if oldest is not None and stamp_ns < oldest
-                       else 'not the stamp of a force sent (admittance holding or restarted, or messages lost)')
-                self.get_logger().warning(f'platform reference {why}: used as is, without latency compensation',
-                                          throttle_duration_sec=max(self._throttle, 5.0))
-
-    def _reference_age(self, stamp_ns: int) -> float | None:
-        """The age [s] of a reference on the node's clock: since the force it answers was sent (its
-        stamp, or a held one's, sam_admittance.stamps), else since its stamp if that is on the node's
-        clock (a held reference on the wall clock); None when neither is known."""
-        now = self.get_clock().now().nanoseconds
-        for stamp, sent in reversed(self._sent_at):
-            if stamp == stamp_ns or (self._sim and stamp + 1 == stamp_ns):
-                return (now - sent) * 1e-9
-            if stamp < stamp_ns - 1:
-                break
-        if abs(now - stamp_ns) * 1e-9 <= max(self._ref_check.limits.stamp_tolerance_s, 1.0):
-            return (now - stamp_ns) * 1e-9
-        return None
-
-    def _on_target(self, msg: PoseStamped) -> None:
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        if self._sim and stamp_ns > self._state_ns:
-            # sim time: a target for a later step (a trajectory publishes ahead), applied there
-            bisect.insort(self._targets, (stamp_ns, id(msg), msg), key=lambda e: e[:2])
-            return
-        if self._sim and stamp_ns > 0 and stamp_ns < self._state_ns:
-            self._late_targets += 1  # arrived after the step it was for: applied at once
-        self._apply_target(msg)
-
-    def _apply_target(self, msg: PoseStamped) -> None:
-        try:
-            if msg.header.frame_id != TARGET_FRAME:
-                raise FrameError(msg.header.frame_id, TARGET_FRAME)
-            p, o = msg.pose.position, msg.pose.orientation
-            checked = self.controller.check_target([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], self._shoulder)
-        except WbcError as exc:
-            self._reject('target pose', exc)
-            return
-        if checked.projected:
-            self._projected += 1
-            self.get_logger().warning(
-                f'target [{p.x:.3f}, {p.y:.3f}, {p.z:.3f}] m is {checked.distance:.3f} m from the shoulder, beyond '
-                f'ee_max_reach {self.controller.config.ee_max_reach} m: projected onto the reach sphere',
-                throttle_duration_sec=self._throttle)
-        stamp = msg.header.stamp
-        stamp_s = stamp.sec + stamp.nanosec * 1e-9
-        velocity = self._target_velocity.update(stamp_s, checked.position, checked.rotation)
-        if self._ramp.engaged:
-            self.controller.set_ee_target(checked.position, checked.rotation, velocity)
-        else:  # after a start or a hold: approached from the hold pose at a bounded speed (_advance_ramp)
-            self._ramp_goal = (checked.position, checked.rotation, velocity)
-
-    def _advance_ramp(self, dt: float) -> None:
-        """Before a step: move the tracked EE target toward the latest target (sam_wbc.target_ramp)."""
-        if self._ramp_goal is None:
-            return
-        ramp = self._ramp
-        if not ramp.started:
-            if not self._hold_latched:
-                return  # this step latches the hold pose (the measured EE pose): the approach starts there
-            ramp.start(self.controller.ee_task.target_position, self.controller.ee_task.target_rotation)
-        position, rotation, velocity = self._ramp_goal
-        r = ramp.advance(position, rotation, velocity, dt)
-        self.controller.set_ee_target(r.position, r.rotation, r.velocity)
-        if r.engaged:
-            self._ramp_goal = None
-
-    def _hold_targets(self) -> None:
-        """Freeze the EE target at the pose measured at the next step; later targets are approached."""
-        self.controller.request_hold()
-        self._ramp.hold()
-        self._ramp_goal = None
-        self._hold_latched = False
+        if self.reference.on_raw(raw, info):  # sim time: the answer a waiting joint state needs
+            self._control()
 
     def _on_hold(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self._hold_targets()
+        self.targets.hold()
         self._target_velocity.reset()
         response.success = True
         response.message = 'holding the EE pose measured at the next step'
@@ -568,22 +381,20 @@ class WbcNode(Node):
                                       throttle_duration_sec=max(self._throttle, 5.0))
             return
         if self._sim and self._js_stamp is not None:
-            self._state_ns = t_ns = self._js_stamp[0] * 1_000_000_000 + self._js_stamp[1]
-            while self._targets and self._targets[0][0] <= t_ns:
-                self._apply_target(self._targets.pop(0)[2])
+            self.targets.apply_due(self._js_stamp[0] * 1_000_000_000 + self._js_stamp[1])
         now = self._now()
         # (the targets' stamps are on the ROS clock: the state's time on sim time)
         if self.controller.ee_target_moving and self._target_velocity.expired(
-                self._state_ns * 1e-9 if self._sim else self.get_clock().now().nanoseconds * 1e-9):
+                self.targets.state_ns * 1e-9 if self._sim else self.get_clock().now().nanoseconds * 1e-9):
             self.controller.set_ee_target_velocity(None)  # the target stream stopped: at rest
         age = now - self._js_time
         if age > self._js_timeout:
             self._reason = f'joint states stale ({age:.3f} s > {self._js_timeout} s): gravity-compensation hold'
             self.get_logger().error(self._reason, throttle_duration_sec=self._throttle)
-            self._hold_targets()  # on recovery hold where the arm is, never jump back
+            self.targets.hold()  # on recovery hold where the arm is, never jump back
             self._publish_hold(self.controller.gravity_torque(self._q))
             return
-        if not math.isfinite(self._pf_time):
+        if not self.reference.received:
             # The platform state of the model is x_p^des (docs/design.md §7): before the first reference the
             # controller would latch its EE hold pose and COM height on a guessed platform position
             # and see a jump when the real one arrives. Gravity compensation until then.
@@ -591,17 +402,7 @@ class WbcNode(Node):
             self.get_logger().warning(self._reason, throttle_duration_sec=max(self._throttle, 5.0))
             self._publish_hold(self.controller.gravity_torque(self._q))
             return
-        x_p, v_p, a_p = self._x_p, self._v_p, self._a_p
-        pred = self.predictor.prediction
-        if self._compensate and self.controller.config.com_task_enabled and pred is not None and pred.matched:
-            # the reference the admittance will publish for the forces in flight (module doc of
-            # sam_wbc.latency): the state this step's tau_p acts on, as in one process
-            x_p, v_p = pred.position, pred.velocity
-        if now - self._pf_time > self._pf_timeout:
-            v_p, a_p = np.zeros(3), np.zeros(3)
-            self.get_logger().warning(
-                'no fresh platform reference on platform/reference: using the last position at rest',
-                throttle_duration_sec=max(self._throttle, 5.0))
+        x_p, v_p, a_p = self.reference.state(now)
         want_state = self._steps % self._decimation == 0
         dt = None  # timer: the configured period
         if self._on_js_trigger:
@@ -610,7 +411,7 @@ class WbcNode(Node):
             if self._last_step_time is not None:
                 dt = min(max(t_now - self._last_step_time, 0.0), 0.1)
             self._last_step_time = t_now
-        self._advance_ramp(self.controller.config.control_period_s if dt is None else dt)
+        self.targets.advance(self.controller.config.control_period_s if dt is None else dt)
         t0 = time.perf_counter()
         try:
             out = self.controller.step(self._q, self._dq, x_p, v_p, a_p, with_sigma=want_state, dt=dt)
@@ -621,7 +422,7 @@ class WbcNode(Node):
             return
         compute_time = time.perf_counter() - t0
         self._reason = ''
-        self._hold_latched = True
+        self.targets.hold_latched = True
         self._shoulder = out.state.shoulder
         self._last = out
         if want_state:
@@ -641,16 +442,7 @@ class WbcNode(Node):
         """Effort command, then the platform force, stamped ``stamp`` = (sec, nanosec)."""
         self.pub_effort.publish(self._effort_layout.pack((*stamp, *np.asarray(tau_m, dtype=float).tolist())))
         self.pub_force.publish(self._force_layout.pack((*stamp, *np.asarray(tau_p, dtype=float).tolist(), 0.0, 0.0, 0.0)))
-        self._last_force_ns = stamp[0] * 1_000_000_000 + stamp[1]
-        self._sent_at.append((self._last_force_ns, self.get_clock().now().nanoseconds))
-        # every force sent is one step of sam-admittance: the replay needs all of them
-        try:
-            self.predictor.sent(stamp[0] * 1_000_000_000 + stamp[1], np.asarray(tau_p, dtype=float))
-        except (AdmittanceError, RiggingError) as exc:
-            self._replay_failed += 1
-            self.predictor.clear()
-            self.get_logger().error(f'admittance prediction failed: {exc}: using the reference as is',
-                                    throttle_duration_sec=self._throttle)
+        self.reference.sent(stamp[0] * 1_000_000_000 + stamp[1], np.asarray(tau_p, dtype=float))
 
     def _publish_hold(self, tau_g: np.ndarray) -> None:
         # trigger = joint_state: answer the joint state (lockstep pairing), as a control step does
@@ -670,34 +462,25 @@ class WbcNode(Node):
                 else DiagnosticStatus.WARN, self._reason
         else:
             st.level, st.message = DiagnosticStatus.OK, 'holding' if self.controller.holding else \
-                'approaching the target' if self._ramp_goal is not None else 'tracking'
-        if self._ref_writer.in_conflict:
+                'approaching the target' if self.targets.goal is not None else 'tracking'
+        writer = self.reference.writer
+        if writer.in_conflict:
             st.level = DiagnosticStatus.ERROR
-            st.message = self._ref_writer.describe(self._ref_sub.get_publisher_count())
+            st.message = writer.describe(self._ref_sub.get_publisher_count())
         values = {'steps': self._steps, 'tasks_enabled': ','.join(self.controller.tasks_enabled)}
         values.update({f'rejected {k}': v for k, v in self._rejected.items()})
-        values['projected targets'] = self._projected
+        values['projected targets'] = self.targets.projected
         values['references re-anchored'] = self._ref_check.reanchored
-        values.update(self._ref_writer.values())
+        values.update(writer.values())
         values['target ramps'] = self._ramp.ramps
         tw = self.controller.ee_target_velocity
         values['target speed [m/s]'] = f'{float(np.linalg.norm(tw[:3])):.4f}'
         values['target angular speed [rad/s]'] = f'{float(np.linalg.norm(tw[3:])):.4f}'
         values['target jumps'] = self._target_velocity.jumps
-        ages, replays = self._ref_age, self._replayed
-        self._ref_age, self._replayed = [], []
-        values['latency_compensation'] = self._compensate
-        if ages:
-            values['reference age last [ms]'] = f'{ages[-1] * 1e3:.2f}'
-            values['reference age max [ms]'] = f'{max(ages) * 1e3:.2f}'
-        if replays:
-            values['replay length last [steps]'] = replays[-1]
-            values['replay length max [steps]'] = max(replays)
-        values['references used as is'] = self._unmatched
-        values['replay failures'] = self._replay_failed
+        values.update(self.reference.replay_values())
         if self._sim:  # sim time: the steps that waited for the reference answering the last force
-            values.update(reference_waits=self._ref_waits, reference_wait_timeouts=self._ref_wait_timeouts,
-                          targets_ahead=len(self._targets), late_targets=self._late_targets)
+            values.update(reference_waits=self.reference.waits, reference_wait_timeouts=self.reference.wait_timeouts,
+                          targets_ahead=len(self.targets.ahead), late_targets=self.targets.late)
         if self._last is not None:
             values.update(sigma_min=f'{self._sigma:.4g}', min_pivot=f'{self._last.min_pivot:.4g}',
                           regularization=f'{self._last.damping:.3g}', saturated=self._last.saturated)
