@@ -239,8 +239,9 @@ def test_modes_of_operation_display_and_unemulated_mode(rig: tuple[Epos4Bank, Te
     master[1].sdo[od.MODES_OF_OPERATION].raw = 8
     assert master[1].sdo[od.MODES_OF_OPERATION_DISPLAY].raw == 8
     with pytest.raises(SdoAbortedError) as info:
-        master[1].sdo[od.MODES_OF_OPERATION].raw = 1  # profile position: real EPOS4 mode, not emulated
+        master[1].sdo[od.MODES_OF_OPERATION].raw = 3  # profile velocity: a real EPOS4 mode, neither emulated nor in 0x6502
     assert info.value.code == od.ABORT_VALUE_RANGE
+    assert not master[1].sdo[od.SUPPORTED_DRIVE_MODES].raw & (1 << 2)
     assert master[1].sdo[od.MODES_OF_OPERATION_DISPLAY].raw == 8
 
 

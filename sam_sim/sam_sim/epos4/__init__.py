@@ -64,6 +64,11 @@ What the master must know (EPOS4 behaviour reproduced here):
 - CSP (0x6060 = 8): the target received by RPDO is taken at each SYNC and interpolated over
   0x60C2; the motor follows with cfg.winch.motor_max_speed / motor_max_acceleration.
   Following error |demand - actual| > 0x6065 -> fault 0x8611.
+- Profile position (0x6060 = 1): controlword bit 4 edge = new set-point (bit 5 change
+  immediately, bit 6 relative, bit 8 halt), statusword bit 12 = set-point acknowledge, bit 10 =
+  target reached; profile 0x6081 [rpm], 0x6083 / 0x6084 [rpm/s]. Homing (0x6060 = 6), method
+  0x6098 = 37: bit 4 edge sets 0x6064 to 0x607C (no motion), statusword bit 12 = homing attained.
+  0x6502 advertises exactly these three modes; 0x6060 refuses the others.
 - Units: 0x6064 / 0x607A / 0x6062 / 0x60F4 [inc], 0x606C [rpm], 0x6085 [rpm/s],
   0x30D1:01 / :02 [mA] (current; the EPOS4 has no 0x6078).
 - 0x60FD bit 0 / bit 1: negative / positive limit (the optical cable-range sensors); while one

@@ -135,7 +135,8 @@ class Epos4Bank:
             d.advance(dt)
 
     def positions(self) -> np.ndarray:
-        """Motor positions (3,) [inc] as the drives report them in 0x6064 (rounded, int64)."""
+        """Motor positions (3,) [inc], rounded (int64): 0x6064 of each drive minus its ``home_shift``
+        (0 until a homing moves the reported zero)."""
         return np.array([math.floor(d.position + 0.5) for d in self._drives], dtype=np.int64)
 
     def cable_lengths(self) -> np.ndarray:

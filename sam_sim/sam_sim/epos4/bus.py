@@ -38,9 +38,9 @@ class BusTraffic:
             if csp:
                 q = self._sync_queue
                 if q is None or self._sync_locked:
-                    self._latched_target = self._target
+                    self._latched_target = self._target - self._pos_shift
                 else:
-                    q.append(self._target)
+                    q.append(self._target - self._pos_shift)
                     if len(q) * self._ref_period > self._max_backlog_s:
                         self.sync_overflows += 1
                         self._resync()

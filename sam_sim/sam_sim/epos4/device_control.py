@@ -1,6 +1,6 @@
 """CiA 402 device control of the drive: controlword writes, state entries, faults, fault reset,
 the error history (0x1001, 0x1003) and the mode of operation; the state machine itself is
-:mod:`.cia402`."""
+:mod:`.cia402`, the profile position and homing bits of the controlword :mod:`.profile_modes`."""
 
 from __future__ import annotations
 
@@ -31,6 +31,9 @@ class DeviceControl:
             new, action = transition(self._state, cmd, self._qs_option)
             if new != self._state or action != Action.NONE:
                 self._enter(new, action)
+            if (self._mode == od.MODE_PP or self._mode == od.MODE_HMM) \
+                    and self._state is Cia402State.OPERATION_ENABLED:
+                self._profile_control(old, value)
 
     def _enter(self, state: Cia402State, action: Action) -> None:
         m = self.motor
@@ -40,6 +43,7 @@ class DeviceControl:
             self._ref_t = 0.0
             self._latched_target = None
             self._clear_queue()
+            self._reset_profile()
         elif action == Action.BRAKE:
             m.brake()
             self._demand = m.position
@@ -92,13 +96,14 @@ class DeviceControl:
 
     def _set_mode(self, value: int) -> None:
         if value not in od.EMULATED_MODES:
-            raise _abort(od.ABORT_VALUE_RANGE, f'mode of operation {value} is not emulated (CSP = 8 only)')
+            raise _abort(od.ABORT_VALUE_RANGE, f'mode of operation {value} is not emulated (0, 1 PP, 6 HMM, 8 CSP)')
         with self._lock:
             if value != self._mode:
                 self._mode = value
                 self._ref_from = self._ref_to = self._demand = self.motor.position
                 self._ref_t = 0.0
                 self._clear_queue()
+                self._reset_profile()
 
     def _set_target(self, value: int) -> None:
         self._target = value

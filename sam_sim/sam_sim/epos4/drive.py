@@ -11,13 +11,17 @@ real-time runner) where each SYNC steps CSP motion by one 0x60C2 period. Bus tim
 time of event-driven TPDOs) are serviced in ``advance`` against ``clock`` (wall clock by
 default), because the master on the other side measures them in wall-clock time.
 
-What is not emulated (the master must not rely on it): modes other than CSP (0x6060 = 8; 0
-= no mode, the motor holds its position), RTR, node guarding, LSS, SDO block transfer, the
-0x6007 abort-connection reaction, RPDO timeout, the 0x1003 additional-information bits.
+Modes of operation (0x6060): cyclic synchronous position (8), profile position (1) and homing (6,
+method 37), exactly those 0x6502 advertises; 0 = no mode, the motor holds its position.
+
+What is not emulated (the master must not rely on it): the other modes of the real EPOS4 (PV,
+CSV, CST), RTR, node guarding, LSS, SDO block transfer, the 0x6007 abort-connection reaction,
+RPDO timeout, the 0x1003 additional-information bits.
 
 This module is the drive's construction, its public calls and state, and NMT; the rest has a
 module each, whose classes :class:`Epos4Drive` inherits: :mod:`.sdo` (object-dictionary writes),
-:mod:`.pdo` (PDO configuration and RPDOs), :mod:`.device_control` (CiA 402), :mod:`.sync_queue`
+:mod:`.pdo` (PDO configuration and RPDOs), :mod:`.device_control` (CiA 402), :mod:`.profile_modes`
+(profile position and homing), :mod:`.sync_queue`
 (the SYNC set-point queue), :mod:`.motion`, :mod:`.bus` (SYNC, timers, frames) and
 :mod:`.faults` (fault injection).
 """
@@ -47,6 +51,7 @@ from .faults import FaultInjection, LimitStuck
 from .motion import Motion
 from .motor import MotorModel, MotorParams
 from .pdo import PdoMapping, _Pdo
+from .profile_modes import ProfileModes
 from .sdo import ObjectWrites, _Epos4Node
 from .sync_queue import SyncQueue
 
@@ -63,7 +68,7 @@ def _i32(x: float) -> int:
     return max(_I32_MIN, min(v, _I32_MAX))
 
 
-class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, BusTraffic,
+class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, ProfileModes, SyncQueue, Motion, BusTraffic,
                  FaultInjection):
     """An emulated maxon EPOS4 Compact 50/5 CAN driving one SAM winch.
 
@@ -128,6 +133,8 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
         self._state = Cia402State.NOT_READY_TO_SWITCH_ON
         self._controlword = 0
         self._mode = od.MODE_NONE
+        #: 0x6064 = motor position + this [inc]: 0 until a homing (0x6098 = 37) sets 0x6064 to 0x607C
+        self._pos_shift = 0
         self._target = _i32(initial_position)
         self._latched_target: int | None = None
         self._ref_from = self._ref_to = self._demand = float(initial_position)
@@ -181,8 +188,8 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
             (od.STATUSWORD, 0): (lambda: self.statusword, None),
             (od.MODES_OF_OPERATION, 0): (lambda: self._mode, self._set_mode),
             (od.MODES_OF_OPERATION_DISPLAY, 0): (lambda: self._mode, None),
-            (od.POSITION_DEMAND, 0): (lambda: _i32(self._demand), None),
-            (od.POSITION_ACTUAL, 0): (lambda: _i32(m.position), None),
+            (od.POSITION_DEMAND, 0): (lambda: _i32(self._demand + self._pos_shift), None),
+            (od.POSITION_ACTUAL, 0): (lambda: _i32(m.position + self._pos_shift), None),
             (od.VELOCITY_ACTUAL, 0): (lambda: _i32(self.params.rpm(m.velocity)), None),
             (od.TARGET_POSITION, 0): (lambda: self._target, self._set_target),
             (od.FOLLOWING_ERROR_ACTUAL, 0): (lambda: _i32(self._demand) - _i32(m.position), None),
@@ -206,6 +213,8 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
         self._fe_window = 2000
         self._qs_option = 6
         self._qs_deceleration = 1.0
+        self._pp_velocity = self._pp_acceleration = self._pp_deceleration = 1.0  #: PPM profile [inc/s, inc/s^2]
+        self._reset_profile()
 
         self.network = network
         self.node = _Epos4Node(self, node_id, od.load_object_dictionary(node_id))
@@ -243,7 +252,7 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
             if self._powered:
                 now = self._clock()
                 if not (self._sync_locked and self._state is Cia402State.OPERATION_ENABLED
-                        and now - self._last_sync_step < self.SYNC_LOCK_TIMEOUT_S):
+                        and self._mode == od.MODE_CSP and now - self._last_sync_step < self.SYNC_LOCK_TIMEOUT_S):
                     self._step_motion(step)
                 self._service_timers(now)
         self._flush()
@@ -269,8 +278,13 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
 
     @property
     def position(self) -> float:
-        """Motor position of the model [inc] (0x6064 is this, rounded)."""
+        """Motor position of the model [inc] (0x6064 is this, rounded, plus :attr:`home_shift`)."""
         return self.motor.position
+
+    @property
+    def home_shift(self) -> int:
+        """0x6064 minus the motor position [inc]: 0 until a homing (method 37) moves the zero."""
+        return self._pos_shift
 
     @property
     def velocity(self) -> float:
@@ -305,8 +319,8 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
 
     @property
     def statusword(self) -> int:
-        """0x6041 composed from the state and the CSP flags (as :func:`.cia402.statusword`, inlined:
-        it is packed into every TPDO1)."""
+        """0x6041 composed from the state and the mode's flags (as :func:`.cia402.statusword`,
+        inlined: it is packed into every TPDO1)."""
         st = self._state
         m = self.motor
         sw = _STATE_WORDS[st]
@@ -314,10 +328,14 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
         if limit:
             sw |= od.SW_INTERNAL_LIMIT
         if st is Cia402State.OPERATION_ENABLED:
-            if m.velocity == 0.0 and abs(self._ref_to - m.position) < 0.5:
-                sw |= od.SW_TARGET_REACHED
-            if self._mode == od.MODE_CSP and not limit and not self._jammed:
-                sw |= od.SW_DRIVE_FOLLOWS
+            mode = self._mode
+            if mode == od.MODE_PP or mode == od.MODE_HMM:
+                sw |= self._profile_status()
+            else:
+                if m.velocity == 0.0 and abs(self._ref_to - m.position) < 0.5:
+                    sw |= od.SW_TARGET_REACHED
+                if mode == od.MODE_CSP and not limit and not self._jammed:
+                    sw |= od.SW_DRIVE_FOLLOWS
         elif st is Cia402State.QUICK_STOP_ACTIVE and m.velocity == 0.0:
             sw |= od.SW_TARGET_REACHED
         if self._following_error:
@@ -357,9 +375,11 @@ class Epos4Drive(ObjectWrites, PdoMapping, DeviceControl, SyncQueue, Motion, Bus
             self._demand = self._ref_from = self._ref_to = self.motor.position
             self._controlword = 0
             self._mode = od.MODE_NONE
-            self._target = _i32(self.motor.position)  # as if homed: the SAM winches keep their zero
+            # as if homed: the SAM winches keep their zero (and a homing's shift, as the position)
+            self._target = _i32(self.motor.position + self._pos_shift)
             self._latched_target = None
             self._clear_queue()
+            self._reset_profile()
             self._fault_code = od.ERR_NONE
             self._error_register = 0
             self._following_error = False

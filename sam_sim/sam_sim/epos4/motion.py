@@ -1,5 +1,6 @@
-"""Motion of the drive: the limit sensor inputs, the interpolated CSP reference and one step of
-the motor (following, quick stop, fault reaction, brake) with the following-error supervision."""
+"""Motion of the drive: the limit sensor inputs, the interpolated CSP reference (or the profile
+position demand, :mod:`.profile_modes`) and one step of the motor (following, quick stop, fault
+reaction, brake) with the following-error supervision."""
 
 from __future__ import annotations
 
@@ -35,7 +36,10 @@ class Motion:
         block_pos = bool(di & od.DI_POSITIVE_LIMIT)
         st = self._state
         if st == Cia402State.OPERATION_ENABLED:
-            if self._sync_queue is not None and self._mode == od.MODE_CSP and not self._sync_locked:
+            profile = self._mode == od.MODE_PP
+            if profile:
+                ref_start, ref_end = self._profile_step(dt)
+            elif self._sync_queue is not None and self._mode == od.MODE_CSP and not self._sync_locked:
                 ref_start, ref_end = self._queued_reference(dt)
             else:
                 if self._mode == od.MODE_CSP and self._latched_target is not None:
@@ -55,6 +59,8 @@ class Motion:
                 ref_start, ref_end = max(ref_start, m.position), max(ref_end, m.position)
             if block_pos:
                 ref_start, ref_end = min(ref_start, m.position), min(ref_end, m.position)
+            if profile and (block_neg or block_pos) and ref_end != self._pp_pos:
+                self._pp_pos, self._pp_vel = ref_end, 0.0  # the profile waits at the sensor too
             if self._jammed:
                 m.jammed(dt, ref_end)
             else:

@@ -41,8 +41,13 @@ POSITION_ACTUAL: Final = 0x6064
 FOLLOWING_ERROR_WINDOW: Final = 0x6065
 VELOCITY_ACTUAL: Final = 0x606C
 TARGET_POSITION: Final = 0x607A
+HOME_OFFSET: Final = 0x607C  #: homing: 0x6064 after a homing [inc]
+PROFILE_VELOCITY: Final = 0x6081  #: profile position mode [rpm]
+PROFILE_ACCELERATION: Final = 0x6083  #: profile position mode [rpm/s]
+PROFILE_DECELERATION: Final = 0x6084  #: profile position mode, also its halt [rpm/s]
 QUICK_STOP_DECELERATION: Final = 0x6085
 INTERPOLATION_PERIOD: Final = 0x60C2  #: sub 1 value, sub 2 index: period = value * 10^index s
+HOMING_METHOD: Final = 0x6098
 FOLLOWING_ERROR_ACTUAL: Final = 0x60F4
 DIGITAL_INPUTS: Final = 0x60FD
 SUPPORTED_DRIVE_MODES: Final = 0x6502
@@ -58,9 +63,31 @@ EMCY_INVALID: Final = 1 << 31
 
 # ------------------------------------------------------------------ modes of operation
 MODE_NONE: Final = 0
-MODE_CSP: Final = 8
-#: Modes the emulator implements (0x6502 still reports the real EPOS4's PP, PV, HMM, CSP, CSV, CST).
-EMULATED_MODES: Final = frozenset({MODE_NONE, MODE_CSP})
+MODE_PP: Final = 1  #: profile position mode
+MODE_HMM: Final = 6  #: homing mode
+MODE_CSP: Final = 8  #: cyclic synchronous position mode
+#: Modes the emulator implements, each accepted by 0x6060. 0x6502 advertises exactly these
+#: (bit n - 1 for mode n, CiA 402); the real EPOS4 also reports PV (3), CSV (9) and CST (10),
+#: which are not emulated and so not advertised.
+EMULATED_MODES: Final = frozenset({MODE_NONE, MODE_PP, MODE_HMM, MODE_CSP})
+MODE_NAMES: Final[dict[int, str]] = {MODE_NONE: 'no mode', MODE_PP: 'profile position', MODE_HMM: 'homing',
+                                     MODE_CSP: 'cyclic synchronous position'}
+
+
+def supported_drive_modes(modes: frozenset[int] = EMULATED_MODES) -> int:
+    """0x6502 of ``modes`` (CiA 402: bit n - 1 set for mode n > 0)."""
+    return sum(1 << (m - 1) for m in modes if m > 0)
+
+
+def modes_of_supported(bits: int) -> frozenset[int]:
+    """The modes (1..32) a 0x6502 value advertises."""
+    return frozenset(n + 1 for n in range(32) if bits >> n & 1)
+
+
+#: 0x6098 methods the emulator implements: 37 = the actual position is the home position
+#: (CiA 402 "homing on current position"; no motion, 0x6064 := 0x607C). The robot uses 37.
+HOMING_ACTUAL_POSITION: Final = 37
+HOMING_METHODS: Final = frozenset({HOMING_ACTUAL_POSITION})
 
 #: 0x605A values the EPOS4 supports: 0 disable drive, 1/2 ramp then switch on disabled,
 #: 5/6 ramp then stay in quick stop active (1/5 use the slow-down ramp = 0x6085 here).
@@ -79,7 +106,9 @@ SW_REMOTE: Final = 1 << 9
 SW_TARGET_REACHED: Final = 1 << 10
 SW_INTERNAL_LIMIT: Final = 1 << 11
 SW_DRIVE_FOLLOWS: Final = 1 << 12  #: CSP: the drive follows the command value
-SW_FOLLOWING_ERROR: Final = 1 << 13  #: CSP: following error
+SW_SETPOINT_ACK: Final = 1 << 12  #: PPM: set-point acknowledge
+SW_HOMING_ATTAINED: Final = 1 << 12  #: HMM: homing attained
+SW_FOLLOWING_ERROR: Final = 1 << 13  #: CSP, PPM: following error (HMM: homing error)
 SW_HOMED: Final = 1 << 15  #: EPOS4: position referenced to home position
 
 # ------------------------------------------------------------------ controlword bits
@@ -87,7 +116,11 @@ CW_SWITCH_ON: Final = 1 << 0
 CW_ENABLE_VOLTAGE: Final = 1 << 1
 CW_QUICK_STOP: Final = 1 << 2  #: active low
 CW_ENABLE_OPERATION: Final = 1 << 3
+CW_NEW_SETPOINT: Final = 1 << 4  #: PPM: new set-point (rising edge); HMM: homing operation start
+CW_CHANGE_IMMEDIATELY: Final = 1 << 5  #: PPM: the new set-point replaces the running one at once
+CW_RELATIVE: Final = 1 << 6  #: PPM: 0x607A is relative to the preceding set-point
 CW_FAULT_RESET: Final = 1 << 7
+CW_HALT: Final = 1 << 8  #: PPM: stop on 0x6084 (the set-point is kept)
 
 # ------------------------------------------------------------------ digital inputs 0x60FD
 DI_NEGATIVE_LIMIT: Final = 1 << 0

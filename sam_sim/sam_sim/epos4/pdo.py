@@ -31,6 +31,9 @@ class _Pdo:
     codec: struct.Struct
     getters: list[Callable[[], int]] = field(default_factory=list)
     setters: list[Callable[[int], None]] = field(default_factory=list)
+    #: RPDO: the order the mapped values are applied in (the controlword last: a new set-point edge
+    #: in it takes the target of the same PDO, as the drive applies a PDO as a whole)
+    order: tuple[int, ...] = ()
     inhibit_s: float = 0.0
     sync_counter: int = 0
     last_payload: bytes | None = None
@@ -115,6 +118,7 @@ class PdoMapping:
                         pdo.getters.append(getter if getter is not None else
                                            (lambda o=o: int(self.node.stored_value(o.index, o.subindex))))
                 if receive:
+                    pdo.order = tuple(sorted(range(count), key=lambda k: objs[k].index == od.CONTROLWORD))
                     rpdos[pdo.cob_id] = pdo
                 else:
                     pdo.inhibit_s = self._stored(comm, 3) * 100e-6
@@ -141,9 +145,11 @@ class PdoMapping:
         self._flush()
 
     def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
-        for setter, value in zip(pdo.setters, pdo.codec.unpack_from(data), strict=True):
+        values = pdo.codec.unpack_from(data)
+        for k in pdo.order:
+            value = values[k]
             try:
-                setter(value)
+                pdo.setters[k](value)
             except SdoAbortedError as exc:
                 logger.warning('node %d: RPDO%d value %r rejected (0x%08X)', self.node_id, pdo.number, value,
                                exc.code)

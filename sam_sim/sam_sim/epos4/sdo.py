@@ -116,6 +116,10 @@ class ObjectWrites:
             raise _abort(od.ABORT_VALUE_RANGE, f'quick stop option {value} (EPOS4: 0, 1, 2, 5, 6)')
         if index == od.QUICK_STOP_DECELERATION and value <= 0:
             raise _abort(od.ABORT_VALUE_RANGE, 'quick stop deceleration must be > 0 rpm/s')
+        if index in (od.PROFILE_VELOCITY, od.PROFILE_ACCELERATION, od.PROFILE_DECELERATION) and value <= 0:
+            raise _abort(od.ABORT_VALUE_RANGE, f'0x{index:04X} must be > 0')
+        if index == od.HOMING_METHOD and value not in od.HOMING_METHODS:
+            raise _abort(od.ABORT_VALUE_RANGE, f'homing method {value} is not emulated (37: actual position)')
         if index == od.INTERPOLATION_PERIOD and sub == 2 and not -6 <= value <= 0:
             raise _abort(od.ABORT_VALUE_RANGE, f'interpolation time index {value} (-6..0)')
         if od.RPDO_COMM <= index < od.RPDO_COMM + od.N_PDO or od.TPDO_COMM <= index < od.TPDO_COMM + od.N_PDO:
@@ -159,6 +163,11 @@ class ObjectWrites:
         self._fe_window = s(od.FOLLOWING_ERROR_WINDOW, 0)
         self._qs_option = s(od.QUICK_STOP_OPTION, 0)
         self._qs_deceleration = self.params.rpm_per_s_to_inc(s(od.QUICK_STOP_DECELERATION, 0))
+        p = self.params
+        # rpm and rpm/s to inc/s and inc/s^2 (the same factor), clipped to the motor's limits
+        self._pp_velocity = min(p.rpm_per_s_to_inc(s(od.PROFILE_VELOCITY, 0)), p.max_speed)
+        self._pp_acceleration = min(p.rpm_per_s_to_inc(s(od.PROFILE_ACCELERATION, 0)), p.max_acceleration)
+        self._pp_deceleration = min(p.rpm_per_s_to_inc(s(od.PROFILE_DECELERATION, 0)), p.max_acceleration)
         value, exponent = s(od.INTERPOLATION_PERIOD, 1), s(od.INTERPOLATION_PERIOD, 2)
         self._ref_period = max(value * 10.0 ** exponent, 1e-6)  # 0 = no interpolation: take the target at once
         self._seg_period = self._ref_period
