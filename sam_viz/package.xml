@@ -3,12 +3,14 @@
 <package format="3">
   <name>sam_viz</name>
   <version>0.1.0</version>
-  <description>SAM seen from a viewer: its frames on tf from the measured state and its model on robot_description (the robot_state_publisher role).</description>
+  <description>SAM seen from a viewer: its frames on tf from the measured state and its model on robot_description (the robot_state_publisher role); a live Foxglove view over a Foxglove WebSocket server (sam-foxglove).</description>
   <maintainer email="maintainers@sam-robotics.org">SAM maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>sam_description</exec_depend>
   <exec_depend>sam_node</exec_depend>
+  <exec_depend>sam_msgs</exec_depend>
+  <exec_depend>sam_bags</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -17,6 +19,8 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>pinocchio</exec_depend>
+  <!-- foxglove-sdk (the WebSocket server) comes from requirements.txt: no rosdep key of it;
+       the tests' websockets and protobuf too -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
