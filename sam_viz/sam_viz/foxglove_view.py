@@ -169,6 +169,7 @@ class _Input:
         self.good = False  # a good sample was taken
 
     def store(self, data: bytes) -> None:
+        """The subscription's callback (the executor's thread): keep the newest serialized sample."""
         self.raw = data
         self.received += 1
         self.arrival_ns = time.monotonic_ns()
@@ -239,7 +240,7 @@ class FoxgloveViewNode(Node):
                                      (IMU, Imu, INPUT_QOS), (TF, TFMessage, INPUT_QOS),
                                      (TF_STATIC, TFMessage, LATCHED_QOS), (DESCRIPTION, String, LATCHED_QOS)):
             inp = self.inputs[topic] = _Input(topic, msg_type)
-            self.create_subscription(msg_type, topic, self._storer(inp), qos, raw=True)
+            self.create_subscription(msg_type, topic, inp.store, qos, raw=True)
 
         # the server, on a foxglove Context of this node's own (two nodes in one process keep apart)
         self.context_fg = foxglove.Context()
@@ -275,11 +276,6 @@ class FoxgloveViewNode(Node):
         super().destroy_node()
 
     # ------------------------------------------------------------------ inputs
-    def _storer(self, inp: _Input) -> Any:
-        def store(data: bytes) -> None:  # the executor's thread; the newest serialized sample only
-            inp.store(data)
-        return store
-
     def _reject(self, inp: _Input, why: str) -> None:
         inp.rejected += 1
         self.get_logger().error(f'rejected {inp.topic}: {why} (the last good state is held)',
@@ -407,19 +403,20 @@ class FoxgloveViewNode(Node):
             self.ch_scene.log(scene, log_time=stamp)
             self._count(SCENE_CHANNEL)
 
-    def _warn_stale(self) -> None:
+    def _stale(self) -> list[str]:
+        """The inputs that came and are older than ``stale_after_s`` (the latched ones never are)."""
         now = time.monotonic_ns()
-        for inp in self.inputs.values():
-            if inp.good and now - inp.arrival_ns > self._stale_ns and inp.type is not String \
-                    and inp.topic != TF_STATIC:
-                self.get_logger().warning(f'{inp.topic} stale ({(now - inp.arrival_ns) * 1e-9:.2f} s): the view '
-                                          'holds the last state', throttle_duration_sec=max(self._throttle, 5.0))
+        return [f'{inp.topic} stale ({(now - inp.arrival_ns) * 1e-9:.2f} s)' for inp in self.inputs.values()
+                if inp.good and inp.topic not in (TF_STATIC, DESCRIPTION) and now - inp.arrival_ns > self._stale_ns]
+
+    def _warn_stale(self) -> None:
+        for problem in self._stale():
+            self.get_logger().warning(f'{problem}: the view holds the last state',
+                                      throttle_duration_sec=max(self._throttle, 5.0))
 
     def status(self) -> tuple[bytes, str]:
-        """(level, message) of ``/diagnostics``: WARN while an input that came goes stale."""
-        now = time.monotonic_ns()
-        problems = [f'{inp.topic} stale ({(now - inp.arrival_ns) * 1e-9:.2f} s)' for inp in self.inputs.values()
-                    if inp.good and inp.topic not in (TF_STATIC, DESCRIPTION) and now - inp.arrival_ns > self._stale_ns]
+        """(level, message) of ``/diagnostics``: WARN while an input that came is stale."""
+        problems = self._stale()
         if problems:
             return DiagnosticStatus.WARN, '; '.join(problems)
         return DiagnosticStatus.OK, f'serving {self.url}'

@@ -33,6 +33,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu, JointState
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 from websockets.typing import Subprotocol
 
@@ -357,6 +358,14 @@ def test_the_client_decodes_the_scene_the_frames_and_the_plots_of_the_fed_state(
             assert all(math.isfinite(x) for x in _floats(msg)), topic
 
 
+def test_the_server_speaks_foxglove_sdk_v1_only(view) -> None:
+    v = view()
+    with pytest.raises(InvalidStatus, match='400'), \
+            connect(f'ws://127.0.0.1:{v.node.port}', subprotocols=[Subprotocol('foxglove.websocket.v1')],
+                    open_timeout=10):
+        pass
+
+
 def test_a_late_viewer_gets_the_model_and_the_static_frames(view) -> None:
     v = view()
     t0 = v.node.get_clock().now().nanoseconds
@@ -465,10 +474,13 @@ def test_help_is_plain_text() -> None:
 
 
 @pytest.mark.system
-def test_the_entry_point_serves_a_client_in_another_process(spawn) -> None:
+def test_the_entry_point_serves_a_client_in_another_process(spawn, ros_context) -> None:
     port = _free_port()
-    proc = spawn('sam-foxglove', '--ros-args', '-p', f'port:={port}')
+    proc = spawn('sam-foxglove', '--ros-args', '-p', f'port:={port}', '-p', 'rate_hz:=20.0')
     proc.wait_for_output(rf'Foxglove WebSocket server on ws://127\.0\.0\.1:{port}', 60.0)
+    peer = Peer(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(peer.node)
     c = FoxgloveClient(port)
     try:
         deadline = time.monotonic() + 10.0
@@ -476,6 +488,21 @@ def test_the_entry_point_serves_a_client_in_another_process(spawn) -> None:
             c.poll(timeout=0.1)
             assert time.monotonic() < deadline, 'serverInfo and the scene channel'
         assert c.topic_channel('/sam/tf')['schemaName'] == 'foxglove.FrameTransforms'
+        c.subscribe(['/sam/foxglove/scene'])
+        t0 = peer.node.get_clock().now().nanoseconds
+        deadline = time.monotonic() + 30.0
+        while not c.messages['/sam/foxglove/scene']:  # best effort until matched: sent again until it comes
+            assert time.monotonic() < deadline, 'the scene from the process'
+            peer.send(t0)
+            ex.spin_once(timeout_sec=0.02)
+            c.poll(timeout=0.02)
+        stamp, scene = c.messages['/sam/foxglove/scene'][-1]
+        assert stamp == t0
+        cables = next(e for e in scene.entities if e.id == 'cables')
+        assert np.allclose(_point(cables.lines[0].points[1]), RIG.fk(LENGTHS) + CFG.platform.attachments[0],
+                           atol=1e-12)
     finally:
         c.close()
+        ex.shutdown()
+        peer.node.destroy_node()
     assert proc.stop() == 0, proc.output()
