@@ -46,6 +46,18 @@ COLORS = ('#e8590c', '#2f9e44', '#1971c2')
 TITLE = 'foxglovePanelTitle'
 
 
+def installed_layout() -> Path | None:
+    """The layout file this install has: the source tree's (an editable install), or
+    ``share/sam_viz/layouts/sam_live.json`` of the install prefix (colcon); None if neither."""
+    if LAYOUT_FILE.is_file():
+        return LAYOUT_FILE
+    for prefix in Path(__file__).resolve().parents:
+        candidate = prefix / 'share' / 'sam_viz' / 'layouts' / LAYOUT_FILE.name
+        if candidate.is_file():
+            return candidate
+    return None
+
+
 def _config(obj: Any) -> dict[str, Any]:
     return json.loads(obj.to_json())
 

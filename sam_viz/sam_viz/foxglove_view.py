@@ -2,7 +2,8 @@
 (foxglove-sdk) on 127.0.0.1 (a thin node around :mod:`sam_viz.foxglove_scene`).
 
 Open Foxglove, "Open connection", "Foxglove WebSocket", ``ws://127.0.0.1:8765``, and import the
-layout ``share/sam_viz/layouts/sam_live.json`` (sam_viz/README.md).
+layout ``sam_viz/layouts/sam_live.json`` (installed to ``share/sam_viz/layouts``; the node logs
+where it is; sam_viz/README.md).
 
 Channels (Foxglove topics; names under the node's namespace, ``/sam/...`` by default):
 
@@ -81,6 +82,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
+from .foxglove_layout import installed_layout
 from .foxglove_scene import (
     COM_CHANNEL,
     DESCRIPTION_CHANNEL,
@@ -265,8 +267,10 @@ class FoxgloveViewNode(Node):
         self.create_timer(1.0 / v['rate_hz'], self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(1.0, self._publish_diagnostics)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        layout = installed_layout()
         self.get_logger().info(f'sam-foxglove: Foxglove WebSocket server on {self.url}, channels '
-                               f'{", ".join(self.channel_names.values())} at most {v["rate_hz"]:g} Hz')
+                               f'{", ".join(self.channel_names.values())} at most {v["rate_hz"]:g} Hz; '
+                               f'layout {layout if layout is not None else "sam_live.json (not installed)"}')
 
     def destroy_node(self) -> None:
         server = getattr(self, 'server', None)

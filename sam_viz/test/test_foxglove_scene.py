@@ -135,6 +135,7 @@ def test_the_tilt_document_has_the_models_roll_and_pitch() -> None:
 def test_the_layout_file_is_up_to_date() -> None:
     assert foxglove_layout.LAYOUT_FILE.read_text() == foxglove_layout.layout_text(), (
         'regenerate it: python -m sam_viz.foxglove_layout --write')
+    assert foxglove_layout.installed_layout() == foxglove_layout.LAYOUT_FILE  # the editable install's
 
 
 def _paths(doc: dict) -> list[str]:
