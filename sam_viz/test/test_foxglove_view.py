@@ -12,14 +12,19 @@ executor makes ``tf``, ``tf_static`` and ``robot_description``).
 from __future__ import annotations
 
 import base64
+import fcntl
 import json
 import math
+import os
+import random
 import socket
 import struct
 import subprocess
 import sys
+import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Iterator
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
@@ -128,6 +133,44 @@ class FoxgloveClient:
             self.subscriptions[sub_id] = ch['id']
             subs.append({'id': sub_id, 'channelId': ch['id']})
         self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
+
+
+# ---------------------------------------------------------------------- a ROS domain of this module's own
+@pytest.fixture(scope='module')
+def module_domain() -> Iterator[int]:
+    """A ROS domain id held by this module only (beside the run's own, conftest), claimed by the lock
+    files of :func:`sam_node.testing.claim_ros_domain`; discovery stays on this machine
+    (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, exported by the run)."""
+    assert os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST'
+    ids = list(range(1, 101))
+    random.Random(os.getpid() + 17).shuffle(ids)
+    for i in ids:
+        f = (Path(tempfile.gettempdir()) / f'sam-ros-domain-{i}.lock').open('w')
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        try:
+            yield i
+        finally:
+            f.close()
+        return
+    msg = 'every ROS domain id in 1..100 is held'
+    raise RuntimeError(msg)
+
+
+@pytest.fixture
+def ros_context(module_domain: int) -> Iterator[Any]:
+    """A private rclpy Context on the module's domain (shadows conftest's, same teardown)."""
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=module_domain)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
 
 
 # ---------------------------------------------------------------------- helpers
@@ -474,9 +517,10 @@ def test_help_is_plain_text() -> None:
 
 
 @pytest.mark.system
-def test_the_entry_point_serves_a_client_in_another_process(spawn, ros_context) -> None:
+def test_the_entry_point_serves_a_client_in_another_process(spawn, ros_context, module_domain) -> None:
     port = _free_port()
-    proc = spawn('sam-foxglove', '--ros-args', '-p', f'port:={port}', '-p', 'rate_hz:=20.0')
+    proc = spawn('sam-foxglove', '--ros-args', '-p', f'port:={port}', '-p', 'rate_hz:=20.0',
+                 env={'ROS_DOMAIN_ID': str(module_domain)})
     proc.wait_for_output(rf'Foxglove WebSocket server on ws://127\.0\.0\.1:{port}', 60.0)
     peer = Peer(ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
