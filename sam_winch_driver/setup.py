@@ -21,5 +21,6 @@ setup(
     entry_points={'console_scripts': [
         'sam-winch-driver = sam_winch_driver.node:main',
         'sam-can-hub = sam_winch_driver.can_hub:main',
+        'sam-winch-commission = sam_winch_driver.commission_cli:main',
     ]},
 )
