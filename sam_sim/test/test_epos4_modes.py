@@ -303,3 +303,39 @@ def exercise_csp_from(bank: Epos4Bank, master: TestMaster, p0: int) -> None:
     for _ in range(300):
         master.cycle({1: p0 + 1000}, bank.advance)
     assert master.tpdo1(1)[1] == p0 + 1000
+
+
+def test_profile_position_is_supervised_as_csp(rig: tuple[Epos4Bank, TestMaster]) -> None:
+    """A profile into a limit sensor waits at it (no following error, no target reached) and a
+    set-point away from it is followed; a jammed spool during a move is a following error."""
+    bank, master = rig
+    sdo, d = master[1].sdo, bank[1]
+    sdo[od.MODES_OF_OPERATION].raw = od.MODE_PP
+    enable(master)
+    sdo[od.PROFILE_VELOCITY].raw = 6000
+    sdo[od.PROFILE_ACCELERATION].raw = 20000
+    sdo[od.PROFILE_DECELERATION].raw = 20000
+    p0 = sdo[od.POSITION_ACTUAL].raw
+    beyond = round(d.negative_limit_at) - 20_000
+    sdo[od.TARGET_POSITION].raw = beyond
+    sdo[od.CONTROLWORD].raw = 0x1F
+    sdo[od.CONTROLWORD].raw = 0x0F
+    run_until(bank, lambda: bool(d.digital_inputs & od.DI_NEGATIVE_LIMIT) and d.velocity == 0.0, 5000)
+    for _ in range(200):
+        bank.advance(DT)
+    sw = sdo[od.STATUSWORD].raw
+    assert sw & (1 << 11) and not sw & SW_TARGET_REACHED, 'at the sensor: internal limit, target not reached'
+    assert d.error_code == 0 and sdo[od.POSITION_ACTUAL].raw > beyond
+    sdo[od.TARGET_POSITION].raw = p0
+    sdo[od.CONTROLWORD].raw = 0x3F
+    sdo[od.CONTROLWORD].raw = 0x2F
+    run_until(bank, lambda: bool(sdo[od.STATUSWORD].raw & SW_TARGET_REACHED), 5000)
+    assert sdo[od.POSITION_ACTUAL].raw == p0 and d.error_code == 0
+    sdo[od.TARGET_POSITION].raw = p0 + 50_000
+    sdo[od.CONTROLWORD].raw = 0x1F
+    sdo[od.CONTROLWORD].raw = 0x0F
+    for _ in range(20):
+        bank.advance(DT)
+    d.set_jammed(True)
+    run_until(bank, lambda: d.state is Cia402State.FAULT, 1000)
+    assert d.error_code == od.ERR_FOLLOWING_ERROR
