@@ -14,6 +14,9 @@ cleared as an operator would:
   fault);
 - ``limit_positive``: a limit sensor stuck on far from its end of the range, which the driver
   takes for a stuck sensor (latched); ``limit_normal``, then ``~/recover``.
+- ``leave_bus``: the drive sends and receives nothing (a cut cable); the driver takes it for lost
+  when its heartbeat stops, and the drive latches the master's heartbeat fault; ``rejoin_bus``,
+  then ``~/recover`` (which reboots and reconfigures the lost drive).
 
 Per fault the soak measures, in simulated time, how long until ``winch/status`` says the winches
 are off (detection) and until every drive is enabled again (recovery), and the platform's
@@ -42,7 +45,7 @@ from sam_node.testing import wait_for
 #: sam-sim request that ends the condition
 FAULTS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ('following_error', ('recover',)), ('stop_heartbeat', ('resume_heartbeat',)), ('overcurrent', ('recover',)),
-    ('limit_positive', ('limit_normal', 'recover')))
+    ('limit_positive', ('limit_normal', 'recover')), ('leave_bus', ('rejoin_bus', 'recover')))
 #: how long a fault is left in place before it is cleared [s of simulated time]
 HOLD_S = 1.0
 #: the loop's topics whose every message must be in the bag

@@ -272,7 +272,7 @@ class Stepping:
             left = t0 + timeout - time.monotonic()
             if left <= 0.0:
                 self.lockstep_timeouts += 1
-                self._fail(f'lockstep: no {what} within lockstep_timeout_s = {timeout:g} s; stopping the run')
+                self._fail(f'lockstep: waited lockstep_timeout_s = {timeout:g} s for {what}; stopping the run')
                 return False
             if wait(min(left, CLOCK_REPEAT_S)):
                 waited = time.monotonic() - t0

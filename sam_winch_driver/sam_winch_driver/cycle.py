@@ -273,6 +273,10 @@ class SyncCycle:
         follow commands, the command stamped (k−1)·T or later (the answer to that period's
         force). canopen's notifier thread receives meanwhile. Nothing here is late: the lateness
         statistics stay 0, ``stats.busy`` holds the cycle's duration.
+
+        A drive that misses that wait (off the bus, rebooting) costs one timeout: it is not waited
+        for again until it sends a TPDO1, and its TPDO2 is not waited for again at all (a drive
+        restarted on its own counts the SYNCs of its TPDO2 from its own NMT start).
         """
         reduce_timer_slack()
         if self.sim_start_hook is not None:
@@ -285,6 +289,12 @@ class SyncCycle:
         timeout = self.SIM_INPUT_TIMEOUT_S
         divider = self.config.tpdo2_divider
         syncs = 0  # SYNCs sent since the drives went OPERATIONAL (their TPDO2 comes every divider-th)
+        # drives that missed the TPDO wait once -> their TPDO1 count then: not waited for until it grows
+        # (a drive off the bus costs one timeout, not one per cycle until its heartbeat is judged lost)
+        silent: dict[int, int] = {}  # node id -> TPDO1 count
+        # drives whose TPDO2 missed its SYNC: a drive counts its TPDO2's SYNCs from its own NMT start,
+        # so one rebooted on its own (a lost drive recovered) sends it at another phase; not waited for
+        unaligned: set[int] = set()
         while not stop():
             slot = k * period
             with cv:
@@ -297,9 +307,14 @@ class SyncCycle:
                     left = deadline - time.monotonic()
                     if left <= 0.0 or stop():
                         self.sim_tpdo_timeouts += 1
-                        silent = [d.node_id for d, n1, n2 in expect if d.tpdo1_count < n1 or d.tpdo2_count < n2]
+                        late = [(d, n1) for d, n1, n2 in expect if d.tpdo1_count < n1 or d.tpdo2_count < n2]
+                        for d, n1 in late:
+                            unaligned.add(d.node_id)
+                            if d.tpdo1_count < n1:
+                                silent[d.node_id] = n1 - 1
                         logger.warning('simulated time %.3f s: no TPDO1 of nodes %s after the last SYNC within '
-                                       '%g s; cycling on (the supervision judges them)', slot, silent, timeout)
+                                       '%g s; cycling on without waiting for them until they send again (the '
+                                       'supervision judges them)', slot, [d.node_id for d, _ in late], timeout)
                         break
                     cv.wait(left)
                 want = slot - period * (1.0 - 1e-9)  # the command of the last period
@@ -334,11 +349,14 @@ class SyncCycle:
             # the drives that will answer this SYNC (operational, counted before it is sent)
             syncs += 1
             due2 = syncs % divider == 0
+            for d in self.drives:
+                if d.node_id in silent and d.tpdo1_count > silent[d.node_id]:
+                    del silent[d.node_id]  # it answers again
             before = [(d, d.tpdo1_count, d.tpdo2_count) for d in self.drives
-                      if d.heartbeat.state == STATE_OPERATIONAL and not d.fault]
+                      if d.heartbeat.state == STATE_OPERATIONAL and not d.fault and d.node_id not in silent]
             c0, w0 = cpu(), time.monotonic()
             self._guarded_cycle(slot)
-            expect = [(d, n1 + 1, n2 + due2) for d, n1, n2 in before]
+            expect = [(d, n1 + 1, n2 + (due2 and d.node_id not in unaligned)) for d, n1, n2 in before]
             i = st.count % st.size
             st.lateness[i] = 0.0
             st.cpu[i] = (cpu() - c0) * 1e-9

@@ -208,3 +208,42 @@ def test_an_outage_is_recovered_automatically_in_simulated_time(loop) -> None:  
         marks.append((faulted, r.k))
         assert r.driver.auto_recoveries == 1 and r.driver.sim_tpdo_timeouts == 0
     assert abs(marks[0][0] - marks[1][0]) <= 1 and abs(marks[0][1] - marks[1][1]) <= 1, marks
+
+
+def test_a_drive_off_the_bus_costs_one_wait_and_recover_brings_it_back(loop) -> None:  # type: ignore[no-untyped-def]
+    """A drive leaves the bus (a cut cable) on simulated time: the master's SYNCs go on (the lockstep
+    counts them on the bus, not through the silent drive), the driver waits for its TPDO1 once,
+    takes it for lost when its heartbeat stops, and ``recover()`` after it rejoined reboots it and
+    re-enables every drive while the lockstep runs; the rebooted drive's TPDO2, on its own phase,
+    costs no further wait."""
+    r = loop(heartbeat_timeout_s=0.2)
+    r.driver.start(enable=True)
+    r.run(20)
+    r.bank.drives[0].leave_bus()
+    while r.driver.mode is not Mode.FAULTED:
+        r.step()
+        assert r.k < 400, 'the lost drive was not noticed'
+    assert r.driver.sim_tpdo_timeouts == 1
+    assert 'node 1' in r.driver.status().message
+    r.bank.drives[0].rejoin_bus()
+    done, errors = threading.Event(), []
+
+    def recover() -> None:
+        try:
+            r.driver.recover()
+        except Exception as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+        finally:
+            done.set()
+
+    threading.Thread(target=recover, daemon=True).start()
+    start = r.k
+    while not done.is_set():
+        r.step()
+        assert r.k < start + 5000, 'recover() did not return'
+    assert not errors, errors
+    r.run(100)
+    st = r.driver.status()
+    assert st.mode is Mode.ENABLED, st.message
+    assert all(code == 0 for code in r.bank.error_codes())
+    assert r.driver.sim_tpdo_timeouts == 1

@@ -30,6 +30,20 @@ from .errors import Epos4ConfigError, Epos4InputError
 logger = logging.getLogger(__name__)
 
 
+class _SyncCounter(can.Listener):
+    """Counts the SYNC frames (COB-ID 0x1005 of ``drive``) a python-can notifier delivers."""
+
+    def __init__(self, drive: Epos4Drive, on_sync: Callable[[], None]) -> None:
+        self._drive = drive
+        self._on_sync = on_sync
+        self.count = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id == self._drive._sync_cob and not (msg.is_error_frame or msg.is_remote_frame):
+            self.count += 1
+            self._on_sync()
+
+
 class Epos4Bank:
     """Three emulated EPOS4 drives on one network.
 
@@ -73,6 +87,14 @@ class Epos4Bank:
         self._sync_cv = threading.Condition()
         for d in self._drives:
             d.sync_listener = self._on_sync
+        # The master's SYNCs as the bus carries them, counted after canopen has handed each one to
+        # every drive (python-can calls a notifier's listeners in order, canopen's first). A drive
+        # that left the bus or is rebooting misses SYNCs; the master's cycle goes on without it,
+        # and so must a simulator in lockstep with that cycle.
+        self._bus_syncs: _SyncCounter | None = None
+        if network.notifier is not None:
+            self._bus_syncs = _SyncCounter(self._drives[0], self._on_sync)
+            network.notifier.add_listener(self._bus_syncs)
         if power_on:
             self.power_on()
 
@@ -165,7 +187,11 @@ class Epos4Bank:
             self._sync_cv.notify_all()
 
     def sync_count(self) -> int:
-        """SYNCs every drive has taken in NMT OPERATIONAL (the fewest of the three)."""
+        """The master's SYNCs on the bus since the bank was created, each counted once every drive
+        on the bus has taken it. On a network without a notifier (its frames fed by hand): the SYNCs
+        every drive has taken in NMT OPERATIONAL (the fewest of the three)."""
+        if self._bus_syncs is not None:
+            return self._bus_syncs.count
         return min(d.sync_count for d in self._drives)
 
     def wait_for_syncs(self, count: int, timeout: float, stop: Callable[[], bool] | None = None) -> bool:
@@ -283,6 +309,10 @@ class Epos4Bank:
     def close(self) -> None:
         """Stop the real-time thread, take the drives off the network, close an owned bus."""
         self.stop_realtime()
+        notifier = self.network.notifier
+        if self._bus_syncs is not None and notifier is not None and self._bus_syncs in notifier.listeners:
+            notifier.remove_listener(self._bus_syncs)
+        self._bus_syncs = None
         for d in self._drives:
             d.close()
         if self._owns_network:
