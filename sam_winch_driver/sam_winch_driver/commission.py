@@ -11,7 +11,7 @@ scans it (an SDO read of 0x1000 to every node id), then checks each drive the dr
   readable, the expected size (the data type's; SDO shows sizes, not signedness); the settings
   the driver writes are written back with the value read (a no-op on the drive, nothing is
   stored) to check their write access, unless ``probe_access=False``;
-- the values the driver writes at start-up (:func:`.commission_expect.expected_settings`), the
+- the values the driver writes at start-up (:func:`.drive_setup.drive_settings`), the
   PDO mapping (RPDO1-4, TPDO1-4) against the driver's, the producer heartbeat as configured and
   as measured on the bus, the NMT state (heartbeat), the CiA 402 state, 0x603F, and the error
   history 0x1003 with names.
@@ -64,10 +64,10 @@ from .commission_expect import (
     access_probed,
     describe_layout,
     expected_pdos,
-    expected_settings,
     relied_on_objects,
 )
 from .config import DriverConfig
+from .drive_setup import drive_settings
 from .emcy import error_name
 from .errors import WinchError, abort_meaning
 from .nmt import nmt_state_name
@@ -258,7 +258,7 @@ def _signed(data: bytes, var: canopen.objectdictionary.ODVariable) -> int:
 
 
 def _check_objects(rep: CommissionReport, d: DriveReport, sdo: _Sdo, cfg: DriverConfig, probe: bool) -> None:
-    probed = access_probed(expected_settings(cfg)) if probe else frozenset()
+    probed = access_probed(drive_settings(cfg)) if probe else frozenset()
     for var in relied_on_objects(d.node_id):
         c = ObjectCheck(f'0x{var.index:04X}:{var.subindex:02X}', var.name, TYPE_NAMES.get(var.data_type, '?'),
                         var.access_type)
@@ -301,7 +301,7 @@ def _check_objects(rep: CommissionReport, d: DriveReport, sdo: _Sdo, cfg: Driver
 
 def _check_settings(rep: CommissionReport, d: DriveReport, sdo: _Sdo, cfg: DriverConfig) -> None:
     od = obj.master_object_dictionary(d.node_id)
-    for s in expected_settings(cfg):
+    for s in drive_settings(cfg):
         var = od.get_variable(s.verify_index or s.index, 0 if s.verify_index else s.subindex)
         data = sdo.upload(var.index, var.subindex)
         actual = _signed(data, var) if isinstance(data, bytes) else None
@@ -440,7 +440,7 @@ def write_configuration(node: canopen.RemoteNode, cfg: DriverConfig, *, save: bo
     sdo = SdoConfigurator(node)
     node.nmt.state = 'PRE-OPERATIONAL'
     done: list[str] = ['NMT PRE-OPERATIONAL']
-    for s in expected_settings(cfg):
+    for s in drive_settings(cfg):
         if s.verify_index is not None:
             sdo.write_verified(s.index, s.subindex, s.value, read_index=s.verify_index)
         else:

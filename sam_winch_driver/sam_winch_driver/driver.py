@@ -32,11 +32,13 @@ sequence resets it. A bus whose sends or receives keep failing is named as the b
 throttled, and reopened where the transport allows (``reopen_bus``).
 Thread safety: ``command()``, ``status()`` and the mode calls may come from any thread.
 
-This module is the lifecycle (start, configure, stop), the commands and mode changes, and the
-status. The rest has a module each: :mod:`.config` (the settings), :mod:`.status` (the types),
+This module is the lifecycle (start, stop), the mode changes and the status. The rest has a
+module each: :mod:`.config` (the settings), :mod:`.status` (the types), :mod:`.drive_setup` (each
+drive's start-up configuration), :mod:`.commands` (the command input and its plausibility),
 :mod:`.dispatch` (reception), :mod:`.cycle` (the SYNC thread and the cycle), :mod:`.supervision`
 (the fault checks), :mod:`.timing` (the clocks). :class:`WinchDriver` inherits the methods of
-:class:`.cycle.SyncCycle`, :class:`.dispatch.Reception` and :class:`.supervision.Supervision`.
+:class:`.cycle.SyncCycle`, :class:`.dispatch.Reception`, :class:`.supervision.Supervision`,
+:class:`.drive_setup.DriveSetup` and :class:`.commands.Commands`.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Self
 
 import can
@@ -56,15 +58,15 @@ import numpy as np
 from sam_description import Rigging
 
 from . import objects as obj
-from . import pdo
-from .cia402 import DriveState, decode_state, is_faulted
+from .cia402 import DriveState
 from .config import DriverConfig, bus_load_of
+from .commands import Commands
 from .cycle import CyclicFrame, SyncCycle
 from .dispatch import FrameDispatch, Reception
-from .emcy import CAN_HEARTBEAT, error_name
+from .drive_setup import DriveSetup
+from .emcy import error_name
 from .errors import (
     BusLoadError,
-    CommandError,
     DriveNotRespondingError,
     DriverStateError,
     StateTransitionError,
@@ -78,14 +80,14 @@ from .nmt import (
     start_and_wait_operational,
 )
 from .sdo import SdoConfigurator
-from .status import CommandResult, Drive, DriverStatus, DriveStatus, Mode, _Command
+from .status import Drive, DriverStatus, DriveStatus, Mode, _Command
 from .supervision import Supervision
 from .timing import CycleStats, SimClock
 
 logger = logging.getLogger(__name__)
 
 
-class WinchDriver(SyncCycle, Reception, Supervision):
+class WinchDriver(SyncCycle, Reception, Supervision, DriveSetup, Commands):
     """CANopen master of the winch drives on ``bus`` (python-can, already open).
 
     Args:
@@ -325,182 +327,7 @@ class WinchDriver(SyncCycle, Reception, Supervision):
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def _object_dictionary(self, node_id: int) -> canopen.ObjectDictionary:
-        if self.config.eds_path:
-            return canopen.import_od(self.config.eds_path, node_id)
-        return obj.master_object_dictionary(node_id)
-
-    def _configure(self, d: Drive) -> None:
-        """SDO configuration of one drive in PRE-OPERATIONAL (order: comms, mode, PDOs)."""
-        c = self.config
-        sdo = SdoConfigurator(d.node)
-        device_type = sdo.read(obj.DEVICE_TYPE)
-        if device_type & 0xFFFF != obj.PROFILE_402:
-            logger.warning('node %d: device type 0x%08X is not a CiA 402 drive', d.node_id, device_type)
-        sdo.write(obj.COB_ID_SYNC, 0, 0x80)  # consumer of the standard SYNC id; the master produces it
-        sdo.write(obj.PRODUCER_HEARTBEAT, 0, round(1e3 * c.heartbeat_period_s))
-        sdo.write(obj.CONSUMER_HEARTBEAT, 1, c.master_node_id << 16 | round(1e3 * c.heartbeat_timeout_s))
-        # canopen's op_mode setter only warns on failure: write 0x6060 and read back 0x6061.
-        sdo.write_verified(obj.MODES_OF_OPERATION, 0, obj.MODE_CSP, read_index=obj.MODES_OF_OPERATION_DISPLAY)
-        value, index = obj.interpolation_period(c.sync_period_s)
-        sdo.write(obj.INTERPOLATION_PERIOD, 1, value)
-        sdo.write(obj.INTERPOLATION_PERIOD, 2, index)
-        sdo.write(obj.QUICK_STOP_OPTION, 0, obj.QUICK_STOP_STAY)
-        sdo.write(obj.FOLLOWING_ERROR_WINDOW, 0, c.following_error_window)
-        pdo.write_mapping(sdo, d.node_id, [pdo.rpdo1()], [pdo.tpdo1(), pdo.tpdo2(c.tpdo2_divider)])
-        d.position = sdo.read(obj.POSITION_ACTUAL)
-        d.target = d.position
-        d.statusword = sdo.read(obj.STATUSWORD)
-        d.state = decode_state(d.statusword)
-        d.inherited_fault = False
-        if is_faulted(d.state):
-            d.error_code = sdo.read(obj.ERROR_CODE)
-            d._reset_edge = 0
-            if d.error_code == CAN_HEARTBEAT and self._mode is Mode.OFF and self._newest_error(sdo) in (
-                    None, CAN_HEARTBEAT):
-                # At start-up: the previous master stopped sending heartbeats (killed, crashed)
-                # and the drive stopped itself, as 0x1016 asks. Nothing is wrong with the drive
-                # or this master: the enable sequence resets it (the target then starts at the
-                # measured position, as in every enable).
-                d.inherited_fault = True
-                logger.warning('node %d (%s) is in %s: %s (0x603F = 0x%04X) from before this master started '
-                               '(the previous one stopped sending heartbeats); the enable sequence resets it',
-                               d.node_id, d.name, d.state.label, error_name(d.error_code), d.error_code)
-            else:
-                # Any other fault from before this master: the supervision latches it and
-                # recover() resets it.
-                logger.error('node %d (%s) is in %s: %s (0x603F = 0x%04X); call recover', d.node_id, d.name,
-                             d.state.label, error_name(d.error_code), d.error_code)
-
-    @staticmethod
-    def _newest_error(sdo: SdoConfigurator) -> int | None:
-        """The newest entry of the drive's error history (0x1003:01, error code bits), None if it
-        keeps none: an error raised while already in FAULT leaves 0x603F as it was and shows there."""
-        try:
-            if sdo.read(obj.ERROR_HISTORY, 0) == 0:
-                return None
-            return sdo.read(obj.ERROR_HISTORY, 1) & 0xFFFF
-        except WinchError:  # not kept by this drive (an SDO abort): 0x603F alone decides
-            return None
-
-    def _install_pdos(self, d: Drive) -> None:
-        # The TPDO maps give the COB-IDs and the codec; reception is FrameDispatch's, not canopen's.
-        rmap = pdo.install_local_map(d.node, pdo.rpdo1(), tpdo=False)
-        t1 = pdo.install_local_map(d.node, pdo.tpdo1(), tpdo=True, subscribe=False)
-        t2 = pdo.install_local_map(d.node, pdo.tpdo2(self.config.tpdo2_divider), tpdo=True, subscribe=False)
-        self._rpdo_struct = pdo.map_struct(rmap)
-        self._tpdo1_struct = pdo.map_struct(t1)
-        self._tpdo2_struct = pdo.map_struct(t2)
-        self._rpdo_maps.append(rmap)
-        msg = CyclicFrame(arbitration_id=rmap.cob_id, dlc=len(rmap.data), is_extended_id=False)
-        msg.data = bytes(len(rmap.data))  # immutable payload: cycle() puts in a new one (see __init__)
-        self._rpdo_msgs.append(msg)
-        assert self.dispatch is not None
-        self.dispatch.handlers[t1.cob_id] = self._tpdo1_handler(d)
-        self.dispatch.handlers[t2.cob_id] = self._tpdo2_handler(d)
-
     # ------------------------------------------------------------------ commands (any thread)
-    def command(self, lengths: Sequence[float] | np.ndarray, velocity: Sequence[float] | np.ndarray | None = None,
-                stamp: float | None = None) -> CommandResult:
-        """Set the desired cable lengths [m] (+ optional feed-forward rates [m/s]).
-
-        ``stamp`` [s]: the time the command is for, on the driver's clock (None = now). On
-        simulated time the node passes the message's stamp (the step whose force produced it),
-        so that the cycle uses the same command at the same period in every run.
-
-        Plausibility (the profile never exceeds ``max_rate`` and ``max_accel`` whatever the
-        command, so these guard against a broken or foreign producer):
-
-        - clamped and reported: lengths outside the cable range (into it); feed-forward rates
-          beyond ``max_rate`` (to it: the profile cannot go faster);
-        - rejected with :class:`CommandError`, the previous command staying in force: NaN/Inf,
-          a wrong count, a feed-forward rate beyond twice ``max_rate`` (no producer within the
-          cable speed limit sends it), and a jump: lengths (after the clamp) farther from the
-          last accepted command, while that one is fresh (``command_timeout_s``), than
-          ``max_rate`` x the time between them + ``max_command_jump_m``.
-
-        The acceleration a command implies is not checked: the profile limits it to ``max_accel``.
-        """
-        n = self._n
-        l = np.asarray(lengths, dtype=float).reshape(-1)
-        if l.shape != (n,):
-            raise CommandError(f'expected {n} cable lengths, got {l.shape[0]}')
-        if not np.isfinite(l).all():
-            raise CommandError(f'non-finite cable lengths {l.tolist()} rejected; holding the last good command')
-        v = np.zeros(n) if velocity is None or len(velocity) == 0 else np.asarray(velocity, dtype=float).reshape(-1)
-        if v.shape != (n,):
-            raise CommandError(f'expected {n} cable rates (or none), got {v.shape[0]}')
-        if not np.isfinite(v).all():
-            raise CommandError(f'non-finite cable rates {v.tolist()} rejected; holding the last good command')
-        c = self.config
-        names = c.names
-        fast = np.abs(v) > 2.0 * c.max_rate
-        if fast.any():
-            parts = [f'{names[i]}: {v[i]:+.3f} m/s' for i in np.flatnonzero(fast)]
-            raise CommandError(f'implausible cable rates ({"; ".join(parts)}: beyond twice max_rate '
-                               f'{c.max_rate:g} m/s) rejected; holding the last good command')
-        clamped, was = self.rigging.clamp(l)
-        arrival = self._clock() if stamp is None else float(stamp)
-        last = self._last_accepted
-        if c.max_command_jump_m > 0 and last is not None and 0.0 <= arrival - last[1] <= c.command_timeout_s:
-            reach = c.max_rate * (arrival - last[1]) + c.max_command_jump_m
-            jump = np.abs(clamped - last[0])
-            if (jump > reach).any():
-                parts = [f'{names[i]}: {last[0][i]:.4f} m -> {clamped[i]:.4f} m' for i in np.flatnonzero(jump > reach)]
-                raise CommandError(f'implausible jump of the cable lengths ({"; ".join(parts)}; more than '
-                                   f'{reach:.3f} m = max_rate x {arrival - last[1]:.3f} s + max_command_jump_m '
-                                   f'{c.max_command_jump_m:g} m) rejected; holding the last good command')
-        notes = []
-        if was.any():
-            parts = [f'{names[i]}: {l[i]:.4f} m -> {clamped[i]:.4f} m' for i in np.flatnonzero(was)]
-            notes.append(f'command outside the cable range [{self.rigging.length_min}, {self.rigging.length_max}] m '
-                         f'clamped ({"; ".join(parts)})')
-            v = np.where(was, 0.0, v)  # no feed-forward beyond the range
-        over = np.abs(v) > c.max_rate
-        if over.any():
-            # the cables only, not the rates: the status message (and its log line) stays the same
-            # while a stream goes on being clamped
-            notes.append(f'cable rates beyond max_rate {c.max_rate:g} m/s clamped '
-                         f'({", ".join(names[i] for i in np.flatnonzero(over))})')
-            v = np.clip(v, -c.max_rate, c.max_rate)
-        message = '; '.join(notes)
-        self._last_accepted = (clamped, arrival)
-        inc = self.rigging.lengths_to_increments(clamped)
-        rates = self.rigging.rates_to_increments(v)
-        cmd = _Command(tuple(int(x) for x in inc), tuple(float(x) for x in rates), arrival)
-        sc = self._sim_clock
-        with self._lock:
-            if sc is None:  # on simulated time the cycle picks the command of its period
-                self._command = cmd
-            self._clamped = was | over
-            self._command_note = message
-            self._hold_reason = ''
-        if sc is not None:
-            with sc.cv:
-                self._sim_cmds.append(cmd)
-                self._cmd_stream = True
-                sc.cv.notify_all()
-        return CommandResult(clamped, was, message)
-
-    def hold_commands(self, reason: str) -> None:
-        """Stop following the commands now, as on a command timeout: the profile brakes to a stop
-        and holds until the next :meth:`command` (any thread).
-
-        For commands the caller refuses (e.g. two writers on the command topic): ``reason`` is
-        shown in the status message meanwhile. On simulated time the cycle no longer waits for
-        the command of each period.
-        """
-        sc = self._sim_clock
-        with self._lock:
-            self._command = None
-            self._hold_reason = reason
-            self._last_accepted = None
-        if sc is not None:
-            with sc.cv:
-                self._sim_cmds.clear()
-                self._cmd_stream = False
-                sc.cv.notify_all()
-
     def now(self) -> float:
         """The driver's clock [s] (monotonic, or the simulated clock)."""
         return self._clock()

@@ -20,7 +20,8 @@ import can
 import pytest
 from canopen.objectdictionary import datatypes
 from sam_winch_driver.commission import ERROR, INFO, WARNING, CommissionError, CommissionReport, commission
-from sam_winch_driver.commission_expect import expected_pdos, expected_settings, relied_on_objects
+from sam_winch_driver.commission_expect import expected_pdos, relied_on_objects
+from sam_winch_driver.drive_setup import drive_settings
 from sam_winch_driver.config import DriverConfig
 from sam_winch_driver.driver import WinchDriver
 
@@ -119,7 +120,7 @@ def test_the_expected_settings_are_what_the_driver_writes(bench: Bench) -> None:
     assert rep.master_heard and findings(rep, None, 'master', ERROR)
     for d in rep.drives:
         assert d.nmt_state == 'OPERATIONAL'
-        assert [s['key'] for s in d.settings] == [s.key for s in expected_settings(cfg)]
+        assert [s['key'] for s in d.settings] == [s.key for s in drive_settings(cfg)]
         assert all(s['ok'] for s in d.settings), d.settings
         assert all(p.matches for p in d.pdos), [(p.name, p.entries, p.trans_type) for p in d.pdos]
         assert len(d.pdos) == len(expected_pdos(cfg))
