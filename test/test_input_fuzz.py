@@ -1,5 +1,5 @@
 """Structure-aware fuzz of every subscribed topic of the loop's nodes: no crash, nothing non-finite
-out, nothing beyond the physics' bounds out.
+out, nothing beyond the physics' bounds out (sam-wbc, sam-admittance, sam-sim and sam-winch-driver).
 
 Each node runs in this process (real rclpy, a private context) and is fed through its own
 subscriptions' callbacks, exactly as the executor calls them (the raw ones with CDR bytes, the
@@ -13,7 +13,9 @@ first input) when the nonsense comes.
 A callback that raises is a failure (in its process it would end the node). Every message the
 node publishes on a loop topic is checked: every float finite, efforts within the arm's torque
 limits, references inside the platform workspace, cable lengths inside the cable range and
-their rates inside the cable speed limit (sam.yaml).
+their rates inside the cable speed limit (sam.yaml). The winch driver commands emulated EPOS4
+drives on a virtual CAN bus, moving on the wall clock: their own positions are held to the cable
+range and speed limit after every input.
 """
 
 from __future__ import annotations
@@ -340,3 +342,79 @@ def test_sam_sim_takes_any_effort_command_and_its_state_stays_finite(sim, data) 
         sim.feed(topic, msg)
     wait_for(lambda: all(sim.outputs.values()), 10, interval=0.001, message='a simulator state after the inputs')
     _assert_outputs(sim, {'/sam/arm/joint_states': lambda m: None, '/sam/sim/ground_truth': lambda m: None})
+
+
+# ----------------------------------------------------------------------------- sam-winch-driver
+
+
+@pytest.fixture
+def driver(ros_context):
+    import sys
+    import uuid
+
+    from rclpy.parameter import Parameter
+
+    from sam_sim.epos4 import Epos4Bank
+    from sam_winch_driver.node import WinchDriverNode
+    from sam_winch_driver.timing import GIL_SWITCH_INTERVAL_S
+
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)  # as its main() does: the SYNC thread shares the process
+    channel = f'fuzz-{uuid.uuid4().hex[:8]}'
+    bank = Epos4Bank.open(interface='virtual', channel=channel)
+    bank.start_realtime(0.002)  # the emulated drives move on the wall clock
+    try:
+        node = WinchDriverNode(context=ros_context, parameter_overrides=[
+            Parameter('interface', value='virtual'), Parameter('channel', value=channel),
+            Parameter('auto_enable', value=True), Parameter('publish_rate_hz', value=100.0),
+            Parameter('sync_period_s', value=0.002),
+            Parameter('heartbeat_timeout_s', value=1.0)])
+        h = _harness(node, ros_context, ['/sam/winch/joint_states'])
+        h.bank = bank  # type: ignore[attr-defined]
+        yield from _fed(h)
+        assert node.commands_rejected > 0  # the fuzz reached the checks, not only the clamp
+    finally:
+        bank.close()
+        sys.setswitchinterval(previous)
+
+
+@FUZZ
+@given(data=st.data())
+def test_sam_winch_driver_takes_any_command_and_moves_the_cables_within_their_range_and_speed(driver, data) -> None:
+    """The drives' own positions (the emulated EPOS4s, not what the driver says) stay inside the
+    cable range and move no faster than the cable speed limit, whatever comes on winch/command."""
+    import time
+
+    from sam_description import Rigging
+    from sam_msgs.msg import WinchCommand
+
+    from sam_winch_driver.status import Mode
+
+    wait_for(lambda: driver.node.driver.mode is Mode.ENABLED, 10, message='the drives enabled')
+    rig = Rigging.from_config(CFG)
+    here = np.asarray(rig.ik(np.asarray(CFG.platform.nominal_position, dtype=float)).lengths, dtype=float)
+    valid = {'/sam/winch/command': WinchCommand(length=[float(v) for v in here], velocity=[0.0] * 3)}
+    lmin, lmax, vmax = CFG.cable.length_min, CFG.cable.length_max, CFG.cable.max_rate
+    bank = driver.bank
+    l0, t0 = np.asarray(bank.cable_lengths(), dtype=float), time.monotonic()
+    for topic, msg in data.draw(_stream(valid, WINCHES)):
+        driver.feed(topic, msg)
+        time.sleep(0.002)  # a few SYNCs: the drives follow whatever was accepted
+        l1, t1 = np.asarray(bank.cable_lengths(), dtype=float), time.monotonic()
+        assert np.all(np.isfinite(l1)) and np.all(l1 >= lmin - 1e-6) and np.all(l1 <= lmax + 1e-6), l1
+        # over the wall time between two looks (the bank's thread advances in whole 2 ms steps)
+        assert np.all(np.abs(l1 - l0) <= vmax * (t1 - t0 + 0.01) + 1e-6), (l1 - l0, t1 - t0)
+        l0, t0 = l1, t1
+
+    def joint_state(m: Any) -> None:
+        p, v = np.asarray(m.position, dtype=float), np.asarray(m.velocity, dtype=float)
+        assert p.shape == (3,) and np.all(p >= lmin - 1e-6) and np.all(p <= lmax + 1e-6), p
+        # the reported rate is a difference over 16 cycles of the cycle thread's clock, so a loaded
+        # machine's scheduling shows in it (0.27 m/s at 0.25 seen); the bound on the motion itself
+        # is the drives' own positions above
+        assert np.all(np.abs(v) <= vmax * 1.5), v
+
+    wait_for(lambda: driver.executor.spin_once(timeout_sec=0.01) or driver.outputs['/sam/winch/joint_states'], 5,
+             interval=0.0, message='a winch state')
+    _assert_outputs(driver, {'/sam/winch/joint_states': joint_state})
+    assert driver.node.driver.mode is Mode.ENABLED, driver.node.driver.status().message
