@@ -3,11 +3,10 @@
 Starts the graph as ``make demo`` does (``sam-can-hub``, ``sam-sim`` real time with the emulated drives on
 the hub, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-record``; ``sam_bringup.graph``,
 control and SYNC at 500 Hz, sam-wbc stepping once per joint state) and holds the arm still for a
-measurement window. This process subscribes to ``/diagnostics`` only: an earlier version also took
-every ``/sam/arm/effort_command`` here, a third reader of the loop's reliable command stream in a
-normally scheduled Python process; it measured mostly its own scheduling (45-95 % "missed") and
-added a delivery to sam-wbc's critical path (1.70 % missed cycles with it against 0.36-0.86 % in the
-same hour without it).
+measurement window. This process subscribes to ``/diagnostics`` only: taking every
+``/sam/arm/effort_command`` here would make it a third reader of the loop's reliable command stream,
+in a normally scheduled Python process, which measures mostly its own scheduling and adds a
+delivery to sam-wbc's critical path. The plant counts instead (below).
 
 ``ros_loop_missed_pct`` is the plant's count (``sam-sim``'s ``/diagnostics``): simulator steps that had
 no effort command newer than the one of the step before, out of all steps — the controller's missed
