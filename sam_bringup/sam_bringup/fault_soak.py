@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sam_node.testing import wait_for
+from sam_node.testing import claim_ros_domain, wait_for
 
 #: (kind, how it is cleared, in order): 'recover' = the driver's ~/recover; any other step is the
 #: sam-sim request that ends the condition
@@ -192,7 +192,8 @@ def run_fault_soak(sim_time_s: float, interval_s: float, out_dir: Path, *,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='sam-fault-soak', description=__doc__.split('\n\n')[0].replace('\n', ' '))
+    summary = __doc__.split('\n\n')[0].replace('\n', ' ').replace('``', '')
+    ap = argparse.ArgumentParser(prog='sam-fault-soak', description=summary)
     ap.add_argument('--minutes', type=float, default=30.0, help='simulated time to run [min] (default 30)')
     ap.add_argument('--interval', type=float, default=60.0, help='a fault every this long [s of simulated time] '
                                                                    '(default 60)')
@@ -202,6 +203,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f'--minutes must be > 0 and --interval > {HOLD_S + 1.0:g} s')
     out = args.out or Path(tempfile.mkdtemp(prefix='sam-fault-soak-'))
     out.mkdir(parents=True, exist_ok=True)
+    domain = claim_ros_domain()  # a graph of its own, as make demo's: never on a fleet's domain
+    print(f'sam-fault-soak: output in {out}; ROS_DOMAIN_ID={domain}, discovery on localhost only', flush=True)
     res = run_fault_soak(60.0 * args.minutes, args.interval, out)
     (out / 'result.json').write_text(json.dumps({**asdict(res), 'ok': res.ok}, indent=2) + '\n')
     print(f'sam-fault-soak: {len(res.faults)} faults in {res.sim_time_s:.0f} s of simulated time ({res.wall_s:.0f} s '
