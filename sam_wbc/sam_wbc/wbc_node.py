@@ -24,8 +24,10 @@ Topics (relative, default namespace ``/sam``; QoS in parentheses):
 - pub ``wbc/platform_force`` geometry_msgs/WrenchStamped, force = tau_p (reliable, keep last
   ``FORCE_QOS_DEPTH`` = 500: never dropped in a stall; every force is one admittance step)
 - pub ``wbc/state`` sam_msgs/WbcState every ``state_decimation`` steps (reliable, depth 10)
-- pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz), ``/robot_description``
-  std_msgs/String (transient local)
+- pub ``wbc/robot_description`` std_msgs/String, the reduced model's URDF the controller runs on
+  (reliable, transient local); the robot's ``robot_description`` (the full model with visuals) is
+  sam-state-publisher's
+- pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray (1 Hz)
 - service ``~/hold`` std_srvs/Trigger: freeze the EE target at the current pose.
 
 Parameters (name, default, unit; gains default to sam.yaml via :class:`sam_wbc.config.WbcConfig`):
@@ -191,7 +193,7 @@ class WbcNode(Node):
                                                publisher_class=CountedPublisher)
         self.pub_state = self.create_publisher(WbcState, 'wbc/state', out(STATE_QOS), publisher_class=CountedPublisher)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS,
+        self.pub_description = self.create_publisher(String, 'wbc/robot_description', LATCHED_QOS,
                                                      publisher_class=CountedPublisher)
         self.pub_description.publish(String(data=robot_description('reduced')))
         # serialized: the fast path of sam_node.wire

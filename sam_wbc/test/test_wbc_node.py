@@ -48,7 +48,7 @@ class Peer:
         n.create_subscription(JointState, f'{ns}/arm/effort_command', self.efforts.append, 10)
         n.create_subscription(WrenchStamped, f'{ns}/wbc/platform_force', self.forces.append, 10)
         n.create_subscription(WbcState, f'{ns}/wbc/state', self.states.append, 50)
-        n.create_subscription(String, '/robot_description', self.descriptions.append,
+        n.create_subscription(String, f'{ns}/wbc/robot_description', self.descriptions.append,
                               QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                          durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.hold = n.create_client(Trigger, f'{ns}/sam_wbc/hold')
@@ -331,7 +331,7 @@ def test_namespace_remap_moves_every_relative_topic(ros_context):
         assert node.get_namespace() == '/other'
         assert node.pub_effort.topic_name == '/other/arm/effort_command'
         assert node.pub_state.topic_name == '/other/wbc/state'
-        assert node.pub_description.topic_name == '/robot_description'
+        assert node.pub_description.topic_name == '/other/wbc/robot_description'
     finally:
         node.destroy_node()
 
