@@ -1,4 +1,4 @@
-"""``sam-joy``: Linux joystick device -> ``/joy`` (sensor_msgs/Joy), for installs without ROS ``joy``.
+"""``sam-joy``: Linux joystick device -> ``/sam/joy`` (sensor_msgs/Joy), for installs without ROS ``joy``.
 
 Thin rclpy wrapper around :class:`sam_wbc.joy.JoystickReader`, which runs in its own thread
 (it blocks in ``select`` on the device; the executor only serves parameters and diagnostics).
@@ -7,7 +7,8 @@ Parameters are named like ``joy_node``'s: ``dev``, ``deadzone``, ``autorepeat_ra
 
 Topics:
 
-- pub ``/joy`` sensor_msgs/Joy (reliable, depth 10, as ROS ``joy_node``)
+- pub ``joy`` sensor_msgs/Joy (reliable, depth 10, as ROS ``joy_node``), relative: under the
+  namespace (default ``/sam``, ``-r __ns:=/sam2`` moves it), where that robot's sam-teleop listens
 - pub ``/diagnostics`` diagnostic_msgs/DiagnosticArray
 
 Parameters (name, default: description with the unit in brackets):
@@ -35,6 +36,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from sam_node import NAMESPACE
 from sam_node.cli import run_node
 from sam_node.diagnostics import diagnostic
 from sam_node.params import ParamSpec, ParamTable
@@ -74,10 +76,10 @@ def joy_config(v: dict[str, Any]) -> JoyConfig:
 
 
 class JoyNode(Node):
-    """Publishes the joystick at ``dev`` on ``/joy``; see the module docstring and README."""
+    """Publishes the joystick at ``dev`` on ``joy`` (under the namespace); see the module docstring and README."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('sam_joy', **kwargs)
+        super().__init__('sam_joy', namespace=kwargs.pop('namespace', NAMESPACE), **kwargs)
         self.params = ParamTable(self, joy_specs(), ParameterError)
         values = self.params.values()
         config = joy_config(values)

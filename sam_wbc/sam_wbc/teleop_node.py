@@ -1,12 +1,12 @@
-"""``sam-teleop``: ``/joy`` (sensor_msgs/Joy) -> ``/sam/ee/target_pose`` (geometry_msgs/PoseStamped, ``hook``).
+"""``sam-teleop``: ``/sam/joy`` (sensor_msgs/Joy) -> ``/sam/ee/target_pose`` (geometry_msgs/PoseStamped, ``hook``).
 
 Thin rclpy wrapper around :class:`sam_wbc.teleop.Teleop`: parameters -> :class:`TeleopConfig`,
-``/sam/wbc/state`` (``ee_pose``) -> anchor and leash, ``/joy`` -> twist, a timer at ``rate_hz``
+``/sam/wbc/state`` (``ee_pose``) -> anchor and leash, ``/sam/joy`` -> twist, a timer at ``rate_hz``
 -> integrate and publish. Also home of the pose and state helpers the trajectory node shares.
 
 Topics (QoS in parentheses):
 
-- sub ``/joy`` sensor_msgs/Joy (reliable, depth 10: a deadman release must not be dropped)
+- sub ``joy`` sensor_msgs/Joy (reliable, depth 10: a deadman release must not be dropped)
 - sub ``wbc/state`` sam_msgs/WbcState (best effort, keep last 1): ``ee_pose`` anchors the target,
   ``platform_position`` gives the shoulder for the reach limit
 - pub ``ee/target_pose`` geometry_msgs/PoseStamped in ``hook`` (reliable, keep last 1)
@@ -96,11 +96,12 @@ from .teleop import ANGULAR_AXES, LINEAR_AXES, Teleop, TeleopConfig
 from .workspace import Workspace, arm_reach, shoulder_offset
 
 FRAME = 'hook'
-#: Relative names resolve in the namespace (``sam_node.NAMESPACE``, ``-r __ns:=/sam2`` moves them);
-#: ``/joy`` is absolute, as the ROS ``joy`` node publishes it.
+#: Relative names resolve in the namespace (``sam_node.NAMESPACE``, ``-r __ns:=/sam2`` moves them),
+#: ``joy`` too: each robot has its own joystick (the ROS ``joy`` node's ``joy``, started in the
+#: robot's namespace or remapped to it).
 TARGET_TOPIC = 'ee/target_pose'
 STATE_TOPIC = 'wbc/state'
-JOY_TOPIC = '/joy'
+JOY_TOPIC = 'joy'
 #: Warnings about a repeating bad input are throttled to one per this period [s].
 THROTTLE_S = 1.0
 

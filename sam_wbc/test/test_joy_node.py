@@ -83,14 +83,14 @@ def test_joy_node_publishes_the_device_state_and_survives_an_unplug(ros_context:
         Parameter('retry_interval_s', value=0.05), Parameter('deadzone', value=0.1)])
     tester = rclpy.create_node('joy_tester', context=ros_context)
     got: list[Joy] = []
-    tester.create_subscription(Joy, '/joy', got.append, JOY_QOS)
+    tester.create_subscription(Joy, '/sam/joy', got.append, JOY_QOS)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     ex.add_node(tester)
     try:
         w = open_writer(dev, 10.0, spin=lambda: ex.spin_once(timeout_sec=0.01))
         os.write(w, xbox_init())
-        spin_until(ex, lambda: got, 10.0, message='the INIT state on /joy')
+        spin_until(ex, lambda: got, 10.0, message='the INIT state on /sam/joy')
         m = got[-1]
         assert m.header.frame_id == 'joy'
         assert len(m.axes) == 8 and len(m.buttons) == 11
@@ -140,7 +140,7 @@ def test_invalid_parameters_stop_the_node_at_start_up(ros_context: Any, name: st
 
 @pytest.mark.system
 def test_fake_device_to_sam_joy_to_sam_teleop(ros_context: Any, spawn: Any, tmp_path: Path) -> None:
-    """End to end through both entry points: js_event records -> sam-joy -> /joy -> sam-teleop -> target."""
+    """End to end through both entry points: js_event records -> sam-joy -> /sam/joy -> sam-teleop -> target."""
     import rclpy
 
     dev = tmp_path / 'js0'

@@ -67,7 +67,7 @@ class Bench:
         self.targets: list[PoseStamped] = []
         self.node.create_subscription(PoseStamped, '/sam/ee/target_pose', self.targets.append, RECORD_QOS)
         self.state_pub = self.node.create_publisher(WbcState, '/sam/wbc/state', STATE_QOS)
-        self.joy_pub = self.node.create_publisher(Joy, '/joy', JOY_QOS)
+        self.joy_pub = self.node.create_publisher(Joy, '/sam/joy', JOY_QOS)
         self.state: WbcState | None = wbc_state()
         self.joy: Joy | None = None
         self.node.create_timer(1.0 / state_rate_hz, self._tick)
@@ -242,6 +242,24 @@ def test_anchoring_waits_for_sam_wbc_to_settle(ros_context: Any, capfd: pytest.C
         bench.node.destroy_node()
 
 
+def test_the_joystick_is_the_robots_own_under_its_namespace(ros_context: Any, tmp_path: Path) -> None:
+    """``joy`` is relative: sam-teleop and sam-joy of a robot moved by ``-r __ns:=/sam2`` use ``/sam2/joy``."""
+    from sam_wbc.joy_node import JoyNode
+
+    ns = ['--ros-args', '-r', '__ns:=/sam2']
+    teleop = TeleopNode(context=ros_context, cli_args=ns)
+    joy = JoyNode(context=ros_context, cli_args=ns,
+                  parameter_overrides=[Parameter('dev', value=str(tmp_path / 'missing'))])
+    default = TeleopNode(context=ros_context)
+    try:
+        assert [s.topic_name for s in teleop.subscriptions if s.msg_type is Joy] == ['/sam2/joy']
+        assert joy.pub.topic_name == '/sam2/joy'
+        assert [s.topic_name for s in default.subscriptions if s.msg_type is Joy] == ['/sam/joy']
+    finally:
+        for n in (teleop, joy, default):
+            n.destroy_node()
+
+
 def test_parameters_are_validated_on_set_and_applied(ros_context: Any) -> None:
     node, bench, ex = make(ros_context)
     try:
@@ -328,7 +346,7 @@ def test_the_real_wbc_node_accepts_the_teleop_targets(ros_context: Any) -> None:
     peer = rclpy.create_node('arm_admittance_and_joystick', context=ros_context)
     js_pub = peer.create_publisher(JointState, '/sam/arm/joint_states', 10)
     ref_pub = peer.create_publisher(PlatformReference, '/sam/platform/reference', 10)
-    joy_pub = peer.create_publisher(Joy, '/joy', JOY_QOS)
+    joy_pub = peer.create_publisher(Joy, '/sam/joy', JOY_QOS)
     states: list[WbcState] = []
     peer.create_subscription(WbcState, '/sam/wbc/state', states.append, 50)
     stick = joy()
