@@ -21,6 +21,7 @@ from types import FrameType
 from typing import Self
 
 from can_remote import DEFAULT_PORT, RemoteServer
+from sam_node.cli import plain_text
 
 HOST = '127.0.0.1'  #: never another interface: the hub has no authentication
 
@@ -109,7 +110,7 @@ def command(port: int = DEFAULT_PORT, *, verbose: bool = False, realtime_priorit
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='sam-can-hub', description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(prog='sam-can-hub', description=plain_text(__doc__.split('\n\n')[0]))
     ap.add_argument('-p', '--port', type=int, default=DEFAULT_PORT,
                     help=f'TCP port on {HOST} (default {DEFAULT_PORT}; 0 = any free port)')
     ap.add_argument('-v', '--verbose', action='store_true', help='log client connections')

@@ -38,6 +38,7 @@ import sys
 from collections.abc import Sequence
 
 import can
+from sam_node.cli import plain_text
 
 from .commission import ERROR, INFO, WARNING, CommissionError, CommissionReport, DriveReport, commission
 from .config import DriverConfig
@@ -48,7 +49,7 @@ EXIT_OK, EXIT_DIFFERENCES, EXIT_FAILED = 0, 1, 2
 
 
 def _parser(defaults: DriverConfig) -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='sam-winch-commission', description=__doc__.split('\n\n')[0],
+    ap = argparse.ArgumentParser(prog='sam-winch-commission', description=plain_text(__doc__.split('\n\n')[0]),
                                  epilog='\n\n'.join(__doc__.split('\n\n')[1:]),
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     bus = ap.add_argument_group('bus')
