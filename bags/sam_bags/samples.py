@@ -1,8 +1,9 @@
 """Generate the sample bags shipped in ``bags/samples/`` (``python -m sam_bags.samples``).
 
-``pick_and_place_joy``: a synthetic but plausible teleoperation of a pick-and-place on ``/joy``
-(sensor_msgs/Joy at 50 Hz, 34 s), for ``sam-replay bags/samples/pick_and_place_joy`` into
-``sam-teleop``. Layout of the ``joy`` package for an Xbox pad (xpad driver):
+``pick_and_place_joy``: a synthetic but plausible teleoperation of a pick-and-place on ``/sam/joy``
+(:data:`JOY_TOPIC`, sensor_msgs/Joy at 50 Hz, 34 s), as ``sam-record`` records the joystick of the
+robot in the default namespace: ``sam-replay bags/samples/pick_and_place_joy`` drives the
+``sam-teleop`` of that robot as it is; ``--remap /sam/joy:=/sam2/joy`` another robot's. Layout of the ``joy`` package for an Xbox pad (xpad driver):
 
     axes    0 left stick x (left = +1)    1 left stick y (up = +1)     2 LT (released = +1, pressed = -1)
             3 right stick x (left = +1)   4 right stick y (up = +1)    5 RT (released = +1)
@@ -32,6 +33,8 @@ from .synthetic import serialize
 SAMPLES_DIR = Path(__file__).resolve().parent.parent / 'samples'
 RATE_HZ = 50.0
 DEADMAN_BUTTON = 4
+#: the sample's topic: the joystick of the robot in the default namespace (``sam_node.NAMESPACE``)
+JOY_TOPIC = '/sam/joy'
 START_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z: fixed, so the bag is reproducible
 
 #: (start [s], end [s], {axis: value}) stick targets of each phase; ramps of 0.4 s in between.
@@ -80,7 +83,7 @@ def write_pick_and_place_joy(path: Path) -> int:
     from sensor_msgs.msg import Joy
 
     t, axes, buttons = joy_sequence()
-    spec = TopicSpec('/joy', 'sensor_msgs/msg/Joy', message_definition('sensor_msgs/msg/Joy'),
+    spec = TopicSpec(JOY_TOPIC, 'sensor_msgs/msg/Joy', message_definition('sensor_msgs/msg/Joy'),
                      (profile(depth=10),))
     custom = {'description': 'synthetic pick-and-place teleoperation, Xbox layout (joy package)',
               'deadman_button': str(DEADMAN_BUTTON), 'generator': 'python -m sam_bags.samples'}
@@ -110,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(target)
     a.output.mkdir(parents=True, exist_ok=True)
     n = write_pick_and_place_joy(target)
-    print(f'wrote {target}/ ({n} /joy messages, {sum(f.stat().st_size for f in target.iterdir()) / 1e3:.0f} kB)')
+    print(f'wrote {target}/ ({n} {JOY_TOPIC} messages, {sum(f.stat().st_size for f in target.iterdir()) / 1e3:.0f} kB)')
     return 0
 
 

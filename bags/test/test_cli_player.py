@@ -21,8 +21,17 @@ T0 = 1_000_000_000_000
 
 def test_topic_selector():
     default = TopicSelector()
-    assert default('/sam/winch/joint_states') and default('/joy') and default('/sam/a/b/c')
-    assert not default('/samx') and not default('/rosout') and not default('/other')
+    assert default('/sam/winch/joint_states') and default('/sam/joy') and default('/sam/a/b/c')
+    assert not default('/samx') and not default('/rosout') and not default('/other') and not default('/joy')
+    assert not default('/clock') and not default('/diagnostics')
+    # the recorder node's namespace, and its clock (remapped under the namespace) is not data
+    moved = TopicSelector()
+    moved.resolve('/sam2', '/sam2/clock')
+    assert moved('/sam2/joy') and moved('/sam2/wbc/state') and not moved('/sam/joy') and not moved('/sam2/clock')
+    assert 'every topic under /sam2/' == moved.describe()
+    given = TopicSelector(namespace='/x')
+    given.resolve('/sam2')
+    assert given('/x/a') and not given('/sam2/a')
     assert TopicSelector(all_topics=True)('/other') and not TopicSelector(all_topics=True)('/rosout')
     explicit = TopicSelector(['/a', 'b'])
     assert explicit('/a') and explicit('/b') and not explicit('/sam/x')

@@ -46,7 +46,7 @@ def _five_topics():
             ('/sam/test/reference', PlatformReference()),
             ('/sam/test/wbc_state', WbcState(tasks_enabled=['ee_pose', 'com'])),
             ('/sam/test/imu', Imu()),
-            ('/joy', Joy(axes=[0.0] * 6, buttons=[0] * 8))]
+            ('/sam/joy', Joy(axes=[0.0] * 6, buttons=[0] * 8))]
 
 
 def _publish_1khz(pubs_msgs, n: int, extra=None) -> None:
@@ -71,7 +71,7 @@ def test_recorder_keeps_every_message_of_5_topics_at_1khz(tmp_path, ros_context,
     from sensor_msgs.msg import JointState
 
     out = tmp_path / 'rec'
-    # default selection: every topic under /sam plus /joy, discovered while running
+    # default selection: every topic under /sam (the recorder's namespace), discovered while running
     # deep queues on both sides: a starved process on a loaded machine must not lose data
     rec = spawn(str(entry('sam-record')), '-o', str(out), '--status-interval', '0.5', '--discovery-interval', '0.2',
                 '--qos-depth', '10000', '--max-bag-duration', '2', name='sam-record')
@@ -155,14 +155,14 @@ def test_an_overflowing_queue_is_counted_as_lost(tmp_path, ros_context, spawn, e
 
     n_sent = 3000
     out = tmp_path / 'rec'
-    rec = spawn(str(entry('sam-record')), '/joy', '-o', str(out), '--qos-depth', '5', '--batch-window', '0.1',
+    rec = spawn(str(entry('sam-record')), '/sam/joy', '-o', str(out), '--qos-depth', '5', '--batch-window', '0.1',
                 '--status-interval', '0.2', '--discovery-interval', '0.2', name='sam-record')
     node = rclpy.create_node('bag_test_overflow', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     reports = _recorder_reports(node)
     try:
-        pub = node.create_publisher(Joy, '/joy', QoSProfile(depth=n_sent, reliability=ReliabilityPolicy.BEST_EFFORT))
+        pub = node.create_publisher(Joy, '/sam/joy', QoSProfile(depth=n_sent, reliability=ReliabilityPolicy.BEST_EFFORT))
         spin_until(ex, lambda: pub.get_subscription_count() > 0, 30)
 
         def values() -> dict:
@@ -175,20 +175,20 @@ def test_an_overflowing_queue_is_counted_as_lost(tmp_path, ros_context, spawn, e
         spin_until(ex, lambda: int(values().get('messages_written', 0)) + int(values().get('messages_lost', 0))
                    == n_sent, 30)
         last = reports[-1]
-        assert last.level == DiagnosticStatus.WARN and 'lost on /joy' in last.message, last.message
+        assert last.level == DiagnosticStatus.WARN and 'lost on /sam/joy' in last.message, last.message
         lost = int(values()['messages_lost'])
         assert lost > 0
-        assert f'lost {lost}' in values()['/joy']
+        assert f'lost {lost}' in values()['/sam/joy']
         assert rec.stop() == 0
     finally:
         ex.shutdown()
         node.destroy_node()
     log = rec.log_path.read_text()
-    assert f'/joy: {lost} messages sent and not recorded' in log
+    assert f'/sam/joy: {lost} messages sent and not recorded' in log
 
     bag = Bag.open(out)
-    assert bag.losses['/joy'].lost == lost and bag.losses['/joy'].counted
-    assert bag.topics['/joy'].message_count + lost == n_sent
+    assert bag.losses['/sam/joy'].lost == lost and bag.losses['/sam/joy'].counted
+    assert bag.topics['/sam/joy'].message_count + lost == n_sent
     with next(out.glob('*.mcap')).open('rb') as f:
         seqs = [m.sequence for _s, _c, m in make_reader(f).iter_messages()]
     assert seqs[-1] == n_sent and seqs == sorted(seqs)  # the gaps are in the bag for any reader to see
@@ -214,14 +214,14 @@ def test_recorder_reports_on_diagnostics(tmp_path, ros_context, spawn, entry):
     from sam_node.testing import spin_until
     from sensor_msgs.msg import Joy
 
-    rec = spawn(str(entry('sam-record')), '/joy', '/sam/unpublished', '-o', str(tmp_path / 'rec'), '-q',
+    rec = spawn(str(entry('sam-record')), '/sam/joy', '/sam/unpublished', '-o', str(tmp_path / 'rec'), '-q',
                 '--status-interval', '0.2', '--discovery-interval', '0.2', name='sam-record')
     node = rclpy.create_node('bag_test_diag', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     reports = _recorder_reports(node)
     try:
-        pub = node.create_publisher(Joy, '/joy', _reliable())
+        pub = node.create_publisher(Joy, '/sam/joy', _reliable())
         spin_until(ex, lambda: pub.get_subscription_count() > 0, 30)
         for _ in range(20):
             pub.publish(Joy())
@@ -335,11 +335,11 @@ def test_kill_9_then_recover_keeps_every_closed_chunk(tmp_path, ros_context, spa
     from rosbags.highlevel import AnyReader
 
     out = tmp_path / 'killed'
-    rec = spawn(str(entry('sam-record')), '/sam/test/joint_states', '/joy', '-o', str(out),
+    rec = spawn(str(entry('sam-record')), '/sam/test/joint_states', '/sam/joy', '-o', str(out),
                 '--chunk-interval', '0.25', '--status-interval', '0.2', '--compression', 'zstd', name='sam-record')
     node = rclpy.create_node('bag_kill_pub', context=ros_context)
     try:
-        topics = [t for t in _five_topics() if t[0] in ('/sam/test/joint_states', '/joy')]
+        topics = [t for t in _five_topics() if t[0] in ('/sam/test/joint_states', '/sam/joy')]
         pubs = [(node.create_publisher(type(m), name, _reliable()), m) for name, m in topics]
         for name, _m in topics:
             rec.wait_for_output(re.escape(f'recording {name} '), 60)
@@ -377,7 +377,7 @@ def _recorded_bag(path: Path, seconds: float = 3.0, seed: int = 0) -> Path:
     start = time.time_ns()
     specs = [('/sam/test/joint_states', 'sensor_msgs/msg/JointState', 2e-3),
              ('/sam/test/reference', 'sam_msgs/msg/PlatformReference', 5e-3),
-             ('/joy', 'sensor_msgs/msg/Joy', 20e-3)]
+             ('/sam/joy', 'sensor_msgs/msg/Joy', 20e-3)]
     events = []
     for i, (_name, _t, period) in enumerate(specs):
         t = np.cumsum(rng.uniform(0.5, 1.5, int(seconds / period)) * period)
@@ -432,7 +432,7 @@ def _types():
 
     from sam_msgs.msg import PlatformReference
 
-    return {'/sam/test/joint_states': JointState, '/sam/test/reference': PlatformReference, '/joy': Joy}
+    return {'/sam/test/joint_states': JointState, '/sam/test/reference': PlatformReference, '/sam/joy': Joy}
 
 
 @pytest.mark.parametrize('rate', [1.0, 2.0])
@@ -480,11 +480,11 @@ def test_replay_topic_filter_remap_and_clock(tmp_path, ros_context, spawn, entry
 
     bag_path = _recorded_bag(tmp_path / 'bag', seconds=1.5)
     bag = Bag.open(bag_path)
-    n_joy = bag.topics['/joy'].message_count
+    n_joy = bag.topics['/sam/joy'].message_count
     node = rclpy.create_node('bag_filter_sub', context=ros_context)
     ex = _executor(ros_context, node)
     try:
-        col = _Collector(node, {**_types(), '/teleop/joy': Joy})
+        col = _Collector(node, {**_types(), '/sam2/joy': Joy})
         ticks: list[int] = []
         node.create_subscription(Clock, '/clock', lambda m: ticks.append(m.clock.sec * 10**9 + m.clock.nanosec),
                                  _reliable(100))
@@ -493,8 +493,8 @@ def test_replay_topic_filter_remap_and_clock(tmp_path, ros_context, spawn, entry
         diags: list = []
         node.create_subscription(DiagnosticArray, '/diagnostics',
                                  lambda m: diags.extend(s for s in m.status if s.name.startswith('sam_replay')), 10)
-        play = _play(spawn, entry, bag_path, '--topics', '/joy', '--remap', '/joy:=/teleop/joy', '--clock', '50')
-        spin_until(ex, lambda: len(col.got['/teleop/joy']) == n_joy, 60, message='the remapped /joy stream')
+        play = _play(spawn, entry, bag_path, '--topics', '/sam/joy', '--remap', '/sam/joy:=/sam2/joy', '--clock', '50')
+        spin_until(ex, lambda: len(col.got['/sam2/joy']) == n_joy, 60, message='the remapped /sam/joy stream')
         play.wait_for_output(r'done: \d+ messages', 30)
         _spin_for(ex, 0.3)  # anything else would have arrived by now
         # about once per second of playback (the bag is 1.5 s): the player's progress on /diagnostics
@@ -503,8 +503,8 @@ def test_replay_topic_filter_remap_and_clock(tmp_path, ros_context, spawn, entry
     finally:
         ex.shutdown()
         node.destroy_node()
-    assert [d for _t, d in col.got['/teleop/joy']] == [m.data for m in bag.iter_messages(['/joy'])]
-    assert col.got['/joy'] == [] and col.got['/sam/test/joint_states'] == [] and col.got['/sam/test/reference'] == []
+    assert [d for _t, d in col.got['/sam2/joy']] == [m.data for m in bag.iter_messages(['/sam/joy'])]
+    assert col.got['/sam/joy'] == [] and col.got['/sam/test/joint_states'] == [] and col.got['/sam/test/reference'] == []
     assert len(ticks) >= 0.8 * 50 * bag.duration_s
     assert ticks == sorted(ticks) and bag.start_ns <= ticks[0] and ticks[-1] <= bag.end_ns + 20_000_000
 
@@ -526,7 +526,7 @@ def test_replay_refuses_unknown_types_and_bad_input(tmp_path, entry, capsys):
              ((tmp_path / 'missing',), {}, 'no such bag'),
              ((tmp_path / 'bag',), {'rate': 0.0}, '--rate'),
              ((tmp_path / 'bag',), {'start_offset_s': 99.0}, 'past the end'),
-             ((tmp_path / 'bag',), {'remap': ['/joy']}, 'FROM:=TO')]
+             ((tmp_path / 'bag',), {'remap': ['/sam/joy']}, 'FROM:=TO')]
     for args, kw, text in cases:
         assert replay_command(*args, **kw) == 1
         err = capsys.readouterr().err

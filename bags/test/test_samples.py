@@ -6,13 +6,13 @@ import numpy as np
 from sam_bags.reader import Bag
 from sam_bags.cdr import decode_fields
 from sam_bags.msgdefs import typestore_from_definition
-from sam_bags.samples import DEADMAN_BUTTON, SAMPLES_DIR, write_pick_and_place_joy
+from sam_bags.samples import DEADMAN_BUTTON, JOY_TOPIC, SAMPLES_DIR, write_pick_and_place_joy
 
 
 def _joy(path):
     bag = Bag.open(path)
-    info = bag.topics['/joy']
-    cols = bag.read_raw(['/joy'])['/joy']
+    info = bag.topics[JOY_TOPIC]
+    cols = bag.read_raw([JOY_TOPIC])[JOY_TOPIC]
     f = decode_fields(typestore_from_definition(info.msgtype, info.schema_text), info.msgtype, cols.payload,
                       ['header.stamp.sec', 'header.stamp.nanosec', 'axes', 'buttons'])
     return bag, cols, f
@@ -22,7 +22,8 @@ def test_pick_and_place_joy_sample_is_a_plausible_teleoperation():
     path = SAMPLES_DIR / 'pick_and_place_joy'
     assert sum(p.stat().st_size for p in path.iterdir()) < 2_000_000
     bag, _cols, f = _joy(path)
-    assert list(bag.topics) == ['/joy'] and bag.topics['/joy'].msgtype == 'sensor_msgs/msg/Joy'
+    assert JOY_TOPIC == '/sam/joy'  # the joystick of the robot in the default namespace, as sam-record records it
+    assert list(bag.topics) == [JOY_TOPIC] and bag.topics[JOY_TOPIC].msgtype == 'sensor_msgs/msg/Joy'
     t_ns = f['header.stamp.sec'].astype(np.int64) * 10**9 + f['header.stamp.nanosec']
     assert np.all(np.diff(t_ns) == 20_000_000)  # 50 Hz
     axes, buttons = f['axes'], f['buttons']

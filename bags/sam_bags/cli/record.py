@@ -1,7 +1,8 @@
 """``sam-record``: record topics to a rosbag2 MCAP bag with raw (serialized) subscriptions.
 
-    sam-record                              # every topic under /sam, plus /joy
-    sam-record /sam/winch/joint_states /joy -o run1 --compression zstd
+    sam-record                              # every topic under /sam (the recorder's namespace)
+    sam-record /sam/winch/joint_states /sam/joy -o run1 --compression zstd
+    sam-record --ros-args -r __ns:=/sam2    # every topic under /sam2
     sam-record -a --max-bag-duration 60      # everything, a new .mcap file every minute
     sam-record --recover run1                # after a crash / kill -9: rewrite summary + metadata.yaml
 
@@ -98,6 +99,7 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
     try:
         node = _make_node(recording, taker, selector, discovery_s=discovery_interval_s, depth=qos_depth,
                           status_s=status_interval_s, quiet=quiet, duration_s=duration_s, out=emit)
+        writer.custom_data['topics'] = selector.describe()  # the node's namespace is known now
         recording.start()
         if not quiet:
             emit(f'[sam-record] writing {output}/ ({selector.describe()}; compression {compression}, '
@@ -161,7 +163,8 @@ def _size(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='sam-record', description=__doc__.split('\n\n')[0].replace('``', ''),
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
-    ap.add_argument('topics', nargs='*', help='topics to record (default: every topic under /sam, plus /joy)')
+    ap.add_argument('topics', nargs='*', help="topics to record (default: every topic under the recorder's "
+                    'namespace, /sam unless moved with --ros-args -r __ns:=/sam2)')
     ap.add_argument('-o', '--output', type=Path, help='bag directory to create (default: sam_bag_<date>-<time>)')
     ap.add_argument('-a', '--all', action='store_true', help='record every topic (except /rosout, /parameter_events)')
     ap.add_argument('-e', '--regex', dest='include_regex', help='record topics matching this regular expression')

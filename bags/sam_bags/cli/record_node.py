@@ -25,24 +25,41 @@ from ..msgdefs import message_definition
 from ..qos import adapted_profile
 from ..recorder import Recording
 
+#: The recorder node's namespace unless remapped (``-r __ns:=/sam2``): by default it records every
+#: topic under it, the robot's own (``joy`` included); ``/clock`` and ``/diagnostics`` are global
+#: (one per ROS domain) and are not recorded by default.
 DEFAULT_NAMESPACE = f'/{NAMESPACE}'
-DEFAULT_EXTRA_TOPICS = ('/joy',)
+DEFAULT_EXTRA_TOPICS: tuple[str, ...] = ()
 #: Topics ``-a`` leaves out (rosbag2 does the same for these infrastructure topics).
 ALWAYS_EXCLUDED = ('/rosout', '/parameter_events')
 
 
 class TopicSelector:
-    """Which topics to record: an explicit list, or a namespace + extras, or all; regex filters."""
+    """Which topics to record: an explicit list, or a namespace + extras, or all; regex filters.
 
-    def __init__(self, topics: Sequence[str] = (), *, all_topics: bool = False, namespace: str = DEFAULT_NAMESPACE,
+    ``namespace`` None: the recorder node's (:meth:`resolve`, ``/sam`` until then). ``clock``: the
+    topic the recorder takes as its clock on simulation time (``/clock``, or where it is remapped
+    to), never recorded by the namespace default even when it lies under the namespace.
+    """
+
+    def __init__(self, topics: Sequence[str] = (), *, all_topics: bool = False, namespace: str | None = None,
                  extra: Sequence[str] = DEFAULT_EXTRA_TOPICS, include_regex: str | None = None,
                  exclude_regex: str | None = None) -> None:
         self.topics = {t if t.startswith('/') else '/' + t for t in topics}
         self.all_topics = all_topics
-        self.namespace = namespace.rstrip('/')
+        self._namespace_given = namespace is not None
+        self.namespace = (DEFAULT_NAMESPACE if namespace is None else namespace).rstrip('/')
         self.extra = set(extra)
+        self.clock = '/clock'
+
         self.include = re.compile(include_regex) if include_regex else None
         self.exclude = re.compile(exclude_regex) if exclude_regex else None
+
+    def resolve(self, node_namespace: str, clock_topic: str = '/clock') -> None:
+        """The recorder node's namespace (unless one was given) and its clock topic."""
+        if not self._namespace_given:
+            self.namespace = node_namespace.rstrip('/')
+        self.clock = clock_topic
 
     def __call__(self, name: str) -> bool:
         if self.exclude is not None and self.exclude.search(name):
@@ -53,7 +70,7 @@ class TopicSelector:
             return bool(self.include.search(name))
         if self.all_topics:
             return name not in ALWAYS_EXCLUDED
-        return name.startswith(self.namespace + '/') or name in self.extra
+        return (name.startswith(self.namespace + '/') and name != self.clock) or name in self.extra
 
     def describe(self) -> str:
         if self.topics:
@@ -62,7 +79,8 @@ class TopicSelector:
             return f'topics matching {self.include.pattern!r}'
         if self.all_topics:
             return 'all topics'
-        return f'every topic under {self.namespace}/ plus {", ".join(sorted(self.extra))}'
+        extra = f' plus {", ".join(sorted(self.extra))}' if self.extra else ''
+        return f'every topic under {self.namespace}/{extra}'
 
 
 class _Taker:
@@ -200,7 +218,9 @@ def _make_node(recording: Recording, taker: _Taker, selector: TopicSelector, *, 
         """Discovers matching topics and subscribes to them raw; prints the status line."""
 
         def __init__(self) -> None:
-            super().__init__('sam_record')
+            super().__init__('sam_record', namespace=DEFAULT_NAMESPACE)
+            # every topic under this node's namespace (-r __ns:=/sam2 moves it), not its clock
+            selector.resolve(self.get_namespace(), self.resolve_topic_name('/clock'))
             self.recording = recording
             self.selector = selector
             self.depth = depth

@@ -1,9 +1,11 @@
 """``sam-replay``: publish a bag with its original timing.
 
     sam-replay run1                                   # every topic, real time
-    sam-replay run1 --rate 2 --topics /joy            # one topic, twice as fast
+    sam-replay run1 --rate 2 --topics /sam/joy        # one topic, twice as fast
     sam-replay run1 --start-offset 10 --loop --clock  # skip 10 s, loop, publish /clock (100 Hz)
-    sam-replay bags/samples/pick_and_place_joy --remap /joy:=/sam/joy
+    sam-replay bags/samples/pick_and_place_joy        # /sam/joy: the sam-teleop under /sam
+    sam-replay bags/samples/pick_and_place_joy --remap /sam/joy:=/sam2/joy   # the robot under /sam2
+    sam-replay old_bag --remap /joy:=/sam/joy         # a Joy stream recorded on the global /joy
     sam-replay joy_bag --start-at 2 --lead 1 --restamp --ros-args -p use_sim_time:=true
                                        # on a simulation's clock: the bag from t = 2 s, each message
                                        # 1 s ahead, stamped with its play time (deterministic consumers)
@@ -14,6 +16,10 @@ are installed; a type whose package is not installed is reported by name and ref
 (``--skip-unknown`` plays the other topics). The QoS of each publisher is the one recorded
 (reliability, durability), with a deep keep-last queue. ``--restamp`` is the exception: the
 messages with a std_msgs/Header are deserialised to set their stamp to the play time.
+
+The topics keep the names they were recorded with (absolute: ``-r __ns:=`` does not move them);
+``--remap FROM:=TO`` moves one, e.g. a robot's stream to another robot's namespace. On simulation
+time the node follows ``/clock``, or where ``--ros-args -r /clock:=/sam2/clock`` remaps it.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ rosbag2_bagfile_information:
   message_count: 1700
   topics_with_message_count:
   - topic_metadata:
-      name: /joy
+      name: /sam/joy
       type: sensor_msgs/msg/Joy
       serialization_format: cdr
       offered_qos_profiles:
