@@ -250,10 +250,19 @@ def frame_transforms(dynamic: Iterable[Transform], static: Iterable[Transform] =
 
 
 # ---------------------------------------------------------------------- scene
-CABLE_COLOR = Color(r=1.0, g=0.6, b=0.1, a=1.0)
-COM_COLOR = Color(r=0.9, g=0.1, b=0.1, a=1.0)
-HOOK_COLOR = Color(r=0.2, g=0.6, b=1.0, a=1.0)
+#: the scene's colours (r, g, b, a), 0..1 (also :mod:`sam_viz.render`'s)
+CABLE_RGBA = (1.0, 0.6, 0.1, 1.0)
+COM_RGBA = (0.9, 0.1, 0.1, 1.0)
+HOOK_RGBA = (0.2, 0.6, 1.0, 1.0)
+CABLE_COLOR = Color(r=CABLE_RGBA[0], g=CABLE_RGBA[1], b=CABLE_RGBA[2], a=CABLE_RGBA[3])
+COM_COLOR = Color(r=COM_RGBA[0], g=COM_RGBA[1], b=COM_RGBA[2], a=COM_RGBA[3])
+HOOK_COLOR = Color(r=HOOK_RGBA[0], g=HOOK_RGBA[1], b=HOOK_RGBA[2], a=HOOK_RGBA[3])
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+def com_label(com: Sequence[float]) -> str:
+    """The COM's label in the scene: its horizontal offset from the hook vertical [mm]."""
+    return f'COM {1e3 * math.hypot(float(com[0]), float(com[1])):.2f} mm from the hook vertical'
 
 
 def _pose(p: Sequence[float]) -> Pose:
@@ -319,7 +328,6 @@ class SceneModel:
         ]
         if com is not None:
             x, y, z = finite('com', com)
-            offset_mm = 1e3 * math.hypot(x, y)
             entities.append(SceneEntity(
                 timestamp=stamp, frame_id=frame, id=ENTITY_COM, frame_locked=True,
                 spheres=[SpherePrimitive(pose=_pose((x, y, z)), size=Vector3(x=0.05, y=0.05, z=0.05), color=COM_COLOR)],
@@ -327,5 +335,5 @@ class SceneModel:
                 cylinders=[_disc((x, y, ground), 0.04, COM_COLOR)],
                 texts=[TextPrimitive(pose=_pose((x, y, ground + 0.05)), billboard=True, font_size=14.0,
                                      scale_invariant=True, color=COM_COLOR,
-                                     text=f'COM {offset_mm:.2f} mm from the hook vertical')]))
+                                     text=com_label((x, y, z)))]))
         return SceneUpdate(entities=entities)
