@@ -3,7 +3,7 @@
 <package format="3">
   <name>sam_viz</name>
   <version>0.1.0</version>
-  <description>SAM seen from a viewer: its frames on tf from the measured state and its model on robot_description (the robot_state_publisher role); a live Foxglove view over a Foxglove WebSocket server (sam-foxglove).</description>
+  <description>SAM seen from a viewer: its frames on tf from the measured state and its model on robot_description (the robot_state_publisher role); a live Foxglove view over a Foxglove WebSocket server (sam-foxglove); a picture of that view drawn from a bag (python -m sam_viz.render).</description>
   <maintainer email="maintainers@sam-robotics.org">SAM maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -18,6 +18,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <!-- foxglove-sdk (the WebSocket server) comes from requirements.txt: no rosdep key of it;
        the tests' websockets and protobuf too -->
