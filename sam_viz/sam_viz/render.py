@@ -350,7 +350,7 @@ def draw(s: Scene, hist: History, out: Path, *, ground_depth: float = DEFAULT_GR
     ax.plot([x, x], [y, y], [z, ground], color=com_c, lw=1.0, ls=':')
     ax.scatter([x], [y], [z], color=com_c, s=90, depthshade=False, label='system COM')
     ax.scatter([x], [y], [ground], color=com_c, s=30, depthshade=False)
-    ax.text(x + 0.05, y, ground + 0.08, s.label, color=com_c, fontsize=9)
+    ax.text(x + 0.05, y, ground + 0.15, s.label, color=com_c, fontsize=9)
     # the ground plane
     half = 0.7
     ax.add_collection3d(Poly3DCollection([[(-half, -half, ground), (half, -half, ground), (half, half, ground),
