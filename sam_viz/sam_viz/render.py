@@ -34,11 +34,12 @@ Options:
 
 - ``--at SECONDS``: the moment, seconds from the bag's start (its first receive time, as
   sam-replay's ``--start-offset``); a time outside the bag is an error. ``--at middle`` (the
-  default) is the middle of the bag: a moment of the run itself, away from the start, where a
-  simulated run's arm and controller settle. ``--at max-com`` is the moment of the largest
+  default) is the middle of the bag: a moment of the run itself, away from its first moments,
+  in which a simulated run's arm and controller settle. ``--at max-com`` is the moment of the largest
   horizontal COM offset of the bag (the arm sample, with the cable lengths held at its time, whose
   COM is farthest from the hook vertical), start included.
-- ``--out PNG``: the picture (default ``docs/images/live_view.png``; its folder is made).
+- ``--out PNG``: the picture, 1200 x 750 px (default ``docs/images/live_view.png``, from the working
+  directory; its folder is made).
 - ``--ground-depth M``: depth of the drawn ground plane below A (default 2.5 m, sam-foxglove's
   ``ground_depth_m``).
 
