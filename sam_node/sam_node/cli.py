@@ -60,6 +60,18 @@ def plain_text(doc: str | None) -> str:
     return re.sub(r'::$', ':', text, flags=re.MULTILINE)
 
 
+def stray_arguments(argv: Sequence[str] | None) -> list[str]:
+    """The arguments before ``--ros-args`` (``argv`` without the program name; None = ``sys.argv``).
+
+    rcl reads parameters and remaps only after ``--ros-args`` and ignores everything before it
+    without a word, so ``sam-sim -p rate_hz:=250.0`` would run at the default rate.
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    if '--ros-args' in args:
+        args = args[: args.index('--ros-args')]
+    return [a for a in args if a not in ('-h', '--help')]
+
+
 def exit_if_help(argv: Sequence[str] | None, prog: str, doc: str | None) -> None:
     """Print ``prog``'s help (``doc`` as :func:`plain_text`) and exit 0 if ``-h``/``--help`` was
     given before ``--ros-args``."""
@@ -231,6 +243,12 @@ def run_node(prog: str, make_node: Callable[[], Any], errors: tuple[type[BaseExc
     from .params import ParameterError
 
     exit_if_help(argv, prog, doc)
+    stray = stray_arguments(argv)
+    if stray:
+        print(f'ERROR: {prog}: {" ".join(stray)!r} comes before --ros-args, where ROS would ignore it; '
+              f'parameters and remaps go after it: {prog} --ros-args -p NAME:=VALUE -r FROM:=TO (see --help)',
+              file=sys.stderr, flush=True)
+        return 2
     init_ros(argv)
     node = None
     rc = 0
