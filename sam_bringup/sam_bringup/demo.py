@@ -1,12 +1,14 @@
 """``sam-demo`` (``make demo``): the paper's experiments on the simulator, every node a separate process.
 
 Three runs, each a fresh graph of ``sam-can-hub``, ``sam-sim`` (with the three emulated EPOS4 drives
-on the hub's CAN bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc`` and ``sam-record``:
+on the hub's CAN bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-state-publisher``
+(on simulation time: ``/sam/tf``, ``/sam/tf_static``, ``/sam/robot_description`` in the bags) and
+``sam-record``:
 
 1. experiment 1, winches on: ``sam-trajectory`` shifts the arm's weight sideways and back;
 2. experiment 1, winches off: the same with the cable lengths frozen (admittance off, COM task off);
 3. pick and place by teleoperation: ``sam-replay`` of the Joy bag shipped in ``bags/samples``
-   drives ``sam-teleop``.
+   (on ``/sam/joy``, the joystick of the robot under ``/sam``) drives ``sam-teleop``.
 
 Then ``sam-analyze --compare`` of runs 1 and 2 prints the comparison table and writes the plots.
 Everything goes to ``out/demo/`` (bags, analysis, one log per process).
@@ -34,7 +36,11 @@ from sam_node.testing import claim_ros_domain, venv_bin
 
 from .graph import Graph, Monitor, RunConfig, start_closed_loop
 
+#: the pick and place's Joy stream, on /sam/joy: replayed to the sam-teleop under /sam as it is
 JOY_BAG = SAMPLES_DIR / 'pick_and_place_joy'
+#: what the processes a run adds send (sam-trajectory's or sam-teleop's targets, sam-replay's
+#: joystick): left out of the recording check, as they stop reporting when they finish
+ADDED_TOPICS = ('ee/target_pose', 'joy')
 
 
 def say(msg: str) -> None:
@@ -165,7 +171,8 @@ def run_once(run: RunConfig, out: Path, monitor: Monitor, *, trajectory: list[st
         # must hold every message (the processes a run added may have stopped reporting)
         counted: dict[str, int] = {}
         if 'record' in procs:
-            loop_topics = [t for t in monitor.sent() if t.startswith('/sam/') and t != '/sam/ee/target_pose']
+            added = {f'{monitor.namespace}/{t}' for t in ADDED_TOPICS}
+            loop_topics = [t for t in monitor.sent() if t.startswith(monitor.namespace + '/') and t not in added]
             try:
                 counted = monitor.counted_window(loop_topics, timeout=60.0)
             except TimeoutError as exc:

@@ -3,9 +3,16 @@
 Used by ``sam-demo`` (:mod:`sam_bringup.demo`), the system tests (``test/test_system.py``,
 ``test/test_sim_time_graph.py``), the benchmarks, and ``sam-graph`` (:func:`main`), which starts
 the loop and keeps it running until Ctrl-C. A :class:`Graph` starts ``sam-can-hub``, ``sam-sim`` (hosting the three emulated EPOS4 drives on the
-hub's bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc`` and ``sam-record`` as entry-point
-subprocesses, waits on conditions observed over ROS (a :class:`Monitor` node in this process), and
-ends every process it started by its PID, in reverse order, with SIGINT first.
+hub's bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-state-publisher`` (on
+simulation time) and ``sam-record`` as entry-point subprocesses, waits on conditions observed over
+ROS (a :class:`Monitor` node in this process), and ends every process it started by its PID, in
+reverse order, with SIGINT first.
+
+One graph is one robot: every ROS process of a :class:`Graph` runs in its ``namespace`` (``/sam``;
+``-r __ns:=`` for another) and, on simulation time, follows its simulator's clock. ROS has one
+``/clock`` per domain, and each graph has a simulator of its own: two graphs in one ROS domain
+give the second its own clock topic (``clock_topic``, e.g. ``/sam2/clock``: ``-r /clock:=...`` on
+every process of that graph, the simulator's included), else each node would follow two clocks.
 """
 
 from __future__ import annotations
@@ -45,6 +52,14 @@ def ros_params(params: dict[str, Any]) -> list[str]:
 
 #: sam-admittance's /diagnostics status name
 ADMITTANCE_DIAGNOSTIC = 'sam_admittance: admittance + rigging IK'
+#: the namespace of one robot's graph unless told otherwise (sam_node.NAMESPACE)
+DEFAULT_NAMESPACE = '/sam'
+#: ROS's clock topic, one per domain
+CLOCK_TOPIC = '/clock'
+#: the entry points a graph starts that are not ROS nodes (no --ros-args)
+NOT_ROS = frozenset({'sam-can-hub'})
+#: topics that are global (one per ROS domain), not a robot's
+GLOBAL_TOPICS = frozenset({'/clock', '/diagnostics', '/rosout', '/parameter_events'})
 
 
 @dataclass
@@ -87,6 +102,15 @@ class RunConfig:
     #: sam-winch-driver's ``cpu_dma_latency_us`` (held machine-wide while it runs: idle CPUs
     #: poll instead of halting); -1 = no request
     cpu_latency_us: int = 0
+    #: start sam-state-publisher (tf, tf_static, robot_description under the namespace, in the bag
+    #: too): None = on simulation time (a viewer there costs wall time only: its subscriptions are
+    #: best effort and the loop never waits for it), not on real time, where every process of a
+    #: 2-core machine costs the loop missed cycles
+    state_publisher: bool | None = None
+
+    def starts_state_publisher(self) -> bool:
+        """:attr:`state_publisher` with None resolved."""
+        return self.sim_time if self.state_publisher is None else self.state_publisher
 
     def resolved_driver_cpus(self) -> list[int]:
         """:attr:`driver_cpus` with None resolved ([] = all CPUs)."""
@@ -99,13 +123,18 @@ class RunConfig:
 
 
 class Monitor:
-    """An rclpy node in the orchestrating process counting and keeping the last of a few topics."""
+    """An rclpy node in the orchestrating process counting and keeping the last of a few topics.
+
+    It watches one robot: its topics are relative to ``namespace``, and of ``/diagnostics`` (one
+    topic for the whole ROS domain) it keeps the statuses of that robot's nodes only
+    (:meth:`owns`), so that two graphs in one domain do not read each other's reports.
+    """
 
     #: the loop's topics at the control rate: subscribed only on request (``fast_topics``), each
     #: costs its publisher one more delivery and this process a receive per control cycle
     FAST_TOPICS = ('arm/joint_states', 'platform/reference')
 
-    def __init__(self, namespace: str = '/sam', *, fast_topics: bool = False) -> None:
+    def __init__(self, namespace: str = DEFAULT_NAMESPACE, *, fast_topics: bool = False) -> None:
         import rclpy
         from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -125,6 +154,7 @@ class Monitor:
         self.lock = threading.Lock()
         self.count: dict[str, int] = {}
         self.last: dict[str, Any] = {}
+        self.namespace = self.node.get_namespace().rstrip('/')
         # reliable (every publisher here is) and deep: a normally scheduled observer next to a
         # real-time loop is late in bursts, and its counts must be the publishers', not its own
         qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
@@ -138,6 +168,9 @@ class Monitor:
 
         #: the last /diagnostics status of each name: {'level', 'message', key: value, ...}
         self.diagnostics: dict[str, dict[str, Any]] = {}
+        #: the number of the last status of each name received (counted over every status)
+        self._received: dict[str, int] = {}
+        self._statuses = 0
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         from geometry_msgs.msg import PoseStamped
 
@@ -158,12 +191,27 @@ class Monitor:
             self.count[topic] = self.count.get(topic, 0) + 1
             self.last[topic] = msg
 
+    def owns(self, hardware_id: str, values: dict[str, str]) -> bool:
+        """Whether a /diagnostics status is one of this robot's nodes': its ``hardware_id`` is a node
+        under the namespace (sam_node.diagnostics sets the node's fully qualified name), or the
+        topics it names (``sent <topic>`` counts, a recorder's per-topic values: absolute names)
+        are under the namespace. A status that names neither is taken as this robot's."""
+        if hardware_id.startswith('/'):
+            return hardware_id.rsplit('/', 1)[0] == self.namespace
+        topics = {k[len('sent '):] if k.startswith('sent /') else k for k in values
+                  if k.startswith(('sent /', '/'))} - GLOBAL_TOPICS
+        return not topics or any(t.startswith(self.namespace + '/') for t in topics)
+
     def _on_diagnostics(self, msg: Any) -> None:
         with self.lock:
             for st in msg.status:
                 d = {kv.key: kv.value for kv in st.values}
+                if not self.owns(st.hardware_id, d):
+                    continue
                 d.update(level=st.level, message=st.message)
                 self.diagnostics[st.name] = d
+                self._statuses += 1
+                self._received[st.name] = self._statuses
 
     def diagnostic(self, name: str) -> dict[str, Any] | None:
         """The last /diagnostics status called ``name`` (its values by key, plus level and message)."""
@@ -174,16 +222,20 @@ class Monitor:
     def sent(self) -> dict[str, int]:
         """``{topic: messages sent}`` from the last /diagnostics of every node (``sent <topic>``
         keys, sam_node.sent); a topic reported by two statuses is an error."""
+        return {t: n for t, (n, _name) in self._sent_by().items()}
+
+    def _sent_by(self) -> dict[str, tuple[int, str]]:
+        """``{topic: (messages sent, the name of the status reporting it)}`` (:meth:`sent`)."""
         from sam_node.sent import parse_sent
 
-        out: dict[str, int] = {}
+        out: dict[str, tuple[int, str]] = {}
         with self.lock:
             for name, d in self.diagnostics.items():
                 for topic, n in parse_sent({k: v for k, v in d.items() if isinstance(v, str)}).items():
                     if topic in out:
                         msg = f'{topic} is reported sent by two nodes (the second: {name})'
                         raise RuntimeError(msg)
-                    out[topic] = n
+                    out[topic] = (n, name)
         return out
 
     def recorded_sequence(self, topic: str, recorder: str = 'sam_record: bag recorder') -> int:
@@ -197,18 +249,21 @@ class Monitor:
     def counted_window(self, topics: Sequence[str], timeout: float = 120.0) -> dict[str, int]:
         """The publishers' counts of ``topics`` (``{topic: messages sent}``), from a report newer
         than this call for each, returned once sam-record has received every message counted:
-        a bag closed after that must hold all of them (:mod:`sam_bags.completeness`)."""
-        before = self.sent()
+        a bag closed after that must hold all of them (:mod:`sam_bags.completeness`). A topic
+        sent once (a transient-local model, ``tf_static``) counts as well: its publisher's next
+        report is the newer one."""
+        with self.lock:
+            seen = dict(self._received)
 
-        def newer() -> bool:
-            now = self.sent()
-            return all(now.get(t, 0) > before.get(t, 0) for t in topics)
+        def stale_topics() -> list[str]:
+            by = self._sent_by()
+            with self.lock:
+                return [t for t in topics if t not in by or self._received.get(by[t][1], 0) <= seen.get(by[t][1], 0)]
         try:
-            wait_for(newer, timeout, interval=0.1)
+            wait_for(lambda: not stale_topics(), timeout, interval=0.1)
         except TimeoutError:
             now = self.sent()
-            stale = [f'{t} ({before.get(t, "never")} -> {now.get(t, "never")})' for t in topics
-                     if now.get(t, 0) <= before.get(t, 0)]
+            stale = [f'{t} (last counted: {now.get(t, "never")})' for t in stale_topics()]
             sim = self.diagnostic('sam_sim') or {}
             msg = (f'no newer /diagnostics count within {timeout} s of: {", ".join(stale)}; sam-sim last said '
                    f'{sim.get("message")!r} at sim time {sim.get("sim_time_s")} s (waiting for: {sim.get("waiting_for")})')
@@ -233,13 +288,14 @@ class Monitor:
         self._pub_target.publish(m)
 
     def wait_until_recorded(self, topics: list[str], timeout: float, *, recorder: str = 'sam_record',
-                            dead: Callable[[], list[Any]] | None = None) -> None:
+                            dead: Callable[[], list[Any]] | None = None, clock_topic: str = CLOCK_TOPIC) -> None:
         """Wait until ``topics`` (relative to the namespace) have publishers, and every topic with a
         publisher under the namespace (what sam-record records by default) has a subscription of
-        node ``recorder`` that has matched each of them (as its ``/diagnostics`` reports)."""
+        node ``recorder`` that has matched each of them (as its ``/diagnostics`` reports); the
+        graph's ``clock_topic`` is the recorder's clock, not recorded, even under the namespace."""
         import re
 
-        ns = self.node.get_namespace().rstrip('/')
+        ns = self.namespace
         need = {f'{ns}/{t}' for t in topics}
         node = self.node
 
@@ -248,11 +304,11 @@ class Monitor:
                 p = dead()[0]
                 raise RuntimeError(f'{p.name} exited with {p.proc.returncode}:\n{p.output()[-3000:]}')
             published = {name for name, _ in node.get_topic_names_and_types()
-                         if name.startswith(ns + '/') and node.count_publishers(name) > 0}
+                         if name.startswith(ns + '/') and name != clock_topic and node.count_publishers(name) > 0}
             if not need <= published:
                 return False
-            if not all(any(i.node_name == recorder for i in node.get_subscriptions_info_by_topic(name))
-                       for name in published):
+            if not all(any(i.node_name == recorder and i.node_namespace.rstrip('/') == ns
+                               for i in node.get_subscriptions_info_by_topic(name)) for name in published):
                 return False
             report = self.diagnostic(f'{recorder}: bag recorder') or {}
 
@@ -286,6 +342,7 @@ class Monitor:
             self.count.clear()
             self.last.clear()
             self.diagnostics.clear()
+            self._received.clear()
 
     def get(self, topic: str) -> Any:
         with self.lock:
@@ -304,13 +361,26 @@ class Monitor:
 
 
 class Graph:
-    """The processes of one run; a context manager that always ends them."""
+    """The processes of one run, one robot's; a context manager that always ends them.
+
+    ``namespace``: every ROS process it starts runs there (``-r __ns:=NS`` added unless it is the
+    default ``/sam``). ``clock_topic``: the clock every ROS process it starts follows and its
+    simulator publishes (``-r /clock:=TOPIC`` added unless it is ``/clock``): a second graph in
+    the same ROS domain needs a clock of its own (module doc).
+    """
 
     def __init__(self, log_dir: Path, *, env: dict[str, str] | None = None,
-                 say: Callable[[str], None] = print) -> None:
+                 say: Callable[[str], None] = print, namespace: str = DEFAULT_NAMESPACE,
+                 clock_topic: str = CLOCK_TOPIC) -> None:
+        for what, name in (('namespace', namespace), ('clock_topic', clock_topic)):
+            if not name.startswith('/') or name.endswith('/') or '//' in name:
+                msg = f'{what} {name!r}: an absolute ROS name such as /sam2 is needed'
+                raise ValueError(msg)
         self.log_dir = log_dir
         self.env = env
         self.say = say
+        self.namespace = namespace
+        self.clock_topic = clock_topic
         self.procs: list[EntryPointProcess] = []
         #: SCHED_FIFO priority given to every process started from now on (0 = normal scheduling);
         #: set by :func:`start_closed_loop`, so that the processes a run adds later (trajectory,
@@ -318,11 +388,33 @@ class Graph:
         self.realtime_priority = 0
         log_dir.mkdir(parents=True, exist_ok=True)
 
+    def remaps(self) -> list[str]:
+        """The ROS arguments that put a process in this graph's namespace and on its clock."""
+        out: list[str] = []
+        if self.namespace != DEFAULT_NAMESPACE:
+            out += ['-r', f'__ns:={self.namespace}']
+        if self.clock_topic != CLOCK_TOPIC:
+            out += ['-r', f'{CLOCK_TOPIC}:={self.clock_topic}']
+        return out
+
+    def ros_args(self, cmd: str, args: Sequence[str]) -> list[str]:
+        """``args`` of entry point ``cmd`` with :meth:`remaps` (right after ``--ros-args``; a ROS
+        node without ``--ros-args`` gets them as its own)."""
+        args = list(args)
+        remaps = self.remaps()
+        if not remaps or Path(cmd).name in NOT_ROS:
+            return args
+        if '--ros-args' in args:
+            i = args.index('--ros-args') + 1
+            return [*args[:i], *remaps, *args[i:]]
+        return [*args, '--ros-args', *remaps]
+
     def start(self, cmd: str, *args: str, name: str | None = None, ready: str | None = None,
               timeout: float = 60.0, realtime_priority: int | None = None) -> EntryPointProcess:
-        """Start an entry point; wait for ``ready`` (a regex of its output); then put it under SCHED_FIFO
+        """Start an entry point (a ROS one in the graph's namespace, on its clock: :meth:`ros_args`);
+        wait for ``ready`` (a regex of its output); then put it under SCHED_FIFO
         ``realtime_priority`` (None = :attr:`realtime_priority`; 0 = normal scheduling)."""
-        p = EntryPointProcess(cmd, args, log_dir=self.log_dir, env=self.env, name=name)
+        p = EntryPointProcess(cmd, self.ros_args(cmd, args), log_dir=self.log_dir, env=self.env, name=name)
         self.procs.append(p)
         self.say(f'  started {p.name} (pid {p.pid})')
         if ready:
@@ -376,6 +468,9 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     it starts from the FK of the lengths the driver measures.
     """
     ideal = run.sim.get('winches') == 'ideal'
+    if monitor.namespace != graph.namespace.rstrip('/'):
+        msg = f'the monitor watches {monitor.namespace}, the graph runs in {graph.namespace}'
+        raise ValueError(msg)
     # a monitor shared by consecutive runs would otherwise count the previous graph's messages
     # (e.g. the last ground truth of the previous run taken as this run's start)
     monitor.reset()
@@ -404,6 +499,11 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
                                   *(['--ros-args', *ros_params(sim_time)] if sim_time else []), name='sam-record',
                                   ready=r'(?i)record', realtime_priority=0)
     recording = bag_dir is not None and run.record
+    if run.starts_state_publisher():
+        # the robot's tf, tf_static and robot_description (in the bag too), normally scheduled as a
+        # viewer: its subscriptions are best effort, so the loop's writers never wait for it
+        p['state_publisher'] = graph.start('sam-state-publisher', '--ros-args', *ros_params(sim_time),
+                                           name='sam-state-publisher', realtime_priority=0)
     sim: dict[str, Any] = {'mode': 'lockstep' if run.sim_time else 'real_time', 'rate_hz': run.control_rate_hz,
                            'realtime_priority': prio}
     if run.sim_time and recording:
@@ -466,8 +566,10 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
                        'platform/reference', 'winch/command', 'sim/ground_truth']
         if not ideal:
             loop_topics += ['winch/joint_states', 'winch/status']
+        if 'state_publisher' in p:
+            loop_topics += ['tf', 'tf_static', 'robot_description']
         wait_ready()  # first: their topics are recorded as well
-        monitor.wait_until_recorded(loop_topics, timeout, dead=graph.dead)
+        monitor.wait_until_recorded(loop_topics, timeout, dead=graph.dead, clock_topic=graph.clock_topic)
         monitor.call_trigger('sam_sim/start', timeout)
     wait_for(closed, timeout, interval=0.1, message='the closed loop (drives enabled, WBC and sim publishing)')
     # what the run starts later (trajectory, teleop, replay) one below the loop, once started (see
@@ -499,14 +601,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                     'drives, sam-winch-driver, sam-admittance, sam-wbc, and sam-record with --record) and keep it '
                     'running until Ctrl-C or --duration. EE targets come from another terminal: sam-trajectory '
                     'or sam-teleop (with -p use_sim_time:=true on simulation time). The processes use this '
-                    "shell's ROS_DOMAIN_ID.")
+                    "shell's ROS_DOMAIN_ID. A second robot in the same ROS domain: --namespace /sam2 --clock-topic "
+                    '/sam2/clock (its nodes in /sam2, its simulator and nodes on /sam2/clock).')
     ap.add_argument('--real-time', action='store_true',
                     help='the wall-clock graph (SCHED_FIFO where this user may) instead of simulation time')
     ap.add_argument('--normal-scheduling', action='store_true', help='with --real-time: no SCHED_FIFO')
     ap.add_argument('--winches-off', action='store_true',
                     help='cable lengths frozen (admittance holds, COM task off), as in the comparison experiment')
     ap.add_argument('--rate', type=float, default=500.0, help='control and CAN rate [Hz] (default 500)')
-    ap.add_argument('--record', type=Path, metavar='BAG', help='record every topic under /sam to this bag directory')
+    ap.add_argument('--record', type=Path, metavar='BAG',
+                    help='record every topic under the namespace to this bag directory')
+    ap.add_argument('--namespace', default=DEFAULT_NAMESPACE,
+                    help='the robot\'s namespace: every node of the graph runs there (default /sam)')
+    ap.add_argument('--clock-topic', default=CLOCK_TOPIC,
+                    help='the clock of the graph on simulation time (default /clock, one per ROS domain; another '
+                         'robot in the same domain needs its own, e.g. /sam2/clock)')
     ap.add_argument('--logs', type=Path, default=Path('out') / 'graph' / 'logs',
                     help='one log per process (default out/graph/logs)')
     ap.add_argument('--duration', type=float, default=0.0,
@@ -517,18 +626,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error('--rate must be > 0 and --duration >= 0')
     if args.record is not None and args.record.exists():
         ap.error(f'--record: {args.record} exists')
+    for opt, name in (('--namespace', args.namespace), ('--clock-topic', args.clock_topic)):
+        if not name.startswith('/') or name.endswith('/') or '//' in name:
+            ap.error(f'{opt} {name!r}: an absolute ROS name such as /sam2 is needed')
     run = RunConfig('graph', winches_enabled=not args.winches_off, sim_time=not args.real_time,
                     control_rate_hz=args.rate, can_rate_hz=args.rate, record=args.record is not None,
                     realtime_priority=0 if args.normal_scheduling else None)
     # SIGTERM ends the graph as Ctrl-C does: every process by its PID, in reverse order
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    monitor = Monitor()
+    monitor = Monitor(args.namespace)
     try:
-        with Graph(args.logs) as g:
+        with Graph(args.logs, namespace=args.namespace, clock_topic=args.clock_topic) as g:
             start_closed_loop(g, run, args.record, monitor, timeout=180.0)
             clock = 'simulation time' if run.sim_time else 'real time'
-            print(f'sam-graph: loop closed ({clock}, {args.rate:g} Hz, winches {"off" if args.winches_off else "on"}); '
-                  f'logs in {args.logs}; Ctrl-C ends it', flush=True)
+            print(f'sam-graph: loop closed ({clock}, {args.rate:g} Hz, winches {"off" if args.winches_off else "on"}) '
+                  f'in {args.namespace}; logs in {args.logs}; Ctrl-C ends it', flush=True)
             t0, w0 = _sim_time_s(monitor), time.monotonic()
             while True:
                 dead = g.dead()
@@ -549,7 +661,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-__all__ = ['Graph', 'Monitor', 'RunConfig', 'free_port', 'interrupt', 'main', 'ros_params', 'start_closed_loop',
+__all__ = ['CLOCK_TOPIC', 'DEFAULT_NAMESPACE', 'Graph', 'Monitor', 'RunConfig', 'free_port', 'interrupt', 'main', 'ros_params', 'start_closed_loop',
            'time', 'wait_exit']
 
 
