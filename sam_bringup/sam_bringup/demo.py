@@ -33,6 +33,7 @@ from typing import Any
 
 from sam_bags.samples import SAMPLES_DIR
 from sam_node.testing import claim_ros_domain, venv_bin
+from sam_node.cli import plain_text
 
 from .graph import Graph, Monitor, RunConfig, start_closed_loop
 
@@ -271,7 +272,7 @@ def headline(metrics: dict[str, Any], loops: dict[str, dict[str, Any]],
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='sam-demo', description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(prog='sam-demo', description=plain_text(__doc__.split('\n\n')[0]))
     # The defaults are sam-trajectory's experiment 1 (15 cm out and back in 30 s), the paper's slow,
     # smooth motion; a shorter --duration is quicker, with larger accelerations of the EE.
     ap.add_argument('--duration', type=float, default=30.0,

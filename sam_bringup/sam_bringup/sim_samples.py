@@ -29,6 +29,7 @@ from sam_bags.msgdefs import message_definition
 from sam_bags.qos import profile
 from sam_bags.samples import SAMPLES_DIR, START_NS
 from sam_bags.synthetic import serialize
+from sam_node.cli import plain_text
 
 TOPICS = {
     '/sam/winch/joint_states': 'sensor_msgs/msg/JointState',
@@ -140,7 +141,7 @@ def write_experiment1(path: Path, *, winches_enabled: bool, rate_hz: float = 100
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='sam-sim-samples', description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(prog='sam-sim-samples', description=plain_text(__doc__.split('\n\n')[0]))
     ap.add_argument('--output', type=Path, default=SAMPLES_DIR, help='samples directory (default %(default)s)')
     ap.add_argument('--rate-hz', type=float, default=50.0, help='sampling rate of the bags [Hz]')
     ap.add_argument('--link', choices=('can', 'ideal'), default='can', help='winches over CAN or ideal')

@@ -30,6 +30,7 @@ import numpy as np
 
 from sam_description import Rigging, SamConfig, load_config
 from sam_node.realtime import process_cpu_s
+from sam_node.cli import plain_text
 
 #: Peak platform speed of the commanded oscillation [m/s] (sam_admittance's max_speed).
 PEAK_SPEED = 0.25
@@ -261,7 +262,7 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='sam-soak', description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(prog='sam-soak', description=plain_text(__doc__.split('\n\n')[0]))
     ap.add_argument('--seconds', type=float, default=60.0, help='measured window [s] (default 60)')
     ap.add_argument('--rate', type=float, default=500.0, help='sim step rate = SYNC rate [Hz] (default 500)')
     ap.add_argument('--sim-arg', action='append', default=[], help='extra -p NAME:=VALUE for sam-sim')

@@ -19,6 +19,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from sam_node.cli import plain_text
 
 from ..analysis import RunAnalysis, analyse
 from ..report import format_coverage, format_table
@@ -107,9 +108,9 @@ def analyze_command(bag: Path, *, compare: Path | None = None, labels: Sequence[
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='sam-analyze', description=__doc__.split('\n\n')[0].replace('``', ''),
+    ap = argparse.ArgumentParser(prog='sam-analyze', description=plain_text(__doc__.split('\n\n')[0]),
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog=__doc__.split('\n\n', 1)[1])
+                                 epilog=plain_text(__doc__.split('\n\n', 1)[1]))
     ap.add_argument('bag', type=Path, help='bag directory (or .mcap file)')
     ap.add_argument('--compare', type=Path, metavar='BAG2', help='a second run to put side by side')
     ap.add_argument('--labels', nargs='+', help='run labels, e.g. "winches on" "winches off"')

@@ -22,6 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from sam_node.cli import plain_text
 
 from ..layout import COMPRESSIONS, DEFAULT_CHUNK_INTERVAL_S, DEFAULT_CHUNK_SIZE
 from ..recovery import recover
@@ -161,8 +162,8 @@ def _size(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='sam-record', description=__doc__.split('\n\n')[0].replace('``', ''),
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
+    ap = argparse.ArgumentParser(prog='sam-record', description=plain_text(__doc__.split('\n\n')[0]),
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=plain_text(__doc__.split('\n\n', 1)[1]))
     ap.add_argument('topics', nargs='*', help="topics to record (default: every topic under the recorder's "
                     'namespace, /sam unless moved with --ros-args -r __ns:=/sam2)')
     ap.add_argument('-o', '--output', type=Path, help='bag directory to create (default: sam_bag_<date>-<time>)')

@@ -33,6 +33,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+from sam_node.cli import plain_text
 
 from ..reader import Bag
 from ..errors import BagError, TopicNotFoundError, UnknownTypeError
@@ -275,9 +276,9 @@ def _restamper(classes: dict[str, Any]) -> Callable[[str, bytes, int], bytes]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='sam-replay', description=__doc__.split('\n\n')[0].replace('``', ''),
+    ap = argparse.ArgumentParser(prog='sam-replay', description=plain_text(__doc__.split('\n\n')[0]),
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog=__doc__.split('\n\n', 1)[1])
+                                 epilog=plain_text(__doc__.split('\n\n', 1)[1]))
     ap.add_argument('bag', type=Path, help='bag directory (or .mcap file)')
     ap.add_argument('-r', '--rate', type=float, default=1.0, help='speed factor (default %(default)s)')
     ap.add_argument('--start-offset', type=float, default=0.0, metavar='S', help='skip the first S seconds')
