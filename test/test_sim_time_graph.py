@@ -118,7 +118,9 @@ def _ground_truth(bag: Path) -> dict[int, bytes]:
 
 
 def test_two_runs_of_an_experiment_are_bit_identical(tmp_path: Path, monitor: Monitor) -> None:
-    """The same short experiment 1 twice, every node a process: the same ground truth, bit for bit."""
+    """The same short experiment 1 twice, every node a process: the same ground truth, bit for bit.
+    The first run has no sam-state-publisher: a viewer's node on the graph changes nothing the
+    loop computes."""
     import re
 
     sim_end = 3.0
@@ -130,10 +132,12 @@ def test_two_runs_of_an_experiment_are_bit_identical(tmp_path: Path, monitor: Mo
             # trajectory's process may lag the simulation by that much without a target coming late
             traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, '-p', 'anchor_at_s:=0.5', '-p', 'lead_s:=0.5',
                            '-p', 'start_delay_s:=0.6', name='sam-trajectory', ready=r"trajectory '")
-            procs = start_closed_loop(g, RunConfig(f'det{i}', sim={'duration_s': sim_end}), bag, monitor, timeout=180)
+            procs = start_closed_loop(g, RunConfig(f'det{i}', sim={'duration_s': sim_end}, state_publisher=i == 1),
+                                      bag, monitor, timeout=180)
             assert wait_exit(procs['sim'], 400) == 0, procs['sim'].output()[-2000:]
             digest = re.search(r'digest=([0-9a-f]{64})', procs['sim'].output())
             wbc = monitor.diagnostic('sam_wbc: whole-body controller') or {}
+            assert ('state_publisher' in procs) == (i == 1), sorted(procs)
             g.stop(procs['record'])
             traj_out = traj.output()
             g.stop_all()
