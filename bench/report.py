@@ -79,6 +79,11 @@ GROUPS: tuple[Group, ...] = (
           '(`bench/bench_sim_time_loop.py`): how fast it runs on this host. What a run on simulation time '
           'computes does not depend on the host; how long it takes does.',
           ('sim_time_loop_',), 'pinocchio_all_terms_us'),
+    Group('Live view',
+          'The real-time graph of `bench/bench_ros_loop.py` with the live view (`sam-state-publisher` and '
+          '`sam-foxglove`, normally scheduled, a Foxglove WebSocket client subscribed to every channel) on and '
+          'off in alternating windows of one run (`bench/bench_viewer.py`): whether the view loads the loop.',
+          ('viewer_',), 'sleep_loop_late_pct_1khz'),
     Group('Wire',
           'CPU per message between two processes at 500 Hz (the control rate), rclpy message objects '
           '(`_objects`) against `sam_node.wire`\'s fixed-layout bytes (`_raw`), the sleep and the '
@@ -123,6 +128,12 @@ WHAT: dict[str, str] = {
     'sim_step_frozen_median_us': 'one physics step, brakes on (no FK), median',
     'sim_node_step_cpu_us': 'CPU of one `sam-sim` node step at 500 Hz (physics + 3 drives + publishing)',
     'closed_loop_rtf': 'in-process closed loop at 1 kHz: simulated time over wall time',
+    'viewer_loop_missed_pct_on': 'simulator steps without a fresh effort command, the live view on',
+    'viewer_loop_missed_pct_off': 'the same in the windows with the live view off',
+    'viewer_loop_missed_delta_pct': 'missed cycles, view on minus off; goal: the run\'s own noise (two off windows)',
+    'viewer_cpu_pct': 'CPU of `sam-state-publisher` + `sam-foxglove` serving a client (per process in the note)',
+    'viewer_loop_cpu_pct_on': 'CPU of the five loop processes, the live view on',
+    'viewer_loop_cpu_pct_off': 'CPU of the five loop processes, the live view off',
     'recorder_msgs_per_s': 'highest total rate `sam-record` holds with zero loss (5 topics)',
     'recorder_cpu_pct_1khz_5topics': '`sam-record` process CPU at 5 topics × 1 kHz',
     'recorder_in_graph_loss_pct': 'messages sent and missing from the bag, the demo\'s graph on simulation '

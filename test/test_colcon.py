@@ -26,4 +26,5 @@ def test_colcon_builds_every_package_and_each_entry_point_imports_from_the_insta
     names = {c.split('/')[1] for c in checked}
     assert {'sam-sim', 'sam-winch-driver', 'sam-admittance', 'sam-wbc', 'sam-teleop', 'sam-joy', 'sam-trajectory',
             'sam-record', 'sam-replay', 'sam-analyze', 'sam-can-hub', 'sam-graph', 'sam-demo', 'sam-soak',
-            'sam-sim-samples', 'sam-state-publisher'} <= names, checked
+            'sam-sim-samples', 'sam-state-publisher', 'sam-foxglove', 'sam-winch-commission',
+            'sam-fault-soak'} <= names, checked
