@@ -1,8 +1,7 @@
-"""sam-foxglove with real rclpy in process, seen by a Foxglove WebSocket client of this module.
+"""sam-foxglove with real rclpy in process, seen by a Foxglove WebSocket client.
 
-The client speaks the protocol the foxglove-sdk server serves (subprotocol ``foxglove.sdk.v1``:
-``serverInfo``, ``advertise``, ``subscribe``, binary ``messageData`` frames: opcode 0x01, the
-subscription id, the timestamp, the payload) and decodes every message it receives with the
+The client (:class:`sam_viz.foxglove_client.FoxgloveClient`) speaks the protocol the foxglove-sdk
+server serves (subprotocol ``foxglove.sdk.v1``) and decodes every message it receives with the
 schema the server advertised: protobuf channels with the FileDescriptorSet of the advertisement
 (``google.protobuf``), JSON channels as JSON. What it decodes is checked against
 sam_description's model at the state the test publishes (a real sam-state-publisher in the same
@@ -11,21 +10,16 @@ executor makes ``tf``, ``tf_static`` and ``robot_description``).
 
 from __future__ import annotations
 
-import base64
 import fcntl
-import json
 import math
 import os
 import random
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
 import time
-from collections import defaultdict
 from collections.abc import Iterator
-from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +28,6 @@ import pytest
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu, JointState
@@ -46,6 +39,7 @@ from sam_description import Rigging, load_config
 from sam_msgs.msg import DriveStatus, WbcState, WinchStatus
 from sam_node.params import ParameterError
 from sam_node.testing import spin_until
+from sam_viz.foxglove_client import FoxgloveClient
 from sam_viz.foxglove_scene import SceneModel
 from sam_viz.foxglove_view import FoxgloveViewNode, ViewerStartError
 from sam_viz.frames import Frames
@@ -59,80 +53,6 @@ MODEL = SceneModel(CFG, FRAMES)
 X_P = np.array([0.05, -0.03, -0.9])
 LENGTHS = RIG.ik(X_P).lengths
 Q = np.array([0.1, -0.45, 0.2, -1.7, 0.0, -1.3, 0.3])
-SUBPROTOCOL = Subprotocol('foxglove.sdk.v1')
-MESSAGE_DATA = 0x01
-
-
-# ---------------------------------------------------------------------- the client
-class FoxgloveClient:
-    """A Foxglove WebSocket client: subscribes to channels, decodes their messages."""
-
-    def __init__(self, port: int) -> None:
-        self._exit = ExitStack()
-        self.ws = self._exit.enter_context(connect(f'ws://127.0.0.1:{port}', subprotocols=[SUBPROTOCOL],
-                                                   open_timeout=10, max_size=None))
-        assert self.ws.subprotocol == SUBPROTOCOL
-        self.server_info: dict[str, Any] | None = None
-        self.channels: dict[int, dict[str, Any]] = {}  # id -> the advertised channel
-        self.subscriptions: dict[int, int] = {}  # subscription id -> channel id
-        self.messages: dict[str, list[tuple[int, Any]]] = defaultdict(list)  # topic -> (timestamp, decoded)
-        self._decoders: dict[int, Any] = {}
-
-    def close(self) -> None:
-        self._exit.close()
-
-    def poll(self, timeout: float = 0.0) -> None:
-        """Read every frame that has come (waiting up to ``timeout`` for the first)."""
-        while True:
-            try:
-                frame = self.ws.recv(timeout=timeout)
-            except TimeoutError:
-                return
-            timeout = 0.0
-            if isinstance(frame, str):
-                self._on_text(json.loads(frame))
-            else:
-                self._on_binary(frame)
-
-    def _on_text(self, msg: dict[str, Any]) -> None:
-        if msg['op'] == 'serverInfo':
-            self.server_info = msg
-        elif msg['op'] == 'advertise':
-            for ch in msg['channels']:
-                self.channels[ch['id']] = ch
-
-    def _on_binary(self, frame: bytes) -> None:
-        assert frame[0] == MESSAGE_DATA, frame[:1]
-        sub_id, stamp = struct.unpack_from('<IQ', frame, 1)
-        channel = self.channels[self.subscriptions[sub_id]]
-        self.messages[channel['topic']].append((stamp, self._decode(channel, frame[13:])))
-
-    def _decode(self, channel: dict[str, Any], payload: bytes) -> Any:
-        if channel['encoding'] == 'json':
-            return json.loads(payload)
-        assert channel['encoding'] == 'protobuf' and channel['schemaEncoding'] == 'protobuf'
-        cls = self._decoders.get(channel['id'])
-        if cls is None:
-            files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel['schema']))
-            pool = descriptor_pool.DescriptorPool()
-            for f in files.file:
-                pool.Add(f)
-            cls = self._decoders[channel['id']] = message_factory.GetMessageClass(
-                pool.FindMessageTypeByName(channel['schemaName']))
-        return cls.FromString(payload)
-
-    def topic_channel(self, topic: str) -> dict[str, Any] | None:
-        return next((c for c in self.channels.values() if c['topic'] == topic), None)
-
-    def subscribe(self, topics: list[str]) -> None:
-        subs = []
-        for topic in topics:
-            ch = self.topic_channel(topic)
-            assert ch is not None, (topic, [c['topic'] for c in self.channels.values()])
-            sub_id = len(self.subscriptions) + 1
-            self.subscriptions[sub_id] = ch['id']
-            subs.append({'id': sub_id, 'channelId': ch['id']})
-        self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
 
 
 # ---------------------------------------------------------------------- a ROS domain of this module's own
