@@ -307,13 +307,20 @@ def _run_lines(meta: Mapping[str, Any], figures: Mapping[str, Mapping[str, Any]]
     return lines
 
 
-def _reference_sentence(group: Group, figures: Mapping[str, Mapping[str, Any]]) -> str:
+def _reference_sentence(group: Group, figures: Mapping[str, Mapping[str, Any]], kept: set[str],
+                        keys: list[str]) -> str:
     ref = group.reference
     if ref is None or ref not in figures:
         return ''
     fig = figures[ref]
+    value = f'{fmt_number(fig["value"])} {fig["unit"]}'
+    if (ref in kept) != all(k in kept for k in keys if k != ref):
+        # the group's figures and its reference come from different runs: say so, not "the same run"
+        return (f' Timings are this host\'s figures, to be read beside `{ref}`; the reference on this page is '
+                f'from {"an earlier run" if ref in kept else "this run"} ({value}), not from the run of '
+                f'{"these" if ref in kept else "the earlier"} figures.')
     return (f' Timings are this host\'s figures, to be read beside `{ref}`, a reference measured in the same '
-            f'run ({fmt_number(fig["value"])} {fig["unit"]}).')
+            f'run ({value}).')
 
 
 def render(results: Any) -> str:
@@ -339,7 +346,7 @@ def render(results: Any) -> str:
         keys = by_group.get(group)
         if not keys:
             continue
-        out += ['', f'## {group.title}', '', group.intro + _reference_sentence(group, figures), '',
+        out += ['', f'## {group.title}', '', group.intro + _reference_sentence(group, figures, kept, keys), '',
                 '| key | what it measures | value | goal | met? |', '|---|---|---|---|---|']
         notes = []
         for key in _ordered(keys):

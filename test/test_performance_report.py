@@ -111,6 +111,19 @@ def test_kept_figures_and_quick_run_are_said() -> None:
     assert '`--quick`' in text and '`wire`' in text
 
 
+def test_a_reference_from_another_run_than_its_group_is_said() -> None:
+    results = json.loads(json.dumps(SYNTHETIC))
+    results['_meta'].update(modules=['wbc'], kept=['pinocchio_all_terms_us'])
+    compute = _sections(report.render(results))['Compute: rigging, Pinocchio, WBC, admittance']
+    assert 'measured in the same run' not in compute
+    assert 'the reference on this page is from an earlier run (4.2 us)' in compute
+    # the whole group kept with its reference: the same run again
+    results['_meta']['kept'] = ['pinocchio_all_terms_us', 'wbc_step_median_us', 'wbc_step_p99_us',
+                                'rigging_fk_samples_per_s']
+    compute = _sections(report.render(results))['Compute: rigging, Pinocchio, WBC, admittance']
+    assert 'a reference measured in the same run (4.2 us)' in compute
+
+
 def test_without_meta() -> None:
     text = report.render({'wbc_step_median_us': SYNTHETIC['wbc_step_median_us']})
     assert 'results.json holds no run information' in text
