@@ -299,5 +299,5 @@ def test_a_controller_that_stops_answering_stops_the_run_naming_it(tmp_path: Pat
         out = procs['sim'].output()
         g.stop(procs['sim'])
     assert rc == 1, out[-2000:]
-    assert 'no /sam/arm/effort_command answering the state of t =' in out, out[-2000:]
-    assert 'lockstep_timeout_s = 8' in out
+    assert 'waited lockstep_timeout_s = 8 s for /sam/arm/effort_command answering the state of t =' in out, \
+        out[-2000:]

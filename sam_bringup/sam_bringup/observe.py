@@ -1,7 +1,7 @@
 """What a run does to the platform, from the simulator's ground truth (``sim/ground_truth``).
 
 For the fault campaign and anyone rehearsing faults on a running graph: :class:`Watch` samples
-every ground truth a :class:`~sam_bringup.graph.Monitor` receives into an :class:`Excursion`
+every ground truth a :class:`~sam_bringup.monitor.Monitor` receives into an :class:`Excursion`
 (the largest tilt, EE displacement and cable motion while it watched), :func:`settle` waits until
 the platform is level again.
 """
