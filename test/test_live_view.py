@@ -37,15 +37,6 @@ CHANNELS = ('/sam/tf', '/sam/robot_description', '/sam/foxglove/scene', '/sam/fo
             '/sam/winch/joint_states', '/sam/winch/status', '/sam/wbc/state')
 
 
-@pytest.fixture
-def monitor():
-    m = Monitor()
-    try:
-        yield m
-    finally:
-        m.close()
-
-
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(('127.0.0.1', 0))

@@ -46,15 +46,6 @@ JOINTS = '/sam/arm/joint_states'
 STALL_MAX_S = 8.0
 
 
-@pytest.fixture
-def monitor():
-    m = Monitor()
-    try:
-        yield m
-    finally:
-        m.close()
-
-
 def _trajectory(sim_time: bool, duration_s: float, *, hold_final: bool) -> list[str]:
     return ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.05', '-p', f'duration_s:={duration_s}', '-p',
             'repetitions:=1', '-p', 'start_delay_s:=0.2', '-p', f'hold_final:={str(hold_final).lower()}',

@@ -27,15 +27,6 @@ TRAJECTORY = ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.05', '-p', 'duration
               '-p', 'start_delay_s:=0.2', '-p', 'hold_final:=false', '-p', 'use_sim_time:=true']
 
 
-@pytest.fixture
-def monitor():
-    m = Monitor()
-    try:
-        yield m
-    finally:
-        m.close()
-
-
 def _sim_counters(monitor: Monitor, after: int = -1) -> dict:
     """sam-sim's next /diagnostics with more steps than ``after``."""
     out: dict = {}
