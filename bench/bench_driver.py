@@ -176,17 +176,9 @@ class _ScriptedPeer:
     """The frame-scripted drives of the driver's tests (a far lighter peer than the emulator)."""
 
     def __init__(self, channel: str) -> None:
-        import importlib.util
-        import sys
-        from pathlib import Path
+        from sam_winch_driver.scripted_drives import ScriptedDrives
 
-        # by file path: 'test' is also the standard library's package name
-        path = Path(__file__).resolve().parents[1] / 'sam_winch_driver' / 'test' / 'scripted.py'
-        spec = importlib.util.spec_from_file_location('sam_winch_driver_scripted_drives', path)
-        module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-        sys.modules[spec.name] = module  # type: ignore[union-attr]
-        spec.loader.exec_module(module)  # type: ignore[union-attr]
-        self.drives = module.ScriptedDrives(channel)
+        self.drives = ScriptedDrives(channel)
         # The tests' peer records every frame the master sends (for their assertions): over a
         # timing run that list grows by 5 frames a cycle and the interpreter's full collections,
         # which stop every thread, grow with it (tens of ms after a few s). Keep the last few only.

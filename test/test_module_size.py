@@ -14,6 +14,11 @@ The packages are the top-level folders with a ``package.xml``; their Python file
 - **Imports**: no module of a package, nor of the top-level ``test/`` (and its ``conftest.py``),
   calls ``sys.path.insert``, ``sys.path.append`` or ``sys.path.extend``: the packages are
   installed in the venv and imported by their names.
+- **Test folders are not packages**: no ``test/`` folder holds an ``__init__.py``. The packages'
+  source folders are on ``sys.path`` (editable installs), so such a folder would be imported as the
+  top-level package ``test``, a name the standard library and the top-level ``test/`` (with its
+  ``conftest.py``) also take, and relative imports between test modules would depend on which of
+  them was imported first. A helper that tests share lives in its package, imported by its name.
 """
 
 from __future__ import annotations
@@ -92,3 +97,10 @@ def test_no_module_edits_sys_path() -> None:
     found = [f'{py.relative_to(ROOT)}:{line}' for py in files if py.is_file() and not _skipped(py)
              for line in edits_sys_path(py.read_text(encoding='utf-8'))]
     assert not found, 'sys.path edited (import the installed packages by their names instead): ' + ', '.join(found)
+
+
+def test_no_test_folder_is_a_python_package() -> None:
+    found = [str(init.relative_to(ROOT)) for init in sorted(ROOT.glob('*/test/__init__.py'))
+             + sorted(ROOT.glob('test/__init__.py'))]
+    assert not found, ('test folders with an __init__.py (imported as the top-level package "test", '
+                       'which the standard library and test/ also are): ' + ', '.join(found))

@@ -28,7 +28,7 @@ from sam_winch_driver.status import Mode
 from sam_winch_driver import objects as obj
 from sam_winch_driver import pdo
 
-from .scripted import ScriptedDrives
+from sam_winch_driver.scripted_drives import ScriptedDrives
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 from sam_node.testing import spin_until
 
-from .scripted import ScriptedDrives
+from sam_winch_driver.scripted_drives import ScriptedDrives
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 

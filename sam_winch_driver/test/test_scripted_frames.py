@@ -25,7 +25,7 @@ from sam_winch_driver.errors import (
 )
 from sam_winch_driver.sdo import SdoConfigurator
 
-from .scripted import ScriptedDrives
+from sam_winch_driver.scripted_drives import ScriptedDrives
 
 pytestmark = pytest.mark.timeout(60)
 
