@@ -76,8 +76,12 @@ def wait_for(condition: Callable[[], Any], timeout: float, *, interval: float = 
 
 
 def spin_until(executor: Any, condition: Callable[[], Any], timeout: float, *,
-               message: str = 'condition') -> Any:
-    """Spin an rclpy executor (or node) until ``condition()`` is truthy, or raise TimeoutError."""
+               message: str | Callable[[], str] = 'condition') -> Any:
+    """Spin an rclpy executor (or node) until ``condition()`` is truthy, or raise TimeoutError.
+
+    ``message`` names what was awaited in the error; a callable is evaluated then (to show the
+    last state seen).
+    """
     import rclpy
 
     deadline = time.monotonic() + timeout
@@ -86,7 +90,7 @@ def spin_until(executor: Any, condition: Callable[[], Any], timeout: float, *,
         if value:
             return value
         if time.monotonic() > deadline:
-            msg = f'timed out after {timeout} s waiting for {message}'
+            msg = f'timed out after {timeout} s waiting for {message() if callable(message) else message}'
             raise TimeoutError(msg)
         if hasattr(executor, 'spin_once') and not hasattr(executor, 'get_name'):
             executor.spin_once(timeout_sec=0.01)

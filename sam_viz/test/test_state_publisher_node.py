@@ -195,9 +195,11 @@ def test_fresh_input_is_ok_and_stale_input_is_reported(system) -> None:
     node, peer, ex = system(Parameter('stale_after_s', value=0.3))
     peer.send()
     spin_until(ex, lambda: peer.tf, 10.0, message='a tf message')
-    level, message = spin_until(ex, lambda: 'stale' in node.status()[1] and node.status(), 5.0,
-                                message='the inputs to go stale')
-    assert level == b'\x01' and 'arm/joint_states stale' in message and 'winch/joint_states stale' in message
+    # the two inputs arrived one after the other, so they go stale one after the other
+    level, _ = spin_until(
+        ex, lambda: ('arm/joint_states stale' in node.status()[1] and 'winch/joint_states stale' in node.status()[1]
+                     and node.status()), 5.0, message=lambda: f'both inputs to go stale (status: {node.status()})')
+    assert level == b'\x01'
 
 
 def test_on_simulation_time_an_unstamped_input_takes_the_node_clock(system) -> None:

@@ -15,7 +15,9 @@ from typing import Any
 import pytest
 from sam_node.testing import spin_until, venv_bin
 
-pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(180)]
+# (the waits of each test, on a loaded machine, within one timeout)
+pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(300)]
+
 
 def script(name: str) -> str:
     """A console script of this package: the venv's bin/, or lib/sam_winch_driver/ (setup.cfg script_dir)."""
@@ -114,9 +116,11 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
 
         # the drives' process dies: the driver reports every drive lost and stays up
         drives.send_signal(signal.SIGKILL)
-        spin_until(ex, lambda: [d.nmt_state for d in status[-1].drives] == ['LOST'] * 3, 10,
-                   message='lost drives reported')
-        assert 'heartbeat lost' in status[-1].message and not status[-1].enabled
+        # (a status may show the drives LOST a cycle before the cycle thread latches the fault)
+        spin_until(ex, lambda: [d.nmt_state for d in status[-1].drives] == ['LOST'] * 3
+                   and 'heartbeat lost' in status[-1].message, 10,
+                   message=lambda: f'lost drives reported (last status: {status[-1]})')
+        assert not status[-1].enabled
         assert driver.alive()
     finally:
         ex.shutdown()
@@ -125,7 +129,6 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
     assert rc == 0, driver.output()
 
 
-@pytest.mark.timeout(120)
 def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_without_a_jump(
         spawn: Any, ros_context: Any) -> None:
     """kill -9 of sam-winch-driver: the drives fault on the missing master heartbeat (EMCY 0x8130,
@@ -196,7 +199,6 @@ def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_
     assert second.stop() == 0, second.output()
 
 
-@pytest.mark.timeout(120)
 def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_context: Any) -> None:
     """SIGSTOP of the drives' process for longer than the heartbeat timeout: the driver reports the
     lost heartbeats and quick-stops; after SIGCONT it resets and re-enables every drive by itself
@@ -270,7 +272,6 @@ def wait_for_emcy(bus: Any, code: int, nodes: set[int], timeout: float) -> None:
             seen.add(msg.arbitration_id - 0x80)
 
 
-@pytest.mark.timeout(120)
 def test_a_dead_hub_is_named_as_the_bus_and_logged_throttled(spawn: Any, ros_context: Any) -> None:
     """kill -9 of sam-can-hub: winch/status and /diagnostics name the CAN bus (not three lost
     heartbeats); the driver keeps running and logs a few lines, no traceback; a hub started again
