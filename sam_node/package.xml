@@ -3,7 +3,7 @@
 <package format="3">
   <name>sam_node</name>
   <version>0.1.0</version>
-  <description>The toolkit every SAM node's entry point shares: --help, start-up, spinning and a clean stop on signals, parameter declaration and validation, real-time scheduling and CPU placement, the fixed-layout wire path of the hot topics, sent counts, and the test helpers for multi-process ROS tests.</description>
+  <description>The toolkit every SAM node's entry point shares: --help, start-up, spinning and a clean stop on signals, parameter declaration and validation, real-time scheduling and CPU placement, the fixed-layout wire path of the hot topics, the CAN bus opened the one way (python-can, udp_multicast between processes), sent counts, and the test helpers for multi-process ROS tests.</description>
   <maintainer email="maintainers@sam-robotics.org">SAM maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,8 @@
   <exec_depend>rosidl_parser</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-can</exec_depend>
+  <exec_depend>python3-msgpack</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
