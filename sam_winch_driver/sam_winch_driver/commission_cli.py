@@ -38,13 +38,13 @@ import sys
 from collections.abc import Sequence
 
 import can
+from sam_node.can_bus import INTERFACES, CanBusError, open_can_bus
 from sam_node.cli import plain_text
 
 from .commission import ERROR, INFO, WARNING, CommissionError, CommissionReport, DriveReport, commission
 from .config import DriverConfig
 from .errors import WinchError
 
-INTERFACES = ('socketcan', 'virtual', 'remote')
 EXIT_OK, EXIT_DIFFERENCES, EXIT_FAILED = 0, 1, 2
 
 
@@ -54,8 +54,8 @@ def _parser(defaults: DriverConfig) -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     bus = ap.add_argument_group('bus')
     bus.add_argument('--interface', default='socketcan', choices=INTERFACES, help='python-can interface (socketcan)')
-    bus.add_argument('--channel', default='can0', help='can0 / vcan0, a virtual channel, or ws://127.0.0.1:PORT/ '
-                     '(can0)')
+    bus.add_argument('--channel', default='can0', help='can0 / vcan0 (socketcan), GROUP:PORT (udp_multicast), '
+                     'ws://127.0.0.1:PORT/ (remote) or a name (virtual) (can0)')
     bus.add_argument('--bitrate', type=int, default=defaults.bitrate,
                      help=f'bit rate of the bus [bit/s], for the report (SocketCAN\'s is set with ip link; '
                           f'{defaults.bitrate})')
@@ -87,14 +87,11 @@ def _parser(defaults: DriverConfig) -> argparse.ArgumentParser:
 
 
 def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
-    """The python-can bus; WinchError with a hint when it cannot be opened."""
+    """The python-can bus (``sam_node.can_bus``); WinchError with a hint when it cannot be opened."""
     try:
-        return can.Bus(interface=interface, channel=channel)
-    except (OSError, can.CanError, ValueError) as exc:
-        hint = {'socketcan': f' (is it up? sudo ip link set {channel} up type can bitrate {bitrate})',
-                'remote': ' (is sam-can-hub running? it prints the URL to use)'}.get(interface, '')
-        msg = f'cannot open CAN {interface} channel {channel!r}: {exc}{hint}'
-        raise WinchError(msg) from exc
+        return open_can_bus(interface, channel, bitrate=bitrate)
+    except CanBusError as exc:
+        raise WinchError(str(exc)) from exc
 
 
 def _hex(v: int | None, width: int = 8) -> str:

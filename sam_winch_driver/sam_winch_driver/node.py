@@ -47,6 +47,7 @@ from sam_node.ownership import SingleWriter, sequence_number, with_message_info
 from sam_node.params import ParamSpec, ParamTable
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_node.sent import CountedPublisher, lossless, sent_values
+from sam_node.can_bus import INTERFACES, CanBusError, open_can_bus, parse_udp_channel
 from sam_node.wire import RawInput, clock_ns
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -62,20 +63,14 @@ from .status import DriverStatus, Mode
 from .timing import GIL_SWITCH_INTERVAL_S, SimClock, freeze_gc
 from .errors import BusOpenError, CommandError, ConfigurationError, WinchError
 
-INTERFACES = ('socketcan', 'virtual', 'remote')
-
-
 def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
-    """Open the python-can bus the parameters describe (SocketCAN's bitrate is set with ``ip link``)."""
+    """Open the python-can bus the parameters describe (``sam_node.can_bus``)."""
     if interface not in INTERFACES:
         raise ConfigurationError('interface', interface, f'one of {", ".join(INTERFACES)}')
     try:
-        return can.Bus(interface=interface, channel=channel)
-    except (OSError, can.CanError, ValueError) as exc:
-        hint = {'socketcan': f' (is it up? sudo ip link set {channel} up type can bitrate {bitrate})',
-                'remote': ' (is sam-can-hub running? it prints the URL to use)'}.get(interface, '')
-        msg = f'cannot open CAN {interface} channel {channel!r}: {exc}{hint}'
-        raise BusOpenError(msg) from exc
+        return open_can_bus(interface, channel, bitrate=bitrate)
+    except CanBusError as exc:
+        raise BusOpenError(str(exc)) from exc
 
 
 
@@ -96,8 +91,9 @@ class WinchDriverNode(Node):
         d = DriverConfig.from_sam_config(cfg)
         self.params = ParamTable(self, [
             _spec('interface', 'socketcan', f'CAN backend: {" | ".join(INTERFACES)}'),
-            _spec('channel', 'can0', 'CAN channel: can0 / vcan0 (socketcan), a name (virtual), '
-                      'ws://127.0.0.1:PORT/ (remote, see sam-can-hub)'),
+            _spec('channel', 'can0', 'CAN channel: can0 / vcan0 (socketcan), GROUP:PORT such as '
+                      '239.74.163.2:43113 (udp_multicast: every process on the host with the same group and '
+                      'port), ws://127.0.0.1:PORT/ (remote, see sam-can-hub), a name (virtual)'),
             _spec('bitrate', d.bitrate, 'CAN bit rate [bit/s] for the bus-load budget (SocketCAN: set it '
                       'with ip link)', range=(10_000, 1_000_000)),
             _spec('node_ids', list(d.node_ids), 'CANopen node ids of winch 1..3 (1..127)'),
@@ -151,6 +147,11 @@ class WinchDriverNode(Node):
         iface = v['interface']
         if iface not in INTERFACES:
             raise ConfigurationError('interface', iface, f'one of {", ".join(INTERFACES)}')
+        if iface == 'udp_multicast':
+            try:
+                parse_udp_channel(v['channel'])
+            except CanBusError as exc:
+                raise ConfigurationError('channel', v['channel'], f'GROUP:PORT ({exc})') from None
         ids = tuple(int(i) for i in v['node_ids'])
         cpus: list[int] | None = None if v['cpu_affinity'] is None else list(v['cpu_affinity'])  # None: all CPUs
         for name, check in (('cpu_affinity', lambda: validate_cpus(cpus)),
