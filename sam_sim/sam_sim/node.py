@@ -46,8 +46,10 @@ Parameters (name, default, unit; read-only after start-up except the two damping
   hold_stiffness              100.0          hold law stiffness [N m/rad] (0: gravity compensation only)
   hold_damping                10.0           hold law damping [N m s/rad]
   winches                     epos4          epos4 (emulated drives on CAN) | frozen (brakes on) | ideal (no CAN)
-  can_interface               virtual        virtual (in-process) | remote (sam-can-hub) | socketcan
-  can_channel                 ""             "" = sam / ws://127.0.0.1:54701/ / can0 per interface
+  can_interface               virtual        virtual (in-process) | udp_multicast (between processes) |
+                                             remote (sam-can-hub) | socketcan
+  can_channel                 ""             "" = sam / 239.74.163.2:43113 / ws://127.0.0.1:54701/ / can0
+                                             per interface
   initial_arm_position        arm.home_position   q_1..q_7 [rad], within the joint limits
   initial_platform_position   platform.nominal_position   x_p [m] (frame rigging), in the workspace
   initial_cable_lengths       [0.0]          [m]; [0.0] = IK of initial_platform_position
@@ -98,8 +100,8 @@ Modes:
 
 The physics runs in its own thread; the executor (main thread) serves the subscriptions.
 
-Run (one per terminal): sam-can-hub; sam-sim --ros-args -p can_interface:=remote -p rate_hz:=500.0;
-sam-winch-driver --ros-args -p interface:=remote -p channel:=ws://127.0.0.1:54701/ -p auto_enable:=true
+Run (one per terminal): sam-sim --ros-args -p can_interface:=udp_multicast -p rate_hz:=500.0;
+sam-winch-driver --ros-args -p interface:=udp_multicast -p channel:=239.74.163.2:43113 -p auto_enable:=true
 -p sync_period_s:=0.002. Without CAN: sam-sim --ros-args -p winches:=ideal.
 """
 

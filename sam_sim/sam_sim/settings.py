@@ -75,7 +75,8 @@ def sim_specs(cfg: Any) -> list[ParamSpec]:
         ParamSpec('hold_damping', 10.0, 'float', 'hold law: joint damping [N m s/rad], >= 0', read_only=True),
         ParamSpec('winches', 'epos4', 'str', f'winch back-end: {" | ".join(WINCH_KINDS)} (epos4 = emulated drives on CAN)', read_only=True),
         ParamSpec('can_interface', 'virtual', 'str', f'CAN bus of the emulated drives: {" | ".join(CAN_DEFAULT_CHANNELS)}', read_only=True),
-        ParamSpec('can_channel', '', 'str', 'CAN channel ("" = default: virtual "sam", remote '
+        ParamSpec('can_channel', '', 'str', 'CAN channel ("" = default: virtual "sam", udp_multicast '
+                  f'"{CAN_DEFAULT_CHANNELS["udp_multicast"]}" (GROUP:PORT), remote '
                   f'"{CAN_DEFAULT_CHANNELS["remote"]}", socketcan "can0")', read_only=True),
         ParamSpec('initial_arm_position', list(cfg.arm.home_position), 'float_array', 'arm q_1..q_7 at start [rad]', read_only=True),
         ParamSpec('initial_platform_position', list(cfg.platform.nominal_position), 'float_array', 'platform centre x_p relative to A at start, frame rigging [m] (used if no initial_cable_lengths)', read_only=True),
@@ -150,6 +151,13 @@ def build_settings(v: dict[str, Any], cfg: Any) -> SimSettings:
         raise SimConfigError('can_interface', iface, f'one of {list(CAN_DEFAULT_CHANNELS)}')
     s['can_interface'] = iface
     s['can_channel'] = str(v['can_channel']) or CAN_DEFAULT_CHANNELS[iface]
+    if iface == 'udp_multicast':
+        from sam_node.can_bus import CanBusError, parse_udp_channel
+
+        try:
+            parse_udp_channel(s['can_channel'])
+        except CanBusError as exc:
+            raise SimConfigError('can_channel', s['can_channel'], f'GROUP:PORT ({exc})') from None
     q_arm = np.asarray(v['initial_arm_position'], dtype=float)
     lim = cfg.arm.position_limit
     if q_arm.shape != (7,) or not np.all(np.isfinite(q_arm)) or np.any(np.abs(q_arm) > lim):

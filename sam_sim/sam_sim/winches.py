@@ -134,7 +134,8 @@ class IdealWinches:
 #: Winch back-ends the node and the closed loop can build by name.
 WINCH_KINDS = ('epos4', 'frozen', 'ideal')
 #: CAN interfaces the emulated drives can sit on, and their default channels.
-CAN_DEFAULT_CHANNELS = {'virtual': 'sam', 'remote': 'ws://127.0.0.1:54701/', 'socketcan': 'can0'}
+CAN_DEFAULT_CHANNELS = {'virtual': 'sam', 'udp_multicast': '239.74.163.2:43113', 'remote': 'ws://127.0.0.1:54701/',
+                        'socketcan': 'can0'}
 
 
 def open_epos4_bank(lengths: np.ndarray, *, interface: str = 'virtual', channel: str | None = None,

@@ -70,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m sam_sim.epos4', description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--interface', default='virtual',
-                        help='python-can interface: virtual, remote (sam-can-hub), socketcan, ... (default virtual)')
+                        help='CAN interface: virtual, udp_multicast (channel GROUP:PORT), remote (sam-can-hub), socketcan (default virtual)')
     parser.add_argument('--channel', default='sam',
                         help='python-can channel, e.g. ws://127.0.0.1:54701/ for remote, can0 (default sam)')
     parser.add_argument('--bitrate', type=int, default=None, help='bit rate [bit/s] if the interface needs one')

@@ -22,6 +22,7 @@ import canopen
 import numpy as np
 
 from sam_description import Rigging, RiggingError, SamConfig, load_config
+from sam_node.can_bus import open_can_bus
 
 from .bus_guard import GuardedBus
 from .drive import Epos4Drive
@@ -101,14 +102,11 @@ class Epos4Bank:
     @classmethod
     def open(cls, *, interface: str = 'virtual', channel: str = 'sam', bitrate: int | None = None,
              **kwargs: Any) -> Epos4Bank:
-        """Create a bank on its own network/bus (``can.Bus(interface=..., channel=...)``); closed with it."""
+        """Create a bank on its own network/bus (``sam_node.can_bus.open_can_bus``); closed with it."""
         network = canopen.Network()
         network.NOTIFIER_CYCLE = cls.NOTIFIER_CYCLE
-        bus_kwargs: dict[str, Any] = {'interface': interface, 'channel': channel}
-        if bitrate is not None:
-            bus_kwargs['bitrate'] = bitrate
         # guarded: a bus that dies is one state and one log line, not a traceback per thread and frame
-        network.bus = GuardedBus(can.Bus(**bus_kwargs))
+        network.bus = GuardedBus(open_can_bus(interface, channel, bitrate=bitrate))
         network.connect()
         try:
             bank = cls(network, **kwargs)
