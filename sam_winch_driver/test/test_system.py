@@ -1,14 +1,18 @@
-"""Multi-process end to end: sam-can-hub, emulated drives and sam-winch-driver as separate processes.
+"""Multi-process end to end: emulated drives and sam-winch-driver as separate processes.
 
-The driver and the drives share a bus only through the hub (python-can-remote over a loopback
-websocket); the test talks to the driver only through ROS topics and services.
+The driver and the drives share a bus only between processes, on each transport a graph may use
+(the ``bus`` fixture): python-can's ``udp_multicast`` (a group and a port of the test's own) and
+``sam-can-hub`` (python-can-remote over a loopback websocket); SocketCAN ``vcan0`` as well where
+the kernel has it. The test talks to the driver only through ROS topics and services.
 """
 
 from __future__ import annotations
 
 import signal
+import socket
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,20 +37,64 @@ def start_hub(spawn: Any) -> tuple[Any, str]:
     return hub, url
 
 
-def start_drives(spawn: Any, url: str, lengths: tuple[float, float, float]) -> Any:
-    """The three emulated EPOS4 drives as a process on the hub at ``url``, at these cable lengths [m]."""
-    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', 'remote', '--channel', url,
+def _vcan0_is_up() -> bool:
+    try:
+        return Path('/sys/class/net/vcan0/operstate').read_text().strip() in ('up', 'unknown')
+    except OSError:
+        return False
+
+
+@dataclass(frozen=True)
+class Bus:
+    """A CAN bus between processes: the driver's ``interface`` and ``channel`` parameters."""
+
+    interface: str
+    channel: str
+
+    def open(self) -> Any:
+        """A listener of this process on the bus."""
+        from sam_node.can_bus import open_can_bus
+
+        return open_can_bus(self.interface, self.channel)
+
+
+@pytest.fixture(params=['udp_multicast', 'hub', 'vcan'])
+def bus(request: pytest.FixtureRequest, spawn: Any) -> Bus:
+    if request.param == 'hub':
+        return Bus('remote', start_hub(spawn)[1])
+    if request.param == 'vcan':
+        if not _vcan0_is_up():
+            pytest.skip('no vcan0 on this host (sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && '
+                        'sudo ip link set vcan0 up)')
+        return Bus('socketcan', 'vcan0')
+    return Bus('udp_multicast', f'239.74.163.2:{free_udp_port()}')
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return int(s.getsockname()[1])
+
+
+def start_drives(spawn: Any, bus: Bus, lengths: tuple[float, float, float]) -> Any:
+    """The three emulated EPOS4 drives as a process on ``bus``, at these cable lengths [m]."""
+    drives = spawn(sys.executable, '-m', 'sam_sim.epos4', '--interface', bus.interface, '--channel', bus.channel,
                    '--initial-lengths', *(str(v) for v in lengths), name='emulated-drives')
     drives.wait_for_output(r'EPOS4 emulator: nodes \[1, 2, 3\]', 30)
     return drives
 
 
-def start_enabled_driver(spawn: Any, url: str) -> Any:
-    """sam-winch-driver on the hub at ``url`` at 200 Hz, auto-enabled, its profile at 0.05 m/s (the
+def driver_args(bus: Bus, *more: str) -> tuple[str, ...]:
+    """sam-winch-driver's arguments on ``bus`` at 200 Hz, heartbeats timed out after 1 s."""
+    return ('--ros-args', '-p', f'interface:={bus.interface}', '-p', f'channel:={bus.channel}',
+            '-p', 'sync_period_s:=0.005', '-p', 'heartbeat_timeout_s:=1.0', *more)
+
+
+def start_enabled_driver(spawn: Any, bus: Bus) -> Any:
+    """sam-winch-driver on ``bus`` at 200 Hz, auto-enabled, its profile at 0.05 m/s (the
     emulator's thread shares the cores with every process of the test), once it has enabled."""
-    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
-                   '-p', 'sync_period_s:=0.005', '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05',
-                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
+    driver = spawn(script('sam-winch-driver'), *driver_args(bus, '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05'),
+                   name='sam-winch-driver')
     driver.wait_for_output('drives enabled', 60)
     return driver
 
@@ -69,7 +117,7 @@ def test_hub_prints_its_url_and_stops_cleanly_on_sigterm(spawn: Any) -> None:
     assert hub.proc.returncode == 0 and 'shutting down' in hub.output()
 
 
-def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros_context: Any) -> None:
+def test_driver_and_drives_in_separate_processes(spawn: Any, ros_context: Any, bus: Bus) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -77,9 +125,8 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
 
     from sam_msgs.msg import DriveStatus, WinchCommand, WinchStatus
 
-    _hub, url = start_hub(spawn)
-    drives = start_drives(spawn, url, (0.83, 0.83, 0.83))
-    driver = start_enabled_driver(spawn, url)  # over the websocket hub: every frame passes its process
+    drives = start_drives(spawn, bus, (0.83, 0.83, 0.83))
+    driver = start_enabled_driver(spawn, bus)
 
     node = Node('system_test', namespace='/sam', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
@@ -130,20 +177,18 @@ def test_driver_and_drives_in_separate_processes_through_the_hub(spawn: Any, ros
 
 
 def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_without_a_jump(
-        spawn: Any, ros_context: Any) -> None:
+        spawn: Any, ros_context: Any, bus: Bus) -> None:
     """kill -9 of sam-winch-driver: the drives fault on the missing master heartbeat (EMCY 0x8130,
-    seen on the hub); the same command again (``auto_enable:=true``) resets that fault and enables,
+    seen on the bus); the same command again (``auto_enable:=true``) resets that fault and enables,
     the cable lengths where they were."""
-    import can
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     from sam_msgs.msg import WinchCommand, WinchStatus
 
-    _hub, url = start_hub(spawn)
-    start_drives(spawn, url, (0.83, 0.84, 0.85))
-    args = ('--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}', '-p', 'sync_period_s:=0.005',
+    start_drives(spawn, bus, (0.83, 0.84, 0.85))
+    args = ('--ros-args', '-p', f'interface:={bus.interface}', '-p', f'channel:={bus.channel}', '-p', 'sync_period_s:=0.005',
             '-p', 'auto_enable:=true', '-p', 'max_rate:=0.05', '-p', 'heartbeat_timeout_s:=1.0')
     first = spawn(script('sam-winch-driver'), *args, name='sam-winch-driver')
     first.wait_for_output('drives enabled', 60)
@@ -161,7 +206,7 @@ def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_
         spin_until(ex, lambda: status and status[-1].enabled and joints, 20, message='enabled status over ROS')
         before = list(joints[-1].position)
 
-        monitor = can.Bus(interface='remote', channel=url)
+        monitor = bus.open()
         first.send_signal(signal.SIGKILL)
         first.proc.wait(10)
         wait_for_emcy(monitor, 0x8130, {1, 2, 3}, 10)
@@ -199,21 +244,19 @@ def test_a_driver_restarted_after_kill_9_resets_the_heartbeat_fault_and_enables_
     assert second.stop() == 0, second.output()
 
 
-def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_context: Any) -> None:
+def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_context: Any, bus: Bus) -> None:
     """SIGSTOP of the drives' process for longer than the heartbeat timeout: the driver reports the
     lost heartbeats and quick-stops; after SIGCONT it resets and re-enables every drive by itself
     (a communication fault, auto_recover_max), the cables where they were. The same for a stall
     of the driver itself."""
-    import can
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     from sam_msgs.msg import WinchStatus
 
-    _hub, url = start_hub(spawn)
-    drives = start_drives(spawn, url, (0.83, 0.84, 0.85))
-    driver = start_enabled_driver(spawn, url)
+    drives = start_drives(spawn, bus, (0.83, 0.84, 0.85))
+    driver = start_enabled_driver(spawn, bus)
     node = Node('stall_test', namespace='/sam', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
@@ -238,7 +281,7 @@ def test_a_stall_of_the_drives_process_is_recovered_by_itself(spawn: Any, ros_co
 
         # the driver's own stall: the drives fault on its missing heartbeat (0x8130, seen on the
         # hub) and it resets them and re-enables by itself once it runs again
-        monitor = can.Bus(interface='remote', channel=url)
+        monitor = bus.open()
         try:
             driver.send_signal(signal.SIGSTOP)
             stalled = True
@@ -284,8 +327,8 @@ def test_a_dead_hub_is_named_as_the_bus_and_logged_throttled(spawn: Any, ros_con
 
     hub, url = start_hub(spawn)
     port = url.rstrip('/').rsplit(':', 1)[1]
-    start_drives(spawn, url, (0.83, 0.84, 0.85))
-    driver = start_enabled_driver(spawn, url)
+    start_drives(spawn, Bus('remote', url), (0.83, 0.84, 0.85))
+    driver = start_enabled_driver(spawn, Bus('remote', url))
     node = Node('bus_test', namespace='/sam', context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
@@ -363,11 +406,10 @@ def test_cpu_affinity_and_wake_up_latency_are_applied_and_released(spawn: Any) -
         writable = os.access(CpuLatencyRequest.PATH, os.W_OK)
     except OSError:
         before, writable = None, False
-    _hub, url = start_hub(spawn)
-    start_drives(spawn, url, (0.83, 0.83, 0.83))
-    driver = spawn(script('sam-winch-driver'), '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
-                   '-p', 'sync_period_s:=0.005', '-p', f'cpu_affinity:=[{cpu}]', '-p', 'cpu_dma_latency_us:=0',
-                   '-p', 'heartbeat_timeout_s:=1.0', name='sam-winch-driver')
+    bus = Bus('udp_multicast', f'239.74.163.2:{free_udp_port()}')
+    start_drives(spawn, bus, (0.83, 0.83, 0.83))
+    driver = spawn(script('sam-winch-driver'), *driver_args(bus, '-p', f'cpu_affinity:=[{cpu}]',
+                                                            '-p', 'cpu_dma_latency_us:=0'), name='sam-winch-driver')
     driver.wait_for_output('drives booted', 60)
     assert f'on CPU [{cpu}]' in driver.output()
     masks = process_affinity(driver.proc.pid)
