@@ -1,14 +1,15 @@
 """The simulation-time graph's speed and CPU (docs/design.md §13 ``sim_time_loop_*``).
 
-Starts the graph as ``make demo`` does on simulation time (``sam-can-hub``, ``sam-sim`` in lockstep with
-the emulated drives on the hub, ``sam-winch-driver``, ``sam-admittance`` and ``sam-wbc`` on
-``use_sim_time``; ``sam_bringup.graph``, 500 Hz, normally scheduled), without the recorder, and holds
-the arm still for a measurement window of wall time.
+Starts the graph as ``make demo`` does on simulation time (``sam-sim`` in lockstep with the
+emulated drives on a ``udp_multicast`` CAN bus, ``sam-winch-driver``, ``sam-admittance``,
+``sam-wbc`` and ``sam-state-publisher`` on ``use_sim_time``; ``sam_bringup.graph``, 500 Hz,
+normally scheduled), without the recorder, and holds the arm still for a measurement window of
+wall time.
 
 - ``sim_time_loop_rtf``: simulated time over wall time in the window (sam-sim's ground truth).
   The goal is the speed at which ``make demo`` (about 125 s of simulated time in its three
   runs) finishes in about five minutes.
-- ``sim_time_loop_cpu_pct``: the CPU time of the five loop processes together over the window,
+- ``sim_time_loop_cpu_pct``: the CPU time of those five processes together over the window,
   % of one core; per process in ``per_process``.
 """
 

@@ -1,18 +1,19 @@
 """The fault campaign on the running graph: a bad message, a burst, a second writer, a crash, a
 stall or a dead bus must never throw the platform.
 
-The real-time graph as the README starts it (sam-can-hub, sam-sim with the emulated EPOS4 drives,
-sam-winch-driver, sam-admittance, sam-wbc; separate processes), at 250 Hz and normally scheduled,
-holding the arm at its start pose. Each case injects one fault from this process and asserts the
-safe outcome with numbers from the simulator's ground truth (``sim/ground_truth``): the platform's
-tilt, the EE's displacement from where it was, the cables' motion. The bounds are the motion a
-held loop shows by itself under the same conditions (a few tenths of a millimetre and hundredths
-of a degree) plus a margin, far below the tenths of a degree and centimetres a platform thrown by
-one of these faults shows.
+The real-time graph as the README starts it (sam-sim with the emulated EPOS4 drives on a
+udp_multicast CAN bus, sam-winch-driver, sam-admittance, sam-wbc; separate processes), at 250 Hz
+and normally scheduled, holding the arm at its start pose. Each case injects one fault from this
+process and asserts the safe outcome with numbers from the simulator's ground truth
+(``sim/ground_truth``): the platform's tilt, the EE's displacement from where it was, the cables'
+motion. The bounds are the motion a held loop shows by itself under the same conditions (a few
+tenths of a millimetre and hundredths of a degree) plus a margin, far below the tenths of a
+degree and centimetres a platform thrown by one of these faults shows.
 
 The cases here leave the graph as they found it and share one graph (module fixture); a crash, a
-restart, a stall or a dead bus gets a graph of its own (``test_fault_recovery.py``: one ROS domain
-holds one graph at a time, so those are in another module, after this one's graph has ended).
+restart, a stall or a dead bus (on ``sam-can-hub``, a bus a process can kill) gets a graph of its
+own (``test_fault_recovery.py``: one ROS domain holds one graph at a time, so those are in another
+module, after this one's graph has ended).
 """
 
 from __future__ import annotations

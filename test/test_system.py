@@ -2,10 +2,11 @@
 
 The simulation-time graph (`make demo`'s default) has its own tests in ``test_sim_time_graph.py``.
 
-Each test starts the real entry points (``sam-can-hub``, ``sam-sim`` with the emulated EPOS4 drives
-on the hub's bus, ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-trajectory``,
-``sam-record``) through ``sam_bringup.graph`` at the default control rate (500 Hz), observes the
-graph over ROS from this process, and ends every process it started by its PID.
+Each test starts the real entry points (``sam-sim`` with the emulated EPOS4 drives on a
+``udp_multicast`` CAN bus of the graph's own, ``sam-winch-driver``, ``sam-admittance``,
+``sam-wbc``, ``sam-trajectory``, ``sam-record``) through ``sam_bringup.graph`` at the default
+control rate (500 Hz), observes the graph over ROS from this process, and ends every process it
+started by its PID.
 
 Bounds and why:
 - the EE runs experiment 1's lateral path (``sam-trajectory``, a closed path: out and back), then
@@ -195,9 +196,11 @@ def test_killing_the_driver_holds_and_a_restart_recovers(tmp_path: Path, monitor
             time.sleep(0.05)
         assert max_move < 0.05, f'reference moved {max_move} m without a driver'
         assert 'hold' in procs['admittance'].output().lower() or 'winch' in procs['admittance'].output().lower()
-        # restart the driver on the same bus: drives recover and the loop closes again
-        url = next(a for a in procs['sim'].argv if a.startswith('can_channel:=')).split(':=', 1)[1]
-        drv = g.start('sam-winch-driver', '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
+        # restart the driver on the same bus (the sim's interface and channel): drives recover and
+        # the loop closes again
+        iface, url = (next(a for a in procs['sim'].argv if a.startswith(f'{k}:=')).split(':=', 1)[1]
+                      for k in ('can_interface', 'can_channel'))
+        drv = g.start('sam-winch-driver', '--ros-args', '-p', f'interface:={iface}', '-p', f'channel:={url}',
                       '-p', 'sync_period_s:=0.002', '-p', 'auto_enable:=true', '-p', 'heartbeat_timeout_s:=1.0',
                       name='sam-winch-driver-2')
 

@@ -1,11 +1,12 @@
 """Two SAMs in one ROS domain, without cross-talk: everything of a robot is under its namespace.
 
-Two simulation-time graphs (the lockstep ``make demo`` runs: hub, sim, driver, admittance, wbc,
+Two simulation-time graphs (the lockstep ``make demo`` runs: sim, driver, admittance, wbc,
 state publisher, recorder, plus a trajectory and a teleop each), one under ``/sam``, one under
-``/sam2``, each with its own CAN hub, run the same short experiment at the same time in this
-test's ROS domain. ROS has one ``/clock`` per domain and each graph has a simulator of its own, so
-the second graph follows ``/sam2/clock`` (``-r /clock:=/sam2/clock`` on every one of its
-processes, :class:`sam_bringup.graph.Graph` ``clock_topic``). What must hold:
+``/sam2``, each on a CAN bus of its own (``udp_multicast``, a UDP port per graph), run the same
+short experiment at the same time in this test's ROS domain. ROS has one ``/clock`` per domain
+and each graph has a simulator of its own, so the second graph follows ``/sam2/clock``
+(``-r /clock:=/sam2/clock`` on every one of its processes, :class:`sam_bringup.graph.Graph`
+``clock_topic``). What must hold:
 
 - each robot's ``tf``, ``tf_static``, ``robot_description`` and ``wbc/robot_description`` have
   one publisher, that robot's; nothing publishes the global ``/robot_description``; each clock

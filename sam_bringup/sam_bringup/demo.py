@@ -1,9 +1,9 @@
 """``sam-demo`` (``make demo``): the paper's experiments on the simulator, every node a separate process.
 
-Three runs, each a fresh graph of ``sam-can-hub``, ``sam-sim`` (with the three emulated EPOS4 drives
-on the hub's CAN bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-state-publisher``
-(on simulation time: ``/sam/tf``, ``/sam/tf_static``, ``/sam/robot_description`` in the bags) and
-``sam-record``:
+Three runs, each a fresh graph of ``sam-sim`` (with the three emulated EPOS4 drives on a CAN bus
+of the run's own, python-can's ``udp_multicast``), ``sam-winch-driver``, ``sam-admittance``,
+``sam-wbc``, ``sam-state-publisher`` (on simulation time: ``/sam/tf``, ``/sam/tf_static``,
+``/sam/robot_description`` in the bags) and ``sam-record``:
 
 1. experiment 1, winches on: ``sam-trajectory`` shifts the arm's weight sideways and back;
 2. experiment 1, winches off: the same with the cable lengths frozen (admittance off, COM task off);

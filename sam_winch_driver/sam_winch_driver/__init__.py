@@ -1,9 +1,11 @@
-"""CANopen master (CiA 301/402) for SAM's three EPOS4 winch drives, and a loopback CAN hub.
+"""CANopen master (CiA 301/402) for SAM's three EPOS4 winch drives, and a websocket CAN hub.
 
 The core (no rclpy): :class:`~sam_winch_driver.driver.WinchDriver` with
 :class:`~sam_winch_driver.config.DriverConfig`; errors derive from
 :class:`~sam_winch_driver.errors.WinchError`. The ROS node is :mod:`sam_winch_driver.node`
-(``sam-winch-driver``), the hub :mod:`sam_winch_driver.can_hub` (``sam-can-hub``).
+(``sam-winch-driver``), the hub :mod:`sam_winch_driver.can_hub` (``sam-can-hub``: one way to
+share the bus between processes on one host; python-can's ``udp_multicast`` is the other, with
+no broker process, and the graph runner's default).
 """
 
 from .busload import BusLoad, frame_bits

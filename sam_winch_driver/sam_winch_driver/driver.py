@@ -92,7 +92,7 @@ class WinchDriver(SyncCycle, Reception, Supervision, DriveSetup, Commands):
 
     Args:
         config: master settings (validated here).
-        bus: an open python-can bus (SocketCAN, virtual, remote); not shut down by ``stop()``
+        bus: an open python-can bus (SocketCAN, udp_multicast, remote, virtual); not shut down by ``stop()``
             unless ``own_bus``.
         rigging: cable length <-> increments conversion (default: from sam.yaml).
         clock: monotonic clock [s] (injectable for tests).
