@@ -32,12 +32,14 @@ def pause(seconds: float) -> None:
 
 
 @pytest.fixture
-def graph(tmp_path) -> Iterator[tuple[Graph, dict, Monitor]]:
-    """A held graph of its own (for a crash, a restart, a stall or a dead bus)."""
+def graph(tmp_path, request) -> Iterator[tuple[Graph, dict, Monitor]]:
+    """A held graph of its own (for a crash, a restart, a stall or a dead bus); a test's indirect
+    parameter adds RunConfig fields (e.g. the CAN transport)."""
     monitor = Monitor(fast_topics=True)
     try:
         with Graph(tmp_path / 'logs', say=lambda m: None) as g:
-            procs = start_closed_loop(g, RunConfig('fault', **CAMPAIGN), None, monitor, timeout=300)
+            run = RunConfig('fault', **CAMPAIGN, **getattr(request, 'param', {}))
+            procs = start_closed_loop(g, run, None, monitor, timeout=300)
             settle(monitor)
             yield g, procs, monitor
     finally:
@@ -127,8 +129,9 @@ def test_a_controller_restarted_during_a_trajectory_ramps_to_the_target_instead_
     assert ex.tilt_deg < 0.3, ex
 
 
+@pytest.mark.parametrize('graph', [{'can_transport': 'hub'}], indirect=True)
 def test_a_dead_can_bus_is_named_as_the_bus_and_logged_in_a_few_lines(graph) -> None:
-    """kill -9 of sam-can-hub: winch/status names the bus (not three lost heartbeats), the driver
+    """The CAN bus a process can kill: kill -9 of sam-can-hub: winch/status names the bus (not three lost heartbeats), the driver
     and the simulator log it in a few lines without a traceback, and the platform stays level (the
     drives stop by themselves)."""
     _g, procs, monitor = graph

@@ -2,9 +2,10 @@
 
 Used by ``sam-demo`` (:mod:`sam_bringup.demo`), the system tests (``test/test_system.py``,
 ``test/test_sim_time_graph.py``), the benchmarks, and ``sam-graph`` (:func:`main`), which starts
-the loop and keeps it running until Ctrl-C. A :class:`Graph` starts ``sam-can-hub``, ``sam-sim`` (hosting the three emulated EPOS4 drives on the
-hub's bus), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``, ``sam-state-publisher`` (on
-simulation time) and ``sam-record`` as entry-point subprocesses, waits on conditions observed over
+the loop and keeps it running until Ctrl-C. A :class:`Graph` starts ``sam-sim`` (hosting the three
+emulated EPOS4 drives on a CAN bus between processes: python-can's ``udp_multicast`` on a port of
+the graph's own, or ``sam-can-hub``), ``sam-winch-driver``, ``sam-admittance``, ``sam-wbc``,
+``sam-state-publisher`` (on simulation time) and ``sam-record`` as entry-point subprocesses, waits on conditions observed over
 ROS (a :class:`Monitor` node in this process), and ends every process it started by its PID, in
 reverse order, with SIGINT first.
 
@@ -29,13 +30,19 @@ from pathlib import Path
 from typing import Any, Self
 
 from sam_bringup.monitor import CLOCK_TOPIC, DEFAULT_NAMESPACE, Monitor
+from sam_node.can_bus import DEFAULT_UDP_GROUP as UDP_GROUP
 from sam_node.testing import EntryPointProcess, wait_for
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port of 127.0.0.1 free at this moment (TCP, or UDP with ``socket.SOCK_DGRAM``)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(('127.0.0.1', 0))
         return int(s.getsockname()[1])
+
+
+#: the CAN transports a graph's driver and emulated drives can share (RunConfig.can_transport)
+CAN_TRANSPORTS = ('udp_multicast', 'hub')
 
 
 def ros_params(params: dict[str, Any]) -> list[str]:
@@ -96,6 +103,11 @@ class RunConfig:
     #: sam-winch-driver's ``cpu_dma_latency_us`` (held machine-wide while it runs: idle CPUs
     #: poll instead of halting); -1 = no request
     cpu_latency_us: int = 0
+    #: the CAN bus between sam-winch-driver and sam-sim's emulated drives: 'udp_multicast'
+    #: (python-can's, no broker; a multicast group and a UDP port of this graph's own) or 'hub'
+    #: (sam-can-hub, python-can-remote's websocket server, one more process every frame passes
+    #: through). docs/performance.md measures both (ros_loop_cpu_pct, ros_loop_cpu_pct_hub).
+    can_transport: str = 'udp_multicast'
     #: start sam-state-publisher (tf, tf_static, robot_description under the namespace, in the bag
     #: too): None = on simulation time (a viewer there costs wall time only: its subscriptions are
     #: best effort and the loop never waits for it), not on real time, where every process of a
@@ -212,7 +224,8 @@ class Graph:
 def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monitor: Monitor,
                       timeout: float = 90.0,
                       ready: Sequence[tuple[EntryPointProcess, str]] = ()) -> dict[str, EntryPointProcess]:
-    """Start hub, sim, driver, admittance, wbc (and the recorder); return when the loop is closed.
+    """Start sim, driver, admittance, wbc (the hub with ``can_transport='hub'``, and the recorder);
+    return when the loop is closed.
 
     ``ready``: processes started before (e.g. sam-trajectory on simulation time) with the regex of
     their output that says they are up; the simulation starts only once each printed it, and they
@@ -241,7 +254,16 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
     p: dict[str, EntryPointProcess] = {}
     url = ''
     driver_cpus = run.resolved_driver_cpus()
-    if not ideal:
+    if run.can_transport not in CAN_TRANSPORTS:
+        msg = f'can_transport {run.can_transport!r}: one of {", ".join(CAN_TRANSPORTS)}'
+        raise ValueError(msg)
+    can_interface = 'udp_multicast' if run.can_transport == 'udp_multicast' else 'remote'
+    if ideal:
+        pass
+    elif run.can_transport == 'udp_multicast':
+        # a port of this graph's own: every graph on the host is a bus of its own
+        url = f'{UDP_GROUP}:{free_port(socket.SOCK_DGRAM)}'
+    else:
         port = free_port()
         url = f'ws://127.0.0.1:{port}/'
         p['hub'] = graph.start('sam-can-hub', '--port', str(port), '--realtime-priority', str(prio), name='sam-can-hub',
@@ -267,7 +289,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         # the run from its first step, in every run (it discovers topics on a timer)
         sim['start_paused'] = True
     if not ideal:
-        sim.update(can_interface='remote', can_channel=url)
+        sim.update(can_interface=can_interface, can_channel=url)
     sim.update(run.sim)
 
     def wait_ready() -> None:
@@ -278,7 +300,7 @@ def start_closed_loop(graph: Graph, run: RunConfig, bag_dir: Path | None, monito
         wait_ready()  # the simulation starts as soon as the loop answers
     p['sim'] = graph.start('sam-sim', '--ros-args', *ros_params(sim), name='sam-sim')
     if not ideal:
-        drv = {'interface': 'remote', 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
+        drv = {'interface': can_interface, 'channel': url, 'sync_period_s': 1.0 / run.can_rate_hz, 'auto_enable': True,
                'heartbeat_timeout_s': 1.0, 'realtime_priority': prio,
                'process_realtime_priority': prio, **sim_time}
         if not run.sim_time:  # the real-time host knobs
@@ -353,8 +375,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``sam-graph``: the closed loop as separate processes, on this terminal, until Ctrl-C."""
     ap = argparse.ArgumentParser(
         prog='sam-graph',
-        description='Start the closed loop as separate processes (sam-can-hub, sam-sim with the emulated EPOS4 '
-                    'drives, sam-winch-driver, sam-admittance, sam-wbc, and sam-record with --record) and keep it '
+        description='Start the closed loop as separate processes (sam-sim with the emulated EPOS4 '
+                    'drives on a CAN bus between processes, sam-winch-driver, sam-admittance, sam-wbc, and sam-record with --record) and keep it '
                     'running until Ctrl-C or --duration. EE targets come from another terminal: sam-trajectory '
                     'or sam-teleop (with -p use_sim_time:=true on simulation time). The processes use this '
                     "shell's ROS_DOMAIN_ID. A second robot in the same ROS domain: --namespace /sam2 --clock-topic "
@@ -365,6 +387,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--winches-off', action='store_true',
                     help='cable lengths frozen (admittance holds, COM task off), as in the comparison experiment')
     ap.add_argument('--rate', type=float, default=500.0, help='control and CAN rate [Hz] (default 500)')
+    ap.add_argument('--can-transport', choices=CAN_TRANSPORTS, default='udp_multicast',
+                    help="the CAN bus between sam-winch-driver and the emulated drives: python-can's udp_multicast "
+                         '(default; no broker) or hub (sam-can-hub, a websocket server)')
     ap.add_argument('--record', type=Path, metavar='BAG',
                     help='record every topic under the namespace to this bag directory')
     ap.add_argument('--namespace', default=DEFAULT_NAMESPACE,
@@ -387,7 +412,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f'{opt} {name!r}: an absolute ROS name such as /sam2 is needed')
     run = RunConfig('graph', winches_enabled=not args.winches_off, sim_time=not args.real_time,
                     control_rate_hz=args.rate, can_rate_hz=args.rate, record=args.record is not None,
-                    realtime_priority=0 if args.normal_scheduling else None)
+                    realtime_priority=0 if args.normal_scheduling else None, can_transport=args.can_transport)
     # SIGTERM ends the graph as Ctrl-C does: every process by its PID, in reverse order
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     monitor = Monitor(args.namespace)

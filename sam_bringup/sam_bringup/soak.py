@@ -1,14 +1,14 @@
-"""Soak run of the CAN path in separate processes: ``sam-can-hub`` + ``sam-sim`` + ``sam-winch-driver``.
+"""Soak run of the CAN path in separate processes: ``sam-sim`` + ``sam-winch-driver`` on a CAN bus between them.
 
-``sam-soak --seconds 60 --rate 500`` starts the three processes as the product's
-graph does (the sim hosting the emulated EPOS4 drives on the hub's bus, the real driver with
-``auto_enable``), streams ``/sam/winch/command`` for a platform oscillating at the admittance's
+``sam-soak --seconds 60 --rate 500`` starts the processes as the product's graph does (the sim
+hosting the emulated EPOS4 drives on python-can's ``udp_multicast``, on a port of the soak's own,
+or through ``sam-can-hub`` with ``--can-transport hub``; the real driver with ``auto_enable``), streams ``/sam/winch/command`` for a platform oscillating at the admittance's
 speed limit (0.25 m/s peak, lengths + rate feed-forward through ``Rigging.ik``), and reports:
 drive faults (``winch/status``), the sim's real-time overruns, re-anchors and dropped CAN
 set-points (its ``/diagnostics``), the rate of ``winch/joint_states``, the cable tracking error,
 and the CPU of each process (from ``/proc``) with the sim's CPU per physics step.
 
-The same observer (:class:`SoakProbe`) is used by the hub tests in ``sam_bringup/test/test_soak.py``.
+The same observer (:class:`SoakProbe`) is used by the tests in ``sam_bringup/test/test_soak.py``.
 It runs in a private ROS domain (``sam_node.testing.claim_ros_domain``).
 """
 
@@ -18,6 +18,7 @@ import argparse
 import math
 import os
 import signal
+import socket
 import sys
 import tempfile
 import time
@@ -31,6 +32,8 @@ import numpy as np
 from sam_description import Rigging, SamConfig, load_config
 from sam_node.realtime import process_cpu_s
 from sam_node.cli import plain_text
+
+from sam_bringup.graph import CAN_TRANSPORTS, UDP_GROUP, free_port
 
 #: Peak platform speed of the commanded oscillation [m/s] (sam_admittance's max_speed).
 PEAK_SPEED = 0.25
@@ -198,8 +201,10 @@ class SoakProbe:
 
 def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: Any,
         sim_args: tuple[str, ...] = (), heartbeat_timeout_s: float = 0.35,
-        stalls: tuple[tuple[float, float], ...] = (), peak_speed: float = PEAK_SPEED) -> SoakResult:
-    """Start hub, sim and driver, command the oscillation for ``seconds``, return what was measured.
+        stalls: tuple[tuple[float, float], ...] = (), peak_speed: float = PEAK_SPEED,
+        can_transport: str = 'udp_multicast') -> SoakResult:
+    """Start sim and driver (and the hub with ``can_transport='hub'``), command the oscillation for
+    ``seconds``, return what was measured.
 
     ``stalls``: (at [s] into the window, for [s]) pairs: the sim process is stopped (SIGSTOP)
     that long, as a scheduling hiccup of a loaded machine would (all its threads at once).
@@ -212,21 +217,30 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
     ctx = context
     probe = None
     try:
-        hub = start('sam-can-hub', '--port', '0', name='sam-can-hub')
-        url = hub.wait_for_output(r'CAN hub on (ws://\S+/)', 30.0)[1]
-        sim = start('sam-sim', '--ros-args', '-p', 'can_interface:=remote', '-p', f'can_channel:={url}',
+        procs = []
+        if can_transport == 'hub':
+            hub = start('sam-can-hub', '--port', '0', name='sam-can-hub')
+            procs.append(hub)
+            iface, url = 'remote', hub.wait_for_output(r'CAN hub on (ws://\S+/)', 30.0)[1]
+        elif can_transport == 'udp_multicast':
+            iface, url = 'udp_multicast', f'{UDP_GROUP}:{free_port(socket.SOCK_DGRAM)}'
+        else:
+            msg = f'can_transport {can_transport!r}: one of {", ".join(CAN_TRANSPORTS)}'
+            raise ValueError(msg)
+        sim = start('sam-sim', '--ros-args', '-p', f'can_interface:={iface}', '-p', f'can_channel:={url}',
                     '-p', f'rate_hz:={rate_hz}', *sim_args, name='sam-sim')
         sim.wait_for_output('sam-sim running', 60.0)
-        drv = start('sam-winch-driver', '--ros-args', '-p', 'interface:=remote', '-p', f'channel:={url}',
+        drv = start('sam-winch-driver', '--ros-args', '-p', f'interface:={iface}', '-p', f'channel:={url}',
                     '-p', 'auto_enable:=true', '-p', f'sync_period_s:={1.0 / rate_hz}',
                     '-p', f'heartbeat_timeout_s:={heartbeat_timeout_s}', name='sam-winch-driver')
         drv.wait_for_output('drives enabled', 60.0)
+        procs += [sim, drv]
         probe = SoakProbe(ctx, peak_speed=peak_speed)
         probe.spin_until(lambda: probe.last_lengths is not None and probe.sim_diag and probe.master_diag, 30.0,
                          'joint states and diagnostics')
         probe.start_motion()
         probe.spin_until(lambda: time.monotonic() - probe.t0 > 2.0, 10.0, 'ramp-in')
-        cpu0 = {p.name: process_cpu_s(p.pid) for p in (hub, sim, drv)}
+        cpu0 = {p.name: process_cpu_s(p.pid) for p in procs}
         m0 = dict(probe.master_diag)
         js0, t0 = probe.joint_states, time.monotonic()
         steps0 = float(probe.sim_diag.get('sim_time_s', 'nan')) * rate_hz
@@ -249,7 +263,7 @@ def run(seconds: float, rate_hz: float, *, start: Callable[..., Any], context: A
                          length_span_m=probe.l_max - probe.l_min)
         res.sync_cycles = int(probe.master_diag['cycles']) - int(m0['cycles'])
         res.sync_late = int(probe.master_diag['late_cycles']) - int(m0['late_cycles'])
-        res.cpu_percent = {p.name: 100.0 * (process_cpu_s(p.pid) - cpu0[p.name]) / wall for p in (hub, sim, drv)}
+        res.cpu_percent = {p.name: 100.0 * (process_cpu_s(p.pid) - cpu0[p.name]) / wall for p in procs}
         steps = float(res.sim.get('sim_time_s', 'nan')) * rate_hz - steps0
         res.sim_cpu_per_step_us = 1e6 * res.cpu_percent['sam-sim'] / 100.0 * wall / steps if steps > 0 else math.nan
         res.sim_log = [ln for ln in sim.output().splitlines() if 'emulated drive' in ln or 'overrun' in ln][-12:]
@@ -266,6 +280,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--seconds', type=float, default=60.0, help='measured window [s] (default 60)')
     ap.add_argument('--rate', type=float, default=500.0, help='sim step rate = SYNC rate [Hz] (default 500)')
     ap.add_argument('--sim-arg', action='append', default=[], help='extra -p NAME:=VALUE for sam-sim')
+    ap.add_argument('--can-transport', choices=CAN_TRANSPORTS, default='udp_multicast',
+                    help="the CAN bus between the driver and the emulated drives: python-can's udp_multicast "
+                         '(default) or hub (sam-can-hub)')
     ap.add_argument('--stall', action='append', default=[], metavar='AT:FOR',
                     help='stop the sim process (SIGSTOP) FOR seconds at AT seconds into the window')
     a = ap.parse_args(argv)
@@ -288,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             stalls = tuple(tuple(float(x) for x in st.split(':')) for st in a.stall)
             res = run(a.seconds, a.rate, start=start, context=ctx, sim_args=tuple(sim_args),
-                      stalls=stalls)  # type: ignore[arg-type]
+                      stalls=stalls, can_transport=a.can_transport)  # type: ignore[arg-type]
         finally:
             for p in reversed(procs):
                 p.stop()

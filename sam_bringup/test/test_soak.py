@@ -1,6 +1,6 @@
-"""The CAN path in separate processes: sam-can-hub + sam-sim (hosting the emulated EPOS4 drives) +
-the real sam-winch-driver, commanded over ROS; the soak (:mod:`sam_bringup.soak`) under motion and
-under stalls of the sim process."""
+"""The CAN path in separate processes: sam-sim (hosting the emulated EPOS4 drives) + the real
+sam-winch-driver, commanded over ROS, through sam-can-hub and on udp_multicast; the soak
+(:mod:`sam_bringup.soak`, udp_multicast) under motion and under stalls of the sim process."""
 
 from __future__ import annotations
 
@@ -73,8 +73,8 @@ def test_sim_hosts_the_drives_for_a_driver_in_another_process(spawn, ros_context
 
 @pytest.mark.system
 @pytest.mark.timeout(300)
-def test_hub_path_at_500_hz_commanded_motion_without_faults(spawn, ros_context) -> None:
-    """sam-can-hub + sam-sim + the real sam-winch-driver at 500 Hz (the product's graph), 15 s of
+def test_can_path_at_500_hz_commanded_motion_without_faults(spawn, ros_context) -> None:
+    """sam-sim + the real sam-winch-driver at 500 Hz on udp_multicast (the product's graph), 15 s of
     commanded motion at the gap-tolerant speed (``soak.gap_tolerant_peak_speed``: at the full
     0.23 m/s of cable a driver process starved for ~15 ms is a genuine following error;
     ``sam-soak`` runs full speed): no drive fault, winch joint states at the driver's
@@ -96,7 +96,7 @@ def test_hub_path_at_500_hz_commanded_motion_without_faults(spawn, ros_context) 
 
 @pytest.mark.system
 @pytest.mark.timeout(300)
-def test_hub_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> None:
+def test_can_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> None:
     """The artefact this design removes: the sim process stopped (SIGSTOP) while the cables move.
     Short stalls (0.1 and 0.2 s, 2-4x the 2000-increment following-error window's worth of
     motion) are caught up by replaying the queued set-points; a 0.5 s stall (> max_catch_up_s)
@@ -105,10 +105,10 @@ def test_hub_path_rides_out_stalls_of_the_sim_process(spawn, ros_context) -> Non
 
     The cables move at 80 % of the one speed at which a drive survives *any* gap in the master's
     SYNCs (sqrt(2 a W): a motor on the reference stops within the window W when the set-points
-    stop): on a loaded machine the driver and hub processes are starved too, for tens of ms,
+    stop): on a loaded machine the driver process is starved too, for tens of ms,
     and at the full 0.23 m/s that alone is a genuine following error — a fault
     of the driver's process, not the sim stall this test is about. Full speed is
-    test_hub_path_at_500_hz_commanded_motion_without_faults.
+    test_can_path_at_500_hz_commanded_motion_without_faults.
     """
     start = _start(spawn)
     w = CFG.winch
