@@ -2,11 +2,15 @@
 
 :func:`commission` opens a canopen network on a python-can bus (no ROS), listens to the bus and
 scans it (an SDO read of 0x1000 to every node id), then checks each drive the driver expects
-(``DriverConfig.node_ids``) and reports every other node that answers:
+(``DriverConfig.node_ids``) and reports every other node that answers. An expected node that does
+not answer is named with what to check: absent or unpowered, on another node id (the unexpected
+ids that answer), or at another bit rate (such a node never answers; on a real bus it makes
+error frames, which the report counts where the interface delivers them, as SocketCAN does):
 
-- identity 0x1018, device type 0x1000 (CiA 402), device name and versions (0x1008 / 0x1009 /
-  0x100A where the drive has them; the revision number 0x1018:03, whose upper 16 bits the
-  EPOS4 uses for its firmware version), supported modes 0x6502 (CSP needed);
+- identity 0x1018, device type 0x1000 (CiA 402), device name 0x1008, the firmware version (the
+  revision number 0x1018:03, whose upper 16 bits the EPOS4 uses for it), the hardware and
+  software versions 0x1009 / 0x100A where the drive has them (the report names the ones it
+  lacks: the EPOS4's published object list has neither), supported modes 0x6502 (CSP needed);
 - every object the driver relies on (:func:`.commission_expect.relied_on_objects`): present,
   readable, the expected size (the data type's; SDO shows sizes, not signedness); the settings
   the driver writes are written back with the value read (a no-op on the drive, nothing is
@@ -52,10 +56,13 @@ from .commission_expect import (
     ABORT_NO_SUBINDEX,
     ABORT_NOT_IN_OD,
     ABORT_READ_ONLY,
+    CAN_BIT_RATE,
+    CAN_BIT_RATE_CODES,
     DEVICE_NAME,
     HARDWARE_VERSION,
     IDENTITY,
     MAXON_VENDOR_ID,
+    NODE_ID_OBJECT,
     SAVE_SIGNATURE,
     SOFTWARE_VERSION,
     STORE_PARAMETERS,
@@ -78,6 +85,10 @@ logger = logging.getLogger(__name__)
 ERROR, WARNING, INFO = 'error', 'warning', 'info'
 #: 0x6502 bit of each mode (CiA 402: bit n - 1 for mode n) and its short name
 MODE_NAMES = {1: 'PP', 2: 'VL', 3: 'PV', 4: 'TQ', 6: 'HM', 7: 'IP', 8: 'CSP', 9: 'CSV', 10: 'CST'}
+#: The classes of a SocketCAN error frame (its CAN id bits, linux/can/error.h), as the report names them
+ERROR_FRAME_CLASSES = {0x001: 'TX timeout', 0x002: 'lost arbitration', 0x004: 'controller problem',
+                       0x008: 'protocol violation', 0x010: 'transceiver status', 0x020: 'no acknowledgement',
+                       0x040: 'bus off', 0x080: 'bus error', 0x100: 'controller restarted'}
 
 
 class CommissionError(WinchError):
@@ -141,8 +152,9 @@ class DriveReport:
     firmware_version: str = ''  #: from the revision number's upper 16 bits
     device_type: int | None = None
     device_name: str = ''
-    hardware_version: str = ''
-    software_version: str = ''
+    hardware_version: str = ''  #: 0x1009, '' when the drive lacks it (versions_missing says why)
+    software_version: str = ''  #: 0x100A, likewise
+    versions_missing: list[str] = field(default_factory=list)  #: '0x1009 hardware version: SDO abort ...'
     supported_modes: int | None = None
     statusword: int | None = None
     state: str = ''
@@ -163,6 +175,8 @@ class CommissionReport:
     expected_node_ids: list[int]
     answering_node_ids: list[int] = field(default_factory=list)
     master_heard: bool = False  #: a heartbeat of DriverConfig.master_node_id was on the bus
+    error_frames: int = 0  #: CAN error frames heard during the scan (SocketCAN delivers them)
+    error_frame_classes: list[str] = field(default_factory=list)  #: e.g. 'bus error', 'no acknowledgement'
     drives: list[DriveReport] = field(default_factory=list)
     findings: list[Finding] = field(default_factory=list)
     wrote: bool = False
@@ -184,14 +198,22 @@ class CommissionReport:
 
 
 class _BusListener(can.Listener):
-    """Heartbeat times per node id (the drives' and a master's) while the report is taken."""
+    """Heartbeat times per node id (the drives' and a master's) and error frames while the report
+    is taken."""
 
     def __init__(self) -> None:
         self.heartbeats: dict[int, list[tuple[float, int]]] = {}
+        self.error_frames = 0
+        self.error_classes = 0  #: the CAN id bits of every error frame heard, or-ed
         self._lock = threading.Lock()
 
     def on_message_received(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+        if msg.is_error_frame:
+            with self._lock:
+                self.error_frames += 1
+                self.error_classes |= msg.arbitration_id
+            return
+        if msg.is_remote_frame or msg.is_extended_id:
             return
         if 0x701 <= msg.arbitration_id <= 0x77F and len(msg.data) >= 1:
             with self._lock:
@@ -370,8 +392,18 @@ def _identify(rep: CommissionReport, d: DriveReport, sdo: _Sdo) -> bool:
     if d.revision is not None:
         d.firmware_version = f'0x{d.revision >> 16:04X}'
     d.device_name = sdo.text(DEVICE_NAME)
-    d.hardware_version = sdo.text(HARDWARE_VERSION)
-    d.software_version = sdo.text(SOFTWARE_VERSION)
+    for index, what in ((HARDWARE_VERSION, 'hardware version'), (SOFTWARE_VERSION, 'software version')):
+        data = sdo.upload(index, 0)
+        if isinstance(data, bytes):
+            text = data.rstrip(b'\0').decode('ascii', 'replace')
+            if index == HARDWARE_VERSION:
+                d.hardware_version = text
+            else:
+                d.software_version = text
+        else:
+            why = ('no SDO answer' if data is None else f'the drive does not have it ({_abort_text(data)})'
+                   if data in (ABORT_NOT_IN_OD, ABORT_NO_SUBINDEX) else _abort_text(data))
+            d.versions_missing.append(f'0x{index:04X} {what}: {why}')
     d.supported_modes = sdo.u32(SUPPORTED_DRIVE_MODES)
     d.statusword = sdo.u32(obj.STATUSWORD)
     d.state = decode_state(d.statusword).label if d.statusword is not None else ''
@@ -487,6 +519,7 @@ def commission(bus: can.BusABC, cfg: DriverConfig, *, interface: str = '', chann
         time.sleep(listen_s)
         listened = time.monotonic() - t0
         master = cfg.master_node_id
+        _error_frames(rep, listener)
         rep.master_heard = bool(listener.of(master))
         rep.answering_node_ids = sorted(set(net.scanner.nodes) - {master})
         if rep.master_heard:
@@ -511,7 +544,7 @@ def commission(bus: can.BusABC, cfg: DriverConfig, *, interface: str = '', chann
         if rep.wrote:  # the report is of the drives as written: checked again, heartbeats heard anew
             t_written = time.monotonic()
             time.sleep(listen_s)
-            rep.findings = [f for f in rep.findings if f.check in ('master', 'write')]
+            rep.findings = [f for f in rep.findings if f.check in ('master', 'write', 'bus errors')]
             drives, rep.drives = rep.drives, []
             _check_ids(rep, cfg)
             for old in drives:
@@ -523,6 +556,21 @@ def commission(bus: can.BusABC, cfg: DriverConfig, *, interface: str = '', chann
     return rep
 
 
+def _error_frames(rep: CommissionReport, listener: _BusListener) -> None:
+    """The error frames heard during the scan, as a finding of the bus."""
+    rep.error_frames = listener.error_frames
+    rep.error_frame_classes = [name for bit, name in ERROR_FRAME_CLASSES.items() if listener.error_classes & bit]
+    if rep.error_frames:
+        _add(rep, WARNING, None, 'bus errors', f'{rep.error_frames} CAN error frame(s) during the scan '
+             f'({", ".join(rep.error_frame_classes) or "unclassified"}): a node at another bit rate, a missing '
+             f'or extra 120 ohm termination or a wiring fault; with SocketCAN, {_link_stats(rep)} shows the '
+             'controller\'s error counters and state', 'none', rep.error_frames)
+
+
+def _link_stats(rep: CommissionReport) -> str:
+    return f'`ip -details -statistics link show {rep.channel if rep.interface == "socketcan" else "can0"}`'
+
+
 def _check_ids(rep: CommissionReport, cfg: DriverConfig) -> None:
     missing = [i for i in cfg.node_ids if i not in rep.answering_node_ids]
     extra = [i for i in rep.answering_node_ids if i not in cfg.node_ids]
@@ -530,10 +578,19 @@ def _check_ids(rep: CommissionReport, cfg: DriverConfig) -> None:
         _add(rep, ERROR, None, 'node id', f'no node answers on {rep.interface} {rep.channel}: check the wiring, '
              f'the 120 ohm termination at both ends, the bit rate ({rep.bitrate} bit/s) and the drives\' power')
         return
+    code = CAN_BIT_RATE_CODES.get(rep.bitrate)
+    bit_rate = f'0x{CAN_BIT_RATE:04X} CAN bit rate' + (f' = {code} for {rep.bitrate} bit/s' if code is not None else '')
+    heard = f'; {rep.error_frames} error frame(s) were heard' if rep.error_frames else ''
     for i in missing:
-        hint = f'; node(s) {", ".join(map(str, extra))} answer instead: a drive on the wrong node id?' if extra else ''
-        _add(rep, ERROR, i, 'node id', f'node {i} ({cfg.names[cfg.node_ids.index(i)]}) does not answer{hint}',
-             'answers', 'silent')
+        other_id = (f'node(s) {", ".join(map(str, extra))} answer instead: a drive on the wrong node id?' if extra
+                    else 'no node id the driver does not expect answers')
+        _add(rep, ERROR, i, 'node id',
+             f'node {i} ({cfg.names[cfg.node_ids.index(i)]}) does not answer. Check: (1) absent or unpowered; '
+             f'(2) on another node id: {other_id} (the EPOS4 Compact\'s DIP switch SW1, or '
+             f'0x{NODE_ID_OBJECT:04X} Node-ID when SW1 is 0); (3) at another bit rate: a drive at another bit rate '
+             f'never answers and makes error frames on a real bus{heard} (with SocketCAN, {_link_stats(rep)} '
+             f'shows bus errors and ERROR-PASSIVE); the EPOS4 keeps its bit rate in {bit_rate} (set with EPOS '
+             'Studio over USB, or by LSS)', 'answers', 'silent')
     for i in extra:
         _add(rep, ERROR if missing else WARNING, i, 'node id',
              f'node {i} answers but the driver expects node ids {list(cfg.node_ids)}', list(cfg.node_ids), i)

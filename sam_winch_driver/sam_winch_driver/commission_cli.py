@@ -5,8 +5,9 @@ identity (0x1018), device type (0x1000), name and versions, supported modes (0x6
 object the driver relies on (present, readable, size, write access of the settings it writes),
 the values the driver writes at start-up, the PDO mapping, the heartbeat (configured and heard),
 the CiA 402 state and the error history (0x1003). It prints a report of what differs from what
-the driver expects: a drive missing or on another node id, a missing object, a wrong mapping, a
-wrong heartbeat, no CSP, a fault.
+the driver expects: a drive missing (with what to check: absent or unpowered, another node id,
+another bit rate), CAN error frames on the bus, a missing object, a wrong mapping, a wrong
+heartbeat, no CSP, a fault.
 
 With --write it applies the driver's configuration (the same writes and PDO mapping as
 sam-winch-driver at start-up) and checks again; with --write --save it also stores it in the
@@ -110,10 +111,15 @@ def _drive_text(d: DriveReport) -> list[str]:
          f'error code {_hex(d.error_code, 4)}'),
         (f'  identity: vendor {_hex(d.vendor_id)}, product {_hex(d.product_code)}, revision {_hex(d.revision)} '
          f'(firmware {d.firmware_version or "-"}), serial {_hex(d.serial)}'),
-        (f'  device type {_hex(d.device_type)}, hardware {d.hardware_version or "-"}, software '
-         f'{d.software_version or "-"}, supported modes {modes}'),
-        f'  heartbeat 0x1017 {hb}{heard}',
+        f'  device type {_hex(d.device_type)}, supported modes {modes}',
     ]
+    lacking = {m.split(' ')[0] for m in d.versions_missing}
+    versions = [f'{key} {what} {value!r}' for key, what, value in (('0x1009', 'hardware version', d.hardware_version),
+                                                                    ('0x100A', 'software version', d.software_version))
+                if key not in lacking] + d.versions_missing
+    lines += [f'  versions: {"; ".join(versions)}' + ('; the firmware version is the revision\'s (above)'
+                                                       if d.versions_missing else ''),
+              f'  heartbeat 0x1017 {hb}{heard}']
     if d.objects:
         bad = [o for o in d.objects if not (o.present and o.size_ok) or o.writable is False]
         probed = sum(o.write_checked for o in d.objects)

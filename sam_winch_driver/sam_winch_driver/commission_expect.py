@@ -23,6 +23,13 @@ SAVE_SIGNATURE = 0x65766173
 IDENTITY = 0x1018
 DEVICE_NAME, HARDWARE_VERSION, SOFTWARE_VERSION = 0x1008, 0x1009, 0x100A
 SUPPORTED_DRIVE_MODES = 0x6502
+#: The EPOS4's own node id and bit rate objects, named in the report's hints (never read: a
+#: drive that answers is on the right id and bit rate). Per the EPOS4 Firmware Specification as
+#: public third-party code transcribes it (not checked on a drive): 0x2000 Node-ID (UNSIGNED8,
+#: 1..127, used when the Compact's DIP switch SW1 sets 0), 0x2001 CAN bit rate (a code).
+NODE_ID_OBJECT, CAN_BIT_RATE = 0x2000, 0x2001
+#: 0x2001's codes by bit rate [bit/s] (9: automatic bit rate detection; 5 and 8 unused).
+CAN_BIT_RATE_CODES = {1_000_000: 0, 800_000: 1, 500_000: 2, 250_000: 3, 125_000: 4, 50_000: 6, 20_000: 7}
 #: maxon motor ag's CiA vendor id (0x1018:01).
 MAXON_VENDOR_ID = 0x000000FB
 #: SDO abort codes the report names (CiA 301 §7.2.4.3.17)

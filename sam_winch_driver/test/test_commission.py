@@ -3,15 +3,18 @@
 The drives run in a wall-clock thread on an in-process virtual bus. Fresh drives differ from the
 driver's configuration in the expected ways only (no error); ``write`` + ``save`` makes them match,
 also after a reset node; drives configured wrongly on purpose have each planted misconfiguration
-flagged (node id, missing object, object size, read-only setting, mapping, heartbeat, device
-type, no CSP, a fault and its error history, a running master). The expected settings are checked
+flagged (node id, a drive at another bit rate, error frames on the bus, missing object, object
+size, read-only setting, mapping, heartbeat, device type, vendor id, no CSP, a fault and its error
+history, a running master). The expected settings are checked
 against what a started driver leaves on the drives, so that the commissioning's list and the
 driver's configuration cannot drift apart.
 """
 
 from __future__ import annotations
 
+import json
 import struct
+import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -20,6 +23,7 @@ import can
 import pytest
 from canopen.objectdictionary import datatypes
 from sam_winch_driver.commission import ERROR, INFO, WARNING, CommissionError, CommissionReport, commission
+from sam_winch_driver.commission_cli import EXIT_DIFFERENCES, main
 from sam_winch_driver.commission_expect import expected_pdos, relied_on_objects
 from sam_winch_driver.drive_setup import drive_settings
 from sam_winch_driver.config import DriverConfig
@@ -79,6 +83,10 @@ def test_fresh_drives_differ_in_configuration_only_and_write_save_makes_them_mat
         d = next(d for d in rep.drives if d.node_id == node_id)
         assert d.answers_sdo and d.vendor_id == 0xFB and d.device_type == 0x00020192 and d.device_name == 'EPOS4'
         assert d.firmware_version == '0x0170' and d.supported_modes == 0xA1 and d.state == 'SWITCH ON DISABLED'
+        # the EPOS4 has no 0x1009 / 0x100A (nor has its emulation): named as tried and absent
+        assert d.hardware_version == d.software_version == ''
+        assert [m.split(': ')[0] for m in d.versions_missing] == ['0x1009 hardware version', '0x100A software version']
+        assert all('the drive does not have it (SDO abort 0x06020000' in m for m in d.versions_missing)
         assert d.nmt_state == 'PRE-OPERATIONAL' or d.nmt_state == 'LOST'  # no heartbeat yet (0x1017 = 0)
         assert len(d.objects) == len(relied_on_objects(node_id)) and all(o.present and o.size_ok for o in d.objects)
         assert all(o.writable for o in d.objects if o.write_checked)
@@ -140,6 +148,68 @@ def test_a_drive_on_the_wrong_node_id_is_flagged() -> None:
     assert 'node 5 answers' in extra
     d5 = next(d for d in rep.drives if d.node_id == 5)
     assert not d5.expected and d5.vendor_id == 0xFB, 'an unexpected node is identified'
+
+
+def test_a_drive_at_another_bit_rate_is_named_with_what_to_check(capsys: pytest.CaptureFixture[str]) -> None:
+    """A drive at another bit rate takes no part in the bus: none of its frames reaches the others
+    and it takes none of theirs (on a real bus their bits destroy each other's frames, which the
+    controllers signal with error frames; a virtual bus carries none). Node 3 off the bus from
+    before the scan is such a drive."""
+    b = Bench()
+    try:
+        b.bank[3].leave_bus()
+        code = main(['--interface', 'virtual', '--channel', b.channel, '--listen-s', str(LISTEN_S), '--json'])
+    finally:
+        b.close()
+    assert code == EXIT_DIFFERENCES
+    report = json.loads(capsys.readouterr().out)
+    assert report['answering_node_ids'] == [1, 2] and report['error_frames'] == 0
+    (missing,) = [f['message'] for f in report['findings'] if f['node_id'] == 3 and f['check'] == 'node id']
+    assert 'node 3 (winch_3) does not answer' in missing
+    for cause in ('absent or unpowered', 'on another node id: no node id the driver does not expect answers',
+                  'DIP switch SW1', '0x2000 Node-ID', 'at another bit rate', 'error frames',
+                  '`ip -details -statistics link show can0`', 'ERROR-PASSIVE',
+                  '0x2001 CAN bit rate = 0 for 1000000 bit/s'):
+        assert cause in missing, cause
+    d3 = next(d for d in report['drives'] if d['node_id'] == 3)
+    assert not d3['answers_sdo']
+    # nodes 1 and 2 are checked as usual; node 3's is the only error
+    assert [(f['node_id'], f['check']) for f in report['findings'] if f['severity'] == 'error'] == [(3, 'node id')]
+
+
+def test_error_frames_on_the_bus_are_reported() -> None:
+    """Error frames as SocketCAN delivers them (bus error, no acknowledgement: what the PC's
+    controller sees when a node at another bit rate corrupts the frames) during the scan."""
+    b = Bench()
+
+    def send_error_frames() -> None:
+        with can.Bus(interface='virtual', channel=b.channel) as bus:
+            for _ in range(5):
+                time.sleep(0.05)
+                bus.send(can.Message(arbitration_id=0x0A0, is_error_frame=True, is_extended_id=False, data=bytes(8)))
+
+    try:
+        b.bank[3].leave_bus()
+        sender = threading.Thread(target=send_error_frames)
+        sender.start()
+        rep = b.check()
+        sender.join()
+    finally:
+        b.close()
+    assert rep.error_frames >= 1 and rep.error_frame_classes == ['no acknowledgement', 'bus error']
+    (errors,) = findings(rep, None, 'bus errors', WARNING)
+    assert 'CAN error frame(s) during the scan (no acknowledgement, bus error)' in errors
+    assert 'another bit rate' in errors and 'termination' in errors
+    (missing,) = findings(rep, 3, 'node id', ERROR)
+    assert 'error frame(s) were heard' in missing and not rep.ok
+
+
+def test_another_vendor_id_is_flagged(bench: Bench) -> None:
+    bench.bank[2].node.object_dictionary[0x1018][1].value = 0x12345678
+    rep = bench.check(probe_access=False)
+    (vendor,) = findings(rep, 2, 'identity', WARNING)
+    assert "vendor id 0x12345678 is not maxon's (0x000000FB)" in vendor
+    assert not findings(rep, 1, 'identity') and not findings(rep, 3, 'identity') and not rep.ok
 
 
 def test_each_planted_misconfiguration_is_flagged(bench: Bench) -> None:

@@ -41,6 +41,9 @@ def test_text_report_then_write_save_then_clean(channel: str, capsys: pytest.Cap
     out = capsys.readouterr().out
     assert 'the driver expects nodes 1, 2, 3; answering: 1, 2, 3' in out
     assert 'node 1 (winch_1): EPOS4' in out and 'WARNING node 2: TPDO3 is valid' in out
+    # the objects tried for the versions, and that the drive has none of them (no bare '-')
+    assert ('  versions: 0x1009 hardware version: the drive does not have it (SDO abort 0x06020000' in out
+            and '; 0x100A software version: the drive does not have it' in out)
     assert 'result: 0 error(s), 30 warning(s)' in out  # fresh drives: 3 x (0x1017, 0x1016, the 8 PDOs)
     assert main(run(channel, '--write', '--save')) == EXIT_OK
     out = capsys.readouterr().out
