@@ -21,9 +21,12 @@
 
 A CAN controller does not receive the frames it sends; python-can's ``udp_multicast`` does (the
 kernel loops a multicast datagram back to every member on the host, the sender included, and
-the interface does not implement ``receive_own_messages``). :class:`HostMulticastBus` drops
-them: it keeps the bytes of what it sent until their echo arrives (the datagram carries the
-frame and its timestamp, so the bytes are the frame's identity) and hands on everything else.
+the interface does not implement ``receive_own_messages``). :class:`HostMulticastBus` sends
+from a socket of its own (an ephemeral source port) and attaches a socket filter to its
+receiving socket that drops the datagrams from that port in the kernel, so its own frames never
+wake its receive thread. Where no socket filter can be attached (not Linux), it keeps the bytes
+of what it sent until their echo arrives (the datagram carries the frame and its timestamp, so
+the bytes are the frame's identity) and drops them on receipt.
 Frames are datagrams: one that arrives while the receiver's socket buffer is full is lost, as a
 CAN controller loses a frame when its receive FIFO is full; the buffer holds about
 :data:`RECEIVE_BUFFER_BYTES` / 1 kB frames (the kernel may cap it at ``net.core.rmem_max``).
@@ -32,7 +35,9 @@ CAN controller loses a frame when its receive FIFO is full; the buffer holds abo
 from __future__ import annotations
 
 import ipaddress
+import ctypes
 import socket
+import struct
 import threading
 import time
 from collections import OrderedDict
@@ -55,6 +60,29 @@ MAX_PENDING_ECHOES = 4096
 
 _IP_MULTICAST_ALL = 49  # Linux <linux/in.h>; not exported by Python's socket module
 _IPV6_MULTICAST_ALL = 29  # Linux <linux/in6.h>
+_SO_ATTACH_FILTER = 26  # Linux <asm-generic/socket.h>
+
+
+def _drop_source_port_filter(port: int) -> bytes:
+    """A ``struct sock_fprog`` (classic BPF) that drops the UDP datagrams from source ``port``.
+
+    A UDP socket's filter sees the datagram from its UDP header on, whose first 16 bits are the
+    source port. The kernel copies the program when it is attached; ``_FILTER_KEEP`` holds the
+    instructions until then.
+    """
+    insns = (
+        (0x28, 0, 0, 0),  # ldh [0]: the source port
+        (0x15, 0, 1, port),  # jeq #port: next (drop), else skip it (accept)
+        (0x06, 0, 0, 0),  # ret #0: drop
+        (0x06, 0, 0, 0xFFFFFFFF),  # ret #-1: the whole datagram
+    )
+    code = ctypes.create_string_buffer(b''.join(struct.pack('HBBI', *i) for i in insns))
+    _FILTER_KEEP.append(code)
+    del _FILTER_KEEP[:-8]
+    return struct.pack('HL', len(insns), ctypes.addressof(code))
+
+
+_FILTER_KEEP: list[ctypes.Array] = []
 
 
 class CanBusError(ValueError):
@@ -107,16 +135,19 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
         port: the UDP port every member binds.
     """
 
-    def __init__(self, channel: str, port: int = DEFAULT_UDP_PORT, **kwargs: Any) -> None:
+    def __init__(self, channel: str, port: int = DEFAULT_UDP_PORT, *, kernel_filter: bool = True,
+                 **kwargs: Any) -> None:
         super().__init__(channel=channel, port=port, hop_limit=0, fd=False, **kwargs)
         self.channel_info = f'udp_multicast {channel}:{port}'
-        sock: socket.socket = self._multicast._socket
+        mc = self._multicast
+        sock: socket.socket = mc._socket
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         except OSError:
             pass  # the default buffer then
+        v4 = mc.ip_version == 4
         try:  # only this group's datagrams, not every group joined on the host with this port
-            if self._multicast.ip_version == 4:
+            if v4:
                 sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
             else:
                 sock.setsockopt(socket.IPPROTO_IPV6, _IPV6_MULTICAST_ALL, 0)
@@ -124,18 +155,58 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
             pass  # not Linux: the kernel filters by group already
         self._pending: OrderedDict[bytes, int] = OrderedDict()
         self._pending_lock = threading.Lock()
-        self.echoes_dropped = 0  #: own frames received back and dropped
+        self.echoes_dropped = 0  #: own frames received back and dropped here (without the kernel's filter)
+        # the sending socket: its own source port, which the receiving socket's filter drops
+        self._tx = socket.socket(socket.AF_INET if v4 else socket.AF_INET6, socket.SOCK_DGRAM)
+        try:
+            if v4:
+                self._tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+            else:
+                self._tx.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 0)
+            self._tx.bind(('' if v4 else '::', 0))
+        except OSError:
+            self._tx.close()
+            super().shutdown()
+            raise
+        self._tx_destination = mc._send_destination
+        self._tx_timeout: float | None = None
+        #: whether the kernel drops this bus's own frames (else :meth:`_is_echo` does)
+        self.kernel_filter = False
+        if kernel_filter:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER,
+                                _drop_source_port_filter(self._tx.getsockname()[1]))
+                self.kernel_filter = True
+            except OSError:
+                pass
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_fd:
             msg_ = 'cannot send a CAN FD frame on this bus (classic CAN, as the EPOS4)'
             raise can.CanOperationError(msg_)
         data = pack_message(msg)
-        with self._pending_lock:
-            self._pending[data] = self._pending.get(data, 0) + 1
-            while len(self._pending) > MAX_PENDING_ECHOES:
-                self._pending.popitem(last=False)
-        self._multicast.send(data, timeout)
+        if not self.kernel_filter:
+            with self._pending_lock:
+                self._pending[data] = self._pending.get(data, 0) + 1
+                while len(self._pending) > MAX_PENDING_ECHOES:
+                    self._pending.popitem(last=False)
+        if timeout != self._tx_timeout:
+            self._tx.settimeout(timeout)
+            self._tx_timeout = timeout
+        try:
+            if self._tx.sendto(data, self._tx_destination) < len(data):
+                raise can.CanTimeoutError()
+        except TimeoutError:
+            raise can.CanTimeoutError() from None
+        except OSError as exc:
+            msg_ = 'failed to send via socket'
+            raise can.CanOperationError(msg_) from exc
+
+    def shutdown(self) -> None:
+        try:
+            self._tx.close()
+        finally:
+            super().shutdown()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         # An own echo is skipped and the next datagram taken within the same timeout: returning
@@ -148,7 +219,7 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
             if not result:
                 return None, False
             data, _, timestamp = result
-            if not self._is_echo(data):
+            if self.kernel_filter or not self._is_echo(data):
                 break
             if deadline is not None:
                 remaining = max(0.0, deadline - time.monotonic())

@@ -75,12 +75,20 @@ def test_an_unknown_interface_is_refused_naming_the_known_ones() -> None:
     assert INTERFACES == ('socketcan', 'udp_multicast', 'remote', 'virtual')
 
 
-def test_frames_cross_in_order_and_none_comes_back_to_its_sender() -> None:
+def _bus(port: int, kernel_filter: bool) -> HostMulticastBus:
+    bus = open_can_bus('udp_multicast', f'{GROUP}:{port}') if kernel_filter else \
+        HostMulticastBus(GROUP, port, kernel_filter=False)
+    assert isinstance(bus, HostMulticastBus)
+    return bus
+
+
+@pytest.mark.parametrize('kernel_filter', [True, False], ids=['kernel-filter', 'echo-matching'])
+def test_frames_cross_in_order_and_none_comes_back_to_its_sender(kernel_filter: bool) -> None:
     port = _free_udp_port()
-    a = open_can_bus('udp_multicast', f'{GROUP}:{port}')
-    b = open_can_bus('udp_multicast', f'{GROUP}:{port}')
+    a, b = _bus(port, kernel_filter), _bus(port, kernel_filter)
     try:
-        assert isinstance(a, HostMulticastBus)
+        if sys.platform.startswith('linux'):
+            assert a.kernel_filter is kernel_filter  # Linux attaches the socket filter
         n = 1000
         for i in range(n):
             a.send(_frame(i))
@@ -88,7 +96,7 @@ def test_frames_cross_in_order_and_none_comes_back_to_its_sender() -> None:
         assert [int.from_bytes(m.data[:2], 'little') for m in got] == list(range(n))  # counted: sent = received
         assert all(m.arbitration_id == 0x201 and not m.is_extended_id and m.dlc == 6 for m in got)
         assert _drain(a, 0.2) == []  # a CAN controller does not receive its own frames
-        assert a.echoes_dropped == n
+        assert a.echoes_dropped == (0 if a.kernel_filter else n)  # dropped in the kernel, or here
         b.send(_frame(7, 0x181))
         back = _drain(a)
         assert [(m.arbitration_id, bytes(m.data)) for m in back] == [(0x181, bytes(_frame(7).data))]
@@ -97,21 +105,22 @@ def test_frames_cross_in_order_and_none_comes_back_to_its_sender() -> None:
         b.shutdown()
 
 
-def test_a_non_blocking_receive_skips_own_echoes_to_the_frame_behind_them() -> None:
-    """The driver drains the bus with recv(0) once per cycle: its own frames' echoes ahead of a
-    drive's answer must not end the drain (else the reader falls behind by its own echoes)."""
+@pytest.mark.parametrize('kernel_filter', [True, False], ids=['kernel-filter', 'echo-matching'])
+def test_a_non_blocking_receive_skips_own_echoes_to_the_frame_behind_them(kernel_filter: bool) -> None:
+    """The driver drains the bus with recv(0) once per cycle: its own frames ahead of a drive's
+    answer must not end the drain (else the reader falls behind by its own echoes)."""
     port = _free_udp_port()
-    a, b, observer = (open_can_bus('udp_multicast', f'{GROUP}:{port}') for _ in range(3))
+    a, b, observer = _bus(port, kernel_filter), _bus(port, kernel_filter), _bus(port, kernel_filter)
     try:
         for i in range(5):
-            a.send(_frame(i))  # five echoes queued on a's socket
+            a.send(_frame(i))  # without the kernel's filter: five echoes queued on a's socket
         b.send(_frame(9, 0x181))
         seen = _drain(observer)  # the kernel delivered b's frame to every member, a included
         assert [m.arbitration_id for m in seen] == [0x201] * 5 + [0x181]
         first = a.recv(0.0)
         assert first is not None and first.arbitration_id == 0x181
         assert a.recv(0.0) is None
-        assert a.echoes_dropped == 5
+        assert a.echoes_dropped == (0 if a.kernel_filter else 5)
     finally:
         for bus in (a, b, observer):
             bus.shutdown()
