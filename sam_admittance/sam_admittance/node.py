@@ -75,7 +75,7 @@ from sam_node import NAMESPACE
 from sam_node.params import ParamSpec, ParamTable, coerce
 from sam_node.cli import quiet_after_shutdown, run_node
 from sam_node.ownership import SingleWriter, sequence_number, with_message_info
-from sam_node.sent import CountedPublisher, lossless, sent_values
+from sam_node.sent import CountedPublisher, best_effort, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
 from sam_node.realtime import (
     MAX_PRIORITY,
@@ -206,9 +206,10 @@ class AdmittanceNode(Node):
         self._cmd_layout = FixedLayout.of_message(WinchCommand(length=[0.0] * 3, velocity=[0.0] * 3))
         if not self.started:
             self._reason = 'waiting for winch/joint_states (measured cable lengths) to start'
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(JointState, 'winch/joint_states', self._stamped(self._on_lengths), reliable)
-        self.create_subscription(WinchStatus, 'winch/status', self._stamped(self._on_winch_status), reliable)
+        # the newest lengths and status are what counts; on simulation time every one (sam_node.sent)
+        measured = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE) if self._sim else best_effort()
+        self.create_subscription(JointState, 'winch/joint_states', self._stamped(self._on_lengths), measured)
+        self.create_subscription(WinchStatus, 'winch/status', self._stamped(self._on_winch_status), measured)
         if self._sim and self.started:
             # sim time: the start reference before any force and any time (the graph waits at
             # t = 0 for sam-wbc, which waits for it), on the wall clock until the first force

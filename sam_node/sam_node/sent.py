@@ -16,6 +16,12 @@ the reliability's max blocking time; :class:`CountedPublisher` then waits for th
 publishes again, so a slow subscriber slows a simulated run down instead of losing its data. On
 the wall clock the publishers keep their keep-last queues: the robot never waits for a
 recorder, and what a recorder misses there is counted.
+
+On the wall clock the loop's own consumers of a stream whose newest sample is what counts (a
+command, a measurement) subscribe :func:`best_effort`. A best-effort reader matches the
+reliable writers (so a fleet's default-QoS subscribers and the recorder still get the reliable
+stream) and acknowledges nothing: the reliability protocol's traffic between the writer and it
+is gone, and a sample it missed is superseded by the next one anyway.
 """
 
 from __future__ import annotations
@@ -31,6 +37,15 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 SENT_PREFIX = 'sent '
 #: topics whose count is not reported (the status itself, the log)
 NOT_REPORTED = ('/diagnostics', '/rosout')
+
+
+def best_effort(depth: int = 1) -> QoSProfile:
+    """A wall-clock loop input's subscription: best effort, keep-last ``depth`` (module doc).
+
+    ``depth`` above 1 where every sample is looked at, not only the newest (a consumer that checks
+    who writes a topic must see the samples of both writers when two publish at once).
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 def lossless(qos: QoSProfile | int) -> QoSProfile:

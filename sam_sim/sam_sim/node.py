@@ -122,7 +122,7 @@ from rosgraph_msgs.msg import Clock
 from sam_node import NAMESPACE
 from sam_node.cli import run_node
 from sam_node.params import ParamTable
-from sam_node.sent import CountedPublisher, lossless, sent_values
+from sam_node.sent import CountedPublisher, best_effort, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
 from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
@@ -246,10 +246,13 @@ class SimNode(Stepping, Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', out(10), **counted)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # serialized: the fast path of sam_node.wire
-        # one writer per control topic (sam_sim.writers): a second one is refused, the arm holds
+        # one writer per control topic (sam_sim.writers): a second one is refused, the arm holds.
+        # On the wall clock best effort (sam_node.sent.best_effort), 10 deep: two writers publishing
+        # at once are both seen
         self.effort_writer = CheckedTopic(self, 'arm/effort_command')
         self.effort_writer.subscription = self.create_subscription(
-            JointState, 'arm/effort_command', with_message_info(self._on_command_raw), 10, raw=True)
+            JointState, 'arm/effort_command', with_message_info(self._on_command_raw),
+            10 if self._lockstep else best_effort(10), raw=True)
         self.winch_writer: CheckedTopic | None = None
         #: the layout of the last accepted effort command and where its efforts go (None: in order)
         self._cmd_in = RawInput(JointState, 'effort')

@@ -46,7 +46,7 @@ from sam_node.cli import detach_time_source, make_executor, quiet_after_shutdown
 from sam_node.ownership import SingleWriter, sequence_number, with_message_info
 from sam_node.params import ParamSpec, ParamTable
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
-from sam_node.sent import CountedPublisher, lossless, sent_values
+from sam_node.sent import CountedPublisher, best_effort, lossless, sent_values
 from sam_node.can_bus import INTERFACES, CanBusError, open_can_bus, parse_udp_channel
 from sam_node.wire import RawInput, clock_ns
 from sensor_msgs.msg import JointState
@@ -204,8 +204,8 @@ class WinchDriverNode(Node):
         # on simulated time every command counts (the cycle takes the one of its period): a queue,
         # not the newest only
         self._cmd_sub = self.create_subscription(WinchCommand, 'winch/command', with_message_info(self._on_command_raw),
-                                                 QoSProfile(depth=16 if self.sim_clock is not None else 1,
-                                                            reliability=ReliabilityPolicy.RELIABLE), raw=True)
+                                                 QoSProfile(depth=16, reliability=ReliabilityPolicy.RELIABLE)
+                                                 if self.sim_clock is not None else best_effort(), raw=True)
         #: one writer on winch/command (sam_node.ownership); its clock is the driver's (set below)
         self._writer = SingleWriter(self.resolve_topic_name('winch/command'), now=lambda: self.driver.now())
         self.commands_rejected = 0  #: commands rejected as invalid or implausible
