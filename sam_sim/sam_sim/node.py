@@ -1,5 +1,3 @@
-# The longest node module by its docstring, which is sam-sim's --help: every topic, parameter and
-# service of the simulator, as an operator reads them in a terminal.
 """``sam-sim``: the simulator of SAM as a ROS 2 node (a thin wrapper around :mod:`sam_sim.simulator`;
 its parameters are :mod:`sam_sim.settings`, its physics thread and schedulers :mod:`sam_sim.stepping`).
 
@@ -114,7 +112,7 @@ import time
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -122,7 +120,7 @@ from rosgraph_msgs.msg import Clock
 from sam_node import NAMESPACE
 from sam_node.cli import run_node
 from sam_node.params import ParamTable
-from sam_node.sent import CountedPublisher, best_effort, lossless, sent_values
+from sam_node.sent import CountedPublisher, best_effort, lossless
 from sam_node.wire import FixedLayout, RawInput
 from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
@@ -133,6 +131,7 @@ from sam_msgs.msg import SimGroundTruth, WinchCommand
 from .errors import SimConfigError, SimError, SimInputError
 from .fault_injection import PARAMETER as INJECT_FAULT
 from .fault_injection import FaultInjector, FaultRequestError
+from .node_diagnostics import CommandIntervals, SimDiagnostics
 from .physics import PhysicsParams, SamPhysics
 from .settings import SimSettings, build_settings, sim_specs
 from .stepping import CLOCK_CHECK_STEPS, Stepping, _ratio, _ticks
@@ -147,10 +146,6 @@ from sam_node.ownership import with_message_info
 
 from .writers import CheckedTopic
 
-
-
-#: the window of the effort-command interval statistics in /diagnostics [s]
-COMMAND_WINDOW_S = 60.0
 _THROTTLE_S = 2.0
 
 
@@ -195,11 +190,8 @@ class SimNode(Stepping, Node):
         self._cmd_seq_stepped = 0  # ... as of the previous step
         self.command_steps = 0  #: steps since the first effort command
         self.commands_missed = 0  #: of which no fresh effort command had arrived since the step before
-        #: wall-clock intervals between accepted effort commands [ms], the last COMMAND_WINDOW_S of
-        #: them (a ring): the controller's cycle time as the arm receives it
-        self._cmd_intervals = np.zeros(max(1, int(COMMAND_WINDOW_S * float(self._settings.rate_hz))))
-        self._cmd_intervals_n = 0
-        self._cmd_last_ns = 0
+        #: the wall-clock intervals between accepted effort commands (/diagnostics)
+        self.command_intervals = CommandIntervals(s.rate_hz)
         self._cmd_cond = threading.Condition(self._lock)
         self._stop = threading.Event()
         self.finished = threading.Event()  #: set when ``duration_s`` of sim time has run
@@ -213,8 +205,7 @@ class SimNode(Stepping, Node):
         self.lockstep_timeouts = 0
         self.step_cpu_ns = 0  #: CPU of the physics thread in steps (physics, drives, publishing) [ns]
         self.step_count = 0
-        self._diag_cpu = (0, 0, time.process_time(), time.monotonic())  # steps, step ns, process s, wall s
-        self._fault_seen: dict[int, int] = {}
+        self._diagnostics = SimDiagnostics(self)  #: builds the /diagnostics status (sam_sim.node_diagnostics)
         self._window = [0, 0.0, -math.inf]  # overruns and worst lateness [s] since the last report, its time
         # Real time with the emulated drives: they advance in sim time while the driver's SYNCs
         # come in wall time. Queue one set-point per SYNC (replayed one per period when a stall is
@@ -424,11 +415,7 @@ class SimNode(Stepping, Node):
                 self._replied_ns = self._state_ns
             self._cmd_seq += 1
             self._cmd_cond.notify_all()
-        now = time.monotonic_ns()
-        if self._cmd_last_ns:
-            self._cmd_intervals[self._cmd_intervals_n % self._cmd_intervals.size] = (now - self._cmd_last_ns) * 1e-6
-            self._cmd_intervals_n += 1
-        self._cmd_last_ns = now
+        self.command_intervals.add(time.monotonic_ns())
 
     def _on_winch_command(self, msg: WinchCommand, info: Any) -> None:
         if self.winch_writer is not None and not self.winch_writer.accept(info):
@@ -555,96 +542,9 @@ class SimNode(Stepping, Node):
         return m
 
     def _publish_diagnostics(self) -> None:
-        ph = self.sim.physics
-        wall = time.monotonic() - self._wall_start if self._wall_start else 0.0
-        rtf = ph.t / wall if wall > 0 else 0.0
-        level = DiagnosticStatus.OK
-        message = 'running'
-        # CPU of the physics thread per step and of the whole process, since the last report
-        n0, ns0, p0, w0 = self._diag_cpu
-        now_p, now_w = time.process_time(), time.monotonic()
-        steps = self.step_count - n0
-        step_us = 1e-3 * (self.step_cpu_ns - ns0) / steps if steps else 0.0
-        proc_pct = 100.0 * (now_p - p0) / (now_w - w0) if now_w > w0 else 0.0
-        self._diag_cpu = (self.step_count, self.step_cpu_ns, now_p, now_w)
-        extra: list[KeyValue] = []
-        if hasattr(self.winches, 'error_codes'):
-            codes = self.winches.error_codes()  # type: ignore[attr-defined]
-            extra.append(KeyValue(key='drive_errors', value=' '.join(f'0x{c:04X}' for c in codes)))
-            if any(codes):
-                level, message = DiagnosticStatus.WARN, 'an emulated drive is in fault (see drive_errors)'
-            for d, code in zip(self.winches, codes, strict=True):  # type: ignore[call-overload]
-                if code and self._fault_seen.get(d.node_id) != code:
-                    ctx = f': {d.fault_context}' if code == 0x8611 and d.fault_context else ''
-                    self.get_logger().warning(f'emulated drive {d.node_id} in fault 0x{code:04X} at t = {ph.t:.3f} s '
-                                              f'(sim time){ctx}')
-                self._fault_seen[d.node_id] = code
-        if self._queued:
-            st = self.winches.sync_stats()  # type: ignore[attr-defined]
-            extra += [KeyValue(key='can_setpoint_backlog', value=str(self.winches.sync_backlog())),  # type: ignore[attr-defined]
-                      KeyValue(key='can_resyncs', value=str(st['resyncs'])),
-                      KeyValue(key='can_setpoints_dropped', value=str(st['dropped'])),
-                      KeyValue(key='can_sync_gaps', value=str(self.sync_gaps)),
-                      KeyValue(key='sync_wait_s', value=f'{self.sync_wait_s:.3f}')]
-        if self.sim.holding:
-            level, message = DiagnosticStatus.WARN, 'no fresh effort command: arm holding (gravity compensation)'
-        if self.waiting_for:
-            level, message = DiagnosticStatus.WARN, f'lockstep: waiting for {self.waiting_for}'
-        if self.wrong_clock:
-            level, message = DiagnosticStatus.ERROR, f'on another clock than /clock: {" ".join(sorted(self.wrong_clock))}'
-        lost = getattr(self.winches, 'bus_lost', None)
-        if lost is not None:
-            extra.append(KeyValue(key='can_bus', value=f'lost: {lost}' if lost else 'ok'))
-            if lost:
-                level, message = DiagnosticStatus.ERROR, f'the CAN bus is lost ({lost})'
-        writers = [w for w in (self.effort_writer, self.winch_writer) if w is not None]
-        for w in writers:
-            if w.in_conflict:
-                level, message = DiagnosticStatus.ERROR, w.status()
-            extra += [KeyValue(key=k, value=v) for k, v in w.values().items()]
-        if self.failed:
-            level, message = DiagnosticStatus.ERROR, self.failed
-        st = DiagnosticStatus(level=level, name='sam_sim', message=message, hardware_id='simulator', values=[
-            KeyValue(key='mode', value=self._settings.mode),
-            KeyValue(key='sim_time_s', value=f'{ph.t:.3f}'),
-            KeyValue(key='real_time_factor', value=f'{rtf:.3f}'),
-            KeyValue(key='overruns', value=str(self.overruns)),
-            KeyValue(key='max_lateness_ms', value=f'{1e3 * self.max_lateness:.2f}'),
-            KeyValue(key='overruns_per_min', value=f'{60.0 * self.overruns / wall if wall > 0 else 0.0:.1f}'),
-            KeyValue(key='reanchors', value=str(self.reanchors)),
-            KeyValue(key='time_lost_s', value=f'{self.time_lost_s:.3f}'),
-            KeyValue(key='step_cpu_us', value=f'{step_us:.1f}'),
-            KeyValue(key='process_cpu_percent', value=f'{proc_pct:.1f}'),
-            KeyValue(key='lockstep_timeouts', value=str(self.lockstep_timeouts)),
-            KeyValue(key='waiting_for', value=self.waiting_for),
-            KeyValue(key='wrong_clock', value=' '.join(sorted(self.wrong_clock))),
-            KeyValue(key='lockstep_wait_s', value=f'{self.lockstep_wait_s:.3f}'),
-            KeyValue(key='lockstep_waits', value=str({k: round(v, 3) for k, v in self.lockstep_waits.items()})),
-            KeyValue(key='late_replies', value=str(self.late_replies)),
-            KeyValue(key='command_steps', value=str(self.command_steps)),
-            KeyValue(key='commands_missed', value=str(self.commands_missed)),
-            *self._command_interval_values(),
-            *sent_values(self),
-            KeyValue(key='hold_events', value=str(self.sim.hold_events)),
-            KeyValue(key='commands_rejected', value=str(self.sim.commands_rejected)),
-            KeyValue(key='fk_failures', value=str(ph.fk_failures)),
-            *extra,
-        ])
-        msg = DiagnosticArray(status=[st])
+        msg = DiagnosticArray(status=[self._diagnostics.status()])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(msg)
-
-    def _command_interval_values(self) -> list[KeyValue]:
-        """Median, p99 and max of the command intervals of the last COMMAND_WINDOW_S (diagnostics)."""
-        n = min(self._cmd_intervals_n, self._cmd_intervals.size)
-        if n == 0:
-            return []
-        w = self._cmd_intervals[:n]
-        p50, p99 = np.percentile(w, (50.0, 99.0))
-        return [KeyValue(key='command_intervals', value=str(n)),
-                KeyValue(key='command_interval_ms_p50', value=f'{p50:.3f}'),
-                KeyValue(key='command_interval_ms_p99', value=f'{p99:.3f}'),
-                KeyValue(key='command_interval_ms_max', value=f'{w.max():.3f}')]
 
     # ------------------------------------------------------------------ loop
     def _close_winches(self) -> None:

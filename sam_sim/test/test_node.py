@@ -358,7 +358,7 @@ def test_missed_cycles_and_command_intervals_are_counted_as_the_arm_sees_them(ro
     try:
         sim.start()
         spin_until(ex, lambda: sim.command_steps >= 250, 30.0, message='a second of answered steps')
-        values = {kv.key: float(kv.value) for kv in sim._command_interval_values()}
+        values = {kv.key: float(kv.value) for kv in sim.command_intervals.values()}
         assert values['command_intervals'] >= 200
         assert 2.0 < values['command_interval_ms_p50'] < 8.0  # 4 ms steps
         assert values['command_interval_ms_max'] >= values['command_interval_ms_p99'] >= values['command_interval_ms_p50']
