@@ -18,7 +18,7 @@ Figures:
   same run: the largest difference between two "off" windows (at least 0.1 %). Within it, the view
   is indistinguishable from the loop's own variation.
 - ``viewer_cpu_pct``: the two viewer processes' CPU while on, % of one core (``per_process``).
-- ``viewer_loop_cpu_pct_on`` / ``_off``: the five loop processes' CPU (their writers deliver to the
+- ``viewer_loop_cpu_pct_on`` / ``_off``: the loop processes' CPU (their writers deliver to the
   viewer's readers too).
 """
 
@@ -139,6 +139,7 @@ def run(args) -> dict[str, dict]:
         raise RuntimeError(f'no sam-sim diagnostics within {timeout:.0f} s')
 
     windows: list[dict] = []
+    loop: dict[str, int] = {}
     logs = Path(tempfile.mkdtemp(prefix='sam-bench-viewer-'))
     try:
         with Graph(logs, say=lambda m: None) as g:
@@ -236,9 +237,9 @@ def run(args) -> dict[str, dict]:
                            'per_process': {k: round(v, 1) for k, v in per_viewer.items()},
                            'note': f'the client received per second: {rates}'},
         'viewer_loop_cpu_pct_on': {'value': mean(True, 'loop_cpu_pct'), 'unit': '% of one core', 'goal': None,
-                                   'better': 'lower', 'note': 'the five loop processes, viewer on'},
+                                   'better': 'lower', 'note': f'the loop processes ({", ".join(sorted(loop))}), viewer on'},
         'viewer_loop_cpu_pct_off': {'value': mean(False, 'loop_cpu_pct'), 'unit': '% of one core', 'goal': None,
-                                    'better': 'lower', 'note': 'the five loop processes, viewer off'},
+                                    'better': 'lower', 'note': f'the loop processes ({", ".join(sorted(loop))}), viewer off'},
     }
 
 

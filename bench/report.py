@@ -25,7 +25,7 @@ DEFAULT_INPUT = HERE / 'results.json'
 DEFAULT_OUTPUT = ROOT / 'docs' / 'performance.md'
 
 #: the fields of a figure the tables show; every other field is listed in the notes under the table
-FIGURE_FIELDS = ('value', 'unit', 'goal', 'better', 'what', 'note')
+FIGURE_FIELDS = ('value', 'unit', 'goal', 'better', 'what', 'note', 'table')
 META_KEY = '_meta'
 NO_GOAL = '—'
 
@@ -70,9 +70,11 @@ GROUPS: tuple[Group, ...] = (
     Group('ROS graph, real time',
           'The demo\'s graph, every node its own process, on the wall clock at 500 Hz with sam-wbc stepping '
           'once per joint state and the recorder running, as the robot\'s graph runs '
-          '(`bench/bench_ros_loop.py`): every loop process under SCHED_FIFO where the user may, and '
-          'normally scheduled for the `_normal_sched` keys. Missed cycles and command intervals are the '
-          'plant\'s count (`sam-sim`\'s `/diagnostics`).',
+          '(`bench/bench_ros_loop.py`), with a normally scheduled busy loop on each core beside it: every '
+          'loop process under SCHED_FIFO where the user may, and normally scheduled for the `_normal_sched` '
+          'keys; CAN between the driver and the emulated drives on python-can\'s `udp_multicast`, and through '
+          '`sam-can-hub` for the `_hub` keys. Missed cycles and command intervals are the plant\'s count '
+          '(`sam-sim`\'s `/diagnostics`).',
           ('ros_loop_',), 'sleep_loop_late_pct_1khz'),
     Group('ROS graph, simulation time',
           'The demo\'s graph in lockstep on simulation time, normally scheduled, without the recorder '
@@ -141,9 +143,16 @@ WHAT: dict[str, str] = {
     'recorder_in_graph_loss_pct_real_time': 'the same on the real-time graph at 500 Hz',
     'analyze_10min_bag_s': '`sam-analyze` end to end on a 10-minute 1 kHz bag (6 topics)',
     'analyze_fk_samples_per_s': 'rigging FK of that bag\'s cable-length samples',
-    'ros_loop_missed_pct': 'simulator steps without a fresh effort command (SCHED_FIFO)',
-    'ros_loop_cpu_pct': 'CPU of the five loop processes together at 500 Hz (per process in the note)',
+    'ros_loop_missed_pct': 'simulator steps without a fresh effort command (SCHED_FIFO, a busy loop per core)',
+    'ros_loop_cpu_pct': 'CPU of the loop processes together at 500 Hz, CAN on udp_multicast (per process and '
+                        'per cycle in the table below)',
+    'ros_loop_max_rate_hz': 'the highest control rate with < 1 % missed cycles (each rate in the note)',
+    'ros_loop_cpu_pct_hub': 'the same with CAN through `sam-can-hub` (its CPU included)',
+    'ros_loop_missed_pct_hub': 'missed cycles with CAN through `sam-can-hub`',
+    'ros_loop_cycle_p99_ms_hub': 'command interval, p99, with CAN through `sam-can-hub`',
     'ros_loop_cpu_pct_normal_sched': 'the same, normally scheduled',
+    'ros_loop_host_reference_ms': 'CPU time of a fixed piece of Python and numpy work, measured with the loop: '
+                                  'the host\'s speed in that run',
     'ros_loop_cycle_median_ms': 'interval between effort commands as `sam-sim` receives them, median',
     'ros_loop_cycle_p99_ms': 'interval between effort commands as `sam-sim` receives them, p99',
     'ros_loop_cycle_max_ms': 'interval between effort commands as `sam-sim` receives them, max',
@@ -362,7 +371,21 @@ def render(results: Any) -> str:
                 notes.append(f'- `{key}`: ' + '; '.join(details).replace('\n', ' '))
         if notes:
             out += ['', *notes]
+        for key in _ordered(keys):
+            out += _table(figures[key].get('table'))
     return '\n'.join(out) + '\n'
+
+
+def _table(table: Any) -> list[str]:
+    """A figure's ``table`` ({'title', 'columns', 'rows'}) as Markdown lines under its group (none if absent)."""
+    if not isinstance(table, Mapping):
+        return []
+    cols = [str(c) for c in table.get('columns', ())]
+    rows = [[_cell(str(v)) for v in row] for row in table.get('rows', ()) if len(row) == len(cols)]
+    if not cols or not rows:
+        return []
+    return ['', f'{table.get("title", "")}:', '', '| ' + ' | '.join(cols) + ' |', '|' + '---|' * len(cols),
+            *('| ' + ' | '.join(r) + ' |' for r in rows)]
 
 
 def write(input_path: Path = DEFAULT_INPUT, output_path: Path = DEFAULT_OUTPUT) -> str:

@@ -178,3 +178,19 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 def test_committed_page_is_the_rendering_of_committed_results() -> None:
     expected = report.render(json.loads(RESULTS.read_text()))
     assert PAGE.read_text() == expected, 'docs/performance.md is stale: run python bench/report.py'
+
+
+def test_a_figures_table_is_drawn_under_its_group() -> None:
+    results = {'ros_loop_cpu_pct': {
+        'value': 90.0, 'unit': '% of one core', 'goal': 100.0, 'better': 'lower', 'per_process': {'sim': 40.0},
+        'table': {'title': 'Per control cycle', 'columns': ['process', 'CPU [µs/cycle]'],
+                  'rows': [['sim', '800'], ['wbc', '1 000 | x'], ['too', 'many', 'cells']]}}}
+    sections = _sections(report.render(results))
+    body = sections['ROS graph, real time']
+    lines = body.splitlines()
+    start = lines.index('Per control cycle:')
+    assert lines[start + 2:start + 6] == ['| process | CPU [µs/cycle] |', '|---|---|', '| sim | 800 |',
+                                          '| wbc | 1 000 \\| x |']
+    assert 'table:' not in body  # not repeated in the notes
+    assert '- `ros_loop_cpu_pct`: per_process: sim 40' in body
+    assert report.render({'ros_loop_cpu_pct': {**results['ros_loop_cpu_pct'], 'table': 'not a table'}})
