@@ -20,8 +20,19 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>pinocchio</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <!-- python3-lz4, python3-mcap-pip, python3-zstandard: no rule in the rosdep database;
+       rosdep install skips them with skip-keys, and requirements.txt installs them -->
+  <exec_depend>python3-lz4</exec_depend>
+  <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>std_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

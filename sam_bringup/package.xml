@@ -23,7 +23,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-can</exec_depend>
-  <exec_depend>python3-canopen</exec_depend>
+  <exec_depend>canopen-pip</exec_depend>
   <exec_depend>pinocchio</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

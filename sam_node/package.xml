@@ -19,6 +19,11 @@
   <test_depend>sam_msgs</test_depend>
   <test_depend>sensor_msgs</test_depend>
   <test_depend>std_msgs</test_depend>
+  <test_depend>builtin_interfaces</test_depend>
+  <test_depend>geometry_msgs</test_depend>
+  <test_depend>python3-numpy</test_depend>
+  <test_depend>python3-rosbags-pip</test_depend>
+  <test_depend>rosgraph_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

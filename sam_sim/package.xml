@@ -21,9 +21,12 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-can</exec_depend>
-  <exec_depend>python3-canopen</exec_depend>
+  <exec_depend>canopen-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- python3-can-remote-pip: no rule in the rosdep database; rosdep install skips it with
+       skip-keys, and requirements.txt installs it -->
+  <test_depend>python3-can-remote-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

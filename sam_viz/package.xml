@@ -20,11 +20,16 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
-  <!-- foxglove-sdk (the WebSocket server) comes from requirements.txt: no rosdep key of it;
-       the tests' websockets and protobuf too -->
+  <!-- python3-foxglove-sdk-pip: no rule in the rosdep database; rosdep install skips it with
+       skip-keys, and requirements.txt installs it -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
+  <exec_depend>python3-protobuf</exec_depend>
+  <exec_depend>python3-websockets</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>builtin_interfaces</test_depend>
+  <test_depend>rosgraph_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

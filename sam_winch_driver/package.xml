@@ -16,7 +16,13 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-can</exec_depend>
-  <exec_depend>python3-canopen</exec_depend>
+  <exec_depend>canopen-pip</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <!-- python3-can-remote-pip: no rule in the rosdep database; rosdep install skips it with
+       skip-keys, and requirements.txt installs it -->
+  <exec_depend>python3-can-remote-pip</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>sam_sim</test_depend>
