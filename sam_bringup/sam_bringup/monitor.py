@@ -10,10 +10,11 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from sam_node import NAMESPACE
 from sam_node.testing import wait_for
 
-#: the namespace of one robot's graph unless told otherwise (sam_node.NAMESPACE)
-DEFAULT_NAMESPACE = '/sam'
+#: the namespace of one robot's graph unless told otherwise (sam_node.NAMESPACE, absolute)
+DEFAULT_NAMESPACE = f'/{NAMESPACE}'
 #: ROS's clock topic, one per domain
 CLOCK_TOPIC = '/clock'
 #: topics that are global (one per ROS domain), not a robot's

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from sam_description import Rigging, SamConfig, load_config
+from sam_node import NAMESPACE
 from sam_node.realtime import process_cpu_s
 from sam_node.cli import plain_text
 
@@ -114,7 +115,7 @@ class SoakProbe:
 
         self.cfg = config if config is not None else load_config()
         self.rig = Rigging.from_config(self.cfg)
-        self.node = rclpy.create_node('sam_soak', context=context, namespace='/sam')
+        self.node = rclpy.create_node('sam_soak', context=context, namespace=NAMESPACE)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.status: list[Any] = []

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import foxglove.layouts as fl
+from sam_node import NAMESPACE
 
 from .foxglove_scene import (
     COM_CHANNEL,
@@ -41,6 +42,8 @@ from .foxglove_scene import (
 
 #: the layout file, in the source tree (installed to share/sam_viz/layouts)
 LAYOUT_FILE = Path(__file__).resolve().parent.parent / 'layouts' / 'sam_live.json'
+#: the namespace of the topics unless told otherwise (sam_node.NAMESPACE, absolute)
+DEFAULT_NAMESPACE = f'/{NAMESPACE}'
 COLORS = ('#e8590c', '#2f9e44', '#1971c2')
 #: the key of a panel's own title in its configuration
 TITLE = 'foxglovePanelTitle'
@@ -68,7 +71,7 @@ def _series(topic: str, fields: list[tuple[str, str]]) -> list[fl.PlotSeries]:
             for k, (path, label) in enumerate(fields)]
 
 
-def panels(namespace: str = '/sam') -> dict[str, dict[str, Any]]:
+def panels(namespace: str = DEFAULT_NAMESPACE) -> dict[str, dict[str, Any]]:
     """{panel id: its configuration}, in the order the layout places them."""
     ns = namespace.rstrip('/')
 
@@ -116,7 +119,7 @@ def _split(first: Any, second: Any, direction: str, percent: float = 50.0) -> di
     return {'direction': direction, 'first': first, 'second': second, 'splitPercentage': percent}
 
 
-def layout(namespace: str = '/sam') -> dict[str, Any]:
+def layout(namespace: str = DEFAULT_NAMESPACE) -> dict[str, Any]:
     """The layout document: the 3D panel on the left; on the right three rows of two panels (the
     COM and the tilt; the cables and the currents; the drive states and the controller's COM)."""
     config = panels(namespace)
@@ -132,14 +135,15 @@ def layout(namespace: str = '/sam') -> dict[str, Any]:
     }
 
 
-def layout_text(namespace: str = '/sam') -> str:
+def layout_text(namespace: str = DEFAULT_NAMESPACE) -> str:
     return json.dumps(layout(namespace), indent=2, sort_keys=False) + '\n'
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog='python -m sam_viz.foxglove_layout', description=__doc__.split('\n')[0])
     p.add_argument('--write', action='store_true', help=f'write {LAYOUT_FILE.name} (else print it)')
-    p.add_argument('--namespace', default='/sam', help='the robot namespace of the topics (default /sam)')
+    p.add_argument('--namespace', default=DEFAULT_NAMESPACE,
+                   help=f'the robot namespace of the topics (default {DEFAULT_NAMESPACE})')
     a = p.parse_args(argv)
     text = layout_text(a.namespace)
     if a.write:
