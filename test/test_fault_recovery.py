@@ -103,6 +103,64 @@ def test_a_simulator_stalled_for_a_second_and_a_half_is_recovered_without_a_huma
     assert ex.tilt_deg < 0.5 and ex.ee_mm < 10.0, ex
 
 
+def _first_off(monitor: Monitor, seconds: float) -> float | None:
+    """Poll winch/status for ``seconds``; the seconds from now to the first not-enabled status, or None."""
+    t0 = time.monotonic()
+    while (now := time.monotonic()) - t0 < seconds:
+        if not _enabled(monitor):
+            return now - t0
+        pause(0.005)
+    return None
+
+
+def test_a_controller_killed_holds_the_arm_and_a_simulator_stall_after_it_is_recovered_without_a_human(graph) -> None:
+    """kill -9 of sam-wbc on the held graph: sam-sim's hold law on the stale command (its
+    ``command_timeout_s``) holds the arm where it is. Then, with sam-wbc still dead, SIGSTOP of
+    sam-sim for 1 s (the graph's heartbeat timeout): the winches must not stay off (the driver
+    re-enables them by itself if it stopped them) and the platform stays level."""
+    g, procs, monitor = graph
+    wbc, sim = procs['wbc'], procs['sim']
+    def holds() -> int:
+        return int((monitor.diagnostic('sam_sim') or {}).get('hold_events', -1))
+    holds0 = wait_for(lambda: holds() + 1, 10, message="sam-sim's hold_events on /diagnostics") - 1
+    with Watch(monitor) as held:
+        wbc.send_signal(signal.SIGKILL)
+        wait_for(lambda: not wbc.alive(), 10, message='sam-wbc killed')
+        g.procs.remove(wbc)
+        # sam-sim's hold law takes over from the stale command (command_timeout_s, 0.05 s); its
+        # /diagnostics (1 Hz) counts the hold
+        wait_for(lambda: holds() > holds0, 5, interval=0.05, message='sam-sim to hold the arm on the stale command')
+        pause(2.0)  # sam-wbc dead: the arm holds on sam-sim's hold law
+    tag = os.environ.get('PYTEST_CURRENT_TEST', '').split(' ')[0]
+    print(f'[campaign] {tag}: sam-wbc killed, the arm held over its 2+ s dead: {held}')
+    # the issue measured 2.5 mm; a falling arm (zero efforts) moved 41.6 mm in 0.19 s
+    assert held.ee_mm < 10.0 and held.tilt_deg < 0.2, held
+    with Watch(monitor) as ex:
+        t_stop = time.monotonic()
+        sim.send_signal(signal.SIGSTOP)
+        try:
+            off_in_stall = _first_off(monitor, 1.0)
+        finally:
+            sim.send_signal(signal.SIGCONT)
+        t_cont = time.monotonic()
+        off_after = _first_off(monitor, 3.0) if off_in_stall is None else None
+        went_off = off_in_stall is not None or off_after is not None
+        detected_s = (off_in_stall if off_in_stall is not None
+                      else None if off_after is None else t_cont - t_stop + off_after)
+        wait_for(lambda: _enabled(monitor), 30, interval=0.01,
+                 message=f'the winches re-enabled by themselves:\n{procs["driver"].output()[-2000:]}')
+        recovered_s = time.monotonic() - t_cont
+        pause(1.0)
+        still = _first_off(monitor, 1.0)  # enabled, and they stay so
+        pause(1.0)
+    detected = 'never stopped' if not went_off else f'stopped {detected_s:.3f} s after SIGSTOP'
+    print(f'[campaign] {tag}: 1 s stall of sam-sim with sam-wbc dead: winches {detected}, '
+          f'enabled {recovered_s:.3f} s after SIGCONT; {ex}')
+    assert still is None, f'the winches went off again {still:.3f} s after the re-enable'
+    assert recovered_s < 10.0, recovered_s
+    assert ex.tilt_deg < 0.5 and ex.ee_mm < 10.0, ex
+
+
 def test_a_controller_restarted_during_a_trajectory_ramps_to_the_target_instead_of_stepping(graph) -> None:
     """kill -9 of sam-wbc while sam-trajectory runs its lateral path: the arm holds (sam-sim's hold
     law on the stale command); the same command again finds the trajectory's target centimetres
