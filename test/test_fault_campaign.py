@@ -19,6 +19,7 @@ module, after this one's graph has ended).
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import threading
 import time
@@ -69,27 +70,51 @@ def publisher(monitor: Monitor, msg_type: type, topic: str, *, depth: int = 10) 
 # ----------------------------------------------------------------------------- holds today
 
 
-def test_nan_bursts_into_every_control_topic_are_rejected_and_the_last_good_input_held(campaign) -> None:
+def _bursts(kind: str) -> list[tuple[type, str, Any]]:
+    """(type, topic, message) of each control topic a flood of ``kind`` goes into: NaN fields, arrays
+    of the wrong length, the wrong joint names, or empty (default-constructed) messages. Each
+    carries what would move the robot if it were taken (zero efforts drop the arm)."""
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
 
     from sam_msgs.msg import PlatformReference, WinchCommand
 
-    _g, _procs, monitor = campaign
     nan = float('nan')
-    bursts = [
-        (JointState, 'arm/effort_command', lambda m: (setattr(m, 'name', [f'lwr_joint_{i}' for i in range(1, 8)]),
-                                                      setattr(m, 'effort', [nan] * 7))),
-        (WrenchStamped, 'wbc/platform_force', lambda m: setattr(m.wrench.force, 'x', nan)),
-        (PlatformReference, 'platform/reference', lambda m: setattr(m.position, 'x', nan)),
-        (WinchCommand, 'winch/command', lambda m: setattr(m, 'length', [nan] * 3)),
-    ]
+    joints = [f'lwr_joint_{i}' for i in range(1, 8)]
+    if kind == 'nan':
+        force, ref = WrenchStamped(), PlatformReference()
+        force.wrench.force.x = nan
+        ref.position.x = nan
+        return [(JointState, 'arm/effort_command', JointState(name=joints, effort=[nan] * 7)),
+                (WrenchStamped, 'wbc/platform_force', force),
+                (PlatformReference, 'platform/reference', ref),
+                (WinchCommand, 'winch/command', WinchCommand(length=[nan] * 3))]
+    if kind == 'wrong_length':  # the two array-carrying control topics
+        return [(JointState, 'arm/effort_command', JointState(name=joints, effort=[0.0] * 6)),
+                (JointState, 'arm/effort_command', JointState(effort=[0.0] * 8)),
+                (WinchCommand, 'winch/command', WinchCommand(length=[1.0] * 2)),
+                (WinchCommand, 'winch/command', WinchCommand(length=[1.0] * 3, velocity=[0.0] * 5))]
+    if kind == 'wrong_name':  # the one named control topic
+        return [(JointState, 'arm/effort_command', JointState(name=[f'joint_{i}' for i in range(1, 8)],
+                                                              effort=[0.0] * 7)),
+                (JointState, 'arm/effort_command', JointState(name=[joints[0]] * 7, effort=[0.0] * 7))]
+    assert kind == 'empty'
+    return [(JointState, 'arm/effort_command', JointState()), (WrenchStamped, 'wbc/platform_force', WrenchStamped()),
+            (PlatformReference, 'platform/reference', PlatformReference()),
+            (WinchCommand, 'winch/command', WinchCommand())]
+
+
+@pytest.mark.parametrize('kind', ['nan', 'wrong_length', 'wrong_name', 'empty'])
+def test_input_floods_into_every_control_topic_are_rejected_and_the_last_good_input_held(campaign, kind) -> None:
+    """2000 messages of one kind of nonsense into each control topic it applies to (NaN,
+    wrong-length arrays, wrong joint names, empty messages): rejected, the last good input held."""
+    _g, _procs, monitor = campaign
+    settle(monitor)
+    bursts = _bursts(kind)
 
     def inject() -> None:
-        for typ, topic, fill in bursts:
+        for typ, topic, m in bursts:
             pub = publisher(monitor, typ, topic, depth=1000)
-            m = typ()
-            fill(m)
             for _ in range(2000):
                 pub.publish(m)
             monitor.node.destroy_publisher(pub)
@@ -257,3 +282,67 @@ def test_an_injected_following_error_is_named_the_others_stop_and_recover_brings
         return bool(s is not None and s.enabled and all(d.state == DriveStatus.STATE_OPERATION_ENABLED
                                                         for d in s.drives))
     wait_for(enabled, 30, interval=0.05, message='every drive enabled after ~/recover')
+
+
+# ----------------------------------------------------------------------------- last: a process of its own dies
+
+
+def test_a_recorder_killed_mid_run_is_recovered_losing_only_its_open_chunk(campaign, tmp_path) -> None:
+    """sam-record beside the running graph, kill -9 once it has closed chunks, then
+    ``sam-record --recover`` (bags/README.md): the bag opens in two independent readers (rosbags,
+    mcap_ros2), every message decodes, and it keeps the run up to the last chunk (``--chunk-interval``,
+    1 s): its last message within the chunk interval of the kill, with a margin. Last in the module: the killed recorder's
+    subscriptions linger in the graph until the middleware drops them."""
+    import re
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    from sam_node.testing import venv_bin
+
+    g, _procs, monitor = campaign
+    settle(monitor)
+    bag = tmp_path / 'killed'
+    rec = g.start('sam-record', '-o', str(bag), '--status-interval', '0.5', name='sam-record-killed',
+                  ready=r'(?i)record', realtime_priority=0)
+    rec.wait_for_output(r'on disk [1-9]\d* in ([3-9]|\d\d+) chunks', 120)
+    pause(0.5)  # into the next chunk
+    t_kill_ns = time.time_ns()
+    rec.send_signal(signal.SIGKILL)
+    wait_for(lambda: not rec.alive(), 10, message='sam-record killed')
+    g.procs.remove(rec)
+    assert not (bag / 'metadata.yaml').exists(), 'a killed recorder wrote its metadata (nothing to recover)'
+    t0 = time.monotonic()
+    out = subprocess.run([str(venv_bin('sam-record')), '--recover', str(bag)], capture_output=True, text=True,
+                         timeout=300, check=False)
+    recover_s = time.monotonic() - t0
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert (bag / 'metadata.yaml').exists(), out.stdout + out.stderr
+    stamps: list[int] = []
+    topics: dict[str, int] = {}
+    with AnyReader([bag]) as reader:
+        for conn, t, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            stamps.append(t)
+            topics[conn.topic] = topics.get(conn.topic, 0) + 1
+    n_mcap = 0
+    for f in sorted(bag.glob('*.mcap')):
+        with f.open('rb') as fh:
+            for _s, _c, _m, _decoded in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                n_mcap += 1
+    assert n_mcap == len(stamps) > 0, (n_mcap, len(stamps))
+    lost_s = (t_kill_ns - max(stamps)) * 1e-9
+    span_s = (max(stamps) - min(stamps)) * 1e-9
+    gt = topics.get(f'{monitor.namespace}/sim/ground_truth', 0)
+    status = re.findall(r'on disk (\d+) in (\d+) chunks', rec.output())
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: recovered {len(stamps)} messages '
+          f'of {len(topics)} topics over {span_s:.2f} s ({gt} ground truths; last status: on disk {status[-1]}), '
+          f'the last {lost_s:.3f} s before the kill lost; --recover took {recover_s:.2f} s')
+    # what a kill -9 can lose: the open chunk (--chunk-interval, 1 s by default) and the 0.1 s held
+    # back for ordering (bags/README.md), plus 0.4 s for a loaded 2-core machine's late writer thread
+    assert 0.0 <= lost_s < 1.5, f'the recovered bag ends {lost_s:.3f} s before the kill'
+    assert span_s > 2.0, span_s  # three closed chunks of about a second each, and what came before them
+    # everything the recorder had reported on disk (closed chunks) at its last status before the kill
+    assert len(stamps) >= int(status[-1][0]), (len(stamps), status[-1])
+    assert gt > 0, topics
