@@ -137,7 +137,7 @@ STOP = threading.Event()
 _signals_raise = [True]
 
 
-def init_ros(args: Sequence[str] | None = None) -> None:
+def init_ros(args: Sequence[str] | None = None, *, interrupt: bool = True) -> None:
     """``rclpy.init(args)``, with the stack's handling of SIGINT and SIGTERM (in the main thread).
 
     rclpy's own handler shuts the context down from within the signal, whatever the executor is
@@ -152,6 +152,10 @@ def init_ros(args: Sequence[str] | None = None) -> None:
     raises KeyboardInterrupt as usual (start-up ends at once, no executor exists yet); once
     :func:`spin_node` runs, a signal sets :data:`STOP` and nothing else: the spin loop ends within
     its 0.1 s timeout, and the executor and the node are torn down outside any callback.
+
+    ``interrupt=False``: a signal never raises, during start-up either (it sets :data:`STOP`
+    only), for an entry point whose own teardown must run to its end whenever the signal comes
+    (sam-record empties its subscriptions into the bag and closes it).
     """
     import rclpy
 
@@ -162,6 +166,7 @@ def init_ros(args: Sequence[str] | None = None) -> None:
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    _signals_raise[0] = interrupt
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
 
@@ -185,9 +190,9 @@ def spin(executor: Any, until: Callable[[], bool] | None = None) -> None:
         executor.spin_once(timeout_sec=0.1)
 
 
-def spin_node(node: Any, until: Callable[[], bool] | None = None) -> None:
-    """:func:`spin` ``node`` in its own :func:`make_executor`, which lets go of the node's
-    entities when it ends, however it ends.
+def spin_node(node: Any, until: Callable[[], bool] | None = None, executor: Any = None) -> None:
+    """:func:`spin` ``node`` in its own :func:`make_executor` (or in ``executor``), which lets go
+    of the node's entities when it ends, however it ends.
 
     The ``EventsExecutor`` registers a callback with rcl for every entity of its nodes; destroyed
     with one still registered it aborts the process: from here on (see :func:`init_ros`) a
@@ -195,7 +200,8 @@ def spin_node(node: Any, until: Callable[[], bool] | None = None) -> None:
     node started without :func:`init_ros` still gets rclpy's KeyboardInterrupt).
     """
     _signals_raise[0] = False
-    executor = make_executor(node.context)
+    if executor is None:
+        executor = make_executor(node.context)
     try:
         executor.add_node(node)
         spin(executor, until)

@@ -134,3 +134,35 @@ def test_a_signal_during_start_up_still_interrupts_it(spawn):
     p.wait_for_output('starting', 30)
     assert p.stop() == 0
     assert 'interrupted' in p.output()
+
+
+def test_spin_node_spins_in_the_executor_it_is_given(monkeypatch):
+    made = []
+    monkeypatch.setattr(cli, 'make_executor', lambda context=None: made.append(context))
+    ex = FakeExecutor('none')
+    cli.spin_node(FakeNode(), until=lambda: True, executor=ex)
+    assert ex.calls == ['add_node', 'remove_node', 'shutdown'] and made == []
+
+
+def test_without_interrupt_a_signal_during_start_up_only_stops_the_spin(spawn):
+    """init_ros(interrupt=False): SIGINT during start-up raises nothing (a teardown that must run
+    to its end is not cut short); it sets STOP, and spin_node then returns at once."""
+    script = textwrap.dedent("""
+        import os, signal, time
+        import rclpy
+        from sam_node import cli
+        cli.init_ros(interrupt=False)
+        node = rclpy.create_node('uninterrupted')
+        print('starting', flush=True)
+        deadline = time.monotonic() + 60
+        while not cli.STOP.is_set() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        cli.spin_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        print('not interrupted' if cli.STOP.is_set() else 'no signal', flush=True)
+    """)
+    p = spawn(sys.executable, '-c', script, name='uninterrupted-node')
+    p.wait_for_output('starting', 30)
+    assert p.stop() == 0
+    assert 'not interrupted' in p.output()

@@ -16,9 +16,7 @@ from __future__ import annotations
 import argparse
 import re
 import shutil
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -47,6 +45,7 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
     """Record until Ctrl-C / SIGTERM (or ``duration_s``); return the exit code."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from sam_node.cli import init_ros, spin_node
 
     tty = sys.stdout.isatty()
     status_shown = [False]
@@ -81,20 +80,10 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
     recording = Recording(writer, poll_interval_s=batch_window_s)
     taker = _Taker(recording.put, recording.mark)
     recording.pull = taker
-    # Ctrl-C / SIGTERM end the loop below, and the subscriptions are emptied into the bag before
-    # the node goes (rclpy's own handler would shut the context down first, and their last
-    # messages with it)
-    stop = threading.Event()
-    own_signals = threading.current_thread() is threading.main_thread()
-    if own_signals:
-        from rclpy.signals import SignalHandlerOptions
-
-        rclpy.init(args=list(ros_args) if ros_args is not None else None,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    else:
-        rclpy.init(args=list(ros_args) if ros_args is not None else None)
-        previous = {}
+    # Ctrl-C / SIGTERM end the spin and never raise (sam_node.cli.init_ros, interrupt=False),
+    # and the subscriptions are emptied into the bag before the node goes (rclpy's own handler
+    # would shut the context down first, and their last messages with it)
+    init_ros(ros_args, interrupt=False)
     node = None
     rc = 0
     try:
@@ -105,10 +94,10 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
         if not quiet:
             emit(f'[sam-record] writing {output}/ ({selector.describe()}; compression {compression}, '
                  f'chunks <= {chunk_size} B or {chunk_interval_s} s)')
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not node.done and not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
+        # rclpy's Python executor: it honours the callback group of the recorded subscriptions,
+        # which it never runs (their messages are taken by the recording, record_node._PolledGroup)
+        recorder = node
+        spin_node(recorder, until=lambda: recorder.done, executor=SingleThreadedExecutor(context=recorder.context))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -122,8 +111,6 @@ def record_command(topics: Sequence[str] = (), *, output: Path | None = None, al
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     if rc == 0 and not quiet:
         st = recording.status()
         emit(f'[sam-record] closed {output}/: {st.written} messages on {len(st.topics)} topics, '
