@@ -64,20 +64,31 @@ def test_a_driver_killed_and_restarted_with_the_same_command_enables_again_witho
     and the cables go on from where they stopped."""
     g, procs, monitor = graph
     drv = procs['driver']
+    def heartbeat_faults() -> bool:  # sam-sim's emulated drives, on its /diagnostics (1 Hz)
+        codes = str((monitor.diagnostic('sam_sim') or {}).get('drive_errors', '')).split()
+        return bool(codes) and all(c == '0x8130' for c in codes)
     with Watch(monitor) as ex:
+        t_kill = time.monotonic()
         drv.send_signal(signal.SIGKILL)
         wait_for(lambda: not drv.alive(), 10, message='the driver killed')
         g.procs.remove(drv)
-        pause(2.0)  # past the drives' consumer heartbeat timeout: they stopped by themselves
+        wait_for(heartbeat_faults, 10, interval=0.02, message="every drive's own heartbeat fault (0x8130)")
+        stopped_s = time.monotonic() - t_kill  # to the 1 s of sam-sim's /diagnostics
+        pause(max(0.0, 2.0 - stopped_s))  # past the drives' consumer heartbeat timeout
         before = _lengths(monitor)
+        t_start = time.monotonic()
+        n0 = monitor.n('winch/status')  # the last one, the killed driver's, still says enabled
         again = g.start(drv.argv[0], *drv.argv[1:], name='sam-winch-driver-again')
-        wait_for(lambda: _enabled(monitor), 120, interval=0.05,
+        wait_for(lambda: monitor.n('winch/status') > n0 and _enabled(monitor), 120, interval=0.05,
                  message=f'the restarted driver to enable the drives:\n{again.output()[-2000:]}')
+        enabled_s = time.monotonic() - t_start
         jump = 1e3 * float(np.max(np.abs(_lengths(monitor) - before)))
         pause(2.0)
     assert again.alive(), again.output()[-2000:]
     assert jump < 1.0, f'{jump:.3f} mm length jump at the re-enable'
-    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: driver killed -> 0x8130 on every '
+          f'drive seen {stopped_s:.2f} s later (1 Hz diagnostics); restart -> enabled in {enabled_s:.2f} s '
+          f'(process start included), length jump {jump:.3f} mm; {ex}')
     assert ex.tilt_deg < 0.2 and ex.ee_mm < 5.0, ex
 
 
@@ -88,18 +99,23 @@ def test_a_simulator_stalled_for_a_second_and_a_half_is_recovered_without_a_huma
     _g, procs, monitor = graph
     sim = procs['sim']
     with Watch(monitor) as ex:
+        t_stop = time.monotonic()
         sim.send_signal(signal.SIGSTOP)
         try:
-            pause(1.5)
+            detected_s = _first_off(monitor, 1.5)
+            pause(max(0.0, 1.5 - (time.monotonic() - t_stop)))
         finally:
             sim.send_signal(signal.SIGCONT)
         wait_for(lambda: not _enabled(monitor), 10, interval=0.01, message='the driver to notice the stall')
+        if detected_s is None:
+            detected_s = time.monotonic() - t_stop
         t0 = time.monotonic()
         wait_for(lambda: _enabled(monitor), 30, interval=0.02, message='the winches re-enabled by themselves')
         recovered_s = time.monotonic() - t0
         pause(2.0)
     assert recovered_s < 10.0, recovered_s
-    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: winches stopped {detected_s:.3f} s '
+          f'after SIGSTOP, enabled {recovered_s:.3f} s after SIGCONT; {ex}')
     assert ex.tilt_deg < 0.5 and ex.ee_mm < 10.0, ex
 
 
@@ -196,6 +212,7 @@ def test_a_dead_can_bus_is_named_as_the_bus_and_logged_in_a_few_lines(graph) -> 
     hub = procs['hub']
     lines0 = {k: len(procs[k].output().splitlines()) for k in ('driver', 'sim')}
     with Watch(monitor) as ex:
+        t_kill = time.monotonic()
         hub.send_signal(signal.SIGKILL)
         wait_for(lambda: not hub.alive(), 10, message='the hub killed')
 
@@ -203,10 +220,12 @@ def test_a_dead_can_bus_is_named_as_the_bus_and_logged_in_a_few_lines(graph) -> 
             st = monitor.get('winch/status')
             return bool(st is not None and not st.enabled and 'bus' in st.message.lower())
         wait_for(named, 10, interval=0.01, message='winch/status to name the bus')
+        named_s = time.monotonic() - t_kill
         pause(5.0)
     for k in ('driver', 'sim'):
         new = procs[k].output().splitlines()[lines0[k]:]
         assert not [ln for ln in new if 'Traceback' in ln], (k, new[-40:])
         assert len(new) < 30, (k, len(new), new[-40:])
-    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
+    print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: sam-can-hub killed -> the bus named'
+          f' on winch/status {named_s:.3f} s later; {ex}')
     assert ex.tilt_deg < 0.2 and ex.ee_mm < 5.0, ex
