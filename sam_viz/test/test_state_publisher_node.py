@@ -13,6 +13,8 @@ import pytest
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
+from hypothesis import given, settings
+from hypothesis import strategies as hst
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -21,6 +23,7 @@ from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from sam_description import Rigging, load_config
+from sam_description.model import load_reduced_model
 from sam_node.testing import spin_until
 from sam_viz.frames import ARM_LINKS, ATTACHMENTS, DYNAMIC, STATIC, Frames, tilt_angles
 from sam_viz.state_publisher import LATCHED_QOS, TF_QOS, StatePublisherNode, VizParameterError
@@ -129,6 +132,104 @@ def test_tf_holds_the_measured_frames_stamped_with_the_newest_input(system) -> N
     spin_until(ex, lambda: node.pub_tf.sent == n and len(peer.diagnostics) >= 1, 3.0)
     ex.spin_once(timeout_sec=0.2)
     assert len(peer.tf) == n == node.pub_tf.sent
+
+
+@hst.composite
+def _states(draw: hst.DrawFn) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """(cable lengths, arm positions, arm stamp offset, winch stamp offset [ns], never equal): a platform in the
+    model's workspace with its cables in range, the arm within its position limits (test_frames.py)."""
+    lo, hi = CFG.platform.workspace_min, CFG.platform.workspace_max
+    while True:
+        x = np.array([draw(hst.floats(float(lo[k]), float(hi[k]))) for k in range(3)])
+        ik = RIG.ik(x)
+        if ik.ok:
+            break
+    lim = CFG.arm.position_limit
+    q = np.array([draw(hst.floats(-float(lim[k]), float(lim[k]))) for k in range(7)])
+    # never the same stamp: the second input of a tie is not newer than a message the first made
+    offsets = hst.integers(0, 250_000_000)
+    return ik.lengths, q, 2 * draw(offsets), 2 * draw(offsets) + 1
+
+
+def _world(transforms: list) -> dict[str, np.ndarray]:
+    """Every frame's 4x4 placement in ``world``, composed along the parents of received transforms."""
+    edges = {t.child_frame_id: t for t in transforms}
+    out = {'world': np.eye(4)}
+
+    def place(name: str) -> np.ndarray:
+        if name not in out:
+            t = edges[name]
+            tr, r = t.transform.translation, t.transform.rotation
+            m = np.eye(4)
+            m[:3, :3] = pin.Quaternion(r.w, r.x, r.y, r.z).toRotationMatrix()
+            m[:3, 3] = [tr.x, tr.y, tr.z]
+            out[name] = place(t.header.frame_id) @ m
+        return out[name]
+
+    for name in edges:
+        place(name)
+    return out
+
+
+def test_tf_is_the_forward_kinematics_of_random_measured_states(system) -> None:
+    """At random cable lengths and arm positions (and which input is the newer, by how much): the
+    last tf message of each state has the DYNAMIC parents and children, the newest input's stamp
+    on every transform, the transforms of sam_viz.frames, and composed with the published
+    tf_static, the placements of the controller's reduced model (Pinocchio FK) at the rigging FK
+    of the lengths, with every cable attachment the measured length from the hook."""
+    node, peer, ex = system()
+    statics: list[TFMessage] = []
+    peer.node.create_subscription(TFMessage, '/sam/tf_static', statics.append, LATCHED_QOS)
+    spin_until(ex, lambda: statics, 10.0, message='the latched tf_static')
+    reduced = load_reduced_model(CFG)
+    data = reduced.data()
+    hook = np.eye(4)
+    hook[2, 3] = -CFG.crane.chain_length  # A below O at rest, gravity aligned
+    base = [node.get_clock().now().nanoseconds]
+
+    @settings(max_examples=10, deadline=None)
+    @given(_states())
+    def check(state: tuple[np.ndarray, np.ndarray, int, int]) -> None:
+        lengths, q, arm_off, winch_off = state
+        # each state's stamps later than the last one's: the node publishes only newer input
+        arm_ns, winch_ns = base[0] + 1_000_000_000 + arm_off, base[0] + 1_000_000_000 + winch_off
+        base[0] += 2_000_000_000
+        newest = max(arm_ns, winch_ns)
+        # the newer input last, once the other is taken: the message stamped `newest` holds both
+        if arm_ns <= winch_ns:
+            peer.send(q=q, lengths=None, arm_ns=arm_ns)
+            spin_until(ex, lambda: node.arm.stamp_ns == arm_ns, 5.0, message='the arm state taken')
+            peer.send(q=None, lengths=lengths, winch_ns=winch_ns)
+        else:
+            peer.send(q=None, lengths=lengths, winch_ns=winch_ns)
+            spin_until(ex, lambda: node.winch.stamp_ns == winch_ns, 5.0, message='the cable lengths taken')
+            peer.send(q=q, lengths=None, arm_ns=arm_ns)
+        msg = spin_until(ex, lambda: peer.tf and _ns(peer.tf[-1].transforms[0].header.stamp) == newest
+                         and peer.tf[-1], 5.0, message=f'a tf message stamped {newest}')
+        assert [(t.header.frame_id, t.child_frame_id) for t in msg.transforms] == list(DYNAMIC)
+        assert {_ns(t.header.stamp) for t in msg.transforms} == {newest}
+        x_p = RIG.fk(lengths)
+        expected = FRAMES.dynamic(x_p, q)
+        for k, t in enumerate(msg.transforms):
+            tr, r = t.transform.translation, t.transform.rotation
+            assert np.allclose([tr.x, tr.y, tr.z], expected.translation[k], atol=1e-12), t.child_frame_id
+            assert np.allclose([r.x, r.y, r.z, r.w], expected.rotation[k], atol=1e-12), t.child_frame_id
+        world = _world([*statics[0].transforms, *msg.transforms])
+        assert np.allclose(world['hook'], hook, atol=1e-12)
+        assert np.allclose(world['platform'][:3, 3], hook[:3, 3] + x_p, atol=1e-12)  # level: FK of the lengths
+        gamma = np.zeros(reduced.model.nq)
+        gamma[reduced.platform_idx], gamma[reduced.arm_idx] = x_p, q
+        pin.framesForwardKinematics(reduced.model, data, gamma)
+        for name in ('platform', 'arm_base', *ARM_LINKS, 'ee'):
+            ref = hook @ data.oMf[reduced.model.getFrameId(name)].homogeneous
+            assert np.allclose(world[name], ref, atol=1e-9), name
+        assert np.allclose([np.linalg.norm(world[a][:3, 3] - world['hook'][:3, 3]) for a in ATTACHMENTS], lengths,
+                           atol=1e-9)
+
+    check()
+    assert all(_finite(m) for m in peer.tf)
+    stamps = [_ns(m.transforms[0].header.stamp) for m in peer.tf]
+    assert stamps == sorted(set(stamps))  # every message newer than the last
 
 
 def test_tf_static_and_robot_description_reach_a_late_subscriber(system) -> None:
