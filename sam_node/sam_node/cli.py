@@ -206,10 +206,15 @@ def spin_node(node: Any, until: Callable[[], bool] | None = None, executor: Any 
         executor.add_node(node)
         spin(executor, until)
     finally:
-        interrupted = _finish(lambda: executor.remove_node(node))
-        interrupted = _finish(executor.shutdown) or interrupted
-        if interrupted:
+        if release(executor, node):
             raise KeyboardInterrupt
+
+
+def release(executor: Any, node: Any) -> bool:
+    """The executor's teardown: take ``node`` out of ``executor``, then shut the executor down,
+    each step to its end whatever interrupts it; True if a KeyboardInterrupt came meanwhile."""
+    interrupted = _finish(lambda: executor.remove_node(node))
+    return _finish(executor.shutdown) or interrupted
 
 
 def _finish(step: Callable[[], Any]) -> bool:

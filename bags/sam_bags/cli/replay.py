@@ -125,7 +125,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
 
     from ..ros import qos_from_dict
 
-    from sam_node.cli import init_ros
+    from sam_node.cli import init_ros, release
 
     init_ros(ros_args)
     node = rclpy.create_node('sam_replay')
@@ -250,8 +250,7 @@ def replay_command(bag_path: Path, *, rate: float = 1.0, start_offset_s: float =
         if spinner is not None:
             spinner.join(timeout=2.0)
             if not spinner.is_alive():  # the EventsExecutor lets go of the node's entities first
-                executor.remove_node(node)
-                executor.shutdown()
+                release(executor, node)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
