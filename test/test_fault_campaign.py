@@ -122,9 +122,10 @@ def test_input_floods_into_every_control_topic_are_rejected_and_the_last_good_in
     assert ex.samples > 50
     print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     # the flood costs each consumer CPU and delays the loop on a 2-core machine the normally
-    # scheduled graph already fills: a few tenths of a mm usually, 10 mm / 0.26 deg seen once. That
+    # scheduled graph already fills: a few tenths of a mm usually, up to ~10 mm and ~0.3 deg on a
+    # heavily loaded machine; an accepted impossible input tilts the platform by degrees. That
     # every process is still alive afterwards, the fixture asserts
-    assert ex.ee_mm < 15.0 and ex.tilt_deg < 0.3 and ex.cables_mm < 5.0, ex
+    assert ex.ee_mm < 15.0 and ex.tilt_deg < 0.5 and ex.cables_mm < 5.0, ex
 
 
 def _count(d: dict | None, prefix: str) -> int:
@@ -245,7 +246,7 @@ def test_a_second_writer_on_the_effort_command_holds_the_arm(campaign) -> None:
     print(f'[campaign] {os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]}: {ex}')
     # the intruder's first message acts (a writer is told from a successor at its second one) until
     # sam-wbc's next command; on a loaded 2-core machine the real-time loop can leave it in effect for
-    # tens of ms (5.04 mm seen once). Unguarded, the arm fell 41.6 mm in 0.19 s
+    # tens of ms (a few mm). Unguarded, the zero efforts drop the arm by tens of mm within 0.2 s
     assert ex.ee_mm < 10.0 and ex.tilt_deg < 0.2, ex
 
 
