@@ -16,7 +16,16 @@ and each graph has a simulator of its own, so the second graph follows ``/sam2/c
   digest) with the same ground truth, bit for bit, as two runs of one graph do
   (``test/test_sim_time_graph.py``): neither graph steered or clocked the other;
 - each bag holds its own robot's topics only, ``tf``/``tf_static``/``robot_description`` included,
-  no clock.
+  no clock;
+- each viewer sees its own robot: a ``sam-foxglove`` per graph (in its namespace, on its clock, a
+  free port each), read by the repository's Foxglove protocol client
+  (:class:`sam_viz.foxglove_client.FoxgloveClient`), advertises its own robot's channels only, and
+  every FrameTransforms it sends is a ``tf`` message of its own robot's bag (the stamp and every
+  transform) with that bag's ``tf_static``, its scene's cables the lengths of a
+  ``winch/joint_states`` of its own bag. Both robots run the same scenario and share frame names
+  (namespaced tf, no frame prefix), so what tells the streams apart are the stamps: each state
+  publisher samples its simulation at ticks of its own wall clock, and the check requires stamps
+  the other robot's ``tf`` never carried.
 
 And, where the machine lets this user make network namespaces: sam-teleop and sam-record in a
 network namespace of their own find the robot's graph over DDS (a veth link between two network
@@ -25,6 +34,7 @@ namespaces, discovery on the subnet) and record and drive it.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -37,7 +47,7 @@ from typing import Any
 
 import pytest
 
-from sam_bringup.graph import Graph, Monitor, RunConfig, start_closed_loop, wait_exit
+from sam_bringup.graph import Graph, Monitor, RunConfig, free_port, start_closed_loop, wait_exit
 from sam_node.testing import wait_for
 
 pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(1500)]
@@ -53,6 +63,11 @@ TRAJECTORY = ['-p', 'shape:=lateral', '-p', 'amplitude_m:=0.05', '-p', 'duration
 #: change the experiment both run
 TELEOP = ['-p', 'use_sim_time:=true', '-r', 'ee/target_pose:=joy_check/target_pose']
 SIM_END_S = 12.0
+#: sam-foxglove beside each graph, on the graph's clock; a viewer's rate, low on a 2-core machine
+VIEW = ['-p', 'use_sim_time:=true', '-p', 'rate_hz:=10.0']
+#: its channels, relative to the robot's namespace (sam_viz.foxglove_view)
+VIEW_CHANNELS = ('tf', 'robot_description', 'foxglove/scene', 'foxglove/com', 'foxglove/tilt', 'winch/joint_states',
+                 'winch/status', 'wbc/state')
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -71,6 +86,110 @@ def _by_stamp(bag: Path, topic: str) -> dict[int, bytes]:
                     .iter_decoded_messages(topics=[topic]):
                 out[_stamp_ns(decoded)] = bytes(message.data)
     return out
+
+
+def _decoded(bag: Path, topic: str) -> list[tuple[int, Any]]:
+    """(stamp [ns], decoded) of the bag's messages on ``topic``: the header's stamp, a TFMessage's
+    first transform's (read with ``mcap``)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out = []
+    for f in sorted(bag.glob('*.mcap')):
+        with f.open('rb') as fh:
+            for _s, _c, _m, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]) \
+                    .iter_decoded_messages(topics=[topic]):
+                out.append((_stamp_ns(decoded if hasattr(decoded, 'header') else decoded.transforms[0]), decoded))
+    return out
+
+
+def _ros_transforms(msg: Any) -> dict[tuple[str, str], tuple[float, ...]]:
+    """(parent, child) -> (translation, rotation x y z w) of a decoded tf2_msgs/TFMessage."""
+    return {(t.header.frame_id, t.child_frame_id): (
+        t.transform.translation.x, t.transform.translation.y, t.transform.translation.z, t.transform.rotation.x,
+        t.transform.rotation.y, t.transform.rotation.z, t.transform.rotation.w) for t in msg.transforms}
+
+
+def _fox_transforms(msg: Any) -> dict[tuple[str, str], tuple[float, ...]]:
+    """The same of a decoded foxglove.FrameTransforms."""
+    return {(t.parent_frame_id, t.child_frame_id): (
+        t.translation.x, t.translation.y, t.translation.z, t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w)
+        for t in msg.transforms}
+
+
+class _Viewer:
+    """The repository's Foxglove protocol client on one robot's sam-foxglove, subscribed to its
+    frames and scene and read on a thread of its own until :meth:`close`."""
+
+    def __init__(self, port: int, namespace: str) -> None:
+        from sam_viz.foxglove_client import FoxgloveClient
+
+        self.namespace = namespace
+        self.client = FoxgloveClient(port)
+        self.topics = [f'{namespace}/tf', f'{namespace}/foxglove/scene']
+        try:
+            self.client.wait_for_channels(self.topics, timeout=60.0)
+            self.client.subscribe(self.topics)
+        except BaseException:
+            self.client.close()
+            raise
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._read, name=f'viewer {namespace}', daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self.client.poll(timeout=0.1)
+        except BaseException as exc:  # noqa: BLE001 - reported by the test's thread
+            self.error = exc
+
+    def close(self) -> None:
+        if not self._stop.is_set():
+            self._stop.set()
+            self._thread.join(timeout=30.0)
+            self.client.close()
+
+
+def _check_view(viewer: _Viewer, bag: Path, other_bag: Path, other_ns: str) -> None:
+    """What the robot's viewer was sent is its own robot (module doc)."""
+    from sam_viz.frames import DYNAMIC, STATIC
+
+    ns, c = viewer.namespace, viewer.client
+    assert viewer.error is None, f'{ns}: the client failed: {viewer.error!r}'
+    advertised = {ch['topic'] for ch in c.channels.values()}
+    assert advertised == {f'{ns}/{ch}' for ch in VIEW_CHANNELS}, (ns, sorted(advertised))
+    assert not any(t.startswith(other_ns + '/') for t in advertised), (ns, sorted(advertised))
+    recorded = {stamp: _ros_transforms(m) for stamp, m in _decoded(bag, f'{ns}/tf')}
+    ((_s, static_msg),) = _decoded(bag, f'{ns}/tf_static')
+    static = _ros_transforms(static_msg)
+    assert set(static) == set(STATIC), sorted(static)
+    stamps = []
+    for stamp, msg in c.messages[f'{ns}/tf']:
+        sent = _fox_transforms(msg)
+        # the model's tree, the frame names sam-state-publisher gives them (no prefix)
+        assert set(sent) == {*DYNAMIC, *STATIC}, (ns, sorted(sent))
+        assert all(t.timestamp.seconds * 1_000_000_000 + t.timestamp.nanos == stamp for t in msg.transforms), ns
+        assert stamp in recorded, f'{ns}: frames stamped {stamp} ns, no {ns}/tf message of its bag is'
+        assert {k: sent[k] for k in DYNAMIC} == recorded[stamp], (ns, stamp)
+        assert {k: sent[k] for k in STATIC} == static, (ns, stamp)
+        stamps.append(stamp)
+    assert len(stamps) >= 5, (ns, len(stamps))
+    other = {stamp for stamp, _m in _decoded(other_bag, f'{other_ns}/tf')}
+    own_only = [s for s in stamps if s not in other]
+    assert own_only, f'{ns}: every stamp its viewer got is one of {other_ns}/tf too: the streams are not told apart'
+    # the scene: the cables drawn at lengths its own robot measured, at most 0.5 s before the scene's stamp
+    winch = sorted((stamp, tuple(m.position)) for stamp, m in _decoded(bag, f'{ns}/winch/joint_states'))
+    scenes = c.messages[f'{ns}/foxglove/scene']
+    assert len(scenes) >= 5, (ns, len(scenes))
+    for stamp, scene in scenes:
+        (cables,) = [e for e in scene.entities if e.id == 'cables']
+        assert cables.frame_id == 'hook', cables.frame_id
+        drawn = [math.dist((p.x, p.y, p.z), (0.0, 0.0, 0.0)) for p in (line.points[1] for line in cables.lines)]
+        near = [lengths for s, lengths in winch if stamp - 500_000_000 <= s <= stamp]
+        assert any(max(abs(a - b) for a, b in zip(drawn, lengths, strict=True)) < 1e-9 for lengths in near), \
+            (ns, stamp, drawn, near[-1:])
 
 
 def _bag_topics(bag: Path) -> set[str]:
@@ -190,10 +309,12 @@ def test_two_simulated_robots_in_one_domain_do_not_talk_to_each_other(tmp_path: 
         stack.callback(checker.close)
         joy = _JoyCheck(checker)
         ready = []
-        for g in graphs:
+        ports = [free_port() for _g in graphs]
+        for g, port in zip(graphs, ports, strict=True):
             traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory')
             tele = g.start('sam-teleop', '--ros-args', *TELEOP, name='sam-teleop')
-            ready.append([(traj, r"trajectory '"), (tele, 'teleop: hold')])
+            view = g.start('sam-foxglove', '--ros-args', *VIEW, '-p', f'port:={port}', name='sam-foxglove')
+            ready.append([(traj, r"trajectory '"), (tele, 'teleop: hold'), (view, 'Foxglove WebSocket server on')])
         procs: list[dict[str, Any]] = [{}, {}]
         errors: list[BaseException] = []
 
@@ -211,6 +332,10 @@ def test_two_simulated_robots_in_one_domain_do_not_talk_to_each_other(tmp_path: 
             t.join()
         if errors:
             raise errors[0]
+        viewers = []
+        for port, (ns, _c) in zip(ports, ROBOTS, strict=True):
+            viewers.append(_Viewer(port, ns))
+            stack.callback(viewers[-1].close)
 
         def alive() -> None:
             assert procs[1]['sim'].alive(), 'the second simulation ended before its teleop target moved'
@@ -244,9 +369,15 @@ def test_two_simulated_robots_in_one_domain_do_not_talk_to_each_other(tmp_path: 
             digests.append(digest.group(1))
             wbc = monitors[i].diagnostic('sam_wbc: whole-body controller') or {}
             assert wbc.get('late_targets') == '0', (ROBOTS[i], wbc)
+        for v in viewers:
+            v.close()
+        views = [next(p for p in g.procs if p.name == 'sam-foxglove') for g in graphs]
+        view_codes = []
         for i, g in enumerate(graphs):
             g.stop(procs[i]['record'])
-            g.stop_all()
+            view_codes.append(g.stop_all()['sam-foxglove'])
+    for (ns, _c), view, code in zip(ROBOTS, views, view_codes, strict=True):
+        assert code == 0 and 'Traceback' not in view.output(), (ns, code, view.output()[-3000:])
     assert digests[0] == digests[1], 'the two robots ran the same scenario to different final states'
     gt = [_by_stamp(tmp_path / f'bag{i}', f'{ns}/sim/ground_truth') for i, (ns, _c) in enumerate(ROBOTS)]
     common = sorted(set(gt[0]) & set(gt[1]))
@@ -259,6 +390,8 @@ def test_two_simulated_robots_in_one_domain_do_not_talk_to_each_other(tmp_path: 
         assert {f'{ns}/tf', f'{ns}/tf_static', f'{ns}/robot_description', f'{ns}/wbc/robot_description'} <= topics
         assert clock not in topics
     assert '/sam2/joy' in _bag_topics(tmp_path / 'bag1') and '/sam/joy' not in _bag_topics(tmp_path / 'bag0')
+    for i, v in enumerate(viewers):
+        _check_view(v, tmp_path / f'bag{i}', tmp_path / f'bag{1 - i}', ROBOTS[1 - i][0])
 
 
 # ---------------------------------------------------------------------------------------------
