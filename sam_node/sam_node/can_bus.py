@@ -30,6 +30,10 @@ the bytes are the frame's identity) and drops them on receipt.
 Frames are datagrams: one that arrives while the receiver's socket buffer is full is lost, as a
 CAN controller loses a frame when its receive FIFO is full; the buffer holds about
 :data:`RECEIVE_BUFFER_BYTES` / 1 kB frames (the kernel may cap it at ``net.core.rmem_max``).
+The receiving socket is bound to the port on every address, so another program's datagram to
+that port (a unicast one, which the group filter does not stop) can arrive: what does not
+unpack as a classic CAN frame is dropped and counted (``foreign_datagrams``), as a controller
+drops a malformed frame, never raised as a failure of the bus.
 """
 
 from __future__ import annotations
@@ -156,6 +160,8 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
         self._pending: OrderedDict[bytes, int] = OrderedDict()
         self._pending_lock = threading.Lock()
         self.echoes_dropped = 0  #: own frames received back and dropped here (without the kernel's filter)
+        #: datagrams on the port that are no classic CAN frame (another program's, an FD frame), dropped
+        self.foreign_datagrams = 0
         # the sending socket: its own source port, which the receiving socket's filter drops
         self._tx = socket.socket(socket.AF_INET if v4 else socket.AF_INET6, socket.SOCK_DGRAM)
         try:
@@ -220,17 +226,15 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
                 return None, False
             data, _, timestamp = result
             if self.kernel_filter or not self._is_echo(data):
-                break
+                try:
+                    frame = unpack_message(data, replace={'timestamp': timestamp}, check=True)
+                except Exception:  # noqa: BLE001  # not a frame: another program's datagram to this port
+                    frame = None
+                if frame is not None and not frame.is_fd:
+                    return frame, False
+                self.foreign_datagrams += 1  # dropped, as a CAN controller drops a malformed frame
             if deadline is not None:
                 remaining = max(0.0, deadline - time.monotonic())
-        try:
-            frame = unpack_message(data, replace={'timestamp': timestamp}, check=True)
-        except Exception as exc:
-            msg = 'could not unpack a received udp_multicast datagram'
-            raise can.CanOperationError(msg) from exc
-        if frame.is_fd:
-            return None, False
-        return frame, False
 
     def _is_echo(self, data: bytes) -> bool:
         """Whether ``data`` is the echo of a frame this bus sent (then forgotten once)."""

@@ -126,6 +126,25 @@ def test_a_non_blocking_receive_skips_own_echoes_to_the_frame_behind_them(kernel
             bus.shutdown()
 
 
+def test_a_datagram_that_is_no_frame_is_dropped_and_counted_not_raised() -> None:
+    """Another program's datagram to the bus's port (unicast, or garbage to the group) is no bus
+    failure: the receiver drops it, counts it and goes on with the next frame."""
+    port = _free_udp_port()
+    a, b = _bus(port, True), _bus(port, True)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+            other.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+            other.sendto(b'RTPS\x02\x03 not a CAN frame', (GROUP, port))
+            other.sendto(b'\xff\x00garbage', ('127.0.0.1', port))
+        a.send(_frame(3, 0x181))
+        got = _drain(b)
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(0x181, bytes(_frame(3).data))]
+        assert b.foreign_datagrams >= 1  # the unicast one reaches one of the port's sockets only
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_two_buses_on_one_port_but_different_groups_do_not_share_frames() -> None:
     port = _free_udp_port()
     a = open_can_bus('udp_multicast', f'{GROUP}:{port}')
