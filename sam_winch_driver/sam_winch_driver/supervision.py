@@ -43,7 +43,8 @@ class Supervision:
         new: list[Drive] = []
         for d in self.drives:
             if d.inherited_fault and not is_faulted(d.state):
-                d.inherited_fault = False  # reset by the enable sequence
+                d.inherited_fault = False  # reset by the enable sequence, and with it the drive's error
+                d.error_code = 0
             if d.fault:
                 continue
             reason = ''
