@@ -114,7 +114,11 @@ def _run_lateral(tmp_path: Path, monitor: Monitor, *, winches: bool, settle_s: f
     with Graph(tmp_path / 'logs' / bag.name, say=lambda m: None) as g:
         procs = start_closed_loop(g, RunConfig(bag.name, winches_enabled=winches, control_rate_hz=500.0,
                                                can_rate_hz=500.0, sim_time=False), bag, monitor)
-        n0, t0 = monitor.n('winch/joint_states'), time.monotonic()
+        # the driver's own count of what it published (its /diagnostics, once a second): the rate it
+        # publishes at, not what this normally scheduled test process manages to take beside the loop
+        joints = f'{monitor.namespace}/winch/joint_states'
+        wait_for(lambda: joints in monitor.sent(), 30, interval=0.1, message='the driver to report its sent count')
+        n0, t0 = monitor.sent()[joints], time.monotonic()
         out['start_lengths'] = np.array(monitor.get('sim/ground_truth').cable_lengths)
         traj = g.start('sam-trajectory', '--ros-args', *TRAJECTORY, name='sam-trajectory', ready=r"trajectory '")
         assert wait_exit(traj, 90) == 0, traj.output()[-2000:]
@@ -124,7 +128,7 @@ def _run_lateral(tmp_path: Path, monitor: Monitor, *, winches: bool, settle_s: f
         out['com'], out['x_p'] = _com_and_platform(monitor)
         gt = monitor.get('sim/ground_truth')
         out['gt'] = gt
-        out['rate_joint_states'] = (monitor.n('winch/joint_states') - n0) / (time.monotonic() - t0)
+        out['rate_joint_states'] = (monitor.sent()[joints] - n0) / (time.monotonic() - t0)
         st = monitor.get('winch/status')
         out['faults'] = [d.error_name for d in st.drives if d.error_code]
         out['dead'] = [p.name for p in g.dead() if p is not traj]
@@ -146,7 +150,8 @@ def test_winches_on_keep_the_com_under_the_hook_and_winches_off_tilt(tmp_path: P
     assert not on['dead'], on
     assert not on['faults'], on['faults']
     # publish_rate_hz 100 on a timer: a tick the loaded process cannot serve in time is skipped, not
-    # queued, so a loaded run publishes somewhat below 100 Hz
+    # queued, so a loaded run publishes somewhat below 100 Hz (counted by the driver, each end of the
+    # window up to one 1-Hz report old)
     assert on['rate_joint_states'] > 0.8 * 100.0, f'driver joint states at {on["rate_joint_states"]:.1f} Hz'
     assert math.degrees(on['tilt_steady']) < 0.1, f'tilt {math.degrees(on["tilt_steady"]):.3f} deg'
     assert all(c in (0, -2) for c in on['codes'].values()), on['codes']
