@@ -137,18 +137,21 @@ def test_stopped_winches_hold_the_reference_at_the_measured_position(ros_context
     peer = Peer(ros_context)
     pub = peer.node.create_publisher(JointState, '/sam/winch/joint_states', 10)
     pub_status = peer.node.create_publisher(WinchStatus, '/sam/winch/status', 10)
+    rig = Rigging.from_config(CFG)
+    stopped = rig.ik(np.asarray(CFG.platform.nominal_position) + np.array([0.03, 0.0, 0.0])).lengths
+    # the driver's joint states, as it sends them: at 100 Hz until it falls silent (None); a single
+    # message would go stale (winch_timeout_s) whenever this process is slowed for 0.3 s
+    measured: list = [rig.ik(CFG.platform.nominal_position).lengths]
+    peer.node.create_timer(0.01, lambda: measured[0] is not None and pub.publish(_winch_state(measured[0])))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     ex.add_node(peer.node)
-    rig = Rigging.from_config(CFG)
-    stopped = rig.ik(np.asarray(CFG.platform.nominal_position) + np.array([0.03, 0.0, 0.0])).lengths
     try:
-        pub.publish(_winch_state(rig.ik(CFG.platform.nominal_position).lengths))
         pub_status.publish(WinchStatus(enabled=True))
         spin_until(ex, lambda: node.started, 5.0)
         peer.force = np.array([0.0, 0.3, 0.0])  # pushes the reference sideways ...
         spin_until(ex, lambda: peer.refs and _vel(peer.refs[-1])[1] > 0.05, 5.0)
-        pub.publish(_winch_state(stopped))  # ... but a drive faults and the winches stop here
+        measured[0] = stopped  # ... but a drive faults and the winches stop here
         pub_status.publish(WinchStatus(enabled=False, message='winch_2 (node 2): FAULT: following error'))
         spin_until(ex, lambda: 'winch driver not enabled' in node._reason, 5.0)
         n = len(peer.refs)
@@ -160,7 +163,9 @@ def test_stopped_winches_hold_the_reference_at_the_measured_position(ros_context
         pub_status.publish(WinchStatus(enabled=True))
         spin_until(ex, lambda: _vel(peer.refs[-1])[1] > 0.05, 5.0)
         # silent driver (no joint states for winch_timeout_s): held again
+        measured[0] = None
         spin_until(ex, lambda: 'stale' in node._reason, 5.0)
+        spin_until(ex, lambda: np.all(_vel(peer.refs[-1]) == 0.0), 5.0)
     finally:
         ex.shutdown()
         peer.node.destroy_node()
