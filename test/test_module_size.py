@@ -19,6 +19,9 @@ The packages are the top-level folders with a ``package.xml``; their Python file
   top-level package ``test``, a name the standard library and the top-level ``test/`` (with its
   ``conftest.py``) also take, and relative imports between test modules would depend on which of
   them was imported first. A helper that tests share lives in its package, imported by its name.
+- **One way to declare and validate parameters**: outside :mod:`sam_node.params`, no package
+  module (tests aside) calls rclpy's ``declare_parameter(s)`` or ``add_on_set_parameters_callback``;
+  every node declares a ``ParamTable`` and validates changes with ``install_param_validation``.
 """
 
 from __future__ import annotations
@@ -90,6 +93,33 @@ def test_no_long_module_without_its_reason() -> None:
             long.append(f'{py.relative_to(ROOT)}: {n} lines')
     assert not long, (f'modules over {MAX_LINES} lines without a reason at their top (a first line '
                       f'"{MARKER} ...", see this test\'s docstring); split them or state why: ' + '; '.join(long))
+
+
+#: the rclpy calls that only sam_node.params makes (module doc)
+PARAMETER_CALLS = ('declare_parameter', 'declare_parameters', 'add_on_set_parameters_callback')
+
+
+def parameter_calls(text: str) -> list[tuple[int, str]]:
+    """The lines and names of :data:`PARAMETER_CALLS` made as methods in a module's source."""
+    return [(node.lineno, node.func.attr) for node in ast.walk(ast.parse(text))
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+            and node.func.attr in PARAMETER_CALLS]
+
+
+def test_parameter_calls_are_found() -> None:
+    assert parameter_calls('n.declare_parameter("a", 1)\nself.add_on_set_parameters_callback(f)\n') == [
+        (1, 'declare_parameter'), (2, 'add_on_set_parameters_callback')]
+    assert parameter_calls('declare(node, spec)\n') == []
+
+
+def test_parameters_only_through_the_node_toolkit() -> None:
+    toolkit = ROOT / 'sam_node' / 'sam_node' / 'params.py'
+    found = [f'{py.relative_to(ROOT)}:{line} {name}' for py in package_modules()
+             if py != toolkit and 'test' not in py.relative_to(ROOT).parts
+             for line, name in parameter_calls(py.read_text(encoding='utf-8'))]
+    assert toolkit.is_file() and parameter_calls(toolkit.read_text(encoding='utf-8'))
+    assert not found, ('parameters declared or validated outside sam_node.params (use ParamTable and '
+                       'install_param_validation): ' + ', '.join(found))
 
 
 def test_no_module_edits_sys_path() -> None:

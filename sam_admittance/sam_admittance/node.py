@@ -63,16 +63,16 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_node import NAMESPACE
-from sam_node.params import ParamSpec, ParamTable, coerce
+from sam_node.params import ParamSpec, ParamTable, install_param_validation
 from sam_node.cli import quiet_after_shutdown, run_node
 from sam_node.ownership import SingleWriter, sequence_number, with_message_info
 from sam_node.sent import CountedPublisher, best_effort, lossless, sent_values
@@ -112,6 +112,17 @@ HOLD_WATCHDOG_HZ = 50.0
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
+@dataclass(frozen=True)
+class RunSettings:
+    """The parameters of sam-admittance that may change at run time, checked."""
+
+    config: AdmittanceConfig
+    force_timeout_s: float
+    log_throttle_s: float
+    winch_timeout_s: float
+    winches_enabled: bool
+    max_force_n: float
+
 
 class AdmittanceNode(Node):
     """One admittance step of ``1 / rate_hz`` per received force; a timer holds when it is stale."""
@@ -121,17 +132,18 @@ class AdmittanceNode(Node):
         cfg = load_config()
         self.params = ParamTable(self, [
             ParamSpec('rate_hz', 1000.0, 'float', 'admittance step dt = 1/rate_hz and hold-timer rate [Hz]; must '
-                      'equal sam-wbc rate_hz'),
+                      'equal sam-wbc rate_hz', read_only=True),
             ParamSpec('winches_enabled', True, 'bool', 'false = winches off: lengths frozen, reference held'),
             ParamSpec('force_timeout_s', 0.1, 'float', 'older force input -> hold [s]'),
             ParamSpec('max_speed_mps', float(cfg.cable.max_rate), 'float', 'platform speed limit [m/s]'),
             ParamSpec('initial_position', [0.0], 'float_array', 'start position x_p of the platform centre in hook '
-                      '[m]; [0.0] = from the measured cable lengths (FK of winch/joint_states)'),
+                      '[m]; [0.0] = from the measured cable lengths (FK of winch/joint_states)', read_only=True),
             ParamSpec('log_throttle_s', 1.0, 'float', 'minimum period of repeated warnings [s]'),
             ParamSpec('winch_timeout_s', 0.5, 'float', 'winch/joint_states older than this [s] (once received) -> the '
                       'winches are not following: re-anchor on the measured lengths; 0 = never'),
             ParamSpec('realtime_priority', 0, 'int',
-                      f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling'),
+                      f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling',
+                      read_only=True),
             ParamSpec('max_force_n', default_max_force(cfg), 'float', 'largest plausible platform force |tau_p|; '
                       'a larger one is rejected (default: the weight on the cables, sam.yaml)', 'N', (1e-3, 1e6)),
             ParamSpec('stamp_tolerance_periods', 0.5, 'float', 'how much earlier than one step per period a force '
@@ -141,30 +153,30 @@ class AdmittanceNode(Node):
                       'integrated at once, as time (a stall this long is caught up in full)', 's', (0.0, 10.0),
                       read_only=True),
         ], AdmittanceConfigError)
-        prio = self._value('realtime_priority')
+        values = self.params.values()
+        prio = values['realtime_priority']
         try:
             validate_priority(prio)
         except ValueError:
             raise AdmittanceConfigError('realtime_priority', prio, f'0 (normal scheduling) or 1..{MAX_PRIORITY}') from None
         self.rigging = Rigging.from_config(cfg)
-        rate = self._value('rate_hz')
-        if not (isinstance(rate, float) and 1.0 <= rate <= 5000.0):
+        rate = values['rate_hz']
+        if not 1.0 <= rate <= 5000.0:
             raise AdmittanceConfigError('rate_hz', rate, '1 .. 5000 Hz')
-        self._timeout = self._positive('force_timeout_s')
-        self._max_force = self._value('max_force_n')
-        self._throttle = self._positive('log_throttle_s')
-        self._winch_timeout = self._timeout_or_zero('winch_timeout_s')
+        settings = self._settings(values)
+        self._timeout, self._throttle = settings.force_timeout_s, settings.log_throttle_s
+        self._winch_timeout, self._max_force = settings.winch_timeout_s, settings.max_force_n
         self._measured: np.ndarray | None = None  # last valid measured lengths [m]
         self._measured_time = -math.inf
         self._driver_enabled: bool | None = None  # None: no winch/status seen (ideal winches, tests)
         self._driver_message = ''
         self._not_following_steps = 0
-        x0 = self._initial_position()
-        self.core = Admittance(self._config(), self.rigging, x0 if x0 is not None else cfg.platform.nominal_position)
+        x0 = self._initial_position(values['initial_position'])
+        self.core = Admittance(settings.config, self.rigging, x0 if x0 is not None else cfg.platform.nominal_position)
         #: False until the start position is known (measured lengths, or initial_position)
         self.started = x0 is not None
         self._rejected_lengths = 0
-        self.winches_enabled = bool(self._value('winches_enabled'))
+        self.winches_enabled = settings.winches_enabled
         self._force_time = -math.inf
         self._dt = 1.0 / rate
         self._force_stamps: deque[int] = deque(maxlen=RATE_CHECK_SAMPLES)  # [ns], sender's clock
@@ -185,7 +197,7 @@ class AdmittanceNode(Node):
         self._inputs: deque[tuple[int, Any, Any]] = deque()  # sim time: (stamp [ns], apply, msg) in arrival order
         self._force_ns = -1  # stamp of the last force received [ns]
         #: which forces are steps (sam_admittance.guards): their stamps' schedule, the node's clock
-        self.rate = StepRate(rate, self._value('stamp_tolerance_periods'), self._value('catch_up_s'))
+        self.rate = StepRate(rate, values['stamp_tolerance_periods'], values['catch_up_s'])
         #: the node's clock at the event being handled (a force, a timer tick) [s]: read once per event
         #: (on simulation time a read costs more than the writer check)
         self._event_t = self._clock_s()
@@ -219,7 +231,8 @@ class AdmittanceNode(Node):
         # a watchdog, not the step clock (each force is one step): 50 Hz, or rate_hz if lower
         self.create_timer(1.0 / min(rate, HOLD_WATCHDOG_HZ), self._step)
         self.create_timer(1.0, self._publish_diagnostics)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        install_param_validation(self, self.params, self._settings, self._apply_settings,
+                                 errors=(AdmittanceError, ValueError, TypeError))
         make_node_realtime(self, prio)
         where = (f'x_p = {self.core.x.tolist()} m (initial_position)' if self.started else
                  'waiting for winch/joint_states to start from the measured cable lengths')
@@ -227,41 +240,38 @@ class AdmittanceNode(Node):
                                f'{"enabled" if self.winches_enabled else "OFF (lengths frozen)"}, {where}')
 
     # ------------------------------------------------------------------ parameters
-    def _value(self, name: str, value: Any = None) -> Any:
-        """Parameter ``name`` (or the proposed ``value``) coerced to its kind (sam_node.params)."""
-        return coerce(self.params.specs[name], self._get(name) if value is None else value, AdmittanceConfigError)
-
-    def _get(self, name: str) -> Any:
-        return self.get_parameter(name).value
-
-    def _timeout_or_zero(self, name: str, value: Any = None) -> float:
-        v = self._value(name, value)
-        if not (isinstance(v, float) and 0.0 <= v <= 60.0):
-            raise AdmittanceConfigError(name, v, '0 <= value <= 60 s (0 = never)')
-        return v
-
-    def _positive(self, name: str, value: Any = None) -> float:
-        v = self._value(name, value)
-        if not (isinstance(v, float) and 0.0 < v <= 60.0):
-            raise AdmittanceConfigError(name, v, '0 < value <= 60 s')
-        return v
-
-    def _config(self, changes: dict[str, Any] | None = None) -> AdmittanceConfig:
-        c = changes or {}
+    def _settings(self, v: dict[str, Any]) -> RunSettings:
+        """The parameters that may change at run time, from the table's values ``v``, checked."""
+        for name in ('force_timeout_s', 'log_throttle_s'):
+            if not 0.0 < v[name] <= 60.0:
+                raise AdmittanceConfigError(name, v[name], '0 < value <= 60 s')
+        if not 0.0 <= v['winch_timeout_s'] <= 60.0:
+            raise AdmittanceConfigError('winch_timeout_s', v['winch_timeout_s'], '0 <= value <= 60 s (0 = never)')
+        speed = v['max_speed_mps']
+        if not speed > 0.0:
+            raise AdmittanceConfigError('max_speed_mps', speed, 'a finite speed > 0 m/s')
         # M_adm and D_adm come from sam.yaml only (SAM_CONFIG selects another file): sam-wbc
         # predicts the platform acceleration from the same values for its coupling compensation.
-        speed = self._value('max_speed_mps', c.get('max_speed_mps'))
-        if not (isinstance(speed, float) and math.isfinite(speed) and speed > 0.0):
-            raise AdmittanceConfigError('max_speed_mps', speed, 'a finite speed > 0 m/s')
-        return AdmittanceConfig.from_description(rate_hz=float(self._value('rate_hz')),
-                                                 max_speed=speed)
+        config = AdmittanceConfig.from_description(rate_hz=v['rate_hz'], max_speed=speed)
+        return RunSettings(config, v['force_timeout_s'], v['log_throttle_s'], v['winch_timeout_s'],
+                           v['winches_enabled'], v['max_force_n'])
 
-    def _initial_position(self) -> np.ndarray | None:
+    def _apply_settings(self, s: RunSettings, changed: frozenset[str]) -> None:
+        x, v = self.core.x, self.core.v
+        self.core = Admittance(s.config, self.rigging, x)
+        self.core.v = v
+        self._timeout, self._throttle, self._winch_timeout = s.force_timeout_s, s.log_throttle_s, s.winch_timeout_s
+        self._max_force = s.max_force_n
+        if 'winches_enabled' in changed:
+            self.winches_enabled = s.winches_enabled
+            self.get_logger().info(f'winches {"enabled" if self.winches_enabled else "OFF: lengths frozen"}')
+
+    def _initial_position(self, value: list[float]) -> np.ndarray | None:
         """The ``initial_position`` override, or None (= start from the measured lengths)."""
-        x0 = np.array(self._value('initial_position'), dtype=float)
+        x0 = np.array(value, dtype=float)
         if x0.shape == (1,) and x0[0] == 0.0:
             return None
-        if x0.shape != (3,) or not np.all(np.isfinite(x0)):
+        if x0.shape != (3,):
             raise AdmittanceConfigError('initial_position', x0.tolist(),
                                         '[0.0] (from the measured cable lengths) or 3 finite numbers [m]')
         ik = self.rigging.ik(x0)
@@ -270,30 +280,6 @@ class AdmittanceNode(Node):
                                         f'a position whose cable lengths {ik.lengths.round(4).tolist()} lie in '
                                         f'[{self.rigging.length_min}, {self.rigging.length_max}] m')
         return x0
-
-    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        changes = {p.name: p.value for p in params}
-        try:
-            fixed = ('rate_hz', 'initial_position', 'realtime_priority', 'stamp_tolerance_periods', 'catch_up_s')
-            if any(n in changes for n in fixed):
-                raise AdmittanceConfigError('/'.join(n for n in fixed if n in changes), None, 'set at start-up only')
-            config = self._config(changes)
-            timeout = self._positive('force_timeout_s', changes.get('force_timeout_s'))
-            throttle = self._positive('log_throttle_s', changes.get('log_throttle_s'))
-            winch_timeout = self._timeout_or_zero('winch_timeout_s', changes.get('winch_timeout_s'))
-            enabled = self._value('winches_enabled', changes.get('winches_enabled'))
-            max_force = self._value('max_force_n', changes.get('max_force_n'))
-        except (AdmittanceError, ValueError, TypeError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        x, v = self.core.x, self.core.v
-        self.core = Admittance(config, self.rigging, x)
-        self.core.v = v
-        self._timeout, self._throttle, self._winch_timeout = timeout, throttle, winch_timeout
-        self._max_force = max_force
-        if 'winches_enabled' in changes:
-            self.winches_enabled = enabled
-            self.get_logger().info(f'winches {"enabled" if self.winches_enabled else "OFF: lengths frozen"}')
-        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ loop
     def _stamped(self, apply: Any) -> Any:

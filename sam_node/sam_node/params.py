@@ -8,6 +8,11 @@ failing inside rclpy with a type error that does not say what the valid range is
 coerces each value to its kind and checks its range. Every refusal is one
 :class:`ParameterError` naming the parameter, its value and what is accepted.
 :func:`install_param_validation` runs the same checks on every set-parameters call.
+
+Every node follows one pattern: ``table = ParamTable(node, specs, NodeError)``; at start-up
+``settings = build(table.values())``; then ``install_param_validation(node, table, build, apply)``,
+so that a change at run time passes the same ``build`` as the start-up values and is applied whole
+(``apply(settings, changed)``) or refused with one line naming the parameter. Parameters fixed at start-up are ``read_only``.
 """
 
 from __future__ import annotations
@@ -37,8 +42,10 @@ class ParameterError(ParameterException, ValueError):
 @dataclass(frozen=True)
 class ParamSpec:
     """One parameter: ``kind`` one of :data:`KINDS`; ``range`` (lo, hi), inclusive, for numbers
-    (each element of a numeric array); arrays read back as lists, ``vec3`` as a tuple; ``read_only``: fixed at start-up. A ``default`` of None
-    declares the parameter unset (its value is None until given)."""
+    (each element of a numeric array); arrays read back as lists, ``vec3`` as a tuple; ``read_only``: fixed at start-up
+    (rclpy refuses a change before any callback); ``finite=False``: a float may be NaN or infinite (a value
+    with a meaning of its own, checked by the node). A ``default`` of None declares the parameter unset (its
+    value is None until given)."""
 
     name: str
     default: Any
@@ -47,6 +54,7 @@ class ParamSpec:
     unit: str = ''
     range: tuple[float, float] | None = None
     read_only: bool = False
+    finite: bool = True
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -106,9 +114,9 @@ def coerce(spec: ParamSpec, raw: Any, error: type[ParameterError] = ParameterErr
     if raw is None and spec.default is None:
         return None  # unset
     if k == 'float':
-        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-            raise error(name, raw, f'a finite number ({spec.description})')
-        return _in_range(spec, float(raw), error)
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or (spec.finite and not math.isfinite(raw)):
+            raise error(name, raw, f'a {"finite " if spec.finite else ""}number ({spec.description})')
+        return float(raw) if not math.isfinite(raw) else _in_range(spec, float(raw), error)
     if k == 'int':
         if isinstance(raw, bool) or not isinstance(raw, int):
             raise error(name, raw, f'an integer ({spec.description})')
@@ -142,9 +150,10 @@ def coerce(spec: ParamSpec, raw: Any, error: type[ParameterError] = ParameterErr
         v = [float(x) for x in raw if not isinstance(x, bool)]
     except (TypeError, ValueError):
         raise error(name, raw, f'a list of numbers ({spec.description})') from None
-    if isinstance(raw, str) or len(v) != len(raw) or not all(math.isfinite(x) for x in v):
-        raise error(name, raw if isinstance(raw, str) else list(raw), f'a list of finite numbers ({spec.description})')
-    return [_in_range(spec, x, error, whole=v) for x in v]
+    if isinstance(raw, str) or len(v) != len(raw) or (spec.finite and not all(math.isfinite(x) for x in v)):
+        raise error(name, raw if isinstance(raw, str) else list(raw),
+                    f'a list of {"finite " if spec.finite else ""}numbers ({spec.description})')
+    return [_in_range(spec, x, error, whole=v) if math.isfinite(x) else x for x in v]
 
 
 def _in_range(spec: ParamSpec, v: Any, error: type[ParameterError], whole: Any = None) -> Any:
@@ -184,13 +193,15 @@ class ParamTable:
 
 
 def install_param_validation(node: Any, table: ParamTable, build: Callable[[dict[str, Any]], Any],
-                             apply: Callable[[Any], None] | None, *, fixed_reason: str = '',
+                             apply: Callable[[Any, frozenset[str]], None] | None, *, fixed_reason: str = '',
                              errors: tuple[type[BaseException], ...] = ()) -> None:
     """Validate every set-parameters call with ``build``; apply the result or refuse with the reason.
 
-    ``apply=None`` makes the node's own parameters read-only after start-up (``fixed_reason``
+    ``build`` gets every parameter of the table (the call's values in place of the current ones);
+    ``apply(result, changed)`` also gets the names the call set (a parameter that is a request,
+    such as a fault to inject, acts only when set). ``apply=None`` makes the node's own parameters read-only after start-up (``fixed_reason``
     says why); ``use_sim_time`` and foreign parameters are left to rclpy. ``build`` raising a
-    :class:`ParameterError` or one of ``errors`` refuses the call with its message.
+    :class:`ParameterError`, the table's error or one of ``errors`` refuses the call with its message.
     """
     from rcl_interfaces.msg import SetParametersResult
 
@@ -202,9 +213,9 @@ def install_param_validation(node: Any, table: ParamTable, build: Callable[[dict
             return SetParametersResult(successful=False, reason=fixed_reason)
         try:
             result = build(table.values(ours))
-        except (ParameterError, *errors) as exc:
+        except (ParameterError, table.error, *errors) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        apply(result)
+        apply(result, frozenset(ours))
         node.get_logger().info(f'parameters updated: {ours}')
         return SetParametersResult(successful=True)
 

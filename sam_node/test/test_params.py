@@ -70,10 +70,10 @@ def test_set_parameters_are_validated_by_the_build_function(ros_context) -> None
     applied = []
     try:
         table = ParamTable(node, SPECS)
-        install_param_validation(node, table, lambda v: v['rate_hz'], applied.append)
+        install_param_validation(node, table, lambda v: v['rate_hz'], lambda r, changed: applied.append((r, changed)))
         assert not node.set_parameters([Parameter('rate_hz', value=0.5)])[0].successful
         assert node.set_parameters([Parameter('rate_hz', value=200)])[0].successful
-        assert applied == [200.0]
+        assert applied == [(200.0, {'rate_hz'})]
         assert not node.set_parameters([Parameter('depth', value=20)])[0].successful  # read-only
     finally:
         node.destroy_node()

@@ -113,13 +113,12 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sam_node import NAMESPACE
 from sam_node.cli import run_node
-from sam_node.params import ParamTable
+from sam_node.params import ParamTable, install_param_validation
 from sam_node.sent import CountedPublisher, best_effort, lossless
 from sam_node.wire import FixedLayout, RawInput
 from sensor_msgs.msg import Imu, JointState
@@ -254,7 +253,8 @@ class SimNode(Stepping, Node):
                 WinchCommand, 'winch/command', with_message_info(self._on_winch_command), 10)
         #: the inject_fault parameter's requests (sam_sim.fault_injection)
         self.faults = FaultInjector(list(self.winches) if hasattr(self.winches, 'error_codes') else None)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        install_param_validation(self, self.params, self._run_settings, self._apply_settings,
+                                 errors=(FaultRequestError,))
         #: lockstep: nodes seen stamping /diagnostics on another clock (started without use_sim_time)
         self.wrong_clock: set[str] = set()
         if self._lockstep:
@@ -301,35 +301,20 @@ class SimNode(Stepping, Node):
             self.get_logger().warning(text)
 
     # ------------------------------------------------------------------ parameters
-    def _p(self, name: str) -> Any:
-        return self.get_parameter(name).value
+    def _run_settings(self, v: dict[str, Any]) -> tuple[SimSettings, str]:
+        """A set-parameters call's values checked as at start-up, and its fault request (parsed
+        before anything is done)."""
+        if v[INJECT_FAULT] != '':
+            self.faults.parse(v[INJECT_FAULT])
+        return build_settings({**v, INJECT_FAULT: ''}, self.cfg), v[INJECT_FAULT]
 
-    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        damping = {'crane_damping': self.sim.physics.params.crane_damping,
-                   'hook_damping': self.sim.physics.params.hook_damping}
-        damping = {k: float(self._p(k)) for k in damping}
-        fault = None
-        for p in params:
-            if p.name == INJECT_FAULT:
-                try:
-                    if p.value != '':
-                        self.faults.parse(p.value)  # checked before anything is done
-                except FaultRequestError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-                fault = p.value
-            if p.name in damping:
-                v = p.value
-                if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0.0:
-                    return SetParametersResult(successful=False,
-                                               reason=f'{p.name} must be a finite damping >= 0 N m s/rad')
-                damping[p.name] = float(v)
+    def _apply_settings(self, settings: tuple[SimSettings, str], changed: frozenset[str]) -> None:
+        s, fault = settings
         with self._lock:
-            self.sim.physics.set_damping(damping['crane_damping'], damping['hook_damping'])
-        if fault is None or fault == '':
-            return SetParametersResult(successful=True)
-        done = self.faults.apply(fault)
-        self.get_logger().warning(f'{INJECT_FAULT}: {done} at t = {self._sim_t:.3f} s (sim time)')
-        return SetParametersResult(successful=True)
+            self.sim.physics.set_damping(s.crane_damping, s.hook_damping)
+        if INJECT_FAULT in changed and fault != '':  # a request: it acts each time it is set
+            done = self.faults.apply(fault)
+            self.get_logger().warning(f'{INJECT_FAULT}: {done} at t = {self._sim_t:.3f} s (sim time)')
 
     # ------------------------------------------------------------------ winches
     def _initial_lengths(self, rig: Rigging) -> np.ndarray:

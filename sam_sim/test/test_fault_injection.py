@@ -119,7 +119,7 @@ def test_limit_sensors_stuck_and_back(rig) -> None:
     ('following_error two', "unknown drive 'two'"),
     ('following_error', 'expected "<kind> <drive>"'),
     ('following_error 1 2', 'expected "<kind> <drive>"'),
-    (3, 'takes a string'),
+    (3, 'expected a string'),
 ])
 def test_bad_requests_are_refused_naming_the_problem(rig, request_, reason) -> None:
     sim, _ = rig

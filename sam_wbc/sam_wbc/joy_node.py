@@ -34,12 +34,11 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sam_node import NAMESPACE
 from sam_node.cli import run_node
 from sam_node.diagnostics import diagnostic
-from sam_node.params import ParamSpec, ParamTable
+from sam_node.params import ParamSpec, ParamTable, install_param_validation
 from sam_node.sent import CountedPublisher
 from sensor_msgs.msg import Joy
 
@@ -54,15 +53,16 @@ REPEAT_LOG_S = 10.0
 def joy_specs() -> list[ParamSpec]:
     d = JoyConfig()
     return [
-        ParamSpec('dev', '/dev/input/js0', 'str', 'joystick device (Linux joydev, /dev/input/jsN)'),
+        ParamSpec('dev', '/dev/input/js0', 'str', 'joystick device (Linux joydev, /dev/input/jsN)', read_only=True),
         ParamSpec('deadzone', d.deadzone, 'float',
                   'axis deadzone as a fraction of full deflection [-], [0, 1); values beyond it are rescaled'),
         ParamSpec('autorepeat_rate', d.autorepeat_rate, 'float',
                   're-publish the unchanged state at this rate [Hz], [0, 1000]; 0 = only on change'),
         ParamSpec('coalesce_interval_ms', d.coalesce_interval_ms, 'int',
                   'combine axis events arriving within this interval into one message [ms], [0, 1000]'),
-        ParamSpec('retry_interval_s', 1.0, 'float', 'retry period while the device is missing or lost [s], (0, 60]'),
-        ParamSpec('frame_id', 'joy', 'str', 'header.frame_id of the published Joy messages'),
+        ParamSpec('retry_interval_s', 1.0, 'float', 'retry period while the device is missing or lost [s], (0, 60]',
+                  read_only=True),
+        ParamSpec('frame_id', 'joy', 'str', 'header.frame_id of the published Joy messages', read_only=True),
     ]
 
 
@@ -90,7 +90,7 @@ class JoyNode(Node):
         self._repeat_logged = -1e9
         self.reader = JoystickReader(self.dev, config, self._publish, on_status=self._on_status,
                                      retry_interval_s=values['retry_interval_s'])
-        self.add_on_set_parameters_callback(self._on_set)
+        install_param_validation(self, self.params, joy_config, self._apply, errors=(TeleopError,))
         self.create_timer(1.0, self._on_diagnostics)
         self._thread = threading.Thread(target=self.reader.run, name='sam-joy-reader', daemon=True)
         self._thread.start()
@@ -119,24 +119,12 @@ class JoyNode(Node):
     def _wall() -> float:
         return time.monotonic()
 
-    def _on_set(self, params: list[Any]) -> SetParametersResult:
-        ours = {p.name: p.value for p in params if p.name in self.params.specs}
-        if not ours:
-            return SetParametersResult(successful=True)
-        fixed = sorted(set(ours) & {'dev', 'retry_interval_s', 'frame_id'})
-        if fixed:
-            return SetParametersResult(successful=False, reason=f'{fixed} are fixed at start-up: restart sam-joy')
-        try:
-            config = joy_config(self.params.values(ours))
-        except TeleopError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+    def _apply(self, config: JoyConfig, changed: frozenset[str]) -> None:
         # Attribute assignment is atomic: the reader thread sees either the old or the new config.
         self.reader.config = config
         state = self.reader.state
         if state is not None:
             state.config = config
-        self.get_logger().info(f'parameters updated: {ours}')
-        return SetParametersResult(successful=True)
 
     def _on_diagnostics(self) -> None:
         ok = self.reader.connected

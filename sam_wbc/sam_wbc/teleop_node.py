@@ -329,7 +329,7 @@ class TeleopNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _apply(self, result: tuple[TeleopConfig, float, float]) -> None:
+    def _apply(self, result: tuple[TeleopConfig, float, float], changed: frozenset[str]) -> None:
         config, rate, self.anchor_max_error_m = result
         self.core.reconfigure(config)
         if rate != self.rate_hz:

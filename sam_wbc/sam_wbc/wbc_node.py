@@ -78,12 +78,12 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sam_node import NAMESPACE
 from sam_node.cli import quiet_after_shutdown, run_node
 from sam_node.ownership import with_message_info
+from sam_node.params import ParamTable, install_param_validation
 from sam_description.model import load_reduced_model, robot_description
 from sam_node.sent import CountedPublisher, lossless, sent_values
 from sam_node.wire import FixedLayout, RawInput
@@ -98,7 +98,7 @@ from sam_msgs.msg import PlatformReference, WbcState
 
 from .config import WbcConfig
 from .controller import WholeBodyController
-from .errors import InputShapeError, JointNamesError, NonFiniteInputError, WbcError
+from .errors import InputShapeError, JointNamesError, NonFiniteInputError, WbcConfigError, WbcError
 from .latency import ReferencePredictor
 from .reference_check import ReferenceCheck, ReferenceLimits
 from .reference_input import ReferenceInput
@@ -110,9 +110,8 @@ from .wbc_params import (  # noqa: F401 - JOINT_STATE_TIMEOUT_S, MAX_REPLAY_S, G
     GAIN_PARAMETERS,
     JOINT_STATE_TIMEOUT_S,
     MAX_REPLAY_S,
-    STARTUP_ONLY,
-    declare_parameters,
     node_values,
+    wbc_specs,
 )
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -132,10 +131,11 @@ class WbcNode(Node):
         super().__init__('sam_wbc', namespace=NAMESPACE, **kwargs)
         self.sam = load_reduced_model()
         defaults = WbcConfig.from_description(self.sam.config)
-        declare_parameters(self, defaults)
+        self.params = ParamTable(self, wbc_specs(defaults), WbcConfigError)
+        values = self.params.values()
         #: the node's own parameters, checked (raises WbcConfigError naming the first one out of range)
-        p = self._params = node_values(self)
-        self.controller = WholeBodyController(self._config_from({}), self.sam)
+        p = self._params = node_values(values)
+        self.controller = WholeBodyController(self._config_from(values), self.sam)
         self.joint_names = list(self.sam.config.arm.joint_names)
         self._js_names: list[str] | None = None  # the last accepted joint_states name list ...
         self._js_order: list[int] = []  # ... and where each of joint_names is in it
@@ -227,7 +227,8 @@ class WbcNode(Node):
 
             self.create_timer(0.1, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(1.0, self._publish_diagnostics)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        install_param_validation(self, self.params, self._settings, self._apply_settings,
+                                 errors=(WbcError, ValueError, TypeError))
         prio = int(p['realtime_priority'])
         make_node_realtime(self, prio)
         self.get_logger().info(
@@ -261,32 +262,27 @@ class WbcNode(Node):
         return self.targets.projected
 
     # ------------------------------------------------------------------ parameters
-    def _config_from(self, changes: dict[str, Any]) -> WbcConfig:
-        values = {n: changes.get(n, self.get_parameter(n).value) for n in GAIN_PARAMETERS}
+    def _config_from(self, values: dict[str, Any]) -> WbcConfig:
+        gains = {n: values[n] for n in GAIN_PARAMETERS}
         # the period advancing the COM target ramp (trigger = joint_state passes the measured dt)
-        values['control_period_s'] = 1.0 / float(self._params['rate_hz'])
-        return WbcConfig.from_description(self.sam.config, **values)
+        gains['control_period_s'] = 1.0 / float(self._params['rate_hz'])
+        return WbcConfig.from_description(self.sam.config, **gains)
 
-    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        changes = {p.name: p.value for p in params}
-        try:
-            node_params = node_values(self, changes)
-            if any(n in changes for n in STARTUP_ONLY):
-                raise WbcError('rate_hz, trigger, max_replay_s and realtime_priority are read at start-up only')
-            config = self._config_from(changes)
-        except (WbcError, ValueError, TypeError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+    def _settings(self, values: dict[str, Any]) -> tuple[dict[str, Any], WbcConfig]:
+        """The node's parameters and the controller's configuration from ``values``, both checked."""
+        return node_values(values), self._config_from(values)
+
+    def _apply_settings(self, settings: tuple[dict[str, Any], WbcConfig], changed: frozenset[str]) -> None:
+        node_params, config = settings
         self.controller.reconfigure(config)
         self._js_timeout = float(node_params['joint_state_timeout_s'])
         self.reference.timeout = float(node_params['platform_timeout_s'])
         self._decimation = int(node_params['state_decimation'])
         self._throttle = self.reference.throttle = self.targets.throttle = float(node_params['log_throttle_s'])
-        if 'latency_compensation' in changes:
-            self.reference.compensate = bool(changes['latency_compensation'])
+        self.reference.compensate = bool(node_params['latency_compensation'])
         self._ref_check.limits = self._reference_limits(node_params)
         self._ramp.speed = float(node_params['target_ramp_speed_mps'])
         self._ramp.angular_speed = float(node_params['target_ramp_angular_speed_rps'])
-        return SetParametersResult(successful=True)
 
     def _reference_limits(self, p: dict[str, Any]) -> ReferenceLimits:
         return ReferenceLimits.from_admittance(self._admittance_config, self._rigging,

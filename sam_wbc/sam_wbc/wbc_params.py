@@ -1,13 +1,13 @@
-"""sam-wbc's parameters: the node's own (:func:`node_specs`, read back by :func:`node_values`) and
-the controller's gains (:data:`GAIN_PARAMETERS`, :class:`~sam_wbc.config.WbcConfig` fields),
-declared through :mod:`sam_node.params`."""
+"""sam-wbc's parameters: the node's own (:func:`node_specs`, checked by :func:`node_values`) and
+the controller's gains (:data:`GAIN_PARAMETERS`, :class:`~sam_wbc.config.WbcConfig` fields, checked
+by it), one :mod:`sam_node.params` table (:func:`wbc_specs`)."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
-from sam_node.params import ParamSpec, coerce, declare
+from sam_node.params import ParamSpec
 from sam_node.realtime import MAX_PRIORITY, validate_priority
 
 from .config import WbcConfig
@@ -49,21 +49,17 @@ GAIN_PARAMETERS: dict[str, str] = {
     'quaternion_tolerance': 'accepted | |q| - 1 | of target quaternions [-]',
 }
 
-#: the node parameters read at start-up only
-STARTUP_ONLY = ('rate_hz', 'trigger', 'max_replay_s', 'realtime_priority')
-
-
 def node_specs() -> list[ParamSpec]:
     """The node's own parameters (not the controller's gains)."""
     return [
-        ParamSpec('rate_hz', 1000.0, 'float', 'control rate [Hz] (trigger = timer)'),
-        ParamSpec('trigger', 'timer', 'str', "'timer' (rate_hz) or 'joint_state' (each message)"),
+        ParamSpec('rate_hz', 1000.0, 'float', 'control rate [Hz] (trigger = timer)', read_only=True),
+        ParamSpec('trigger', 'timer', 'str', "'timer' (rate_hz) or 'joint_state' (each message)", read_only=True),
         ParamSpec('joint_state_timeout_s', JOINT_STATE_TIMEOUT_S, 'float',
                   'joint states older than this [s] -> gravity-compensation hold'),
         ParamSpec('platform_timeout_s', 0.2, 'float', 'platform reference older than this [s] -> treated as at rest'),
         ParamSpec('latency_compensation', True, 'bool',
                   'replay the admittance over the forces sent after the reference stamp'),
-        ParamSpec('max_replay_s', MAX_REPLAY_S, 'float', 'longest reference latency replayed [s]'),
+        ParamSpec('max_replay_s', MAX_REPLAY_S, 'float', 'longest reference latency replayed [s]', read_only=True),
         ParamSpec('start_reference_timeout_s', 10.0, 'float',
                   "sim time: wall time the first step waits for sam-admittance's start reference [s], "
                   '0..600; 0 = no wait (no admittance in the graph)'),
@@ -82,28 +78,33 @@ def node_specs() -> list[ParamSpec]:
         ParamSpec('state_decimation', 10, 'int', 'publish wbc/state every N steps [-]'),
         ParamSpec('log_throttle_s', 1.0, 'float', 'minimum period of repeated warnings [s]'),
         ParamSpec('realtime_priority', 0, 'int',
-                  f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling'),
+                  f'SCHED_FIFO priority of the whole process, 1..{MAX_PRIORITY}; 0 = normal scheduling',
+                  read_only=True),
     ]
 
 
-def declare_parameters(node: Any, defaults: WbcConfig) -> None:
-    """Declare the node's parameters and the gains (defaults from ``defaults``) on ``node``."""
-    for spec in node_specs():
-        declare(node, spec, WbcConfigError)
+def gain_specs(defaults: WbcConfig) -> list[ParamSpec]:
+    """The controller's gains as parameters, their defaults from ``defaults`` (checked by
+    :class:`~sam_wbc.config.WbcConfig`; NaN has a meaning in some, e.g. ``com_height``)."""
+    specs = []
     for name, text in GAIN_PARAMETERS.items():
         value = getattr(defaults, name)
         if isinstance(value, np.ndarray):
             value = [float(v) for v in value]
         kind = 'bool' if isinstance(value, bool) else 'float_array' if isinstance(value, list) else 'float'
-        declare(node, ParamSpec(name, value, kind, text), WbcConfigError)
+        specs.append(ParamSpec(name, value, kind, text, finite=False))
+    return specs
 
 
-def node_values(node: Any, changes: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The node's own parameters (``changes`` applied), coerced and checked; raises
+def wbc_specs(defaults: WbcConfig) -> list[ParamSpec]:
+    """Every parameter of sam-wbc: the node's own, then the gains."""
+    return node_specs() + gain_specs(defaults)
+
+
+def node_values(values: dict[str, Any]) -> dict[str, Any]:
+    """The node's own parameters out of ``values`` (coerced by the table), checked; raises
     :class:`WbcConfigError` naming the first one out of its range."""
-    changes = changes or {}
-    p = {s.name: coerce(s, changes.get(s.name, node.get_parameter(s.name).value), WbcConfigError)
-         for s in node_specs()}
+    p = {s.name: values[s.name] for s in node_specs()}
     if not 1.0 <= p['rate_hz'] <= 5000.0:
         raise WbcConfigError('rate_hz', p['rate_hz'], '1 .. 5000 Hz')
     if p['trigger'] not in ('timer', 'joint_state'):

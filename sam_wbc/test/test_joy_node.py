@@ -121,7 +121,7 @@ def test_runtime_parameter_changes(ros_context: Any, tmp_path: Path) -> None:
         r = node.set_parameters([Parameter('deadzone', value=1.5)])[0]
         assert not r.successful and "'deadzone'" in r.reason and '[0, 1)' in r.reason
         r = node.set_parameters([Parameter('dev', value='/dev/input/js1')])[0]
-        assert not r.successful and 'restart' in r.reason
+        assert not r.successful and 'read-only' in r.reason  # fixed at start-up
         r = node.set_parameters([Parameter('deadzone', value=0.2)])[0]
         assert r.successful and node.reader.config.deadzone == 0.2
     finally:

@@ -106,9 +106,11 @@ def _run(ros_context, compensate: bool) -> np.ndarray:
         spin_until(ex, lambda: plant.tick_n >= TICKS, 200.0, message=f'{TICKS} lockstep ticks')
         if compensate:
             assert wbc.predictor.prediction is not None and wbc.predictor.prediction.matched
-            # it replays the forces in flight: DELAY_TICKS of them on a quiet machine, fewer when a
-            # loaded one drops joint states (keep last 1) and sam-wbc sends fewer forces meanwhile
-            assert 1 <= wbc.predictor.prediction.replayed <= DELAY_TICKS + 2
+            # it replays the forces in flight: the DELAY_TICKS the plant holds back, plus those sent
+            # while the reference went from sam-admittance to the plant (a few ticks when this process
+            # is slowed); fewer when a loaded machine drops joint states (keep last 1) and sam-wbc
+            # sends fewer forces meanwhile. Not the whole history (max_replay_s: 100 forces).
+            assert 1 <= wbc.predictor.prediction.replayed <= 2 * DELAY_TICKS
     finally:
         ex.shutdown()
         for n in (plant.node, wbc, adm):

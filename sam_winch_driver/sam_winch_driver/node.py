@@ -33,18 +33,16 @@ from collections.abc import Callable
 
 import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sam_node import NAMESPACE
 from sam_node.cli import detach_time_source, make_executor, quiet_after_shutdown, run_node
 from sam_node.ownership import SingleWriter, sequence_number, with_message_info
-from sam_node.params import ParamSpec, ParamTable
+from sam_node.params import ParamSpec, ParamTable, install_param_validation
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_node.sent import CountedPublisher, best_effort, lossless, sent_values
 from sam_node.can_bus import INTERFACES, CanBusError, open_can_bus, parse_udp_channel
@@ -141,7 +139,8 @@ class WinchDriverNode(Node):
                       'the last one) + this [m] from the last accepted one (within command_timeout_s) is '
                       'rejected; 0 = no check', range=(0.0, 1.0)),
         ])
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        # every parameter shapes the bus configuration written to the drives at start-up
+        install_param_validation(self, self.params, dict, None, fixed_reason='read-only while running; restart the driver')
 
         v = self.params.values()
         iface = v['interface']
@@ -256,11 +255,6 @@ class WinchDriverNode(Node):
             self.create_timer(1.0 / v['publish_rate_hz'], self._publish)
 
     # ---------------------------------------------------------------- parameters
-    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        # Every parameter shapes the bus configuration written to the drives at start-up.
-        names = ', '.join(q.name for q in params)
-        return SetParametersResult(successful=False, reason=f'{names}: read-only while running; restart the driver')
-
     # ---------------------------------------------------------------- inputs
     def _spin_clock(self) -> None:
         try:
