@@ -40,28 +40,22 @@ Figures:
   per drive per cycle, TPDO2 8 B every 10th cycle, heartbeats at 10 Hz) at 1 Mbit/s, worst-case
   bit stuffing.
 
-What the two knobs do on this machine (a 2-core VM, quiet, 6-20 s runs at 1 kHz):
+What the two knobs do (the figures of each run are in ``docs/performance.md``, beside the bare
+sleep loop measured in the same run):
 
-- A bare sleep-to-schedule loop is late (> 0.5 ms) 0.3-4.5 % of the slots untuned, in 1-8 ms
-  gaps, and costs 32-44 us of CPU per sleep. A normally scheduled busy-wait loop is late 0.00 %:
-  the gaps are the way back of a halted virtual CPU, not the scheduler. Held at 0 us of wake-up
-  latency, the idle CPUs poll (cpuidle haltpoll, POLL state) instead of halting: the same loop
-  is late 0.00-0.18 % for 17-22 us per sleep.
-- The driver, untuned: 109-161 us CPU median per cycle, late 0.02-2.1 %; pinned only: 75-115
-  us, 0.4-0.7 %; latency only: 84-86 us, 0.05-0.08 %; both: 52-54 us (p99 76-142 us), late
-  0.00-0.03 %. The pinning removes the cross-CPU wake-up of the emulated drives' receive thread
-  (28 us a cycle before, an inter-processor interrupt, which a VM exits for) and the interpreter
-  lock's trips between CPUs; the latency request halves the cost of the sleep.
-- The late cycles left (tuned) are stalls of 0.6-2.5 ms, one or two a second. A bare sleep loop
-  in the same configuration (pinned, SCHED_FIFO, wake-up latency 0; also with a SCHED_IDLE
-  busy loop keeping its CPU from idling) has as many: 0.04-0.22 % of 1 kHz slots over 20 s runs,
-  counted as the driver counts. A loop that never sleeps has none (0.00 % over 6 s, twice).
-  This VM's wake-up timer is sometimes that late; only a whole core of busy-waiting avoids it.
-  So the < 0.1 % criterion at 1 kHz is at this machine's floor: ``driver_late_pct_1khz`` is
-  reported beside ``sleep_loop_late_pct_1khz`` of the same run.
-- Untuned, a 200 us spin before each SYNC (``sync_spin_s``) cuts the late cycles to about 0.1 %
-  for 250 us of CPU per cycle, and the process's other threads at SCHED_FIFO 5 to about 0.3 %.
-  Neither is needed with the two knobs.
+- On a virtual machine most late wake-ups are the way back of a halted virtual CPU, not the
+  scheduler: a normally scheduled busy-wait loop is never late where a sleep-to-schedule loop
+  is. Held at 0 us of wake-up latency (PM QoS), idle CPUs poll instead of halting, which shortens
+  the sleep's way back and cuts its CPU.
+- Pinning every thread of the process to one CPU removes the cross-CPU wake-up of the emulated
+  drives' receive thread (an inter-processor interrupt, which a VM exits for) and the
+  interpreter lock's trips between CPUs.
+- The late cycles left when tuned are stalls of the host's wake-up timer: a bare sleep loop in
+  the same configuration has as many, and only a loop that never sleeps has none. So the
+  < 0.1 % criterion at 1 kHz is at the machine's floor: ``driver_late_pct_1khz`` is reported
+  beside ``sleep_loop_late_pct_1khz`` of the same run.
+- Untuned, a spin before each SYNC (``sync_spin_s``) or the process's other threads at
+  SCHED_FIFO trade CPU for fewer late cycles; neither is needed with the two knobs.
 """
 
 from __future__ import annotations
