@@ -28,6 +28,7 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-mcap-pip</test_depend>
   <test_depend>builtin_interfaces</test_depend>
   <test_depend>rosgraph_msgs</test_depend>
 

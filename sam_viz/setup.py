@@ -25,5 +25,6 @@ setup(
     entry_points={'console_scripts': [
         'sam-state-publisher = sam_viz.state_publisher:main',
         'sam-foxglove = sam_viz.foxglove_view:main',
+        'sam-foxglove-bag = sam_viz.foxglove_bag:main',
     ]},
 )

@@ -392,6 +392,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                          '(default; no broker) or hub (sam-can-hub, a websocket server)')
     ap.add_argument('--record', type=Path, metavar='BAG',
                     help='record every topic under the namespace to this bag directory')
+    ap.add_argument('--tf', action=argparse.BooleanOptionalAction, default=None,
+                    help='start sam-state-publisher (tf, tf_static, robot_description; in the bag too): by default '
+                         'on simulation time, not with --real-time, where on a 2-core machine every process more '
+                         'costs the loop missed cycles')
     ap.add_argument('--namespace', default=DEFAULT_NAMESPACE,
                     help='the robot\'s namespace: every node of the graph runs there (default /sam)')
     ap.add_argument('--clock-topic', default=CLOCK_TOPIC,
@@ -412,7 +416,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f'{opt} {name!r}: an absolute ROS name such as /sam2 is needed')
     run = RunConfig('graph', winches_enabled=not args.winches_off, sim_time=not args.real_time,
                     control_rate_hz=args.rate, can_rate_hz=args.rate, record=args.record is not None,
-                    realtime_priority=0 if args.normal_scheduling else None, can_transport=args.can_transport)
+                    realtime_priority=0 if args.normal_scheduling else None, can_transport=args.can_transport,
+                    state_publisher=args.tf)
     # SIGTERM ends the graph as Ctrl-C does: every process by its PID, in reverse order
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     monitor = Monitor(args.namespace)

@@ -85,6 +85,7 @@ WINCH, ARM, IMU = TOPICS['winch'], TOPICS['arm'], TOPICS['imu']
 #: the message type each input topic must have
 TYPES = {WINCH: 'sensor_msgs/msg/JointState', ARM: 'sensor_msgs/msg/JointState', IMU: 'sensor_msgs/msg/Imu'}
 ORIENTATION = ('orientation.x', 'orientation.y', 'orientation.z', 'orientation.w')
+STAMP = ('header.stamp.sec', 'header.stamp.nanosec')
 #: the picture's size [in] and resolution: FIGSIZE * DPI pixels
 FIGSIZE = (12.0, 7.5)
 DPI = 100
@@ -109,6 +110,7 @@ class Input:
     values: np.ndarray
     good: np.ndarray
     why_bad: str
+    stamp_ns: np.ndarray | None = None  #: (n,) int64 header stamps [ns] (the graph's clock)
 
     @property
     def t(self) -> np.ndarray:
@@ -175,14 +177,19 @@ def read_inputs(path: Path | str, frames: Frames) -> BagInputs:
     _check_topic(bag, WINCH, True)
     _check_topic(bag, ARM, True)
     has_imu = _check_topic(bag, IMU, False)
-    requests = {WINCH: ['position'], ARM: ['name', 'position']}
+    requests = {WINCH: ['position', *STAMP], ARM: ['name', 'position', *STAMP]}
     if has_imu:
-        requests[IMU] = list(ORIENTATION)
+        requests[IMU] = [*ORIENTATION, *STAMP]
     cols = bag.read_fields(requests)
     start = bag.start_ns
 
     def since_start(topic: str) -> np.ndarray:
         return np.asarray(cols[topic].log_time, dtype=np.int64) - start
+
+    def stamps(topic: str) -> np.ndarray:
+        f = cols[topic].fields
+        return (np.asarray(f[STAMP[0]], dtype=np.int64) * 1_000_000_000
+                + np.asarray(f[STAMP[1]], dtype=np.int64))
 
     lengths = np.asarray(cols[WINCH].fields['position'], dtype=float)
     if lengths.ndim != 2 or lengths.shape[1] != 3:
@@ -201,17 +208,18 @@ def read_inputs(path: Path | str, frames: Frames) -> BagInputs:
                 raise
             good_l[idx[bad]] = False
             idx = np.flatnonzero(good_l)
-    winch = Input(WINCH, since_start(WINCH), lengths, good_l, 'a non-finite cable length, or lengths with no platform position')
+    winch = Input(WINCH, since_start(WINCH), lengths, good_l, 'a non-finite cable length, or lengths with no platform position',
+                  stamps(WINCH))
     arm_t = since_start(ARM)
     q = arm_positions(Stream(arm_t * 1e-9, cols[ARM].fields), tuple(frames.config.arm.joint_names))
-    arm = Input(ARM, arm_t, q, np.isfinite(q).all(axis=1), 'a non-finite joint position')
+    arm = Input(ARM, arm_t, q, np.isfinite(q).all(axis=1), 'a non-finite joint position', stamps(ARM))
     imu = None
     if has_imu:
         o = np.stack([np.asarray(cols[IMU].fields[f], dtype=float) for f in ORIENTATION], axis=-1)
         with np.errstate(invalid='ignore'):
             unit = np.abs(np.linalg.norm(o, axis=1) - 1.0) <= 1e-3
         imu = Input(IMU, since_start(IMU), o, np.isfinite(o).all(axis=1) & unit,
-                    'an orientation that is no finite unit quaternion')
+                    'an orientation that is no finite unit quaternion', stamps(IMU))
     notes = [] if has_imu else [f'{IMU} not in the bag: the platform is drawn level']
     return BagInputs(Path(path), bag.duration_s, start, winch, x_p, arm, imu, notes)
 
