@@ -33,13 +33,17 @@ CAN controller loses a frame when its receive FIFO is full; the buffer holds abo
 The receiving socket is bound to the port on every address, so another program's datagram to
 that port (a unicast one, which the group filter does not stop) can arrive: what does not
 unpack as a classic CAN frame is dropped and counted (``foreign_datagrams``), as a controller
-drops a malformed frame, never raised as a failure of the bus.
+drops a malformed frame, never raised as a failure of the bus. The frames lost to a full buffer
+are counted too: :meth:`HostMulticastBus.receive_drops` reads the kernel's drop counter of the
+receiving socket (Linux' ``/proc/net/udp``), and :func:`bus_counters` gives these counters of any
+bus for a node's ``/diagnostics``.
 """
 
 from __future__ import annotations
 
-import ipaddress
 import ctypes
+import ipaddress
+import os
 import socket
 import struct
 import threading
@@ -176,6 +180,7 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
             raise
         self._tx_destination = mc._send_destination
         self._tx_timeout: float | None = None
+        self._sent = 0  # frames sent: their echoes are the kernel filter's drops (receive_drops)
         #: whether the kernel drops this bus's own frames (else :meth:`_is_echo` does)
         self.kernel_filter = False
         if kernel_filter:
@@ -202,6 +207,8 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
         try:
             if self._tx.sendto(data, self._tx_destination) < len(data):
                 raise can.CanTimeoutError()
+            with self._pending_lock:  # sent from several threads (the driver's cycle, SDO)
+                self._sent += 1
         except TimeoutError:
             raise can.CanTimeoutError() from None
         except OSError as exc:
@@ -236,6 +243,28 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
             if deadline is not None:
                 remaining = max(0.0, deadline - time.monotonic())
 
+    def receive_drops(self) -> int | None:
+        """Frames the kernel dropped for the receiving socket since it was opened, its buffer full
+        (frames this bus lost), from ``/proc/net/udp`` or ``udp6``; None where unknown. The kernel
+        counts the datagrams the socket filter drops there too: this bus's own echoes, one per
+        frame sent, are left out (an echo still on its way back can hide a loss for that long)."""
+        sock: socket.socket = self._multicast._socket
+        try:
+            inode = str(os.fstat(sock.fileno()).st_ino)
+        except OSError:
+            return None
+        table = '/proc/net/udp' if self._multicast.ip_version == 4 else '/proc/net/udp6'
+        try:
+            with open(table, encoding='ascii') as f:
+                next(f, None)  # the header
+                for line in f:
+                    cols = line.split()
+                    if len(cols) > 12 and cols[9] == inode:
+                        return max(0, int(cols[12]) - (self._sent if self.kernel_filter else 0))
+        except (OSError, ValueError):
+            return None
+        return None
+
     def _is_echo(self, data: bytes) -> bool:
         """Whether ``data`` is the echo of a frame this bus sent (then forgotten once)."""
         with self._pending_lock:
@@ -248,6 +277,24 @@ class HostMulticastBus(can.interfaces.udp_multicast.UdpMulticastBus):
                 del self._pending[data]
             self.echoes_dropped += 1
             return True
+
+
+def bus_counters(bus: Any) -> dict[str, int]:
+    """The loss counters of ``bus`` or of the bus it wraps (an attribute ``bus`` or ``_bus``, a few
+    levels down) for ``/diagnostics``: for a :class:`HostMulticastBus`, ``can_receive_drops`` (frames
+    the kernel dropped, the receive buffer full) where known and ``can_foreign_datagrams``; empty for
+    other buses."""
+    for _ in range(4):
+        if isinstance(bus, HostMulticastBus):
+            out = {'can_foreign_datagrams': bus.foreign_datagrams}
+            drops = bus.receive_drops()
+            if drops is not None:
+                out['can_receive_drops'] = drops
+            return out
+        bus = getattr(bus, 'bus', None) or getattr(bus, '_bus', None)
+        if bus is None:
+            break
+    return {}
 
 
 def open_can_bus(interface: str, channel: str, *, bitrate: int | None = None) -> can.BusABC:

@@ -16,6 +16,7 @@ from sam_node.can_bus import (
     INTERFACES,
     CanBusError,
     HostMulticastBus,
+    bus_counters,
     open_can_bus,
     parse_udp_channel,
 )
@@ -143,6 +144,35 @@ def test_a_datagram_that_is_no_frame_is_dropped_and_counted_not_raised() -> None
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_frames_lost_to_a_full_receive_buffer_are_counted() -> None:
+    """Counted, not inferred: what the receiver misses while its buffer is full is the kernel's drop
+    count of its socket (sent = received + dropped), also on its diagnostics counters."""
+    port = _free_udp_port()
+    a, b = _bus(port, True), _bus(port, True)
+    try:
+        b._multicast._socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a few frames
+        assert b.receive_drops() == 0 and bus_counters(b) == {'can_foreign_datagrams': 0, 'can_receive_drops': 0}
+        n = 2000
+        for i in range(n):  # faster than b reads (it does not read meanwhile)
+            a.send(_frame(i % 65536))
+        got = _drain(b)
+        drops = b.receive_drops()
+        assert 0 < len(got) < n and drops == n - len(got)
+        assert [int.from_bytes(m.data[:2], 'little') for m in got] == sorted(int.from_bytes(m.data[:2], 'little')
+                                                                          for m in got)  # in order, some lost
+        wrapper = type('Guard', (), {'_bus': b})()  # as sam_sim's GuardedBus holds it
+        assert bus_counters(wrapper)['can_receive_drops'] == drops
+        assert a.receive_drops() == 0  # the sender's own receiving socket: its frames never arrive
+    finally:
+        a.shutdown()
+        b.shutdown()
+    virtual = can.Bus(interface='virtual', channel='counters')
+    try:
+        assert bus_counters(virtual) == {}
+    finally:
+        virtual.shutdown()
 
 
 def test_two_buses_on_one_port_but_different_groups_do_not_share_frames() -> None:

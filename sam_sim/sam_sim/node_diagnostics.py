@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from sam_node.can_bus import bus_counters
 from sam_node.sent import sent_values
 
 #: the window of the effort-command interval statistics in /diagnostics [s]
@@ -59,6 +60,13 @@ class SimDiagnostics:
         self._node = node
         self._cpu = (0, 0, time.process_time(), time.monotonic())  # steps, step ns, process s, wall s
         self._fault_seen: dict[int, int] = {}
+        self._drops = 0  # CAN frames the emulated drives' bus lost to a full receive buffer, as last logged
+
+    def _warn_drops(self, drops: int) -> None:
+        if drops > self._drops:
+            self._node.get_logger().warning(f'the emulated drives lost {drops - self._drops} CAN frame(s) to a full '
+                                            f'receive buffer ({drops} in all): the process fell behind the bus')
+            self._drops = drops
 
     def status(self) -> DiagnosticStatus:
         """The node's status now (CPU figures since the previous call)."""
@@ -104,6 +112,9 @@ class SimDiagnostics:
         lost = getattr(winches, 'bus_lost', None)
         if lost is not None:
             extra.append(KeyValue(key='can_bus', value=f'lost: {lost}' if lost else 'ok'))
+            counters = bus_counters(getattr(getattr(winches, 'network', None), 'bus', None))
+            extra += [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+            self._warn_drops(counters.get('can_receive_drops', 0))
             if lost:
                 level, message = DiagnosticStatus.ERROR, f'the CAN bus is lost ({lost})'
         writers = [w for w in (node.effort_writer, node.winch_writer) if w is not None]

@@ -372,3 +372,20 @@ def test_missed_cycles_and_command_intervals_are_counted_as_the_arm_sees_them(ro
         ex.shutdown()
         node.destroy_node()
         sim.destroy_node()
+
+
+def test_the_emulated_drives_bus_losses_are_on_diagnostics(ros_context) -> None:
+    """On udp_multicast the frames the drives' bus lost in the host's receive buffer are counted
+    on /diagnostics (sam_node.can_bus.bus_counters): none on an idle bus."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    sim = _sim(ros_context, winches='epos4', can_interface='udp_multicast', can_channel=f'239.74.163.2:{port}')
+    try:
+        values = {kv.key: kv.value for kv in sim._diagnostics.status().values}
+        assert values['can_bus'] == 'ok'
+        assert values['can_receive_drops'] == '0' and values['can_foreign_datagrams'] == '0', values
+    finally:
+        sim.destroy_node()

@@ -45,7 +45,7 @@ from sam_node.ownership import SingleWriter, sequence_number, with_message_info
 from sam_node.params import ParamSpec, ParamTable, install_param_validation
 from sam_node.realtime import make_node_realtime, tune_node_cpus, validate_cpus, validate_latency
 from sam_node.sent import CountedPublisher, best_effort, lossless, sent_values
-from sam_node.can_bus import INTERFACES, CanBusError, open_can_bus, parse_udp_channel
+from sam_node.can_bus import INTERFACES, CanBusError, bus_counters, open_can_bus, parse_udp_channel
 from sam_node.wire import RawInput, clock_ns
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -208,6 +208,7 @@ class WinchDriverNode(Node):
         #: one writer on winch/command (sam_node.ownership); its clock is the driver's (set below)
         self._writer = SingleWriter(self.resolve_topic_name('winch/command'), now=lambda: self.driver.now())
         self.commands_rejected = 0  #: commands rejected as invalid or implausible
+        self._can_drops_logged = 0  # CAN frames lost to a full receive buffer, as last logged
         # Services may block (recover reboots drives): their own group, so publishing goes on.
         services = MutuallyExclusiveCallbackGroup()
         for name, fn in (('~/enable', self._enable), ('~/disable', self._disable),
@@ -443,6 +444,12 @@ class WinchDriverNode(Node):
                 ('heartbeat_age_s', f'{d.heartbeat_age:.3f}' if math.isfinite(d.heartbeat_age) else 'never'))]
             arr.status.append(s)
         bus = DiagnosticStatus(name=f'{self.get_name()}: CANopen master', hardware_id='can')
+        counters = bus_counters(self.driver.bus)  # frames lost in this host's receive buffer
+        drops = counters.get('can_receive_drops', 0)
+        if drops > self._can_drops_logged:
+            self.get_logger().warning(f'{drops - self._can_drops_logged} CAN frame(s) lost to a full receive '
+                                      f'buffer ({drops} in all): the driver fell behind the bus')
+            self._can_drops_logged = drops
         w = self._writer
         conflict = w.in_conflict
         bus_error = self.driver.bus_error
@@ -460,7 +467,7 @@ class WinchDriverNode(Node):
             ('can_bus', f'down: {bus_error}' if bus_error else 'up'), ('can_bus_errors', str(self.driver.bus_errors)),
             ('auto_recoveries', str(self.driver.auto_recoveries)), ('commands_rejected', str(self.commands_rejected)),
             (f'{w.topic} publishers', str(self._cmd_sub.get_publisher_count())),
-            *w.values().items())]
+            *w.values().items(), *((k, str(v)) for k, v in counters.items()))]
         bus.values += sent_values(self)
         arr.status.append(bus)
         return arr

@@ -118,6 +118,7 @@ def test_hub_prints_its_url_and_stops_cleanly_on_sigterm(spawn: Any) -> None:
 
 
 def test_driver_and_drives_in_separate_processes(spawn: Any, ros_context: Any, bus: Bus) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -136,6 +137,8 @@ def test_driver_and_drives_in_separate_processes(spawn: Any, ros_context: Any, b
         joints: list[JointState] = []
         node.create_subscription(WinchStatus, 'winch/status', status.append, 10)
         node.create_subscription(JointState, 'winch/joint_states', joints.append, 10)
+        diags: list[DiagnosticArray] = []
+        node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
         pub = node.create_publisher(WinchCommand, 'winch/command', 10)
         halt = node.create_client(Trigger, '/sam/sam_winch_driver/halt')
         spin_until(ex, lambda: status and status[-1].enabled, 20, message='enabled status over ROS')
@@ -152,6 +155,16 @@ def test_driver_and_drives_in_separate_processes(spawn: Any, ros_context: Any, b
 
         spin_until(ex, tracked, 30, message=f'joint_states at {goal}')
         assert status[-1].enabled and status[-1].bus_load > 0
+        if bus.interface == 'udp_multicast':  # the frames lost in this host's receive buffer: counted, none
+            def master_values() -> dict[str, str] | None:
+                for a in diags:
+                    for st in a.status:
+                        if st.name.endswith('CANopen master'):
+                            return {kv.key: kv.value for kv in st.values}
+                return None
+
+            values = spin_until(ex, master_values, 10, message='the driver on /diagnostics')
+            assert values['can_receive_drops'] == '0' and values['can_foreign_datagrams'] == '0', values
 
         # ~/halt over ROS: every emulated drive quick-stops
         spin_until(ex, halt.service_is_ready, 10, message='halt service')
