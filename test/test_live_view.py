@@ -12,7 +12,9 @@ schemas the server advertises) subscribes to the 3D and plot channels. What must
   (read with ``mcap``), and the COM plot is finite and near the hook vertical (the COM task
   keeps it there);
 - the bag holds ``/sam/tf``, ``/sam/tf_static`` and ``/sam/robot_description``, so Foxglove opening
-  the bag shows the same model and frames.
+  the bag shows the same model and frames;
+- with ``sam-foxglove-bag``'s view file beside it, every topic the layout reads has messages in the
+  bag or in that file (both read with ``mcap``): the layout works on the bag.
 """
 
 from __future__ import annotations
@@ -141,3 +143,25 @@ def test_a_foxglove_client_sees_the_running_graph(tmp_path: Path, monitor: Monit
     assert states == {'OPERATION ENABLED'}, states  # every drive enabled through the run
     cables = [e for _s, scene in c.messages['/sam/foxglove/scene'] for e in scene.entities if e.id == 'cables']
     assert cables and all(len(e.lines) == 3 for e in cables), len(cables)
+
+    # the layout on the bag: every topic a panel reads is in the bag or in sam-foxglove-bag's file
+    import json
+    import subprocess
+
+    from mcap.reader import make_reader
+    from sam_node.testing import venv_bin
+    from sam_viz.foxglove_layout import layout
+
+    r = subprocess.run([str(venv_bin('sam-foxglove-bag')), str(bag)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    view_file = bag / 'foxglove_view.mcap'
+    counts: dict[str, int] = {}
+    for f in (*sorted(f for f in bag.glob('*.mcap') if f != view_file), view_file):
+        with f.open('rb') as fh:
+            for _s, channel, _m in make_reader(fh).iter_messages():
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    text = json.dumps(layout())
+    for topic in ('/sam/foxglove/scene', '/sam/foxglove/com', '/sam/foxglove/tilt', '/sam/robot_description',
+                  '/sam/winch/joint_states', '/sam/winch/status', '/sam/wbc/state'):
+        assert topic in text, topic  # the layout reads it ...
+        assert counts.get(topic, 0) > 0, (topic, sorted(counts))  # ... and the bag or the view file has it

@@ -6,7 +6,8 @@ The panels' configurations are written with foxglove-sdk's typed layout classes
 (``configById`` and the ``layout`` tree of splits), the one Foxglove's "Import from file" takes.
 
 Every panel reads a topic that both the live server and a recorded bag have, except the scene,
-the measured COM and the tilt, which the live server computes (sam_viz/README.md):
+the measured COM and the tilt, which the live server computes, and ``sam-foxglove-bag`` for a bag
+(a file Foxglove opens together with it; sam_viz/README.md):
 
 - 3D: the frames (``/sam/tf``: FrameTransforms live, tf2_msgs/TFMessage with ``/sam/tf_static`` in a
   bag), the model (a URDF layer on the topic ``/sam/robot_description``), the scene
