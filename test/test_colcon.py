@@ -27,4 +27,4 @@ def test_colcon_builds_every_package_and_each_entry_point_imports_from_the_insta
     assert {'sam-sim', 'sam-winch-driver', 'sam-admittance', 'sam-wbc', 'sam-teleop', 'sam-joy', 'sam-trajectory',
             'sam-record', 'sam-replay', 'sam-analyze', 'sam-can-hub', 'sam-graph', 'sam-demo', 'sam-soak',
             'sam-sim-samples', 'sam-state-publisher', 'sam-foxglove', 'sam-winch-commission',
-            'sam-fault-soak'} <= names, checked
+            'sam-fault-soak', 'sam-foxglove-bag'} <= names, checked
