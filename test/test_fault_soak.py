@@ -17,6 +17,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.system, pytest.mark.timeout(900)]
 def test_every_scripted_fault_is_detected_and_cleared_and_the_bag_holds_everything(tmp_path: Path) -> None:
     res = run_fault_soak(sim_time_s=5.0 * (len(FAULTS) + 1), interval_s=5.0, out_dir=tmp_path, say=print)
     assert [f.kind for f in res.faults] == [k for k, _ in FAULTS], res.faults
+    assert res.sim_time_s >= 5.0 * (len(FAULTS) + 1), res  # the whole time asked for, the last interval too
     for f in res.faults:
         assert 0.0 <= f.detected_s < 1.5, f  # within the graph's heartbeat timeout (1 s) plus a few cycles
         assert f.recovered_s < 5.0, f

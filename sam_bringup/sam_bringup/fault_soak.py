@@ -172,6 +172,10 @@ def run_fault_soak(sim_time_s: float, interval_s: float, out_dir: Path, *,
                     f'{r.detected_s * 1e3:6.1f} ms, enabled again {r.recovered_s:5.2f} s after the clearing, '
                     f'max tilt {r.max_tilt_deg:.3f} deg')
                 k += 1
+            # the rest of the asked time after the last fault (the last interval holds none)
+            end = t_start + sim_time_s
+            _wait_sim(monitor, lambda: _sim_s(monitor) >= end, max(0.0, end - _sim_s(monitor)) + 1.0,
+                      'the end of the soak')
             settle(monitor)
             gt = monitor.get('sim/ground_truth')
             res.final_tilt_deg = math.degrees(abs(gt.platform_tilt))
