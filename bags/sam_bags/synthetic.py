@@ -167,3 +167,29 @@ def write_synthetic_run(path: Path, *, duration_s: float = 10.0, rate_hz: float 
                 write(j, li, rows[j][i * s:(i + 1) * s])
         truth.counts = {topic: n for topic in gens}
     return truth
+
+
+def write_joint_state_bag(path: Path, lengths: np.ndarray, q_arm: np.ndarray, *, rate_hz: float = 10.0,
+                          start_ns: int = 1_700_000_000_000_000_000) -> None:
+    """A bag of winch and arm joint states (sensor_msgs/JointState, serialised by rclpy), one of each
+    per sample at ``rate_hz``, stamped and received at the same time: the given values as they are
+    (NaN, Inf or impossible lengths included), for the readers' rejection rules."""
+    from sensor_msgs.msg import JointState
+
+    from sam_description import load_config
+
+    from .run_data import TOPICS
+
+    names = list(load_config().arm.joint_names)
+    spec = ('sensor_msgs/msg/JointState', message_definition('sensor_msgs/msg/JointState'))
+    with BagWriter(path, compression='none') as w:
+        tw = w.add_topic(TopicSpec(TOPICS['winch'], *spec))
+        ta = w.add_topic(TopicSpec(TOPICS['arm'], *spec))
+        for i, (l, qa) in enumerate(zip(lengths, q_arm, strict=True)):
+            t_ns = start_ns + round(i / rate_hz * 1e9)
+            msg = JointState(name=['winch_1', 'winch_2', 'winch_3'], position=[float(v) for v in l])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+            w.write(tw, t_ns, serialize(msg))
+            arm = JointState(name=names, position=[float(v) for v in qa])
+            arm.header.stamp = msg.header.stamp
+            w.write(ta, t_ns, serialize(arm))

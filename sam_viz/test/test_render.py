@@ -17,9 +17,7 @@ from foxglove.messages import SceneUpdate
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from sam_bags.analysis import system_com
-from sam_bags.msgdefs import message_definition
-from sam_bags.synthetic import serialize, write_synthetic_run
-from sam_bags.writer import BagWriter, TopicSpec
+from sam_bags.synthetic import write_joint_state_bag, write_synthetic_run
 from sam_description import Rigging, load_config
 from sam_viz import render
 from sam_viz.foxglove_scene import ENTITY_CABLES, ENTITY_COM, ENTITY_HOOK, SceneModel, com_document, tilt_document
@@ -166,21 +164,7 @@ def test_without_an_imu_the_platform_is_drawn_level(tmp_path, capsys) -> None:
 
 
 def _joint_state_bag(path: Path, lengths: np.ndarray, q: np.ndarray, rate: float = 10.0) -> None:
-    """A bag of winch and arm joint states (sensor_msgs/JointState, serialised by rclpy) at ``rate``."""
-    from sensor_msgs.msg import JointState
-
-    spec = ('sensor_msgs/msg/JointState', message_definition('sensor_msgs/msg/JointState'))
-    with BagWriter(path, compression='none') as w:
-        tw = w.add_topic(TopicSpec(render.WINCH, *spec))
-        ta = w.add_topic(TopicSpec(render.ARM, *spec))
-        for i, (l, qa) in enumerate(zip(lengths, q, strict=True)):
-            t_ns = START_NS + round(i / rate * 1e9)
-            msg = JointState(name=['winch_1', 'winch_2', 'winch_3'], position=[float(v) for v in l])
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-            w.write(tw, t_ns, serialize(msg))
-            arm = JointState(name=list(CFG.arm.joint_names), position=[float(v) for v in qa])
-            arm.header.stamp = msg.header.stamp
-            w.write(ta, t_ns, serialize(arm))
+    write_joint_state_bag(path, lengths, q, rate_hz=rate, start_ns=START_NS)
 
 
 def test_rejected_cable_lengths_are_skipped_as_the_live_view_holds_the_last_good_state(tmp_path, capsys) -> None:
