@@ -30,7 +30,8 @@ class Monitor:
     """
 
     #: the loop's topics at the control rate: subscribed only on request (``fast_topics``), each
-    #: costs its publisher one more delivery and this process a receive per control cycle
+    #: costs its publisher one more delivery and this process a receive per control cycle; their
+    #: newest sample only (``get``; best effort, so not counted by ``n``)
     FAST_TOPICS = ('arm/joint_states', 'platform/reference')
 
     def __init__(self, namespace: str = DEFAULT_NAMESPACE, *, fast_topics: bool = False) -> None:
@@ -59,10 +60,14 @@ class Monitor:
         qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         topics = [('wbc/state', WbcState), ('winch/status', WinchStatus), ('winch/joint_states', JointState),
                   ('sim/ground_truth', SimGroundTruth)]
-        if fast_topics:
-            topics += [('arm/joint_states', JointState), ('platform/reference', PlatformReference)]
         for topic, typ in topics:
             self.node.create_subscription(typ, topic, lambda m, t=topic: self._on(t, m), qos)
+        if fast_topics:
+            # the newest sample only, best effort: the loop's reliable writers never resend to this
+            # normally scheduled observer (a late reliable reader costs them CPU on the loop's cores)
+            latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+            for topic, typ in zip(self.FAST_TOPICS, (JointState, PlatformReference), strict=True):
+                self.node.create_subscription(typ, topic, lambda m, t=topic: self._on(t, m), latest)
         from diagnostic_msgs.msg import DiagnosticArray
 
         #: the last /diagnostics status of each name: {'level', 'message', key: value, ...}
