@@ -15,6 +15,11 @@ cycles as the arm sees them. ``ros_loop_cycle_*_ms`` are the plant's too: the wa
 between the effort commands ``sam-sim`` received over the last 60 s (its ``command_interval_ms_*``),
 read right after the window.
 
+``ros_loop_sync_kept_pct`` is the driver's count: the SYNCs ``sam-winch-driver`` sent per second of
+wall time (its ``cycles`` on ``/diagnostics``, between the reports around the window), over the SYNC
+rate. The plant steps on the SYNCs, so slots the driver drops slow the whole loop down, which the
+missed-cycle count does not show.
+
 ``ros_loop_cpu_pct`` is the CPU time of the loop's processes (sam-sim, sam-winch-driver,
 sam-admittance, sam-wbc, and sam-can-hub where the bus is the hub; not the recorder) over the
 window, % of one core, with each process's share in ``per_process`` and, in its ``table``, what
@@ -30,7 +35,7 @@ normally scheduled):
   against);
 - 500 Hz with every process normally scheduled: ``_normal_sched`` (where SCHED_FIFO is allowed);
 - the rate sweep :data:`SWEEP_HZ` (shorter windows): ``ros_loop_max_rate_hz``, the highest rate
-  with fewer than 1 % missed cycles, each rate's figures in its note. A rate is tried only while
+  with fewer than 1 % missed cycles and at least 99 % of its SYNCs sent, each rate's figures in its note. A rate is tried only while
   the one below it met the bar.
 
 This process stays normally scheduled (its receive times include its own delays; a further
@@ -54,6 +59,8 @@ RATE_HZ = 500.0
 SWEEP_HZ = (500.0, 625.0, 800.0, 1000.0)  # periods 0x60C2 encodes: 2, 1.6, 1.25, 1 ms
 #: missed cycles below which a rate counts as reached [%]
 MAX_RATE_MISSED_PCT = 1.0
+#: and the share of its SYNCs the driver must send for it to count [%]
+MIN_RATE_SYNC_KEPT_PCT = 99.0
 #: the loop's nodes, by the graph's process names
 NODE_OF = {'sim': 'sam_sim', 'driver': 'sam_winch_driver', 'admittance': 'sam_admittance', 'wbc': 'sam_wbc',
            'record': 'sam_record'}
@@ -72,7 +79,8 @@ def run(args) -> dict[str, dict]:
         main = _run(prio, 'udp_multicast', RATE_HZ, window)
         out.update(_figures(main, load, breakdown=True))
         out.update({f'{k}_hub': v for k, v in _figures(_run(prio, 'hub', RATE_HZ, window), load).items()
-                    if k in ('ros_loop_cpu_pct', 'ros_loop_missed_pct', 'ros_loop_cycle_p99_ms')})
+                    if k in ('ros_loop_cpu_pct', 'ros_loop_missed_pct', 'ros_loop_cycle_p99_ms',
+                             'ros_loop_sync_kept_pct')})
         if prio:
             out.update({f'{k}_normal_sched': v for k, v in
                         _figures(_run(0, 'udp_multicast', RATE_HZ, window), load).items()})
@@ -91,17 +99,17 @@ def _sweep(prio: int, at_500: dict[str, Any], window: float, load: str) -> dict:
     limit = ''
     for rate in SWEEP_HZ:
         r = at_500 if rate == RATE_HZ else _run(prio, 'udp_multicast', rate, window)
-        missed = r['missed_pct']
-        tried.append(f'{rate:g} Hz: {missed:.2f} % missed, {r["cpu_total"]:.0f} % CPU '
-                     f'({", ".join(f"{k} {v:.0f}" for k, v in sorted(r["per"].items()))})')
-        if missed >= MAX_RATE_MISSED_PCT:
-            limit = (f'{rate:g} Hz missed {missed:.2f} % of its cycles with the loop at {r["cpu_total"]:.0f} % '
-                     f'of one core')
+        missed, kept = r['missed_pct'], r['sync_kept_pct']
+        tried.append(f'{rate:g} Hz: {missed:.2f} % missed, {kept:.1f} % of the SYNCs sent, {r["cpu_total"]:.0f} % '
+                     f'CPU ({", ".join(f"{k} {v:.0f}" for k, v in sorted(r["per"].items()))})')
+        if missed >= MAX_RATE_MISSED_PCT or kept < MIN_RATE_SYNC_KEPT_PCT:
+            limit = (f'{rate:g} Hz missed {missed:.2f} % of its cycles and sent {kept:.1f} % of its SYNCs with '
+                     f'the loop at {r["cpu_total"]:.0f} % of one core')
             break
         best = rate
     return {'value': best, 'unit': 'Hz', 'goal': 1000.0, 'better': 'higher',
             'note': (f'the highest of {", ".join(f"{r:g}" for r in SWEEP_HZ)} Hz with < {MAX_RATE_MISSED_PCT:g} % '
-                     f'missed cycles, {window:.0f} s per rate (500 Hz: the main run, {at_500["window_s"]:.0f} s), '
+                     f'missed cycles and >= {MIN_RATE_SYNC_KEPT_PCT:g} % of the SYNCs sent, {window:.0f} s per rate (500 Hz: the main run, {at_500["window_s"]:.0f} s), '
                      f'{at_500["sched"]}, {load}; ' + '; '.join(tried)
                      + (f'; what limits the next step: {limit}' if limit else ''))}
 
@@ -125,6 +133,11 @@ def _figures(r: dict[str, Any], load: str, *, breakdown: bool = False) -> dict[s
                                   'note': note},
         'ros_loop_cycle_max_ms': {'value': r['cmax'], 'unit': 'ms', 'goal': None, 'better': 'lower'},
         'ros_loop_missed_pct': {'value': r['missed_pct'], 'unit': '%', 'goal': 0.5, 'better': 'lower', 'note': note},
+        'ros_loop_sync_kept_pct': {
+            'value': r['sync_kept_pct'], 'unit': '%', 'goal': 99.0, 'better': 'higher',
+            'note': (f'{r["syncs"]} SYNCs sent by sam-winch-driver in {r["sync_span_s"]:.1f} s of wall time '
+                     f'(between its two cycle counts on /diagnostics around the window) at '
+                     f'{r["rate_hz"]:.0f} Hz; {r["sched"]}, {load}')},
     }
 
 
@@ -204,6 +217,9 @@ def _run(prio: int, transport: str, rate_hz: float, window_s: float) -> dict[str
         by_node: dict[str, dict[str, str]] = {}
         for st in msg.status:
             by_node.setdefault(st.name.split(':')[0], {}).update({kv.key: kv.value for kv in st.values})
+        arrived = time.monotonic()
+        for values in by_node.values():
+            values['_arrived'] = arrived  # when this node's report came (the rates below divide by it)
         with lock:
             diag.update(by_node)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
@@ -250,6 +266,14 @@ def _run(prio: int, transport: str, rate_hz: float, window_s: float) -> dict[str
     if 'command_steps' not in s0 or 'command_steps' not in s1 or 'command_interval_ms_p99' not in s1:
         raise RuntimeError('no sam-sim diagnostics received')
     steps = int(s1['command_steps']) - int(s0['command_steps'])
+    # the SYNCs the driver sent per second of wall time, over the span between its two reports
+    # (the plant steps on the SYNCs: when the driver drops slots, the whole loop runs slower, which
+    # the plant's missed-cycle count does not show)
+    v0, v1 = d0.get('sam_winch_driver', {}), d1.get('sam_winch_driver', {})
+    if 'cycles' not in v0 or 'cycles' not in v1 or v1['_arrived'] <= v0['_arrived']:
+        raise RuntimeError('no sam-winch-driver cycle counts on /diagnostics around the window')
+    sync_span = float(v1['_arrived']) - float(v0['_arrived'])
+    syncs = int(v1['cycles']) - int(v0['cycles'])
     missed = int(s1['commands_missed']) - int(s0['commands_missed'])
     sched = f'every loop process SCHED_FIFO {prio}' if prio else 'normal scheduling'
     sched += (f', sam-winch-driver on CPU {run.resolved_driver_cpus() or "any"} with the CPU wake-up latency '
@@ -271,6 +295,7 @@ def _run(prio: int, transport: str, rate_hz: float, window_s: float) -> dict[str
         'rate_hz': rate_hz, 'transport': 'sam-can-hub' if transport == 'hub' else 'udp_multicast',
         'window_s': window_s, 'sched': sched, 'steps': steps, 'missed': missed,
         'missed_pct': 100.0 * missed / max(steps, 1),
+        'syncs': syncs, 'sync_span_s': sync_span, 'sync_kept_pct': 100.0 * syncs / (rate_hz * sync_span),
         'overruns': int(s1['overruns']) - int(s0['overruns']),
         'c50': float(s1['command_interval_ms_p50']), 'c99': float(s1['command_interval_ms_p99']),
         'cmax': float(s1['command_interval_ms_max']), 'loadavg': os.getloadavg()[0],

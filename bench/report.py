@@ -144,9 +144,11 @@ WHAT: dict[str, str] = {
     'analyze_10min_bag_s': '`sam-analyze` end to end on a 10-minute 1 kHz bag (6 topics)',
     'analyze_fk_samples_per_s': 'rigging FK of that bag\'s cable-length samples',
     'ros_loop_missed_pct': 'simulator steps without a fresh effort command (SCHED_FIFO, a busy loop per core)',
+    'ros_loop_sync_kept_pct': 'SYNCs `sam-winch-driver` sent per second of wall time, over the SYNC rate',
     'ros_loop_cpu_pct': 'CPU of the loop processes together at 500 Hz, CAN on udp_multicast (per process and '
                         'per cycle in the table below)',
-    'ros_loop_max_rate_hz': 'the highest control rate with < 1 % missed cycles (each rate in the note)',
+    'ros_loop_max_rate_hz': 'the highest control rate with < 1 % missed cycles and ≥ 99 % of its SYNCs sent '
+                            '(each rate in the note)',
     'ros_loop_cpu_pct_hub': 'the same with CAN through `sam-can-hub` (its CPU included)',
     'ros_loop_missed_pct_hub': 'missed cycles with CAN through `sam-can-hub`',
     'ros_loop_cycle_p99_ms_hub': 'command interval, p99, with CAN through `sam-can-hub`',
@@ -160,6 +162,8 @@ WHAT: dict[str, str] = {
     'ros_loop_cycle_median_ms_normal_sched': 'command interval, median, normally scheduled',
     'ros_loop_cycle_p99_ms_normal_sched': 'command interval, p99, normally scheduled',
     'ros_loop_cycle_max_ms_normal_sched': 'command interval, max, normally scheduled',
+    'ros_loop_sync_kept_pct_normal_sched': 'SYNCs sent per second over the SYNC rate, normally scheduled',
+    'ros_loop_sync_kept_pct_hub': 'SYNCs sent per second over the SYNC rate, CAN through `sam-can-hub`',
     'sim_time_loop_rtf': 'simulated time over wall time at 500 Hz',
     'sim_time_loop_cpu_pct': 'CPU of the five loop processes together (per process in the note)',
     'wire_joint_state_publish_cpu_us_objects': 'JointState (7 joints), publisher CPU per message, message objects',
