@@ -35,8 +35,8 @@ normally scheduled):
   against);
 - 500 Hz with every process normally scheduled: ``_normal_sched`` (where SCHED_FIFO is allowed);
 - the rate sweep :data:`SWEEP_HZ` (shorter windows): ``ros_loop_max_rate_hz``, the highest rate
-  with fewer than 1 % missed cycles and at least 99 % of its SYNCs sent, each rate's figures in its note. A rate is tried only while
-  the one below it met the bar.
+  with fewer than 1 % missed cycles and at least 99 % of its SYNCs sent, each rate's figures in
+  its note. A rate is tried only while the one below it met the bar.
 
 This process stays normally scheduled (its receive times include its own delays; a further
 SCHED_FIFO consumer would also push the loop's CPUs towards the kernel's real-time throttle, 95 %
@@ -109,7 +109,8 @@ def _sweep(prio: int, at_500: dict[str, Any], window: float, load: str) -> dict:
         best = rate
     return {'value': best, 'unit': 'Hz', 'goal': 1000.0, 'better': 'higher',
             'note': (f'the highest of {", ".join(f"{r:g}" for r in SWEEP_HZ)} Hz with < {MAX_RATE_MISSED_PCT:g} % '
-                     f'missed cycles and >= {MIN_RATE_SYNC_KEPT_PCT:g} % of the SYNCs sent, {window:.0f} s per rate (500 Hz: the main run, {at_500["window_s"]:.0f} s), '
+                     f'missed cycles and >= {MIN_RATE_SYNC_KEPT_PCT:g} % of the SYNCs sent, {window:.0f} s per rate '
+                     f'(500 Hz: the main run, {at_500["window_s"]:.0f} s), '
                      f'{at_500["sched"]}, {load}; ' + '; '.join(tried)
                      + (f'; what limits the next step: {limit}' if limit else ''))}
 
@@ -210,16 +211,17 @@ def _run(prio: int, transport: str, rate_hz: float, window_s: float) -> dict[str
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     node = Node('bench_ros_loop', namespace='/sam', context=ctx)
-    diag: dict[str, dict[str, str]] = {}
+    diag: dict[str, dict[str, Any]] = {}
 
     def on_diag(msg) -> None:
-        # a node's statuses are named '<node>' or '<node>: <what>' (the driver has one per drive too)
-        by_node: dict[str, dict[str, str]] = {}
+        # a node's statuses are named '<node>' or '<node>: <what>' (the driver has one per drive too);
+        # '_arrived' is when the node's report came, in the same snapshot as its counts
+        by_node: dict[str, dict[str, Any]] = {}
         for st in msg.status:
             by_node.setdefault(st.name.split(':')[0], {}).update({kv.key: kv.value for kv in st.values})
         arrived = time.monotonic()
         for values in by_node.values():
-            values['_arrived'] = arrived  # when this node's report came (the rates below divide by it)
+            values['_arrived'] = arrived
         with lock:
             diag.update(by_node)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
@@ -272,7 +274,7 @@ def _run(prio: int, transport: str, rate_hz: float, window_s: float) -> dict[str
     v0, v1 = d0.get('sam_winch_driver', {}), d1.get('sam_winch_driver', {})
     if 'cycles' not in v0 or 'cycles' not in v1 or v1['_arrived'] <= v0['_arrived']:
         raise RuntimeError('no sam-winch-driver cycle counts on /diagnostics around the window')
-    sync_span = float(v1['_arrived']) - float(v0['_arrived'])
+    sync_span = v1['_arrived'] - v0['_arrived']
     syncs = int(v1['cycles']) - int(v0['cycles'])
     missed = int(s1['commands_missed']) - int(s0['commands_missed'])
     sched = f'every loop process SCHED_FIFO {prio}' if prio else 'normal scheduling'
